@@ -1,0 +1,187 @@
+"""The PettingZoo ``ParallelEnv`` shell of Fugitive Escape: reset, step, spaces, render.
+
+The game logic lives in :mod:`fugitive_escape.world`; this module only converts between the
+multi-agent API (dicts keyed by agent name) and the world's arrays, validates actions, and
+assembles ``infos``. See :mod:`fugitive_escape.fugitive_escape_v0` for the documented
+spaces, arguments, rewards and version history.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections import deque
+from collections.abc import Mapping
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium.utils import seeding
+from pettingzoo import ParallelEnv
+
+from fugitive_escape.config import FugitiveConfig
+from fugitive_escape.world import World
+
+TRAIL_LENGTH = 60
+
+
+class FugitiveEscapeEnv(ParallelEnv):
+    """A search team (search parties, helicopters; cameras are static) tracks a scripted
+    evader on a 2428 x 2428 map with sparse detections.
+
+    :param render_mode: ``None`` or ``"rgb_array"``.
+    :param kwargs: any field of :class:`fugitive_escape.config.FugitiveConfig`.
+    """
+
+    metadata = {
+        "name": "fugitive_escape_v0",
+        "render_modes": ["rgb_array"],
+        "render_fps": 10,
+        "is_parallelizable": True,
+    }
+
+    def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}"
+            )
+        self.render_mode = render_mode
+        self.config = FugitiveConfig.from_kwargs(**kwargs)
+        self.world = World(self.config)
+        self.layout = self.world.layout
+        c = self.config
+        self.possible_agents = [f"search_party_{i}" for i in range(c.n_search_parties)] + [
+            f"helicopter_{i}" for i in range(c.n_helicopters)
+        ]
+        self.agent_index = {a: i for i, a in enumerate(self.possible_agents)}
+        self.agents: list[str] = []
+        self._np_random: np.random.Generator | None = None
+        self._np_random_seed: int | None = None
+        self._started = False
+        self.trail: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=TRAIL_LENGTH)
+
+    # -- spaces --------------------------------------------------------------------------
+    @functools.lru_cache(maxsize=None)  # noqa: B019 (PettingZoo's documented pattern)
+    def observation_space(self, agent: str) -> gymnasium.spaces.Box:
+        """The same flat Box for every searcher; see :class:`ObservationLayout`."""
+        self._check_known(agent)
+        return gymnasium.spaces.Box(self.layout.low, self.layout.high, dtype=np.float32)
+
+    @functools.lru_cache(maxsize=None)  # noqa: B019
+    def action_space(self, agent: str) -> gymnasium.spaces.Box:
+        """A velocity command in [-1, 1]^2 (times the searcher's max speed)."""
+        self._check_known(agent)
+        return gymnasium.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+
+    def _check_known(self, agent: str) -> None:
+        if agent not in self.agent_index:
+            raise ValueError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
+
+    @property
+    def np_random(self) -> np.random.Generator:
+        """The episode generator (seeded by :meth:`reset`)."""
+        if self._np_random is None:
+            self._np_random, self._np_random_seed = seeding.np_random()
+        return self._np_random
+
+    # -- API -----------------------------------------------------------------------------
+    def reset(
+        self, seed: int | None = None, options: dict | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
+        """Start an episode. ``seed`` seeds everything random in it; with ``None`` the
+        generator continues (or is seeded from OS entropy the first time)."""
+        if seed is not None:
+            self._np_random, self._np_random_seed = seeding.np_random(seed)
+        if options:
+            raise ValueError(f"reset() takes no options, got {sorted(options)}")
+        self.world.reset(self.np_random)
+        self.agents = list(self.possible_agents)
+        self._started = True
+        self.trail.clear()
+        self._record_trail()
+        obs = self.world.observations()
+        infos = self._infos(final=False)
+        return {a: obs[i] for i, a in enumerate(self.agents)}, infos
+
+    def step(self, actions: Mapping[str, Any]):
+        """One minute of the world: every searcher's action, then the evader, then detection.
+
+        :param actions: one action per live agent, each a finite array of shape (2,).
+        :raises ValueError: an action for an unknown agent, a missing action, or an action of
+            the wrong shape or with NaN / inf; the env is left unchanged.
+        """
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
+        world = self.world
+        world.step(self._action_array(actions))
+        self._record_trail()
+        obs = world.observations()
+        done = world.terminated or world.truncated
+        agents = self.agents
+        observations = {a: obs[i] for i, a in enumerate(agents)}
+        rewards = {a: float(world.rewards[i]) for i, a in enumerate(agents)}
+        terminations = dict.fromkeys(agents, world.terminated)
+        truncations = dict.fromkeys(agents, world.truncated)
+        infos = self._infos(final=done)
+        if done:
+            self.agents = []
+        return observations, rewards, terminations, truncations, infos
+
+    def _action_array(self, actions: Mapping[str, Any]) -> np.ndarray:
+        if not isinstance(actions, Mapping):
+            raise ValueError(f"actions must be a dict of agent -> action, got {type(actions).__name__}")
+        for agent in actions:
+            if agent not in self.agent_index or agent not in self.agents:
+                live = self.agents or "none (the episode is over: call reset())"
+                raise ValueError(f"action for unknown agent {agent!r}; live agents: {live}")
+        out = np.empty((len(self.agents), 2))
+        for i, agent in enumerate(self.agents):
+            if agent not in actions:
+                raise ValueError(f"no action for agent {agent!r}")
+            try:
+                a = np.asarray(actions[agent], dtype=np.float64)
+            except (TypeError, ValueError) as err:
+                raise ValueError(f"action for agent {agent!r} is not numeric: {err}") from None
+            if a.shape != (2,):
+                raise ValueError(f"action for agent {agent!r} must have shape (2,), got {a.shape}")
+            out[i] = a
+        if not np.isfinite(out).all():
+            bad = self.agents[int(np.flatnonzero(~np.isfinite(out).all(axis=1))[0])]
+            raise ValueError(f"action for agent {bad!r} contains NaN or inf: {actions[bad]!r}")
+        return out
+
+    def _infos(self, final: bool) -> dict[str, dict]:
+        w = self.world
+        common = {
+            "t": w.t,
+            "evader_position": w.evader.position.copy(),
+            "evader_velocity": w.evader.velocity.copy(),
+            "detected_by": w.searcher_detected.copy(),
+            "camera_detected": bool(w.camera_detected.any()),
+            "evader_mode": w.evader.mode,
+        }
+        if final:
+            common["episode_metrics"] = w.metrics.summary(w.reached_hideout())
+        return {a: dict(common) for a in self.agents}
+
+    def _record_trail(self) -> None:
+        if self.render_mode is not None:
+            self.trail.append((self.world.evader.position.copy(), self.world.positions.copy()))
+
+    def render(self) -> np.ndarray | None:
+        """An RGB frame of the map (``render_mode="rgb_array"``), else ``None`` with a warning."""
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without render_mode; pass render_mode='rgb_array'")
+            return None
+        if not self._started:
+            raise RuntimeError("call reset() before render()")
+        from fugitive_escape.render import draw_frame
+
+        return draw_frame(self.world, list(self.trail))
+
+    def close(self) -> None:
+        """Nothing to release (no window, no files)."""
+
+    def state(self) -> np.ndarray:
+        """Global state for centralised critics: every searcher's observation, concatenated
+        (no hidden evader information)."""
+        return self.world.observations().ravel()

@@ -1,0 +1,119 @@
+# noqa: D205
+"""
+# Fugitive Escape
+
+| Import             | `from fugitive_escape import fugitive_escape_v0`         |
+|--------------------|-----------------------------------------------------------|
+| Actions            | Continuous                                                |
+| Parallel API       | Yes                                                       |
+| Manual Control     | No                                                        |
+| Agents             | `agents= ['search_party_0', ..., 'search_party_4', 'helicopter_0']` |
+| Agents             | 6 (5 search parties + 1 helicopter by default)            |
+| Action Shape       | (2,)                                                      |
+| Action Values      | [-1, 1]                                                   |
+| Observation Shape  | (52,) with the defaults (see the layout below)            |
+| Observation Values | [-1, 1]                                                   |
+| Registered id      | `FugitiveEscape-v0` (`fugitive_escape.make`)              |
+
+A heterogeneous search team must find and track a scripted, evasive fugitive on a
+2428 x 2428 cell map (21 m a cell, about 51 km a side; one step is one minute) where
+detections are rare. The evader starts in the north-east corner and runs, preferring dense
+forest, for one of two hideouts the team does not know; it evades searchers that track it
+and gives up for the known hideout when tracked for too long. The domain is the one of
+"Adversarial Search and Tracking with Multiagent Reinforcement Learning in Sparsely
+Observable Environment" (Wu, Ye et al.), rebuilt from `shared/spec/fugitive_escape.md`.
+
+### Agents
+Learning agents are the search parties (max speed 20 cells/step, detection factor k 0.75)
+and the helicopters (127 cells/step, k 0.5; fly 200 steps, then grounded for 40 without
+moving or detecting). Static cameras (k 1.0) are part of the world, not agents: an L-shaped
+net at x = 2028 and y = 2028, one at each known hideout, one at the evader's start and 33
+hidden ones at random positions.
+
+### Detection
+`r100 = detection_factor * c(detector cell) * k * speed(target) + 1`; certain within r100,
+probability falling linearly to 0 at 3 r100. With the default factor 4 and the evader at
+15 cells/step, a search party in open ground (c = 0.8) is certain within 37 cells.
+
+### Action space
+Per searcher a `Box(-1, 1, (2,), float32)` velocity command: each component is clipped to
+[-1, 1], a vector longer than 1 is scaled to norm 1, and the velocity is the action times
+the searcher's max speed. Positions are rounded to cells, clipped to the map, and blocked
+by mountains (a blocked step slides along one axis or stays). Actions with NaN or inf,
+of the wrong shape, for an unknown agent, or missing raise `ValueError` naming the agent
+and leave the env unchanged.
+
+### Observation space
+Per searcher a flat `Box(float32)`, identical for all agents, with the versioned layout of
+`fugitive_escape.observation.ObservationLayout` (always read fields by name:
+`env.layout["own_position"]`):
+
+| field | size | meaning |
+|---|---|---|
+| time | 1 | t / max_timesteps |
+| own_position | 2 | own (x, y) / map_size |
+| identity | n_searchers | one-hot of the searcher (also tells its type) |
+| known_hideouts | 2 x n_known | each known hideout relative to itself / map_size |
+| other_searchers | 2 x (n - 1) | every other searcher relative to itself / map_size |
+| detected_now | 1 | this searcher detects the evader now |
+| evader_start | 2 | the evader's start (x0, y0) / map_size |
+| last_detection | 5 | (t, x, y, vx, vy) of the team's latest detection, normalised |
+| previous_detection | 5 | the one before (t = -1 while it does not exist) |
+| time_since_detection | 1 | (t - t_last) / max_timesteps |
+
+The first six fields are the base observation, the last four the detection fields. The
+observation never contains the true evader position.
+
+### Rewards
+Per searcher per step: +3 when this searcher detects the evader (cameras earn nothing),
+minus 0.5 x (distance from this searcher to the evader) / 2428.
+
+### Termination and truncation
+Terminated when the evader is within 50 cells of any hideout of the episode; truncated at
+`max_timesteps` (4320). All agents end together.
+
+### Infos
+Per agent, for logging and datasets only (a policy must not read them): `t`,
+`evader_position` and `evader_velocity` (cells, cells/step), `detected_by` (bool per
+searcher, `possible_agents` order), `camera_detected`, `evader_mode`
+(`cruise`/`evade`/`hide`/`give_up`); on the last step also `episode_metrics`
+(`detection_rate`, `closest_distance`, `reward`, `length`, `reached_hideout`).
+
+### Arguments
+``` python
+fugitive_escape_v0.parallel_env(render_mode=None, **config)
+```
+`config` is any field of `fugitive_escape.config.FugitiveConfig`, with the spec's value as
+default: `map_seed=0`, `detection_factor=4.0` (3.0 low, 7.0 high), `max_timesteps=4320`,
+`n_search_parties=5`, `search_party_speed=20`, `n_helicopters=1`, `helicopter_speed=127`,
+`helicopter_flight_steps=200`, `helicopter_recharge_steps=40`, `evader_max_speed=15`,
+`n_known_hideouts=1`, `n_unknown_hideouts=2`, `n_random_cameras=33`, ... Invalid values
+raise `ValueError` naming the argument.
+
+`render_mode="rgb_array"` draws terrain, mountain, hideouts (known / unknown), cameras,
+searchers with their detection ranges, the evader and recent trails;
+`fugitive_escape.render.save_gif` writes an episode as an animated GIF.
+
+### Version History
+* v0: initial release (observation layout `fugitive-escape-obs-1`).
+"""
+
+from fugitive_escape.env import FugitiveEscapeEnv
+from pettingzoo.utils.conversions import parallel_to_aec
+
+__all__ = ["env", "parallel_env", "raw_env", "ENV_ID"]
+
+ENV_ID = "FugitiveEscape-v0"
+
+
+def parallel_env(**kwargs) -> FugitiveEscapeEnv:
+    """The native ParallelEnv (see the module docstring for arguments)."""
+    return FugitiveEscapeEnv(**kwargs)
+
+
+raw_env = parallel_env
+
+
+def env(**kwargs):
+    """The AEC version, converted with ``parallel_to_aec``."""
+    return parallel_to_aec(parallel_env(**kwargs))
