@@ -144,24 +144,49 @@ class FugitiveConfig:
             _check_type(f.name, getattr(self, f.name), f.type)
             if f.type.startswith("tuple"):  # lists from YAML become hashable tuples
                 object.__setattr__(self, f.name, tuple(tuple(p) for p in getattr(self, f.name)))
-        positive = (
-            "map_size terrain_feature_scale mountain_arm_length mountain_arm_width "
-            "hideout_radius max_timesteps evader_max_speed evader_cruise_speed "
-            "evader_evasive_speed evader_hiding_speed search_party_speed helicopter_speed "
-            "helicopter_flight_steps camera_net_spacing detection_factor camera_detection_k "
-            "helicopter_detection_k search_party_detection_k planner_pool evasion_window "
-            "give_up_window terrain_octaves"
-        ).split()
+        positive = [
+            "map_size",
+            "terrain_feature_scale",
+            "mountain_arm_length",
+            "mountain_arm_width",
+            "hideout_radius",
+            "max_timesteps",
+            "evader_max_speed",
+            "evader_cruise_speed",
+            "evader_evasive_speed",
+            "evader_hiding_speed",
+            "search_party_speed",
+            "helicopter_speed",
+            "helicopter_flight_steps",
+            "camera_net_spacing",
+            "detection_factor",
+            "camera_detection_k",
+            "helicopter_detection_k",
+            "search_party_detection_k",
+            "planner_pool",
+            "evasion_window",
+            "give_up_window",
+            "terrain_octaves",
+        ]
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
-        non_negative = (
-            "n_known_hideouts n_unknown_hideouts n_search_parties n_helicopters "
-            "helicopter_recharge_steps n_random_cameras planner_visibility_cost "
-            "forest_search_radius detection_reward distance_penalty "
-            "helicopter_evasion_distance helicopter_evasion_distance_in_forest "
-            "search_party_evasion_distance search_party_evasion_distance_in_forest"
-        ).split()
+        non_negative = [
+            "n_known_hideouts",
+            "n_unknown_hideouts",
+            "n_search_parties",
+            "n_helicopters",
+            "helicopter_recharge_steps",
+            "n_random_cameras",
+            "planner_visibility_cost",
+            "forest_search_radius",
+            "detection_reward",
+            "distance_penalty",
+            "helicopter_evasion_distance",
+            "helicopter_evasion_distance_in_forest",
+            "search_party_evasion_distance",
+            "search_party_evasion_distance_in_forest",
+        ]
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")

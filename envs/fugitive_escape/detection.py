@@ -26,7 +26,7 @@ def certain_range(
     :param k: type factor of each detector (camera 1.0, helicopter 0.5, search party 0.75).
     :param speed: the target's speed (cells / step), scalar or per detector.
     """
-    return detection_factor * np.asarray(visibility) * np.asarray(k) * np.asarray(speed) + 1.0
+    return detection_factor * visibility * k * speed + 1.0
 
 
 def detection_probability(distance: np.ndarray, r100: np.ndarray) -> np.ndarray:
@@ -34,9 +34,8 @@ def detection_probability(distance: np.ndarray, r100: np.ndarray) -> np.ndarray:
 
     1 inside ``r100``, falling linearly to 0 at ``3 r100``, 0 beyond.
     """
-    distance = np.asarray(distance, dtype=np.float64)
-    r100 = np.asarray(r100, dtype=np.float64)
-    return np.clip(1.0 - (distance - r100) / (2.0 * r100), 0.0, 1.0)
+    p = 1.0 - (np.asarray(distance, dtype=np.float64) - r100) / (2.0 * r100)
+    return np.minimum(np.maximum(p, 0.0), 1.0)
 
 
 def detect(

@@ -49,7 +49,7 @@ class FugitiveEscapeEnv(ParallelEnv):
         self.world = World(self.config)
         self.layout = self.world.layout
         c = self.config
-        self.possible_agents = [f"search_party_{i}" for i in range(c.n_search_parties)] + [
+        self.possible_agents = [f"party_{i}" for i in range(c.n_search_parties)] + [
             f"helicopter_{i}" for i in range(c.n_helicopters)
         ]
         self.agent_index = {a: i for i, a in enumerate(self.possible_agents)}
@@ -60,13 +60,13 @@ class FugitiveEscapeEnv(ParallelEnv):
         self.trail: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=TRAIL_LENGTH)
 
     # -- spaces --------------------------------------------------------------------------
-    @functools.lru_cache(maxsize=None)  # noqa: B019 (PettingZoo's documented pattern)
+    @functools.cache  # noqa: B019 (PettingZoo's documented pattern)
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:
         """The same flat Box for every searcher; see :class:`ObservationLayout`."""
         self._check_known(agent)
         return gymnasium.spaces.Box(self.layout.low, self.layout.high, dtype=np.float32)
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019
+    @functools.cache  # noqa: B019
     def action_space(self, agent: str) -> gymnasium.spaces.Box:
         """A velocity command in [-1, 1]^2 (times the searcher's max speed)."""
         self._check_known(agent)
@@ -88,11 +88,10 @@ class FugitiveEscapeEnv(ParallelEnv):
         self, seed: int | None = None, options: dict | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
         """Start an episode. ``seed`` seeds everything random in it; with ``None`` the
-        generator continues (or is seeded from OS entropy the first time)."""
+        generator continues (or is seeded from OS entropy the first time). ``options`` are
+        accepted for API compatibility and unused."""
         if seed is not None:
             self._np_random, self._np_random_seed = seeding.np_random(seed)
-        if options:
-            raise ValueError(f"reset() takes no options, got {sorted(options)}")
         self.world.reset(self.np_random)
         self.agents = list(self.possible_agents)
         self._started = True

@@ -1,4 +1,3 @@
-# noqa: D205
 """
 # Fugitive Escape
 
@@ -7,11 +6,11 @@
 | Actions            | Continuous                                                |
 | Parallel API       | Yes                                                       |
 | Manual Control     | No                                                        |
-| Agents             | `agents= ['search_party_0', ..., 'search_party_4', 'helicopter_0']` |
+| Agents             | `agents= ['party_0', ..., 'party_4', 'helicopter_0']` |
 | Agents             | 6 (5 search parties + 1 helicopter by default)            |
 | Action Shape       | (2,)                                                      |
 | Action Values      | [-1, 1]                                                   |
-| Observation Shape  | (52,) with the defaults (see the layout below)            |
+| Observation Shape  | (35,) with the defaults (see the layout below)            |
 | Observation Values | [-1, 1]                                                   |
 | Registered id      | `FugitiveEscape-v0` (`fugitive_escape.make`)              |
 
@@ -98,10 +97,11 @@ searchers with their detection ranges, the evader and recent trails;
 * v0: initial release (observation layout `fugitive-escape-obs-1`).
 """
 
-from fugitive_escape.env import FugitiveEscapeEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
-__all__ = ["env", "parallel_env", "raw_env", "ENV_ID"]
+from fugitive_escape.env import FugitiveEscapeEnv
+
+__all__ = ["ENV_ID", "env", "parallel_env", "raw_env"]
 
 ENV_ID = "FugitiveEscape-v0"
 

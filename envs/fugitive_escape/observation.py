@@ -254,6 +254,11 @@ class ObservationBuilder:
                 out[sl.start - b] = MISSING_TIME
             else:
                 out[sl.start - b : sl.stop - b] = np.clip(rec / scale, -1.0, 1.0)
-        dt = (t - last[0]) if last is not None else t
-        out[lay["time_since_detection"].start - b] = min(dt / lay.max_timesteps, 1.0)
+        self.update_time_since(out, t, last)
         return out
+
+    def update_time_since(self, fields: np.ndarray, t: int, last: np.ndarray | None) -> None:
+        """Refresh only ``time_since_detection`` in detection fields built earlier (in place)."""
+        lay = self.layout
+        dt = (t - last[0]) if last is not None else t
+        fields[lay["time_since_detection"].start - lay.base_size] = min(dt / lay.max_timesteps, 1.0)

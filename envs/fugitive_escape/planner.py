@@ -12,7 +12,6 @@ so an evader standing beside a mountain still finds its way out.
 
 from __future__ import annotations
 
-
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra

@@ -13,7 +13,6 @@ share one read-only array.
 
 from __future__ import annotations
 
-
 import numpy as np
 from scipy import ndimage
 
@@ -134,8 +133,8 @@ class Terrain:
         if self._forest_x is None:
             return None
         step = FOREST_LOOKUP_STEP
-        i = min(max(int(round(x / step)), 0), self._forest_x.shape[0] - 1)
-        j = min(max(int(round(y / step)), 0), self._forest_x.shape[1] - 1)
+        i = min(max(round(x / step), 0), self._forest_x.shape[0] - 1)
+        j = min(max(round(y / step), 0), self._forest_x.shape[1] - 1)
         return float(self._forest_x[i, j]), float(self._forest_y[i, j])
 
 

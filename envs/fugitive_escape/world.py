@@ -42,9 +42,7 @@ class World:
         self.n = n = c.n_searchers
         self.is_helicopter = np.array([False] * c.n_search_parties + [True] * c.n_helicopters)
         self.max_speed = np.where(self.is_helicopter, c.helicopter_speed, c.search_party_speed)
-        self.detection_k = np.where(
-            self.is_helicopter, c.helicopter_detection_k, c.search_party_detection_k
-        )
+        self.detection_k = np.where(self.is_helicopter, c.helicopter_detection_k, c.search_party_detection_k)
         self.layout = ObservationLayout(
             n, c.n_known_hideouts, c.map_size, c.max_timesteps, c.evader_max_speed
         )
@@ -92,16 +90,21 @@ class World:
             self.positions[i] = p
         self.velocities = np.zeros((self.n, 2))
 
-        self.cameras, self.camera_known_to_evader = place_cameras(
-            c, self.known_hideouts, start, rng
-        )
-        vis = self.terrain.visibility
+        self.cameras, self.camera_known_to_evader = place_cameras(c, self.known_hideouts, start, rng)
         cam_cells = self.cameras.astype(np.int64)
-        self.camera_visibility = vis[cam_cells[:, 0], cam_cells[:, 1]].astype(np.float64)
+        m = len(self.cameras)
+        self._detector_xy = np.concatenate([np.zeros((self.n, 2)), self.cameras])
+        self._detector_vis = np.concatenate(
+            [np.zeros(self.n), self.terrain.visibility[cam_cells[:, 0], cam_cells[:, 1]]]
+        ).astype(np.float64)
+        self._detector_k = np.concatenate([self.detection_k, np.full(m, c.camera_detection_k)])
+        self._detector_active = np.ones(self.n + m, dtype=bool)
         self.camera_seen_last = False
 
         self.last_detection: np.ndarray | None = None
         self.previous_detection: np.ndarray | None = None
+        self._fields: np.ndarray | None = None
+        self._fields_for: np.ndarray | None = None
         self.metrics = EpisodeMetrics()
         self.rewards = np.zeros(self.n)
         self.terminated = self.truncated = False
@@ -122,7 +125,7 @@ class World:
             velocity is ``a * v_max`` of that searcher.
         """
         c = self.config
-        a = np.clip(actions, -1.0, 1.0)
+        a = np.minimum(np.maximum(actions, -1.0), 1.0)
         norm = np.sqrt((a * a).sum(axis=1))
         a = a / np.maximum(norm, 1.0)[:, None]
         grounded = self.grounded()
@@ -155,7 +158,7 @@ class World:
     def _move_searchers(self, vel: np.ndarray) -> None:
         limit = self.config.map_size - 1
         old = self.positions
-        new = np.clip(np.rint(old + vel), 0, limit)
+        new = np.minimum(np.maximum(np.rint(old + vel), 0.0), limit)
         blocked = self.terrain.mountain[new[:, 0].astype(np.int64), new[:, 1].astype(np.int64)]
         for i in np.flatnonzero(blocked):  # steer around: slide along one axis, else stay
             slide_x = np.array([new[i, 0], old[i, 1]])
@@ -170,29 +173,35 @@ class World:
         self.positions = new
 
     def _team_detect(self) -> None:
-        c = self.config
-        ev = self.evader
-        speed = ev.speed
-        cam_r100 = certain_range(c.detection_factor, self.camera_visibility, c.camera_detection_k, speed)
+        # One draw over [searchers; cameras]: the camera rows are fixed for the episode.
+        c, ev, n = self.config, self.evader, self.n
+        xy = self._detector_xy
+        xy[:n] = self.positions
         cells = self.positions.astype(np.int64)
-        vis = self.terrain.visibility[cells[:, 0], cells[:, 1]]
-        r100 = certain_range(c.detection_factor, vis, self.detection_k, speed)
-        self.searcher_detected = detect(self.positions, ev.position, r100, self.rng, ~self.grounded())
-        self.camera_detected = detect(self.cameras, ev.position, cam_r100, self.rng)
+        self._detector_vis[:n] = self.terrain.visibility[cells[:, 0], cells[:, 1]]
+        r100 = certain_range(c.detection_factor, self._detector_vis, self._detector_k, ev.speed)
+        active = self._detector_active
+        active[:n] = ~self.grounded()
+        seen = detect(xy, ev.position, r100, self.rng, active)
+        self.searcher_detected, self.camera_detected = seen[:n], seen[n:]
         self.camera_seen_last = bool((self.camera_detected & self.camera_known_to_evader).any())
-        if self.searcher_detected.any() or self.camera_detected.any():
+        if seen.any():
             record = np.array([self.t, *ev.position, *ev.velocity], dtype=np.float64)
             self.previous_detection, self.last_detection = self.last_detection, record
 
     # -- what the team sees --------------------------------------------------------------
     def observations(self) -> np.ndarray:
         """``(n, layout.size)`` float32 observations, one row per searcher."""
-        fields = self.builder.detection_fields(
-            self.t, self.evader_start, self.last_detection, self.previous_detection
-        )
-        return self.builder.build(
-            self.t, self.positions, self.known_hideouts, self.searcher_detected, fields
-        )
+        # the detection fields change only with a new detection, but for the time since it
+        if self._fields_for is not self.last_detection or self._fields is None:
+            self._fields = self.builder.detection_fields(
+                self.t, self.evader_start, self.last_detection, self.previous_detection
+            )
+            self._fields_for = self.last_detection
+        else:
+            self.builder.update_time_since(self._fields, self.t, self.last_detection)
+        fields = self._fields
+        return self.builder.build(self.t, self.positions, self.known_hideouts, self.searcher_detected, fields)
 
     def reached_hideout(self) -> bool:
         """Whether the evader is at a hideout (the episode terminated)."""

@@ -1,0 +1,132 @@
+"""PettingZoo API compliance, seeding, pickling and registration of the env."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+from conftest import random_actions
+from pettingzoo.test import api_test, parallel_api_test
+
+import fugitive_escape
+from fugitive_escape import fugitive_escape_v0
+
+
+def test_parallel_api(env):
+    parallel_api_test(env, num_cycles=400)
+
+
+def test_aec_api_checks_observations_in_spaces():
+    api_test(fugitive_escape_v0.env(), num_cycles=200)
+
+
+def test_metadata_and_spaces(env):
+    assert env.metadata["name"] == "fugitive_escape_v0"
+    assert "rgb_array" in env.metadata["render_modes"]
+    assert env.metadata["render_fps"] > 0
+    assert env.possible_agents == [f"party_{i}" for i in range(5)] + ["helicopter_0"]
+    space = env.observation_space("helicopter_0")
+    assert space is env.observation_space("helicopter_0")  # cached
+    assert space.shape == (env.layout.size,)
+    assert env.action_space("party_0").shape == (2,)
+    with pytest.raises(ValueError, match="unknown agent 'nobody'"):
+        env.observation_space("nobody")
+
+
+def rollout(env, seed: int, steps: int, action_seed: int = 0):
+    """Observations, rewards and evader positions of ``steps`` steps (resetting on done)."""
+    rng = np.random.default_rng(action_seed)
+    obs, infos = env.reset(seed=seed)
+    obs_log, rew_log, pos_log = [np.stack(list(obs.values()))], [], []
+    for _ in range(steps):
+        if not env.agents:
+            obs, infos = env.reset()
+            obs_log.append(np.stack(list(obs.values())))
+        obs, rew, _, _, infos = env.step(random_actions(env, rng))
+        obs_log.append(np.stack(list(obs.values())))
+        rew_log.append(list(rew.values()))
+        pos_log.append(next(iter(infos.values()))["evader_position"])
+    return np.stack(obs_log), np.array(rew_log), np.stack(pos_log)
+
+
+def test_same_seed_same_trajectory_over_many_steps(env):
+    other = fugitive_escape.parallel_env()
+    a = rollout(env, seed=7, steps=400)  # crosses at least one episode boundary
+    b = rollout(other, seed=7, steps=400)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_different_seeds_differ(env):
+    a = rollout(env, seed=1, steps=30)
+    b = rollout(env, seed=2, steps=30)
+    assert not np.array_equal(a[0], b[0])
+    assert not np.array_equal(a[2], b[2])
+
+
+def test_reset_with_seed_restarts_the_stream(env):
+    a = rollout(env, seed=3, steps=50)
+    rollout(env, seed=4, steps=10)
+    b = rollout(env, seed=3, steps=50)
+    np.testing.assert_array_equal(a[0], b[0])
+
+
+def test_no_global_rng_is_used(env):
+    np.random.seed(0)
+    a = rollout(env, seed=5, steps=40)
+    np.random.seed(123)
+    np.random.random(17)
+    b = rollout(env, seed=5, steps=40)
+    np.testing.assert_array_equal(a[0], b[0])
+
+
+def test_pickle_round_trip_continues_identically(env):
+    rng = np.random.default_rng(0)
+    env.reset(seed=11)
+    for _ in range(20):
+        env.step(random_actions(env, rng))
+    clone = pickle.loads(pickle.dumps(env))
+    assert len(pickle.dumps(env)) < 2_000_000  # the map is rebuilt from the cache, not pickled
+    actions = [random_actions(env, rng) for _ in range(30)]
+    for act in actions:
+        o1, r1, *_ = env.step(act)
+        o2, r2, *_ = clone.step(act)
+        np.testing.assert_array_equal(np.stack(list(o1.values())), np.stack(list(o2.values())))
+        assert r1 == r2
+
+
+def test_registered_id_builds_the_env():
+    assert "FugitiveEscape-v0" in fugitive_escape.registered_ids()
+    e = fugitive_escape.make("FugitiveEscape-v0", detection_factor=7.0)
+    assert e.config.detection_factor == 7.0
+    with pytest.raises(ValueError, match="unknown env id"):
+        fugitive_escape.make("FugitiveEscape-v9")
+
+
+def test_observations_never_hold_the_true_evader_position(env):
+    rng = np.random.default_rng(1)
+    obs, infos = env.reset(seed=0)
+    for _ in range(60):
+        obs, _, _, _, infos = env.step(random_actions(env, rng))
+        truth = next(iter(infos.values()))["evader_position"] / env.config.map_size
+        for o in obs.values():
+            # the only place an evader position may appear is a detection record
+            if not o[env.layout["detected_now"]].any():
+                last = env.layout.get(o, "last_detection")
+                if env.world.last_detection is not None and env.world.last_detection[0] == env.world.t:
+                    continue  # a camera saw it this step: the record is legitimately current
+                assert not np.allclose(last[1:3], truth, atol=1e-6)
+
+
+def test_episode_end_infos_carry_metrics(env):
+    rng = np.random.default_rng(2)
+    env.reset(seed=0)
+    infos = {}
+    while env.agents:
+        _, _, term, _trunc, infos = env.step(random_actions(env, rng))
+    m = next(iter(infos.values()))["episode_metrics"]
+    assert set(m) == {"detection_rate", "closest_distance", "reward", "length", "reached_hideout"}
+    assert m["length"] == env.world.t
+    assert 0 <= m["detection_rate"] <= 1
+    assert m["reached_hideout"] == all(term.values())
