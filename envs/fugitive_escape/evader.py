@@ -5,8 +5,9 @@ Deterministic given what it perceives. Each step, in order:
 1. it records whether it sees a helicopter / a search party this step (rolling "tracked"
    histories of ``evasion_window`` and ``give_up_window`` steps);
 2. **give up** (latched for the episode): tracked in more than ``give_up_min_tracked`` of the
-   last ``give_up_window`` steps, or seen by a helicopter, a search party and a camera it
-   knows of at once -> run at cruise speed for the closest known hideout;
+   last ``give_up_window`` steps, or detected by a helicopter, a search party and a camera
+   it knows of at once (on the last step) -> run at cruise speed for the closest known
+   hideout;
 3. **evade**: a helicopter (search party) seen and tracked in at least ``evasion_min_tracked``
    of the last ``evasion_window`` steps and closer than 100 (50) cells, or 50 (20) when the
    evader is already in dense forest. On entering evasion the goal switches to the cheapest
@@ -109,13 +110,14 @@ class Evader:
         self,
         seen_helicopters: np.ndarray,
         seen_parties: np.ndarray,
-        seen_by_known_camera: bool,
+        seen_by_all_types: bool,
     ) -> None:
         """Decide and move one step.
 
         :param seen_helicopters: ``(h, 2)`` positions of the helicopters it sees now.
         :param seen_parties: ``(p, 2)`` positions of the search parties it sees now.
-        :param seen_by_known_camera: a camera it knows of saw it on the last step.
+        :param seen_by_all_types: on the last step a helicopter, a search party and a camera it
+            knows of all detected it.
         """
         c = self.config
         sees_heli, sees_party = len(seen_helicopters) > 0, len(seen_parties) > 0
@@ -129,7 +131,7 @@ class Evader:
 
         if not self.gave_up and (
             self.any_tracked.count > c.give_up_min_tracked
-            or (sees_heli and sees_party and seen_by_known_camera)
+            or seen_by_all_types
         ):
             self.gave_up = True
             self.goal = self._closest_known()

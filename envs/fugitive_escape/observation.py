@@ -106,6 +106,17 @@ class ObservationLayout:
         for f in self.fields.values():
             self.low[f.slice], self.high[f.slice] = f.low, f.high
 
+    @classmethod
+    def for_config(cls, config) -> ObservationLayout:
+        """The layout of the env built from ``config`` (a :class:`FugitiveConfig`)."""
+        return cls(
+            config.n_searchers,
+            config.n_known_hideouts,
+            config.map_size,
+            config.max_timesteps,
+            config.evader_max_speed,
+        )
+
     def __getitem__(self, name: str) -> slice:
         """The slice of field ``name`` (``obs[..., layout["own_position"]]``)."""
         try:

@@ -39,13 +39,11 @@ class World:
         self.planner = get_planner(config, self.terrain)
         self.candidates = hideout_candidates(config)
         self.n_known_candidates = len(config.known_hideout_candidates)
-        self.n = n = c.n_searchers
+        self.n = c.n_searchers
         self.is_helicopter = np.array([False] * c.n_search_parties + [True] * c.n_helicopters)
         self.max_speed = np.where(self.is_helicopter, c.helicopter_speed, c.search_party_speed)
         self.detection_k = np.where(self.is_helicopter, c.helicopter_detection_k, c.search_party_detection_k)
-        self.layout = ObservationLayout(
-            n, c.n_known_hideouts, c.map_size, c.max_timesteps, c.evader_max_speed
-        )
+        self.layout = ObservationLayout.for_config(config)
         self.builder = ObservationBuilder(self.layout)
         self.evader = Evader(config, self.terrain, self.planner)
 
@@ -99,7 +97,7 @@ class World:
         ).astype(np.float64)
         self._detector_k = np.concatenate([self.detection_k, np.full(m, c.camera_detection_k)])
         self._detector_active = np.ones(self.n + m, dtype=bool)
-        self.camera_seen_last = False
+        self.seen_by_all_types = False
 
         self.last_detection: np.ndarray | None = None
         self.previous_detection: np.ndarray | None = None
@@ -143,7 +141,7 @@ class World:
         ev.step(
             self.positions[sees & self.is_helicopter],
             self.positions[sees & ~self.is_helicopter],
-            self.camera_seen_last,
+            self.seen_by_all_types,
         )
         self.t += 1
         self._team_detect()
@@ -184,7 +182,14 @@ class World:
         active[:n] = ~self.grounded()
         seen = detect(xy, ev.position, r100, self.rng, active)
         self.searcher_detected, self.camera_detected = seen[:n], seen[n:]
-        self.camera_seen_last = bool((self.camera_detected & self.camera_known_to_evader).any())
+        # "seen by helicopter, search party and camera at once" (passive: they detect it),
+        # acted upon by the evader on its next move; cameras it knows of only
+        det = self.searcher_detected
+        self.seen_by_all_types = bool(
+            (det & self.is_helicopter).any()
+            and (det & ~self.is_helicopter).any()
+            and (self.camera_detected & self.camera_known_to_evader).any()
+        )
         if seen.any():
             record = np.array([self.t, *ev.position, *ev.velocity], dtype=np.float64)
             self.previous_detection, self.last_detection = self.last_detection, record
