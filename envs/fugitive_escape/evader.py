@@ -129,10 +129,7 @@ class Evader:
         if sees_party:
             self.last_party_seen = self._nearest(seen_parties)
 
-        if not self.gave_up and (
-            self.any_tracked.count > c.give_up_min_tracked
-            or seen_by_all_types
-        ):
+        if not self.gave_up and (self.any_tracked.count > c.give_up_min_tracked or seen_by_all_types):
             self.gave_up = True
             self.goal = self._closest_known()
         x, y = self.position
