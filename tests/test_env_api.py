@@ -130,3 +130,10 @@ def test_episode_end_infos_carry_metrics(env):
     assert m["length"] == env.world.t
     assert 0 <= m["detection_rate"] <= 1
     assert m["reached_hideout"] == all(term.values())
+
+
+def test_info_arrays_shared_between_agents_are_read_only(env):
+    _, infos = env.reset(seed=0)
+    with pytest.raises(ValueError, match="read-only"):
+        infos["party_0"]["evader_position"][0] = -1.0
+    np.testing.assert_array_equal(infos["party_1"]["evader_position"], env.world.evader.position)

@@ -158,6 +158,9 @@ class FugitiveEscapeEnv(ParallelEnv):
             "camera_detected": bool(w.camera_detected.any()),
             "evader_mode": w.evader.mode,
         }
+        for value in common.values():  # shared by every agent's dict: make them read-only
+            if isinstance(value, np.ndarray):
+                value.flags.writeable = False
         if final:
             common["episode_metrics"] = w.metrics.summary(w.reached_hideout())
         return {a: dict(common) for a in self.agents}

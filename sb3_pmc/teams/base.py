@@ -18,6 +18,7 @@ depends only on its own observations, whatever the batch holds.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -138,6 +139,22 @@ class ScriptedTeam:
     def reset(self) -> None:
         """Forget every copy's memory (the next call re-sizes lazily)."""
         self.n_copies = 0
+
+    def seed_copies(self, episode_seeds: Sequence[int]) -> None:
+        """Size the team for ``len(episode_seeds)`` copies and derive copy ``c``'s generator
+        from (team seed, ``episode_seeds[c]``), resetting its memory.
+
+        The evaluation harness calls this with the episode seeds, so what a team does in an
+        episode depends on that episode only, not on how episodes are batched.
+
+        :param episode_seeds: one seed per env copy, usually the copy's episode seed.
+        """
+        self._allocate(len(episode_seeds))
+        entropy = self._seed_sequence.entropy
+        self.rngs = [
+            np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=(1, int(s))))
+            for s in episode_seeds
+        ]
 
     # -- to implement --------------------------------------------------------------------
     def _act(self, obs: TeamObservation, ids: np.ndarray, speed: np.ndarray) -> np.ndarray:

@@ -1,0 +1,176 @@
+"""The on-disk format of filter datasets, and its checks.
+
+A dataset is a folder::
+
+    DIR/
+      data.npz        compressed numpy arrays, one row per (episode, step)
+      metadata.json   what made it, and the sha256 of data.npz
+
+``data.npz`` holds, for ``N`` rows (every step of every episode, t = 0 included, in
+episode then time order):
+
+====================== ================= ===============================================
+array                  shape, dtype      meaning
+====================== ================= ===============================================
+``detection_fields``   (N, F) float32    the filter inputs: the team's detection fields
+                                          (``layout.detection_slice`` of any searcher)
+``observations``       (N, A, D) float32 every searcher's full observation
+``evader_position``    (N, 2) float32    the true evader position / map_size, in [0, 1]
+``evader_velocity``    (N, 2) float32    the true evader velocity, cells / step
+``detected``           (N,) bool         a search party or helicopter detects it now
+``episode``            (N,) int64        the episode id (its env seed)
+``t``                  (N,) int32        the step within the episode
+====================== ================= ===============================================
+
+``metadata.json`` holds ``format`` (:data:`FORMAT_VERSION`), ``env_kwargs``, ``layout``
+(:meth:`ObservationLayout.to_dict`), ``possible_agents``, ``policy``, ``seeds``,
+``n_episodes``, ``n_rows``, ``package_version``, ``data_sha256`` and the provenance of the
+run. Writes are atomic and the metadata is written last, so an interrupted collection
+leaves nothing that loads; loading verifies the hash and the layout.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import fugitive_escape
+from fugitive_escape.observation import ObservationLayout
+from sb3_pmc.provenance import atomic_write_bytes, provenance, write_json
+from sb3_pmc.version import __version__
+
+FORMAT_VERSION = "sb3-pmc-dataset-1"
+DATA_FILE = "data.npz"
+METADATA_FILE = "metadata.json"
+ARRAYS = (
+    "detection_fields",
+    "observations",
+    "evader_position",
+    "evader_velocity",
+    "detected",
+    "episode",
+    "t",
+)
+
+
+class DatasetError(ValueError):
+    """A dataset that is missing, corrupt, or does not match what the caller needs."""
+
+
+@dataclass
+class Dataset:
+    """A loaded dataset: the arrays of :data:`ARRAYS` and the metadata."""
+
+    arrays: dict[str, np.ndarray]
+    metadata: dict[str, Any]
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.arrays[name]
+
+    def __len__(self) -> int:
+        return int(self.arrays["t"].shape[0])
+
+    @property
+    def layout(self) -> ObservationLayout:
+        """The observation layout the dataset was recorded with."""
+        return ObservationLayout.from_dict(self.metadata["layout"])
+
+    @property
+    def episodes(self) -> np.ndarray:
+        """The distinct episode ids, in order."""
+        return np.unique(self.arrays["episode"])
+
+
+def save_dataset(
+    out: str | Path,
+    arrays: dict[str, np.ndarray],
+    env_kwargs: dict[str, Any],
+    policy: str,
+    seeds: list[int],
+    overwrite: bool = False,
+    command: str | None = None,
+) -> Path:
+    """Write a dataset folder atomically (data first, metadata with its hash last).
+
+    :param out: the dataset folder.
+    :param arrays: every array of :data:`ARRAYS`, same number of rows.
+    :param env_kwargs: the env arguments used.
+    :param policy: name of the search team that produced it.
+    :param seeds: the episode seeds.
+    :param overwrite: replace an existing dataset folder.
+    :param command: provenance command (default: this process's command line).
+    :raises FileExistsError: ``out`` exists and is not empty, unless ``overwrite``.
+    """
+    out = Path(out)
+    missing = [a for a in ARRAYS if a not in arrays]
+    if missing:
+        raise ValueError(f"dataset arrays missing: {missing}")
+    n = {name: len(arrays[name]) for name in ARRAYS}
+    if len(set(n.values())) != 1:
+        raise ValueError(f"dataset arrays disagree on the number of rows: {n}")
+    if out.exists() and any(out.iterdir()) and not overwrite:
+        raise FileExistsError(f"{out} exists and is not empty; pass --overwrite to replace it")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / METADATA_FILE).unlink(missing_ok=True)  # invalidate first, so a crash loads nothing
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **{name: arrays[name] for name in ARRAYS})
+    data = buf.getvalue()
+    atomic_write_bytes(out / DATA_FILE, data)
+    env = fugitive_escape.parallel_env(**env_kwargs)
+    metadata = {
+        "format": FORMAT_VERSION,
+        "env_kwargs": env_kwargs,
+        "layout": env.layout.to_dict(),
+        "possible_agents": list(env.possible_agents),
+        "policy": policy,
+        "seeds": [int(s) for s in seeds],
+        "n_episodes": len(seeds),
+        "n_rows": int(n["t"]),
+        "package_version": __version__,
+        "data_sha256": hashlib.sha256(data).hexdigest(),
+        "provenance": provenance(command),
+    }
+    write_json(out / METADATA_FILE, metadata)
+    return out
+
+
+def load_dataset(path: str | Path, expected_layout: ObservationLayout | None = None) -> Dataset:
+    """Load and check a dataset folder.
+
+    :param path: the dataset folder.
+    :param expected_layout: refuse the dataset unless it was recorded with this layout
+        (default: the layout the current env gives for the dataset's own env arguments).
+    :raises DatasetError: missing or corrupt files, another format, or a layout mismatch.
+    """
+    path = Path(path)
+    meta_path, data_path = path / METADATA_FILE, path / DATA_FILE
+    if not meta_path.is_file():
+        raise DatasetError(f"{path} is not a dataset (no {METADATA_FILE}: missing or interrupted)")
+    try:
+        metadata = json.loads(meta_path.read_text())
+    except json.JSONDecodeError as err:
+        raise DatasetError(f"{meta_path} is corrupt: {err}") from None
+    if metadata.get("format") != FORMAT_VERSION:
+        raise DatasetError(f"{path}: dataset format {metadata.get('format')!r}, expected {FORMAT_VERSION!r}")
+    if not data_path.is_file():
+        raise DatasetError(f"{path}: {DATA_FILE} is missing")
+    data = data_path.read_bytes()
+    if hashlib.sha256(data).hexdigest() != metadata.get("data_sha256"):
+        raise DatasetError(f"{data_path} does not match the hash in {METADATA_FILE} (corrupt or replaced)")
+    if expected_layout is None:
+        expected_layout = fugitive_escape.parallel_env(**metadata["env_kwargs"]).layout
+    if metadata.get("layout") != expected_layout.to_dict():
+        raise DatasetError(
+            f"{path} was recorded with observation layout {metadata.get('layout', {}).get('version')!r} "
+            f"({metadata.get('layout', {}).get('fields')}), which does not match the current env's "
+            f"{expected_layout.version!r} ({expected_layout.to_dict()['fields']}); collect it again"
+        )
+    with np.load(io.BytesIO(data)) as npz:
+        arrays = {name: npz[name] for name in ARRAYS}
+    return Dataset(arrays, metadata)

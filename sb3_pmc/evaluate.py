@@ -1,0 +1,264 @@
+"""Evaluate search teams: ``python -m sb3_pmc.evaluate --teams heuristic eed random -n 50``.
+
+Runs each team for ``n`` episodes on fixed evaluation seeds (``EVAL_SEED + i``, disjoint from
+the dataset seeds 0-299 / 500-599 and from training seeds), the same seeds for every team,
+through the SB3 VecEnv of :mod:`sb3_pmc.vec_env` and the team's SB3 ``predict`` — so a
+scripted team and a learned one are evaluated by the same code. Reports the paper's
+Table 3 columns (detection rate, closest distance, reward: mean +- std over episodes) plus
+episode length and the fraction of episodes in which the evader reached a hideout, as a
+table on the terminal and as JSON / CSV (``--out``). ``--render DIR`` saves a GIF of the
+first evaluation episode of each team.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from fugitive_escape.config import FugitiveConfig
+from fugitive_escape.metrics import METRIC_NAMES
+from sb3_pmc.cli import parse_kwargs
+from sb3_pmc.provenance import provenance, write_json, write_text
+from sb3_pmc.teams import TEAM_NAMES, make_team
+from sb3_pmc.vec_env import make_vec_env
+
+EVAL_SEED = 100_000
+LABELS = {"heuristic": "Heuristic", "eed": "EED", "random": "Random"}
+
+
+def evaluate_policy_episodes(
+    policy,
+    n_episodes: int,
+    seed: int = EVAL_SEED,
+    env_kwargs: dict[str, Any] | None = None,
+    batch: int = 10,
+    progress: bool = True,
+    desc: str = "evaluate",
+) -> list[dict[str, Any]]:
+    """Per-episode metrics of ``policy`` on episodes seeded ``seed .. seed + n - 1``.
+
+    Episodes run ``batch`` at a time as the copies of one VecEnv (copy ``c`` seeded
+    ``seed + start + c``); each copy's first episode is the one recorded.
+
+    :param policy: anything with SB3's ``predict(obs, state, episode_start, deterministic)``.
+    :param n_episodes: number of episodes.
+    :param seed: seed of the first episode.
+    :param env_kwargs: env arguments.
+    :param batch: episodes run side by side.
+    :param progress: show a progress bar.
+    :param desc: progress-bar label.
+    """
+    results: list[dict[str, Any]] = []
+    bar = tqdm(total=n_episodes, desc=desc, unit="episode", disable=not progress)
+    for start in range(0, n_episodes, batch):
+        copies = min(batch, n_episodes - start)
+        venv = make_vec_env(n_copies=copies, env_kwargs=env_kwargs, seed=seed + start)
+        if hasattr(policy, "seed_copies"):  # scripted teams: randomness tied to the episode
+            policy.seed_copies([seed + start + c for c in range(copies)])
+        try:
+            results.extend(_first_episodes(policy, venv, copies, seed + start, bar))
+        finally:
+            venv.close()
+    bar.close()
+    return results
+
+
+def _first_episodes(policy, venv, copies: int, seed: int, bar) -> list[dict[str, Any]]:
+    n_agents = venv.n_agents
+    obs = venv.reset()
+    state = None
+    episode_start = np.ones(venv.num_envs, dtype=bool)
+    done_metrics: list[dict | None] = [None] * copies
+    while any(m is None for m in done_metrics):
+        actions, state = policy.predict(obs, state=state, episode_start=episode_start, deterministic=True)
+        obs, _, dones, infos = venv.step(actions)
+        episode_start = dones
+        for c in range(copies):
+            row = c * n_agents
+            if done_metrics[c] is None and dones[row]:
+                done_metrics[c] = dict(infos[row]["episode_metrics"], seed=seed + c)
+                bar.update(1)
+    return done_metrics  # type: ignore[return-value]
+
+
+def summarise(episodes: Sequence[dict[str, Any]]) -> dict[str, float]:
+    """Mean and standard deviation over episodes of every metric."""
+    out: dict[str, float] = {"episodes": len(episodes)}
+    for name in METRIC_NAMES:
+        values = np.array([float(e[name]) for e in episodes])
+        out[f"{name}_mean"] = float(values.mean())
+        out[f"{name}_std"] = float(values.std())
+    return out
+
+
+def resolve_team(spec: str, config: FugitiveConfig, seed: int):
+    """A team from a name (``heuristic``, ``eed``, ``random``); saved models come later."""
+    if spec in TEAM_NAMES:
+        return LABELS.get(spec, spec), make_team(spec, config, seed=seed)
+    raise ValueError(f"unknown team {spec!r}; scripted teams: {', '.join(TEAM_NAMES)}")
+
+
+def format_table(rows: list[dict[str, Any]]) -> str:
+    """The terminal table (mean +- std), one line per team, in the order given."""
+    head = f"{'team':<28}{'detect. rate':>16}{'closest dist.':>16}{'reward':>16}{'length':>14}{'hideout':>9}"
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        s = r["summary"]
+        lines.append(
+            f"{r['team']:<28}"
+            f"{s['detection_rate_mean']:>9.3f} ±{s['detection_rate_std']:.3f}"
+            f"{s['closest_distance_mean']:>9.3f} ±{s['closest_distance_std']:.3f}"
+            f"{s['reward_mean']:>9.3f} ±{s['reward_std']:.3f}"
+            f"{s['length_mean']:>8.0f} ±{s['length_std']:<4.0f}"
+            f"{s['reached_hideout_mean']:>8.0%}"
+        )
+    return "\n".join(lines)
+
+
+def to_csv(rows: list[dict[str, Any]]) -> str:
+    """One CSV line per team with every summary column."""
+    buf = io.StringIO()
+    fields = ["team", "episodes"] + [f"{m}_{s}" for m in METRIC_NAMES for s in ("mean", "std")]
+    writer = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
+    writer.writeheader()
+    for r in rows:
+        writer.writerow({"team": r["team"], **{k: r["summary"][k] for k in fields[1:]}})
+    return buf.getvalue()
+
+
+def evaluate_teams(
+    specs: Sequence[str],
+    n_episodes: int = 50,
+    seed: int = EVAL_SEED,
+    env_kwargs: dict[str, Any] | None = None,
+    team_seed: int = 0,
+    batch: int = 10,
+    render_dir: str | Path | None = None,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Evaluate every team on the same seeds; one row each, in the order given.
+
+    :param specs: team names.
+    :param n_episodes: episodes per team.
+    :param seed: first evaluation seed.
+    :param env_kwargs: env arguments.
+    :param team_seed: seed of the teams' own randomness.
+    :param batch: episodes run side by side.
+    :param render_dir: if given, save a GIF of the first episode of each team there.
+    :param progress: show progress bars.
+    """
+    config = FugitiveConfig.from_kwargs(**(env_kwargs or {}))
+    rows = []
+    for spec in specs:
+        label, team = resolve_team(spec, config, team_seed)
+        episodes = evaluate_policy_episodes(team, n_episodes, seed, env_kwargs, batch, progress, label)
+        row = {"team": label, "spec": spec, "summary": summarise(episodes), "episodes": episodes}
+        if render_dir is not None:
+            row["gif"] = str(
+                render_first_episode(spec, config, env_kwargs or {}, seed, team_seed, render_dir)
+            )
+        rows.append(row)
+    return rows
+
+
+def render_first_episode(spec, config, env_kwargs, seed, team_seed, out_dir) -> Path:
+    """A GIF of episode ``seed``: the same episode as the first of the table."""
+    import fugitive_escape
+    from fugitive_escape.render import record_episode
+
+    _, team = resolve_team(spec, config, team_seed)
+    if hasattr(team, "seed_copies"):
+        team.seed_copies([seed])
+    env = fugitive_escape.parallel_env(render_mode="rgb_array", **env_kwargs)
+    agents = env.possible_agents
+    first = [True]
+
+    def act(obs: dict, _env) -> dict:
+        batch = np.stack([obs[a] for a in agents])
+        actions, _ = team.predict(batch, episode_start=np.array([first[0]] * len(agents)), deterministic=True)
+        first[0] = False
+        return {a: actions[i] for i, a in enumerate(agents)}
+
+    path = Path(out_dir) / f"{spec}_seed{seed}.gif"
+    record_episode(env, act, path, seed=seed, every=2)
+    return path
+
+
+def to_markdown(rows: list[dict[str, Any]], prov: dict[str, str], reference: dict | None = None) -> str:
+    """A markdown table (mean ± std over episodes) with where it came from."""
+    lines = [
+        f"Command: `{prov['command']}`  ",
+        f"Git revision: `{prov['git_revision']}`  ",
+        f"Machine: {prov['machine']}  ",
+        f"Date (UTC): {prov['date_utc']}",
+        "",
+        "| team | episodes | detection rate | closest distance | reward | length | reached hideout |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        s = r["summary"]
+        lines.append(
+            f"| {r['team']} | {s['episodes']} "
+            f"| {s['detection_rate_mean']:.3f} ± {s['detection_rate_std']:.3f} "
+            f"| {s['closest_distance_mean']:.3f} ± {s['closest_distance_std']:.3f} "
+            f"| {s['reward_mean']:.3f} ± {s['reward_std']:.3f} "
+            f"| {s['length_mean']:.0f} ± {s['length_std']:.0f} "
+            f"| {s['reached_hideout_mean']:.0%} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m sb3_pmc.evaluate", description=__doc__.splitlines()[0])
+    parser.add_argument("--teams", nargs="+", required=True, help=f"scripted: {', '.join(TEAM_NAMES)}")
+    parser.add_argument("-n", "--episodes", type=int, default=50)
+    parser.add_argument("--seed", type=int, default=EVAL_SEED, help="first evaluation seed")
+    parser.add_argument("--team-seed", type=int, default=0)
+    parser.add_argument("--batch", type=int, default=10, help="episodes run side by side")
+    parser.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY:VALUE")
+    parser.add_argument("--out", help="write OUT.json and OUT.csv (e.g. results/table3_scripted)")
+    parser.add_argument("--render", metavar="DIR", help="save a GIF of each team's first episode")
+    args = parser.parse_args(argv)
+    if args.episodes < 1 or args.batch < 1:
+        parser.error("--episodes and --batch must be >= 1")
+    try:
+        env_kwargs = parse_kwargs(args.env_kwargs)
+        for spec in args.teams:
+            resolve_team(spec, FugitiveConfig.from_kwargs(**env_kwargs), 0)
+    except (argparse.ArgumentTypeError, ValueError) as err:
+        parser.error(str(err))
+    rows = evaluate_teams(
+        args.teams, args.episodes, args.seed, env_kwargs, args.team_seed, args.batch, args.render
+    )
+    print()
+    print(format_table(rows))
+    if args.out:
+        prov = provenance()
+        write_json(
+            f"{args.out}.json",
+            {
+                "provenance": prov,
+                "episodes": args.episodes,
+                "first_seed": args.seed,
+                "env_kwargs": env_kwargs,
+                "rows": rows,
+            },
+        )
+        write_text(f"{args.out}.csv", f"# command: {prov['command']}\n# git: {prov['git_revision']}\n"
+                   f"# machine: {prov['machine']}\n" + to_csv(rows))  # fmt: skip
+        write_text(f"{args.out}.md", to_markdown(rows, prov))
+        print(f"\nwrote {args.out}.json, {args.out}.csv and {args.out}.md")
+    for r in rows:
+        if "gif" in r:
+            print(f"GIF of {r['team']}'s first episode: {r['gif']}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,296 @@
+"""Fugitive Escape as a Stable-Baselines3 ``VecEnv``, built through SuperSuit.
+
+:func:`make_vec_env` stacks ``n_copies`` independent copies of the PettingZoo ParallelEnv.
+Each copy is ``supersuit.pettingzoo_env_to_vec_env_v1(parallel_env)`` (a ``MarkovVectorEnv``,
+one row per agent), and the copies are concatenated the way ``supersuit.concat_vec_envs_v1``
+does it (``MakeCPUAsyncConstructor(num_cpus)``), in this process or in ``num_cpus``
+subprocesses.
+
+Row order
+---------
+Row ``i`` of every array (observations, rewards, dones, infos, ``reset_infos``) is agent
+``possible_agents[i % n_agents]`` of copy ``i // n_agents``::
+
+    row:   0 .. n_agents-1 | n_agents .. 2 n_agents-1 | ...
+    copy:  0               | 1                        | ...
+
+so ``obs.reshape(n_copies, n_agents, -1)[c, k]`` is agent ``k`` of copy ``c``. Every copy
+steps, ends and auto-resets as one (all agents end together).
+
+Fixes over SuperSuit 3.11 + SB3 2.9
+-----------------------------------
+1. ``seed(s)`` works with SB3 semantics: it stores the seeds for the next ``reset()`` and
+   returns them, one per row (copy ``c`` is seeded ``s + c``). ``set_options`` and
+   ``reset(seed=..., options=...)`` are forwarded instead of dropped.
+2. ``info["TimeLimit.truncated"] = truncated and not terminated`` on every row and step, so
+   replay buffers (``handle_timeout_termination``) bootstrap through time limits.
+   ``info["terminal_observation"]`` is kept.
+3. Each copy is built by its own constructor (no cloned RNG state) and reset with seed
+   exactly ``seed + copy_index``, in process and in subprocesses alike (SuperSuit would
+   give subprocess ``p`` ``seed + p`` and add ``+ j`` inside it, so copies collide). With
+   ``seed=None`` one random base seed is drawn, so copies still differ.
+4. On auto-reset the final step's infos are not overwritten by the next episode's reset
+   infos; those go to ``reset_infos[i]`` (SB3's place for them), which the initial
+   ``reset()`` fills as well (also in subprocess mode, where SuperSuit returns them
+   undecoded).
+5. ``close()`` lets each subprocess close its copies and exit (SuperSuit's sends an
+   instruction the children reject), and runs by itself on garbage collection or at exit:
+   SuperSuit's children are not daemons, so a program that forgot ``close()`` would hang.
+"""
+
+from __future__ import annotations
+
+import functools
+import secrets
+import weakref
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import supersuit
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+from pettingzoo.utils.wrappers import BaseParallelWrapper
+from stable_baselines3.common.vec_env import VecEnvWrapper
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
+from supersuit.vector import ConcatVecEnv, MakeCPUAsyncConstructor, ProcConcatVec
+from supersuit.vector.multiproc_vec import decompress_info
+from supersuit.vector.sb3_vector_wrapper import SB3VecEnvWrapper
+
+import fugitive_escape
+from fugitive_escape import ObservationLayout
+
+__all__ = ["FugitiveVecEnv", "make_vec_env"]
+
+# Private reset-option key carrying per-copy (seed, options); stripped before the env sees it.
+_CONTROL_KEY = "_sb3_pmc_copy_control"
+# Info key under which a copy nests its reset infos, so MarkovVectorEnv cannot merge them.
+_RESET_INFO_KEY = "_sb3_pmc_reset_info"
+
+
+class _CopyWrapper(BaseParallelWrapper):
+    """One copy of the ParallelEnv: knows its index, picks its seed and options out of the
+    private reset option, and nests its reset infos under ``_RESET_INFO_KEY``.
+
+    :param env: the ParallelEnv of this copy.
+    :param copy_index: the copy's index in the VecEnv.
+    """
+
+    def __init__(self, env: ParallelEnv, copy_index: int) -> None:
+        super().__init__(env)
+        self.copy_index = copy_index
+
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, Any], dict[str, dict]]:
+        options = dict(options or {})
+        control = options.pop(_CONTROL_KEY, None)
+        if control is not None:
+            # Ignore whatever seed SuperSuit computed (seed + p + j); ours is exact.
+            seed, own_options = control[self.copy_index]
+            options.update(own_options)
+        obs, infos = self.env.reset(seed=seed, options=options or None)
+        return obs, {agent: {_RESET_INFO_KEY: info} for agent, info in infos.items()}
+
+
+def _make_copy(env_id: str, env_kwargs: dict[str, Any], copy_index: int) -> Any:
+    """Constructor of copy ``copy_index`` (module level, so subprocesses can unpickle it)."""
+    env = fugitive_escape.make(env_id, **env_kwargs)
+    return supersuit.pettingzoo_env_to_vec_env_v1(_CopyWrapper(env, copy_index))
+
+
+class FugitiveVecEnv(SB3VecEnvWrapper):
+    """SB3 VecEnv over SuperSuit's concatenated copies (build it with :func:`make_vec_env`).
+
+    :param venv: SuperSuit's ``ConcatVecEnv`` or ``ProcConcatVec`` of ``_CopyWrapper`` copies.
+    :param n_agents: agents per copy.
+    :param n_copies: number of copies.
+    :param possible_agents: the agents of one copy, in row order.
+    :param layout: the env's ``ObservationLayout`` (``None`` for envs without one).
+    :param render_mode: the env's render mode.
+    :param seed: base seed of the first ``reset()``; ``None`` draws one at random.
+    """
+
+    def __init__(
+        self,
+        venv: ConcatVecEnv | ProcConcatVec,
+        n_agents: int,
+        n_copies: int,
+        possible_agents: Sequence[str],
+        layout: ObservationLayout | None,
+        render_mode: str | None,
+        seed: int | None = None,
+    ) -> None:
+        if venv.num_envs != n_agents * n_copies:
+            raise ValueError(f"venv has {venv.num_envs} rows, expected {n_copies} x {n_agents}")
+        # Set before VecEnvWrapper.__init__, which calls get_attr("render_mode").
+        self.n_agents = n_agents
+        self.n_copies = n_copies
+        self.possible_agents = list(possible_agents)
+        self.layout = layout
+        self._render_mode = render_mode
+        # Subprocesses are not daemons: without a close() before exit, multiprocessing would
+        # wait for them forever; this closes them on garbage collection or at exit.
+        self._finalizer = (
+            weakref.finalize(self, _close_venv, venv) if isinstance(venv, ProcConcatVec) else None
+        )
+        # SuperSuit's __init__ skips SB3's VecEnv.__init__ (no _seeds, _options, ...): run it.
+        VecEnvWrapper.__init__(self, venv)
+        self.seed(seed)
+
+    # -- seeding and reset ---------------------------------------------------------------
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """Store the seeds of the next ``reset()``: copy ``c`` gets ``seed + c``.
+
+        :param seed: base seed; ``None`` draws one at random (copies still differ).
+        :return: the seed of each row (its copy's seed).
+        """
+        if seed is None:
+            seed = secrets.randbits(31)
+        self._seeds = [int(seed) + i // self.n_agents for i in range(self.num_envs)]
+        return self._seeds
+
+    def set_options(self, options: list[dict] | dict | None = None) -> None:
+        """Store reset options for the next ``reset()`` (a copy uses its first row's).
+
+        :param options: one dict for all rows, or one per row.
+        """
+        VecEnv.set_options(self, options)
+
+    def reset(self, seed: int | None = None, options: dict | None = None) -> VecEnvObs:
+        """Reset every copy with the stored seeds and options (then forget them).
+
+        :param seed: if given, same as ``seed(seed)`` first.
+        :param options: if given, same as ``set_options(options)`` first.
+        :return: the observations; reset infos go to ``self.reset_infos``.
+        """
+        if seed is not None:
+            self.seed(seed)
+        if options is not None:
+            self.set_options(options)
+        n = self.n_agents
+        control = [(self._seeds[c * n], self._options[c * n]) for c in range(self.n_copies)]
+        # seed=None: SuperSuit's own seed arithmetic would collide across subprocesses.
+        observations, infos = self.venv.reset(seed=None, options={_CONTROL_KEY: control})
+        if isinstance(self.venv, ProcConcatVec):
+            # ProcConcatVec.reset returns its children's compressed infos as they are.
+            infos = decompress_info(self.num_envs, self.venv.idx_starts, infos)
+        self.reset_infos = [dict(info.get(_RESET_INFO_KEY, info)) for info in infos]
+        self._reset_seeds()
+        self._reset_options()
+        return observations
+
+    # -- stepping ------------------------------------------------------------------------
+    def step_wait(self) -> VecEnvStepReturn:
+        """Step every copy; auto-reset copies that ended.
+
+        :return: observations, rewards, dones (bool), infos with ``TimeLimit.truncated``
+            (and ``terminal_observation`` on done rows).
+        """
+        observations, rewards, terminations, truncations, infos = self.venv.step_wait()
+        terminations = np.asarray(terminations, dtype=bool)
+        truncations = np.asarray(truncations, dtype=bool)
+        dones = terminations | truncations
+        # Copy: ProcConcatVec may hand out one shared dict for several rows.
+        infos = [dict(info) for info in infos]
+        for i, info in enumerate(infos):
+            reset_info = info.pop(_RESET_INFO_KEY, None)
+            if reset_info is not None:
+                self.reset_infos[i] = reset_info
+            info["TimeLimit.truncated"] = bool(truncations[i] and not terminations[i])
+        return observations, np.asarray(rewards), dones, infos
+
+    # -- attributes and shutdown ---------------------------------------------------------
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        """``render_mode`` in any mode; other attributes of each row's ParallelEnv in process.
+
+        :param attr_name: attribute name.
+        :param indices: rows to read (default all).
+        :raises AttributeError: unknown attribute, or any other than ``render_mode`` in
+            subprocess mode.
+        """
+        rows = list(self._get_indices(indices))
+        if attr_name == "render_mode":
+            return [self._render_mode for _ in rows]
+        if not isinstance(self.venv, ConcatVecEnv):
+            raise AttributeError(f"get_attr({attr_name!r}) is not available in subprocess mode")
+        copies = self.venv.vec_envs
+        return [getattr(copies[i // self.n_agents].par_env.unwrapped, attr_name) for i in rows]
+
+    def close(self) -> None:
+        """Close every copy and stop the subprocesses."""
+        if self._finalizer is not None:
+            self._finalizer()  # runs once; later calls are no-ops
+        else:
+            self.venv.close()
+
+
+def _close_venv(venv: ConcatVecEnv | ProcConcatVec) -> None:
+    """Close SuperSuit's venv; in subprocess mode let each child close its copies and exit."""
+    if isinstance(venv, ProcConcatVec):
+        # SuperSuit's close() sends an instruction its children reject (they die without
+        # closing their envs); send the ones they understand.
+        for pipe, proc in zip(venv.pipes, venv.procs, strict=True):
+            if proc.is_alive():
+                try:
+                    pipe.send("close")
+                    pipe.recv()
+                    pipe.send("terminate")
+                except (OSError, EOFError):
+                    pass
+        for proc in venv.procs:
+            proc.join(timeout=5)
+    venv.close()  # kills any child still alive, closes the pipes
+
+
+def make_vec_env(
+    n_copies: int = 1,
+    env_kwargs: dict | None = None,
+    seed: int | None = None,
+    num_cpus: int = 0,
+    env_id: str = "FugitiveEscape-v0",
+) -> FugitiveVecEnv:
+    """Build an SB3 VecEnv of ``n_copies`` copies of the env, one row per (copy, agent).
+
+    Row ``i`` is agent ``possible_agents[i % n_agents]`` of copy ``i // n_agents``.
+
+    :param n_copies: number of independent env copies.
+    :param env_kwargs: keyword arguments of the env (``fugitive_escape.make(env_id, **env_kwargs)``).
+    :param seed: base seed of the first reset (copy ``c`` gets ``seed + c``); ``None`` draws
+        one at random. ``VecEnv.seed`` (e.g. from ``TD3(..., seed=0)``) overrides it.
+    :param num_cpus: 0 or 1 runs every copy in this process; more runs the copies in
+        ``min(num_cpus, n_copies)`` subprocesses.
+    :param env_id: registered env id.
+    :return: the VecEnv.
+    """
+    if not isinstance(n_copies, int) or n_copies < 1:
+        raise ValueError(f"n_copies must be an int >= 1, got {n_copies!r}")
+    if not isinstance(num_cpus, int) or num_cpus < 0:
+        raise ValueError(f"num_cpus must be an int >= 0, got {num_cpus!r}")
+    env_kwargs = dict(env_kwargs or {})
+    # One env here for the spaces and layout (children can't be asked); it also builds the
+    # map in this process, which forked subprocesses inherit.
+    probe = fugitive_escape.make(env_id, **env_kwargs)
+    possible_agents = list(probe.possible_agents)
+    obs_space: spaces.Space = probe.observation_space(possible_agents[0])
+    act_space: spaces.Space = probe.action_space(possible_agents[0])
+    layout = getattr(probe.unwrapped, "layout", None)
+    render_mode = probe.unwrapped.render_mode
+    probe.close()
+
+    # One constructor per copy, not clones of one env (clones share its RNG state).
+    env_fns = [functools.partial(_make_copy, env_id, env_kwargs, c) for c in range(n_copies)]
+    venv = MakeCPUAsyncConstructor(min(num_cpus, n_copies))(env_fns, obs_space, act_space)
+    try:
+        return FugitiveVecEnv(
+            venv,
+            n_agents=len(possible_agents),
+            n_copies=n_copies,
+            possible_agents=possible_agents,
+            layout=layout,
+            render_mode=render_mode,
+            seed=seed,
+        )
+    except BaseException:
+        _close_venv(venv)  # don't leave subprocesses behind
+        raise

@@ -1,0 +1,136 @@
+"""Filter datasets: round trip, refusal of mismatched or corrupt data, interrupted writes."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from sb3_pmc import collect as collect_cli
+from sb3_pmc.data import dataset as ds
+from sb3_pmc.data.dataset import DatasetError, load_dataset, save_dataset
+from sb3_pmc.data.rollout import collect_episodes
+
+SMALL = {"max_timesteps": 25}
+
+
+@pytest.fixture(scope="module")
+def rows():
+    return collect_episodes("heuristic", [3, 4], SMALL)
+
+
+def test_rows_hold_every_step_of_every_episode(rows):
+    t, ep = rows["t"], rows["episode"]
+    assert set(ep.tolist()) == {3, 4}
+    for e in (3, 4):
+        np.testing.assert_array_equal(t[ep == e], np.arange((ep == e).sum()))
+    n = len(t)
+    assert rows["observations"].shape == (n, 6, 35)
+    assert rows["detection_fields"].shape == (n, 13)
+    np.testing.assert_array_equal(rows["detection_fields"], rows["observations"][:, 0, 22:])
+    assert ((rows["evader_position"] >= 0) & (rows["evader_position"] <= 1)).all()
+
+
+def test_round_trip_gives_identical_arrays(rows, tmp_path):
+    save_dataset(tmp_path / "d", rows, SMALL, "heuristic", [3, 4])
+    loaded = load_dataset(tmp_path / "d")
+    for name in ds.ARRAYS:
+        np.testing.assert_array_equal(loaded[name], rows[name])
+        assert loaded[name].dtype == rows[name].dtype
+    assert loaded.metadata["policy"] == "heuristic"
+    assert loaded.metadata["seeds"] == [3, 4]
+    assert loaded.metadata["env_kwargs"] == SMALL
+    assert loaded.layout.size == 35
+    np.testing.assert_array_equal(loaded.episodes, [3, 4])
+
+
+def test_collection_is_the_same_with_workers(rows):
+    parallel = collect_cli.collect("heuristic", [3, 4], SMALL, workers=2, progress=False)
+    for name in ds.ARRAYS:
+        np.testing.assert_array_equal(parallel[name], rows[name])
+
+
+def test_mismatched_layout_is_refused(rows, tmp_path):
+    save_dataset(tmp_path / "d", rows, SMALL, "heuristic", [3, 4])
+    meta_path = tmp_path / "d" / ds.METADATA_FILE
+    meta = json.loads(meta_path.read_text())
+    meta["layout"]["fields"]["time"] = [0, 2]
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(DatasetError, match="does not match the current env"):
+        load_dataset(tmp_path / "d")
+
+
+def test_dataset_for_another_env_is_refused_against_an_expected_layout(rows, tmp_path):
+    import fugitive_escape
+
+    save_dataset(tmp_path / "d", rows, SMALL, "heuristic", [3, 4])
+    other = fugitive_escape.parallel_env(n_search_parties=4).layout
+    with pytest.raises(DatasetError, match="does not match"):
+        load_dataset(tmp_path / "d", expected_layout=other)
+
+
+def test_corrupt_data_is_refused(rows, tmp_path):
+    save_dataset(tmp_path / "d", rows, SMALL, "heuristic", [3, 4])
+    data = tmp_path / "d" / ds.DATA_FILE
+    raw = bytearray(data.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    data.write_bytes(bytes(raw))
+    with pytest.raises(DatasetError, match="hash"):
+        load_dataset(tmp_path / "d")
+
+
+def test_other_format_and_missing_folder_are_refused(rows, tmp_path):
+    with pytest.raises(DatasetError, match="not a dataset"):
+        load_dataset(tmp_path / "nothing")
+    save_dataset(tmp_path / "d", rows, SMALL, "heuristic", [3, 4])
+    meta_path = tmp_path / "d" / ds.METADATA_FILE
+    meta_path.write_text(json.dumps(json.loads(meta_path.read_text()) | {"format": "v0"}))
+    with pytest.raises(DatasetError, match="format"):
+        load_dataset(tmp_path / "d")
+
+
+def test_interrupted_write_leaves_nothing_that_loads(rows, tmp_path, monkeypatch):
+    save_dataset(tmp_path / "d", rows, SMALL, "heuristic", [3, 4])  # an older, complete dataset
+
+    def crash(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(ds, "write_json", crash)  # dies after the data, before the metadata
+    with pytest.raises(KeyboardInterrupt):
+        save_dataset(tmp_path / "d", rows, SMALL, "random", [3, 4], overwrite=True)
+    with pytest.raises(DatasetError, match="interrupted"):
+        load_dataset(tmp_path / "d")
+    assert not list((tmp_path / "d").glob("*.tmp"))
+
+
+def test_interrupted_collection_writes_nothing(tmp_path, monkeypatch):
+    def crash(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(collect_cli, "collect", crash)
+    with pytest.raises(KeyboardInterrupt):
+        collect_cli.main(["--policy", "random", "--episodes", "1", "--out", str(tmp_path / "d")])
+    with pytest.raises(DatasetError):
+        load_dataset(tmp_path / "d")
+
+
+def test_existing_output_is_refused_without_overwrite(rows, tmp_path, capsys):
+    save_dataset(tmp_path / "d", rows, SMALL, "heuristic", [3, 4])
+    with pytest.raises(FileExistsError, match="--overwrite"):
+        save_dataset(tmp_path / "d", rows, SMALL, "heuristic", [3, 4])
+    with pytest.raises(SystemExit):
+        collect_cli.main(["--policy", "random", "--episodes", "1", "--out", str(tmp_path / "d")])
+    assert "--overwrite" in capsys.readouterr().err
+
+
+def test_collect_command_line(tmp_path):
+    out = tmp_path / "random"
+    collect_cli.main(
+        ["--policy", "random", "--episodes", "2", "--seed", "500", "--out", str(out),
+         "--env-kwargs", "max_timesteps:10"]
+    )  # fmt: skip
+    d = load_dataset(out)
+    np.testing.assert_array_equal(d.episodes, [500, 501])
+    assert d.metadata["env_kwargs"] == {"max_timesteps": 10}
+    assert len(d) == 22  # t = 0..10 for each episode (truncated at 10)

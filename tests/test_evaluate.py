@@ -1,0 +1,122 @@
+"""The evaluation harness: reproducibility, shared seeds, metric definitions, outputs."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from fugitive_escape.metrics import EpisodeMetrics
+from sb3_pmc import evaluate
+
+SMALL = {"max_timesteps": 40}
+
+
+def test_evaluation_of_a_fixed_policy_is_reproducible_to_the_digit():
+    a = evaluate.evaluate_teams(["heuristic", "random"], 4, env_kwargs=SMALL, batch=3, progress=False)
+    b = evaluate.evaluate_teams(["heuristic", "random"], 4, env_kwargs=SMALL, batch=3, progress=False)
+    assert a == b
+
+
+def test_rows_share_seeds_and_keep_the_order_given():
+    rows = evaluate.evaluate_teams(["random", "eed", "heuristic"], 3, env_kwargs=SMALL, progress=False)
+    assert [r["team"] for r in rows] == ["Random", "EED", "Heuristic"]
+    seeds = [[e["seed"] for e in r["episodes"]] for r in rows]
+    assert seeds[0] == seeds[1] == seeds[2] == [evaluate.EVAL_SEED + i for i in range(3)]
+
+
+def test_batching_does_not_change_the_episodes():
+    one = evaluate.evaluate_teams(["random"], 4, env_kwargs=SMALL, batch=1, progress=False)
+    four = evaluate.evaluate_teams(["random"], 4, env_kwargs=SMALL, batch=4, progress=False)
+    # random teams draw per copy, so the same seed gives the same episode in any batch
+    assert one[0]["episodes"] == four[0]["episodes"]
+
+
+def test_episode_metrics_on_a_hand_made_episode():
+    m = EpisodeMetrics()
+    m.update(searcher_detected=True, closest_distance=0.1, team_reward=2.0)
+    m.update(searcher_detected=False, closest_distance=0.3, team_reward=-1.0)
+    m.update(searcher_detected=True, closest_distance=0.2, team_reward=5.0)
+    m.update(searcher_detected=False, closest_distance=0.4, team_reward=-2.0)
+    assert m.summary(reached_hideout=True) == {
+        "detection_rate": 0.5,
+        "closest_distance": pytest.approx(0.25),
+        "reward": 1.0,
+        "length": 4,
+        "reached_hideout": True,
+    }
+
+
+def test_env_metrics_match_a_recomputation_from_the_steps():
+    import fugitive_escape
+    from sb3_pmc.teams import make_team
+
+    env = fugitive_escape.parallel_env()
+    team = make_team("heuristic", env.config, seed=0)
+    obs, _ = env.reset(seed=9)
+    agents = env.possible_agents
+    det, closest, reward = [], [], []
+    while env.agents:
+        act, _ = team.predict(np.stack([obs[a] for a in agents]))
+        obs, rew, _, _, infos = env.step({a: act[i] for i, a in enumerate(agents)})
+        info = infos[agents[0]]
+        det.append(info["detected_by"].any())
+        closest.append(np.min(np.linalg.norm(env.world.positions - info["evader_position"], axis=1)) / 2428)
+        reward.append(sum(rew.values()))
+    m = info["episode_metrics"]
+    assert m["detection_rate"] == pytest.approx(np.mean(det))
+    assert m["closest_distance"] == pytest.approx(np.mean(closest))
+    assert m["reward"] == pytest.approx(np.mean(reward))
+    assert m["length"] == len(det)
+
+
+def test_command_line_writes_json_csv_and_markdown(tmp_path, capsys):
+    out = tmp_path / "results" / "table"
+    evaluate.main(
+        ["--teams", "random", "heuristic", "-n", "2", "--env-kwargs", "max_timesteps:20", "--out", str(out)]
+    )
+    printed = capsys.readouterr().out
+    assert "Heuristic" in printed and "detect. rate" in printed
+    data = json.loads(out.with_suffix(".json").read_text())
+    assert data["provenance"]["command"].startswith("python")
+    assert [r["team"] for r in data["rows"]] == ["Random", "Heuristic"]
+    csv_lines = out.with_suffix(".csv").read_text().splitlines()
+    assert csv_lines[0].startswith("# command:")
+    assert "| Heuristic | 2 |" in out.with_suffix(".md").read_text()
+
+
+def test_unknown_team_is_a_clear_error(capsys):
+    with pytest.raises(SystemExit):
+        evaluate.main(["--teams", "genius"])
+    assert "unknown team 'genius'" in capsys.readouterr().err
+
+
+def test_render_writes_a_gif_of_the_first_episode(tmp_path):
+    rows = evaluate.evaluate_teams(
+        ["random"], 1, env_kwargs={"max_timesteps": 6}, render_dir=tmp_path, progress=False
+    )
+    assert (tmp_path / f"random_seed{evaluate.EVAL_SEED}.gif").is_file()
+    assert rows[0]["gif"].endswith(".gif")
+
+
+def test_rendered_episode_is_the_tables_first_episode(tmp_path):
+    rows = evaluate.evaluate_teams(
+        ["heuristic"], 1, env_kwargs={"max_timesteps": 30}, render_dir=tmp_path, progress=False
+    )
+    import fugitive_escape
+    from fugitive_escape.render import record_episode
+    from sb3_pmc.teams import make_team
+
+    team = make_team("heuristic", fugitive_escape.FugitiveConfig(max_timesteps=30), seed=0)
+    team.seed_copies([evaluate.EVAL_SEED])
+    env = fugitive_escape.parallel_env(render_mode="rgb_array", max_timesteps=30)
+    agents = env.possible_agents
+
+    def act(obs, _env):
+        a, _ = team.predict(np.stack([obs[x] for x in agents]))
+        return {x: a[i] for i, x in enumerate(agents)}
+
+    metrics = record_episode(env, act, tmp_path / "again.gif", seed=evaluate.EVAL_SEED)
+    expected = {k: v for k, v in rows[0]["episodes"][0].items() if k != "seed"}
+    assert metrics == expected
