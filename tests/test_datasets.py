@@ -134,3 +134,14 @@ def test_collect_command_line(tmp_path):
     np.testing.assert_array_equal(d.episodes, [500, 501])
     assert d.metadata["env_kwargs"] == {"max_timesteps": 10}
     assert len(d) == 22  # t = 0..10 for each episode (truncated at 10)
+
+
+def test_dataset_files_get_ordinary_permissions(rows, tmp_path):
+    import os
+    import stat
+
+    save_dataset(tmp_path / "d", rows, SMALL, "heuristic", [3, 4])
+    umask = os.umask(0)
+    os.umask(umask)
+    for name in (ds.DATA_FILE, ds.METADATA_FILE):
+        assert stat.S_IMODE((tmp_path / "d" / name).stat().st_mode) == 0o666 & ~umask

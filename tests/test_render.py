@@ -140,3 +140,13 @@ def test_record_episode_needs_rgb_array(tmp_path):
     e = fugitive_escape.parallel_env()
     with pytest.raises(ValueError, match="render_mode"):
         render.record_episode(e, lambda o, _: {}, tmp_path / "x.gif")
+
+
+def test_gif_gets_ordinary_file_permissions(tmp_path):
+    import os
+    import stat
+
+    path = render.save_gif([np.zeros((8, 8, 3), np.uint8)] * 2, tmp_path / "a.gif")
+    umask = os.umask(0)
+    os.umask(umask)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~umask

@@ -330,6 +330,7 @@ def save_gif(frames: Sequence[np.ndarray], path: str | os.PathLike, fps: int = 1
                 duration=max(1, round(1000 / fps)),
                 loop=0,
             )
+        os.chmod(tmp, _default_file_mode())  # mkstemp makes 0600 files
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -380,3 +381,9 @@ def record_episode(
     save_gif(frames, path, fps=env.metadata.get("render_fps", 10))
     info = next(iter(infos.values()), {}) if infos else {}
     return dict(info.get("episode_metrics", {}))
+
+
+def _default_file_mode() -> int:
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
