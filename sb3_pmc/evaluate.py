@@ -25,6 +25,7 @@ from tqdm import tqdm
 from fugitive_escape.config import FugitiveConfig
 from fugitive_escape.metrics import METRIC_NAMES
 from sb3_pmc.cli import parse_kwargs
+from sb3_pmc.paper import TABLE3
 from sb3_pmc.provenance import provenance, write_json, write_text
 from sb3_pmc.teams import TEAM_NAMES, make_team
 from sb3_pmc.vec_env import make_vec_env
@@ -191,8 +192,9 @@ def render_first_episode(spec, config, env_kwargs, seed, team_seed, out_dir) -> 
     return path
 
 
-def to_markdown(rows: list[dict[str, Any]], prov: dict[str, str], reference: dict | None = None) -> str:
-    """A markdown table (mean ± std over episodes) with where it came from."""
+def to_markdown(rows: list[dict[str, Any]], prov: dict[str, str]) -> str:
+    """A markdown table (mean ± std over episodes) with where it came from, and the paper's
+    Table 3 numbers for the same rows."""
     lines = [
         f"Command: `{prov['command']}`  ",
         f"Git revision: `{prov['git_revision']}`  ",
@@ -212,6 +214,17 @@ def to_markdown(rows: list[dict[str, Any]], prov: dict[str, str], reference: dic
             f"| {s['length_mean']:.0f} ± {s['length_std']:.0f} "
             f"| {s['reached_hideout_mean']:.0%} |"
         )
+    published = [r["team"] for r in rows if r["team"] in TABLE3]
+    if published:
+        lines += ["", "The paper's Table 3 for the same rows (their domain and code; for reference):", ""]
+        lines += ["| team | detection rate | closest distance | reward |", "|---|---|---|---|"]
+        for team in published:
+            p = TABLE3[team]
+            lines.append(
+                f"| {team} | {p['detection_rate'][0]:.2f} ± {p['detection_rate'][1]:.2f} "
+                f"| {p['closest_distance'][0]:.2f} ± {p['closest_distance'][1]:.2f} "
+                f"| {p['reward'][0]:.2f} ± {p['reward'][1]:.2f} |"
+            )
     return "\n".join(lines) + "\n"
 
 

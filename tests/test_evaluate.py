@@ -83,7 +83,9 @@ def test_command_line_writes_json_csv_and_markdown(tmp_path, capsys):
     assert [r["team"] for r in data["rows"]] == ["Random", "Heuristic"]
     csv_lines = out.with_suffix(".csv").read_text().splitlines()
     assert csv_lines[0].startswith("# command:")
-    assert "| Heuristic | 2 |" in out.with_suffix(".md").read_text()
+    md = out.with_suffix(".md").read_text()
+    assert "| Heuristic | 2 |" in md
+    assert "| Heuristic | 0.52 ± 0.28 | 0.06 ± 0.05 | 0.82 ± 0.73 |" in md  # the paper, for reference
 
 
 def test_unknown_team_is_a_clear_error(capsys):
