@@ -1,0 +1,208 @@
+"""What every filter shares: the common interface, the registry of architectures, the
+decoding of the detection fields by name, and self-describing checkpoints.
+
+Two kinds of input, both read from the env's :class:`ObservationLayout` by field name:
+
+- ``"detections"`` filters (PMC, FC) take one searcher's observation ``(B, D)`` or just its
+  detection fields ``(B, F)`` — exactly what the env gives the team;
+- ``"sequence"`` filters (LSTM, GNN, VRNN, VRNN-GNN) take windows of the whole team's
+  observations ``(B, W, A, D)`` (the last ``W = 16`` steps, oldest first).
+
+A checkpoint (:meth:`BaseFilter.save`) holds the architecture name and arguments, the
+observation layout, the weights and the training dataset's metadata, so
+:func:`load_filter` rebuilds the model without knowing how it was made, and refuses a file
+that is corrupt, of another format, or recorded with another observation layout.
+"""
+
+from __future__ import annotations
+
+import io
+from typing import Any, ClassVar
+
+import torch
+from torch import nn
+
+from fugitive_escape.observation import ObservationLayout
+from sb3_pmc.filters.mixture import N_GAUSSIANS, Mixture, mixture_nll
+from sb3_pmc.provenance import atomic_write_bytes
+from sb3_pmc.version import __version__
+
+CHECKPOINT_FORMAT = "sb3-pmc-filter-1"
+FILTERS: dict[str, type[BaseFilter]] = {}
+
+
+class FilterCheckpointError(ValueError):
+    """A filter checkpoint that is corrupt, of another format, or for another layout."""
+
+
+def register_filter(cls: type[BaseFilter]) -> type[BaseFilter]:
+    """Class decorator: make ``cls`` loadable by its ``arch`` name."""
+    FILTERS[cls.arch] = cls
+    return cls
+
+
+class DetectionFields:
+    """Named views into the detection fields, as torch tensors (cells and steps normalised).
+
+    :param layout: the observation layout.
+    """
+
+    def __init__(self, layout: ObservationLayout) -> None:
+        self.layout = layout
+        base = layout.base_size
+        self.size = layout.size - base
+
+        def rel(name: str) -> slice:
+            s = layout[name]
+            return slice(s.start - base, s.stop - base)
+
+        self._start, self._last, self._prev, self._dt = (
+            rel("evader_start"),
+            rel("last_detection"),
+            rel("previous_detection"),
+            rel("time_since_detection"),
+        )
+        # x_hat = x_last + dt * v_last, in map units: dt is in T units, v in v_scale units
+        self.motion_scale = layout.max_timesteps * layout.velocity_scale / layout.map_size
+
+    def of(self, x: torch.Tensor) -> torch.Tensor:
+        """The detection fields of ``x``: a full observation ``(..., D)`` or the fields."""
+        if x.shape[-1] == self.layout.size:
+            return x[..., self.layout.detection_slice]
+        if x.shape[-1] == self.size:
+            return x
+        raise ValueError(
+            f"expected observations with {self.layout.size} or detection fields with {self.size} "
+            f"values in the last axis, got shape {tuple(x.shape)}"
+        )
+
+    def decode(self, fields: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``t, start (.., 2), last (.., 5), previous (.., 5), dt`` and the motion estimate."""
+        start = fields[..., self._start]
+        last = fields[..., self._last]
+        prev = fields[..., self._prev]
+        dt = fields[..., self._dt]
+        has_last = last[..., :1] > -0.5  # a missing record has t = -1
+        t = torch.where(has_last, last[..., :1] + dt, dt)
+        origin = torch.where(has_last, last[..., 1:3], start)
+        velocity = torch.where(has_last, last[..., 3:5], torch.zeros_like(start))
+        motion = (origin + dt * self.motion_scale * velocity).clamp(0.0, 1.0)
+        return {"t": t, "start": start, "last": last, "previous": prev, "dt": dt, "motion": motion}
+
+
+def mlp(in_dim: int, hidden: int, out_dim: int, layers: int = 2) -> nn.Sequential:
+    """``layers`` hidden ReLU layers of ``hidden`` units, then a linear ``out_dim`` output."""
+    mods: list[nn.Module] = []
+    d = in_dim
+    for _ in range(layers):
+        mods += [nn.Linear(d, hidden), nn.ReLU()]
+        d = hidden
+    mods.append(nn.Linear(d, out_dim))
+    return nn.Sequential(*mods)
+
+
+class BaseFilter(nn.Module):
+    """A learned filter: observations in, a :class:`Mixture` over the evader position out.
+
+    :param layout: the env's observation layout (stored in the checkpoint).
+    :param n_gaussians: mixture components N_g.
+    """
+
+    arch: ClassVar[str] = "base"
+    input_kind: ClassVar[str] = "detections"  # or "sequence"
+    window: ClassVar[int] = 1
+
+    def __init__(self, layout: ObservationLayout, n_gaussians: int = N_GAUSSIANS) -> None:
+        super().__init__()
+        self.layout = layout
+        self.n_gaussians = n_gaussians
+        self.fields = DetectionFields(layout)
+        self.hparams: dict[str, Any] = {"n_gaussians": n_gaussians}
+
+    def forward(self, x: torch.Tensor) -> Mixture:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def training_loss(self, x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(loss to minimise, NLL)`` of targets ``y (B, 2)``; VRNNs add their KL term."""
+        nll = mixture_nll(self(x), y)
+        return nll, nll
+
+    @torch.no_grad()
+    def predict(self, x: torch.Tensor) -> Mixture:
+        """The mixture in eval mode without gradients (restores the previous mode)."""
+        was_training = self.training
+        self.eval()
+        try:
+            return self(x)
+        finally:
+            self.train(was_training)
+
+    # -- checkpoints ---------------------------------------------------------------------
+    def checkpoint(self, dataset: dict | None = None, training: dict | None = None) -> dict:
+        """The self-describing checkpoint dict (plain types and tensors only)."""
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "arch": self.arch,
+            "hparams": dict(self.hparams),
+            "layout": self.layout.to_dict(),
+            "state_dict": {k: v.detach().cpu().clone() for k, v in self.state_dict().items()},
+            "dataset": dataset or {},
+            "training": training or {},
+            "package_version": __version__,
+        }
+
+    def save(self, path, dataset: dict | None = None, training: dict | None = None) -> None:
+        """Write the checkpoint atomically.
+
+        :param path: destination file (``.pt``).
+        :param dataset: metadata of the training dataset (policy, seeds, hash...).
+        :param training: how it was trained (hyperparameters, epochs, best validation NLL).
+        """
+        buf = io.BytesIO()
+        torch.save(self.checkpoint(dataset, training), buf)
+        atomic_write_bytes(path, buf.getvalue())
+
+
+def filter_from_checkpoint(data: dict, expected_layout: ObservationLayout | None = None) -> BaseFilter:
+    """Rebuild a filter from a checkpoint dict (see :func:`load_filter`)."""
+    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
+        got = data.get("format") if isinstance(data, dict) else type(data).__name__
+        raise FilterCheckpointError(f"not a filter checkpoint of format {CHECKPOINT_FORMAT!r} (got {got!r})")
+    arch = data.get("arch")
+    if arch not in FILTERS:
+        raise FilterCheckpointError(f"unknown filter architecture {arch!r}; known: {sorted(FILTERS)}")
+    try:
+        layout = ObservationLayout.from_dict(data["layout"])
+    except (KeyError, ValueError) as err:
+        raise FilterCheckpointError(f"checkpoint observation layout is unusable: {err}") from None
+    if expected_layout is not None and layout != expected_layout:
+        raise FilterCheckpointError(
+            f"the checkpoint was trained on observation layout {layout!r}, which does not match the "
+            f"env's {expected_layout!r}; retrain the filter for this env"
+        )
+    model = FILTERS[arch](layout, **data["hparams"])
+    try:
+        model.load_state_dict(data["state_dict"])
+    except RuntimeError as err:
+        raise FilterCheckpointError(f"checkpoint weights do not fit a {arch} filter: {err}") from None
+    model.dataset_metadata = data.get("dataset", {})
+    model.training_metadata = data.get("training", {})
+    return model
+
+
+def load_filter(path, expected_layout: ObservationLayout | None = None) -> BaseFilter:
+    """Load any filter checkpoint written by :meth:`BaseFilter.save`.
+
+    :param path: the checkpoint file.
+    :param expected_layout: refuse a checkpoint trained on another observation layout.
+    :raises FilterCheckpointError: corrupt file, other format, other layout, bad weights.
+    """
+    import sb3_pmc.filters  # noqa: F401  (registers every architecture)
+
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise
+    except Exception as err:  # torch raises many types for a truncated or foreign file
+        raise FilterCheckpointError(f"{path} is not a readable filter checkpoint: {err}") from None
+    return filter_from_checkpoint(data, expected_layout)
