@@ -1,8 +1,9 @@
 """The paper's published numbers, printed next to ours for reference (never used as results).
 
-Table 3 of Wu, Ye et al., "Adversarial Search and Tracking with Multiagent Reinforcement
-Learning in Sparsely Observable Environment": mean and standard deviation over 50 episodes
-of detection rate, closest distance and reward.
+From Wu, Ye et al., "Adversarial Search and Tracking with Multiagent Reinforcement Learning
+in Sparsely Observable Environment": Tables 1 and 2 (filters: RT, LL, ADE, CTP on the
+random and heuristic datasets) and Table 3 (search teams: mean and standard deviation over
+50 episodes of detection rate, closest distance and reward).
 """
 
 from __future__ import annotations
@@ -20,3 +21,29 @@ TABLE3: dict[str, dict[str, tuple[float, float]]] = {
     "PMC(Random)+MADDPG": {"detection_rate": (0.69, 0.15), "closest_distance": (0.02, 0.01), "reward": (1.00, 0.38)},
     "PMC(Heu)+MADDPG": {"detection_rate": (0.84, 0.12), "closest_distance": (0.02, 0.04), "reward": (1.53, 0.27)},
 }  # fmt: skip
+
+# Tables 1 (random dataset) and 2 (heuristic dataset): filter -> (RT s, LL, ADE, CTP)
+TABLE1_RANDOM: dict[str, tuple[float, float, float, float]] = {
+    "lstm": (8.93e-4, 1.74, 1.38e-1, 4.27e-1),
+    "gnn": (7.14e-3, 2.93, 7.91e-2, 5.12e-1),
+    "vrnn": (8.85e-3, 4.70, 4.59e-2, 9.01e-1),
+    "vrnn_gnn": (1.51e-2, 3.61, 6.13e-2, 7.14e-1),
+    "fc": (5.02e-4, 5.73, 5.74e-2, 9.63e-1),
+    "pmc": (9.17e-4, 7.25, 4.19e-2, 9.71e-1),
+}
+TABLE2_HEURISTIC: dict[str, tuple[float, float, float, float]] = {
+    "lstm": (8.88e-4, 1.74, 1.28e-1, 4.43e-1),
+    "gnn": (7.56e-3, 4.74, 5.23e-2, 8.11e-1),
+    "vrnn": (9.11e-3, 5.13, 5.46e-2, 8.67e-1),
+    "vrnn_gnn": (1.42e-2, 5.33, 7.69e-2, 8.07e-1),
+    "fc": (4.90e-4, 6.15, 4.16e-2, 8.92e-1),
+    "pmc": (9.24e-4, 7.57, 3.41e-2, 9.66e-1),
+}
+FILTER_LABELS = {
+    "lstm": "LSTM",
+    "gnn": "GNN",
+    "vrnn": "VRNN",
+    "vrnn_gnn": "VRNN-GNN",
+    "fc": "FC",
+    "pmc": "PMC",
+}

@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 import fugitive_escape
+
+# Tiny networks: one thread is fastest, and keeps the suite steady on a loaded 2-core box.
+torch.set_num_threads(1)
 
 
 @pytest.fixture

@@ -1,0 +1,247 @@
+"""MADDPG (Lowe et al. 2017) as a subclass of SB3's TD3, the way ``ddpg/ddpg.py`` is.
+
+Centralised training, decentralised execution on the agents-as-envs VecEnv of
+:func:`sb3_pmc.vec_env.make_vec_env` (rows copy-major, agent-minor): each agent's actor sees
+its own observation; each agent's critic sees every agent's observation and action of the
+same env copy and step (:class:`~sb3_pmc.maddpg.buffers.JointReplayBuffer`) and is trained
+on that agent's own reward. Time-limit truncations bootstrap, terminations do not.
+
+Defaults reproduce MADDPG: one critic per agent, no target policy smoothing, no actor delay,
+gradient-norm clipping 0.5. TD3's twin critics (``policy_kwargs=dict(n_critics=2)``),
+target noise (``target_policy_noise``) and policy delay (``policy_delay``) give MATD3.
+
+**Units.** MADDPG counts the way SB3 does: one VecEnv step advances ``num_timesteps`` by
+``num_envs`` = copies x agents, so ``total_timesteps``, ``learning_starts`` and
+``buffer_size`` are in *agent steps* (rows; one joint transition = ``n_agents`` rows), and
+``train_freq`` counts VecEnv steps (each = ``n_copies`` env steps). ``env_steps`` gives the
+count in env steps. The zoo layer (:mod:`sb3_pmc.zoo`) takes env steps in its YAML and
+converts.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import polyak_update
+from stable_baselines3.td3.td3 import TD3
+from torch.nn import functional as F
+
+from sb3_pmc.maddpg.buffers import JointReplayBuffer
+from sb3_pmc.maddpg.policies import MADDPGPolicy, MlpPolicy
+
+SelfMADDPG = TypeVar("SelfMADDPG", bound="MADDPG")
+
+
+class MADDPG(TD3):
+    """Multi-agent DDPG with centralised critics.
+
+    Arguments are TD3's (see its docstring) with MADDPG defaults, plus:
+
+    :param max_grad_norm: clip each agent's actor and critic gradient to this norm
+        (``None``: no clipping).
+    :param n_agents: agents per env copy; read from the env's ``n_agents`` when ``None``.
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    policy: MADDPGPolicy
+
+    def __init__(
+        self,
+        policy: str | type[MADDPGPolicy],
+        env: GymEnv | str | None,
+        learning_rate: float | Schedule = 1e-3,
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 1_000,
+        batch_size: int = 256,
+        tau: float = 0.01,
+        gamma: float = 0.95,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        action_noise: ActionNoise | None = None,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        policy_delay: int = 1,
+        target_policy_noise: float = 0.0,
+        target_noise_clip: float = 0.5,
+        max_grad_norm: float | None = 0.5,
+        n_agents: int | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ):
+        super().__init__(
+            policy=policy,
+            env=env,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            action_noise=action_noise,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            policy_delay=policy_delay,
+            target_policy_noise=target_policy_noise,
+            target_noise_clip=target_noise_clip,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
+        self.max_grad_norm = max_grad_norm
+        self.n_agents = n_agents
+        if _init_setup_model:
+            self._setup_model()
+
+    def _setup_model(self) -> None:
+        if self.n_agents is None:
+            self.n_agents = self._env_attr("n_agents")
+        if self.n_envs % self.n_agents:
+            raise ValueError(
+                f"the VecEnv has {self.n_envs} rows, not a whole number of copies of {self.n_agents} agents"
+            )
+        if "layout" not in self.policy_kwargs and "identity" not in self.policy_kwargs:
+            layout = self._env_attr("layout")
+            if layout is None:
+                raise ValueError(
+                    "the env has no observation layout: pass policy_kwargs=dict(identity=(start, stop))"
+                )
+            self.policy_kwargs["layout"] = layout.to_dict()
+        self.policy_kwargs.setdefault("n_agents", self.n_agents)
+        self.policy_kwargs.setdefault("n_critics", 1)
+        if self.replay_buffer_class is None:
+            self.replay_buffer_class = JointReplayBuffer
+        if issubclass(self.replay_buffer_class, JointReplayBuffer):
+            self.replay_buffer_kwargs = {**self.replay_buffer_kwargs, "n_agents": self.n_agents}
+        super()._setup_model()
+
+    def _env_attr(self, name: str):
+        if self.env is None:
+            raise ValueError(f"MADDPG needs {name!r}: pass it, or an env from sb3_pmc.vec_env.make_vec_env")
+        try:
+            return getattr(self.env, name)
+        except AttributeError:
+            raise ValueError(
+                f"the env has no {name!r}: build it with sb3_pmc.vec_env.make_vec_env (agents as rows)"
+            ) from None
+
+    @property
+    def n_copies(self) -> int:
+        """Env copies in the VecEnv."""
+        return self.n_envs // self.n_agents
+
+    @property
+    def env_steps(self) -> int:
+        """Env steps done so far (``num_timesteps`` counts agent steps)."""
+        return self.num_timesteps // self.n_agents
+
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        self.policy.set_training_mode(True)
+        self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
+        actor_losses, critic_losses = [], []
+        for _ in range(gradient_steps):
+            self._n_updates += 1
+            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            n = data.rewards.shape[1]
+            target_q = self.critic_targets(data)
+            current_q = self.critic(data.observations, data.actions)
+            # each agent's critic on its own reward: the sum over agents of per-agent MSEs
+            critic_loss = sum(F.mse_loss(q, target_q, reduction="none").mean(dim=0).sum() for q in current_q)
+            critic_losses.append(critic_loss.item() / n)
+            self.critic.optimizer.zero_grad()
+            critic_loss.backward()
+            self._clip(self.critic)
+            self.critic.optimizer.step()
+
+            if self._n_updates % self.policy_delay == 0:
+                actor_losses.append(self._actor_step(data) / n)
+                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+                polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
+                polyak_update(self.actor_batch_norm_stats, self.actor_batch_norm_stats_target, 1.0)
+
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        if actor_losses:
+            self.logger.record("train/actor_loss", np.mean(actor_losses))
+        self.logger.record("train/critic_loss", np.mean(critic_losses))
+
+    @th.no_grad()
+    def critic_targets(self, data) -> th.Tensor:
+        """``(B, A)`` TD targets ``r_i + gamma * (1 - terminated) * min_k Q'_k,i(o', mu'(o'))``.
+
+        :param data: a :class:`JointReplayBufferSamples` batch (``dones`` is 0 for a
+            time-limit truncation, so it bootstraps).
+        """
+        next_actions = self.actor_target.forward_joint(data.next_observations)
+        if self.target_policy_noise > 0:
+            noise = th.randn_like(next_actions) * self.target_policy_noise
+            next_actions = (
+                next_actions + noise.clamp(-self.target_noise_clip, self.target_noise_clip)
+            ).clamp(-1, 1)
+        next_q = th.stack(self.critic_target(data.next_observations, next_actions)).min(dim=0).values
+        return data.rewards + (1 - data.dones) * self.gamma * next_q
+
+    def _actor_step(self, data) -> float:
+        """One actor update: agent i's fresh action, every other agent's from the buffer."""
+        obs, actions = data.observations, data.actions
+        b, n, _ = actions.shape
+        fresh = self.actor.forward_joint(obs)  # (B, A, d)
+        # variant i (first axis) replaces slot i only: (A, B, A, d)
+        eye = th.eye(n, device=fresh.device).view(n, 1, n, 1)
+        joint = eye * fresh.unsqueeze(0) + (1 - eye) * actions.unsqueeze(0)
+        with th.no_grad():
+            features = self.critic.features(obs)
+        q = self.critic.q_from_features(features.repeat(n, 1), joint.reshape(n * b, n, -1), 0).view(n, b, n)
+        own_q = q.diagonal(dim1=0, dim2=2)  # (B, A): Q_i of variant i
+        actor_loss = -own_q.mean(dim=0).sum()
+        self.actor.optimizer.zero_grad()
+        actor_loss.backward()
+        self._clip(self.actor)
+        self.actor.optimizer.step()
+        return actor_loss.item()
+
+    def _clip(self, module: th.nn.Module) -> None:
+        if self.max_grad_norm is None:
+            return
+        # per agent network, so one agent's large gradient does not shrink the others'
+        nets = module.mu if hasattr(module, "mu") else [net for critic in module.q_networks for net in critic]
+        trainable = [p for p in module.features_extractor.parameters() if p.requires_grad]
+        for params in [list(net.parameters()) for net in nets] + ([trainable] if trainable else []):
+            th.nn.utils.clip_grad_norm_(params, self.max_grad_norm)
+
+    def learn(
+        self: SelfMADDPG,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "MADDPG",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfMADDPG:
+        """Train for ``total_timesteps`` agent steps (``n_agents`` per env step)."""
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )

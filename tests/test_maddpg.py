@@ -1,0 +1,179 @@
+"""MADDPG: joint replay, targets, decentralised actors, save / load, and learning a tiny task."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from meet_env import IDENTITY, MEET_ID
+from stable_baselines3.common.noise import NormalActionNoise, VectorizedActionNoise
+
+from sb3_pmc.maddpg import MADDPG, JointReplayBuffer
+from sb3_pmc.vec_env import make_vec_env
+
+TINY = {"max_timesteps": 30}
+SMALL_NETS = {"net_arch": [16, 16]}
+SMALL = {"buffer_size": 6_000, "policy_kwargs": SMALL_NETS}
+
+
+def test_joint_buffer_samples_one_copy_at_one_step():
+    n_copies, n_agents, dim = 3, 4, 5
+    rows = n_copies * n_agents
+    buf = JointReplayBuffer(
+        100 * rows, spaces.Box(-1e6, 1e6, (dim,)), spaces.Box(-1, 1, (2,)), n_envs=rows, n_agents=n_agents
+    )
+    for step in range(50):
+        code = step * 100 + np.arange(rows)  # which step and row a value came from
+        obs = np.repeat(code[:, None], dim, axis=1).astype(np.float32)
+        buf.add(
+            obs,
+            obs + 0.5,
+            np.stack([code, -code], 1) / 1e4,
+            code.astype(np.float32),
+            np.zeros(rows),
+            [{}] * rows,
+        )
+    th.manual_seed(0)
+    np.random.seed(0)
+    s = buf.sample(64)
+    assert s.observations.shape == (64, n_agents, dim) and s.actions.shape == (64, n_agents, 2)
+    assert s.rewards.shape == (64, n_agents) and s.dones.shape == (64, 1)
+    code = s.observations[:, :, 0].numpy()
+    step, row = code // 100, code % 100
+    assert (step == step[:, :1]).all()  # one step per sample
+    np.testing.assert_array_equal(row - row[:, :1], np.tile(np.arange(n_agents), (64, 1)))  # agents in order
+    assert (row[:, 0] % n_agents == 0).all()  # a whole copy
+    np.testing.assert_array_equal(s.rewards.numpy(), code)
+    np.testing.assert_allclose(s.next_observations[:, :, 0].numpy(), code + 0.5)
+    np.testing.assert_allclose(s.actions[:, :, 0].numpy(), code / 1e4, rtol=1e-6)
+
+
+def test_joint_buffer_refuses_rows_that_are_not_whole_copies():
+    with pytest.raises(ValueError, match="whole number of copies"):
+        JointReplayBuffer(100, spaces.Box(-1, 1, (3,)), spaces.Box(-1, 1, (2,)), n_envs=5, n_agents=2)
+
+
+def test_truncation_bootstraps_and_termination_does_not():
+    venv = make_vec_env(n_copies=1, env_kwargs=TINY, seed=0)
+    model = MADDPG("MlpPolicy", venv, seed=0, **SMALL, gamma=0.9)
+    buf = model.replay_buffer
+    obs = venv.reset()
+    a = np.zeros((venv.num_envs, 2), np.float32)
+    r = np.arange(venv.num_envs, dtype=np.float32)
+    buf.add(obs, obs, a, r, np.ones(6), [{"TimeLimit.truncated": True}] * 6)  # a timeout
+    buf.add(obs, obs, a, r, np.ones(6), [{"TimeLimit.truncated": False}] * 6)  # a termination
+    data = buf._get_samples(np.array([0, 1]))
+    np.testing.assert_array_equal(data.dones.numpy(), [[0.0], [1.0]])
+    targets = model.critic_targets(data)
+    with th.no_grad():
+        next_q = model.critic_target(
+            data.next_observations, model.actor_target.forward_joint(data.next_observations)
+        )[0]
+    th.testing.assert_close(targets[0], data.rewards[0] + 0.9 * next_q[0])
+    th.testing.assert_close(targets[1], data.rewards[1])
+
+
+def test_actor_acts_on_the_batch_on_shuffled_rows_and_on_one_agent_alone():
+    venv = make_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
+    model = MADDPG("MlpPolicy", venv, seed=0, **SMALL)
+    obs = venv.reset()
+    batch, _ = model.predict(obs, deterministic=True)
+    perm = np.random.default_rng(0).permutation(len(obs))
+    shuffled, _ = model.predict(obs[perm], deterministic=True)
+    np.testing.assert_array_equal(shuffled, batch[perm])
+    for i in (0, 5, 7):
+        alone, _ = model.predict(obs[i], deterministic=True)
+        np.testing.assert_allclose(alone, batch[i], rtol=1e-6)
+    assert len(model.actor.mu) == 6  # one actor per agent by default
+
+
+def test_defaults_are_maddpg_and_matd3_is_an_option():
+    venv = make_vec_env(n_copies=1, env_kwargs=TINY, seed=0)
+    m = MADDPG("MlpPolicy", venv, seed=0, **SMALL)
+    assert m.critic.n_critics == 1 and m.policy_delay == 1 and m.target_policy_noise == 0.0
+    matd3 = MADDPG(
+        "MlpPolicy", venv, seed=0, policy_delay=2, target_policy_noise=0.2,
+        policy_kwargs={**SMALL_NETS, "n_critics": 2}, learning_starts=10, batch_size=8, buffer_size=6_000,
+    )  # fmt: skip
+    matd3.learn(6 * 40)
+    assert matd3.critic.n_critics == 2 and matd3._n_updates > 0
+    shared = MADDPG("MlpPolicy", venv, seed=0, policy_kwargs={**SMALL_NETS, "share_parameters": True}, buffer_size=6_000,
+                    learning_starts=10, batch_size=8)  # fmt: skip
+    shared.learn(6 * 30)
+    assert len(shared.actor.mu) == 1
+
+
+def test_learns_to_meet_within_a_small_budget():
+    th.set_num_threads(1)
+    venv = make_vec_env(n_copies=8, seed=0, env_id=MEET_ID)
+    noise = VectorizedActionNoise(NormalActionNoise(np.zeros(2), 0.3 * np.ones(2)), venv.num_envs)
+    model = MADDPG(
+        "MlpPolicy", venv, seed=0, action_noise=noise, learning_starts=500, batch_size=128, gamma=0.9,
+        learning_rate=3e-3, policy_kwargs={"identity": IDENTITY, "net_arch": [32, 32]},
+    )  # fmt: skip
+    model.learn(16 * 300)
+    ev = make_vec_env(n_copies=20, seed=1000, env_id=MEET_ID)
+
+    def final_distance(act) -> float:
+        obs = ev.reset()
+        for _ in range(20):
+            obs, _, _, infos = ev.step(act(obs))
+        return float(np.mean([infos[i]["distance"] for i in range(0, ev.num_envs, 2)]))
+
+    rng = np.random.default_rng(0)
+    random = final_distance(lambda o: rng.uniform(-1, 1, (len(o), 2)))
+    trained = final_distance(lambda o: model.predict(o, deterministic=True)[0])
+    assert random > 0.8
+    assert trained < 0.2
+
+
+def test_learn_names_the_run_after_the_algorithm(tmp_path):
+    venv = make_vec_env(n_copies=1, env_kwargs=TINY, seed=0)
+    model = MADDPG("MlpPolicy", venv, seed=0, **SMALL, tensorboard_log=str(tmp_path), learning_starts=5)
+    model.learn(6 * 12)
+    assert [p.name for p in tmp_path.iterdir()] == ["MADDPG_1"]
+    assert model.env_steps == 12
+
+
+def test_save_load_in_a_fresh_process_gives_identical_actions_and_learning_continues(tmp_path):
+    venv = make_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
+    model = MADDPG("MlpPolicy", venv, seed=0, **SMALL, learning_starts=20, batch_size=16)
+    model.learn(12 * 40)
+    obs = venv.reset()
+    actions, _ = model.predict(obs, deterministic=True)
+    model.save(tmp_path / "m.zip")
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    np.save(tmp_path / "obs.npy", obs)
+    code = (
+        "import json, numpy as np, torch as th\n"
+        "from sb3_pmc.maddpg import MADDPG\n"
+        f"m = MADDPG.load({str(tmp_path / 'm.zip')!r})\n"
+        f"a, _ = m.predict(np.load({str(tmp_path / 'obs.npy')!r}), deterministic=True)\n"
+        "print(json.dumps(a.tolist()))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    np.testing.assert_array_equal(np.array(json.loads(out.stdout), dtype=np.float32), actions)
+
+    loaded = MADDPG.load(tmp_path / "m.zip", env=venv)
+    for name in ("actor", "actor_target", "critic", "critic_target"):
+        for a, b in zip(
+            getattr(model, name).state_dict().values(),
+            getattr(loaded, name).state_dict().values(),
+            strict=True,
+        ):
+            th.testing.assert_close(a, b, rtol=0, atol=0)
+    for opt in ("actor", "critic"):
+        sa = getattr(model, opt).optimizer.state_dict()["state"]
+        sb = getattr(loaded, opt).optimizer.state_dict()["state"]
+        assert sa.keys() == sb.keys() and len(sa) > 0
+        th.testing.assert_close(sa[0]["exp_avg"], sb[0]["exp_avg"])
+    loaded.load_replay_buffer(tmp_path / "buffer.pkl")
+    assert loaded.replay_buffer.size() == model.replay_buffer.size()
+    updates = loaded._n_updates
+    loaded.learn(12 * 10, reset_num_timesteps=False)
+    assert loaded._n_updates > updates and loaded.num_timesteps == model.num_timesteps + 120
