@@ -1,4 +1,7 @@
-"""Benchmarks: ``python -m sb3_pmc.bench env`` (more subcommands come with later parts).
+"""Benchmarks: ``python -m sb3_pmc.bench env`` and ``python -m sb3_pmc.bench filters``.
+
+``filters`` trains every filter on the random and the heuristic dataset and writes the
+paper's Tables 1 and 2 for our data (see :mod:`sb3_pmc.filter_tables`).
 
 ``env`` measures, each as the median of ``--repeats`` runs in one process:
 
@@ -117,7 +120,41 @@ def main(argv: list[str] | None = None) -> None:
     p_env.add_argument("--repeats", type=int, default=3)
     p_env.add_argument("--seed", type=int, default=0)
     p_env.add_argument("--out", help="also write the numbers as JSON here")
+    p_f = sub.add_parser("filters", help="train all filters, write Tables 1 and 2 (RT, LL, ADE, CTP)")
+    p_f.add_argument("--data-dir", default="data", help="datasets (collected here if absent)")
+    p_f.add_argument("--ckpt-dir", default=None, help="fitted checkpoints (default DATA_DIR/filters)")
+    p_f.add_argument("--out-dir", default="results")
+    p_f.add_argument("--models", nargs="+", default=None, help="default: all six, in table order")
+    p_f.add_argument(
+        "--policies", nargs="+", default=["random", "heuristic"], choices=["random", "heuristic"]
+    )
+    p_f.add_argument("--budget", type=float, default=1.0, help="scales every model's epochs")
+    p_f.add_argument("--train-episodes", type=int, default=300)
+    p_f.add_argument("--test-episodes", type=int, default=100)
+    p_f.add_argument("--workers", type=int, default=1, help="processes for dataset collection")
+    p_f.add_argument("--conf", default=None, help="filters YAML (default zoo_configs/filters.yml)")
+    p_f.add_argument("--seed", type=int, default=0)
+    p_f.add_argument("--tensorboard-log", default=None)
     args = parser.parse_args(argv)
+
+    if args.what == "filters":
+        from sb3_pmc.filter_tables import MODELS, build_tables
+
+        if args.budget <= 0 or args.train_episodes < 2 or args.test_episodes < 1:
+            parser.error("--budget must be > 0, --train-episodes >= 2, --test-episodes >= 1")
+        models = tuple(args.models or MODELS)
+        t0 = time.perf_counter()
+        results = build_tables(
+            args.data_dir, args.ckpt_dir, args.out_dir, models, tuple(args.policies), args.budget,
+            args.train_episodes, args.test_episodes, args.conf, args.workers, args.seed,
+            args.tensorboard_log,
+        )  # fmt: skip
+        for policy in args.policies:
+            print(f"\n{policy} dataset (test split):")
+            print(f"{'filter':<10}{'RT (s)':>11}{'LL':>9}{'ADE':>9}{'CTP':>8}")
+            for r in results[policy]:
+                print(f"{r['label']:<10}{r['rt_s']:>11.2e}{r['ll']:>9.3f}{r['ade']:>9.4f}{r['ctp']:>8.3f}")
+        print(f"\nwrote the tables under {args.out_dir}/ in {time.perf_counter() - t0:.0f} s")
 
     if args.what == "env":
         if args.steps < args.copies or args.repeats < 1:

@@ -7,17 +7,24 @@ evader's position in [0, 1]^2 (:mod:`sb3_pmc.filters.mixture`). Architectures: `
 """
 
 from sb3_pmc.filters.base import FILTERS, BaseFilter, FilterCheckpointError, load_filter
+from sb3_pmc.filters.graph import GNNFilter, GraphEncoder, VRNNGNNFilter
 from sb3_pmc.filters.mixture import Mixture, MixtureDecoder, log_likelihood, mixture_nll
 from sb3_pmc.filters.pmc import FCFilter, PMCFilter
+from sb3_pmc.filters.recurrent import LSTMFilter, VRNNFilter
 
 __all__ = [
     "FILTERS",
     "BaseFilter",
     "FCFilter",
     "FilterCheckpointError",
+    "GNNFilter",
+    "GraphEncoder",
+    "LSTMFilter",
     "Mixture",
     "MixtureDecoder",
     "PMCFilter",
+    "VRNNFilter",
+    "VRNNGNNFilter",
     "load_filter",
     "log_likelihood",
     "make_filter",

@@ -1,0 +1,619 @@
+"""Fitting a filter on a dataset, scoring it, and reading its zoo-style configuration.
+
+:func:`fit_filter` trains any registered architecture (``"detections"`` or ``"sequence"``
+input) with Adam on the mixture NLL (:meth:`BaseFilter.training_loss`):
+
+- reproducible: ``torch.manual_seed(seed)`` before the weights are made, a numpy
+  ``Generator(seed)`` for subsampling and shuffling, the validation split by whole episodes
+  (:meth:`FilterData.split_by_episode` with the same seed);
+- after each epoch the validation NLL, LL, ADE and CTP (eval mode, no grad, in chunks),
+  optionally as TensorBoard scalars in ``<tensorboard_log>/<arch>_<n>`` like SB3's runs;
+- the best model by validation NLL is saved atomically (:meth:`BaseFilter.save`) each time
+  it improves, and training stops after ``patience`` epochs without improvement;
+- a NaN / inf loss (or validation NLL) stops training with
+  :attr:`FitResult.stopped_reason` set; the checkpoint on disk is then the last good one,
+  never a model with non-finite weights.
+
+:func:`evaluate_filter` gives the Table 1 / 2 metrics (LL, ADE, CTP) on a whole dataset.
+
+:func:`load_filter_config` reads one block of ``zoo_configs/filters.yml`` with
+``yaml.safe_load`` (never ``eval()``), applies ``key:value`` overrides (dotted for nested
+keys, ``hparams.hidden:24``) and checks every key, type and range.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import inspect
+import logging
+import math
+import re
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import yaml
+from tqdm import tqdm
+
+from sb3_pmc.data.dataset import Dataset, load_dataset
+from sb3_pmc.filters.base import FILTERS, BaseFilter
+from sb3_pmc.filters.metrics import evaluate_mixture
+from sb3_pmc.filters.training_data import FilterData
+from sb3_pmc.provenance import provenance
+
+logger = logging.getLogger(__name__)
+
+EVAL_BATCH = 2048  # rows per validation chunk: sequence windows are (B, 16, A, D)
+
+
+@dataclass
+class FitResult:
+    """What :func:`fit_filter` did.
+
+    :param best_epoch: the epoch (1-based) of the saved checkpoint; 0 if none was saved.
+    :param best_val_nll: its validation NLL (``inf`` if none was saved).
+    :param epochs_run: epochs started (an epoch cut by a NaN loss counts).
+    :param stopped_early: training ended before ``epochs`` (patience or a NaN).
+    :param history: one dict per completed epoch: ``epoch, train_loss, train_nll, val_nll,
+        val_ll, val_ade, val_ctp, seconds``.
+    :param path: the checkpoint written, or ``None`` if no epoch ever completed cleanly.
+    :param stopped_reason: why training ended early (``None`` if it ran every epoch).
+    :param tensorboard_dir: the TensorBoard run folder, if one was written.
+    :param n_train_rows: training rows used per epoch.
+    :param n_val_rows: validation rows.
+    :param seconds: wall time of the whole fit.
+    :param model: the fitted filter with the best weights (those of the checkpoint), in eval
+        mode; ``None`` if no checkpoint was written.
+    """
+
+    best_epoch: int
+    best_val_nll: float
+    epochs_run: int
+    stopped_early: bool
+    history: list[dict[str, float]]
+    path: Path | None
+    stopped_reason: str | None = None
+    tensorboard_dir: Path | None = None
+    n_train_rows: int = 0
+    n_val_rows: int = 0
+    seconds: float = 0.0
+    model: BaseFilter | None = field(default=None, repr=False)
+
+    @property
+    def seconds_per_epoch(self) -> float:
+        """Mean wall time of a completed epoch (training and validation)."""
+        return float(np.mean([h["seconds"] for h in self.history])) if self.history else math.nan
+
+
+def _as_dataset(dataset: Dataset | str | Path) -> Dataset:
+    return dataset if isinstance(dataset, Dataset) else load_dataset(dataset)
+
+
+def dataset_summary(dataset: Dataset) -> dict[str, Any]:
+    """The part of a dataset's metadata a filter checkpoint records (what it was fit on)."""
+    meta = dataset.metadata
+    return {
+        "format": meta.get("format"),
+        "policy": meta.get("policy"),
+        "seeds": [int(s) for s in meta.get("seeds", [])],
+        "n_episodes": meta.get("n_episodes"),
+        "n_rows": meta.get("n_rows"),
+        "data_sha256": meta.get("data_sha256"),
+        "env_kwargs": meta.get("env_kwargs", {}),
+        "layout_version": meta.get("layout", {}).get("version"),
+    }
+
+
+@torch.no_grad()
+def _evaluate_rows(
+    model: BaseFilter, data: FilterData, rows: np.ndarray, batch: int = EVAL_BATCH
+) -> dict[str, float]:
+    """Mean LL, ADE and CTP over ``rows``, in eval mode and chunks (restores the mode)."""
+    if len(rows) == 0:
+        raise ValueError("no rows to evaluate")
+    was_training = model.training
+    model.eval()
+    sums = {"ll": 0.0, "ade": 0.0, "ctp": 0.0}
+    try:
+        for start in range(0, len(rows), batch):
+            chunk = rows[start : start + batch]
+            x, y = data.batch(chunk)
+            for key, value in evaluate_mixture(model(x), y).items():
+                sums[key] += value * len(chunk)  # chunk means -> exact overall mean
+    finally:
+        model.train(was_training)
+    return {key: value / len(rows) for key, value in sums.items()}
+
+
+def evaluate_filter(model: BaseFilter, dataset: Dataset | str | Path, batch: int = EVAL_BATCH) -> dict:
+    """LL, ADE and CTP of ``model`` on every row of ``dataset`` (the paper's Tables 1 and 2).
+
+    :param model: a filter (its mode is restored afterwards).
+    :param dataset: a loaded dataset or its folder.
+    :param batch: rows per forward pass.
+    :return: ``{"ll", "ade", "ctp", "n_rows"}``.
+    :raises ValueError: the dataset was recorded with another observation layout.
+    """
+    dataset = _as_dataset(dataset)
+    if dataset.layout != model.layout:
+        raise ValueError(
+            f"the dataset's observation layout {dataset.layout!r} differs from the filter's {model.layout!r}"
+        )
+    data = FilterData(dataset, model.input_kind, getattr(model, "window", 1))
+    metrics: dict[str, Any] = _evaluate_rows(model, data, np.arange(len(data)), batch)
+    metrics["n_rows"] = len(data)
+    return metrics
+
+
+def next_run_dir(log_dir: str | Path, name: str) -> Path:
+    """``<log_dir>/<name>_<n>`` with ``n`` one more than the largest existing (SB3's rule)."""
+    log_dir = Path(log_dir)
+    pattern = re.compile(rf"{re.escape(name)}_(\d+)")
+    ids = [int(m.group(1)) for p in log_dir.glob(f"{name}_*") if (m := pattern.fullmatch(p.name))]
+    return log_dir / f"{name}_{max(ids, default=0) + 1}"
+
+
+def _weights_finite(model: torch.nn.Module) -> bool:
+    return all(torch.isfinite(v).all() for v in model.state_dict().values() if v.is_floating_point())
+
+
+def fit_filter(
+    arch: str,
+    train_dataset: Dataset | str | Path,
+    out_path: str | Path,
+    hparams: dict[str, Any] | None = None,
+    *,
+    epochs: int,
+    batch_size: int,
+    lr: float,
+    weight_decay: float,
+    patience: int | None,
+    val_fraction: float,
+    seed: int = 0,
+    tensorboard_log: str | Path | None = None,
+    progress: bool = True,
+    max_rows: int | None = None,
+    eval_batch: int = EVAL_BATCH,
+    num_threads: int | None = None,
+    command: str | None = None,
+) -> FitResult:
+    """Train a filter, keeping the best checkpoint by validation NLL.
+
+    :param arch: a registered architecture (``sb3_pmc.filters.FILTERS``).
+    :param train_dataset: the training dataset (or its folder); the validation episodes are
+        taken from it.
+    :param out_path: where the best checkpoint is written (atomically, at each improvement).
+    :param hparams: constructor arguments of the architecture (``hidden``...).
+    :param epochs: maximum number of epochs.
+    :param batch_size: rows per Adam step.
+    :param lr: Adam learning rate.
+    :param weight_decay: Adam weight decay.
+    :param patience: stop after this many epochs without a better validation NLL
+        (``None``: never stop early).
+    :param val_fraction: fraction of the episodes held out for validation.
+    :param seed: seeds the weights, the split, the subsampling and the shuffling.
+    :param tensorboard_log: write TensorBoard scalars under ``<tensorboard_log>/<arch>_<n>``.
+    :param progress: show tqdm progress bars.
+    :param max_rows: use at most this many (randomly chosen) training rows, for quick runs.
+    :param eval_batch: rows per validation forward pass.
+    :param num_threads: torch intra-op threads while fitting (restored afterwards); ``None``
+        leaves torch's setting. One thread is fastest for the small detection filters:
+        their ops are too small to split, and a busy machine stalls the thread barriers.
+    :param command: provenance command recorded in the checkpoint (default: this process's).
+    :raises ValueError: bad arguments, or a dataset with fewer than two episodes.
+    """
+    if num_threads is not None and num_threads < 1:
+        raise ValueError(f"num_threads must be >= 1, got {num_threads}")
+    previous_threads = torch.get_num_threads()
+    if num_threads is not None:
+        torch.set_num_threads(num_threads)
+    try:
+        return _fit(
+            arch,
+            train_dataset,
+            out_path,
+            hparams,
+            epochs=epochs,
+            batch_size=batch_size,
+            lr=lr,
+            weight_decay=weight_decay,
+            patience=patience,
+            val_fraction=val_fraction,
+            seed=seed,
+            tensorboard_log=tensorboard_log,
+            progress=progress,
+            max_rows=max_rows,
+            eval_batch=eval_batch,
+            command=command,
+        )
+    finally:
+        torch.set_num_threads(previous_threads)
+
+
+def _fit(
+    arch,
+    train_dataset,
+    out_path,
+    hparams,
+    *,
+    epochs,
+    batch_size,
+    lr,
+    weight_decay,
+    patience,
+    val_fraction,
+    seed,
+    tensorboard_log,
+    progress,
+    max_rows,
+    eval_batch,
+    command,
+) -> FitResult:
+    """The body of :func:`fit_filter`, same arguments (run with the thread count set)."""
+    import sb3_pmc.filters as filters  # the package registers every architecture
+
+    _check_fit_args(epochs, batch_size, lr, weight_decay, patience, val_fraction, max_rows, eval_batch)
+    hparams = dict(hparams or {})
+    dataset = _as_dataset(train_dataset)
+    out_path = Path(out_path)
+
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    model = filters.make_filter(arch, dataset.layout, **hparams)
+    data = FilterData(dataset, model.input_kind, getattr(model, "window", 1))
+    train_rows, val_rows = data.split_by_episode(val_fraction, seed)
+    if len(val_rows) == 0 or len(train_rows) == 0:
+        raise ValueError(
+            f"the dataset has {len(dataset.episodes)} episode(s); a validation split by episode needs at least 2"
+        )
+    if max_rows is not None and max_rows < len(train_rows):
+        train_rows = np.sort(rng.choice(train_rows, size=max_rows, replace=False))
+    n_batches = math.ceil(len(train_rows) / batch_size)
+    optimizer = torch.optim.Adam(model.parameters(), lr=lr, weight_decay=weight_decay)
+
+    if out_path.exists():
+        logger.info("%s exists; it is replaced at the first validated epoch", out_path)
+    dataset_meta = dataset_summary(dataset)
+    training_meta: dict[str, Any] = {
+        "arch": arch,
+        "hparams": dict(model.hparams),
+        "epochs": epochs,
+        "batch_size": batch_size,
+        "lr": float(lr),
+        "weight_decay": float(weight_decay),
+        "patience": patience,
+        "val_fraction": float(val_fraction),
+        "seed": seed,
+        "max_rows": max_rows,
+        "n_train_rows": len(train_rows),
+        "n_val_rows": len(val_rows),
+        "val_episodes": [int(e) for e in np.unique(data.episode[val_rows])],
+        "provenance": provenance(command),
+    }
+
+    writer = None
+    run_dir = None
+    if tensorboard_log is not None:
+        from torch.utils.tensorboard import SummaryWriter  # imported lazily: it is slow to import
+
+        run_dir = next_run_dir(tensorboard_log, arch)
+        writer = SummaryWriter(log_dir=str(run_dir))
+
+    history: list[dict[str, float]] = []
+    best_epoch, best_val_nll, since_best = 0, math.inf, 0
+    saved: Path | None = None
+    best_state: dict[str, torch.Tensor] | None = None
+    stopped_reason: str | None = None
+    epochs_run = 0
+    t_start = time.perf_counter()
+    epoch_bar = tqdm(range(1, epochs + 1), desc=f"fit {arch}", unit="epoch", disable=not progress)
+    try:
+        for epoch in epoch_bar:
+            epochs_run = epoch
+            t_epoch = time.perf_counter()
+            model.train()
+            order = rng.permutation(train_rows)
+            loss_sum = nll_sum = 0.0
+            batch_bar = tqdm(
+                total=n_batches,
+                desc=f"epoch {epoch}",
+                unit="batch",
+                leave=False,
+                mininterval=0.5,
+                disable=not progress,
+            )
+            for b in range(n_batches):
+                rows = order[b * batch_size : (b + 1) * batch_size]
+                x, y = data.batch(rows)
+                loss, nll = model.training_loss(x, y)
+                loss_value, nll_value = loss.detach().item(), nll.detach().item()
+                if not (math.isfinite(loss_value) and math.isfinite(nll_value)):
+                    # stop before the step: the weights in memory and on disk stay finite
+                    stopped_reason = f"nan loss at epoch {epoch} batch {b + 1}"
+                    break
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+                loss_sum += loss_value * len(rows)
+                nll_sum += nll_value * len(rows)
+                batch_bar.update(1)
+                if b % 20 == 0 or b == n_batches - 1:
+                    batch_bar.set_postfix(loss=f"{loss_value:.3f}")
+            batch_bar.close()
+            if stopped_reason:
+                break
+
+            val = _evaluate_rows(model, data, val_rows, eval_batch)
+            record = {
+                "epoch": epoch,
+                "train_loss": loss_sum / len(train_rows),
+                "train_nll": nll_sum / len(train_rows),
+                "val_nll": -val["ll"],
+                "val_ll": val["ll"],
+                "val_ade": val["ade"],
+                "val_ctp": val["ctp"],
+                "seconds": time.perf_counter() - t_epoch,
+            }
+            history.append(record)
+            if writer is not None:
+                for tag, key in (
+                    ("train/loss", "train_loss"),
+                    ("train/nll", "train_nll"),
+                    ("val/nll", "val_nll"),
+                    ("val/ll", "val_ll"),
+                    ("val/ade", "val_ade"),
+                    ("val/ctp", "val_ctp"),
+                ):
+                    writer.add_scalar(tag, record[key], epoch)
+                writer.flush()
+            if not math.isfinite(record["val_nll"]) or not _weights_finite(model):
+                stopped_reason = f"non-finite validation nll or weights at epoch {epoch}"
+                break
+
+            if record["val_nll"] < best_val_nll:
+                best_epoch, best_val_nll, since_best = epoch, record["val_nll"], 0
+                training_meta.update(
+                    best_epoch=best_epoch,
+                    best_val_nll=best_val_nll,
+                    best_val={k: record[k] for k in ("val_ll", "val_ade", "val_ctp")},
+                    history=[dict(h) for h in history],
+                )
+                model.save(out_path, dataset=dataset_meta, training=training_meta)
+                saved = out_path
+                best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+            else:
+                since_best += 1
+            epoch_bar.set_postfix(
+                train_nll=f"{record['train_nll']:.3f}", val_nll=f"{record['val_nll']:.3f}", best=best_epoch
+            )
+            if patience is not None and since_best >= patience and epoch < epochs:
+                stopped_reason = (
+                    f"no validation NLL improvement for {patience} epochs (best epoch {best_epoch})"
+                )
+                break
+    finally:
+        epoch_bar.close()
+        if writer is not None:
+            writer.close()
+
+    if stopped_reason and stopped_reason.startswith(("nan", "non-finite")):
+        if saved:
+            kept = f"kept the checkpoint of epoch {best_epoch} at {saved}"
+        else:
+            stale = f" ({out_path} is from an earlier run)" if out_path.exists() else ""
+            kept = "no checkpoint written" + stale
+        logger.warning("%s: training stopped: %s; %s", arch, stopped_reason, kept)
+    if best_state is not None:
+        model.load_state_dict(best_state)  # hand back the checkpoint's model, not the last one
+        model.eval()
+    return FitResult(
+        best_epoch=best_epoch,
+        best_val_nll=best_val_nll,
+        epochs_run=epochs_run,
+        stopped_early=stopped_reason is not None,
+        history=history,
+        path=saved,
+        stopped_reason=stopped_reason,
+        tensorboard_dir=run_dir,
+        n_train_rows=len(train_rows),
+        n_val_rows=len(val_rows),
+        seconds=time.perf_counter() - t_start,
+        model=model if best_state is not None else None,
+    )
+
+
+def _check_fit_args(epochs, batch_size, lr, weight_decay, patience, val_fraction, max_rows, eval_batch):
+    checks = {
+        "epochs": epochs >= 1,
+        "batch_size": batch_size >= 1,
+        "lr": lr >= 0,
+        "weight_decay": weight_decay >= 0,
+        "patience": patience is None or patience >= 1,
+        "val_fraction": 0 < val_fraction < 1,
+        "max_rows": max_rows is None or max_rows >= 1,
+        "eval_batch": eval_batch >= 1,
+    }
+    bad = [name for name, ok in checks.items() if not ok]
+    if bad:
+        values = {"epochs": epochs, "batch_size": batch_size, "lr": lr, "weight_decay": weight_decay}
+        values.update(patience=patience, val_fraction=val_fraction, max_rows=max_rows, eval_batch=eval_batch)
+        raise ValueError("bad fit arguments: " + ", ".join(f"{n}={values[n]!r}" for n in bad))
+
+
+# -- configuration -----------------------------------------------------------------------
+
+#: every key of a model block, its type, and its value when the block leaves it out
+CONFIG_KEYS: dict[str, tuple[type, Any]] = {
+    "hparams": (dict, {}),
+    "epochs": (int, 200),
+    "batch_size": (int, 128),
+    "lr": (float, 1e-3),
+    "weight_decay": (float, 1e-4),
+    "patience": (int, 20),
+    "val_fraction": (float, 0.1),
+}
+_RANGES = {
+    "epochs": (lambda v: v >= 1, ">= 1"),
+    "batch_size": (lambda v: v >= 1, ">= 1"),
+    "lr": (lambda v: v >= 0, ">= 0"),
+    "weight_decay": (lambda v: v >= 0, ">= 0"),
+    "patience": (lambda v: v >= 1, ">= 1"),
+    "val_fraction": (lambda v: 0 < v < 1, "in (0, 1)"),
+}
+
+
+def _coerce(where: str, key: str, value: Any, kind: type) -> Any:
+    """``value`` as ``kind``, or a ValueError naming ``key``; numbers read from YAML strings.
+
+    PyYAML reads ``1e-3`` (no dot) as a string, so a float key accepts a string that
+    ``float()`` parses; nothing is ever evaluated.
+    """
+    if kind is float:
+        if isinstance(value, str):
+            with contextlib.suppress(ValueError):
+                value = float(value)
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            raise ValueError(
+                f"{where}: {key!r} must be a finite number, got {type(value).__name__} {value!r}"
+            )
+        return float(value)
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"{where}: {key!r} must be an integer, got {type(value).__name__} {value!r}")
+        return value
+    if not isinstance(value, kind):
+        raise ValueError(f"{where}: {key!r} must be a {kind.__name__}, got {type(value).__name__} {value!r}")
+    return value
+
+
+def _hparam_spec(model: str) -> tuple[dict[str, inspect.Parameter], bool]:
+    """The constructor arguments of ``model`` after ``layout``; and whether it takes ``**kwargs``."""
+    params = list(inspect.signature(FILTERS[model].__init__).parameters.values())[2:]  # self, layout
+    var_kw = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params)
+    named = {
+        p.name: p
+        for p in params
+        if p.kind in (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+    }
+    return named, var_kw
+
+
+def _check_hparams(
+    where: str, model: str, hparams: dict[str, Any], sources: dict[str, str] | None = None
+) -> dict[str, Any]:
+    """``hparams`` checked against ``model``'s constructor; ``sources`` says where a key came from."""
+    named, var_kw = _hparam_spec(model)
+    out = {}
+    for key, value in hparams.items():
+        name = f"hparams.{key}"
+        at = (sources or {}).get(key, where)
+        if key not in named:
+            if var_kw:
+                out[key] = value
+                continue
+            raise ValueError(f"{at}: unknown key {name!r} for filter {model!r}; known: {sorted(named)}")
+        default = named[key].default
+        # the default's type is the argument's type (int, float, bool, str); others pass as is
+        kind = type(default) if isinstance(default, bool | int | float | str) else None
+        out[key] = _coerce(at, name, value, kind) if kind is not None else value
+    missing = [n for n, p in named.items() if p.default is inspect.Parameter.empty and n not in out]
+    if missing:
+        raise ValueError(f"{where}: filter {model!r} needs hparams {missing}")
+    return out
+
+
+def _apply_override(config: dict[str, Any], key: str, value: Any, where: str) -> None:
+    head, dot, rest = key.partition(".")
+    if head not in CONFIG_KEYS:
+        raise ValueError(f"{where}: unknown key {key!r}; known: {sorted(CONFIG_KEYS)}")
+    if dot:
+        if CONFIG_KEYS[head][0] is not dict or "." in rest or not rest:
+            raise ValueError(f"{where}: {key!r} is not a valid dotted key (only hparams.<name> nests)")
+        config[head] = {**config[head], rest: value}
+    elif head == "hparams" and isinstance(value, dict):
+        config[head] = {**config[head], **value}  # merge, as the dotted form does
+    else:
+        config[head] = value
+
+
+def load_filter_config(
+    path: str | Path, model: str, overrides: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """One model's block of a zoo-style filter config, with overrides, checked.
+
+    A file maps model names to blocks::
+
+        pmc:
+          hparams: {hidden: 16}
+          epochs: 200
+          batch_size: 128
+          lr: !!float 1e-3
+          weight_decay: !!float 1e-4
+          patience: 20
+          val_fraction: 0.1
+
+    Keys a block leaves out take the defaults of :data:`CONFIG_KEYS`.
+
+    :param path: the YAML file (read with ``yaml.safe_load``).
+    :param model: the block, a registered architecture.
+    :param overrides: ``{"lr": 5e-4, "hparams.hidden": 24}``, as from
+        :func:`sb3_pmc.cli.parse_kwargs`; dotted keys reach into ``hparams``.
+    :return: every key of :data:`CONFIG_KEYS`, typed (``hparams`` checked against the
+        architecture's constructor).
+    :raises FileNotFoundError: no such file.
+    :raises ValueError: unreadable YAML, an unknown model, key or hparam, a wrong type or an
+        out-of-range value; the message names the key and the file.
+    """
+    import sb3_pmc.filters  # noqa: F401  (registers every architecture)
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"filter config {path} not found")
+    try:
+        blocks = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise ValueError(f"{path}: not readable YAML: {err}") from None
+    if not isinstance(blocks, dict):
+        raise ValueError(f"{path}: expected a mapping of model name to settings, got {type(blocks).__name__}")
+    if model not in blocks:
+        raise ValueError(f"{path}: unknown model {model!r}; the file has {sorted(map(str, blocks))}")
+    if model not in FILTERS:
+        raise ValueError(f"{path}: model {model!r} is not a registered filter; registered: {sorted(FILTERS)}")
+    block = blocks[model]
+    where = f"{path} [{model}]"
+    if not isinstance(block, dict):
+        raise ValueError(f"{where}: expected a mapping of settings, got {type(block).__name__}")
+
+    config = {
+        key: (dict(default) if isinstance(default, dict) else default)
+        for key, (_, default) in CONFIG_KEYS.items()
+    }
+    for key, value in block.items():
+        if key not in CONFIG_KEYS:
+            raise ValueError(f"{where}: unknown key {key!r}; known: {sorted(CONFIG_KEYS)}")
+        if CONFIG_KEYS[key][0] is dict and not isinstance(value, dict):
+            raise ValueError(f"{where}: {key!r} must be a mapping, got {type(value).__name__} {value!r}")
+        config[key] = dict(value) if isinstance(value, dict) else value
+    source = dict.fromkeys(CONFIG_KEYS, where)  # where each value came from, for the errors
+    hsource: dict[str, str] = {}
+    for key, value in (overrides or {}).items():
+        key = str(key)
+        head, _, rest = key.partition(".")
+        origin = f"override {key!r} (config {path}, model {model!r})"
+        _apply_override(config, key, value, origin)
+        if rest:
+            hsource[rest] = origin
+        elif head == "hparams" and isinstance(value, dict):
+            hsource.update(dict.fromkeys(map(str, value), origin))
+        else:
+            source[head] = origin
+
+    for key, (kind, _) in CONFIG_KEYS.items():
+        config[key] = _coerce(source[key], key, config[key], kind)
+        if key in _RANGES and not _RANGES[key][0](config[key]):
+            raise ValueError(f"{source[key]}: {key!r} must be {_RANGES[key][1]}, got {config[key]!r}")
+    config["hparams"] = _check_hparams(where, model, config["hparams"], hsource)
+    return config
