@@ -1,0 +1,341 @@
+"""The searchers' observation variants as an SB3 features extractor, with the frozen filter.
+
+:class:`FilterFeaturesExtractor` turns a searcher's raw observation ``(B, D)`` (the env's
+:class:`fugitive_escape.ObservationLayout`) into the features of one of the paper's
+observation variants:
+
+- ``"base"``: the base observation only (``layout.base_slice``; every detection field
+  dropped);
+- ``"detections"``: the base observation, then ``last_detection`` (t, x, y, vx, vy),
+  ``previous_detection`` (t, x, y, vx, vy) and ``time_since_detection`` (11 numbers); the
+  spec's trailing "t" is the current time, already in the base as ``time``, so it is not
+  repeated; ``evader_start`` is not appended;
+- ``"filter"``: the base observation, then for each of the filter's ``K`` Gaussians, sorted
+  by weight (largest first), ``(lambda_i, mu_x - own_x, mu_y - own_y, sigma_x, sigma_y)``
+  (``5 K`` = 40 numbers for the published 8 Gaussians; positions in [0, 1] map units).
+
+The filter is trained offline and frozen here: it runs under ``torch.no_grad()``, always in
+eval mode (whatever ``.train()`` SB3 calls), and its weights are kept as *buffers*, not
+parameters. That last point matters: SB3's target networks are updated with
+``polyak_update(net.parameters(), target.parameters(), tau)``, which rewrites every
+parameter in place, ``requires_grad`` or not, so frozen parameters in the target copies
+drift by rounding (1 ulp per few updates). Buffers are in ``state_dict()`` (the SB3 zip
+carries the weights) but in no optimiser and no Polyak update.
+
+SB3's ``Algo.load`` rebuilds the policy with the saved keyword arguments *before* loading
+the state dicts, possibly where the ``.pt`` checkpoint no longer exists. Build the keyword
+arguments with :func:`filter_features_kwargs`: they carry the filter's architecture
+(``filter_spec``), so the extractor can be rebuilt without the file and its weights come
+back from the zip::
+
+    policy_kwargs = dict(
+        features_extractor_class=FilterFeaturesExtractor,
+        features_extractor_kwargs=filter_features_kwargs("pmc.pt", layout=env.layout),
+    )
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from typing import Any
+
+import gymnasium
+import torch
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from torch import nn
+
+from fugitive_escape.observation import BASE_FIELDS, DETECTION_RECORD, ObservationLayout
+from sb3_pmc.filters import FILTERS, BaseFilter, FilterCheckpointError, load_filter
+
+VARIANTS: tuple[str, ...] = ("base", "detections", "filter")
+# What the "detections" variant appends to the base observation, in this order
+DETECTION_VARIANT_FIELDS: tuple[str, ...] = ("last_detection", "previous_detection", "time_since_detection")
+GAUSSIAN_FEATURES: tuple[str, ...] = ("lambda", "dmu_x", "dmu_y", "sigma_x", "sigma_y")
+
+
+def _as_layout(layout: ObservationLayout | dict) -> ObservationLayout:
+    return layout if isinstance(layout, ObservationLayout) else ObservationLayout.from_dict(layout)
+
+
+def _check_variant(variant: str) -> None:
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown observation variant {variant!r}; variants are {', '.join(VARIANTS)}")
+
+
+def filter_spec_of(model: BaseFilter, with_weights: bool = False) -> dict[str, Any]:
+    """What rebuilds ``model``'s architecture: ``{"arch", "hparams", "layout"}`` (plain types).
+
+    :param model: a filter.
+    :param with_weights: add its ``"state_dict"`` too (tensors: keep it out of SB3's
+        ``policy_kwargs``, the zip carries the weights anyway).
+    """
+    spec: dict[str, Any] = {
+        "arch": model.arch,
+        "hparams": dict(model.hparams),
+        "layout": model.layout.to_dict(),
+    }
+    if with_weights:
+        spec["state_dict"] = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+    return spec
+
+
+def filter_features_kwargs(
+    checkpoint_path: str | os.PathLike,
+    variant: str = "filter",
+    layout: ObservationLayout | dict | None = None,
+) -> dict[str, Any]:
+    """The ``features_extractor_kwargs`` for a filter checkpoint, loadable without the file.
+
+    Reads the checkpoint once and returns ``{"variant", "layout", "filter_checkpoint",
+    "filter_spec": {"arch", "hparams", "layout"}}`` (no weights in the spec: the SB3 zip
+    carries them), so ``TD3.load`` / ``MADDPG.load`` work in a fresh process after the
+    ``.pt`` file is gone.
+
+    :param checkpoint_path: the filter checkpoint (:meth:`BaseFilter.save`).
+    :param variant: the observation variant (``"filter"`` normally; the others ignore the
+        filter but take its layout).
+    :param layout: the env's observation layout; when given, a checkpoint recorded with
+        another layout is refused (:class:`FilterCheckpointError`). Without it the layout
+        is the checkpoint's, and only the observation size is checked against the env.
+    :raises FileNotFoundError: no such checkpoint.
+    :raises FilterCheckpointError: corrupt file, or a layout other than ``layout``.
+    """
+    _check_variant(variant)
+    expected = None if layout is None else _as_layout(layout)
+    model = load_filter(checkpoint_path, expected_layout=expected)
+    spec = filter_spec_of(model)
+    return {
+        "variant": variant,
+        "layout": spec["layout"],
+        "filter_checkpoint": os.fspath(checkpoint_path),
+        "filter_spec": spec,
+    }
+
+
+def observation_variant_kwargs(
+    variant: str,
+    layout: ObservationLayout | dict,
+    checkpoint: str | os.PathLike | None = None,
+) -> dict[str, Any]:
+    """``features_extractor_kwargs`` for any variant (what training configs call).
+
+    :param variant: ``"base"``, ``"detections"`` or ``"filter"``.
+    :param layout: the env's observation layout.
+    :param checkpoint: the filter checkpoint; required for ``"filter"``, ignored otherwise.
+    :raises ValueError: an unknown variant, or ``"filter"`` without a checkpoint.
+    """
+    _check_variant(variant)
+    if variant == "filter":
+        if checkpoint is None:
+            raise ValueError('the "filter" observation variant needs a filter checkpoint')
+        return filter_features_kwargs(checkpoint, variant, layout=layout)
+    return {"variant": variant, "layout": _as_layout(layout).to_dict()}
+
+
+def _freeze_as_buffers(module: nn.Module) -> None:
+    """Turn every parameter of ``module`` into a persistent buffer of the same name.
+
+    Same ``state_dict`` keys and values, same forward; but no longer in ``.parameters()``,
+    so no optimiser and no Polyak update of SB3 can touch them.
+    """
+    for sub in module.modules():
+        for name, param in list(sub._parameters.items()):
+            if param is None:
+                continue
+            del sub._parameters[name]
+            sub.register_buffer(name, param.detach().requires_grad_(False), persistent=True)
+
+
+class FilterFeaturesExtractor(BaseFeaturesExtractor):
+    """Features of one observation variant, for any SB3 policy (``features_extractor_class``).
+
+    :param observation_space: the searcher's flat ``Box`` observation space.
+    :param layout: the env's :meth:`ObservationLayout.to_dict` (or the layout itself);
+        ``None`` takes the layout of ``filter_spec`` or of the checkpoint.
+    :param variant: ``"base"``, ``"detections"`` or ``"filter"`` (see the module docstring).
+    :param filter_checkpoint: the filter's ``.pt`` checkpoint (variant ``"filter"``).
+    :param filter_spec: ``{"arch", "hparams", "layout"}`` and optionally ``"state_dict"``:
+        what rebuilds the filter without the checkpoint (:func:`filter_features_kwargs`).
+        Without weights in it, they come from ``filter_checkpoint`` when that file exists,
+        else from a later ``load_state_dict`` (SB3's ``load``); a forward pass before
+        either raises ``RuntimeError`` rather than using an untrained filter.
+    :raises ValueError: an unknown variant, no layout, or an observation space whose shape
+        is not the layout's.
+    :raises FilterCheckpointError: a checkpoint or spec for another observation layout, or
+        of a filter that does not read single observations.
+    :raises FileNotFoundError: the checkpoint is absent and there is no ``filter_spec``.
+    """
+
+    def __init__(
+        self,
+        observation_space: gymnasium.spaces.Box,
+        layout: dict | ObservationLayout | None = None,
+        variant: str = "filter",
+        filter_checkpoint: str | os.PathLike | None = None,
+        filter_spec: dict | None = None,
+    ) -> None:
+        _check_variant(variant)
+        if filter_checkpoint is not None:
+            filter_checkpoint = os.fspath(filter_checkpoint)
+        loaded: BaseFilter | None = None  # a checkpoint already read for its layout
+        if layout is None:
+            if filter_spec is not None:
+                layout = filter_spec["layout"]
+            elif filter_checkpoint is not None and os.path.exists(filter_checkpoint):
+                loaded = load_filter(filter_checkpoint)
+                layout = loaded.layout
+            else:
+                raise ValueError(
+                    "FilterFeaturesExtractor needs the env's observation layout: pass "
+                    "layout=env.layout.to_dict(), or build the kwargs with "
+                    "sb3_pmc.extractor.filter_features_kwargs / observation_variant_kwargs"
+                )
+        lay = _as_layout(layout)
+        shape = tuple(observation_space.shape or ())
+        if shape != (lay.size,):
+            raise ValueError(
+                f"the observation space has shape {shape} but the observation layout has "
+                f"{lay.size} values per observation ({lay!r}); pass the env's layout"
+            )
+        model: BaseFilter | None = None
+        missing = ""  # why the filter has no weights yet ("" when it has them)
+        if variant == "base":
+            features_dim = lay.base_size
+        elif variant == "detections":
+            features_dim = lay.base_size + sum(lay.fields[n].size for n in DETECTION_VARIANT_FIELDS)
+        else:
+            model, missing = self._build_filter(lay, filter_checkpoint, filter_spec, loaded)
+            features_dim = lay.base_size + len(GAUSSIAN_FEATURES) * model.n_gaussians
+        super().__init__(observation_space, features_dim)
+        self.layout = lay
+        self.variant = variant
+        self.filter_checkpoint = filter_checkpoint
+        self._own = lay["own_position"]
+        self._filter_weights_loaded = not missing
+        self._no_weights_reason = missing
+        self.filter: BaseFilter | None = None
+        if model is not None:
+            _freeze_as_buffers(model)
+            self.filter = model.eval()
+
+    # -- building ------------------------------------------------------------------------
+    @classmethod
+    def _build_filter(
+        cls,
+        layout: ObservationLayout,
+        checkpoint: str | None,
+        spec: dict | None,
+        loaded: BaseFilter | None,
+    ) -> tuple[BaseFilter, str]:
+        """The filter, and why it has no weights yet (``""`` when it has them)."""
+        if spec is None:
+            if checkpoint is None:
+                raise ValueError(
+                    'the "filter" observation variant needs filter_checkpoint or filter_spec '
+                    "(use sb3_pmc.extractor.filter_features_kwargs(checkpoint))"
+                )
+            if loaded is not None:
+                return loaded, ""
+            if not os.path.exists(checkpoint):
+                raise FileNotFoundError(
+                    f"filter checkpoint {checkpoint!r} does not exist, and no filter_spec was given "
+                    "to rebuild the filter without it. Build features_extractor_kwargs with "
+                    "sb3_pmc.extractor.filter_features_kwargs(checkpoint) while the file exists: "
+                    "the saved model then carries the architecture and loads without the file"
+                )
+            return load_filter(checkpoint, expected_layout=layout), ""
+
+        model = cls._filter_from_spec(spec, layout)
+        if "state_dict" in spec:
+            model.load_state_dict(spec["state_dict"])
+            return model, ""
+        if checkpoint is None:
+            return model, "filter_spec has no weights and there is no filter_checkpoint"
+        if not os.path.exists(checkpoint):
+            # SB3's load in a fresh process: the zip brings the weights
+            return model, f"checkpoint {checkpoint!r} does not exist"
+        from_file = loaded if loaded is not None else load_filter(checkpoint)
+        if filter_spec_of(from_file) == filter_spec_of(model):
+            model.load_state_dict(from_file.state_dict())
+            return model, ""
+        # Seen when loading a saved model after the file was replaced by another filter: the
+        # zip's weights fit the spec, so go on and expect them from there.
+        warnings.warn(
+            f"filter checkpoint {checkpoint!r} ({from_file.arch}, {from_file.hparams}) does not match "
+            f"filter_spec ({model.arch}, {model.hparams}); its weights are not used, the filter "
+            "expects them from the policy's state dict",
+            stacklevel=3,
+        )
+        return model, f"checkpoint {checkpoint!r} does not match filter_spec"
+
+    @staticmethod
+    def _filter_from_spec(spec: dict, layout: ObservationLayout) -> BaseFilter:
+        arch = spec.get("arch")
+        if arch not in FILTERS:
+            raise FilterCheckpointError(f"unknown filter architecture {arch!r}; known: {sorted(FILTERS)}")
+        cls = FILTERS[arch]
+        if cls.input_kind != "detections":
+            raise FilterCheckpointError(
+                f"a {arch!r} filter reads windows of the whole team's observations; the features "
+                "extractor sees one observation at a time and needs a 'detections' filter (pmc, fc)"
+            )
+        spec_layout = _as_layout(spec["layout"])
+        if spec_layout != layout:
+            raise FilterCheckpointError(
+                f"filter_spec was recorded with observation layout {spec_layout!r}, which does not "
+                f"match the env's {layout!r}; retrain the filter for this env"
+            )
+        return cls(layout, **spec.get("hparams", {}))
+
+    # -- nn.Module -----------------------------------------------------------------------
+    def train(self, mode: bool = True) -> FilterFeaturesExtractor:
+        """Set the training mode of everything but the filter, which stays in eval mode."""
+        # One pass over the tree: SB3 calls this on every extractor copy at every update
+        self.training = mode
+        for child in self.children():
+            child.train(mode and child is not self.filter)
+        return self
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:
+        # SB3's load (and TD3's target copies) bring the filter weights this way
+        if any(k.startswith(prefix + "filter.") for k in state_dict):
+            self._filter_weights_loaded = True
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        """``(B, features_dim)`` features of ``(B, D)`` observations (one filter call)."""
+        lay = self.layout
+        base = observations[:, lay.base_slice]
+        if self.variant == "base":
+            return base
+        if self.variant == "detections":
+            return torch.cat([base] + [observations[:, lay[n]] for n in DETECTION_VARIANT_FIELDS], dim=1)
+        if not self._filter_weights_loaded:
+            raise RuntimeError(
+                f"the filter has no trained weights ({self._no_weights_reason}) and no state dict "
+                "has been loaded into this extractor; give an existing filter_checkpoint, or load "
+                "a saved model (its zip carries the weights)"
+            )
+        with torch.no_grad():
+            mixture = self.filter(observations)
+            weights, order = torch.sort(mixture.log_weights.exp(), dim=1, descending=True, stable=True)
+            pick = order[:, :, None].expand(-1, -1, 2)
+            means = torch.gather(mixture.means, 1, pick) - observations[:, None, self._own]
+            sigmas = torch.gather(mixture.sigmas, 1, pick)
+            gaussians = torch.cat([weights[:, :, None], means, sigmas], dim=2)  # (B, K, 5)
+        return torch.cat([base, gaussians.flatten(1)], dim=1)
+
+    # -- introspection -------------------------------------------------------------------
+    @property
+    def feature_names(self) -> list[str]:
+        """A name for each output feature, in order (``own_position[0]``, ``g0.lambda``...)."""
+        lay = self.layout
+        names = [f"{n}[{i}]" for n in BASE_FIELDS for i in range(lay.fields[n].size)]
+        if self.variant == "detections":
+            for n in DETECTION_VARIANT_FIELDS:
+                size = lay.fields[n].size
+                names += [f"{n}.{p}" for p in DETECTION_RECORD] if size == len(DETECTION_RECORD) else [n]
+        elif self.variant == "filter":
+            names += [f"g{k}.{p}" for k in range(self.filter.n_gaussians) for p in GAUSSIAN_FEATURES]
+        return names

@@ -1,0 +1,400 @@
+"""The features extractor of the observation variants, its frozen filter, and single-agent SB3.
+
+Covers: the features of each variant (whole tensors against the layout's fields), the
+frozen filter (unchanged by Adam, weight decay and SB3's Polyak updates, eval mode whatever
+``.train()`` says), checkpoint handling (absent file, other layout), the one-searcher
+gymnasium env, and TD3 / SAC learning with the extractor, saved, and loaded in a fresh
+process after the filter's ``.pt`` file is deleted.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import subprocess
+import sys
+import textwrap
+
+import gymnasium
+import numpy as np
+import pytest
+import torch
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3 import SAC, TD3
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+from stable_baselines3.common.utils import polyak_update
+
+import fugitive_escape
+from fugitive_escape import FugitiveConfig, ObservationLayout
+from sb3_pmc import single_agent
+from sb3_pmc.extractor import (
+    DETECTION_VARIANT_FIELDS,
+    GAUSSIAN_FEATURES,
+    FilterFeaturesExtractor,
+    filter_features_kwargs,
+    observation_variant_kwargs,
+)
+from sb3_pmc.filters import FilterCheckpointError, PMCFilter, load_filter
+from sb3_pmc.single_agent import SingleSearcherEnv
+from sb3_pmc.teams import make_team
+
+MAX_T = 40  # short episodes: the layout (and so the filter) is for this env
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_torch_thread():
+    # Tiny tensors on a shared 2-core machine: intra-op threads cost milliseconds per op
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def single_env():
+    env = SingleSearcherEnv(max_timesteps=MAX_T)
+    yield env
+    env.close()
+
+
+@pytest.fixture(scope="module")
+def layout(single_env) -> ObservationLayout:
+    return single_env.layout
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory, layout):
+    """An untrained PMC filter for the test env's layout, saved as a checkpoint."""
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("filter") / "pmc.pt"
+    PMCFilter(layout).save(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def observations(single_env) -> torch.Tensor:
+    """``(B, D)`` observations of one seeded episode (with and without a previous detection)."""
+    rng = np.random.default_rng(0)
+    obs, _ = single_env.reset(seed=5)
+    rows = [obs]
+    for _ in range(MAX_T - 1):
+        obs, _, terminated, truncated, _ = single_env.step(rng.uniform(-1, 1, 2).astype(np.float32))
+        rows.append(obs)
+        if terminated or truncated:
+            break
+    return torch.as_tensor(np.stack(rows))
+
+
+def extractor(space, checkpoint, layout, variant="filter") -> FilterFeaturesExtractor:
+    return FilterFeaturesExtractor(space, **observation_variant_kwargs(variant, layout, checkpoint))
+
+
+# -- features ------------------------------------------------------------------------------
+def test_feature_dims_and_names_per_variant(single_env, layout, checkpoint):
+    space = single_env.observation_space
+    appended = sum(layout.fields[n].size for n in DETECTION_VARIANT_FIELDS)
+    expected = {
+        "base": layout.base_size,
+        "detections": layout.base_size + appended,
+        "filter": layout.base_size + len(GAUSSIAN_FEATURES) * 8,
+    }
+    assert appended == 11 and expected == {"base": 22, "detections": 33, "filter": 62}  # defaults
+    for variant, dim in expected.items():
+        ext = extractor(space, checkpoint, layout, variant)
+        assert ext.features_dim == dim
+        assert len(ext.feature_names) == dim
+    names = extractor(space, checkpoint, layout, "detections").feature_names
+    assert names[layout.base_size :] == [
+        *(f"last_detection.{p}" for p in ("t", "x", "y", "vx", "vy")),
+        *(f"previous_detection.{p}" for p in ("t", "x", "y", "vx", "vy")),
+        "time_since_detection",
+    ]
+
+
+def test_base_and_detection_variants_are_the_layout_fields(single_env, layout, checkpoint, observations):
+    space = single_env.observation_space
+    base = observations[:, layout.base_slice]
+    assert torch.equal(extractor(space, checkpoint, layout, "base")(observations), base)
+    expected = torch.cat(
+        [
+            base,
+            observations[:, layout["last_detection"]],
+            observations[:, layout["previous_detection"]],
+            observations[:, layout["time_since_detection"]],
+        ],
+        dim=1,
+    )
+    assert torch.equal(extractor(space, checkpoint, layout, "detections")(observations), expected)
+
+
+def test_filter_variant_sorts_gaussians_and_centres_them_on_the_searcher(
+    single_env, layout, checkpoint, observations
+):
+    ext = extractor(single_env.observation_space, checkpoint, layout)
+    calls = []
+    ext.filter.register_forward_hook(lambda m, args, out: calls.append(args[0].shape))
+    features = ext(observations)
+    assert calls == [observations.shape]  # one filter call for the whole batch
+
+    assert torch.equal(features[:, : layout.base_size], observations[:, layout.base_slice])
+    block = features[:, layout.base_size :].reshape(len(observations), 8, 5)
+    assert (block[:, 1:, 0] <= block[:, :-1, 0]).all()  # lambda descending
+
+    # an independent, row-by-row reference from the checkpoint's own filter
+    mixture = load_filter(checkpoint, expected_layout=layout).predict(observations)
+    weights, means, sigmas = (t.numpy() for t in (mixture.weights, mixture.means, mixture.sigmas))
+    own = observations[:, layout["own_position"]].numpy()
+    reference = np.empty(block.shape, dtype=np.float32)
+    for b in range(len(observations)):
+        order = np.argsort(-weights[b], kind="stable")
+        reference[b, :, 0] = weights[b, order]
+        reference[b, :, 1:3] = means[b, order] - own[b]
+        reference[b, :, 3:5] = sigmas[b, order]
+    assert not all((np.argsort(-w, kind="stable") == np.arange(8)).all() for w in weights)  # sorting matters
+    np.testing.assert_array_equal(block.numpy(), reference)
+
+    # hand-checked: the heaviest Gaussian of the first row, relative to the searcher
+    k = int(np.argmax(weights[0]))
+    x, y = own[0]
+    np.testing.assert_array_equal(
+        block[0, 0].numpy(),
+        np.array([weights[0, k], means[0, k, 0] - x, means[0, k, 1] - y, *sigmas[0, k]], dtype=np.float32),
+    )
+
+
+# -- frozen filter -------------------------------------------------------------------------
+def test_filter_is_frozen_under_adam_weight_decay_and_train_mode(
+    single_env, layout, checkpoint, observations
+):
+    torch.manual_seed(1)
+    ext = extractor(single_env.observation_space, checkpoint, layout)
+    before = {k: v.clone() for k, v in ext.state_dict().items()}
+    assert before and all(k.startswith("filter.") for k in before)  # the zip carries them
+    head = torch.nn.Linear(ext.features_dim, 3)
+    head_before = head.weight.detach().clone()
+    opt = torch.optim.Adam([*ext.parameters(), *head.parameters()], lr=1e-2, weight_decay=0.1)
+    ext.train()
+    for _ in range(5):
+        opt.zero_grad()
+        loss = head(ext(observations)).pow(2).mean()
+        loss.backward()
+        opt.step()
+    assert not torch.equal(head.weight, head_before)  # the head did learn
+    after = ext.state_dict()
+    assert all(torch.equal(before[k], after[k]) for k in before)
+    assert ext.training and not any(m.training for m in ext.filter.modules())
+    assert list(ext.filter.parameters()) == []  # weights are buffers: in no optimiser
+    assert all(not t.requires_grad and t.grad is None for t in ext.filter.buffers())
+
+
+def test_why_buffers_sb3_polyak_moves_frozen_parameters_but_not_the_filter(single_env, layout, checkpoint):
+    # Adam skips a requires_grad=False parameter (grad None), weight decay included...
+    torch.manual_seed(2)
+    frozen = torch.nn.Parameter(torch.randn(64), requires_grad=False)
+    value = frozen.detach().clone()
+    trained = torch.nn.Parameter(torch.randn(3))
+    opt = torch.optim.Adam([frozen, trained], lr=0.1, weight_decay=0.5)
+    trained.sum().backward()
+    opt.step()
+    assert torch.equal(frozen, value)
+    # ...but SB3's target update rewrites every parameter: frozen copies drift by rounding
+    target = torch.nn.Parameter(value.clone(), requires_grad=False)
+    for _ in range(50):
+        polyak_update([frozen], [target], 0.005)
+    assert not torch.equal(target, value)
+    # the extractor's filter is in neither .parameters() list
+    a = extractor(single_env.observation_space, checkpoint, layout)
+    b = extractor(single_env.observation_space, checkpoint, layout)
+    polyak_update(a.parameters(), b.parameters(), 0.005)
+    assert all(
+        torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values(), strict=True)
+    )
+
+
+# -- arguments and checkpoints -------------------------------------------------------------
+def test_bad_variant_and_missing_layout_are_refused(single_env, layout, checkpoint):
+    space = single_env.observation_space
+    with pytest.raises(ValueError, match="'partial'"):
+        FilterFeaturesExtractor(space, layout=layout.to_dict(), variant="partial")
+    with pytest.raises(ValueError, match="'partial'"):
+        filter_features_kwargs(checkpoint, variant="partial")
+    with pytest.raises(ValueError, match="observation layout"):
+        FilterFeaturesExtractor(space, variant="base")
+    with pytest.raises(ValueError, match="filter_checkpoint or filter_spec"):
+        FilterFeaturesExtractor(space, layout=layout.to_dict(), variant="filter")
+    with pytest.raises(ValueError, match="needs a filter checkpoint"):
+        observation_variant_kwargs("filter", layout)
+
+
+def test_checkpoint_of_another_layout_is_refused(tmp_path, single_env, layout):
+    space = single_env.observation_space
+    paths = []
+    for config in (FugitiveConfig(n_search_parties=4), FugitiveConfig()):  # other size; same size
+        other = ObservationLayout.for_config(config)
+        paths.append(path := tmp_path / f"other_{len(paths)}.pt")
+        PMCFilter(other).save(path)
+        with pytest.raises(FilterCheckpointError, match="does not match"):
+            FilterFeaturesExtractor(space, layout=layout.to_dict(), filter_checkpoint=path)
+        with pytest.raises(FilterCheckpointError, match="does not match"):
+            filter_features_kwargs(path, layout=layout)
+        spec = filter_features_kwargs(path)["filter_spec"]
+        with pytest.raises(FilterCheckpointError, match="does not match"):
+            FilterFeaturesExtractor(space, layout=layout.to_dict(), filter_spec=spec)
+    # the checkpoint's own layout, without the env's: the observation size still tells
+    with pytest.raises(ValueError, match="observation space has shape"):
+        FilterFeaturesExtractor(space, **filter_features_kwargs(paths[0]))
+
+
+def test_absent_checkpoint_needs_the_spec_and_then_the_state_dict(tmp_path, single_env, layout, observations):
+    space = single_env.observation_space
+    path = tmp_path / "gone.pt"
+    torch.manual_seed(3)
+    PMCFilter(layout).save(path)
+    kwargs = filter_features_kwargs(path, layout=layout)
+    assert "state_dict" not in kwargs["filter_spec"]
+    json.dumps(kwargs)  # plain types only: fit for SB3's saved policy_kwargs
+    original = FilterFeaturesExtractor(space, **kwargs)
+    path.unlink()
+
+    without_spec = {k: v for k, v in kwargs.items() if k != "filter_spec"}
+    with pytest.raises(FileNotFoundError, match=r"gone\.pt.*filter_features_kwargs"):
+        FilterFeaturesExtractor(space, **without_spec)
+    rebuilt = FilterFeaturesExtractor(space, **kwargs)  # no error: the weights come later
+    with pytest.raises(RuntimeError, match="no trained weights"):
+        rebuilt(observations)
+    rebuilt.load_state_dict(original.state_dict())
+    assert torch.equal(rebuilt(observations), original(observations))
+
+
+# -- the single-searcher env ---------------------------------------------------------------
+def test_single_searcher_env_passes_the_checkers_and_is_registered():
+    gym_check_env(SingleSearcherEnv(max_timesteps=MAX_T), skip_render_check=True)
+    sb3_check_env(SingleSearcherEnv(agent="helicopter_0", max_timesteps=MAX_T))
+    importlib.reload(single_agent)  # registration is guarded against a second import
+    env = gymnasium.make(single_agent.ENV_ID, max_timesteps=MAX_T)
+    assert isinstance(env.unwrapped, single_agent.SingleSearcherEnv)  # the reloaded class
+    with pytest.raises(ValueError, match="unknown agent"):
+        SingleSearcherEnv(agent="party_9", max_timesteps=MAX_T)
+
+
+def test_single_searcher_env_is_the_team_env_with_one_row_replaced(single_env):
+    """Same seeds, same actions: the wrapper's transitions are the multi-agent env's."""
+    par = fugitive_escape.parallel_env(max_timesteps=MAX_T)
+    team = make_team("heuristic", par.config, seed=0)
+    names, me = par.possible_agents, single_env.agent_index
+    rng = np.random.default_rng(4)
+    obs, info = single_env.reset(seed=11)
+    p_obs, _ = par.reset(seed=11)
+    team.seed_copies([11])
+    start = True
+    for _ in range(15):
+        batch = np.stack([p_obs[a] for a in names])
+        np.testing.assert_array_equal(obs, batch[me])
+        action = rng.uniform(-1, 1, 2).astype(np.float32)
+        team_actions, _ = team.predict(batch, episode_start=np.array([start]))
+        start = False
+        joint = {a: team_actions[i] for i, a in enumerate(names)} | {names[me]: action}
+        p_obs, p_rew, p_term, p_trunc, p_info = par.step(joint)
+        obs, reward, terminated, truncated, info = single_env.step(action)
+        assert reward == p_rew[names[me]] and (terminated, truncated) == (
+            p_term[names[me]],
+            p_trunc[names[me]],
+        )
+        assert info["t"] == p_info[names[me]]["t"]
+
+
+# -- SB3 algorithms: learn, save, delete the filter file, load in a fresh process ----------
+RUNS = {  # name: (algorithm, variant, learning steps)
+    "td3_filter": (TD3, "filter", 200),
+    "sac_filter": (SAC, "filter", 200),
+    "td3_base": (TD3, "base", 80),
+    "sac_detections": (SAC, "detections", 80),
+}
+
+LOAD_IN_FRESH_PROCESS = textwrap.dedent(
+    """
+    import json, sys
+    import numpy as np, torch
+    from stable_baselines3 import SAC, TD3
+    torch.set_num_threads(1)
+    obs = np.load(sys.argv[1])
+    out = {}
+    for name, algo, path in json.loads(sys.argv[2]):
+        model = {"TD3": TD3, "SAC": SAC}[algo].load(path, device="cpu")
+        out[name] = model.predict(obs, deterministic=True)[0].tolist()
+    print(json.dumps(out))
+    """
+)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory, single_env, observations):
+    """Each run learned, saved, its in-process actions; the filter file deleted afterwards."""
+    root = tmp_path_factory.mktemp("sb3")
+    torch.manual_seed(7)
+    filter_path = root / "pmc.pt"
+    PMCFilter(single_env.layout).save(filter_path)
+    runs = {}
+    for name, (algo, variant, steps) in RUNS.items():
+        policy_kwargs = dict(
+            features_extractor_class=FilterFeaturesExtractor,
+            features_extractor_kwargs=filter_features_kwargs(filter_path, variant, layout=single_env.layout),
+            net_arch=[16],
+        )
+        model = algo(
+            "MlpPolicy", single_env, policy_kwargs=policy_kwargs, learning_starts=50, batch_size=32, seed=0
+        )
+        model.learn(steps)
+        path = root / f"{name}.zip"
+        model.save(path)
+        actions = model.predict(observations.numpy(), deterministic=True)[0]
+        runs[name] = {"model": model, "path": path, "actions": actions}
+    original = {k: v.clone() for k, v in load_filter(filter_path).state_dict().items()}
+    filter_path.unlink()
+    return {"root": root, "runs": runs, "filter_state": original}
+
+
+def filter_copies(model) -> list[FilterFeaturesExtractor]:
+    return [m for m in model.policy.modules() if isinstance(m, FilterFeaturesExtractor)]
+
+
+def test_td3_and_sac_keep_every_filter_copy_bit_identical(trained):
+    for name in ("td3_filter", "sac_filter"):
+        model = trained["runs"][name]["model"]
+        copies = filter_copies(model)
+        assert len(copies) == {"td3_filter": 4, "sac_filter": 3}[name]  # no shared extractor
+        model.policy.set_training_mode(True)  # what SB3's train() calls (targets stay in eval)
+        trained_copies = [model.policy.actor.features_extractor, model.policy.critic.features_extractor]
+        assert all(ext.training for ext in trained_copies)
+        for ext in copies:
+            assert not any(m.training for m in ext.filter.modules())
+            state = ext.filter.state_dict()
+            assert all(torch.equal(state[k], v) for k, v in trained["filter_state"].items())
+
+
+def test_saved_models_load_in_a_fresh_process_without_the_filter_file(trained, observations):
+    root, runs = trained["root"], trained["runs"]
+    np.save(root / "obs.npy", observations.numpy())
+    spec = [(name, RUNS[name][0].__name__, str(run["path"])) for name, run in runs.items()]
+    result = subprocess.run(
+        [sys.executable, "-c", LOAD_IN_FRESH_PROCESS, str(root / "obs.npy"), json.dumps(spec)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=root,
+    )
+    assert result.returncode == 0, result.stderr
+    loaded = json.loads(result.stdout.strip().splitlines()[-1])
+    for name, run in runs.items():
+        np.testing.assert_array_equal(np.asarray(loaded[name], dtype=np.float32), run["actions"])
+
+
+def test_loaded_model_has_the_original_filter_weights(trained, observations):
+    run = trained["runs"]["td3_filter"]
+    model = TD3.load(run["path"], device="cpu")  # the .pt file is gone
+    copies = filter_copies(model)
+    assert len(copies) == 4
+    for ext in copies:
+        state = ext.filter.state_dict()
+        assert all(torch.equal(state[k], v) for k, v in trained["filter_state"].items())
+    np.testing.assert_array_equal(model.predict(observations.numpy(), deterministic=True)[0], run["actions"])
