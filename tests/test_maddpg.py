@@ -177,3 +177,37 @@ def test_save_load_in_a_fresh_process_gives_identical_actions_and_learning_conti
     updates = loaded._n_updates
     loaded.learn(12 * 10, reset_num_timesteps=False)
     assert loaded._n_updates > updates and loaded.num_timesteps == model.num_timesteps + 120
+
+
+@pytest.mark.parametrize("variant", ["base", "detections", "filter"])
+def test_observation_variants_learn_save_and_load_and_the_filter_stays_frozen(variant, tmp_path):
+    from sb3_pmc.extractor import FilterFeaturesExtractor, filter_features_kwargs, observation_variant_kwargs
+    from sb3_pmc.filters import PMCFilter
+
+    venv = make_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
+    ckpt = tmp_path / "pmc.pt"
+    if variant == "filter":
+        th.manual_seed(0)
+        PMCFilter(venv.layout).save(ckpt)
+        fx_kwargs = filter_features_kwargs(str(ckpt), layout=venv.layout)
+    else:
+        fx_kwargs = observation_variant_kwargs(variant, venv.layout)
+    model = MADDPG(
+        "MlpPolicy", venv, seed=0, learning_starts=20, batch_size=16, buffer_size=6_000,
+        policy_kwargs={**SMALL_NETS, "features_extractor_class": FilterFeaturesExtractor,
+                       "features_extractor_kwargs": fx_kwargs},
+    )  # fmt: skip
+    frozen = {k: v.clone() for k, v in model.policy.state_dict().items() if ".filter." in k}
+    assert (len(frozen) > 0) == (variant == "filter")
+    model.learn(12 * 40)
+    assert model._n_updates > 0
+    for k, v in model.policy.state_dict().items():
+        if k in frozen:
+            assert th.equal(v, frozen[k]), k  # bit-identical after learn()
+    model.save(tmp_path / "m.zip")
+    ckpt.unlink(missing_ok=True)  # the zip must carry the filter
+    loaded = MADDPG.load(tmp_path / "m.zip", env=venv)
+    obs = venv.reset()
+    np.testing.assert_array_equal(
+        loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0]
+    )
