@@ -1,4 +1,6 @@
-"""Benchmarks: ``python -m sb3_pmc.bench env`` and ``python -m sb3_pmc.bench filters``.
+"""Benchmarks: ``python -m sb3_pmc.bench env``, ``... filters`` and ``... train``.
+
+``train`` measures MADDPG training throughput (see :mod:`sb3_pmc.train_bench`).
 
 ``filters`` trains every filter on the random and the heuristic dataset and writes the
 paper's Tables 1 and 2 for our data (see :mod:`sb3_pmc.filter_tables`).
@@ -135,7 +137,25 @@ def main(argv: list[str] | None = None) -> None:
     p_f.add_argument("--conf", default=None, help="filters YAML (default zoo_configs/filters.yml)")
     p_f.add_argument("--seed", type=int, default=0)
     p_f.add_argument("--tensorboard-log", default=None)
+    p_t = sub.add_parser("train", help="MADDPG training throughput (env steps/s with updates)")
+    p_t.add_argument("--env-steps", type=int, default=20_000, help="env steps of the timed learn()")
+    p_t.add_argument("--threads", type=int, default=1, help="torch threads")
+    p_t.add_argument("--copies", type=int, default=8)
+    p_t.add_argument("--filter", default=None, help="PMC checkpoint (default: an untrained PMC)")
+    p_t.add_argument("--seed", type=int, default=0)
+    p_t.add_argument("--out", help="also write the numbers as JSON here")
     args = parser.parse_args(argv)
+
+    if args.what == "train":
+        from sb3_pmc.train_bench import bench_train, print_train
+
+        if args.env_steps < 1 or args.threads < 1 or args.copies < 1:
+            parser.error("--env-steps, --threads and --copies must be >= 1")
+        result = bench_train(args.env_steps, args.threads, args.seed, args.filter, {"n_copies": args.copies})
+        print_train(result)
+        if args.out:
+            write_json(args.out, {"provenance": provenance(), "train": result})
+            print(f"wrote {args.out}")
 
     if args.what == "filters":
         from sb3_pmc.filter_tables import MODELS, build_tables

@@ -89,7 +89,7 @@ def test_actor_acts_on_the_batch_on_shuffled_rows_and_on_one_agent_alone():
     for i in (0, 5, 7):
         alone, _ = model.predict(obs[i], deterministic=True)
         np.testing.assert_allclose(alone, batch[i], rtol=1e-6)
-    assert len(model.actor.mu) == 6  # one actor per agent by default
+    assert model.actor.mu.groups == 6  # one actor per agent by default
 
 
 def test_defaults_are_maddpg_and_matd3_is_an_option():
@@ -105,7 +105,7 @@ def test_defaults_are_maddpg_and_matd3_is_an_option():
     shared = MADDPG("MlpPolicy", venv, seed=0, policy_kwargs={**SMALL_NETS, "share_parameters": True}, buffer_size=6_000,
                     learning_starts=10, batch_size=8)  # fmt: skip
     shared.learn(6 * 30)
-    assert len(shared.actor.mu) == 1
+    assert shared.actor.mu.groups == 1
 
 
 def test_learns_to_meet_within_a_small_budget():
@@ -211,3 +211,44 @@ def test_observation_variants_learn_save_and_load_and_the_filter_stays_frozen(va
     np.testing.assert_array_equal(
         loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0]
     )
+
+
+def test_grouped_networks_equal_separate_per_agent_networks():
+    from sb3_pmc.maddpg.policies import GroupedMLP
+
+    th.manual_seed(0)
+    net = GroupedMLP(3, 5, 2, [4, 4], th.nn.ReLU, squash=True)
+    x = th.randn(3, 7, 5)
+    out = net(x)
+    linears = [m for m in net if hasattr(m, "weight")]
+    for g in range(3):
+        h = x[g]
+        for i, lin in enumerate(linears):
+            h = h @ lin.weight[g] + lin.bias[g]
+            h = th.relu(h) if i < len(linears) - 1 else th.tanh(h)
+        th.testing.assert_close(out[g], h)
+
+
+def test_grouped_gradient_clipping_is_per_agent():
+    from sb3_pmc.maddpg.policies import GroupedMLP
+
+    net = GroupedMLP(2, 3, 1, [4], th.nn.ReLU, squash=False)
+    (net(th.randn(2, 8, 3)) * th.tensor([1000.0, 0.001]).view(2, 1, 1)).sum().backward()
+    before = [p.grad.clone() for p in net.parameters()]
+    net.clip_grad_norm_(0.5)
+    norms = th.stack([sum(p.grad[g].pow(2).sum() for p in net.parameters()) for g in range(2)]).sqrt()
+    th.testing.assert_close(norms[0], th.tensor(0.5), rtol=1e-4, atol=1e-6)  # the big one is clipped
+    for p, b in zip(net.parameters(), before, strict=True):
+        th.testing.assert_close(p.grad[1], b[1])  # the small one is untouched
+
+
+def test_cached_features_give_the_same_targets_as_recomputing_them():
+    venv = make_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
+    model = MADDPG("MlpPolicy", venv, seed=0, learning_starts=20, batch_size=16, **SMALL)
+    model.learn(12 * 30)
+    np.random.seed(0)
+    data = model.replay_buffer.sample(16)
+    assert model._frozen_shared_features()
+    with th.no_grad():
+        nf = model.critic_target.features(data.next_observations)
+    th.testing.assert_close(model.critic_targets(data), model.critic_targets(data, nf))

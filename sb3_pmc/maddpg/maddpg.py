@@ -153,16 +153,34 @@ class MADDPG(TD3):
         """Env steps done so far (``num_timesteps`` counts agent steps)."""
         return self.num_timesteps // self.n_agents
 
+    def _frozen_shared_features(self) -> bool:
+        # Extractors without trainable parameters (flatten, the frozen filter) shared by actor
+        # and critic give the same features to both: compute them once per batch.
+        fx = self.policy.actor.features_extractor
+        return self.policy.share_features_extractor and not any(p.requires_grad for p in fx.parameters())
+
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
         actor_losses, critic_losses = [], []
+        cache = self._frozen_shared_features()
         for _ in range(gradient_steps):
             self._n_updates += 1
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             n = data.rewards.shape[1]
-            target_q = self.critic_targets(data)
-            current_q = self.critic(data.observations, data.actions)
+            features = next_features = None
+            if cache:
+                with th.no_grad():
+                    features = self.critic.features(data.observations)
+                    next_features = self.critic_target.features(data.next_observations)
+            target_q = self.critic_targets(data, next_features)
+            if features is None:
+                current_q = self.critic(data.observations, data.actions)
+            else:
+                current_q = tuple(
+                    self.critic.q_from_features(features, data.actions, k)
+                    for k in range(self.critic.n_critics)
+                )
             # each agent's critic on its own reward: the sum over agents of per-agent MSEs
             critic_loss = sum(F.mse_loss(q, target_q, reduction="none").mean(dim=0).sum() for q in current_q)
             critic_losses.append(critic_loss.item() / n)
@@ -172,7 +190,7 @@ class MADDPG(TD3):
             self.critic.optimizer.step()
 
             if self._n_updates % self.policy_delay == 0:
-                actor_losses.append(self._actor_step(data) / n)
+                actor_losses.append(self._actor_step(data, features) / n)
                 polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
                 polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
                 polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
@@ -184,33 +202,52 @@ class MADDPG(TD3):
         self.logger.record("train/critic_loss", np.mean(critic_losses))
 
     @th.no_grad()
-    def critic_targets(self, data) -> th.Tensor:
+    def critic_targets(self, data, next_features: th.Tensor | None = None) -> th.Tensor:
         """``(B, A)`` TD targets ``r_i + gamma * (1 - terminated) * min_k Q'_k,i(o', mu'(o'))``.
 
         :param data: a :class:`JointReplayBufferSamples` batch (``dones`` is 0 for a
             time-limit truncation, so it bootstraps).
+        :param next_features: the target networks' ``(B, A * F)`` features of the next
+            observations, when already computed.
         """
-        next_actions = self.actor_target.forward_joint(data.next_observations)
+        next_obs = data.next_observations
+        if next_features is None:
+            next_features = self.critic_target.features(next_obs)
+            next_actions = self.actor_target.forward_joint(next_obs)
+        else:
+            b, a = next_obs.shape[:2]
+            next_actions = self.actor_target.actions_from_features(next_features.view(b, a, -1))
         if self.target_policy_noise > 0:
             noise = th.randn_like(next_actions) * self.target_policy_noise
             next_actions = (
                 next_actions + noise.clamp(-self.target_noise_clip, self.target_noise_clip)
             ).clamp(-1, 1)
-        next_q = th.stack(self.critic_target(data.next_observations, next_actions)).min(dim=0).values
+        next_q = (
+            th.stack(
+                [
+                    self.critic_target.q_from_features(next_features, next_actions, k)
+                    for k in range(self.critic_target.n_critics)
+                ]
+            )
+            .min(dim=0)
+            .values
+        )
         return data.rewards + (1 - data.dones) * self.gamma * next_q
 
-    def _actor_step(self, data) -> float:
+    def _actor_step(self, data, features: th.Tensor | None = None) -> float:
         """One actor update: agent i's fresh action, every other agent's from the buffer."""
         obs, actions = data.observations, data.actions
         b, n, _ = actions.shape
-        fresh = self.actor.forward_joint(obs)  # (B, A, d)
+        if features is None:
+            fresh = self.actor.forward_joint(obs)  # (B, A, d)
+            with th.no_grad():
+                features = self.critic.features(obs)
+        else:
+            fresh = self.actor.actions_from_features(features.view(b, n, -1))
         # variant i (first axis) replaces slot i only: (A, B, A, d)
         eye = th.eye(n, device=fresh.device).view(n, 1, n, 1)
         joint = eye * fresh.unsqueeze(0) + (1 - eye) * actions.unsqueeze(0)
-        with th.no_grad():
-            features = self.critic.features(obs)
-        q = self.critic.q_from_features(features.repeat(n, 1), joint.reshape(n * b, n, -1), 0).view(n, b, n)
-        own_q = q.diagonal(dim1=0, dim2=2)  # (B, A): Q_i of variant i
+        own_q = self.critic.q_own(features, joint, 0)  # (B, A): Q_i of variant i
         actor_loss = -own_q.mean(dim=0).sum()
         self.actor.optimizer.zero_grad()
         actor_loss.backward()
@@ -222,10 +259,12 @@ class MADDPG(TD3):
         if self.max_grad_norm is None:
             return
         # per agent network, so one agent's large gradient does not shrink the others'
-        nets = module.mu if hasattr(module, "mu") else [net for critic in module.q_networks for net in critic]
+        nets = [module.mu] if hasattr(module, "mu") else list(module.q_networks)
+        for net in nets:
+            net.clip_grad_norm_(self.max_grad_norm)
         trainable = [p for p in module.features_extractor.parameters() if p.requires_grad]
-        for params in [list(net.parameters()) for net in nets] + ([trainable] if trainable else []):
-            th.nn.utils.clip_grad_norm_(params, self.max_grad_norm)
+        if trainable:
+            th.nn.utils.clip_grad_norm_(trainable, self.max_grad_norm)
 
     def learn(
         self: SelfMADDPG,

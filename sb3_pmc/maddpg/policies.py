@@ -21,7 +21,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BaseModel, BasePolicy
 from stable_baselines3.common.preprocessing import get_action_dim
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor, create_mlp
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.td3.policies import TD3Policy
 from torch import nn
@@ -31,14 +31,69 @@ from fugitive_escape.observation import ObservationLayout
 OUTPUT_INIT = 3e-3
 
 
-def _mlp(
-    in_dim: int, out_dim: int, net_arch: list[int], activation_fn: type[nn.Module], squash: bool
-) -> nn.Sequential:
-    net = nn.Sequential(*create_mlp(in_dim, out_dim, net_arch, activation_fn, squash_output=squash))
-    last = [m for m in net if isinstance(m, nn.Linear)][-1]
-    nn.init.uniform_(last.weight, -OUTPUT_INIT, OUTPUT_INIT)
-    nn.init.uniform_(last.bias, -OUTPUT_INIT, OUTPUT_INIT)
-    return net
+class GroupedLinear(nn.Module):
+    """``G`` independent linear layers applied in one batched matmul: ``(G, B, in) -> (G, B, out)``.
+
+    One per-agent network per group; initialised like :class:`torch.nn.Linear`.
+
+    :param groups: number of independent layers (agents).
+    :param in_features: input size.
+    :param out_features: output size.
+    """
+
+    def __init__(self, groups: int, in_features: int, out_features: int) -> None:
+        super().__init__()
+        bound = 1.0 / in_features**0.5
+        self.weight = nn.Parameter(th.empty(groups, in_features, out_features).uniform_(-bound, bound))
+        self.bias = nn.Parameter(th.empty(groups, 1, out_features).uniform_(-bound, bound))
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        return th.baddbmm(self.bias, x, self.weight)
+
+
+class GroupedMLP(nn.Sequential):
+    """``G`` MLPs of the same shape (one per agent), evaluated together.
+
+    :param groups: number of networks.
+    :param in_dim: input size.
+    :param out_dim: output size.
+    :param net_arch: hidden layer sizes.
+    :param activation_fn: hidden activation.
+    :param squash: tanh on the output (actors).
+    """
+
+    def __init__(
+        self,
+        groups: int,
+        in_dim: int,
+        out_dim: int,
+        net_arch: list[int],
+        activation_fn: type[nn.Module],
+        squash: bool,
+    ) -> None:
+        layers: list[nn.Module] = []
+        d = in_dim
+        for h in net_arch:
+            layers += [GroupedLinear(groups, d, h), activation_fn()]
+            d = h
+        last = GroupedLinear(groups, d, out_dim)
+        nn.init.uniform_(last.weight, -OUTPUT_INIT, OUTPUT_INIT)
+        nn.init.uniform_(last.bias, -OUTPUT_INIT, OUTPUT_INIT)
+        layers.append(last)
+        if squash:
+            layers.append(nn.Tanh())
+        super().__init__(*layers)
+        self.groups = groups
+
+    def clip_grad_norm_(self, max_norm: float) -> None:
+        """Clip the gradient of each group's network to ``max_norm`` separately."""
+        grads = [p.grad for p in self.parameters() if p.grad is not None]
+        if not grads:
+            return
+        sq = sum(g.pow(2).flatten(1).sum(dim=1) for g in grads)
+        scale = (max_norm / (sq.sqrt() + 1e-6)).clamp(max=1.0)
+        for g in grads:
+            g.mul_(scale.view(-1, *([1] * (g.dim() - 1))))
 
 
 class MultiAgentActor(BasePolicy):
@@ -80,9 +135,8 @@ class MultiAgentActor(BasePolicy):
         self.n_agents, self.identity, self.share_parameters = n_agents, tuple(identity), share_parameters
         action_dim = get_action_dim(action_space)
         self.action_dim = action_dim
-        self.mu = nn.ModuleList(
-            _mlp(features_dim, action_dim, net_arch, activation_fn, squash=True)
-            for _ in range(1 if share_parameters else n_agents)
+        self.mu = GroupedMLP(
+            1 if share_parameters else n_agents, features_dim, action_dim, net_arch, activation_fn, True
         )
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
@@ -105,23 +159,24 @@ class MultiAgentActor(BasePolicy):
     def forward(self, obs: th.Tensor) -> th.Tensor:
         """Actions ``(B, act_dim)`` for rows of any agents, each by its own actor."""
         features = self.extract_features(obs, self.features_extractor)
+        b = features.shape[0]
         if self.share_parameters:
-            return self.mu[0](features)
-        ids = self.agent_ids(obs)
-        out = features.new_zeros((features.shape[0], self.action_dim))
-        for k, net in enumerate(self.mu):
-            rows = ids == k
-            if rows.any():
-                out[rows] = net(features[rows])
-        return out
+            return self.mu(features.unsqueeze(0))[0]
+        every = self.mu(features.unsqueeze(0).expand(self.n_agents, b, -1))  # (A, B, d): all actors
+        return every[self.agent_ids(obs), th.arange(b, device=features.device)]
 
     def forward_joint(self, obs: th.Tensor) -> th.Tensor:
         """Actions ``(B, A, act_dim)`` for joint observations ``(B, A, D)`` (slot k = agent k)."""
         b, a, d = obs.shape
         features = self.extract_features(obs.reshape(b * a, d), self.features_extractor).view(b, a, -1)
+        return self.actions_from_features(features)
+
+    def actions_from_features(self, features: th.Tensor) -> th.Tensor:
+        """Actions ``(B, A, act_dim)`` from joint features ``(B, A, F)``."""
+        b, a, f = features.shape
         if self.share_parameters:
-            return self.mu[0](features)
-        return th.stack([net(features[:, k]) for k, net in enumerate(self.mu)], dim=1)
+            return self.mu(features.reshape(1, b * a, f)).view(b, a, -1)
+        return self.mu(features.transpose(0, 1)).transpose(0, 1)
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         return self(observation)
@@ -167,10 +222,9 @@ class CentralCritic(BaseModel):
         self.share_features_extractor = share_features_extractor
         self.action_dim = get_action_dim(action_space)
         in_dim = n_agents * (features_dim + self.action_dim) + (n_agents if share_parameters else 0)
-        per_critic = 1 if share_parameters else n_agents
+        groups = 1 if share_parameters else n_agents
         self.q_networks = nn.ModuleList(
-            nn.ModuleList(_mlp(in_dim, 1, net_arch, activation_fn, squash=False) for _ in range(per_critic))
-            for _ in range(n_critics)
+            GroupedMLP(groups, in_dim, 1, net_arch, activation_fn, squash=False) for _ in range(n_critics)
         )
         self.register_buffer("_agent_onehot", th.eye(n_agents), persistent=False)
 
@@ -182,14 +236,28 @@ class CentralCritic(BaseModel):
         return f.reshape(b, -1)
 
     def q_from_features(self, features: th.Tensor, actions: th.Tensor, critic: int = 0) -> th.Tensor:
-        """``(B, A)``: critic ``critic``'s Q of every agent."""
+        """``(B, A)``: critic ``critic``'s Q of every agent for joint ``actions (B, A, d)``."""
         x = th.cat([features, actions.reshape(actions.shape[0], -1)], dim=1)
-        nets = self.q_networks[critic]
+        return self._q(x.unsqueeze(0).expand(self.n_agents, -1, -1), critic)
+
+    def q_own(self, features: th.Tensor, joint: th.Tensor, critic: int = 0) -> th.Tensor:
+        """``(B, A)``: ``Q_i`` of agent ``i`` on its own action variant ``joint[i] (B, A, d)``.
+
+        :param features: ``(B, A * F)`` joint features.
+        :param joint: ``(A, B, A, d)``, variant ``i`` for agent ``i``.
+        """
+        a, b = joint.shape[:2]
+        x = th.cat([features.unsqueeze(0).expand(a, -1, -1), joint.reshape(a, b, -1)], dim=2)
+        return self._q(x, critic)
+
+    def _q(self, x: th.Tensor, critic: int) -> th.Tensor:
+        # x: (A, B, in), row block i is what agent i's critic sees
+        net = self.q_networks[critic]
         if self.share_parameters:
-            b, a = x.shape[0], self.n_agents
-            tagged = th.cat([x.unsqueeze(1).expand(b, a, -1), self._agent_onehot.expand(b, a, a)], dim=2)
-            return nets[0](tagged).squeeze(-1)
-        return th.cat([net(x) for net in nets], dim=1)
+            a, b = x.shape[:2]
+            tagged = th.cat([x, self._agent_onehot[:, None, :].expand(a, b, a)], dim=2)
+            return net(tagged.reshape(1, a * b, -1)).view(a, b).T
+        return net(x).squeeze(-1).T
 
     def forward(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
         """Every critic's ``(B, A)`` Q-values of joint ``obs (B, A, D)``, ``actions (B, A, d)``."""
@@ -216,7 +284,9 @@ class MADDPGPolicy(TD3Policy):
     :param optimizer_class: optimizer (Adam).
     :param optimizer_kwargs: its keyword arguments.
     :param n_critics: critics per agent (1: MADDPG; 2: MATD3's twin critics).
-    :param share_features_extractor: share the extractor between actor and critic.
+    :param share_features_extractor: share the extractor between actor and critic (default:
+        yes, unlike TD3: our extractors have no trainable parameters, so the features of a
+        batch are computed once and the frozen filter is stored twice instead of four times).
     :param n_agents: agents per env copy (set by :class:`MADDPG` from the env).
     :param layout: the env's observation layout (``ObservationLayout.to_dict()``), for the
         agent identity field; set by :class:`MADDPG` from the env.
@@ -238,7 +308,7 @@ class MADDPGPolicy(TD3Policy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         n_critics: int = 1,
-        share_features_extractor: bool = False,
+        share_features_extractor: bool = True,
         n_agents: int | None = None,
         layout: dict | None = None,
         share_parameters: bool = False,
