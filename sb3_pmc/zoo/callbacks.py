@@ -1,0 +1,482 @@
+"""Callbacks of the zoo-style training loop; every frequency is in env steps.
+
+- :class:`EvalCallback`: every ``eval_freq`` env steps, a few fixed evaluation episodes
+  (seeds :data:`VALIDATION_SEED` + i, disjoint from training, from the datasets and from
+  the Table-3 test seeds of :mod:`sb3_pmc.evaluate`); logs ``eval/team_reward``,
+  ``eval/detection_rate``, ``eval/closest_distance`` (and ``eval/filter_ll`` with a filter),
+  appends to ``evaluations.npz`` and keeps ``best_model.zip`` — the model with the highest
+  mean evaluation *team reward* (the quantity MADDPG maximises).
+- :class:`CheckpointCallback`: ``rl_model_<env steps>_steps.zip`` every ``save_freq`` env
+  steps, written atomically (temp file in the same folder, then ``os.replace``).
+- :class:`EpisodeLogCallback`: one line per finished training episode (copy) in
+  ``progress_episodes.csv`` and TensorBoard ``rollout/team_reward`` /
+  ``rollout/detection_rate`` with the training-episode number as the step, for the curve
+  "team reward vs training episodes".
+- :class:`NoiseDecayCallback`: the ``lin_`` exploration-noise schedule.
+- :class:`ProgressBarCallback`: a tqdm bar over env steps.
+
+TensorBoard steps: SB3's own scalars (``train/*``, ``time/*``) use SB3's ``num_timesteps``
+(agent rows); ``eval/*`` use env steps; ``rollout/team_reward`` and ``rollout/detection_rate``
+use the training-episode number.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Logger, TensorBoardOutputFormat
+from stable_baselines3.common.noise import VectorizedActionNoise
+from stable_baselines3.common.save_util import save_to_pkl
+from tqdm import tqdm
+
+from sb3_pmc.evaluate import evaluate_policy_episodes
+from sb3_pmc.provenance import atomic_write_bytes
+from sb3_pmc.vec_env import make_vec_env
+from sb3_pmc.zoo.config import LinearSchedule
+
+#: First seed of the evaluation episodes run during training (model selection). Disjoint
+#: from the dataset seeds (0-299, 500-599), from sb3_pmc.evaluate's test seeds (100 000 +)
+#: and from training seeds (checked by the training loop).
+VALIDATION_SEED = 200_000
+EPISODE_CSV_FIELDS = (
+    "episode",
+    "env_steps",
+    "team_reward",
+    "detection_rate",
+    "closest_distance",
+    "length",
+    "reached_hideout",
+)
+
+
+def env_steps_of(model: BaseAlgorithm) -> int:
+    """Env steps done by ``model`` (SB3's ``num_timesteps`` counts one row per agent)."""
+    return model.num_timesteps // getattr(model, "n_agents", 1)
+
+
+def _atomic(path: str | os.PathLike, write) -> Path:
+    """Call ``write(file)`` on a temp file next to ``path``, then move it into place."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def atomic_save_model(model: BaseAlgorithm, path: str | os.PathLike) -> Path:
+    """``model.save(path)``, atomically: a reader never sees a half-written zip.
+
+    :param model: the model.
+    :param path: destination, ending in ``.zip``.
+    """
+    return _atomic(path, model.save)
+
+
+def atomic_save_replay_buffer(model, path: str | os.PathLike) -> Path:
+    """The model's replay buffer pickled to ``path`` (``.pkl``), atomically."""
+    return _atomic(path, lambda f: save_to_pkl(f, model.replay_buffer))
+
+
+def tensorboard_writer(logger: Logger):
+    """The ``SummaryWriter`` behind SB3's logger, or ``None`` without TensorBoard output."""
+    for fmt in getattr(logger, "output_formats", []):
+        if isinstance(fmt, TensorBoardOutputFormat):
+            return fmt.writer
+    return None
+
+
+class _EveryEnvSteps(BaseCallback):
+    """Fires :meth:`_trigger` when the env-step count crosses a multiple of ``freq``
+    (counted from 0, so a resumed run keeps the same schedule)."""
+
+    def __init__(self, freq: int, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        if freq < 1:
+            raise ValueError(f"freq must be >= 1 env steps, got {freq}")
+        self.freq = int(freq)
+        self._next = freq
+
+    def _init_callback(self) -> None:
+        self._next = (env_steps_of(self.model) // self.freq + 1) * self.freq
+
+    def _on_step(self) -> bool:
+        steps = env_steps_of(self.model)
+        if steps >= self._next:
+            self._next = (steps // self.freq + 1) * self.freq
+            self._trigger(steps)
+        return True
+
+    def _trigger(self, env_steps: int) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+class CheckpointCallback(_EveryEnvSteps):
+    """Save ``<prefix>_<env steps>_steps.zip`` every ``save_freq`` env steps, atomically.
+
+    :param save_freq: env steps between checkpoints.
+    :param save_path: the run folder.
+    :param name_prefix: file name prefix (the zoo's ``rl_model``).
+    :param save_replay_buffer: also ``<prefix>_replay_buffer_<env steps>_steps.pkl``; only
+        the newest is kept (they are large).
+    :param verbose: print a line per checkpoint.
+    """
+
+    def __init__(
+        self,
+        save_freq: int,
+        save_path: str | os.PathLike,
+        name_prefix: str = "rl_model",
+        save_replay_buffer: bool = False,
+        verbose: int = 0,
+    ) -> None:
+        super().__init__(save_freq, verbose)
+        self.save_path = Path(save_path)
+        self.name_prefix = name_prefix
+        self.save_replay_buffer = save_replay_buffer
+        self.last_path: Path | None = None
+
+    def _trigger(self, env_steps: int) -> None:
+        self.last_path = atomic_save_model(
+            self.model, self.save_path / f"{self.name_prefix}_{env_steps}_steps.zip"
+        )
+        if self.save_replay_buffer:
+            new = self.save_path / f"{self.name_prefix}_replay_buffer_{env_steps}_steps.pkl"
+            atomic_save_replay_buffer(self.model, new)
+            for old in self.save_path.glob(f"{self.name_prefix}_replay_buffer_*_steps.pkl"):
+                if old != new:
+                    old.unlink(missing_ok=True)
+        if self.verbose:
+            print(f"Saving model checkpoint to {self.last_path}")
+
+
+class EvalCallback(_EveryEnvSteps):
+    """Evaluate every ``eval_freq`` env steps on fixed episodes; keep the best model.
+
+    :param eval_freq: env steps between evaluations.
+    :param n_eval_episodes: episodes per evaluation (seeds ``seed .. seed + n - 1``).
+    :param env_kwargs: the training env's arguments.
+    :param save_path: the run folder (``best_model.zip``, ``evaluations.npz``).
+    :param seed: first evaluation seed.
+    :param verbose: print a line per evaluation.
+    """
+
+    def __init__(
+        self,
+        eval_freq: int,
+        n_eval_episodes: int,
+        env_kwargs: dict[str, Any],
+        save_path: str | os.PathLike,
+        seed: int = VALIDATION_SEED,
+        verbose: int = 0,
+    ) -> None:
+        super().__init__(eval_freq, verbose)
+        if n_eval_episodes < 1:
+            raise ValueError(f"n_eval_episodes must be >= 1, got {n_eval_episodes}")
+        self.n_eval_episodes = n_eval_episodes
+        self.env_kwargs = dict(env_kwargs)
+        self.save_path = Path(save_path)
+        self.seed = seed
+        self.history: dict[str, list] = {}
+        self.best_mean_reward = -np.inf
+
+    def _init_callback(self) -> None:
+        super()._init_callback()
+        # A resumed run appends to its evaluations (those past the checkpoint are dropped)
+        path = self.save_path / "evaluations.npz"
+        if path.exists() and not self.history:
+            with np.load(path) as data:
+                keep = data["timesteps"] <= env_steps_of(self.model)
+                self.history = {k: list(data[k][keep]) for k in data.files}
+            if self.history.get("results"):
+                self.best_mean_reward = float(np.max([np.mean(r) for r in self.history["results"]]))
+
+    def filter_module(self):
+        """The frozen filter of the actor's features extractor, or ``None``."""
+        extractor = getattr(getattr(self.model, "actor", None), "features_extractor", None)
+        return getattr(extractor, "filter", None) if getattr(extractor, "variant", None) == "filter" else None
+
+    def evaluate(self) -> dict[str, float]:
+        """Run the evaluation episodes now; log, save and return the means."""
+        start = time.perf_counter()
+        filt = self.filter_module()
+        if filt is None:
+            episodes = evaluate_policy_episodes(
+                self.model, self.n_eval_episodes, self.seed, self.env_kwargs, batch=10, progress=False
+            )
+            filter_ll = None
+        else:
+            episodes, filter_ll = evaluate_filter_episodes(
+                self.model, filt, self.n_eval_episodes, self.seed, self.env_kwargs
+            )
+        steps = env_steps_of(self.model)
+        rewards = [float(e["reward"]) for e in episodes]
+        means = {
+            "team_reward": float(np.mean(rewards)),
+            "detection_rate": float(np.mean([e["detection_rate"] for e in episodes])),
+            "closest_distance": float(np.mean([e["closest_distance"] for e in episodes])),
+            "length": float(np.mean([e["length"] for e in episodes])),
+            "reached_hideout": float(np.mean([e["reached_hideout"] for e in episodes])),
+        }
+        if filter_ll is not None:
+            means["filter_ll"] = filter_ll
+
+        writer = tensorboard_writer(self.logger)
+        for name, value in means.items():
+            self.logger.record(f"eval/{name}", value, exclude=("tensorboard",))  # stdout table
+            if writer is not None:
+                writer.add_scalar(f"eval/{name}", value, steps)
+        if writer is not None:
+            writer.flush()
+
+        record = {
+            "timesteps": steps,
+            "agent_timesteps": self.model.num_timesteps,
+            "results": rewards,
+            "ep_lengths": [int(e["length"]) for e in episodes],
+            "detection_rate": [float(e["detection_rate"]) for e in episodes],
+            "closest_distance": [float(e["closest_distance"]) for e in episodes],
+            "reached_hideout": [bool(e["reached_hideout"]) for e in episodes],
+        }
+        if filter_ll is not None:
+            record["filter_ll"] = filter_ll
+        for key, value in record.items():
+            self.history.setdefault(key, []).append(value)
+        buf = io.BytesIO()
+        np.savez(buf, **{k: np.asarray(v) for k, v in self.history.items()})
+        atomic_write_bytes(self.save_path / "evaluations.npz", buf.getvalue())
+
+        new_best = means["team_reward"] > self.best_mean_reward
+        if new_best:
+            self.best_mean_reward = means["team_reward"]
+            atomic_save_model(self.model, self.save_path / "best_model.zip")
+        if self.verbose:
+            extra = f", filter LL {filter_ll:.3f}" if filter_ll is not None else ""
+            print(
+                f"Eval at {steps} env steps ({len(episodes)} episodes, {time.perf_counter() - start:.1f} s): "
+                f"team reward {means['team_reward']:.3f}, detection rate {means['detection_rate']:.3f}, "
+                f"closest distance {means['closest_distance']:.3f}{extra}"
+                + (" - new best" if new_best else "")
+            )
+        return means
+
+    def _trigger(self, env_steps: int) -> None:
+        self.evaluate()
+
+
+def evaluate_filter_episodes(
+    model, filt: th.nn.Module, n_episodes: int, seed: int, env_kwargs: dict[str, Any], batch: int = 10
+) -> tuple[list[dict[str, Any]], float]:
+    """Like :func:`sb3_pmc.evaluate.evaluate_policy_episodes` (same seeds, same metrics),
+    plus the filter's mean log-likelihood of the true evader position over every searcher
+    observation of the recorded episodes (positions in map units, ``[0, 1]^2``).
+
+    :param model: the policy (SB3 ``predict``).
+    :param filt: the filter (``filt(obs) -> Mixture``), e.g. the features extractor's.
+    :param n_episodes: number of episodes.
+    :param seed: seed of the first episode.
+    :param env_kwargs: env arguments.
+    :param batch: episodes run side by side.
+    :return: per-episode metrics and the mean log-likelihood.
+    """
+    from sb3_pmc.filters import log_likelihood
+
+    device = model.device
+    episodes: list[dict[str, Any]] = []
+    ll_sum, ll_count = 0.0, 0
+
+    def score(obs: np.ndarray, positions: np.ndarray, map_size: float) -> None:
+        nonlocal ll_sum, ll_count
+        if len(obs) == 0:
+            return
+        with th.no_grad():
+            x = th.as_tensor(np.asarray(obs), dtype=th.float32, device=device)
+            y = th.as_tensor(positions / map_size, dtype=th.float32, device=device)
+            ll = log_likelihood(filt(x), y)
+        ll_sum += float(ll.sum())
+        ll_count += len(ll)
+
+    for start in range(0, n_episodes, batch):
+        copies = min(batch, n_episodes - start)
+        venv = make_vec_env(n_copies=copies, env_kwargs=env_kwargs, seed=seed + start)
+        map_size = float(venv.layout.map_size)
+        n = venv.n_agents
+        try:
+            obs = venv.reset()
+            positions = np.stack([info["evader_position"] for info in venv.reset_infos])
+            done_metrics: list[dict | None] = [None] * copies
+            episode_start = np.ones(venv.num_envs, dtype=bool)
+            while any(m is None for m in done_metrics):
+                live = np.array([done_metrics[i // n] is None for i in range(venv.num_envs)])
+                score(obs[live], positions[live], map_size)
+                actions, _ = model.predict(obs, episode_start=episode_start, deterministic=True)
+                obs, _, dones, infos = venv.step(actions)
+                episode_start = dones
+                positions = np.stack([info["evader_position"] for info in infos])
+                for c in range(copies):
+                    row = c * n
+                    if done_metrics[c] is None and dones[row]:
+                        # the final state: its observation is the terminal one, not the reset's
+                        final = np.stack([infos[row + k]["terminal_observation"] for k in range(n)])
+                        score(final, positions[row : row + n], map_size)
+                        done_metrics[c] = dict(infos[row]["episode_metrics"], seed=seed + start + c)
+        finally:
+            venv.close()
+        episodes.extend(done_metrics)  # type: ignore[arg-type]
+    return episodes, ll_sum / max(ll_count, 1)
+
+
+class EpisodeLogCallback(BaseCallback):
+    """Per finished training episode: ``rollout/team_reward`` and ``rollout/detection_rate``
+    (TensorBoard step = episode number) and a line in ``progress_episodes.csv``.
+
+    The team reward is the env's ``episode_metrics["reward"]``: the mean over the episode's
+    steps of the team's summed reward.
+
+    :param csv_path: the CSV file (appended to; a header when new).
+    :param n_agents: agents per env copy (rows ``c * n_agents`` start each copy).
+    :param start_episode: episodes already logged (a resumed run continues the count).
+    """
+
+    def __init__(self, csv_path: str | os.PathLike, n_agents: int, start_episode: int = 0) -> None:
+        super().__init__()
+        self.csv_path = Path(csv_path)
+        self.n_agents = n_agents
+        self.episode = start_episode
+        self._file = None
+        self._csv = None
+        self._writer = None
+
+    def _on_training_start(self) -> None:
+        new = not self.csv_path.exists() or self.csv_path.stat().st_size == 0
+        self._file = self.csv_path.open("a", newline="")
+        self._csv = csv.writer(self._file)
+        if new:
+            self._csv.writerow(EPISODE_CSV_FIELDS)
+        self._writer = tensorboard_writer(self.logger)
+
+    def _on_step(self) -> bool:
+        dones, infos = self.locals["dones"], self.locals["infos"]
+        for row in range(0, len(dones), self.n_agents):
+            if dones[row] and "episode_metrics" in infos[row]:
+                self._log(infos[row]["episode_metrics"])
+        return True
+
+    def _log(self, m: dict[str, Any]) -> None:
+        self.episode += 1
+        reward, detection = float(m["reward"]), float(m["detection_rate"])
+        self.logger.record_mean("rollout/team_reward", reward, exclude=("tensorboard",))
+        self.logger.record_mean("rollout/detection_rate", detection, exclude=("tensorboard",))
+        if self._writer is not None:
+            self._writer.add_scalar("rollout/team_reward", reward, self.episode)
+            self._writer.add_scalar("rollout/detection_rate", detection, self.episode)
+        self._csv.writerow(
+            [
+                self.episode,
+                env_steps_of(self.model),
+                f"{reward:.6g}",
+                f"{detection:.6g}",
+                f"{float(m['closest_distance']):.6g}",
+                int(m["length"]),
+                int(bool(m["reached_hideout"])),
+            ]
+        )
+        self._file.flush()
+
+    def _on_training_end(self) -> None:
+        if self._writer is not None:
+            self._writer.flush()
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+
+class NoiseDecayCallback(BaseCallback):
+    """Scale the exploration noise by a :class:`LinearSchedule` of training progress.
+
+    The scale at progress ``p`` (0 at the start, 1 at the end of this run's total) is
+    ``schedule(1 - min(1, p / decay_fraction))``: linear from ``schedule.start`` to
+    ``schedule.end`` over the first ``decay_fraction`` of training, then constant.
+
+    :param schedule: the noise scale schedule (``lin_<std>``).
+    :param decay_fraction: share of training over which it decays.
+    """
+
+    def __init__(self, schedule: LinearSchedule, decay_fraction: float = 1.0) -> None:
+        super().__init__()
+        self.schedule = schedule
+        self.decay_fraction = decay_fraction
+        self.sigma = schedule(1.0)
+
+    def _update(self) -> None:
+        noise = self.model.action_noise
+        if noise is None:
+            return
+        progress = 1.0 - self.model._current_progress_remaining
+        self.sigma = self.schedule(1.0 - min(1.0, progress / self.decay_fraction))
+        # SB3 makes one copy per row (VectorizedActionNoise); both noise classes keep _sigma
+        for n in noise.noises if isinstance(noise, VectorizedActionNoise) else [noise]:
+            n._sigma = np.full_like(np.asarray(n._sigma, dtype=float), self.sigma)
+
+    def _on_training_start(self) -> None:
+        self._update()
+
+    def _on_rollout_start(self) -> None:
+        self._update()
+
+    def _on_step(self) -> bool:
+        return True
+
+
+class ProgressBarCallback(BaseCallback):
+    """A tqdm bar over env steps, from where the run starts to ``total_env_steps``.
+
+    :param total_env_steps: the run's target (a resumed run starts part-way).
+    """
+
+    def __init__(self, total_env_steps: int) -> None:
+        super().__init__()
+        self.total = total_env_steps
+        self._bar: tqdm | None = None
+        self._last = 0
+
+    def _on_training_start(self) -> None:
+        self._last = env_steps_of(self.model)
+        self._bar = tqdm(
+            total=self.total, initial=self._last, unit="step", desc="env steps", dynamic_ncols=True
+        )
+
+    def _on_step(self) -> bool:
+        steps = env_steps_of(self.model)
+        self._bar.update(steps - self._last)
+        self._last = steps
+        return True
+
+    def _on_training_end(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None

@@ -1,0 +1,652 @@
+"""The schema of ``zoo_configs/maddpg.yml`` and its translation into :class:`MADDPG` arguments.
+
+The file follows rl-baselines3-zoo's format: one top-level block per experiment, named
+``<env id>`` or ``<env id>-<variant>`` (e.g. ``FugitiveEscape-v0-BaseObs``); top-level
+keys starting with ``_`` only hold YAML anchors and are not blocks. It is read with
+``yaml.safe_load`` and never passed to ``eval()``: every key is checked against
+:data:`HYPERPARAMS` (an unknown key, a typo or a wrong type is a :class:`ValueError` that
+names the key and suggests the closest allowed one), and classes are named by dotted path
+and imported only if the path is in :data:`ALLOWED_CLASSES`.
+
+Units: ``n_timesteps``, ``learning_starts``, ``buffer_size`` and ``train_freq`` are *env
+steps* (one step of one env copy). :func:`resolve` converts them: the first three times
+``n_agents`` (SB3 counts one row per agent), ``train_freq`` into VecEnv steps
+``max(1, round(train_freq / n_envs))`` (each VecEnv step is ``n_envs`` env steps); a
+``train_freq`` of ``[k, episode]`` means ``k`` finished copy-episodes (SB3: ``k * n_agents``
+rows).
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import importlib
+import math
+import os
+import re
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+#: Dotted class paths a config may name, and what each may be used for.
+ALLOWED_CLASSES: dict[str, str] = {
+    "torch.nn.ReLU": "activation",
+    "torch.nn.Tanh": "activation",
+    "torch.nn.ELU": "activation",
+    "torch.nn.LeakyReLU": "activation",
+    "torch.nn.SiLU": "activation",
+    "torch.nn.GELU": "activation",
+    "torch.optim.Adam": "optimizer",
+    "torch.optim.AdamW": "optimizer",
+    "torch.optim.RMSprop": "optimizer",
+    "torch.optim.SGD": "optimizer",
+    "sb3_pmc.extractor.FilterFeaturesExtractor": "features_extractor",
+    "stable_baselines3.common.noise.NormalActionNoise": "noise",
+    "stable_baselines3.common.noise.OrnsteinUhlenbeckActionNoise": "noise",
+}
+#: ``noise_type`` short names (the zoo's) and the class each stands for.
+NOISE_TYPES: dict[str, str] = {
+    "normal": "stable_baselines3.common.noise.NormalActionNoise",
+    "ornstein-uhlenbeck": "stable_baselines3.common.noise.OrnsteinUhlenbeckActionNoise",
+}
+DEFAULT_EXTRACTOR = "sb3_pmc.extractor.FilterFeaturesExtractor"
+#: ``--algo`` presets applied over the YAML block (before ``-params``). MATD3 = MADDPG with
+#: TD3's twin critics, target policy smoothing and delayed actor updates.
+ALGO_PRESETS: dict[str, dict[str, Any]] = {
+    "maddpg": {},
+    "matd3": {"policy_kwargs.n_critics": 2, "policy_delay": 2, "target_policy_noise": 0.2},
+}
+_LIN = re.compile(r"^lin_(.+)$")
+
+
+class LinearSchedule:
+    """A schedule ``start -> end`` linear in SB3's ``progress_remaining`` (1 at the start of
+    training, 0 at the end); what ``lin_<start>`` in the YAML means (``end`` = 0).
+
+    A class, not a lambda, so the saved model pickles it by reference.
+
+    :param start: value at the start of training.
+    :param end: value at the end.
+    """
+
+    def __init__(self, start: float, end: float = 0.0) -> None:
+        self.start = float(start)
+        self.end = float(end)
+
+    def __call__(self, progress_remaining: float) -> float:
+        return self.end + (self.start - self.end) * float(progress_remaining)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, LinearSchedule) and (self.start, self.end) == (other.start, other.end)
+
+    def __hash__(self) -> int:
+        return hash((self.start, self.end))
+
+    def __repr__(self) -> str:
+        return f"LinearSchedule(start={self.start!r}, end={self.end!r})"
+
+
+# -- value checkers: (value, key) -> normalised value, or ValueError naming the key ----------
+def _fail(key: str, problem: str) -> ValueError:
+    return ValueError(f"{key!r}: {problem}")
+
+
+def _type_name(value: Any) -> str:
+    return "null" if value is None else type(value).__name__
+
+
+def _number(value: Any, key: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        hint = ""
+        if isinstance(value, str) and re.fullmatch(r"[-+]?\d+(\.\d*)?[eE][-+]?\d+", value.strip()):
+            # PyYAML reads 1e-3 (no dot) as a string
+            hint = f" (PyYAML reads {value!r} as a string: write !!float {value} or put a dot in it)"
+        raise _fail(key, f"expected a number, got {_type_name(value)} {value!r}{hint}")
+    if not math.isfinite(value):
+        raise _fail(key, f"expected a finite number, got {value!r}")
+    return float(value)
+
+
+def _int(minimum: int) -> Callable[[Any, str], int]:
+    def check(value: Any, key: str) -> int:
+        # !!float 3e5 is a float: accept whole numbers written that way (zoo style)
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise _fail(key, f"expected an integer, got {_type_name(value)} {value!r}")
+        if value < minimum:
+            raise _fail(key, f"must be >= {minimum}, got {value}")
+        return value
+
+    return check
+
+
+def _float(lo: float, hi: float = math.inf, lo_open: bool = False) -> Callable[[Any, str], float]:
+    def check(value: Any, key: str) -> float:
+        x = _number(value, key)
+        if x < lo or (lo_open and x == lo) or x > hi:
+            bounds = f"{'(' if lo_open else '['}{lo}, {hi}]"
+            raise _fail(key, f"must be in {bounds}, got {x}")
+        return x
+
+    return check
+
+
+def _optional(inner: Callable[[Any, str], Any]) -> Callable[[Any, str], Any]:
+    def check(value: Any, key: str) -> Any:
+        return None if value is None else inner(value, key)
+
+    return check
+
+
+def _bool(value: Any, key: str) -> bool:
+    if not isinstance(value, bool):
+        raise _fail(key, f"expected true or false, got {_type_name(value)} {value!r}")
+    return value
+
+
+def _choice(*choices: str) -> Callable[[Any, str], str]:
+    def check(value: Any, key: str) -> str:
+        if value not in choices:
+            raise _fail(key, f"expected one of {', '.join(map(repr, choices))}, got {value!r}")
+        return value
+
+    return check
+
+
+def _schedule(positive: bool) -> Callable[[Any, str], float | str]:
+    """A number, or ``lin_<number>`` (kept as the string; :func:`parse_schedule` builds it)."""
+
+    def check(value: Any, key: str) -> float | str:
+        if isinstance(value, str):
+            parse_schedule(value, key)
+            return value
+        x = _number(value, key)
+        if x < 0 or (positive and x == 0):
+            raise _fail(key, f"must be {'> 0' if positive else '>= 0'}, got {x}")
+        return x
+
+    return check
+
+
+def parse_schedule(value: float | str, key: str = "learning_rate") -> float | LinearSchedule:
+    """A constant, or the :class:`LinearSchedule` of ``"lin_<start>"`` (``start -> 0``).
+
+    :param value: a number or ``"lin_<float>"``.
+    :param key: the config key, for the error message.
+    :raises ValueError: anything else.
+    """
+    if isinstance(value, str):
+        m = _LIN.match(value.strip())
+        try:
+            start = float(m.group(1)) if m else math.nan
+        except ValueError:
+            start = math.nan
+        if not math.isfinite(start) or start < 0:
+            raise _fail(key, f"expected a number or lin_<number> (e.g. lin_5e-4), got {value!r}")
+        return LinearSchedule(start, 0.0)
+    return float(value)
+
+
+def _allowed_class(group: str | None) -> Callable[[Any, str], str]:
+    """A dotted class path of ``group`` in :data:`ALLOWED_CLASSES` (``None``: any group)."""
+
+    def check(value: Any, key: str) -> str:
+        if not isinstance(value, str):
+            raise _fail(key, f"expected a dotted class path, got {_type_name(value)} {value!r}")
+        allowed = [path for path, g in ALLOWED_CLASSES.items() if group is None or g == group]
+        if value not in allowed:
+            close = difflib.get_close_matches(value, allowed, n=1, cutoff=0.5)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise _fail(key, f"class {value!r} is not in the allow-list{hint}; allowed: {', '.join(allowed)}")
+        return value
+
+    return check
+
+
+def resolve_class(path: str, key: str = "class") -> type:
+    """Import the class at dotted ``path``, only if it is in :data:`ALLOWED_CLASSES`.
+
+    :param path: e.g. ``"torch.nn.ReLU"``.
+    :param key: the config key, for the error message.
+    :raises ValueError: a path outside the allow-list.
+    """
+    if path not in ALLOWED_CLASSES:
+        _allowed_class(None)(path, key)  # raises, listing the allow-list
+    module, _, name = path.rpartition(".")
+    return getattr(importlib.import_module(module), name)
+
+
+def _noise_type(value: Any, key: str) -> str | None:
+    if value is None or value in NOISE_TYPES:
+        return value
+    if isinstance(value, str) and value in ALLOWED_CLASSES:
+        return _allowed_class("noise")(value, key)
+    choices = [*NOISE_TYPES, *(p for p, g in ALLOWED_CLASSES.items() if g == "noise")]
+    close = difflib.get_close_matches(str(value), choices, n=1, cutoff=0.5)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    raise _fail(key, f"unknown noise type {value!r}{hint}; choose from {', '.join(choices)} or null")
+
+
+def _train_freq(value: Any, key: str) -> int | list:
+    if isinstance(value, list | tuple):
+        if len(value) != 2 or value[1] not in ("step", "episode"):
+            raise _fail(key, f"expected an integer or [integer, step|episode], got {value!r}")
+        return [_int(1)(value[0], key), value[1]]
+    return _int(1)(value, key)
+
+
+def _int_list(value: Any, key: str) -> list[int]:
+    if not isinstance(value, list):
+        raise _fail(key, f"expected a list of layer sizes, got {_type_name(value)} {value!r}")
+    return [_int(1)(v, f"{key}[{i}]") for i, v in enumerate(value)]
+
+
+def _net_arch(value: Any, key: str) -> list[int] | dict[str, list[int]]:
+    if isinstance(value, dict):
+        _check_keys(value, {"pi", "qf"}, key)
+        missing = {"pi", "qf"} - set(value)
+        if missing:
+            raise _fail(key, f"needs both pi and qf, missing {', '.join(sorted(missing))}")
+        return {k: _int_list(v, f"{key}.{k}") for k, v in value.items()}
+    return _int_list(value, key)
+
+
+def _plain_mapping(value: Any, key: str) -> dict[str, Any]:
+    """A mapping of names to plain YAML scalars or lists of them."""
+    if not isinstance(value, dict):
+        raise _fail(key, f"expected a mapping, got {_type_name(value)} {value!r}")
+    for k, v in value.items():
+        items = v if isinstance(v, list) else [v]
+        if not isinstance(k, str) or not all(
+            isinstance(x, bool | int | float | str) or x is None for x in items
+        ):
+            raise _fail(f"{key}.{k}", f"expected a number, string, boolean or a list of them, got {v!r}")
+    return dict(value)
+
+
+def _env_kwargs(value: Any, key: str) -> dict[str, Any]:
+    value = _plain_mapping(value, key)
+    from fugitive_escape.config import FugitiveConfig
+
+    try:  # the env's own check names the bad argument and lists the valid ones
+        FugitiveConfig.from_kwargs(**value)
+    except (TypeError, ValueError) as err:
+        raise _fail(key, str(err)) from None
+    return value
+
+
+def _features_extractor(value: Any, key: str) -> dict[str, Any]:
+    from sb3_pmc.extractor import VARIANTS
+
+    if not isinstance(value, dict):
+        raise _fail(
+            key, f"expected a mapping like {{variant: filter, filter_checkpoint: PATH}}, got {value!r}"
+        )
+    _check_keys(value, {"variant", "filter_checkpoint", "class"}, key)
+    out = dict(value)
+    if "variant" not in out:
+        raise _fail(key, f"needs a variant: one of {', '.join(VARIANTS)}")
+    out["variant"] = _choice(*VARIANTS)(out["variant"], f"{key}.variant")
+    if "class" in out:
+        out["class"] = _allowed_class("features_extractor")(out["class"], f"{key}.class")
+    checkpoint = out.get("filter_checkpoint")
+    if out["variant"] == "filter":
+        if not isinstance(checkpoint, str) or not checkpoint:
+            raise _fail(
+                f"{key}.filter_checkpoint", f"variant filter needs a checkpoint path, got {checkpoint!r}"
+            )
+    elif checkpoint is not None:
+        raise _fail(f"{key}.filter_checkpoint", f"only variant filter uses a filter, not {out['variant']!r}")
+    return out
+
+
+POLICY_KWARGS: dict[str, Callable[[Any, str], Any]] = {
+    "net_arch": _net_arch,
+    "activation_fn": _allowed_class("activation"),
+    "n_critics": _int(1),
+    "share_parameters": _bool,
+    "share_features_extractor": _bool,
+    "optimizer_class": _allowed_class("optimizer"),
+    "optimizer_kwargs": _plain_mapping,
+    "features_extractor": _features_extractor,
+}
+
+
+def _policy_kwargs(value: Any, key: str) -> dict[str, Any]:
+    if isinstance(value, str):
+        raise _fail(
+            key,
+            "must be a YAML mapping (e.g. {net_arch: [64, 64]}), not a string: strings are never eval()ed",
+        )
+    if not isinstance(value, dict):
+        raise _fail(key, f"expected a mapping, got {_type_name(value)} {value!r}")
+    _check_keys(value, set(POLICY_KWARGS), key)
+    return {k: POLICY_KWARGS[k](v, f"{key}.{k}") for k, v in value.items()}
+
+
+@dataclass(frozen=True)
+class Param:
+    """One allowed key of a block.
+
+    :param check: ``check(value, key)`` -> normalised value; raises ``ValueError``.
+    :param default: used when the block omits the key (``None``: MADDPG's own default).
+    :param doc: one line for the documentation.
+    """
+
+    check: Callable[[Any, str], Any]
+    default: Any = None
+    doc: str = ""
+
+
+#: Every key a block may hold. Step counts are env steps.
+HYPERPARAMS: dict[str, Param] = {
+    "n_timesteps": Param(_int(1), None, "env steps of training (x n_agents = SB3 total_timesteps)"),
+    "policy": Param(_choice("MlpPolicy"), "MlpPolicy", "the policy class alias"),
+    "policy_kwargs": Param(_policy_kwargs, None, "a YAML mapping (see POLICY_KWARGS)"),
+    "n_envs": Param(_int(1), 1, "env copies in the VecEnv"),
+    "env_kwargs": Param(_env_kwargs, None, "arguments of the env"),
+    "learning_rate": Param(_schedule(positive=True), None, "a number or lin_<number>"),
+    "buffer_size": Param(_int(1), 200_000, "replay capacity in env steps (x n_agents rows)"),
+    "learning_starts": Param(_int(0), 1_000, "env steps of uniform random actions before updates"),
+    "batch_size": Param(_int(1), None, "joint transitions per update"),
+    "train_freq": Param(_train_freq, 1, "env steps between updates, or [k, episode]"),
+    "gradient_steps": Param(_int(1), None, "updates per train_freq"),
+    "gamma": Param(_float(0.0, 1.0), None, "discount"),
+    "tau": Param(_float(0.0, 1.0, lo_open=True), None, "Polyak coefficient"),
+    "policy_delay": Param(_int(1), None, "critic updates per actor update (TD3; 1 for MADDPG)"),
+    "target_policy_noise": Param(_float(0.0), None, "target smoothing noise (TD3; 0 for MADDPG)"),
+    "target_noise_clip": Param(_float(0.0), None, "clip of the target smoothing noise"),
+    "max_grad_norm": Param(_optional(_float(0.0, lo_open=True)), None, "gradient-norm clip or null"),
+    "noise_type": Param(_noise_type, None, "normal, ornstein-uhlenbeck, an allowed class or null"),
+    "noise_std": Param(
+        _schedule(positive=False), None, "noise scale: a number or lin_<number> (decays to 0)"
+    ),
+    "noise_decay_fraction": Param(
+        _float(0.0, 1.0, lo_open=True), None, "lin_ noise reaches 0 after this share of training"
+    ),
+}
+
+
+def _check_keys(block: Mapping, allowed: set[str], where: str) -> None:
+    for key in block:
+        if key not in allowed:
+            close = difflib.get_close_matches(str(key), sorted(allowed), n=1, cutoff=0.6)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            name = f"{where}.{key}" if where else str(key)
+            raise ValueError(f"unknown key {name!r}{hint}; allowed keys: {', '.join(sorted(allowed))}")
+
+
+def validate_hyperparams(block: Mapping[str, Any], where: str = "config") -> dict[str, Any]:
+    """Check a block against :data:`HYPERPARAMS` and return a normalised copy.
+
+    Class paths and ``lin_`` strings stay strings (the copy is what ``config.yml`` saves);
+    :func:`resolve` builds the objects.
+
+    :param block: one block of the YAML file, after overrides.
+    :param where: e.g. ``"zoo_configs/maddpg.yml [FugitiveEscape-v0-BaseObs]"``, prefixed to
+        every error.
+    :raises ValueError: an unknown key (with the closest allowed one), a wrong type or value,
+        a class outside :data:`ALLOWED_CLASSES`, ``noise_std`` without ``noise_type`` or the
+        other way round, or no ``n_timesteps``.
+    """
+    try:
+        if not isinstance(block, Mapping):
+            raise ValueError(f"a block must be a mapping of keys, got {_type_name(block)}")
+        _check_keys(block, set(HYPERPARAMS), "")
+        out = {k: HYPERPARAMS[k].check(v, k) for k, v in block.items()}
+        if "n_timesteps" not in out:
+            raise _fail("n_timesteps", "missing (give it in the block or with -n)")
+        if (out.get("noise_type") is None) != (out.get("noise_std") is None):
+            raise _fail("noise_std", "noise_type and noise_std go together (both, or neither / null)")
+        if "noise_decay_fraction" in out and not isinstance(out.get("noise_std"), str):
+            raise _fail("noise_decay_fraction", "only applies to a decaying noise_std: lin_<number>")
+    except ValueError as err:
+        raise ValueError(f"{where}: {err}") from None
+    return out
+
+
+# -- files, blocks, overrides -----------------------------------------------------------------
+def load_config_file(path: str | os.PathLike) -> dict[str, Any]:
+    """The blocks of a YAML config (``yaml.safe_load``; ``_``-prefixed anchor holders dropped).
+
+    :raises ValueError: not found, not valid YAML, or not a mapping of blocks.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise ValueError(f"cannot read the config file {str(path)!r}: {err.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        raise ValueError(f"{path}: not valid YAML: {err}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a mapping of blocks (env id -> hyperparameters)")
+    return {str(k): v for k, v in data.items() if not str(k).startswith("_")}
+
+
+def select_block(blocks: Mapping[str, Any], name: str, path: str | os.PathLike = "config") -> dict[str, Any]:
+    """A deep copy of block ``name``.
+
+    :raises ValueError: no such block (with the closest names).
+    """
+    if name not in blocks:
+        close = difflib.get_close_matches(name, list(blocks), n=3, cutoff=0.5)
+        hint = f" (did you mean {' or '.join(map(repr, close))}?)" if close else ""
+        raise ValueError(f"{path}: no block {name!r}{hint}; blocks: {', '.join(blocks)}")
+    block = blocks[name]
+    if not isinstance(block, dict):
+        raise ValueError(f"{path} [{name}]: a block must be a mapping of keys, got {_type_name(block)}")
+    return copy.deepcopy(block)
+
+
+def apply_overrides(block: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """``block`` with ``overrides`` applied; a dotted key (``policy_kwargs.n_critics``) sets one
+    nested entry, a plain key replaces the whole value (the zoo's ``-params``).
+
+    :raises ValueError: a dotted key whose parent is not a mapping.
+    """
+    out = copy.deepcopy(dict(block))
+    for key, value in overrides.items():
+        parts = str(key).split(".")
+        node = out
+        for i, part in enumerate(parts[:-1]):
+            child = node.setdefault(part, {})
+            if child is None:
+                child = node[part] = {}
+            if not isinstance(child, dict):
+                raise ValueError(f"cannot set {key!r}: {'.'.join(parts[: i + 1])!r} is not a mapping")
+            node = child
+        node[parts[-1]] = copy.deepcopy(value)
+    return out
+
+
+# -- resolution into MADDPG arguments ---------------------------------------------------------
+@dataclass
+class ResolvedConfig:
+    """What the training loop needs, in SB3's units.
+
+    :param n_envs: env copies.
+    :param n_agents: agents per copy.
+    :param n_timesteps: env steps of training.
+    :param total_timesteps: SB3 ``total_timesteps`` (agent rows).
+    :param env_kwargs: the env's arguments.
+    :param model_kwargs: keyword arguments of :class:`MADDPG` (without env, seed, device...).
+    :param noise_schedule: the exploration-noise scale schedule, if it decays.
+    :param noise_decay_fraction: share of training over which it reaches its end value.
+    :param filter_checkpoint: the filter checkpoint of a ``filter`` variant, else ``None``.
+    """
+
+    n_envs: int
+    n_agents: int
+    n_timesteps: int
+    total_timesteps: int
+    env_kwargs: dict[str, Any]
+    model_kwargs: dict[str, Any]
+    noise_schedule: LinearSchedule | None = None
+    noise_decay_fraction: float = 1.0
+    filter_checkpoint: str | None = None
+    _plain: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    def describe(self) -> dict[str, Any]:
+        """The SB3-level arguments as plain YAML types (classes and objects as strings)."""
+        return copy.deepcopy(self._plain)
+
+
+def env_steps_to_sb3(hp: Mapping[str, Any], n_agents: int) -> dict[str, Any]:
+    """The unit conversion alone: env-step counts of ``hp`` -> SB3's.
+
+    :param hp: a validated block (:func:`validate_hyperparams`).
+    :param n_agents: agents per env copy.
+    :return: ``total_timesteps``, ``learning_starts``, ``buffer_size`` (agent rows) and
+        ``train_freq`` (VecEnv steps, or ``(k * n_agents, "episode")``).
+    """
+    n_envs = hp.get("n_envs", HYPERPARAMS["n_envs"].default)
+    train_freq = hp.get("train_freq", HYPERPARAMS["train_freq"].default)
+    if isinstance(train_freq, list):
+        k, unit = train_freq
+        # SB3 counts a finished episode per done row: one copy ending = n_agents episodes
+        train_freq = (k * n_agents, "episode") if unit == "episode" else (max(1, round(k / n_envs)), "step")
+    else:
+        train_freq = max(1, round(train_freq / n_envs))
+    return {
+        "total_timesteps": hp["n_timesteps"] * n_agents,
+        "learning_starts": hp.get("learning_starts", HYPERPARAMS["learning_starts"].default) * n_agents,
+        "buffer_size": hp.get("buffer_size", HYPERPARAMS["buffer_size"].default) * n_agents,
+        "train_freq": train_freq,
+    }
+
+
+def resolve(hp: Mapping[str, Any], n_agents: int, layout: Any, action_dim: int) -> ResolvedConfig:
+    """Turn a validated block into :class:`MADDPG` arguments in SB3's units.
+
+    :param hp: a block checked by :func:`validate_hyperparams`.
+    :param n_agents: agents per env copy (``FugitiveVecEnv.n_agents``).
+    :param layout: the env's :class:`ObservationLayout` (for the features extractor).
+    :param action_dim: size of one agent's action (for the action noise).
+    :raises ValueError: a filter checkpoint that is missing, corrupt or for another layout.
+    """
+    from sb3_pmc.extractor import observation_variant_kwargs
+    from sb3_pmc.filters import FilterCheckpointError
+
+    units = env_steps_to_sb3(hp, n_agents)
+    kwargs: dict[str, Any] = {
+        "policy": hp.get("policy", "MlpPolicy"),
+        "learning_starts": units["learning_starts"],
+        "buffer_size": units["buffer_size"],
+        "train_freq": units["train_freq"],
+    }
+    plain: dict[str, Any] = {"total_timesteps": units["total_timesteps"], "n_agents": n_agents, **kwargs}
+    if isinstance(units["train_freq"], tuple):
+        plain["train_freq"] = list(units["train_freq"])
+    for key in (
+        "batch_size",
+        "gradient_steps",
+        "gamma",
+        "tau",
+        "policy_delay",
+        "target_policy_noise",
+        "target_noise_clip",
+        "max_grad_norm",
+    ):
+        if key in hp:
+            kwargs[key] = plain[key] = hp[key]
+    if "learning_rate" in hp:
+        kwargs["learning_rate"] = parse_schedule(hp["learning_rate"], "learning_rate")
+        plain["learning_rate"] = hp["learning_rate"]
+
+    checkpoint = None
+    if hp.get("policy_kwargs"):
+        policy_kwargs, plain_pk = {}, {}
+        for key, value in hp["policy_kwargs"].items():
+            if key in ("activation_fn", "optimizer_class"):
+                policy_kwargs[key] = resolve_class(value, f"policy_kwargs.{key}")
+                plain_pk[key] = value
+            elif key == "features_extractor":
+                where = "policy_kwargs.features_extractor"
+                cls_path = value.get("class", DEFAULT_EXTRACTOR)
+                checkpoint = value.get("filter_checkpoint")
+                try:
+                    fe_kwargs = observation_variant_kwargs(value["variant"], layout, checkpoint)
+                except FileNotFoundError:
+                    raise _fail(
+                        f"{where}.filter_checkpoint",
+                        f"no filter checkpoint at {checkpoint!r} (relative paths are from "
+                        f"{os.getcwd()}); train one with {_fit_command(checkpoint)}",
+                    ) from None
+                except FilterCheckpointError as err:
+                    raise _fail(f"{where}.filter_checkpoint", str(err)) from None
+                policy_kwargs["features_extractor_class"] = resolve_class(cls_path, f"{where}.class")
+                policy_kwargs["features_extractor_kwargs"] = fe_kwargs
+                plain_pk["features_extractor_class"] = cls_path
+                plain_pk["features_extractor_kwargs"] = {
+                    k: v for k, v in fe_kwargs.items() if k in ("variant", "filter_checkpoint")
+                }
+            else:
+                policy_kwargs[key] = plain_pk[key] = copy.deepcopy(value)
+        kwargs["policy_kwargs"] = policy_kwargs
+        plain["policy_kwargs"] = plain_pk
+
+    schedule, fraction = None, 1.0
+    if hp.get("noise_type") is not None:
+        noise_cls = resolve_class(NOISE_TYPES.get(hp["noise_type"], hp["noise_type"]), "noise_type")
+        std = parse_schedule(hp["noise_std"], "noise_std")
+        if isinstance(std, LinearSchedule):
+            schedule, fraction = std, hp.get("noise_decay_fraction", 1.0)
+        sigma0 = std(1.0) if isinstance(std, LinearSchedule) else std
+        kwargs["action_noise"] = noise_cls(mean=np.zeros(action_dim), sigma=sigma0 * np.ones(action_dim))
+        plain["action_noise"] = f"{noise_cls.__name__}(sigma={sigma0})"
+        if schedule is not None:
+            plain["action_noise"] += f", sigma -> 0 linearly over {fraction:g} of training"
+
+    return ResolvedConfig(
+        n_envs=hp.get("n_envs", 1),
+        n_agents=n_agents,
+        n_timesteps=hp["n_timesteps"],
+        total_timesteps=units["total_timesteps"],
+        env_kwargs=dict(hp.get("env_kwargs") or {}),
+        model_kwargs=kwargs,
+        noise_schedule=schedule,
+        noise_decay_fraction=fraction,
+        filter_checkpoint=checkpoint,
+        _plain=plain,
+    )
+
+
+def _fit_command(checkpoint: str) -> str:
+    """The fit_filter command that writes ``checkpoint`` (``data/filters/{arch}_{policy}.pt``)."""
+    m = re.fullmatch(r"(?P<arch>[a-z_]+?)_(?P<policy>heuristic|random)\.pt", Path(checkpoint).name)
+    arch, data = (m["arch"], f"data/{m['policy']}_train") if m else ("ARCH", "DATASET")
+    return f"python -m sb3_pmc.fit_filter --model {arch} --data {data} --out {checkpoint}"
+
+
+# -- env names ------------------------------------------------------------------------------
+def block_name(env_id: str, variant: str | None) -> str:
+    """The block (and log folder) name of an env id and variant: ``FugitiveEscape-v0-BaseObs``."""
+    return env_id if not variant else f"{env_id}-{variant}"
+
+
+def split_env_name(name: str, registered: list[str] | None = None) -> tuple[str, str | None]:
+    """``"FugitiveEscape-v0-PMC-Heu"`` -> ``("FugitiveEscape-v0", "PMC-Heu")``.
+
+    :param name: a registered env id, or one followed by ``-<variant>``.
+    :param registered: the registered env ids (default: ``fugitive_escape``'s registry).
+    :raises ValueError: no registered env id starts ``name``.
+    """
+    if registered is None:
+        import fugitive_escape
+
+        registered = fugitive_escape.registered_ids()
+    if name in registered:
+        return name, None
+    for env_id in sorted(registered, key=len, reverse=True):
+        if name.startswith(env_id + "-"):
+            return env_id, name[len(env_id) + 1 :]
+    close = difflib.get_close_matches(name, registered, n=1, cutoff=0.5)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    raise ValueError(f"unknown env id {name!r}{hint}; registered: {', '.join(registered)}")

@@ -1,0 +1,405 @@
+"""Training the zoo way: YAML schema and units, ``python -m sb3_pmc.train`` end to end (log
+layout, TensorBoard, fresh-process loading), Ctrl-C, ``--resume``, ``-i`` and ``enjoy``."""
+
+from __future__ import annotations
+
+import csv
+import pickle
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from stable_baselines3.common.callbacks import BaseCallback
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from sb3_pmc import enjoy
+from sb3_pmc.extractor import FilterFeaturesExtractor
+from sb3_pmc.maddpg import MADDPG
+from sb3_pmc.train import ConfigError
+from sb3_pmc.train import main as train_main
+from sb3_pmc.vec_env import make_vec_env
+from sb3_pmc.zoo.config import (
+    ALGO_PRESETS,
+    LinearSchedule,
+    apply_overrides,
+    env_steps_to_sb3,
+    load_config_file,
+    parse_schedule,
+    resolve,
+    select_block,
+    validate_hyperparams,
+)
+
+ROOT = Path(__file__).resolve().parent.parent
+NAME = "FugitiveEscape-v0-Detections"
+ENV_KWARGS = {"max_timesteps": 30}
+N_AGENTS = 6
+TINY = {
+    "n_timesteps": 240,
+    "n_envs": 2,
+    "env_kwargs": ENV_KWARGS,
+    "learning_rate": "lin_1e-3",
+    "buffer_size": 1000,
+    "learning_starts": 30,
+    "batch_size": 32,
+    "train_freq": 8,
+    "gradient_steps": 1,
+    "noise_type": "normal",
+    "noise_std": "lin_0.3",
+    "policy_kwargs": {"net_arch": [8], "features_extractor": {"variant": "detections"}},
+}
+
+
+def write_conf(path: Path, blocks: dict) -> Path:
+    path.write_text(yaml.safe_dump(blocks))
+    return path
+
+
+def train_args(work: Path, *extra: str, conf: Path | None = None, logs: str = "logs") -> list[str]:
+    return [
+        "--env", NAME, "-conf", str(conf or work / "tiny.yml"), "-f", str(work / logs),
+        "-tb", str(work / f"tb_{logs}"), "--seed", "0", "--eval-episodes", "2", "--verbose", "0",
+        "--no-progress", *extra,
+    ]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory) -> Path:
+    work = tmp_path_factory.mktemp("zoo")
+    write_conf(work / "tiny.yml", {NAME: TINY})
+    return work
+
+
+@pytest.fixture(scope="module")
+def trained(work) -> Path:
+    """One tiny run: 240 env steps, evaluations and checkpoints every 120."""
+    return train_main(train_args(work, "--eval-freq", "120", "--save-freq", "120"))
+
+
+# -- an end-to-end run ----------------------------------------------------------------------
+def test_tiny_run_writes_the_zoo_layout(trained, work):
+    assert trained == work / "logs" / "maddpg" / f"{NAME}_1"
+    files = sorted(str(p.relative_to(trained)) for p in trained.rglob("*") if p.is_file())
+    assert files == sorted(
+        [
+            f"{NAME}.zip",
+            "best_model.zip",
+            "rl_model_120_steps.zip",
+            "rl_model_240_steps.zip",
+            "evaluations.npz",
+            "progress_episodes.csv",
+            f"{NAME}/config.yml",
+            f"{NAME}/sb3_kwargs.yml",
+            f"{NAME}/args.yml",
+            f"{NAME}/command.txt",
+        ]
+    )
+    assert yaml.safe_load((trained / NAME / "config.yml").read_text()) == TINY
+    assert yaml.safe_load((trained / NAME / "args.yml").read_text())["seed"] == 0
+    assert (trained / NAME / "command.txt").read_text().startswith("python -m sb3_pmc.train --env")
+    assert not list(trained.glob(".*.tmp"))  # atomic writes leave no temp files
+
+
+def test_tensorboard_has_eval_and_per_episode_tags(trained, work):
+    runs = list((work / "tb_logs" / NAME).iterdir())
+    assert [r.name for r in runs] == ["MADDPG_1"]
+    acc = EventAccumulator(str(runs[0]))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    assert {"eval/detection_rate", "eval/closest_distance", "eval/team_reward"} <= tags
+    assert {"rollout/team_reward", "rollout/detection_rate", "train/critic_loss"} <= tags
+    assert "eval/filter_ll" not in tags  # no filter in this variant
+    assert [e.step for e in acc.Scalars("eval/team_reward")] == [120, 240]  # env steps
+    # one point per training episode: 240 env steps / 30 steps per episode
+    assert [e.step for e in acc.Scalars("rollout/team_reward")] == list(range(1, 9))
+
+
+def test_episode_csv_and_evaluations(trained):
+    with (trained / "progress_episodes.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["episode"]) for r in rows] == list(range(1, 9))
+    assert all(int(r["length"]) == 30 for r in rows)
+    # the 2 copies end together every 30 VecEnv steps = 60 env steps
+    assert [int(r["env_steps"]) for r in rows] == [60, 60, 120, 120, 180, 180, 240, 240]
+    with np.load(trained / "evaluations.npz") as d:
+        np.testing.assert_array_equal(d["timesteps"], [120, 240])
+        assert d["results"].shape == d["detection_rate"].shape == d["ep_lengths"].shape == (2, 2)
+        best = int(np.argmax(d["results"].mean(axis=1)))
+    best_model = MADDPG.load(trained / "best_model.zip")
+    assert best_model.num_timesteps == [120, 240][best] * N_AGENTS
+
+
+def test_the_model_uses_sb3_units(trained):
+    model = MADDPG.load(trained / f"{NAME}.zip")
+    assert model.num_timesteps == 240 * N_AGENTS and model.env_steps == 240
+    assert model.learning_starts == 30 * N_AGENTS
+    assert model.buffer_size == 1000 * N_AGENTS
+    assert model.train_freq.frequency == 8 // 2  # VecEnv steps of 2 copies
+    assert model.lr_schedule(1.0) == pytest.approx(1e-3) and model.lr_schedule(0.0) == 0.0
+    assert model.policy.actor.features_extractor.variant == "detections"
+    sb3 = yaml.safe_load((trained / NAME / "sb3_kwargs.yml").read_text())
+    assert sb3["total_timesteps"] == 240 * N_AGENTS and sb3["train_freq"] == 4
+
+
+def test_model_loads_in_a_fresh_process_with_the_same_actions(trained, tmp_path):
+    venv = make_vec_env(2, ENV_KWARGS, seed=123)
+    obs = venv.reset()
+    for _ in range(5):
+        obs, *_ = venv.step(np.random.default_rng(0).uniform(-1, 1, (venv.num_envs, 2)).astype(np.float32))
+    venv.close()
+    np.save(tmp_path / "obs.npy", obs)
+    actions, _ = MADDPG.load(trained / f"{NAME}.zip").predict(obs, deterministic=True)
+    script = textwrap.dedent(
+        """
+        import sys, numpy as np, torch
+        torch.set_num_threads(1)
+        from sb3_pmc.maddpg import MADDPG
+        model = MADDPG.load(sys.argv[1])
+        actions, _ = model.predict(np.load(sys.argv[2]), deterministic=True)
+        np.save(sys.argv[3], actions)
+        """
+    )
+    out = tmp_path / "actions.npy"
+    subprocess.run(
+        [sys.executable, "-c", script, str(trained / f"{NAME}.zip"), str(tmp_path / "obs.npy"), str(out)],
+        check=True,
+        cwd=tmp_path,
+        timeout=120,
+    )
+    np.testing.assert_allclose(np.load(out), actions, atol=1e-6)
+
+
+def test_enjoy_plays_the_run_and_writes_a_gif(trained, work, tmp_path, capsys):
+    gif = tmp_path / "episode.gif"
+    results = enjoy.main(["--env", NAME, "-f", str(work / "logs"), "--episodes", "2", "--gif", str(gif)])
+    assert len(results) == 2 and all(r["length"] == 30 for r in results)
+    assert gif.stat().st_size > 0 and gif.read_bytes()[:6] == b"GIF89a"
+    assert "episode 1 (seed 100001): detection rate" in capsys.readouterr().out
+    # a folder that holds <name>.zip directly (pretrained/); the run's env kwargs are not there
+    pretrained = tmp_path / "pretrained"
+    pretrained.mkdir()
+    shutil.copy(trained / f"{NAME}.zip", pretrained)
+    assert enjoy.main(["--env", "FugitiveEscape-v0", "--variant", "Detections", "-f", str(pretrained),
+                       "--no-render", "-n", "10"]) == [None]  # fmt: skip
+    with pytest.raises(FileNotFoundError, match=r"best_model\.zip"):
+        enjoy.main(["--env", NAME, "-f", str(pretrained), "--load-best", "--no-render"])
+
+
+# -- Ctrl-C, --resume, -i -----------------------------------------------------------------
+class InterruptAt(BaseCallback):
+    """Raise KeyboardInterrupt once the run reaches ``env_steps`` (a Ctrl-C)."""
+
+    def __init__(self, env_steps: int) -> None:
+        super().__init__()
+        self.env_steps = env_steps
+
+    def _on_step(self) -> bool:
+        if self.model.env_steps >= self.env_steps:
+            raise KeyboardInterrupt
+        return True
+
+
+def test_ctrl_c_saves_and_resume_continues(work):
+    args = train_args(work, "--eval-freq", "-1", "--save-freq", "60", "--save-replay-buffer", logs="logs_int")
+    run = train_main(args, callbacks=[InterruptAt(150)])
+    final = MADDPG.load(run / f"{NAME}.zip")
+    assert final.env_steps == 150
+    checkpoint = MADDPG.load(run / "rl_model_120_steps.zip")
+    assert checkpoint.env_steps == 120
+    assert (run / "replay_buffer.pkl").is_file()
+    assert sorted(p.name for p in run.glob("rl_model_replay_buffer_*")) == [
+        "rl_model_replay_buffer_120_steps.pkl"
+    ]
+    with (run / "progress_episodes.csv").open() as f:
+        assert len(list(csv.DictReader(f))) == 4  # 2 copies x 2 episodes of 30 steps
+
+    resumed = train_main(
+        ["--resume", *train_args(work, "--eval-freq", "-1", "--save-freq", "60", logs="logs_int")]
+    )
+    assert resumed == run  # the same run folder
+    model = MADDPG.load(run / f"{NAME}.zip")
+    # SB3 stops at the end of the rollout that reaches the total: up to train_freq (8) past it
+    assert 240 <= model.env_steps < 240 + 8 and model.num_timesteps > final.num_timesteps
+    assert MADDPG.load(run / "rl_model_180_steps.zip").env_steps == 180
+    with (run / "progress_episodes.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    # the episodes cut by the interrupt are lost: the resumed envs start afresh at 150
+    assert [int(r["episode"]) for r in rows] == list(range(1, 7))
+    assert [int(r["env_steps"]) for r in rows[4:]] == [150 + 60] * 2
+    assert "--resume" in (run / NAME / "command.txt").read_text().splitlines()[-1]
+    # nothing left to do: returns at once
+    assert train_main(["--resume", *train_args(work, logs="logs_int")]) == run
+
+
+def test_trained_agent_starts_a_new_run(trained, work):
+    args = train_args(
+        work, "-i", str(trained / f"{NAME}.zip"), "-n", "64", "--eval-freq", "-1", logs="logs_i"
+    )
+    run = train_main(args)
+    assert run == work / "logs_i" / "maddpg" / f"{NAME}_1"
+    model = MADDPG.load(run / f"{NAME}.zip")
+    assert model.env_steps == 64  # counted afresh, as the zoo's -i
+    start = MADDPG.load(trained / f"{NAME}.zip")
+    shapes = {k: v.shape for k, v in model.policy.state_dict().items()}
+    assert shapes == {k: v.shape for k, v in start.policy.state_dict().items()}
+
+
+# -- the filter variant ---------------------------------------------------------------------
+def test_filter_variant_trains_and_logs_the_filter_likelihood(work):
+    import fugitive_escape
+    from sb3_pmc.filters import PMCFilter
+
+    checkpoint = work / "pmc.pt"
+    PMCFilter(fugitive_escape.make("FugitiveEscape-v0", **ENV_KWARGS).unwrapped.layout, hidden=4).save(
+        checkpoint
+    )
+    block = {
+        **TINY,
+        "n_timesteps": 60,
+        "policy_kwargs": {
+            "net_arch": [8],
+            "features_extractor": {"variant": "filter", "filter_checkpoint": str(checkpoint)},
+        },
+    }
+    conf = write_conf(work / "filter.yml", {NAME: block})
+    run = train_main(train_args(work, "--eval-freq", "60", conf=conf, logs="logs_filter"))
+    model = MADDPG.load(run / f"{NAME}.zip")
+    extractor = model.policy.actor.features_extractor
+    assert isinstance(extractor, FilterFeaturesExtractor) and extractor.variant == "filter"
+    assert model.policy_kwargs["features_extractor_kwargs"]["filter_spec"]["arch"] == "pmc"
+    with np.load(run / "evaluations.npz") as d:
+        assert d["filter_ll"].shape == (1,) and np.isfinite(d["filter_ll"]).all()
+    acc = EventAccumulator(str(work / "tb_logs_filter" / NAME / "MADDPG_1"))
+    acc.Reload()
+    assert "eval/filter_ll" in acc.Tags()["scalars"]
+
+
+# -- the schema ---------------------------------------------------------------------------
+def check(block_updates: dict) -> dict:
+    return validate_hyperparams({**TINY, **block_updates}, "test.yml [X]")
+
+
+@pytest.mark.parametrize(
+    ("update", "pattern"),
+    [
+        ({"lerning_rate": 1e-3}, r"unknown key 'lerning_rate' \(did you mean 'learning_rate'\?\)"),
+        ({"policy_kwargs": {"net_arc": [8]}}, r"'policy_kwargs\.net_arc' \(did you mean 'net_arch'\?\)"),
+        ({"batch_size": "big"}, r"'batch_size': expected an integer, got str"),
+        ({"batch_size": True}, r"'batch_size': expected an integer, got bool"),
+        ({"gamma": "1e-3"}, r"'gamma': expected a number.*!!float"),
+        ({"gamma": 1.5}, r"'gamma': must be in"),
+        ({"learning_rate": "lin_fast"}, r"'learning_rate': expected a number or lin_"),
+        ({"policy_kwargs": {"activation_fn": "os.system"}}, r"'policy_kwargs\.activation_fn'.*allow-list"),
+        ({"policy_kwargs": {"activation_fn": "torch.nn.Relu"}}, r"did you mean 'torch\.nn\.ReLU'"),
+        ({"policy_kwargs": "dict(net_arch=[8])"}, r"'policy_kwargs': must be a YAML mapping"),
+        ({"noise_type": "gaussian"}, r"'noise_type': unknown noise type 'gaussian'"),
+        ({"noise_type": None}, r"'noise_std': noise_type and noise_std go together"),
+        ({"env_kwargs": {"max_timestep": 30}}, r"'env_kwargs': unknown argument\(s\) max_timestep"),
+        ({"train_freq": [1, "epoch"]}, r"'train_freq'"),
+        (
+            {"policy_kwargs": {"features_extractor": {"variant": "filter"}}},
+            r"'policy_kwargs\.features_extractor\.filter_checkpoint'",
+        ),
+    ],
+)
+def test_bad_keys_and_values_name_the_key(update, pattern):
+    with pytest.raises(ValueError, match=r"^test\.yml \[X\]: .*" + pattern):
+        check(update)
+
+
+def test_config_errors_stop_the_cli_before_any_run(work, tmp_path):
+    marker = tmp_path / "pwned"
+    evil = {**TINY, "policy_kwargs": f"__import__('pathlib').Path({str(marker)!r}).touch()"}
+    for blocks, pattern in [
+        ({NAME: {**TINY, "lerning_rate": 1e-3}}, "did you mean 'learning_rate'"),
+        ({NAME: evil}, "not a string"),
+        ({NAME.replace("Detections", "Detection"): TINY}, rf"no block '{NAME}' \(did you mean"),
+    ]:
+        conf = write_conf(tmp_path / "bad.yml", blocks)
+        with pytest.raises(ConfigError, match=pattern):
+            train_main(train_args(work, conf=conf, logs="logs_bad"))
+    with pytest.raises(ConfigError, match="'batch_size': expected an integer"):
+        train_main(train_args(work, "-params", "batch_size:many", logs="logs_bad"))
+    with pytest.raises(ConfigError, match=r"overlap sb3_pmc\.evaluate's test episodes"):
+        train_main([*train_args(work, logs="logs_bad"), "--seed", "100000"])
+    assert not marker.exists()  # never eval()ed
+    assert not (work / "logs_bad").exists()
+
+
+def test_lin_schedule_values_and_pickling():
+    schedule = parse_schedule("lin_5e-4")
+    assert isinstance(schedule, LinearSchedule)
+    assert schedule(1.0) == pytest.approx(5e-4)  # start of training (progress_remaining 1)
+    assert schedule(0.5) == pytest.approx(2.5e-4)
+    assert schedule(0.0) == 0.0  # end of training
+    assert pickle.loads(pickle.dumps(schedule)) == schedule
+    assert parse_schedule(3e-4) == 3e-4
+    with pytest.raises(ValueError, match="'noise_std'"):
+        parse_schedule("lin_-1", "noise_std")
+
+
+def test_env_steps_are_converted_to_sb3_units():
+    hp = {"n_timesteps": 1000, "n_envs": 4, "learning_starts": 100, "buffer_size": 5000, "train_freq": 64}
+    assert env_steps_to_sb3(hp, 6) == {
+        "total_timesteps": 6000,
+        "learning_starts": 600,
+        "buffer_size": 30000,
+        "train_freq": 16,  # VecEnv steps of 4 copies
+    }
+    assert env_steps_to_sb3({**hp, "n_envs": 8, "train_freq": 3}, 6)["train_freq"] == 1  # at least one
+    assert env_steps_to_sb3({**hp, "train_freq": 100}, 6)["train_freq"] == 25
+    assert env_steps_to_sb3({**hp, "train_freq": [2, "episode"]}, 6)["train_freq"] == (12, "episode")
+
+
+def test_resolve_builds_maddpg_arguments_and_matd3_preset():
+    venv = make_vec_env(1, ENV_KWARGS, seed=0)
+    block = apply_overrides(TINY, ALGO_PRESETS["matd3"])
+    block = apply_overrides(block, {"policy_kwargs.activation_fn": "torch.nn.Tanh", "policy_delay": 3})
+    resolved = resolve(validate_hyperparams(block), venv.n_agents, venv.layout, 2)
+    kw = resolved.model_kwargs
+    assert kw["policy_kwargs"]["n_critics"] == 2 and kw["target_policy_noise"] == 0.2
+    assert kw["policy_delay"] == 3  # -params come after the preset
+    assert kw["policy_kwargs"]["features_extractor_class"] is FilterFeaturesExtractor
+    assert kw["policy_kwargs"]["features_extractor_kwargs"] == {
+        "variant": "detections",
+        "layout": venv.layout.to_dict(),
+    }
+    import torch
+
+    assert kw["policy_kwargs"]["activation_fn"] is torch.nn.Tanh
+    assert kw["learning_rate"] == LinearSchedule(1e-3)
+    np.testing.assert_allclose(kw["action_noise"]._sigma, [0.3, 0.3])
+    assert resolved.noise_schedule == LinearSchedule(0.3)
+    assert (kw["learning_starts"], kw["buffer_size"], kw["train_freq"]) == (180, 6000, 4)
+    MADDPG(env=venv, **kw)  # accepted as they are
+    venv.close()
+
+
+def test_the_shipped_config_has_every_paper_row():
+    path = ROOT / "zoo_configs" / "maddpg.yml"
+    blocks = load_config_file(path)
+    rows = ["BaseObs", "Detections", "FC-Random", "FC-Heu", "PMC-Random", "PMC-Heu"]
+    assert set(blocks) == {"FugitiveEscape-v0", *(f"FugitiveEscape-v0-{r}" for r in rows)}
+    checked = {name: validate_hyperparams(select_block(blocks, name, path), name) for name in blocks}
+    assert checked["FugitiveEscape-v0"] == checked["FugitiveEscape-v0-PMC-Heu"]
+    extractors = {n: hp["policy_kwargs"]["features_extractor"] for n, hp in checked.items()}
+    assert extractors["FugitiveEscape-v0-BaseObs"] == {"variant": "base"}
+    assert extractors["FugitiveEscape-v0-FC-Random"]["filter_checkpoint"] == "data/filters/fc_random.pt"
+    assert extractors["FugitiveEscape-v0-PMC-Heu"]["filter_checkpoint"] == "data/filters/pmc_heuristic.pt"
+    base = checked["FugitiveEscape-v0-BaseObs"]
+    assert env_steps_to_sb3(base, 6)["train_freq"] == round(base["train_freq"] / base["n_envs"])
+
+
+def test_a_missing_filter_checkpoint_is_named_with_the_command_that_makes_it(tmp_path):
+    venv = make_vec_env(1, ENV_KWARGS, seed=0)
+    fe = {"variant": "filter", "filter_checkpoint": str(tmp_path / "pmc_heuristic.pt")}
+    hp = validate_hyperparams({**TINY, "policy_kwargs": {"features_extractor": fe}})
+    with pytest.raises(ValueError, match=r"'policy_kwargs\.features_extractor\.filter_checkpoint'.*"
+                       r"fit_filter --model pmc --data data/heuristic_train"):  # fmt: skip
+        resolve(hp, venv.n_agents, venv.layout, 2)
+    venv.close()

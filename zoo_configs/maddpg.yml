@@ -1,0 +1,113 @@
+# MADDPG hyperparameters for Fugitive Escape, in rl-baselines3-zoo's YAML format.
+# Read by python -m sb3_pmc.train with yaml.safe_load only (never eval()); every key is
+# checked by sb3_pmc.zoo.config (an unknown key, a typo or a wrong type stops the run at
+# start-up with the key named and the closest allowed one suggested).
+#
+# Blocks: one per paper row, named <env id>-<variant>:
+#   FugitiveEscape-v0-BaseObs       base observation only (no detections)
+#   FugitiveEscape-v0-Detections    + the last two detections and the time since
+#   FugitiveEscape-v0-FC-Random     + an FC filter trained on the random team's data
+#   FugitiveEscape-v0-FC-Heu        + an FC filter trained on the heuristic team's data
+#   FugitiveEscape-v0-PMC-Random    + a PMC filter trained on the random team's data
+#   FugitiveEscape-v0-PMC-Heu       + a PMC filter trained on the heuristic team's data
+#   FugitiveEscape-v0               the default: the same as PMC-Heu
+# Pick one with --variant (python -m sb3_pmc.train --variant BaseObs) or by its full name
+# (--env FugitiveEscape-v0-BaseObs). The block name is also the run's name in the logs
+# (logs/maddpg/FugitiveEscape-v0-BaseObs_1/...). Top-level keys starting with "_" only
+# hold YAML anchors (shared settings) and are not blocks. --algo matd3 applies twin
+# critics (policy_kwargs.n_critics 2), policy_delay 2 and target_policy_noise 0.2 on top.
+#
+# UNITS: every step count here is in ENV STEPS (one step of one env copy, all 6 agents
+# together): n_timesteps, learning_starts, buffer_size, train_freq. The loader converts
+# them for SB3, which counts one row per agent:
+#   total_timesteps = n_timesteps x n_agents, learning_starts x n_agents,
+#   buffer_size x n_agents (rows), train_freq -> VecEnv steps = max(1, round(train_freq / n_envs)).
+# (<env>/sb3_kwargs.yml in each run folder shows the converted values.)
+#
+# Keys: n_timesteps, policy (MlpPolicy), policy_kwargs (a YAML mapping, never a string:
+# net_arch, activation_fn, n_critics, share_parameters, share_features_extractor,
+# optimizer_class, optimizer_kwargs, features_extractor: {variant: base | detections |
+# filter, filter_checkpoint: PATH}), n_envs (env copies), env_kwargs, learning_rate
+# (a number or lin_<number>: linear to 0 over training), buffer_size, learning_starts,
+# batch_size, train_freq (env steps, or [k, episode]), gradient_steps, gamma, tau,
+# policy_delay, target_policy_noise, target_noise_clip, max_grad_norm (or null),
+# noise_type (normal, ornstein-uhlenbeck or null), noise_std (a number or lin_<number>:
+# decays linearly to 0), noise_decay_fraction (lin_ noise reaches 0 after this share of
+# training; default 1).
+# Classes are dotted paths from an allow-list (torch.nn.ReLU, torch.nn.Tanh, torch.optim.Adam,
+# sb3_pmc.extractor.FilterFeaturesExtractor, stable_baselines3.common.noise.*ActionNoise).
+# Floats need a dot or !!float: PyYAML reads a bare 1e-3 as a string.
+# Override from the command line: -params batch_size:256 policy_kwargs.net_arch:[32,32]
+#
+# Filter checkpoints (paths relative to the working directory) are what
+# python -m sb3_pmc.fit_filter writes as data/filters/{arch}_{policy}.pt, e.g.
+#   python -m sb3_pmc.fit_filter --model pmc --data data/heuristic_train --out data/filters/pmc_heuristic.pt
+# The saved model carries the filter's weights, so it loads without the .pt file.
+#
+# CPU budget: these settings aim at <= 1 hour per run on 2 cores (--num-threads 1 or 2).
+# The env is cheap (~2500 env steps/s with 8 copies); the updates are the cost (one joint
+# update of 6 agents, batch 512, 64-unit nets: ~70 ms), so updates come in bursts: 4
+# gradient steps every 64 env steps. The authors used 256-unit nets, batch 256, an update
+# per episode, OU noise decaying to 0, gamma 0.97, tau 0.01, lr 5e-4, gradient clip 0.5.
+
+_common: &common
+  n_timesteps: !!float 5e5
+  policy: MlpPolicy
+  n_envs: 8
+  learning_rate: lin_5e-4
+  buffer_size: 200000
+  learning_starts: 10000
+  batch_size: 512
+  train_freq: 64
+  gradient_steps: 6
+  gamma: 0.97
+  tau: 0.01
+  policy_delay: 1
+  target_policy_noise: 0.0
+  max_grad_norm: 0.5
+  noise_type: normal
+  noise_std: lin_0.3
+  env_kwargs: {}
+
+_nets: &nets
+  net_arch: {pi: [64, 64], qf: [64, 64, 64]}
+  activation_fn: torch.nn.ReLU
+
+FugitiveEscape-v0-BaseObs:
+  <<: *common
+  policy_kwargs:
+    <<: *nets
+    features_extractor: {variant: base}
+
+FugitiveEscape-v0-Detections:
+  <<: *common
+  policy_kwargs:
+    <<: *nets
+    features_extractor: {variant: detections}
+
+FugitiveEscape-v0-FC-Random:
+  <<: *common
+  policy_kwargs:
+    <<: *nets
+    features_extractor: {variant: filter, filter_checkpoint: data/filters/fc_random.pt}
+
+FugitiveEscape-v0-FC-Heu:
+  <<: *common
+  policy_kwargs:
+    <<: *nets
+    features_extractor: {variant: filter, filter_checkpoint: data/filters/fc_heuristic.pt}
+
+FugitiveEscape-v0-PMC-Random:
+  <<: *common
+  policy_kwargs:
+    <<: *nets
+    features_extractor: {variant: filter, filter_checkpoint: data/filters/pmc_random.pt}
+
+FugitiveEscape-v0-PMC-Heu: &pmc_heu
+  <<: *common
+  policy_kwargs:
+    <<: *nets
+    features_extractor: {variant: filter, filter_checkpoint: data/filters/pmc_heuristic.pt}
+
+# The default block (no --variant): the paper's method, PMC(Heu).
+FugitiveEscape-v0: *pmc_heu
