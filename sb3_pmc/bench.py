@@ -137,21 +137,34 @@ def main(argv: list[str] | None = None) -> None:
     p_f.add_argument("--conf", default=None, help="filters YAML (default zoo_configs/filters.yml)")
     p_f.add_argument("--seed", type=int, default=0)
     p_f.add_argument("--tensorboard-log", default=None)
+    p_rt = sub.add_parser("filters-rt", help="re-time every fitted filter (RT) in one quiet process")
+    p_rt.add_argument("--data-dir", default="data")
+    p_rt.add_argument("--ckpt-dir", default=None, help="default DATA_DIR/filters")
+    p_rt.add_argument("--out-dir", default="results")
+    p_rt.add_argument("--repeats", type=int, default=200)
     p_t = sub.add_parser("train", help="MADDPG training throughput (env steps/s with updates)")
     p_t.add_argument("--env-steps", type=int, default=20_000, help="env steps of the timed learn()")
     p_t.add_argument("--threads", type=int, default=1, help="torch threads")
-    p_t.add_argument("--copies", type=int, default=8)
+    p_t.add_argument("--block", default="FugitiveEscape-v0", help="zoo_configs/maddpg.yml block")
     p_t.add_argument("--filter", default=None, help="PMC checkpoint (default: an untrained PMC)")
     p_t.add_argument("--seed", type=int, default=0)
     p_t.add_argument("--out", help="also write the numbers as JSON here")
     args = parser.parse_args(argv)
 
+    if args.what == "filters-rt":
+        from sb3_pmc.filter_tables import time_checkpoints
+
+        ckpt = args.ckpt_dir or f"{args.data_dir}/filters"
+        for r in time_checkpoints(ckpt, args.data_dir, args.out_dir, repeats=args.repeats):
+            print(f"{r['policy']:<10}{r['label']:<10}{r['rt_s']:.2e} s")
+        print(f"wrote {args.out_dir}/filters_rt.md")
+
     if args.what == "train":
         from sb3_pmc.train_bench import bench_train, print_train
 
-        if args.env_steps < 1 or args.threads < 1 or args.copies < 1:
-            parser.error("--env-steps, --threads and --copies must be >= 1")
-        result = bench_train(args.env_steps, args.threads, args.seed, args.filter, {"n_copies": args.copies})
+        if args.env_steps < 1 or args.threads < 1:
+            parser.error("--env-steps and --threads must be >= 1")
+        result = bench_train(args.env_steps, args.threads, args.seed, args.filter, args.block)
         print_train(result)
         if args.out:
             write_json(args.out, {"provenance": provenance(), "train": result})

@@ -97,6 +97,7 @@ def build_tables(
     from sb3_pmc.filters.metrics import forward_time
     from sb3_pmc.fit_filter import DEFAULT_CONF
 
+    prov = provenance()  # the revision that runs, not the one at the end of a long run
     data_dir = Path(data_dir)
     ckpt_dir = Path(ckpt_dir) if ckpt_dir else data_dir / "filters"
     conf = conf or DEFAULT_CONF
@@ -160,7 +161,7 @@ def build_tables(
             timings[f"fit_{arch}_{policy}_s"] = rows[-1]["fit_s"]
         results[policy] = rows
     results["timings_s"] = timings
-    write_tables(results, out_dir, policies)
+    write_tables(results, out_dir, policies, prov)
     return results
 
 
@@ -198,7 +199,8 @@ def _table_markdown(policy: str, rows: list[dict[str, Any]], results: dict, prov
         f"Data: {results['train_episodes']} training episodes (seeds 0-{results['train_episodes'] - 1}), "
         f"{results['test_episodes']} test episodes (seeds {TEST_FIRST_SEED}-"
         f"{TEST_FIRST_SEED + results['test_episodes'] - 1}); epochs scaled by budget {results['budget']}. "
-        f"RT: median forward time of one batch of {RT_BATCH}, one CPU thread.",
+        f"RT: median forward time of one batch of {RT_BATCH}, one CPU thread, right after the fit "
+        f"(other work may have shared the CPU: `results/filters_rt.md` re-times every model in one quiet run).",
         "",
         "| filter | RT (s) | LL ↑ | ADE ↓ | CTP ↑ | epochs (best) | paper RT | paper LL | paper ADE | paper CTP |",
         "|---|---|---|---|---|---|---|---|---|---|",
@@ -226,10 +228,15 @@ def _table_csv(rows: list[dict[str, Any]], prov: dict) -> str:
     return buf.getvalue()
 
 
-def write_tables(results: dict[str, Any], out_dir: str | Path, policies: tuple[str, ...]) -> list[Path]:
+def write_tables(
+    results: dict[str, Any],
+    out_dir: str | Path,
+    policies: tuple[str, ...],
+    prov: dict[str, str] | None = None,
+) -> list[Path]:
     """Markdown + CSV per dataset, and all numbers as JSON, under ``out_dir``."""
     out_dir = Path(out_dir)
-    prov = provenance()
+    prov = prov or provenance()
     written = []
     for policy in policies:
         name = TABLE_NAMES[policy]
@@ -240,3 +247,60 @@ def write_tables(results: dict[str, Any], out_dir: str | Path, policies: tuple[s
     name = "filters_" + "_".join(policies)  # one JSON per run, so runs per dataset can go in parallel
     written.append(write_json(out_dir / f"{name}.json", {"provenance": prov, **results}))
     return written
+
+
+def time_checkpoints(
+    ckpt_dir: str | Path,
+    data_dir: str | Path,
+    out_dir: str | Path = "results",
+    models: tuple[str, ...] = MODELS,
+    policies: tuple[str, ...] = POLICIES,
+    repeats: int = 200,
+) -> list[dict[str, Any]]:
+    """RT of fitted checkpoints on an otherwise idle machine (``python -m sb3_pmc.bench filters-rt``).
+
+    The fits time RT right after training, while other work may share the CPU; this re-times
+    every checkpoint in one process, one thread, batch 128 of the test split, so the ratios
+    between models (PMC / FC) are measured in the same run.
+    """
+    from sb3_pmc.filters import load_filter
+    from sb3_pmc.filters.metrics import forward_time
+
+    rows = []
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        for policy in policies:
+            test = load_dataset(Path(data_dir) / f"{policy}_test")
+            for arch in models:
+                model = load_filter(Path(ckpt_dir) / f"{arch}_{policy}.pt")
+                x = rt_batch(model, test, np.arange(len(test)))
+                rt = forward_time(model, x, repeats=repeats, warmup=20)
+                rows.append(
+                    {"model": arch, "label": FILTER_LABELS.get(arch, arch), "policy": policy, "rt_s": rt}
+                )
+    finally:
+        torch.set_num_threads(threads)
+    prov = provenance()
+    by = {(r["policy"], r["model"]): r["rt_s"] for r in rows}
+    lines = [
+        "# RT: forward time of one batch of 128 (median), each fitted filter, one CPU thread",
+        "",
+        f"Command: `{prov['command']}`  ",
+        f"Git revision: `{prov['git_revision']}`  ",
+        f"Machine: {prov['machine']}  ",
+        f"Date (UTC): {prov['date_utc']}  ",
+        f"Median of {repeats} no-grad forward passes after 20 warm-up passes, all in one process.",
+        "",
+        "| filter | " + " | ".join(f"{p} dataset (s)" for p in policies) + " | paper (random, s) |",
+        "|---|" + "---|" * len(policies) + "---|",
+    ]
+    for arch in models:
+        cells = " | ".join(f"{by[(p, arch)]:.2e}" for p in policies)
+        lines.append(f"| {FILTER_LABELS.get(arch, arch)} | {cells} | {TABLE1_RANDOM[arch][0]:.2e} |")
+    if "pmc" in models and "fc" in models:
+        ratios = ", ".join(f"{p}: {by[(p, 'pmc')] / by[(p, 'fc')]:.2f}x" for p in policies)
+        lines += ["", f"PMC / FC forward time, same run: {ratios} (paper: {9.17e-4 / 5.02e-4:.2f}x)."]
+    write_text(Path(out_dir) / "filters_rt.md", "\n".join(lines) + "\n")
+    write_json(Path(out_dir) / "filters_rt.json", {"provenance": prov, "repeats": repeats, "rows": rows})
+    return rows

@@ -1,6 +1,7 @@
 """Training throughput of MADDPG on the Fugitive Escape VecEnv (``python -m sb3_pmc.bench train``).
 
-Measures, in one process on this CPU, for a PMC-filter MADDPG configuration:
+Measures, in one process on this CPU, for the default block of ``zoo_configs/maddpg.yml``
+(MADDPG with the PMC(Heu) filter):
 
 - env steps per second of ``learn()`` with its gradient updates (after the buffer holds
   ``learning_starts`` transitions), the figure that bounds a training budget;
@@ -22,37 +23,26 @@ from typing import Any
 
 import torch as th
 
-CPU_DEFAULT: dict[str, Any] = {
-    "n_copies": 8,
-    "net_arch": {"pi": [64, 64], "qf": [64, 64, 64]},
-    "batch_size": 256,
-    "train_freq_env_steps": 64,
-    "gradient_steps": 2,
-}
-AUTHORS: dict[str, Any] = {"net_arch": {"pi": [256, 256], "qf": [256, 256, 256]}, "batch_size": 256}
+AUTHORS_NETS = {"pi": [256, 256], "qf": [256, 256, 256]}
+DEFAULT_BLOCK = "FugitiveEscape-v0"  # the YAML's default: PMC(Heu)
 
 
-def _model(
-    venv, net_arch, batch_size: int, train_freq: int, gradient_steps: int, filter_path: str, seed: int
-):
-    from sb3_pmc.extractor import FilterFeaturesExtractor, filter_features_kwargs
-    from sb3_pmc.maddpg import MADDPG
-
-    return MADDPG(
-        "MlpPolicy",
-        venv,
-        seed=seed,
-        learning_starts=venv.num_envs * 50,
-        batch_size=batch_size,
-        buffer_size=venv.num_envs * 20_000,
-        train_freq=train_freq,
-        gradient_steps=gradient_steps,
-        policy_kwargs={
-            "net_arch": net_arch,
-            "features_extractor_class": FilterFeaturesExtractor,
-            "features_extractor_kwargs": filter_features_kwargs(filter_path, layout=venv.layout),
-        },
+def _resolved(block_name: str, filter_path: str, overrides: dict[str, Any], venv):
+    from sb3_pmc.zoo.config import (
+        apply_overrides,
+        load_config_file,
+        resolve,
+        select_block,
+        validate_hyperparams,
     )
+    from sb3_pmc.zoo.train import DEFAULT_CONF
+
+    block = select_block(load_config_file(DEFAULT_CONF), block_name, DEFAULT_CONF)
+    block = apply_overrides(
+        block, {"policy_kwargs.features_extractor.filter_checkpoint": filter_path, **overrides}
+    )
+    hp = validate_hyperparams(block, f"{DEFAULT_CONF} [{block_name}]")
+    return hp, resolve(hp, venv.n_agents, venv.layout, 2)
 
 
 def _update_time(model, repeats: int) -> float:
@@ -69,61 +59,69 @@ def bench_train(
     threads: int = 1,
     seed: int = 0,
     filter_checkpoint: str | None = None,
-    config: dict[str, Any] | None = None,
+    block: str = DEFAULT_BLOCK,
     update_repeats: int = 30,
 ) -> dict[str, Any]:
-    """Throughput of MADDPG training with a PMC filter.
+    """Throughput of MADDPG training with the YAML's default PMC configuration.
 
     :param env_steps: env steps of the timed ``learn()`` (after the warm-up).
     :param threads: torch threads (1 is fastest for these networks on 2 cores).
     :param seed: seed of the env and the model.
     :param filter_checkpoint: a PMC checkpoint (default: an untrained PMC; the cost does not
         depend on the weights).
-    :param config: overrides of :data:`CPU_DEFAULT`.
+    :param block: the ``zoo_configs/maddpg.yml`` block to time.
     :param update_repeats: timed single updates per configuration.
     """
+    from stable_baselines3.common.logger import configure
+
     from sb3_pmc.filters import PMCFilter
+    from sb3_pmc.maddpg import MADDPG
     from sb3_pmc.vec_env import make_vec_env
 
-    cfg = {**CPU_DEFAULT, **(config or {})}
     old_threads = th.get_num_threads()
     th.set_num_threads(threads)
     try:
-        venv = make_vec_env(n_copies=cfg["n_copies"], seed=seed)
         with tempfile.TemporaryDirectory() as tmp:
             path = filter_checkpoint
+            probe = make_vec_env(n_copies=1, seed=seed)
             if path is None:
                 path = str(Path(tmp) / "pmc.pt")
-                PMCFilter(venv.layout).save(path)
-            vec_freq = max(1, round(cfg["train_freq_env_steps"] / cfg["n_copies"]))
-            model = _model(
-                venv, cfg["net_arch"], cfg["batch_size"], vec_freq, cfg["gradient_steps"], path, seed
-            )
-            n_agents = venv.n_agents
+                PMCFilter(probe.layout).save(path)
+            hp, resolved = _resolved(block, path, {}, probe)
+            probe.close()
+            venv = make_vec_env(n_copies=resolved.n_envs, env_kwargs=resolved.env_kwargs, seed=seed)
+            model = MADDPG(env=venv, seed=seed, **resolved.model_kwargs)
             model.learn(model.learning_starts + venv.num_envs)  # fill the buffer past learning_starts
             updates0 = model._n_updates
             t0 = time.perf_counter()
-            model.learn(env_steps * n_agents, reset_num_timesteps=False)
+            model.learn(env_steps * venv.n_agents, reset_num_timesteps=False)
             learn_s = time.perf_counter() - t0
             n_updates = model._n_updates - updates0
             update_s = _update_time(model, update_repeats)
 
             obs = venv.reset()
-            steps = max(env_steps // (4 * cfg["n_copies"]), 1)
+            steps = max(env_steps // (4 * resolved.n_envs), 1)
             t0 = time.perf_counter()
             for _ in range(steps):
                 actions, _ = model.predict(obs, deterministic=True)
                 obs, *_ = venv.step(actions)
-            act_sps = steps * cfg["n_copies"] / (time.perf_counter() - t0)
+            act_sps = steps * resolved.n_envs / (time.perf_counter() - t0)
 
-            authors = _model(venv, AUTHORS["net_arch"], AUTHORS["batch_size"], 1, 1, path, seed)
-            authors.learn(authors.learning_starts + venv.num_envs)
+            # the authors' networks and batch, timed per update on the same buffer contents
+            _, authors_cfg = _resolved(
+                block, path, {"policy_kwargs.net_arch": AUTHORS_NETS, "batch_size": 256}, venv
+            )
+            authors = MADDPG(env=venv, seed=seed, **authors_cfg.model_kwargs)
+            authors.replay_buffer = model.replay_buffer
+            authors.set_logger(configure(None, []))  # train() logs; learn() was never called
             authors_update_s = _update_time(authors, max(update_repeats // 3, 5))
         venv.close()
     finally:
         th.set_num_threads(old_threads)
     return {
-        "config": cfg,
+        "block": block,
+        "config": {k: hp[k] for k in ("n_envs", "batch_size", "train_freq", "gradient_steps") if k in hp}
+        | {"net_arch": hp.get("policy_kwargs", {}).get("net_arch")},
         "threads": threads,
         "env_steps": env_steps,
         "learn_env_steps_per_s": env_steps / learn_s,
@@ -131,7 +129,7 @@ def bench_train(
         "update_ms": update_s * 1e3,
         "act_only_env_steps_per_s": act_sps,
         "authors_update_ms": authors_update_s * 1e3,
-        # their schedule: one update per env step (with 1 copy), so env steps/s <= 1 / update time
+        # their schedule: one update per env step, so env steps/s <= 1 / update time
         "authors_env_steps_per_s_bound": 1.0 / authors_update_s,
         "speedup_vs_authors": (env_steps / learn_s) * authors_update_s,
     }
@@ -141,8 +139,8 @@ def print_train(r: dict[str, Any]) -> None:
     """Human-readable summary of :func:`bench_train`."""
     c = r["config"]
     print(
-        f"MADDPG + PMC filter, {c['n_copies']} env copies, nets {c['net_arch']}, batch {c['batch_size']}, "
-        f"{c['gradient_steps']} updates every {c['train_freq_env_steps']} env steps, {r['threads']} torch thread(s)"
+        f"MADDPG + PMC filter ({r['block']}), {c['n_envs']} env copies, nets {c['net_arch']}, batch {c['batch_size']}, "
+        f"{c['gradient_steps']} updates every {c['train_freq']} env steps, {r['threads']} torch thread(s)"
     )
     print(
         f"  training (with updates): {r['learn_env_steps_per_s']:,.0f} env steps/s ({r['updates_during_learn']} updates)"

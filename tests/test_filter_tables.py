@@ -33,3 +33,18 @@ def test_filter_tables_end_to_end(tmp_path, capsys):
          "--test-episodes", "1", "--budget", "0.01"]
     )  # fmt: skip
     assert (tmp_path / "data" / "heuristic_train" / "metadata.json").stat().st_mtime == meta
+
+
+def test_filters_rt_retimes_the_fitted_checkpoints(tmp_path, capsys):
+    common = ["--data-dir", str(tmp_path / "data"), "--out-dir", str(tmp_path / "results")]
+    bench.main(["filters", *common, "--models", "fc", "pmc", "--policies", "random", "heuristic",
+                "--train-episodes", "2", "--test-episodes", "1", "--budget", "0.005"])  # fmt: skip
+    from sb3_pmc.filter_tables import time_checkpoints
+
+    rows = time_checkpoints(tmp_path / "data" / "filters", tmp_path / "data", tmp_path / "results",
+                            models=("fc", "pmc"), repeats=5)  # fmt: skip
+    assert [(r["policy"], r["model"]) for r in rows] == [
+        ("random", "fc"), ("random", "pmc"), ("heuristic", "fc"), ("heuristic", "pmc")
+    ]  # fmt: skip
+    md = (tmp_path / "results" / "filters_rt.md").read_text()
+    assert "PMC / FC forward time, same run" in md and "Command:" in md

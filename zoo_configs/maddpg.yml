@@ -44,11 +44,13 @@
 #   python -m sb3_pmc.fit_filter --model pmc --data data/heuristic_train --out data/filters/pmc_heuristic.pt
 # The saved model carries the filter's weights, so it loads without the .pt file.
 #
-# CPU budget: these settings aim at <= 1 hour per run on 2 cores (--num-threads 1 or 2).
-# The env is cheap (~2500 env steps/s with 8 copies); the updates are the cost (one joint
-# update of 6 agents, batch 512, 64-unit nets: ~70 ms), so updates come in bursts: 4
-# gradient steps every 64 env steps. The authors used 256-unit nets, batch 256, an update
-# per episode, OU noise decaying to 0, gamma 0.97, tau 0.01, lr 5e-4, gradient clip 0.5.
+# CPU budget: these settings aim at <= 1 hour per run on 2 cores (--num-threads 1).
+# The env is cheap (~5000 env steps/s with 8 copies, ~2500 with the policy acting); the
+# updates are the cost (one joint update of 6 agents, batch 512, 64-unit nets: see
+# python -m sb3_pmc.bench train), so updates come in bursts: 2 gradient steps every 64 env
+# steps (1 per 32 env steps; the authors did about 1 per episode, ~1 per 200 env steps).
+# The authors used 256-unit nets, batch 256, OU noise decaying to 0, gamma 0.97, tau 0.01,
+# lr 5e-4, gradient clip 0.5.
 
 _common: &common
   n_timesteps: !!float 5e5
@@ -59,7 +61,7 @@ _common: &common
   learning_starts: 10000
   batch_size: 512
   train_freq: 64
-  gradient_steps: 6
+  gradient_steps: 2
   gamma: 0.97
   tau: 0.01
   policy_delay: 1
