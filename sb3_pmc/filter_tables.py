@@ -5,7 +5,8 @@ Datasets (collected if absent, reused if present with the same seeds): training 
 seeded ``0 .. n_train - 1``, test episodes ``500 .. 500 + n_test - 1`` (published: 300 and
 100). Each model is fitted with its block of ``zoo_configs/filters.yml`` (epochs scaled by
 ``budget``), its best checkpoint (validation NLL) is scored on the test split for LL, ADE
-and CTP, and timed for RT (median no-grad forward time of one batch of 128, one thread).
+and CTP, and timed for RT (median no-grad forward time of one batch of 128, one thread, after all
+fits so that no training shares the CPU).
 The tables are written as markdown and CSV next to the paper's numbers, with a check of
 the paper's claim: PMC best on LL, ADE and CTP, FC the closest baseline.
 """
@@ -107,6 +108,7 @@ def build_tables(
         "test_episodes": test_episodes,
     }
     timings: dict[str, float] = {}
+    rt_jobs: list = []
     for policy in policies:
         t0 = time.perf_counter()
         train = ensure_dataset(
@@ -139,17 +141,12 @@ def build_tables(
             )
             model = load_filter(path)
             scores = evaluate_filter(model, test)
-            threads = torch.get_num_threads()
-            torch.set_num_threads(1)
-            try:
-                rt = forward_time(model, rt_batch(model, test, np.arange(len(test))))
-            finally:
-                torch.set_num_threads(threads)
+            rt_jobs.append((len(rows), policy, model, test))
             rows.append(
                 {
                     "model": arch,
                     "label": FILTER_LABELS.get(arch, arch),
-                    "rt_s": rt,
+                    "rt_s": float("nan"),
                     **{k: scores[k] for k in ("ll", "ade", "ctp")},
                     "epochs_run": fit.epochs_run,
                     "best_epoch": fit.best_epoch,
@@ -160,6 +157,15 @@ def build_tables(
             )
             timings[f"fit_{arch}_{policy}_s"] = rows[-1]["fit_s"]
         results[policy] = rows
+    # RT after every fit, all in one pass: no fit shares the CPU with the timing
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        for i, policy, model, test in rt_jobs:
+            x = rt_batch(model, test, np.arange(len(test)))
+            results[policy][i]["rt_s"] = forward_time(model, x, repeats=200, warmup=20)
+    finally:
+        torch.set_num_threads(threads)
     results["timings_s"] = timings
     write_tables(results, out_dir, policies, prov)
     return results
@@ -199,8 +205,7 @@ def _table_markdown(policy: str, rows: list[dict[str, Any]], results: dict, prov
         f"Data: {results['train_episodes']} training episodes (seeds 0-{results['train_episodes'] - 1}), "
         f"{results['test_episodes']} test episodes (seeds {TEST_FIRST_SEED}-"
         f"{TEST_FIRST_SEED + results['test_episodes'] - 1}); epochs scaled by budget {results['budget']}. "
-        f"RT: median forward time of one batch of {RT_BATCH}, one CPU thread, right after the fit "
-        f"(other work may have shared the CPU: `results/filters_rt.md` re-times every model in one quiet run).",
+        f"RT: median forward time of one batch of {RT_BATCH}, one CPU thread, timed after all fits.",
         "",
         "| filter | RT (s) | LL ↑ | ADE ↓ | CTP ↑ | epochs (best) | paper RT | paper LL | paper ADE | paper CTP |",
         "|---|---|---|---|---|---|---|---|---|---|",

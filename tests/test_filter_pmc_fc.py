@@ -116,3 +116,19 @@ def test_unknown_architecture_or_argument():
         make_filter("kalman", LAYOUT)
     with pytest.raises(ValueError, match="bad arguments"):
         make_filter("pmc", LAYOUT, depth=3)
+
+
+def test_checkpoints_flush_denormal_weights(tmp_path):
+    from sb3_pmc.filters.base import flush_denormals
+
+    model = PMCFilter(LAYOUT)
+    with torch.no_grad():
+        model.decoder.mean.weight[0, :3] = torch.tensor([1e-40, -1e-39, 0.5])
+    model.save(tmp_path / "f.pt")
+    raw = torch.load(tmp_path / "f.pt", weights_only=True)["state_dict"]["decoder.mean.weight"]
+    assert raw[0, :3].tolist() == [0.0, 0.0, 0.5]
+    loaded = load_filter(tmp_path / "f.pt")
+    assert loaded.decoder.mean.weight[0, :3].tolist() == [0.0, 0.0, 0.5]
+    t = torch.tensor([1e-45, 1.0, -1e-38, 2e-38])
+    assert flush_denormals(t).tolist() == [0.0, 1.0, 0.0, t[3].item()]  # 2e-38 is a normal float
+    assert flush_denormals(torch.tensor([3])).tolist() == [3]

@@ -90,6 +90,19 @@ class DetectionFields:
         return {"t": t, "start": start, "last": last, "previous": prev, "dt": dt, "motion": motion}
 
 
+def flush_denormals(t: torch.Tensor) -> torch.Tensor:
+    """``t`` with denormal floats set to zero.
+
+    Weight decay leaves unused weights around 1e-39; on a CPU, arithmetic on such
+    denormals is 10-50x slower (a fitted LSTM: 23 ms per batch instead of 1 ms), and they
+    carry no information. Checkpoints are written and read with them flushed.
+    """
+    if not t.is_floating_point():
+        return t
+    tiny = torch.finfo(t.dtype).tiny
+    return torch.where(t.abs() < tiny, torch.zeros_like(t), t)
+
+
 def mlp(in_dim: int, hidden: int, out_dim: int, layers: int = 2) -> nn.Sequential:
     """``layers`` hidden ReLU layers of ``hidden`` units, then a linear ``out_dim`` output."""
     mods: list[nn.Module] = []
@@ -145,7 +158,9 @@ class BaseFilter(nn.Module):
             "arch": self.arch,
             "hparams": dict(self.hparams),
             "layout": self.layout.to_dict(),
-            "state_dict": {k: v.detach().cpu().clone() for k, v in self.state_dict().items()},
+            "state_dict": {
+                k: flush_denormals(v.detach().cpu().clone()) for k, v in self.state_dict().items()
+            },
             "dataset": dataset or {},
             "training": training or {},
             "package_version": __version__,
@@ -182,7 +197,7 @@ def filter_from_checkpoint(data: dict, expected_layout: ObservationLayout | None
         )
     model = FILTERS[arch](layout, **data["hparams"])
     try:
-        model.load_state_dict(data["state_dict"])
+        model.load_state_dict({k: flush_denormals(v) for k, v in data["state_dict"].items()})
     except RuntimeError as err:
         raise FilterCheckpointError(f"checkpoint weights do not fit a {arch} filter: {err}") from None
     model.dataset_metadata = data.get("dataset", {})

@@ -210,6 +210,9 @@ def fit_filter(
     previous_threads = torch.get_num_threads()
     if num_threads is not None:
         torch.set_num_threads(num_threads)
+    # Weight decay drives unused weights into the denormal range, where CPU arithmetic is
+    # 10-50x slower: flush them to zero while fitting.
+    previous_flush = torch.set_flush_denormal(True)
     try:
         return _fit(
             arch,
@@ -231,6 +234,8 @@ def fit_filter(
         )
     finally:
         torch.set_num_threads(previous_threads)
+        if not previous_flush:
+            torch.set_flush_denormal(False)
 
 
 def _fit(
