@@ -46,7 +46,7 @@
 #
 # CPU budget: these settings aim at <= 1 hour per run on 2 cores (--num-threads 1).
 # The env is cheap (~5000 env steps/s with 8 copies, ~2500 with the policy acting); the
-# updates are the cost (one joint update of 6 agents, batch 512, 64-unit nets: see
+# updates are the cost (one joint update of 6 agents, batch 256, 64-unit nets: see
 # python -m sb3_pmc.bench train), so updates come in bursts: 2 gradient steps every 64 env
 # steps (1 per 32 env steps; the authors did about 1 per episode, ~1 per 200 env steps).
 # The authors used 256-unit nets, batch 256, OU noise decaying to 0, gamma 0.97, tau 0.01,
@@ -59,7 +59,7 @@ _common: &common
   learning_rate: lin_5e-4
   buffer_size: 200000
   learning_starts: 10000
-  batch_size: 512
+  batch_size: 256
   train_freq: 64
   gradient_steps: 2
   gamma: 0.97
