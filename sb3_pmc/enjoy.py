@@ -26,7 +26,7 @@ import yaml
 
 from sb3_pmc.cli import parse_kwargs
 from sb3_pmc.evaluate import EVAL_SEED
-from sb3_pmc.zoo.config import ALGO_PRESETS, block_name, split_env_name
+from sb3_pmc.zoo.config import ALGO_PRESETS, run_name
 from sb3_pmc.zoo.train import get_latest_run_id
 
 #: frames in a GIF of a whole episode, about (a full 4320-step episode draws every 15th step)
@@ -167,12 +167,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     args = build_parser().parse_args(argv)
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
-    env_id, variant = split_env_name(args.env)
-    if args.variant:
-        if variant:
-            raise ValueError(f"--env {args.env!r} already names variant {variant!r}; drop --variant")
-        variant = args.variant
-    name = block_name(env_id, variant)
+    env_id, _, name = run_name(args.env, args.variant)
     run = find_run(args.folder, args.algo, name, args.exp_id)
     path = model_file(run, name, args.load_best, args.load_checkpoint, args.load_last_checkpoint)
     try:

@@ -25,7 +25,6 @@ from __future__ import annotations
 import csv
 import io
 import os
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -40,7 +39,7 @@ from stable_baselines3.common.save_util import save_to_pkl
 from tqdm import tqdm
 
 from sb3_pmc.evaluate import evaluate_policy_episodes
-from sb3_pmc.provenance import atomic_write_bytes
+from sb3_pmc.provenance import atomic_write, atomic_write_bytes
 from sb3_pmc.vec_env import make_vec_env
 from sb3_pmc.zoo.config import LinearSchedule
 
@@ -64,42 +63,18 @@ def env_steps_of(model: BaseAlgorithm) -> int:
     return model.num_timesteps // getattr(model, "n_agents", 1)
 
 
-def _atomic(path: str | os.PathLike, write) -> Path:
-    """Call ``write(file)`` on a temp file next to ``path``, then move it into place."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
 def atomic_save_model(model: BaseAlgorithm, path: str | os.PathLike) -> Path:
     """``model.save(path)``, atomically: a reader never sees a half-written zip.
 
     :param model: the model.
     :param path: destination, ending in ``.zip``.
     """
-    return _atomic(path, model.save)
+    return atomic_write(path, model.save)
 
 
 def atomic_save_replay_buffer(model, path: str | os.PathLike) -> Path:
     """The model's replay buffer pickled to ``path`` (``.pkl``), atomically."""
-    return _atomic(path, lambda f: save_to_pkl(f, model.replay_buffer))
+    return atomic_write(path, lambda f: save_to_pkl(f, model.replay_buffer))
 
 
 def tensorboard_writer(logger: Logger):

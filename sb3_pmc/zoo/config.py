@@ -650,3 +650,16 @@ def split_env_name(name: str, registered: list[str] | None = None) -> tuple[str,
     close = difflib.get_close_matches(name, registered, n=1, cutoff=0.5)
     hint = f" (did you mean {close[0]!r}?)" if close else ""
     raise ValueError(f"unknown env id {name!r}{hint}; registered: {', '.join(registered)}")
+
+
+def run_name(env: str, variant: str | None) -> tuple[str, str | None, str]:
+    """``(env id, variant, block name)`` from ``--env`` and ``--variant`` (train and enjoy).
+
+    :raises ValueError: ``--env`` names a variant and ``--variant`` is given too.
+    """
+    env_id, named = split_env_name(env)
+    if variant:
+        if named:
+            raise ValueError(f"--env {env!r} already names variant {named!r}; drop --variant")
+        named = variant
+    return env_id, named, block_name(env_id, named)

@@ -69,11 +69,10 @@ from sb3_pmc.zoo.callbacks import (
 from sb3_pmc.zoo.config import (
     ALGO_PRESETS,
     apply_overrides,
-    block_name,
     load_config_file,
     resolve,
+    run_name,
     select_block,
-    split_env_name,
     validate_hyperparams,
 )
 
@@ -253,12 +252,7 @@ def _setup(args: argparse.Namespace) -> tuple[str, Path, dict[str, Any], int, Pa
         raise ValueError(f"--eval-episodes must be >= 1, got {args.eval_episodes}")
     if args.trained_agent and not os.path.isfile(args.trained_agent):
         raise ValueError(f"--trained-agent {args.trained_agent!r}: no such file")
-    env_id, variant = split_env_name(args.env)
-    if args.variant:
-        if variant:
-            raise ValueError(f"--env {args.env!r} already names variant {variant!r}; drop --variant")
-        variant = args.variant
-    name = block_name(env_id, variant)
+    name = run_name(args.env, args.variant)[2]
     env_kwargs = _kwargs(args.env_kwargs, "--env-kwargs")
     overrides = _kwargs(args.hyperparams, "--hyperparams")
 
