@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> None:
     p_rt.add_argument("--repeats", type=int, default=200)
     p_t = sub.add_parser("train", help="MADDPG training throughput (env steps/s with updates)")
     p_t.add_argument("--env-steps", type=int, default=20_000, help="env steps of the timed learn()")
-    p_t.add_argument("--threads", type=int, default=1, help="torch threads")
+    p_t.add_argument("--threads", type=int, default=2, help="torch threads (2: this 2-core CPU, idle)")
     p_t.add_argument("--block", default="FugitiveEscape-v0", help="zoo_configs/maddpg.yml block")
     p_t.add_argument("--filter", default=None, help="PMC checkpoint (default: an untrained PMC)")
     p_t.add_argument("--seed", type=int, default=0)

@@ -44,7 +44,8 @@
 #   python -m sb3_pmc.fit_filter --model pmc --data data/heuristic_train --out data/filters/pmc_heuristic.pt
 # The saved model carries the filter's weights, so it loads without the .pt file.
 #
-# CPU budget: these settings aim at <= 1 hour per run on 2 cores (--num-threads 1).
+# CPU budget: these settings aim at <= 1 hour per run on 2 cores (--num-threads 2 on an idle
+# machine, 1 when something else shares it: small ops stall on oversubscribed threads).
 # The env is cheap (~5000 env steps/s with 8 copies, ~2500 with the policy acting); the
 # updates are the cost (one joint update of 6 agents, batch 256, 64-unit nets: see
 # python -m sb3_pmc.bench train), so updates come in bursts: 2 gradient steps every 64 env
