@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from sb3_pmc import bench
 
 
@@ -48,3 +50,12 @@ def test_filters_rt_retimes_the_fitted_checkpoints(tmp_path, capsys):
     ]  # fmt: skip
     md = (tmp_path / "results" / "filters_rt.md").read_text()
     assert "PMC / FC forward time, same run" in md and "Command:" in md
+
+
+@pytest.mark.slow
+def test_bench_train_reports_throughput(tmp_path, capsys):
+    bench.main(["train", "--env-steps", "200", "--threads", "1", "--out", str(tmp_path / "t.json")])
+    out = capsys.readouterr().out
+    assert "env steps/s" in out and "one gradient update" in out
+    data = json.loads((tmp_path / "t.json").read_text())
+    assert data["train"]["learn_env_steps_per_s"] > 0 and data["provenance"]["command"]
