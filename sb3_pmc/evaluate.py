@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import csv
 import io
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -99,11 +100,28 @@ def summarise(episodes: Sequence[dict[str, Any]]) -> dict[str, float]:
     return out
 
 
+FILTER_MODES = {"highest-prob": ("highest_prob", "Highest-Prob"), "filter-search": ("search", "Search")}
+POLICY_TAGS = {"heuristic": "Heu", "random": "Random"}
+
+
 def resolve_team(spec: str, config: FugitiveConfig, seed: int):
-    """A team from a name (``heuristic``, ``eed``, ``random``); saved models come later."""
+    """``(label, team)`` from a spec: a scripted team name (``heuristic``, ``eed``,
+    ``random``), or ``highest-prob:CKPT`` / ``filter-search:CKPT`` for a filter-guided team
+    (labelled like the paper, e.g. ``PMC(Heu)+Highest-Prob``)."""
     if spec in TEAM_NAMES:
         return LABELS.get(spec, spec), make_team(spec, config, seed=seed)
-    raise ValueError(f"unknown team {spec!r}; scripted teams: {', '.join(TEAM_NAMES)}")
+    mode, sep, path = spec.partition(":")
+    if sep and mode in FILTER_MODES:
+        from sb3_pmc.teams import FilterGuidedTeam
+
+        team = FilterGuidedTeam(config, seed, filter_checkpoint=path, mode=FILTER_MODES[mode][0])
+        policy = team.filter.dataset_metadata.get("policy", "")
+        label = f"{team.filter.arch.upper()}({POLICY_TAGS.get(policy, policy)})+{FILTER_MODES[mode][1]}"
+        return label, team
+    raise ValueError(
+        f"unknown team {spec!r}; scripted teams: {', '.join(TEAM_NAMES)}, or "
+        f"{' / '.join(m + ':CHECKPOINT' for m in FILTER_MODES)}"
+    )
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:
@@ -187,7 +205,8 @@ def render_first_episode(spec, config, env_kwargs, seed, team_seed, out_dir) -> 
         first[0] = False
         return {a: actions[i] for i, a in enumerate(agents)}
 
-    path = Path(out_dir) / f"{spec}_seed{seed}.gif"
+    safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", spec)  # a spec may hold a checkpoint path
+    path = Path(out_dir) / f"{safe}_seed{seed}.gif"
     record_episode(env, act, path, seed=seed, every=2)
     return path
 

@@ -2,7 +2,8 @@
 
 ``make_team(name, env_or_config, seed)`` builds one by name: ``"random"`` (the random
 dataset's policy), ``"heuristic"`` (the paper's pointwise / intercept / spiral heuristic) or
-``"eed"`` (Kwa et al.'s exploration-exploitation dynamics).
+``"eed"`` (Kwa et al.'s exploration-exploitation dynamics). :class:`FilterGuidedTeam` drives
+the searchers by a learned filter (the paper's PMC+Highest-Prob and PMC+Search ablations).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from typing import Any
 from fugitive_escape.config import FugitiveConfig
 from sb3_pmc.teams.base import ScriptedTeam, Steering, TeamObservation
 from sb3_pmc.teams.eed import EEDTeam
+from sb3_pmc.teams.filter_guided import FilterGuidedTeam
 from sb3_pmc.teams.heuristic import HeuristicTeam, intercept_point
 from sb3_pmc.teams.random_team import RandomTeam
 
@@ -27,6 +29,7 @@ __all__ = [
     "TEAMS",
     "TEAM_NAMES",
     "EEDTeam",
+    "FilterGuidedTeam",
     "HeuristicTeam",
     "RandomTeam",
     "ScriptedTeam",

@@ -1,0 +1,70 @@
+"""Filter-guided search teams (the paper's PMC+Highest-Prob and PMC+Search ablations)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import fugitive_escape
+from sb3_pmc import evaluate
+from sb3_pmc.filters import PMCFilter
+from sb3_pmc.teams import FilterGuidedTeam
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("f") / "pmc.pt"
+    layout = fugitive_escape.ObservationLayout.for_config(fugitive_escape.FugitiveConfig())
+    PMCFilter(layout).save(path, dataset={"policy": "heuristic"})
+    return str(path)
+
+
+def first_obs(seed: int = 0) -> np.ndarray:
+    env = fugitive_escape.parallel_env()
+    obs, _ = env.reset(seed=seed)
+    return np.stack([obs[a] for a in env.possible_agents])
+
+
+def test_highest_prob_sends_everyone_to_the_heaviest_mean(checkpoint):
+    config = fugitive_escape.FugitiveConfig()
+    team = FilterGuidedTeam(config, 0, filter_checkpoint=checkpoint, mode="highest_prob")
+    obs = first_obs()
+    actions, _ = team.predict(obs, episode_start=np.ones(1, bool))
+    weights, means, _ = team.mixture()
+    target = means[0, int(np.argmax(weights[0]))]
+    pos = team.layout.get(obs, "own_position") * config.map_size
+    direction = (target - pos) / np.linalg.norm(target - pos, axis=1, keepdims=True)
+    got = actions / np.linalg.norm(actions, axis=1, keepdims=True)
+    far = np.linalg.norm(target - pos, axis=1) > 200  # no mountain detour for these
+    np.testing.assert_allclose(got[far], direction[far], atol=0.05)
+    assert np.abs(actions).max() <= 1.0
+
+
+def test_search_splits_searchers_by_weight_nearest_first(checkpoint):
+    team = FilterGuidedTeam(fugitive_escape.FugitiveConfig(), 0, filter_checkpoint=checkpoint, mode="search")
+    weights = np.array([0.5, 0.34, 0.16, 0, 0, 0, 0, 0])
+    means = np.zeros((8, 2))
+    means[0], means[1], means[2] = [0, 0], [1000, 0], [0, 1000]
+    positions = np.array([[10, 0], [990, 0], [20, 0], [0, 990], [30, 0], [1010, 0]], dtype=float)
+    k_of = team._split(weights, means, positions)
+    np.testing.assert_array_equal(k_of, [0, 1, 0, 2, 0, 1])  # 3 / 2 / 1 searchers, the nearest ones
+
+
+def test_filter_guided_rows_on_the_evaluation_table(checkpoint):
+    rows = evaluate.evaluate_teams(
+        [f"highest-prob:{checkpoint}", f"filter-search:{checkpoint}"],
+        2,
+        progress=False,
+    )
+    assert [r["team"] for r in rows] == ["PMC(Heu)+Highest-Prob", "PMC(Heu)+Search"]
+    assert all(r["summary"]["episodes"] == 2 for r in rows)
+
+
+def test_bad_filter_team_specs():
+    config = fugitive_escape.FugitiveConfig()
+    with pytest.raises(ValueError, match="filter_checkpoint"):
+        FilterGuidedTeam(config, 0)
+    with pytest.raises(ValueError, match="unknown team"):
+        evaluate.resolve_team("nearest-prob:x.pt", config, 0)
