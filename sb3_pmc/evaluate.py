@@ -255,7 +255,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--team-seed", type=int, default=0)
     parser.add_argument("--batch", type=int, default=10, help="episodes run side by side")
     parser.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY:VALUE")
-    parser.add_argument("--out", help="write OUT.json and OUT.csv (e.g. results/table3_scripted)")
+    parser.add_argument("--out", help="write OUT.json and OUT.csv (e.g. results/table3_nonlearning)")
     parser.add_argument("--render", metavar="DIR", help="save a GIF of each team's first episode")
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.batch < 1:
