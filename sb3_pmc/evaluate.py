@@ -16,7 +16,7 @@ import argparse
 import csv
 import io
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +43,7 @@ def evaluate_policy_episodes(
     batch: int = 10,
     progress: bool = True,
     desc: str = "evaluate",
+    on_step: Callable[[np.ndarray, list[dict]], None] | None = None,
 ) -> list[dict[str, Any]]:
     """Per-episode metrics of ``policy`` on episodes seeded ``seed .. seed + n - 1``.
 
@@ -56,6 +57,10 @@ def evaluate_policy_episodes(
     :param batch: episodes run side by side.
     :param progress: show a progress bar.
     :param desc: progress-bar label.
+    :param on_step: called with the observations ``(R, D)`` and infos of the rows still in
+        their recorded episode, after the reset and after every step (a row that ends gives
+        its terminal observation): how a caller scores something on the visited states
+        (the training callback's filter log-likelihood).
     """
     results: list[dict[str, Any]] = []
     bar = tqdm(total=n_episodes, desc=desc, unit="episode", disable=not progress)
@@ -65,23 +70,30 @@ def evaluate_policy_episodes(
         if hasattr(policy, "seed_copies"):  # scripted teams: randomness tied to the episode
             policy.seed_copies([seed + start + c for c in range(copies)])
         try:
-            results.extend(_first_episodes(policy, venv, copies, seed + start, bar))
+            results.extend(_first_episodes(policy, venv, copies, seed + start, bar, on_step))
         finally:
             venv.close()
     bar.close()
     return results
 
 
-def _first_episodes(policy, venv, copies: int, seed: int, bar) -> list[dict[str, Any]]:
+def _first_episodes(policy, venv, copies: int, seed: int, bar, on_step=None) -> list[dict[str, Any]]:
     n_agents = venv.n_agents
     obs = venv.reset()
+    if on_step is not None:
+        on_step(obs, list(venv.reset_infos))
     state = None
     episode_start = np.ones(venv.num_envs, dtype=bool)
     done_metrics: list[dict | None] = [None] * copies
     while any(m is None for m in done_metrics):
+        live = np.repeat([m is None for m in done_metrics], n_agents)
         actions, state = policy.predict(obs, state=state, episode_start=episode_start, deterministic=True)
         obs, _, dones, infos = venv.step(actions)
         episode_start = dones
+        if on_step is not None:
+            rows = np.flatnonzero(live)
+            seen = [infos[i]["terminal_observation"] if dones[i] else obs[i] for i in rows]
+            on_step(np.stack(seen), [infos[i] for i in rows])
         for c in range(copies):
             row = c * n_agents
             if done_metrics[c] is None and dones[row]:

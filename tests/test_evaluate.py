@@ -122,3 +122,28 @@ def test_rendered_episode_is_the_tables_first_episode(tmp_path):
     metrics = record_episode(env, act, tmp_path / "again.gif", seed=evaluate.EVAL_SEED)
     expected = {k: v for k, v in rows[0]["episodes"][0].items() if k != "seed"}
     assert metrics == expected
+
+
+def test_on_step_sees_every_state_of_the_recorded_episodes_once():
+    seen_rows, seen_t = [], []
+
+    def on_step(obs, infos):
+        assert len(obs) == len(infos)
+        seen_rows.append(len(obs))
+        seen_t.extend(info["t"] for info in infos)
+
+    from sb3_pmc.teams import make_team
+
+    team = make_team("random", fugitive_escape_config(), seed=0)
+    episodes = evaluate.evaluate_policy_episodes(
+        team, 3, env_kwargs=SMALL, batch=3, progress=False, on_step=on_step
+    )
+    # every agent row of every step, t = 0 included, until each copy's first episode ends
+    assert sum(seen_rows) == sum((e["length"] + 1) * 6 for e in episodes)
+    assert seen_t.count(0) == 3 * 6
+
+
+def fugitive_escape_config():
+    import fugitive_escape
+
+    return fugitive_escape.FugitiveConfig(**SMALL)

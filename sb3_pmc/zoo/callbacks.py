@@ -40,7 +40,6 @@ from tqdm import tqdm
 
 from sb3_pmc.evaluate import evaluate_policy_episodes
 from sb3_pmc.provenance import atomic_write, atomic_write_bytes
-from sb3_pmc.vec_env import make_vec_env
 from sb3_pmc.zoo.config import LinearSchedule
 
 #: First seed of the evaluation episodes run during training (model selection). Disjoint
@@ -266,9 +265,9 @@ class EvalCallback(_EveryEnvSteps):
 def evaluate_filter_episodes(
     model, filt: th.nn.Module, n_episodes: int, seed: int, env_kwargs: dict[str, Any], batch: int = 10
 ) -> tuple[list[dict[str, Any]], float]:
-    """Like :func:`sb3_pmc.evaluate.evaluate_policy_episodes` (same seeds, same metrics),
-    plus the filter's mean log-likelihood of the true evader position over every searcher
-    observation of the recorded episodes (positions in map units, ``[0, 1]^2``).
+    """:func:`sb3_pmc.evaluate.evaluate_policy_episodes` (same seeds, same metrics), plus the
+    filter's mean log-likelihood of the true evader position over every searcher observation
+    of the recorded episodes (positions in map units, ``[0, 1]^2``).
 
     :param model: the policy (SB3 ``predict``).
     :param filt: the filter (``filt(obs) -> Mixture``), e.g. the features extractor's.
@@ -281,48 +280,21 @@ def evaluate_filter_episodes(
     from sb3_pmc.filters import log_likelihood
 
     device = model.device
-    episodes: list[dict[str, Any]] = []
-    ll_sum, ll_count = 0.0, 0
+    map_size = float(filt.layout.map_size)
+    total = {"ll": 0.0, "n": 0}
 
-    def score(obs: np.ndarray, positions: np.ndarray, map_size: float) -> None:
-        nonlocal ll_sum, ll_count
-        if len(obs) == 0:
-            return
+    def score(obs: np.ndarray, infos: list[dict]) -> None:
+        positions = np.stack([info["evader_position"] for info in infos]) / map_size
         with th.no_grad():
-            x = th.as_tensor(np.asarray(obs), dtype=th.float32, device=device)
-            y = th.as_tensor(positions / map_size, dtype=th.float32, device=device)
-            ll = log_likelihood(filt(x), y)
-        ll_sum += float(ll.sum())
-        ll_count += len(ll)
+            x = th.as_tensor(obs, dtype=th.float32, device=device)
+            ll = log_likelihood(filt(x), th.as_tensor(positions, dtype=th.float32, device=device))
+        total["ll"] += float(ll.sum())
+        total["n"] += len(ll)
 
-    for start in range(0, n_episodes, batch):
-        copies = min(batch, n_episodes - start)
-        venv = make_vec_env(n_copies=copies, env_kwargs=env_kwargs, seed=seed + start)
-        map_size = float(venv.layout.map_size)
-        n = venv.n_agents
-        try:
-            obs = venv.reset()
-            positions = np.stack([info["evader_position"] for info in venv.reset_infos])
-            done_metrics: list[dict | None] = [None] * copies
-            episode_start = np.ones(venv.num_envs, dtype=bool)
-            while any(m is None for m in done_metrics):
-                live = np.array([done_metrics[i // n] is None for i in range(venv.num_envs)])
-                score(obs[live], positions[live], map_size)
-                actions, _ = model.predict(obs, episode_start=episode_start, deterministic=True)
-                obs, _, dones, infos = venv.step(actions)
-                episode_start = dones
-                positions = np.stack([info["evader_position"] for info in infos])
-                for c in range(copies):
-                    row = c * n
-                    if done_metrics[c] is None and dones[row]:
-                        # the final state: its observation is the terminal one, not the reset's
-                        final = np.stack([infos[row + k]["terminal_observation"] for k in range(n)])
-                        score(final, positions[row : row + n], map_size)
-                        done_metrics[c] = dict(infos[row]["episode_metrics"], seed=seed + start + c)
-        finally:
-            venv.close()
-        episodes.extend(done_metrics)  # type: ignore[arg-type]
-    return episodes, ll_sum / max(ll_count, 1)
+    episodes = evaluate_policy_episodes(
+        model, n_episodes, seed, env_kwargs, batch=batch, progress=False, on_step=score
+    )
+    return episodes, total["ll"] / max(total["n"], 1)
 
 
 class EpisodeLogCallback(BaseCallback):
