@@ -10,11 +10,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import numpy as np
-from tqdm import tqdm
-
 import fugitive_escape
-from sb3_pmc.teams import make_team
+from sb3_pmc.teams import dict_policy, make_team
 
 
 def run_demo(
@@ -32,32 +29,15 @@ def run_demo(
     :param max_steps: stop after this many steps even if the episode goes on.
     :param every: render every ``every``-th step into the GIF.
     """
-    from fugitive_escape.render import save_gif
+    from fugitive_escape.render import record_episode
 
     env = fugitive_escape.parallel_env(render_mode="rgb_array")
-    policy = make_team(team, env.config, seed=seed)
-    obs, _ = env.reset(seed=seed)
-    agents = env.possible_agents
-    frames = [env.render()]
-    metrics: dict = {}
-    episode_start = np.array([True])
-    with tqdm(total=max_steps, desc=f"{team} team, seed {seed}", unit="step") as bar:
-        for step in range(max_steps):
-            batch = np.stack([obs[a] for a in agents])
-            actions, _ = policy.predict(batch, episode_start=episode_start, deterministic=True)
-            episode_start = np.array([False])
-            obs, _, _, _, infos = env.step({a: actions[i] for i, a in enumerate(agents)})
-            bar.update(1)
-            if step % every == 0 or not env.agents:
-                frames.append(env.render())
-            if not env.agents:
-                metrics = infos[agents[0]]["episode_metrics"]
-                break
-    if not metrics:
+    policy = dict_policy(make_team(team, env.config, seed=seed), env.possible_agents)
+    path = Path(out) / f"episode_{team}_seed{seed}.gif"
+    metrics = record_episode(env, policy, path, seed=seed, max_steps=max_steps, every=every)
+    if not metrics:  # cut at max_steps: the metrics so far
         metrics = env.world.metrics.summary(reached_hideout=False)
-    path = save_gif(frames, Path(out) / f"episode_{team}_seed{seed}.gif", fps=env.metadata["render_fps"])
-    metrics = dict(metrics, gif=str(path))
-    return metrics
+    return dict(metrics, gif=str(path))
 
 
 def main(argv: list[str] | None = None) -> None:

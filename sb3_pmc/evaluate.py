@@ -28,7 +28,7 @@ from fugitive_escape.metrics import METRIC_NAMES
 from sb3_pmc.cli import parse_kwargs
 from sb3_pmc.paper import TABLE3
 from sb3_pmc.provenance import provenance, write_json, write_text
-from sb3_pmc.teams import TEAM_NAMES, make_team
+from sb3_pmc.teams import TEAM_NAMES, dict_policy, make_team
 from sb3_pmc.vec_env import make_vec_env
 
 EVAL_SEED = 100_000
@@ -208,18 +208,9 @@ def render_first_episode(spec, config, env_kwargs, seed, team_seed, out_dir) -> 
     if hasattr(team, "seed_copies"):
         team.seed_copies([seed])
     env = fugitive_escape.parallel_env(render_mode="rgb_array", **env_kwargs)
-    agents = env.possible_agents
-    first = [True]
-
-    def act(obs: dict, _env) -> dict:
-        batch = np.stack([obs[a] for a in agents])
-        actions, _ = team.predict(batch, episode_start=np.array([first[0]] * len(agents)), deterministic=True)
-        first[0] = False
-        return {a: actions[i] for i, a in enumerate(agents)}
-
     safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", spec)  # a spec may hold a checkpoint path
     path = Path(out_dir) / f"{safe}_seed{seed}.gif"
-    record_episode(env, act, path, seed=seed, every=2)
+    record_episode(env, dict_policy(team, env.possible_agents), path, seed=seed, every=2)
     return path
 
 

@@ -12,7 +12,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from fugitive_escape.config import FugitiveConfig
-from sb3_pmc.teams.base import ScriptedTeam, Steering, TeamObservation
+from sb3_pmc.teams.base import ScriptedTeam, Steering, TeamObservation, dict_policy
 from sb3_pmc.teams.eed import EEDTeam
 from sb3_pmc.teams.filter_guided import FilterGuidedTeam
 from sb3_pmc.teams.heuristic import HeuristicTeam, intercept_point
@@ -36,6 +36,7 @@ __all__ = [
     "Steering",
     "TeamObservation",
     "config_of",
+    "dict_policy",
     "intercept_point",
     "make_team",
 ]

@@ -231,6 +231,26 @@ class ScriptedTeam:
 
 
 # -- geometry ----------------------------------------------------------------------------
+def dict_policy(predictor, agents: Sequence[str]):
+    """A PettingZoo dict policy ``policy(observations, env) -> {agent: action}`` from anything
+    with SB3's ``predict`` over one copy's ``(n_agents, D)`` batch (a team or a model); its
+    first call starts the episode.
+
+    :param predictor: a scripted team or an SB3 model.
+    :param agents: the env's ``possible_agents`` (row order).
+    """
+    first = [True]
+
+    def act(observations: dict, _env=None) -> dict:
+        batch = np.stack([observations[a] for a in agents])
+        start = np.full(len(agents), first[0])
+        first[0] = False
+        actions, _ = predictor.predict(batch, episode_start=start, deterministic=True)
+        return {a: actions[i] for i, a in enumerate(agents)}
+
+    return act
+
+
 def clip_unit(a: np.ndarray) -> np.ndarray:
     """Scale each row of ``(..., 2)`` to norm at most 1 (as the env does)."""
     norm = np.sqrt((a * a).sum(axis=-1, keepdims=True))
