@@ -116,12 +116,41 @@ FILTER_MODES = {"highest-prob": ("highest_prob", "Highest-Prob"), "filter-search
 POLICY_TAGS = {"heuristic": "Heu", "random": "Random"}
 
 
+def model_label(model) -> str:
+    """The paper's row label of a trained MADDPG model, from its features extractor:
+    ``BaseObs+MADDPG``, ``Detections+MADDPG`` or e.g. ``PMC(Heu)+MADDPG`` (the filter's
+    architecture, and the dataset it was fitted on from its checkpoint's file name,
+    ``{arch}_{policy}.pt`` as ``fit_filter`` writes them)."""
+    kwargs = model.policy_kwargs.get("features_extractor_kwargs") or {}
+    variant = kwargs.get("variant", "base")
+    if variant == "base":
+        return "BaseObs+MADDPG"
+    if variant == "detections":
+        return "Detections+MADDPG"
+    arch = str((kwargs.get("filter_spec") or {}).get("arch", "filter"))
+    stem = Path(str(kwargs.get("filter_checkpoint") or "")).stem
+    policy = stem[len(arch) + 1 :] if stem.startswith(f"{arch}_") else ""
+    tag = f"({POLICY_TAGS.get(policy, policy)})" if policy else ""
+    return f"{arch.upper()}{tag}+MADDPG"
+
+
 def resolve_team(spec: str, config: FugitiveConfig, seed: int):
     """``(label, team)`` from a spec: a scripted team name (``heuristic``, ``eed``,
-    ``random``), or ``highest-prob:CKPT`` / ``filter-search:CKPT`` for a filter-guided team
-    (labelled like the paper, e.g. ``PMC(Heu)+Highest-Prob``)."""
+    ``random``); ``highest-prob:CKPT`` / ``filter-search:CKPT`` for a filter-guided team
+    (labelled like the paper, e.g. ``PMC(Heu)+Highest-Prob``); or the path of a trained
+    MADDPG / MATD3 model (``.zip``, loaded with ``MADDPG.load``, labelled by
+    :func:`model_label`). ``LABEL=SPEC`` sets the row's label.
+
+    :raises ValueError: an unknown spec, or a model that does not fit the env.
+    :raises FileNotFoundError: a model path that does not exist.
+    """
+    label, eq, rest = spec.partition("=")
+    if eq and label and not label.endswith(".zip"):
+        return label, resolve_team(rest, config, seed)[1]
     if spec in TEAM_NAMES:
         return LABELS.get(spec, spec), make_team(spec, config, seed=seed)
+    if spec.endswith(".zip"):
+        return _load_model_team(spec, config)
     mode, sep, path = spec.partition(":")
     if sep and mode in FILTER_MODES:
         from sb3_pmc.teams import FilterGuidedTeam
@@ -131,9 +160,26 @@ def resolve_team(spec: str, config: FugitiveConfig, seed: int):
         label = f"{team.filter.arch.upper()}({POLICY_TAGS.get(policy, policy)})+{FILTER_MODES[mode][1]}"
         return label, team
     raise ValueError(
-        f"unknown team {spec!r}; scripted teams: {', '.join(TEAM_NAMES)}, or "
-        f"{' / '.join(m + ':CHECKPOINT' for m in FILTER_MODES)}"
+        f"unknown team {spec!r}; scripted teams: {', '.join(TEAM_NAMES)}, "
+        f"{' / '.join(m + ':CHECKPOINT' for m in FILTER_MODES)}, or a model PATH.zip"
     )
+
+
+def _load_model_team(path: str, config: FugitiveConfig):
+    """A saved MADDPG model as a team, checked against the env's observation layout."""
+    from fugitive_escape.observation import ObservationLayout
+    from sb3_pmc.maddpg import MADDPG
+
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"no model at {path}")
+    model = MADDPG.load(path, device="cpu")
+    layout = ObservationLayout.for_config(config)
+    if model.observation_space.shape != (layout.size,):
+        raise ValueError(
+            f"the model {path} observes {model.observation_space.shape[0]} numbers per searcher, "
+            f"this env's layout {layout.version} has {layout.size}: trained on another env configuration"
+        )
+    return model_label(model), model
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:

@@ -54,10 +54,10 @@
 # lr 5e-4, gradient clip 0.5.
 
 _common: &common
-  n_timesteps: !!float 5e5
+  n_timesteps: !!float 1.5e6
   policy: MlpPolicy
   n_envs: 8
-  learning_rate: lin_5e-4
+  learning_rate: !!float 5e-4
   buffer_size: 200000
   learning_starts: 10000
   batch_size: 256
@@ -69,7 +69,7 @@ _common: &common
   target_policy_noise: 0.0
   max_grad_norm: 0.5
   noise_type: normal
-  noise_std: lin_0.3
+  noise_std: 0.1
   env_kwargs: {}
 
 _nets: &nets

@@ -1,0 +1,589 @@
+"""The paper's Table 3 from scratch: ``python -m sb3_pmc.reproduce [--budget B]``.
+
+Stages (each one's wall time goes into the results):
+
+1. **filters** — the random and heuristic datasets (collected if absent) and the FC and
+   PMC filters fitted on each (:func:`sb3_pmc.filter_tables.build_tables`, models
+   ``fc, pmc``; their Tables 1/2 go to ``<work>/filter_tables``);
+2. **training** — every learning row of Table 3 (the ``zoo_configs/maddpg.yml`` blocks
+   BaseObs, Detections, FC-Random, FC-Heu, PMC-Random, PMC-Heu) for every training seed,
+   as ``python -m sb3_pmc.train`` subprocesses, ``--jobs`` at a time, one torch thread each;
+   runs land in ``<work>/logs/seed_<s>/maddpg/<block>_<n>/``. A finished run is reused and
+   an interrupted one resumed from its last checkpoint, so the command can be re-run after
+   an interruption;
+3. **evaluation** — every row with :mod:`sb3_pmc.evaluate` on the same ``--episodes``
+   evaluation episodes (seeds 100000 + i): Heuristic, EED, PMC(Heu)+Highest-Prob,
+   PMC(Heu)+Search, and each learning row's model of every seed (``best_model.zip``: the
+   model with the best detection rate on the *validation* seeds during training, never on
+   these test seeds); a learning row pools its seeds' episodes (mean +- std over all
+   episodes) and also reports the spread of the per-seed means (mean +- std over seeds);
+4. **figures** — training curves, the metric bars, side-by-side replays (Heuristic vs
+   PMC(Heu)+MADDPG, same seed, the PMC Gaussians drawn) as GIF and three-frame strip;
+5. **pretrained** (``--ship DIR`` only) — the PMC(Heu) filter and the PMC(Heu)+MADDPG models
+   copied into ``DIR`` with a model card.
+
+``--budget`` scales every stage: dataset episodes, filter epochs, training env steps (and
+``learning_starts``, evaluation and checkpoint intervals with them) and evaluation
+episodes; ``--budget 1`` is the published-size datasets, the YAML's training length and 50
+evaluation episodes. Outputs: ``<out>/table3.{md,csv,json}`` and ``<out>/figures/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_pmc.evaluate import EVAL_SEED, evaluate_policy_episodes, evaluate_teams, resolve_team, summarise
+from sb3_pmc.paper import TABLE3
+from sb3_pmc.provenance import provenance, write_json, write_text
+
+ENV_ID = "FugitiveEscape-v0"
+#: learning rows: (maddpg.yml variant, Table 3 label, filter checkpoint stem or None)
+LEARNING_ROWS: tuple[tuple[str, str, str | None], ...] = (
+    ("BaseObs", "BaseObs+MADDPG", None),
+    ("Detections", "Detections+MADDPG", None),
+    ("FC-Random", "FC(Random)+MADDPG", "fc_random"),
+    ("FC-Heu", "FC(Heu)+MADDPG", "fc_heuristic"),
+    ("PMC-Random", "PMC(Random)+MADDPG", "pmc_random"),
+    ("PMC-Heu", "PMC(Heu)+MADDPG", "pmc_heuristic"),
+)
+SCRIPTED_ROWS: tuple[str, ...] = ("heuristic", "eed", "highest-prob:{pmc}", "filter-search:{pmc}")
+DEFAULT_SEEDS = (1000, 2000, 3000)
+METRICS = ("detection_rate", "closest_distance", "reward")
+SHIPPED_NAME = ENV_ID  # pretrained/<env>.zip: what enjoy -f pretrained/ finds
+#: episodes of the model card's quick check (the test suite replays them)
+CARD_CHECK_EPISODES = 5
+
+
+def _scaled(value: float, budget: float, minimum: int) -> int:
+    return max(minimum, round(value * budget))
+
+
+def _block_steps(conf: Path, variant: str) -> tuple[int, int]:
+    """``n_timesteps`` and ``learning_starts`` of a maddpg.yml block (env steps)."""
+    from sb3_pmc.zoo.config import apply_overrides, load_config_file, select_block, validate_hyperparams
+
+    blocks = load_config_file(conf)
+    block = validate_hyperparams(apply_overrides(select_block(blocks, f"{ENV_ID}-{variant}", conf), {}))
+    return int(block["n_timesteps"]), int(block.get("learning_starts", 100))
+
+
+# ---------------------------------------------------------------------------- stage 1
+def stage_filters(work: Path, budget: float, reuse: bool, progress: bool) -> dict[str, Any]:
+    """Fit FC and PMC on both datasets (or reuse ``<work>/filters/*.pt`` with ``reuse``)."""
+    from sb3_pmc.filter_tables import build_tables
+
+    ckpts = {stem: work / "filters" / f"{stem}.pt" for _, _, stem in LEARNING_ROWS if stem}
+    if reuse and all(p.is_file() for p in ckpts.values()):
+        from sb3_pmc.filters import load_filter
+
+        for p in ckpts.values():  # refuses a corrupt file or another observation layout
+            load_filter(p)
+        return {"reused": sorted(str(p) for p in ckpts.values())}
+    results = build_tables(
+        data_dir=work,
+        ckpt_dir=work / "filters",
+        out_dir=work / "filter_tables",
+        models=("fc", "pmc"),
+        budget=budget,
+        train_episodes=_scaled(300, budget, 4),
+        test_episodes=_scaled(100, budget, 2),
+        progress=progress,
+    )
+    return {"timings_s": results["timings_s"], "checkpoints": sorted(str(p) for p in ckpts.values())}
+
+
+# ---------------------------------------------------------------------------- stage 2
+def train_command(
+    variant: str, seed: int, work: Path, n_steps: int, learning_starts: int, conf: Path, filt: str | None
+) -> list[str]:
+    """The ``python -m sb3_pmc.train`` command line of one run."""
+    interval = max(1, n_steps // 5)
+    cmd = [
+        sys.executable, "-m", "sb3_pmc.train", "--algo", "maddpg", "--env", ENV_ID, "--variant", variant,
+        "-conf", str(conf), "--seed", str(seed), "-n", str(n_steps), "-f", str(work / "logs" / f"seed_{seed}"),
+        "-tb", str(work / "tensorboard"), "--eval-freq", str(interval), "--save-freq", str(interval),
+        "--num-threads", "1", "--no-progress", "--verbose", "0",
+    ]  # fmt: skip
+    params = [f"learning_starts:{learning_starts}"]
+    if filt:  # the checkpoints of stage 1, wherever --work puts them
+        params.append(f"policy_kwargs.features_extractor.filter_checkpoint:{work / 'filters' / f'{filt}.pt'}")
+    return [*cmd, "-params", *params]
+
+
+def run_dir_of(work: Path, variant: str, seed: int) -> Path | None:
+    """The newest run folder of ``variant`` / ``seed`` (``None`` before the first)."""
+    from sb3_pmc.zoo.train import get_latest_run_id
+
+    log_path = work / "logs" / f"seed_{seed}" / "maddpg"
+    name = f"{ENV_ID}-{variant}"
+    run_id = get_latest_run_id(log_path, name)
+    return log_path / f"{name}_{run_id}" if run_id else None
+
+
+def _run_one(job: tuple[str, int, list[str], Path, Path]) -> dict[str, Any]:
+    variant, seed, cmd, work, log = job
+    run = run_dir_of(work, variant, seed)
+    name = f"{ENV_ID}-{variant}"
+    if run is not None and (run / f"{name}.zip").is_file():
+        return {"variant": variant, "seed": seed, "run": str(run), "reused": True, "wall_s": 0.0}
+    if run is not None and any(run.glob("rl_model_*_steps.zip")):
+        cmd = [*cmd, "--resume"]  # an interrupted run goes on from its last checkpoint
+    log.parent.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    with open(log, "a") as f:
+        f.write(f"$ {' '.join(cmd)}\n")
+        f.flush()
+        env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+        proc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env, check=False)
+    if proc.returncode != 0:
+        tail = "".join(log.read_text().splitlines(keepends=True)[-15:])
+        raise RuntimeError(f"training {name} seed {seed} failed (exit {proc.returncode}); {log}:\n{tail}")
+    run = run_dir_of(work, variant, seed)
+    return {
+        "variant": variant,
+        "seed": seed,
+        "run": str(run),
+        "reused": False,
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
+def stage_training(
+    work: Path, budget: float, seeds: list[int], jobs: int, conf: Path, variants: list[str], progress: bool
+) -> list[dict[str, Any]]:
+    """Train every (variant, seed), ``jobs`` at a time; return one record per run."""
+    from tqdm import tqdm
+
+    todo = []
+    for variant, _, filt in LEARNING_ROWS:
+        if variant not in variants:
+            continue
+        steps, starts = _block_steps(conf, variant)
+        n_steps = _scaled(steps, budget, 400)
+        learning_starts = min(_scaled(starts, budget, 100), n_steps // 2)
+        for seed in seeds:
+            cmd = train_command(variant, seed, work, n_steps, learning_starts, conf, filt)
+            todo.append((variant, seed, cmd, work, work / "logs" / f"seed_{seed}" / f"{variant}.log"))
+    records = []
+    with (
+        ThreadPoolExecutor(max_workers=jobs) as pool,
+        tqdm(total=len(todo), desc="training runs", unit="run", disable=not progress) as bar,
+    ):
+        for record in pool.map(_run_one, todo):
+            records.append(record)
+            bar.update(1)
+    return records
+
+
+# ---------------------------------------------------------------------------- stage 3
+def model_path(run: Path, variant: str) -> Path:
+    """The model a row is evaluated with: ``best_model.zip`` (validation seeds), else the final one."""
+    best = run / "best_model.zip"
+    return best if best.is_file() else run / f"{ENV_ID}-{variant}.zip"
+
+
+def pooled_row(label: str, per_seed: dict[int, list[dict[str, Any]]]) -> dict[str, Any]:
+    """A learning row: every seed's episodes pooled, plus mean +- std of the per-seed means."""
+    episodes = [e for eps in per_seed.values() for e in eps]
+    summary = summarise(episodes)
+    seed_means = {s: summarise(eps) for s, eps in per_seed.items()}
+    for m in METRICS:
+        means = np.array([seed_means[s][f"{m}_mean"] for s in per_seed])
+        summary[f"seed_{m}_mean"] = float(means.mean())
+        summary[f"seed_{m}_std"] = float(means.std())
+    summary["seeds"] = len(per_seed)
+    return {
+        "team": label,
+        "summary": summary,
+        "per_seed": {str(s): seed_means[s] for s in per_seed},
+        "episodes": episodes,
+    }
+
+
+def stage_evaluation(
+    work: Path, runs: list[dict[str, Any]], n_episodes: int, progress: bool
+) -> list[dict[str, Any]]:
+    """Every Table 3 row on the same ``n_episodes`` evaluation episodes."""
+    from fugitive_escape.config import FugitiveConfig
+
+    pmc = work / "filters" / "pmc_heuristic.pt"
+    rows = evaluate_teams([s.format(pmc=pmc) for s in SCRIPTED_ROWS], n_episodes, progress=progress)
+    config = FugitiveConfig.from_kwargs()
+    for variant, label, _ in LEARNING_ROWS:
+        mine = [r for r in runs if r["variant"] == variant]
+        if not mine:
+            continue
+        per_seed = {}
+        for r in mine:
+            path = model_path(Path(r["run"]), variant)
+            _, model = resolve_team(str(path), config, 0)
+            per_seed[r["seed"]] = evaluate_policy_episodes(
+                model, n_episodes, EVAL_SEED, progress=progress, desc=f"{label} seed {r['seed']}"
+            )
+            r["evaluated_model"] = str(path)
+        rows.append(pooled_row(label, per_seed))
+    return rows
+
+
+# ---------------------------------------------------------------------------- stage 4
+def stage_figures(
+    work: Path, out: Path, runs: list[dict[str, Any]], rows: list[dict[str, Any]]
+) -> dict[str, str]:
+    """Training curves, metric bars and the side-by-side replay; returns the files."""
+    from fugitive_escape.config import FugitiveConfig
+    from sb3_pmc import figures
+    from sb3_pmc.teams import make_team
+
+    fig_dir = out / "figures"
+    curves = {}
+    for variant, label, _ in LEARNING_ROWS:
+        csvs = [Path(r["run"]) / "progress_episodes.csv" for r in runs if r["variant"] == variant]
+        if csvs:
+            curves[label] = csvs
+    written = {}
+    if curves:
+        written["training_curves"] = str(figures.training_curves(curves, fig_dir / "training_curves.png"))
+    written["metric_bars"] = str(figures.metric_bars(rows, fig_dir / "table3_bars.png", paper=TABLE3))
+    pmc_runs = [r for r in runs if r["variant"] == "PMC-Heu"]
+    if pmc_runs:
+        config = FugitiveConfig.from_kwargs()
+        _, model = resolve_team(str(model_path(Path(pmc_runs[0]["run"]), "PMC-Heu")), config, 0)
+        gif, strip = figures.side_by_side_replay(
+            [("Heuristic", make_team("heuristic", config, seed=0)), ("PMC(Heu)+MADDPG", model)],
+            EVAL_SEED,
+            fig_dir / "replay_heuristic_vs_pmc_maddpg.gif",
+            fig_dir / "replay_heuristic_vs_pmc_maddpg_strip.png",
+            filter_checkpoint=work / "filters" / "pmc_heuristic.pt",
+        )
+        written["replay_gif"], written["replay_strip"] = str(gif), str(strip)
+    return written
+
+
+# ---------------------------------------------------------------------------- stage 5
+def stage_pretrained(
+    ship: Path, work: Path, runs: list[dict[str, Any]], rows: list[dict[str, Any]], prov: dict, budget: float
+) -> list[str]:
+    """Copy the PMC(Heu) filter and PMC(Heu)+MADDPG models into ``ship`` with a model card."""
+    from sb3_pmc.maddpg import MADDPG
+
+    pmc_runs = sorted((r for r in runs if r["variant"] == "PMC-Heu"), key=lambda r: r["seed"])
+    if not pmc_runs:
+        raise ValueError("--ship needs the PMC-Heu variant trained")
+    ship.mkdir(parents=True, exist_ok=True)
+    written = []
+
+    def copy(src: Path, dst: Path) -> None:
+        tmp = dst.with_name(f".{dst.name}.tmp")
+        shutil.copyfile(src, tmp)
+        os.replace(tmp, dst)  # atomic: a reader never sees half a model
+        written.append(str(dst))
+
+    copy(work / "filters" / "pmc_heuristic.pt", ship / "pmc_heuristic.pt")
+    seeds = {}
+    for i, r in enumerate(pmc_runs):
+        src = model_path(Path(r["run"]), "PMC-Heu")
+        name = f"{SHIPPED_NAME}_seed{r['seed']}.zip"
+        copy(src, ship / name)
+        if i == 0:  # the first seed is also <env>.zip, what enjoy -f pretrained/ loads
+            copy(src, ship / f"{SHIPPED_NAME}.zip")
+            config = Path(r["run"]) / f"{ENV_ID}-PMC-Heu" / "config.yml"
+            if config.is_file():
+                (ship / SHIPPED_NAME).mkdir(exist_ok=True)
+                copy(config, ship / SHIPPED_NAME / "config.yml")
+        model = MADDPG.load(ship / name, device="cpu")
+        quick = summarise(evaluate_policy_episodes(model, CARD_CHECK_EPISODES, EVAL_SEED, progress=False))
+        row = next(x for x in rows if x["team"] == "PMC(Heu)+MADDPG")
+        seeds[name] = {
+            "training_seed": r["seed"],
+            "env_steps": int(model.num_timesteps // model.n_agents),
+            "source": str(src),
+            "evaluation": row["per_seed"][str(r["seed"])],
+            f"first_{CARD_CHECK_EPISODES}_episodes": quick,
+        }
+    card = {
+        "provenance": prov,
+        "budget": budget,
+        "config_block": f"{ENV_ID}-PMC-Heu (zoo_configs/maddpg.yml)",
+        "filter": "pmc_heuristic.pt",
+        "default_model": f"{SHIPPED_NAME}.zip",
+        "evaluation_first_seed": EVAL_SEED,
+        "models": seeds,
+        "row": {
+            k: v
+            for k, v in next(x for x in rows if x["team"] == "PMC(Heu)+MADDPG").items()
+            if k != "episodes"
+        },
+    }
+    written.append(str(write_json(ship / "model_card.json", card)))
+    written.append(str(write_text(ship / "MODEL_CARD.md", model_card_markdown(card))))
+    return written
+
+
+def model_card_markdown(card: dict[str, Any]) -> str:
+    """The human-readable model card."""
+    p = card["provenance"]
+    s = card["row"]["summary"]
+    lines = [
+        "# Pretrained PMC(Heu)+MADDPG for FugitiveEscape-v0",
+        "",
+        "MADDPG (`sb3_pmc.MADDPG`, a TD3 subclass with a centralised critic per searcher) whose",
+        "actors and critics read the base observation plus the frozen PMC filter's 8 Gaussians",
+        f"(the filter, fitted on the heuristic team's data, is `{card['filter']}` and also travels",
+        "inside every zip). One model per training seed; `" + card["default_model"] + "` is the first.",
+        "",
+        f"- Config: `{card['config_block']}`, budget {card['budget']} of the YAML's training length",
+        f"- Produced by: `{p['command']}`",
+        f"- Git revision: `{p['git_revision']}`; machine: {p['machine']}; date (UTC): {p['date_utc']}",
+        "- Retrain one: `python -m sb3_pmc.train --variant PMC-Heu --seed 1000 -f logs`",
+        "- Load: `from sb3_pmc import MADDPG; model = MADDPG.load('pretrained/FugitiveEscape-v0.zip')`",
+        "- Watch: `python -m sb3_pmc.enjoy --algo maddpg --env FugitiveEscape-v0 -f pretrained/`",
+        "",
+        f"Evaluation ({s['episodes']} episodes per seed pooled, seeds {EVAL_SEED}+, deterministic actions):",
+        "",
+        "| model | training seed | env steps | detection rate | closest distance | reward |"
+        f" first {CARD_CHECK_EPISODES} episodes: detection rate |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, m in card["models"].items():
+        e, q = m["evaluation"], m[f"first_{CARD_CHECK_EPISODES}_episodes"]
+        lines.append(
+            f"| `{name}` | {m['training_seed']} | {m['env_steps']} "
+            f"| {e['detection_rate_mean']:.3f} ± {e['detection_rate_std']:.3f} "
+            f"| {e['closest_distance_mean']:.3f} ± {e['closest_distance_std']:.3f} "
+            f"| {e['reward_mean']:.2f} ± {e['reward_std']:.2f} "
+            f"| {q['detection_rate_mean']:.3f} ± {q['detection_rate_std']:.3f} |"
+        )
+    lines += [
+        "",
+        f"All seeds: detection rate {s['detection_rate_mean']:.3f} ± {s['detection_rate_std']:.3f} over "
+        f"episodes, {s['seed_detection_rate_mean']:.3f} ± {s['seed_detection_rate_std']:.3f} over seeds "
+        "(the paper: 0.84 ± 0.12). See `results/table3.md` for every row.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------- tables
+def claim_check(rows: list[dict[str, Any]]) -> list[str]:
+    """Sentences on the paper's claims, from the numbers."""
+    by = {r["team"]: r["summary"] for r in rows}
+    out = []
+    pmc = by.get("PMC(Heu)+MADDPG")
+    if pmc is None:
+        return ["PMC(Heu)+MADDPG was not trained: no claim checked."]
+    dr = pmc["detection_rate_mean"]
+    best = max(by, key=lambda t: by[t]["detection_rate_mean"])
+    out.append(
+        f"Best detection rate: {best} ({by[best]['detection_rate_mean']:.3f}); PMC(Heu)+MADDPG "
+        f"{dr:.3f} — the paper's claim that it tracks best {'holds' if best == 'PMC(Heu)+MADDPG' else 'does NOT hold'}."
+    )
+    for other in ("Heuristic", "EED"):
+        if other in by:
+            o = by[other]["detection_rate_mean"]
+            out.append(
+                f"PMC(Heu)+MADDPG vs {other}: {dr:.3f} vs {o:.3f} ({'higher' if dr > o else 'NOT higher'})."
+            )
+    pmc_rows = [t for t in by if t.startswith("PMC(") and t.endswith("+MADDPG")]
+    others = [t for t in by if t.endswith("+MADDPG") and t not in pmc_rows]
+    if pmc_rows and others:
+        worst_pmc = min(pmc_rows, key=lambda t: by[t]["detection_rate_mean"])
+        best_other = max(others, key=lambda t: by[t]["detection_rate_mean"])
+        holds = by[worst_pmc]["detection_rate_mean"] > by[best_other]["detection_rate_mean"]
+        out.append(
+            f"PMC variants vs FC / Detections / BaseObs: weakest PMC row {worst_pmc} "
+            f"{by[worst_pmc]['detection_rate_mean']:.3f}, strongest other {best_other} "
+            f"{by[best_other]['detection_rate_mean']:.3f} — {'holds' if holds else 'does NOT hold'}."
+        )
+    return out
+
+
+def table_markdown(result: dict[str, Any]) -> str:
+    """``table3.md``: our rows, the paper's, the claim check and the stage times."""
+    prov = result["provenance"]
+    lines = [
+        "# Table 3: search teams on Fugitive Escape",
+        "",
+        f"Command: `{prov['command']}`  ",
+        f"Git revision: `{prov['git_revision']}`  ",
+        f"Machine: {prov['machine']}  ",
+        f"Date (UTC): {prov['date_utc']}  ",
+        f"Budget: {result['budget']} (training {result['train_env_steps']} env steps per run, "
+        f"seeds {', '.join(map(str, result['seeds']))}; {result['episodes']} evaluation episodes, "
+        f"seeds {EVAL_SEED}..{EVAL_SEED + result['episodes'] - 1}, the same for every row)",
+        "",
+        "Mean ± std over episodes (learning rows: all seeds' episodes pooled; the column "
+        "'over seeds' is mean ± std of the per-seed means). Paper: their Table 3.",
+        "",
+        "| team | detection rate | over seeds | closest distance | reward | paper: detection rate "
+        "| paper: closest distance | paper: reward |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in result["rows"]:
+        s, p = r["summary"], TABLE3.get(r["team"])
+        seeds = (
+            f"{s['seed_detection_rate_mean']:.3f} ± {s['seed_detection_rate_std']:.3f}"
+            if "seeds" in s
+            else "—"
+        )
+        paper = " | ".join(f"{p[m][0]:.2f} ± {p[m][1]:.2f}" for m in METRICS) if p else "— | — | —"
+        lines.append(
+            f"| {r['team']} | {s['detection_rate_mean']:.3f} ± {s['detection_rate_std']:.3f} | {seeds} "
+            f"| {s['closest_distance_mean']:.3f} ± {s['closest_distance_std']:.3f} "
+            f"| {s['reward_mean']:.2f} ± {s['reward_std']:.2f} | {paper} |"
+        )
+    lines += ["", "## The paper's claims", ""] + [f"- {c}" for c in result["claims"]]
+    lines += ["", "## Wall time per stage", "", "| stage | seconds |", "|---|---|"]
+    lines += [f"| {k} | {v:.0f} |" for k, v in result["stage_wall_s"].items()]
+    lines += ["", "Reward: the env's summed team reward per step, averaged over the episode (not the"
+              " paper's normalisation; see docs/design.md)."]  # fmt: skip
+    if result.get("figures"):
+        lines += ["", "## Figures", ""] + [f"- `{v}`" for v in result["figures"].values()]
+    return "\n".join(lines) + "\n"
+
+
+def table_csv(result: dict[str, Any]) -> str:
+    """``table3.csv`` with provenance comment lines."""
+    prov = result["provenance"]
+    cols = [f"{m}_{s}" for m in METRICS for s in ("mean", "std")]
+    seed_cols = [f"seed_{m}_{s}" for m in METRICS for s in ("mean", "std")]
+    lines = [
+        f"# command: {prov['command']}",
+        f"# git: {prov['git_revision']}",
+        f"# machine: {prov['machine']}",
+        ",".join(["team", "episodes", "seeds", *cols, *seed_cols, *(f"paper_{m}_{s}" for m in METRICS for s in ("mean", "std"))]),
+    ]  # fmt: skip
+    for r in result["rows"]:
+        s, p = r["summary"], TABLE3.get(r["team"])
+        vals = [r["team"], str(s["episodes"]), str(s.get("seeds", ""))]
+        vals += [f"{s[c]:.6g}" for c in cols] + [f"{s[c]:.6g}" if c in s else "" for c in seed_cols]
+        vals += [f"{p[m][i]:.6g}" if p else "" for m in METRICS for i in (0, 1)]
+        lines.append(",".join(vals))
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------- main
+def reproduce(
+    budget: float = 1.0,
+    seeds: list[int] | None = None,
+    work: str | Path = "data",
+    out: str | Path = "results",
+    jobs: int = 2,
+    conf: str | Path | None = None,
+    variants: list[str] | None = None,
+    reuse_filters: bool = False,
+    ship: str | Path | None = None,
+    progress: bool = True,
+    episodes: int | None = None,
+) -> dict[str, Any]:
+    """Run every stage; write ``<out>/table3.{md,csv,json}`` and ``<out>/figures/``.
+
+    :param budget: scales every stage (1: the published sizes and the YAML's training length).
+    :param seeds: training seeds (default 1000, 2000, 3000).
+    :param work: datasets, filters, training logs (and TensorBoard logs in ``<work>/tensorboard``).
+    :param out: where the table and figures go.
+    :param jobs: training runs in parallel (one torch thread each).
+    :param conf: the MADDPG YAML (default ``zoo_configs/maddpg.yml``).
+    :param variants: learning rows to train (default all six).
+    :param reuse_filters: keep ``<work>/filters/{fc,pmc}_{random,heuristic}.pt`` if present.
+    :param ship: copy the PMC(Heu) filter and models into this folder with a model card.
+    :param progress: progress bars.
+    :param episodes: evaluation episodes per row (default 50 x budget, at least 2).
+    """
+    from sb3_pmc.zoo.train import DEFAULT_CONF
+
+    if budget <= 0:
+        raise ValueError(f"--budget must be > 0, got {budget}")
+    if episodes is not None and episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {episodes}")
+    if jobs < 1:
+        raise ValueError(f"--jobs must be >= 1, got {jobs}")
+    seeds = list(seeds or DEFAULT_SEEDS)
+    known = [v for v, _, _ in LEARNING_ROWS]
+    variants = list(variants or known)
+    unknown = sorted(set(variants) - set(known))
+    if unknown:
+        raise ValueError(f"unknown variant(s) {unknown}; choose from {known}")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"--seeds must differ, got {seeds}")
+    work, out, conf = Path(work), Path(out), Path(conf or DEFAULT_CONF)
+    prov = provenance()
+    walls: dict[str, float] = {}
+    t0 = time.perf_counter()
+    filters = stage_filters(work, budget, reuse_filters, progress)
+    walls["filters (datasets + FC/PMC fits)"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    runs = stage_training(work, budget, seeds, jobs, conf, variants, progress)
+    walls["training (all runs)"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    n_episodes = episodes or _scaled(50, budget, 2)
+    rows = stage_evaluation(work, runs, n_episodes, progress)
+    walls["evaluation"] = time.perf_counter() - t0
+    result: dict[str, Any] = {
+        "provenance": prov,
+        "budget": budget,
+        "seeds": seeds,
+        "episodes": n_episodes,
+        "train_env_steps": _scaled(_block_steps(conf, variants[0])[0], budget, 400),
+        "filters": filters,
+        "runs": runs,
+        "rows": rows,
+        "claims": claim_check(rows),
+        "stage_wall_s": walls,
+    }
+    t0 = time.perf_counter()
+    result["figures"] = stage_figures(work, out, runs, rows)
+    walls["figures"] = time.perf_counter() - t0
+    if ship is not None:
+        t0 = time.perf_counter()
+        result["pretrained"] = stage_pretrained(Path(ship), work, runs, rows, prov, budget)
+        walls["pretrained"] = time.perf_counter() - t0
+    write_json(out / "table3.json", result)
+    write_text(out / "table3.csv", table_csv(result))
+    write_text(out / "table3.md", table_markdown(result))
+    return result
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(prog="python -m sb3_pmc.reproduce", description=__doc__.splitlines()[0])
+    p.add_argument("--budget", type=float, default=1.0, help="scales every stage (1: full size)")
+    p.add_argument("--seeds", type=int, nargs="+", default=list(DEFAULT_SEEDS), help="training seeds")
+    p.add_argument("--work", default="data", help="datasets, filters and training logs")
+    p.add_argument("--out", default="results", help="table3.{md,csv,json} and figures/")
+    p.add_argument("--jobs", type=int, default=2, help="training runs in parallel")
+    p.add_argument("-conf", "--conf-file", default=None, help="MADDPG YAML (default zoo_configs/maddpg.yml)")
+    p.add_argument("--variants", nargs="+", default=None, help="learning rows (default all six)")
+    p.add_argument(
+        "--reuse-filters", action="store_true", help="keep fitted FC/PMC checkpoints in <work>/filters"
+    )
+    p.add_argument(
+        "--ship", default=None, metavar="DIR", help="copy the PMC(Heu) models to DIR with a model card"
+    )
+    p.add_argument(
+        "--episodes", type=int, default=None, help="evaluation episodes per row (default 50 x budget)"
+    )
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+    try:
+        result = reproduce(
+            args.budget, args.seeds, args.work, args.out, args.jobs, args.conf_file, args.variants,
+            args.reuse_filters, args.ship, not args.no_progress, args.episodes,
+        )  # fmt: skip
+    except ValueError as err:
+        p.error(str(err))
+    print()
+    print(Path(args.out, "table3.md").read_text())
+    print(json.dumps(result["stage_wall_s"], indent=1))
+
+
+if __name__ == "__main__":
+    main()
