@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 # torch would pull a multi-GB CUDA build.
 TORCH ?= torch==2.13.0
 
-.PHONY: demo test test-slow lint format bench-env clean
+.PHONY: demo reproduce test test-slow lint format bench-env clean
 
 $(VENV)/.installed: setup.cfg pyproject.toml
 	python3 -m venv $(VENV)
@@ -16,6 +16,11 @@ $(VENV)/.installed: setup.cfg pyproject.toml
 
 demo: $(VENV)/.installed
 	$(PY) -m sb3_pmc.demo
+
+# Table 3 end to end (hours at BUDGET=1; BUDGET=0.01 is a few minutes)
+BUDGET ?= 1
+reproduce: $(VENV)/.installed
+	$(PY) -m sb3_pmc.reproduce --budget $(BUDGET)
 
 test: $(VENV)/.installed
 	$(PY) -m pytest -q

@@ -1,62 +1,99 @@
-"""The README's main job on its small embedded default: one episode of the heuristic team.
+"""The README's main job: the shipped PMC(Heu)+MADDPG team against Heuristic and EED.
 
-``python -m sb3_pmc.demo`` simulates one Fugitive Escape episode with the scripted
-heuristic search team, writes an animated GIF of the map and prints the episode metrics
-(detection rate, closest distance, reward, length, whether the evader reached a hideout).
+``python -m sb3_pmc.demo`` (``make demo``) loads the pretrained agent from ``pretrained/``
+with ``MADDPG.load``, evaluates it and the scripted Heuristic and EED teams on the same
+``-n`` evaluation episodes (the first of Table 3's seeds, 100000 +), prints the table and
+writes into ``--out``: ``table.md`` (with the paper's numbers), ``bars.png`` (detection
+rate, closest distance, reward with error bars) and ``replay.gif`` + ``replay_strip.png``
+(Heuristic and the pretrained team side by side on the first episode, with the PMC
+filter's Gaussians drawn on the map). About a minute on 2 cores with the default 5 episodes.
 """
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
-import fugitive_escape
-from sb3_pmc.teams import dict_policy, make_team
+from sb3_pmc.evaluate import EVAL_SEED, evaluate_teams, format_table, resolve_team, to_markdown
+
+PRETRAINED = Path(__file__).resolve().parent.parent / "pretrained"
+DEFAULT_MODEL = PRETRAINED / "FugitiveEscape-v0.zip"
+DEFAULT_FILTER = PRETRAINED / "pmc_heuristic.pt"
 
 
 def run_demo(
     out: str | Path = "demo_output",
-    seed: int = 0,
-    team: str = "heuristic",
-    max_steps: int = 300,
-    every: int = 2,
-) -> dict:
-    """Simulate one episode, save ``<out>/episode_<team>_seed<seed>.gif``, return its metrics.
+    episodes: int = 5,
+    model: str | Path = DEFAULT_MODEL,
+    teams: tuple[str, ...] = ("heuristic", "eed"),
+    filter_checkpoint: str | Path | None = DEFAULT_FILTER,
+    replay_steps: int | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Evaluate the model and the scripted teams; write the table, bar chart and replay.
 
     :param out: output folder.
-    :param seed: episode seed (map, spawn, hideouts, detections) and team seed.
-    :param team: scripted team name (``random``, ``heuristic``, ``eed``).
-    :param max_steps: stop after this many steps even if the episode goes on.
-    :param every: render every ``every``-th step into the GIF.
+    :param episodes: evaluation episodes per team (seeds 100000 ..).
+    :param model: the trained MADDPG model (``.zip``).
+    :param teams: the scripted teams it is compared with (``sb3_pmc.evaluate`` specs).
+    :param filter_checkpoint: filter whose Gaussians are drawn in the replay (``None``: none).
+    :param replay_steps: cut the replay after this many steps (``None``: the whole episode).
+    :param progress: progress bars.
+    :return: ``{"rows": [...], "table": Path, "bars": Path, "gif": Path, "strip": Path}``.
+    :raises FileNotFoundError: the model is not there.
     """
-    from fugitive_escape.render import record_episode
+    from fugitive_escape.config import FugitiveConfig
+    from sb3_pmc import figures
+    from sb3_pmc.paper import TABLE3
+    from sb3_pmc.provenance import provenance, write_text
 
-    env = fugitive_escape.parallel_env(render_mode="rgb_array")
-    policy = dict_policy(make_team(team, env.config, seed=seed), env.possible_agents)
-    path = Path(out) / f"episode_{team}_seed{seed}.gif"
-    metrics = record_episode(env, policy, path, seed=seed, max_steps=max_steps, every=every)
-    if not metrics:  # cut at max_steps: the metrics so far
-        metrics = env.world.metrics.summary(reached_hideout=False)
-    return dict(metrics, gif=str(path))
+    model = Path(model)
+    if not model.is_file():
+        raise FileNotFoundError(
+            f"no pretrained model at {model} (python -m sb3_pmc.reproduce --ship pretrained)"
+        )
+    out = Path(out)
+    rows = evaluate_teams([str(model), *teams], episodes, progress=progress)
+    table = write_text(out / "table.md", to_markdown(rows, provenance()))
+    bars = figures.metric_bars(rows, out / "bars.png", paper=TABLE3)
+    config = FugitiveConfig.from_kwargs()
+    label, agent = resolve_team(str(model), config, 0)
+    scripted_label, scripted = resolve_team(teams[0], config, 0)
+    ckpt = filter_checkpoint if filter_checkpoint and Path(filter_checkpoint).is_file() else None
+    gif, strip = figures.side_by_side_replay(
+        [(scripted_label, scripted), (label, agent)],
+        EVAL_SEED,
+        out / "replay.gif",
+        out / "replay_strip.png",
+        filter_checkpoint=ckpt,
+        max_steps=replay_steps,
+    )
+    return {"rows": rows, "table": table, "bars": bars, "gif": gif, "strip": strip}
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m sb3_pmc.demo", description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="demo_output", help="folder for the GIF")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--team", default="heuristic", choices=["random", "heuristic", "eed"])
-    parser.add_argument("--max-steps", type=int, default=300)
+    parser.add_argument("--out", default="demo_output", help="output folder")
+    parser.add_argument("-n", "--episodes", type=int, default=5, help="evaluation episodes per team")
+    parser.add_argument("--model", default=str(DEFAULT_MODEL), help="trained MADDPG model (.zip)")
+    parser.add_argument("--teams", nargs="+", default=["heuristic", "eed"], help="teams to compare with")
     args = parser.parse_args(argv)
-    if args.max_steps < 1:
-        parser.error("--max-steps must be >= 1")
-    m = run_demo(args.out, args.seed, args.team, args.max_steps)
-    print(f"\nEpisode metrics ({args.team} team, seed {args.seed}):")
-    print(f"  detection rate   : {m['detection_rate']:.3f}  (search parties / helicopter)")
-    print(f"  closest distance : {m['closest_distance']:.4f}  (/ map size)")
-    print(f"  reward           : {m['reward']:.3f}  (team total per step)")
-    print(f"  length           : {m['length']} steps")
-    print(f"  reached hideout  : {m['reached_hideout']}")
-    print(f"GIF of the map: {m['gif']}")
+    if args.episodes < 1:
+        parser.error("--episodes must be >= 1")
+    try:
+        r = run_demo(args.out, args.episodes, args.model, tuple(args.teams))
+    except (FileNotFoundError, ValueError) as err:
+        parser.error(str(err))
+    print()
+    print(format_table(r["rows"]))
+    print(
+        f"\n{args.episodes} evaluation episodes per team (seeds {EVAL_SEED}..{EVAL_SEED + args.episodes - 1})."
+    )
+    print(f"table      : {r['table']}")
+    print(f"bar chart  : {r['bars']}")
+    print(f"replay GIF : {r['gif']}  (strip of three frames: {r['strip']})")
+    print("Full reproduction of Table 3: python -m sb3_pmc.reproduce (see README)")
 
 
 if __name__ == "__main__":

@@ -131,10 +131,22 @@ def run_dir_of(work: Path, variant: str, seed: int) -> Path | None:
     return log_path / f"{name}_{run_id}" if run_id else None
 
 
-def _run_one(job: tuple[str, int, list[str], Path, Path]) -> dict[str, Any]:
-    variant, seed, cmd, work, log = job
+def _run_length(run: Path, name: str) -> int | None:
+    """The ``n_timesteps`` (env steps) a run was started for, from its ``config.yml``."""
+    import yaml
+
+    config = run / name / "config.yml"
+    if not config.is_file():
+        return None
+    return int((yaml.safe_load(config.read_text()) or {}).get("n_timesteps", -1))
+
+
+def _run_one(job: tuple[str, int, list[str], Path, Path, int]) -> dict[str, Any]:
+    variant, seed, cmd, work, log, n_steps = job
     run = run_dir_of(work, variant, seed)
     name = f"{ENV_ID}-{variant}"
+    if run is not None and _run_length(run, name) != n_steps:
+        run = None  # a run of another budget: start a new one beside it
     if run is not None and (run / f"{name}.zip").is_file():
         return {"variant": variant, "seed": seed, "run": str(run), "reused": True, "wall_s": 0.0}
     if run is not None and any(run.glob("rl_model_*_steps.zip")):
@@ -174,7 +186,8 @@ def stage_training(
         learning_starts = min(_scaled(starts, budget, 100), n_steps // 2)
         for seed in seeds:
             cmd = train_command(variant, seed, work, n_steps, learning_starts, conf, filt)
-            todo.append((variant, seed, cmd, work, work / "logs" / f"seed_{seed}" / f"{variant}.log"))
+            log = work / "logs" / f"seed_{seed}" / f"{variant}.log"
+            todo.append((variant, seed, cmd, work, log, n_steps))
     records = []
     with (
         ThreadPoolExecutor(max_workers=jobs) as pool,

@@ -8,24 +8,36 @@ import sys
 import pytest
 from PIL import Image
 
-from sb3_pmc.demo import run_demo
+from sb3_pmc.demo import DEFAULT_MODEL, run_demo
 
 
-def test_demo_writes_a_gif_and_returns_the_metrics(tmp_path):
-    m = run_demo(tmp_path, seed=1, max_steps=12, every=3)
-    assert set(m) >= {"detection_rate", "closest_distance", "reward", "length", "reached_hideout", "gif"}
-    assert m["length"] == 12
-    with Image.open(m["gif"]) as gif:
-        assert gif.n_frames >= 4
+def test_demo_compares_the_pretrained_team_with_heuristic_and_eed(tmp_path):
+    r = run_demo(tmp_path, episodes=2, replay_steps=20, progress=False)
+    assert [row["team"] for row in r["rows"]] == ["PMC(Heu)+MADDPG", "Heuristic", "EED"]
+    assert all(row["summary"]["episodes"] == 2 for row in r["rows"])
+    assert "PMC(Heu)+MADDPG" in r["table"].read_text() and "0.84 ± 0.12" in r["table"].read_text()
+    with Image.open(r["bars"]) as bars:
+        assert bars.size[0] > 300
+    with Image.open(r["gif"]) as gif:
+        assert gif.n_frames == 11  # the reset frame and every 2nd of 20 steps
+    with Image.open(r["strip"]) as strip:
+        assert strip.size[0] > strip.size[1]  # three frames wide, two teams high
+
+
+def test_demo_without_the_model_says_where_it_looked(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no pretrained model at"):
+        run_demo(tmp_path, model=tmp_path / "absent.zip")
 
 
 @pytest.mark.slow
-def test_demo_command_line_full_episode(tmp_path):
+def test_demo_command_line_default(tmp_path):
     out = subprocess.run(
         [sys.executable, "-m", "sb3_pmc.demo", "--out", str(tmp_path)],
         capture_output=True,
         text=True,
         check=True,
     ).stdout
-    assert "detection rate" in out and "GIF of the map" in out
-    assert (tmp_path / "episode_heuristic_seed0.gif").is_file()
+    assert "PMC(Heu)+MADDPG" in out and "replay GIF" in out and "bar chart" in out
+    for name in ("table.md", "bars.png", "replay.gif", "replay_strip.png"):
+        assert (tmp_path / name).is_file(), name
+    assert DEFAULT_MODEL.is_file()

@@ -147,3 +147,63 @@ def fugitive_escape_config():
     import fugitive_escape
 
     return fugitive_escape.FugitiveConfig(**SMALL)
+
+
+def _saved_model(tmp_path, variant: str, ckpt_name: str = "pmc_heuristic.pt", env_kwargs=None):
+    """A small untrained MADDPG saved to ``tmp_path`` (its layout from ``env_kwargs``)."""
+    import torch as th
+
+    from sb3_pmc.extractor import FilterFeaturesExtractor, filter_features_kwargs, observation_variant_kwargs
+    from sb3_pmc.filters import PMCFilter
+    from sb3_pmc.maddpg import MADDPG
+    from sb3_pmc.vec_env import make_vec_env
+
+    venv = make_vec_env(n_copies=1, env_kwargs=env_kwargs or SMALL, seed=0)
+    if variant == "filter":
+        th.manual_seed(0)
+        PMCFilter(venv.layout).save(tmp_path / ckpt_name)
+        fx = filter_features_kwargs(str(tmp_path / ckpt_name), layout=venv.layout)
+    else:
+        fx = observation_variant_kwargs(variant, venv.layout)
+    model = MADDPG(
+        "MlpPolicy", venv, seed=0, learning_starts=10, buffer_size=600,
+        policy_kwargs={"net_arch": [8], "features_extractor_class": FilterFeaturesExtractor,
+                       "features_extractor_kwargs": fx},
+    )  # fmt: skip
+    path = tmp_path / f"{variant}.zip"
+    model.save(path)
+    venv.close()
+    return path
+
+
+@pytest.mark.parametrize(
+    ("variant", "ckpt", "label"),
+    [
+        ("base", None, "BaseObs+MADDPG"),
+        ("detections", None, "Detections+MADDPG"),
+        ("filter", "pmc_heuristic.pt", "PMC(Heu)+MADDPG"),
+        ("filter", "pmc_random.pt", "PMC(Random)+MADDPG"),
+        ("filter", "my_filter.pt", "PMC+MADDPG"),
+    ],
+)
+def test_a_saved_model_is_a_team_labelled_like_the_paper(tmp_path, variant, ckpt, label):
+    from fugitive_escape.config import FugitiveConfig
+
+    path = _saved_model(tmp_path, variant, ckpt or "unused.pt")
+    got, _ = evaluate.resolve_team(str(path), FugitiveConfig.from_kwargs(**SMALL), 0)
+    assert got == label
+    rows = evaluate.evaluate_teams(
+        [str(path), f"mine={path}"], n_episodes=2, env_kwargs=SMALL, progress=False
+    )
+    assert [r["team"] for r in rows] == [label, "mine"]
+    assert rows[0]["episodes"] == rows[1]["episodes"]  # the same model on the same seeds
+
+
+def test_a_model_for_another_env_layout_or_a_missing_file_is_refused(tmp_path):
+    from fugitive_escape.config import FugitiveConfig
+
+    path = _saved_model(tmp_path, "base", env_kwargs={"max_timesteps": 40, "n_search_parties": 3})
+    with pytest.raises(ValueError, match=r"observes \d+ numbers per searcher"):
+        evaluate.resolve_team(str(path), FugitiveConfig.from_kwargs(**SMALL), 0)
+    with pytest.raises(FileNotFoundError, match="no model at"):
+        evaluate.resolve_team(str(tmp_path / "absent.zip"), FugitiveConfig.from_kwargs(**SMALL), 0)

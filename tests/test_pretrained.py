@@ -1,0 +1,60 @@
+"""The shipped agents in ``pretrained/``: they load in a fresh process with the SB3 API, act,
+and evaluate as their model card says."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+PRETRAINED = Path(__file__).resolve().parent.parent / "pretrained"
+CARD = json.loads((PRETRAINED / "model_card.json").read_text())
+
+FRESH_PROCESS = """
+import json, sys
+from sb3_pmc import MADDPG
+from sb3_pmc.evaluate import EVAL_SEED, evaluate_policy_episodes, summarise
+model = MADDPG.load(sys.argv[1], device="cpu")
+print(json.dumps(summarise(evaluate_policy_episodes(model, int(sys.argv[2]), EVAL_SEED, progress=False))))
+"""
+
+
+def test_the_folder_is_small_and_holds_the_filter_the_models_and_the_card():
+    names = {p.name for p in PRETRAINED.iterdir()}
+    assert {"pmc_heuristic.pt", "FugitiveEscape-v0.zip", "MODEL_CARD.md", "model_card.json"} <= names
+    assert len(CARD["models"]) >= 3  # one per training seed
+    assert sum(p.stat().st_size for p in PRETRAINED.rglob("*") if p.is_file()) < 30e6
+
+
+@pytest.mark.parametrize("name", sorted(CARD["models"]))
+def test_a_pretrained_agent_loads_in_a_fresh_process_and_matches_its_model_card(name):
+    n = 5
+    out = subprocess.run(
+        [sys.executable, "-c", FRESH_PROCESS, str(PRETRAINED / name), str(n)],
+        capture_output=True, text=True, check=True, cwd="/",  # no repo files but the zip
+    ).stdout  # fmt: skip
+    got = json.loads(out.splitlines()[-1])
+    card = CARD["models"][name]
+    quick = card["first_5_episodes"]
+    for m in ("detection_rate", "closest_distance"):
+        # the same 5 episodes: equal up to float noise across platforms
+        assert abs(got[f"{m}_mean"] - quick[f"{m}_mean"]) <= 0.02, m
+        # and within noise of the card's full evaluation
+        full = card["evaluation"]
+        assert abs(got[f"{m}_mean"] - full[f"{m}_mean"]) <= 3 * full[f"{m}_std"] / np.sqrt(n) + 1e-9, m
+
+
+def test_enjoy_plays_the_pretrained_folder(tmp_path, capsys):
+    from sb3_pmc import enjoy
+
+    results = enjoy.main(
+        ["--algo", "maddpg", "--env", "FugitiveEscape-v0", "-f", str(PRETRAINED), "--gif", str(tmp_path / "e.gif"),
+         "-n", "40", "--gif-every", "10"]
+    )  # fmt: skip
+    assert results == [None]  # stopped by -n before the end
+    assert (tmp_path / "e.gif").is_file()
+    assert "Loaded" in capsys.readouterr().out

@@ -1,0 +1,112 @@
+"""``python -m sb3_pmc.reproduce``: the whole Table 3 pipeline at its smallest budget, and
+the pieces that need no training."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from sb3_pmc import reproduce
+from sb3_pmc.paper import TABLE3
+
+
+def _episodes(dr: list[float]) -> list[dict]:
+    return [
+        {"detection_rate": d, "closest_distance": 0.1, "reward": 1.0, "length": 100, "reached_hideout": True}
+        for d in dr
+    ]
+
+
+def test_a_learning_row_pools_episodes_and_reports_the_spread_of_seed_means():
+    row = reproduce.pooled_row("X+MADDPG", {1: _episodes([0.0, 0.2]), 2: _episodes([0.4, 0.6])})
+    s = row["summary"]
+    np.testing.assert_allclose(
+        [
+            s["detection_rate_mean"],
+            s["detection_rate_std"],
+            s["seed_detection_rate_mean"],
+            s["seed_detection_rate_std"],
+        ],
+        [0.3, np.std([0.0, 0.2, 0.4, 0.6]), 0.3, 0.2],
+    )
+    assert s["episodes"] == 4 and s["seeds"] == 2
+    assert set(row["per_seed"]) == {"1", "2"}
+
+
+def test_claim_check_says_what_holds_and_what_does_not():
+    rows = [
+        {"team": t, "summary": {"detection_rate_mean": v}}
+        for t, v in [("Heuristic", 0.5), ("EED", 0.6), ("FC(Heu)+MADDPG", 0.3), ("PMC(Heu)+MADDPG", 0.4)]
+    ]
+    claims = reproduce.claim_check(rows)
+    assert "does NOT hold" in claims[0] and "EED" in claims[0]
+    assert "NOT higher" in claims[1] and "NOT higher" in claims[2]
+    assert "holds" in claims[3] and "NOT" not in claims[3]
+
+
+def test_bad_arguments_are_refused_before_any_work(tmp_path):
+    with pytest.raises(ValueError, match="budget"):
+        reproduce.reproduce(budget=0, work=tmp_path, out=tmp_path)
+    with pytest.raises(ValueError, match="unknown variant"):
+        reproduce.reproduce(budget=0.01, variants=["PMC-Hue"], work=tmp_path, out=tmp_path)
+    with pytest.raises(ValueError, match="seeds must differ"):
+        reproduce.reproduce(budget=0.01, seeds=[1, 1], work=tmp_path, out=tmp_path)
+    assert not any(tmp_path.iterdir())
+
+
+def test_train_command_points_the_filter_rows_at_the_pipelines_checkpoints(tmp_path):
+    cmd = reproduce.train_command("PMC-Heu", 7, tmp_path, 1000, 100, tmp_path / "c.yml", "pmc_heuristic")
+    assert cmd[cmd.index("--seed") + 1] == "7" and cmd[cmd.index("-n") + 1] == "1000"
+    assert (
+        f"policy_kwargs.features_extractor.filter_checkpoint:{tmp_path / 'filters' / 'pmc_heuristic.pt'}"
+        in cmd
+    )
+    assert not any(
+        "filter_checkpoint" in c
+        for c in reproduce.train_command("BaseObs", 7, tmp_path, 1000, 100, tmp_path, None)
+    )
+
+
+@pytest.mark.slow
+def test_reproduce_at_the_smallest_budget_writes_every_row_and_figure(tmp_path):
+    work, out, ship = tmp_path / "work", tmp_path / "out", tmp_path / "pretrained"
+    cmd = [
+        sys.executable, "-m", "sb3_pmc.reproduce", "--budget", "0.002", "--work", str(work),
+        "--out", str(out), "--ship", str(ship), "--episodes", "2", "--no-progress",
+    ]  # fmt: skip
+    subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=900)
+    result = json.loads((out / "table3.json").read_text())
+    teams = [r["team"] for r in result["rows"]]
+    assert teams == [
+        "Heuristic", "EED", "PMC(Heu)+Highest-Prob", "PMC(Heu)+Search",
+        *(label for _, label, _ in reproduce.LEARNING_ROWS),
+    ]  # fmt: skip
+    assert set(teams) == set(TABLE3)  # every row of the paper's table
+    for r in result["rows"]:
+        assert r["summary"]["episodes"] == (2 * 3 if r["team"].endswith("+MADDPG") else 2)
+    assert len(result["runs"]) == 6 * 3 and result["seeds"] == list(reproduce.DEFAULT_SEEDS)
+    assert set(result["stage_wall_s"]) >= {
+        "filters (datasets + FC/PMC fits)",
+        "training (all runs)",
+        "evaluation",
+    }
+    for name in ("training_curves.png", "table3_bars.png", "replay_heuristic_vs_pmc_maddpg_strip.png"):
+        with Image.open(out / "figures" / name) as im:
+            assert im.size[0] > 100
+    with Image.open(out / "figures" / "replay_heuristic_vs_pmc_maddpg.gif") as gif:
+        assert gif.n_frames > 3
+    md = (out / "table3.md").read_text()
+    assert "Git revision" in md and "PMC(Heu)+MADDPG" in md and "0.84 ± 0.12" in md
+    assert (out / "table3.csv").read_text().startswith("# command: ")
+    card = json.loads((ship / "model_card.json").read_text())
+    assert len(card["models"]) == 3 and (ship / "FugitiveEscape-v0.zip").is_file()
+    # a second run reuses every finished training run instead of training again
+    subprocess.run([*cmd, "--reuse-filters"], check=True, capture_output=True, text=True, timeout=900)
+    again = json.loads((out / "table3.json").read_text())
+    assert all(r["reused"] for r in again["runs"])
+    assert [r["summary"] for r in again["rows"]] == [r["summary"] for r in result["rows"]]
