@@ -289,6 +289,7 @@ def stage_pretrained(
 ) -> list[str]:
     """Copy the PMC(Heu) filter and PMC(Heu)+MADDPG models into ``ship`` with a model card."""
     from sb3_pmc.maddpg import MADDPG
+    from sb3_pmc.zoo.callbacks import atomic_save_model
 
     pmc_runs = sorted((r for r in runs if r["variant"] == "PMC-Heu"), key=lambda r: r["seed"])
     if not pmc_runs:
@@ -304,19 +305,21 @@ def stage_pretrained(
 
     copy(work / "filters" / "pmc_heuristic.pt", ship / "pmc_heuristic.pt")
     seeds = {}
+    row = next(x for x in rows if x["team"] == "PMC(Heu)+MADDPG")
     for i, r in enumerate(pmc_runs):
         src = model_path(Path(r["run"]), "PMC-Heu")
-        name = f"{SHIPPED_NAME}_seed{r['seed']}.zip"
-        copy(src, ship / name)
-        if i == 0:  # the first seed is also <env>.zip, what enjoy -f pretrained/ loads
-            copy(src, ship / f"{SHIPPED_NAME}.zip")
+        # the first seed is <env>.zip, what enjoy -f pretrained/ and the demo load
+        name = f"{SHIPPED_NAME}.zip" if i == 0 else f"{SHIPPED_NAME}_seed{r['seed']}.zip"
+        model = slim_model(src)
+        atomic_save_model(model, ship / name)
+        written.append(str(ship / name))
+        if i == 0:
             config = Path(r["run"]) / f"{ENV_ID}-PMC-Heu" / "config.yml"
             if config.is_file():
                 (ship / SHIPPED_NAME).mkdir(exist_ok=True)
                 copy(config, ship / SHIPPED_NAME / "config.yml")
-        model = MADDPG.load(ship / name, device="cpu")
+        model = MADDPG.load(ship / name, device="cpu")  # what a user loads, checked as such
         quick = summarise(evaluate_policy_episodes(model, CARD_CHECK_EPISODES, EVAL_SEED, progress=False))
-        row = next(x for x in rows if x["team"] == "PMC(Heu)+MADDPG")
         seeds[name] = {
             "training_seed": r["seed"],
             "env_steps": int(model.num_timesteps // model.n_agents),
@@ -343,6 +346,17 @@ def stage_pretrained(
     return written
 
 
+def slim_model(path: Path):
+    """The model at ``path`` without its optimisers' running averages (half the zip): the
+    shipped models act exactly as trained; training them further restarts Adam's moments."""
+    from sb3_pmc.maddpg import MADDPG
+
+    model = MADDPG.load(path, device="cpu")
+    for opt in (model.actor.optimizer, model.critic.optimizer):
+        opt.state.clear()
+    return model
+
+
 def model_card_markdown(card: dict[str, Any]) -> str:
     """The human-readable model card."""
     p = card["provenance"]
@@ -354,6 +368,8 @@ def model_card_markdown(card: dict[str, Any]) -> str:
         "actors and critics read the base observation plus the frozen PMC filter's 8 Gaussians",
         f"(the filter, fitted on the heuristic team's data, is `{card['filter']}` and also travels",
         "inside every zip). One model per training seed; `" + card["default_model"] + "` is the first.",
+        "The zips carry no optimiser moments (half the size): they act exactly as trained, and",
+        "training one further restarts Adam's running averages.",
         "",
         f"- Config: `{card['config_block']}`, budget {card['budget']} of the YAML's training length",
         f"- Produced by: `{p['command']}`",
@@ -362,7 +378,8 @@ def model_card_markdown(card: dict[str, Any]) -> str:
         "- Load: `from sb3_pmc import MADDPG; model = MADDPG.load('pretrained/FugitiveEscape-v0.zip')`",
         "- Watch: `python -m sb3_pmc.enjoy --algo maddpg --env FugitiveEscape-v0 -f pretrained/`",
         "",
-        f"Evaluation ({s['episodes']} episodes per seed pooled, seeds {EVAL_SEED}+, deterministic actions):",
+        f"Evaluation on Table 3's episodes (seeds {EVAL_SEED}+, deterministic actions; "
+        f"{s['episodes'] // s['seeds']} per seed):",
         "",
         "| model | training seed | env steps | detection rate | closest distance | reward |"
         f" first {CARD_CHECK_EPISODES} episodes: detection rate |",
