@@ -284,7 +284,7 @@ def metric_bars(rows: list[dict], path: str | Path, paper: dict | None = None, *
                 label="paper (their domain)",
             )
         )
-    fig.legend(handles=handles, loc="outside upper right", ncols=len(handles), fontsize="small")
+    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize="small")
     fig.suptitle("Search teams on the test episodes (mean ± std over episodes)")
     return _save_figure(fig, path, dpi)
 

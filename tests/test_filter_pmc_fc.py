@@ -95,6 +95,14 @@ def test_checkpoint_from_another_layout_is_refused(tmp_path):
         load_filter(tmp_path / "f.pt", expected_layout=LAYOUT)
 
 
+def test_a_layout_that_prints_the_same_is_refused_naming_what_differs(tmp_path):
+    # only the time scale differs: the layouts' field lists print identically
+    other = ObservationLayout.for_config(fugitive_escape.FugitiveConfig(max_timesteps=200))
+    PMCFilter(other).save(tmp_path / "f.pt")
+    with pytest.raises(FilterCheckpointError, match=r"max_timesteps: checkpoint 200, env 4320"):
+        load_filter(tmp_path / "f.pt", expected_layout=LAYOUT)
+
+
 def test_corrupt_or_foreign_checkpoint_is_refused(tmp_path):
     PMCFilter(LAYOUT).save(tmp_path / "f.pt")
     raw = (tmp_path / "f.pt").read_bytes()

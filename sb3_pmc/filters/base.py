@@ -191,9 +191,15 @@ def filter_from_checkpoint(data: dict, expected_layout: ObservationLayout | None
     except (KeyError, ValueError) as err:
         raise FilterCheckpointError(f"checkpoint observation layout is unusable: {err}") from None
     if expected_layout is not None and layout != expected_layout:
+        mine, theirs = layout.to_dict(), expected_layout.to_dict()
+        differ = ", ".join(
+            f"{k}: checkpoint {mine.get(k)!r}, env {theirs.get(k)!r}"
+            for k in sorted(set(mine) | set(theirs))
+            if mine.get(k) != theirs.get(k)
+        )
         raise FilterCheckpointError(
             f"the checkpoint was trained on observation layout {layout!r}, which does not match the "
-            f"env's {expected_layout!r}; retrain the filter for this env"
+            f"env's {expected_layout!r} ({differ}); retrain the filter for this env"
         )
     model = FILTERS[arch](layout, **data["hparams"])
     try:
