@@ -145,7 +145,7 @@ def resolve_team(spec: str, config: FugitiveConfig, seed: int):
     :raises FileNotFoundError: a model path that does not exist.
     """
     label, eq, rest = spec.partition("=")
-    if eq and label and not label.endswith(".zip"):
+    if eq and label and not Path(spec).exists():  # a path may hold "=" itself
         return label, resolve_team(rest, config, seed)[1]
     if spec in TEAM_NAMES:
         return LABELS.get(spec, spec), make_team(spec, config, seed=seed)

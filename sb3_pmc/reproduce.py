@@ -71,10 +71,9 @@ def _scaled(value: float, budget: float, minimum: int) -> int:
 
 def _block_steps(conf: Path, variant: str) -> tuple[int, int]:
     """``n_timesteps`` and ``learning_starts`` of a maddpg.yml block (env steps)."""
-    from sb3_pmc.zoo.config import apply_overrides, load_config_file, select_block, validate_hyperparams
+    from sb3_pmc.zoo.config import load_config_file, select_block, validate_hyperparams
 
-    blocks = load_config_file(conf)
-    block = validate_hyperparams(apply_overrides(select_block(blocks, f"{ENV_ID}-{variant}", conf), {}))
+    block = validate_hyperparams(select_block(load_config_file(conf), f"{ENV_ID}-{variant}", conf))
     return int(block["n_timesteps"]), int(block.get("learning_starts", 100))
 
 
