@@ -130,19 +130,15 @@ def play_episode(
     :param render_every: draw every N-th step (and the first and last); ``None``: no frames.
     :return: the episode metrics (``None`` if stopped before the end), the frames, the steps.
     """
-    agents = list(env.possible_agents)
-    observations, infos = env.reset(seed=seed)
-    frames = [env.render()] if render_every else []
-    steps = 0
-    while env.agents and (max_steps is None or steps < max_steps):
-        actions, _ = model.predict(np.stack([observations[a] for a in agents]), deterministic=True)
-        observations, _, _, _, infos = env.step({a: actions[i] for i, a in enumerate(agents)})
-        steps += 1
-        last = not env.agents or (max_steps is not None and steps >= max_steps)
-        if render_every and (steps % render_every == 0 or last):
-            frames.append(env.render())
-    info = next(iter(infos.values()), {}) if infos else {}
-    return info.get("episode_metrics"), frames, steps
+    from fugitive_escape.render import play_episode as play
+    from sb3_pmc.teams import dict_policy
+
+    frames: list[np.ndarray] = []
+    draw = (lambda *_: frames.append(env.render())) if render_every else None
+    metrics, steps = play(
+        env, dict_policy(model, env.possible_agents), seed, max_steps, render_every or 1, draw
+    )
+    return metrics or None, frames, steps
 
 
 def format_metrics(m: dict[str, Any]) -> str:

@@ -340,13 +340,12 @@ def _play(
     :return: ``(frames by step, detected by step, episode length in steps)``.
     """
     import fugitive_escape
-    from fugitive_escape.render import draw_frame
+    from fugitive_escape.render import draw_frame, play_episode
     from sb3_pmc.teams import dict_policy
 
     env = fugitive_escape.parallel_env(render_mode="rgb_array", **env_kwargs)
     if hasattr(policy, "seed_copies"):  # a scripted team: its generators follow the episode seed
         policy.seed_copies([seed])
-    act = dict_policy(policy, env.possible_agents)
     first = env.possible_agents[0]
     frames: dict[int, np.ndarray] = {}
     detected: dict[int, bool] = {}
@@ -358,15 +357,7 @@ def _play(
         info = next(iter(infos.values()), {})
         detected[step] = bool(np.any(info.get("detected_by", False)))
 
-    observations, infos = env.reset(seed=seed)
-    draw(0, observations, infos)
-    steps = 0
-    while env.agents and (max_steps is None or steps < max_steps):
-        observations, _, _, _, infos = env.step(act(observations, env))
-        steps += 1
-        last = not env.agents or (max_steps is not None and steps >= max_steps)
-        if steps % every == 0 or last:
-            draw(steps, observations, infos)
+    _, steps = play_episode(env, dict_policy(policy, env.possible_agents), seed, max_steps, every, draw)
     env.close()
     return frames, detected, steps
 

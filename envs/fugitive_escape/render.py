@@ -339,6 +339,43 @@ def save_gif(frames: Sequence[np.ndarray], path: str | os.PathLike, fps: int = 1
     return path
 
 
+def play_episode(
+    env: FugitiveEscapeEnv,
+    policy: Callable[[dict[str, np.ndarray], FugitiveEscapeEnv], dict[str, Any]],
+    seed: int | None = None,
+    max_steps: int | None = None,
+    every: int = 1,
+    on_frame: Callable[[int, dict, dict], None] | None = None,
+) -> tuple[dict, int]:
+    """Play one episode, calling ``on_frame(step, observations, infos)`` at the reset
+    (step 0), every ``every``-th step and the last step.
+
+    :param env: a Fugitive Escape ``ParallelEnv``.
+    :param policy: ``policy(observations, env) -> {agent: action}`` for the live agents.
+    :param seed: passed to ``env.reset``.
+    :param max_steps: stop after this many steps even if the episode goes on.
+    :param every: call ``on_frame`` every this many steps.
+    :param on_frame: what draws a frame (``None``: nothing).
+    :return: the final step's ``infos[agent]["episode_metrics"]`` when the episode ended
+        (else ``{}``), and the steps played.
+    :raises ValueError: ``every < 1``.
+    """
+    if every < 1:
+        raise ValueError(f"every must be >= 1, got {every}")
+    observations, infos = env.reset(seed=seed)
+    if on_frame is not None:
+        on_frame(0, observations, infos)
+    steps = 0
+    while env.agents and (max_steps is None or steps < max_steps):
+        observations, _, _, _, infos = env.step(policy(observations, env))
+        steps += 1
+        last = not env.agents or (max_steps is not None and steps >= max_steps)
+        if on_frame is not None and (steps % every == 0 or last):
+            on_frame(steps, observations, infos)
+    info = next(iter(infos.values()), {}) if infos else {}
+    return dict(info.get("episode_metrics", {})), steps
+
+
 def record_episode(
     env: FugitiveEscapeEnv,
     policy: Callable[[dict[str, np.ndarray], FugitiveEscapeEnv], dict[str, Any]],
@@ -367,20 +404,10 @@ def record_episode(
             f"record_episode needs an env built with render_mode='rgb_array', "
             f"got render_mode={getattr(env, 'render_mode', None)!r}"
         )
-    if every < 1:
-        raise ValueError(f"every must be >= 1, got {every}")
-    observations, infos = env.reset(seed=seed)
-    frames = [env.render()]
-    steps = 0
-    while env.agents and (max_steps is None or steps < max_steps):
-        observations, _, _, _, infos = env.step(policy(observations, env))
-        steps += 1
-        last = not env.agents or (max_steps is not None and steps >= max_steps)
-        if steps % every == 0 or last:
-            frames.append(env.render())
+    frames: list[np.ndarray] = []
+    metrics, _ = play_episode(env, policy, seed, max_steps, every, lambda *_: frames.append(env.render()))
     save_gif(frames, path, fps=env.metadata.get("render_fps", 10))
-    info = next(iter(infos.values()), {}) if infos else {}
-    return dict(info.get("episode_metrics", {}))
+    return metrics
 
 
 def _default_file_mode() -> int:
