@@ -1,4 +1,8 @@
-"""Benchmarks: ``python -m sb3_pmc.bench env``, ``... filters`` and ``... train``.
+"""Benchmarks: ``python -m sb3_pmc.bench env``, ``... filters``, ``... train`` and ``... threads``.
+
+``threads`` times small training and acting workloads at several torch thread counts, on
+an idle and a busy machine (see :mod:`sb3_pmc.thread_bench`): the measurement behind the
+commands' default of one torch thread.
 
 ``train`` measures MADDPG training throughput (see :mod:`sb3_pmc.train_bench`).
 
@@ -149,7 +153,31 @@ def main(argv: list[str] | None = None) -> None:
     p_t.add_argument("--filter", default=None, help="PMC checkpoint (default: an untrained PMC)")
     p_t.add_argument("--seed", type=int, default=0)
     p_t.add_argument("--out", help="also write the numbers as JSON here")
+    p_th = sub.add_parser("threads", help="small workloads at 1 vs 2 torch threads, idle and busy")
+    p_th.add_argument("--workloads", nargs="+", default=None, help="sac, maddpg, predict (default all)")
+    p_th.add_argument("--threads", nargs="+", type=int, default=[1, 2])
+    p_th.add_argument("--repeats", type=int, default=3)
+    p_th.add_argument(
+        "--busy", choices=["no", "yes", "both"], default="both", help="an extra process spinning on a core"
+    )
+    p_th.add_argument("--out", help="also write the numbers as JSON here")
     args = parser.parse_args(argv)
+
+    if args.what == "threads":
+        from sb3_pmc.thread_bench import WORKLOADS, bench_threads, print_threads
+
+        runs = {"no": [False], "yes": [True], "both": [False, True]}[args.busy]
+        try:
+            results = [
+                bench_threads(args.workloads or WORKLOADS, args.threads, args.repeats, busy) for busy in runs
+            ]
+        except ValueError as err:
+            parser.error(str(err))
+        for r in results:
+            print_threads(r)
+        if args.out:
+            write_json(args.out, {"provenance": provenance(), "threads": results})
+            print(f"wrote {args.out}")
 
     if args.what == "filters-rt":
         from sb3_pmc.filter_tables import time_checkpoints

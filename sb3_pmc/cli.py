@@ -26,3 +26,35 @@ def parse_kwargs(items: list[str] | None) -> dict[str, Any]:
         except yaml.YAMLError as err:
             raise argparse.ArgumentTypeError(f"cannot read the value of {key!r}: {err}") from None
     return out
+
+
+#: torch threads of every ``python -m sb3_pmc.*`` command unless ``--num-threads`` says
+#: otherwise. The networks here are small: one thread was 4.7x faster than two on SAC with
+#: the filter extractor on this 2-core machine, and far more when the other core is busy
+#: (``python -m sb3_pmc.bench threads``, ``results/bench_threads.json``).
+DEFAULT_NUM_THREADS = 1
+
+
+def add_num_threads_argument(parser: argparse.ArgumentParser) -> None:
+    """Add ``--num-threads`` (default :data:`DEFAULT_NUM_THREADS`; ``-1``: torch's default)."""
+    parser.add_argument(
+        "--num-threads",
+        type=int,
+        default=DEFAULT_NUM_THREADS,
+        help=f"torch threads (default {DEFAULT_NUM_THREADS}: fastest for these small networks; "
+        "-1: torch's default, one per core)",
+    )
+
+
+def set_num_threads(n: int) -> None:
+    """Apply ``--num-threads``: ``n >= 1`` threads, ``-1`` leaves torch's default.
+
+    :raises ValueError: ``n`` is 0 or below -1.
+    """
+    if n == -1:
+        return
+    if n < 1:
+        raise ValueError(f"--num-threads must be >= 1 or -1 (torch's default), got {n}")
+    import torch
+
+    torch.set_num_threads(n)

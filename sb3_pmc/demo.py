@@ -1,7 +1,8 @@
 """The README's main job: the shipped PMC(Heu)+MADDPG team against Heuristic and EED.
 
 ``python -m sb3_pmc.demo`` (``make demo``) loads the pretrained agent from ``pretrained/``
-with ``MADDPG.load``, evaluates it and the scripted Heuristic and EED teams on the same
+with :func:`sb3_pmc.safe_load.load_maddpg` (no code from the zip runs; the zip and the filter
+must have the sha256 that ``pretrained/model_card.json`` records), evaluates it and the scripted Heuristic and EED teams on the same
 ``-n`` evaluation episodes (the first of Table 3's seeds, 100000 +), prints the table and
 writes into ``--out``: ``table.md`` (with the paper's numbers), ``bars.png`` (detection
 rate, closest distance, reward with error bars) and ``replay.gif`` + ``replay_strip.png``
@@ -15,6 +16,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from sb3_pmc.cli import add_num_threads_argument, set_num_threads
 from sb3_pmc.evaluate import EVAL_SEED, evaluate_teams, format_table, resolve_team, to_markdown
 
 PRETRAINED = Path(__file__).resolve().parent.parent / "pretrained"
@@ -42,17 +44,27 @@ def run_demo(
     :param progress: progress bars.
     :return: ``{"rows": [...], "table": Path, "bars": Path, "gif": Path, "strip": Path}``.
     :raises FileNotFoundError: the model is not there.
+    :raises sb3_pmc.safe_load.ShippedFileMismatch: the model or filter is not the file its
+        folder's model card lists (a ``ValueError``).
+    :raises sb3_pmc.safe_load.UnsafeModelError: a model field that could only be had by
+        unpickling (a ``ValueError``).
     """
     from fugitive_escape.config import FugitiveConfig
     from sb3_pmc import figures
     from sb3_pmc.paper import TABLE3
     from sb3_pmc.provenance import provenance, write_text
+    from sb3_pmc.safe_load import verify_shipped
 
     model = Path(model)
     if not model.is_file():
         raise FileNotFoundError(
             f"no pretrained model at {model} (python -m sb3_pmc.reproduce --ship pretrained)"
         )
+    ckpt = filter_checkpoint if filter_checkpoint and Path(filter_checkpoint).is_file() else None
+    # before any work: the model is checked again as it is loaded (safe_load.load_maddpg)
+    for shipped in (model, ckpt):
+        if shipped is not None:
+            verify_shipped(shipped)
     out = Path(out)
     rows = evaluate_teams([str(model), *teams], episodes, progress=progress)
     table = write_text(out / "table.md", to_markdown(rows, provenance()))
@@ -60,7 +72,6 @@ def run_demo(
     config = FugitiveConfig.from_kwargs()
     label, agent = resolve_team(str(model), config, 0)
     scripted_label, scripted = resolve_team(teams[0], config, 0)
-    ckpt = filter_checkpoint if filter_checkpoint and Path(filter_checkpoint).is_file() else None
     gif, strip = figures.side_by_side_replay(
         [(scripted_label, scripted), (label, agent)],
         EVAL_SEED,
@@ -78,10 +89,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("-n", "--episodes", type=int, default=5, help="evaluation episodes per team")
     parser.add_argument("--model", default=str(DEFAULT_MODEL), help="trained MADDPG model (.zip)")
     parser.add_argument("--teams", nargs="+", default=["heuristic", "eed"], help="teams to compare with")
+    add_num_threads_argument(parser)
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
     try:
+        set_num_threads(args.num_threads)
         r = run_demo(args.out, args.episodes, args.model, tuple(args.teams))
     except (FileNotFoundError, ValueError) as err:
         parser.error(str(err))

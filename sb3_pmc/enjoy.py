@@ -2,11 +2,14 @@
 
 Finds the run folder the way rl-baselines3-zoo does (``<folder>/<algo>/<name>_<exp id>``,
 the newest run without ``--exp-id``; or a folder that holds ``<name>.zip`` directly, such as
-``pretrained/``), loads the model with :meth:`MADDPG.load` (env arguments from the run's
-``<name>/config.yml``, then ``--env-kwargs``), plays ``--episodes`` episodes seeded
-``--seed + k`` (by default sb3_pmc.evaluate's first test seeds) with deterministic actions,
-prints each episode's metrics and writes a GIF of the first one (``--gif PATH``; default
-``<run>/videos/<model>_seed<seed>.gif``; none with ``--no-render``).
+``pretrained/``), loads the model with :func:`sb3_pmc.safe_load.load_maddpg` (no code from
+the zip runs; a zip listed in its folder's ``model_card.json`` must have the sha256 recorded
+there), with the env arguments of the run's ``<name>/config.yml``, then ``--env-kwargs``;
+plays ``--episodes`` episodes seeded ``--seed + k`` (by default sb3_pmc.evaluate's first test
+seeds) with deterministic actions, prints each episode's metrics and writes a GIF of the
+first one: ``--gif PATH``, by default ``<output folder>/<run folder name>/<model>_seed<seed>.gif``
+with ``-o/--output-folder`` (default ``videos``, under the working directory: never into the
+folder the model is loaded from); none with ``--no-render``.
 
 ``<name>`` is the config block name: ``--env FugitiveEscape-v0 --variant BaseObs`` or
 ``--env FugitiveEscape-v0-BaseObs``.
@@ -24,7 +27,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from sb3_pmc.cli import parse_kwargs
+from sb3_pmc.cli import add_num_threads_argument, parse_kwargs, set_num_threads
 from sb3_pmc.evaluate import EVAL_SEED
 from sb3_pmc.zoo.config import ALGO_PRESETS, run_name
 from sb3_pmc.zoo.train import get_latest_run_id
@@ -52,12 +55,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=1, help="episodes to play")
     p.add_argument("--seed", type=int, default=EVAL_SEED, help="seed of the first episode")
     p.add_argument("--env-kwargs", nargs="+", default=[], metavar="KEY:VALUE", help="env arguments")
-    p.add_argument("--gif", default=None, help="GIF of the first episode (default in <run>/videos/)")
+    p.add_argument(
+        "-o", "--output-folder", default="videos", help="where the GIF goes (default: videos/ here)"
+    )
+    p.add_argument("--gif", default=None, help="GIF of the first episode (default in --output-folder)")
     p.add_argument(
         "--gif-every", type=int, default=None, help=f"draw every N-th step (default: ~{GIF_FRAMES} frames)"
     )
     p.add_argument("--no-render", action="store_true", help="no GIF")
     p.add_argument("--device", default="auto", help="torch device")
+    add_num_threads_argument(p)
     return p
 
 
@@ -109,6 +116,21 @@ def model_file(
     return path
 
 
+def gif_path(gif: str | None, output_folder: str | Path, run: Path, model: Path, seed: int) -> Path:
+    """Where the GIF goes: ``gif`` if given, else ``<output_folder>/<run name>/<model>_seed<seed>.gif``
+    (the run's name keeps the GIFs of ``pretrained/`` and of ``logs/.../<name>_1`` apart).
+
+    :param gif: the ``--gif`` path, or ``None``.
+    :param output_folder: ``-o/--output-folder`` (relative paths are under the working directory).
+    :param run: the run folder the model is loaded from (only its name is used).
+    :param model: the model zip.
+    :param seed: the episode's seed.
+    """
+    if gif:
+        return Path(gif)
+    return Path(output_folder) / (run.resolve().name or "run") / f"{model.stem}_seed{seed}.gif"
+
+
 def saved_env_kwargs(run: Path, name: str) -> dict[str, Any]:
     """The ``env_kwargs`` of the run's ``<name>/config.yml`` (``{}`` without one)."""
     config = run / name / "config.yml"
@@ -131,10 +153,11 @@ def play_episode(
     :return: the episode metrics (``None`` if stopped before the end), the frames, the steps.
     """
     from fugitive_escape.render import play_episode as play
+    from fugitive_escape.render import with_legend
     from sb3_pmc.teams import dict_policy
 
     frames: list[np.ndarray] = []
-    draw = (lambda *_: frames.append(env.render())) if render_every else None
+    draw = (lambda *_: frames.append(with_legend(env.render()))) if render_every else None
     metrics, steps = play(
         env, dict_policy(model, env.possible_agents), seed, max_steps, render_every or 1, draw
     )
@@ -154,15 +177,17 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     """Play the episodes; return each one's metrics (``None`` for one cut short by ``-n``).
 
     :raises FileNotFoundError: no such run or model.
-    :raises ValueError: bad flags.
+    :raises ValueError: bad flags; a model whose hash is not its model card's, or with a field
+        that could only be had by unpickling (:mod:`sb3_pmc.safe_load`).
     """
     import fugitive_escape
     from fugitive_escape.render import save_gif
-    from sb3_pmc.maddpg import MADDPG
+    from sb3_pmc.safe_load import load_maddpg
 
     args = build_parser().parse_args(argv)
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    set_num_threads(args.num_threads)
     env_id, _, name = run_name(args.env, args.variant)
     run = find_run(args.folder, args.algo, name, args.exp_id)
     path = model_file(run, name, args.load_best, args.load_checkpoint, args.load_last_checkpoint)
@@ -170,10 +195,10 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
         env_kwargs = {**saved_env_kwargs(run, name), **parse_kwargs(args.env_kwargs)}
     except argparse.ArgumentTypeError as err:
         raise ValueError(f"--env-kwargs: {err}") from None
-    model = MADDPG.load(path, device=args.device)
+    model = load_maddpg(path, device=args.device)
     print(f"Loaded {path} ({model.num_timesteps // model.n_agents} env steps of training)")
 
-    gif = None if args.no_render else Path(args.gif or run / "videos" / f"{path.stem}_seed{args.seed}.gif")
+    gif = None if args.no_render else gif_path(args.gif, args.output_folder, run, path, args.seed)
     budget = args.n_timesteps if args.n_timesteps > 0 else None
     results: list[dict[str, Any] | None] = []
     for k in range(args.episodes):

@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 from fugitive_escape.config import FugitiveConfig
 from fugitive_escape.metrics import METRIC_NAMES
-from sb3_pmc.cli import parse_kwargs
+from sb3_pmc.cli import add_num_threads_argument, parse_kwargs, set_num_threads
 from sb3_pmc.paper import TABLE3
 from sb3_pmc.provenance import provenance, write_json, write_text
 from sb3_pmc.teams import TEAM_NAMES, dict_policy, make_team
@@ -166,13 +166,17 @@ def resolve_team(spec: str, config: FugitiveConfig, seed: int):
 
 
 def _load_model_team(path: str, config: FugitiveConfig):
-    """A saved MADDPG model as a team, checked against the env's observation layout."""
+    """A saved MADDPG model as a team, checked against the env's observation layout.
+
+    Loaded with :func:`sb3_pmc.safe_load.load_maddpg`: no code from the file runs, and a file
+    listed in its folder's ``model_card.json`` must have the sha256 recorded there.
+    """
     from fugitive_escape.observation import ObservationLayout
-    from sb3_pmc.maddpg import MADDPG
+    from sb3_pmc.safe_load import load_maddpg
 
     if not Path(path).is_file():
         raise FileNotFoundError(f"no model at {path}")
-    model = MADDPG.load(path, device="cpu")
+    model = load_maddpg(path, device="cpu")
     layout = ObservationLayout.for_config(config)
     if model.observation_space.shape != (layout.size,):
         raise ValueError(
@@ -306,10 +310,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY:VALUE")
     parser.add_argument("--out", help="write OUT.json and OUT.csv (e.g. results/table3_nonlearning)")
     parser.add_argument("--render", metavar="DIR", help="save a GIF of each team's first episode")
+    add_num_threads_argument(parser)
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.batch < 1:
         parser.error("--episodes and --batch must be >= 1")
     try:
+        set_num_threads(args.num_threads)
         env_kwargs = parse_kwargs(args.env_kwargs)
         for spec in args.teams:
             resolve_team(spec, FugitiveConfig.from_kwargs(**env_kwargs), 0)

@@ -46,7 +46,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
 from fugitive_escape.observation import BASE_FIELDS, DETECTION_RECORD, ObservationLayout
-from sb3_pmc.filters import FILTERS, BaseFilter, FilterCheckpointError, load_filter
+from sb3_pmc.filters import FILTERS, BaseFilter, FilterCheckpointError, UnfinishedFitError, load_filter
 
 VARIANTS: tuple[str, ...] = ("base", "detections", "filter")
 # What the "detections" variant appends to the base observation, in this order
@@ -255,7 +255,11 @@ class FilterFeaturesExtractor(BaseFeaturesExtractor):
         if not os.path.exists(checkpoint):
             # SB3's load in a fresh process: the zip brings the weights
             return model, f"checkpoint {checkpoint!r} does not exist"
-        from_file = loaded if loaded is not None else load_filter(checkpoint)
+        try:
+            from_file = loaded if loaded is not None else load_filter(checkpoint)
+        except UnfinishedFitError:
+            # a refit under way at that path: the weights come from the zip, as when it is gone
+            return model, f"checkpoint {checkpoint!r} is from an unfinished fit"
         if filter_spec_of(from_file) == filter_spec_of(model):
             model.load_state_dict(from_file.state_dict())
             return model, ""

@@ -12,8 +12,9 @@
 - :func:`side_by_side_replay` (the qualitative comparison): the same episode (one env
   seed) played by several teams, as an animated GIF with one panel per team and a PNG strip
   of a few moments of it (one row per team), optionally with a learned filter's Gaussian
-  mixture over the evader's position drawn on every panel; :func:`replay_images` gives the
-  same images without writing them.
+  mixture over the evader's position drawn on every panel, and a legend of the marks in a
+  band below the panels (:func:`fugitive_escape.render.with_legend`);
+  :func:`replay_images` gives the same images without writing them.
 
 Plots are drawn with matplotlib's Agg canvas on :class:`matplotlib.figure.Figure` objects
 (no pyplot, so no global figure registry or GUI backend is touched); matplotlib is imported
@@ -404,6 +405,8 @@ class ReplayImages:
     :param strip: the strip image (one row per team).
     :param strip_steps: the step of each column of the strip.
     :param lengths: each team's episode length in steps.
+    :param legend_rows: ``(frames, strip)``: the rows of the legend band at the bottom of
+        the GIF frames and of the strip (``(0, 0)`` without a legend).
     """
 
     frames: list[np.ndarray]
@@ -411,6 +414,7 @@ class ReplayImages:
     strip: Image.Image
     strip_steps: list[int]
     lengths: list[int]
+    legend_rows: tuple[int, int] = (0, 0)
 
 
 def replay_images(
@@ -422,6 +426,7 @@ def replay_images(
     size: int = 384,
     strip_frames: int = 3,
     max_steps: int | None = None,
+    legend: bool = True,
 ) -> ReplayImages:
     """Play and draw the episodes of :func:`side_by_side_replay` without writing any file.
 
@@ -433,7 +438,8 @@ def replay_images(
     :param size: side of each map panel in pixels.
     :param strip_frames: columns of the strip.
     :param max_steps: stop each episode after this many steps.
-    :return: the frames, their steps, the strip and the episode lengths.
+    :param legend: add a legend band below the panels of the frames and the strip.
+    :return: the frames, their steps, the strip, the episode lengths and the legend's rows.
     :raises ValueError: as :func:`side_by_side_replay`.
     """
     if not teams:
@@ -484,7 +490,20 @@ def replay_images(
     rows = [
         _hstack([_caption(fr[s], lab, s, det[s], ended=False) for s in steps]) for lab, fr, det, _ in played
     ]
-    return ReplayImages(gif_frames, all_steps, _vstack(rows), steps, [n for _, _, _, n in played])
+    strip = _vstack(rows)
+    lengths = [n for _, _, _, n in played]
+    if not legend:
+        return ReplayImages(gif_frames, all_steps, strip, steps, lengths)
+
+    # the legend below the panels, one band as wide as the frame (the strip), the same in every frame
+    from fugitive_escape.render import legend_scale, with_legend
+
+    scale, mixture = legend_scale(size), filt is not None
+    height = gif_frames[0].shape[0]
+    gif_frames = [with_legend(f, gaussians=mixture, scale=scale) for f in gif_frames]
+    strip_array = with_legend(np.asarray(strip), gaussians=mixture, scale=scale)
+    legend_rows = (gif_frames[0].shape[0] - height, strip_array.shape[0] - strip.height)
+    return ReplayImages(gif_frames, all_steps, Image.fromarray(strip_array), steps, lengths, legend_rows)
 
 
 def side_by_side_replay(
@@ -498,6 +517,7 @@ def side_by_side_replay(
     size: int = 384,
     strip_frames: int = 3,
     max_steps: int | None = None,
+    legend: bool = True,
 ) -> tuple[Path, Path]:
     """The same episode played by each team, side by side: an animated GIF and a PNG strip.
 
@@ -508,7 +528,8 @@ def side_by_side_replay(
     union of those steps, and a team whose episode has ended holds its last frame (its
     caption says "ended"). The strip has one row per team and ``strip_frames`` columns at
     1/6, 1/2, 5/6 (for three) of the shorter episode, each moved to the nearest step that
-    every team drew.
+    every team drew. Below the panels of the GIF and the strip, a legend band names every
+    mark (the mixture's ellipses only with a filter).
 
     :param teams: ``(label, policy)`` per team; ``policy`` has SB3's ``predict`` over one
         copy's ``(n_searchers, obs_dim)`` batch (rows in ``env.possible_agents`` order): a
@@ -524,11 +545,14 @@ def side_by_side_replay(
     :param size: side of each team's map panel in pixels (a caption band is added above).
     :param strip_frames: columns of the strip.
     :param max_steps: stop each episode after this many steps.
+    :param legend: add the legend band.
     :return: ``(gif_path, strip_path)``.
     :raises ValueError: no teams, ``every < 1``, ``strip_frames < 1``, ``size < 16``,
         ``max_steps < 1``, or a filter that reads observation windows.
     """
-    images = replay_images(teams, seed, filter_checkpoint, env_kwargs, every, size, strip_frames, max_steps)
+    images = replay_images(
+        teams, seed, filter_checkpoint, env_kwargs, every, size, strip_frames, max_steps, legend
+    )
     from fugitive_escape.env import FugitiveEscapeEnv
     from fugitive_escape.render import save_gif
 

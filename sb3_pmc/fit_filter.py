@@ -5,6 +5,11 @@ Reads the model's block of ``zoo_configs/filters.yml`` (or ``--conf``), applies
 on the dataset folder ``--data`` with a validation split by whole episodes, keeps the best
 checkpoint by validation NLL at ``--out`` and prints a summary. ``--tensorboard-log DIR``
 writes TensorBoard scalars to ``DIR/<model>_<n>``.
+
+An existing ``--out`` file is refused unless ``--overwrite`` (it is then replaced at the
+first validated epoch). The checkpoint says whether the fit finished: a run killed midway
+leaves one marked unfinished, which ``load_filter`` refuses (see
+:mod:`sb3_pmc.filters.base`).
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--model", required=True, choices=sorted(FILTERS))
     parser.add_argument("--data", required=True, help="training dataset folder")
     parser.add_argument("--out", required=True, help="checkpoint file for the best model (.pt)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     parser.add_argument("--conf", default=None, help=f"filter config (default: {DEFAULT_CONF})")
     parser.add_argument(
         "--params", nargs="*", default=[], metavar="KEY:VALUE", help="config overrides, e.g. lr:5e-4"
@@ -94,6 +100,11 @@ def main(argv: list[str] | None = None):
         config = load_filter_config(conf, args.model, overrides)
     except ValueError as err:
         parser.error(str(err))
+    out = Path(args.out)
+    if out.is_dir():
+        parser.error(f"--out {out} is a folder; give the checkpoint file (.pt)")
+    if out.exists() and not args.overwrite:
+        parser.error(f"--out {out} exists; pass --overwrite to replace it")
     try:
         dataset = load_dataset(args.data)
     except (DatasetError, FileNotFoundError) as err:

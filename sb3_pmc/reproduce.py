@@ -20,7 +20,9 @@ Stages (each one's wall time goes into the results):
 4. **figures** — training curves, the metric bars, side-by-side replays (Heuristic vs
    PMC(Heu)+MADDPG, same seed, the PMC Gaussians drawn) as GIF and three-frame strip;
 5. **pretrained** (``--ship DIR`` only) — the PMC(Heu) filter and the PMC(Heu)+MADDPG models
-   copied into ``DIR`` with a model card.
+   copied into ``DIR`` with a model card that records every shipped file's sha256 (checked by
+   :mod:`sb3_pmc.safe_load` before loading; ``--rehash-shipped DIR`` re-records them in an
+   existing folder and rewrites its ``MODEL_CARD.md``, running nothing else).
 
 ``--budget`` scales every stage: dataset episodes, filter epochs, training env steps (and
 ``learning_starts``, evaluation and checkpoint intervals with them) and evaluation
@@ -43,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from sb3_pmc.cli import add_num_threads_argument, set_num_threads
 from sb3_pmc.evaluate import EVAL_SEED, evaluate_policy_episodes, evaluate_teams, resolve_team, summarise
 from sb3_pmc.paper import TABLE3
 from sb3_pmc.provenance import provenance, write_json, write_text
@@ -286,8 +289,9 @@ def stage_figures(
 def stage_pretrained(
     ship: Path, work: Path, runs: list[dict[str, Any]], rows: list[dict[str, Any]], prov: dict, budget: float
 ) -> list[str]:
-    """Copy the PMC(Heu) filter and PMC(Heu)+MADDPG models into ``ship`` with a model card."""
-    from sb3_pmc.maddpg import MADDPG
+    """Copy the PMC(Heu) filter and PMC(Heu)+MADDPG models into ``ship`` with a model card
+    (which records the sha256 of every shipped file)."""
+    from sb3_pmc.safe_load import load_maddpg
     from sb3_pmc.zoo.callbacks import atomic_save_model
 
     pmc_runs = sorted((r for r in runs if r["variant"] == "PMC-Heu"), key=lambda r: r["seed"])
@@ -317,7 +321,8 @@ def stage_pretrained(
             if config.is_file():
                 (ship / SHIPPED_NAME).mkdir(exist_ok=True)
                 copy(config, ship / SHIPPED_NAME / "config.yml")
-        model = MADDPG.load(ship / name, device="cpu")  # what a user loads, checked as such
+        # what a user loads, checked as such (the hashes are recorded below, once all are written)
+        model = load_maddpg(ship / name, device="cpu", verify=False)
         quick = summarise(evaluate_policy_episodes(model, CARD_CHECK_EPISODES, EVAL_SEED, progress=False))
         seeds[name] = {
             "training_seed": r["seed"],
@@ -340,17 +345,58 @@ def stage_pretrained(
             if k != "episodes"
         },
     }
-    written.append(str(write_json(ship / "model_card.json", card)))
-    written.append(str(write_text(ship / "MODEL_CARD.md", model_card_markdown(card))))
-    return written
+    return written + write_card(ship, card)
+
+
+def shipped_files(card: dict[str, Any]) -> list[str]:
+    """The files of a shipped folder that its card records a sha256 of: the filter and the models."""
+    return [card["filter"], *card["models"]]
+
+
+def write_card(ship: Path, card: dict[str, Any]) -> list[str]:
+    """Record the sha256 of every shipped file in ``card`` and write ``model_card.json`` and
+    ``MODEL_CARD.md`` into ``ship`` (atomically); returns their paths."""
+    from sb3_pmc.safe_load import record_hashes
+
+    card["sha256"] = record_hashes(ship, shipped_files(card))
+    return [
+        str(write_json(ship / "model_card.json", card)),
+        str(write_text(ship / "MODEL_CARD.md", model_card_markdown(card))),
+    ]
+
+
+def rehash_shipped(ship: str | Path) -> list[str]:
+    """Re-record the sha256 of the files of an existing shipped folder in its
+    ``model_card.json`` and rewrite its ``MODEL_CARD.md`` (``--rehash-shipped DIR``); the
+    rest of the card is kept, and the command that recorded the hashes goes into
+    ``card["sha256_provenance"]``.
+
+    :raises FileNotFoundError: no model card, or a file it lists is absent.
+    :raises ValueError: the card is not a shipped folder's card.
+    """
+    ship = Path(ship)
+    path = ship / "model_card.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"no model card {path} (python -m sb3_pmc.reproduce --ship {ship} makes one)")
+    try:
+        card = json.loads(path.read_text())
+        shipped_files(card)
+    except (ValueError, KeyError, TypeError) as err:
+        raise ValueError(
+            f"{path} is not a shipped folder's model card ({type(err).__name__}: {err})"
+        ) from None
+    card["sha256_provenance"] = provenance()
+    return write_card(ship, card)
 
 
 def slim_model(path: Path):
     """The model at ``path`` without its optimisers' running averages (half the zip): the
-    shipped models act exactly as trained; training them further restarts Adam's moments."""
-    from sb3_pmc.maddpg import MADDPG
+    shipped models act exactly as trained; training them further restarts Adam's moments.
+    Loaded with :func:`sb3_pmc.safe_load.load_maddpg`, so the shipped zip holds only the
+    loader's safe rebuilds of the pickled fields."""
+    from sb3_pmc.safe_load import load_maddpg
 
-    model = MADDPG.load(path, device="cpu")
+    model = load_maddpg(path, device="cpu")
     for opt in (model.actor.optimizer, model.critic.optimizer):
         opt.state.clear()
     return model
@@ -374,9 +420,35 @@ def model_card_markdown(card: dict[str, Any]) -> str:
         f"- Produced by: `{p['command']}`",
         f"- Git revision: `{p['git_revision']}`; machine: {p['machine']}; date (UTC): {p['date_utc']}",
         "- Retrain one: `python -m sb3_pmc.train --variant PMC-Heu --seed 1000 -f logs`",
-        "- Load: `from sb3_pmc import MADDPG; model = MADDPG.load('pretrained/FugitiveEscape-v0.zip')`",
+        "- Load: `from sb3_pmc.safe_load import load_maddpg; "
+        "model = load_maddpg('pretrained/FugitiveEscape-v0.zip')`",
         "- Watch: `python -m sb3_pmc.enjoy --algo maddpg --env FugitiveEscape-v0 -f pretrained/`",
         "",
+        "**Loading safely.** An SB3 zip keeps some fields (policy class and keyword arguments,",
+        "spaces, schedules, noise, ...) as pickles, and `MADDPG.load` / `TD3.load` unpickle them:",
+        "on a zip from someone else that means running whatever code they put in it, as with any",
+        "pickle. `sb3_pmc.safe_load.load_maddpg(path, env=None, device='auto')` never unpickles a",
+        "field: it rebuilds each one from the plain JSON beside it, through allow-lists of classes,",
+        "refuses a field it cannot rebuild (naming it), reads the weights with",
+        "`torch.load(weights_only=True)`, and first checks the file against the sha256 below. The",
+        "model it returns predicts exactly as `MADDPG.load`'s and can be trained further.",
+        "`make demo`, `python -m sb3_pmc.enjoy` and `python -m sb3_pmc.evaluate` load models this way.",
+        "",
+    ]
+    if card.get("sha256"):
+        lines += [
+            "sha256 of the shipped files (checked before loading; re-record with",
+            "`python -m sb3_pmc.reproduce --rehash-shipped DIR`):",
+            "",
+            "| file | sha256 |",
+            "|---|---|",
+            *(f"| `{name}` | `{digest}` |" for name, digest in card["sha256"].items()),
+            "",
+        ]
+        if card.get("sha256_provenance"):
+            h = card["sha256_provenance"]
+            lines += [f"Hashes recorded by `{h['command']}` (git revision `{h['git_revision']}`).", ""]
+    lines += [
         f"Evaluation on Table 3's episodes (seeds {EVAL_SEED}+, deterministic actions; "
         f"{s['episodes'] // s['seeds']} per seed):",
         "",
@@ -601,7 +673,25 @@ def main(argv: list[str] | None = None) -> None:
         "--episodes", type=int, default=None, help="evaluation episodes per row (default 50 x budget)"
     )
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument(
+        "--rehash-shipped",
+        default=None,
+        metavar="DIR",
+        help="only re-record the sha256 of DIR's shipped files in its model card (and MODEL_CARD.md)",
+    )
+    add_num_threads_argument(p)  # this process's evaluation; each training run has 1
     args = p.parse_args(argv)
+    try:
+        set_num_threads(args.num_threads)
+    except ValueError as err:
+        p.error(str(err))
+    if args.rehash_shipped is not None:
+        try:
+            written = rehash_shipped(args.rehash_shipped)
+        except (FileNotFoundError, ValueError) as err:
+            p.error(str(err))
+        print("\n".join(f"wrote {w}" for w in written))
+        return
     try:
         result = reproduce(
             args.budget, args.seeds, args.work, args.out, args.jobs, args.conf_file, args.variants,

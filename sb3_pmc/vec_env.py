@@ -36,14 +36,21 @@ Fixes over SuperSuit 3.11 + SB3 2.9
 5. ``close()`` lets each subprocess close its copies and exit (SuperSuit's sends an
    instruction the children reject), and runs by itself on garbage collection or at exit:
    SuperSuit's children are not daemons, so a program that forgot ``close()`` would hang.
+6. ``step()`` checks the action batch in this process before any copy steps: shape
+   ``(num_envs, *action_space.shape)``, real numbers, no NaN / inf; a bad batch raises a
+   ``ValueError`` and the VecEnv stays usable. (SuperSuit's stack fails deep in numpy with
+   "Output array is the wrong shape", steps complex actions as their real part, and a
+   subprocess that meets an error exits, so the next call gets ``ConnectionResetError``.)
+   After any error inside a subprocess the VecEnv says so instead: ``RuntimeError``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import secrets
 import weakref
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -129,6 +136,7 @@ class FugitiveVecEnv(SB3VecEnvWrapper):
         self.possible_agents = list(possible_agents)
         self.layout = layout
         self._render_mode = render_mode
+        self._failure: str | None = None  # an error that left the subprocesses unusable
         # Subprocesses are not daemons: without a close() before exit, multiprocessing would
         # wait for them forever; this closes them on garbage collection or at exit.
         self._finalizer = (
@@ -142,12 +150,14 @@ class FugitiveVecEnv(SB3VecEnvWrapper):
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
         """Store the seeds of the next ``reset()``: copy ``c`` gets ``seed + c``.
 
-        :param seed: base seed; ``None`` draws one at random (copies still differ).
+        :param seed: base seed, an int >= 0; ``None`` draws one at random (copies still differ).
         :return: the seed of each row (its copy's seed).
+        :raises TypeError: ``seed`` is not an int (``True``, ``1.5``...).
+        :raises ValueError: ``seed`` is negative (checked here: in a subprocess the env's
+            refusal would end the subprocess).
         """
-        if seed is None:
-            seed = secrets.randbits(31)
-        self._seeds = [int(seed) + i // self.n_agents for i in range(self.num_envs)]
+        seed = secrets.randbits(31) if seed is None else _check_int("seed", seed, 0)
+        self._seeds = [seed + i // self.n_agents for i in range(self.num_envs)]
         return self._seeds
 
     def set_options(self, options: list[dict] | dict | None = None) -> None:
@@ -164,6 +174,7 @@ class FugitiveVecEnv(SB3VecEnvWrapper):
         :param options: if given, same as ``set_options(options)`` first.
         :return: the observations; reset infos go to ``self.reset_infos``.
         """
+        self._check_usable()
         if seed is not None:
             self.seed(seed)
         if options is not None:
@@ -171,7 +182,8 @@ class FugitiveVecEnv(SB3VecEnvWrapper):
         n = self.n_agents
         control = [(self._seeds[c * n], self._options[c * n]) for c in range(self.n_copies)]
         # seed=None: SuperSuit's own seed arithmetic would collide across subprocesses.
-        observations, infos = self.venv.reset(seed=None, options={_CONTROL_KEY: control})
+        with self._failing_kills_subprocesses():
+            observations, infos = self.venv.reset(seed=None, options={_CONTROL_KEY: control})
         if isinstance(self.venv, ProcConcatVec):
             # ProcConcatVec.reset returns its children's compressed infos as they are.
             infos = decompress_info(self.num_envs, self.venv.idx_starts, infos)
@@ -181,13 +193,67 @@ class FugitiveVecEnv(SB3VecEnvWrapper):
         return observations
 
     # -- stepping ------------------------------------------------------------------------
+    def step_async(self, actions: np.ndarray) -> None:
+        """Check the action batch here, then hand it to the copies (see fix 6).
+
+        :param actions: ``(num_envs, *action_space.shape)`` real numbers, finite; row ``i``
+            is agent ``possible_agents[i % n_agents]`` of copy ``i // n_agents``.
+        :raises ValueError: wrong shape, not real numbers (complex, strings...), NaN or inf;
+            nothing is stepped and the VecEnv stays usable.
+        :raises RuntimeError: an earlier error left the subprocesses unusable.
+        """
+        self._check_usable()
+        self.venv.step_async(self._checked_actions(actions))
+
+    def _checked_actions(self, actions: Any) -> np.ndarray:
+        # Runs every step: a shape compare, a dtype letter and one isfinite pass.
+        a = np.asarray(actions)
+        expected = (self.num_envs, *self.action_space.shape)
+        if a.shape != expected:
+            raise ValueError(
+                f"actions must have shape {expected} ({self.n_copies} copies x {self.n_agents} agents "
+                f"= {self.num_envs} rows, each {self.action_space.shape}), got shape {a.shape}"
+            )
+        kind = a.dtype.kind
+        if kind not in "biuf":  # bool, int, unsigned, float: real numbers
+            what = "complex numbers" if kind == "c" else "not numbers"
+            raise ValueError(f"actions must be real numbers, got dtype {a.dtype} ({what})")
+        if kind == "f" and not np.isfinite(a).all():
+            r = int(np.flatnonzero(~np.isfinite(a.reshape(len(a), -1)).all(axis=1))[0])
+            agent = self.possible_agents[r % self.n_agents]
+            raise ValueError(
+                f"actions contain NaN or inf: row {r} (copy {r // self.n_agents}, agent {agent!r}) "
+                f"is {a[r].tolist()}; nothing was stepped"
+            )
+        return a
+
+    def _check_usable(self) -> None:
+        if self._failure is not None:
+            raise RuntimeError(
+                f"this VecEnv is unusable: an earlier call failed in subprocess mode ({self._failure}) "
+                "and its subprocesses have exited or are out of step; close() it and make a new one"
+            )
+
+    @contextlib.contextmanager
+    def _failing_kills_subprocesses(self):
+        """Remember an error raised while the subprocesses work: a child that meets one
+        sends it and exits, so later calls would only get ``ConnectionResetError``."""
+        try:
+            yield
+        except BaseException as err:
+            if isinstance(self.venv, ProcConcatVec):
+                self._failure = f"{type(err).__name__}: {err}"
+            raise
+
     def step_wait(self) -> VecEnvStepReturn:
         """Step every copy; auto-reset copies that ended.
 
         :return: observations, rewards, dones (bool), infos with ``TimeLimit.truncated``
             (and ``terminal_observation`` on done rows).
         """
-        observations, rewards, terminations, truncations, infos = self.venv.step_wait()
+        self._check_usable()
+        with self._failing_kills_subprocesses():
+            observations, rewards, terminations, truncations, infos = self.venv.step_wait()
         terminations = np.asarray(terminations, dtype=bool)
         truncations = np.asarray(truncations, dtype=bool)
         dones = terminations | truncations
@@ -225,6 +291,16 @@ class FugitiveVecEnv(SB3VecEnvWrapper):
             self.venv.close()
 
 
+def _check_int(name: str, value: Any, minimum: int) -> int:
+    """``value`` as an int, or an error naming ``name``: a bool (``True`` is an int to
+    Python) or a float is a ``TypeError``, an int below ``minimum`` a ``ValueError``."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
+        raise TypeError(f"{name} must be an int, got {type(value).__name__} {value!r}")
+    if value < minimum:
+        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
+    return int(value)
+
+
 def _close_venv(venv: ConcatVecEnv | ProcConcatVec) -> None:
     """Close SuperSuit's venv; in subprocess mode let each child close its copies and exit."""
     if isinstance(venv, ProcConcatVec):
@@ -254,19 +330,26 @@ def make_vec_env(
 
     Row ``i`` is agent ``possible_agents[i % n_agents]`` of copy ``i // n_agents``.
 
-    :param n_copies: number of independent env copies.
+    :param n_copies: number of independent env copies (an int >= 1).
     :param env_kwargs: keyword arguments of the env (``fugitive_escape.make(env_id, **env_kwargs)``).
-    :param seed: base seed of the first reset (copy ``c`` gets ``seed + c``); ``None`` draws
-        one at random. ``VecEnv.seed`` (e.g. from ``TD3(..., seed=0)``) overrides it.
+    :param seed: base seed of the first reset, an int >= 0 (copy ``c`` gets ``seed + c``);
+        ``None`` draws one at random. ``VecEnv.seed`` (e.g. from ``TD3(..., seed=0)``)
+        overrides it.
     :param num_cpus: 0 or 1 runs every copy in this process; more runs the copies in
         ``min(num_cpus, n_copies)`` subprocesses.
     :param env_id: registered env id.
     :return: the VecEnv.
+    :raises TypeError: an argument of the wrong type (``n_copies=True``, ``seed=1.5``...).
+    :raises ValueError: an int argument out of range.
     """
-    if not isinstance(n_copies, int) or n_copies < 1:
-        raise ValueError(f"n_copies must be an int >= 1, got {n_copies!r}")
-    if not isinstance(num_cpus, int) or num_cpus < 0:
-        raise ValueError(f"num_cpus must be an int >= 0, got {num_cpus!r}")
+    n_copies = _check_int("n_copies", n_copies, 1)
+    num_cpus = _check_int("num_cpus", num_cpus, 0)
+    if seed is not None:
+        seed = _check_int("seed", seed, 0)
+    if env_kwargs is not None and not isinstance(env_kwargs, Mapping):
+        raise TypeError(f"env_kwargs must be a dict or None, got {type(env_kwargs).__name__} {env_kwargs!r}")
+    if not isinstance(env_id, str):
+        raise TypeError(f"env_id must be a str, got {type(env_id).__name__} {env_id!r}")
     env_kwargs = dict(env_kwargs or {})
     # One env here for the spaces and layout (children can't be asked); it also builds the
     # map in this process, which forked subprocesses inherit.

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import fugitive_escape
+from fugitive_escape.env import EpisodeOverError
 
 
 def snapshot(env):
@@ -32,6 +33,10 @@ def ok_actions(env):
         (np.zeros(3), r"shape \(2,\)"),
         (np.zeros((1, 2)), r"shape \(2,\)"),
         ("left", "not numeric"),
+        (np.array(["0.5", "1"]), "not numeric"),
+        (np.array([1 + 1j, 0.0]), "complex"),  # numpy would only warn and drop 1j
+        (np.array([1 + 0j, 0.0]), "complex"),  # refused by its type, not by its value
+        (np.array([1j, 0.0], dtype=object), "not a real number"),
     ],
 )
 def test_bad_action_raises_naming_the_agent_and_changes_nothing(started, value, message):
@@ -61,12 +66,42 @@ def test_missing_action_raises(started):
         started.step(actions)
 
 
-def test_step_after_episode_end_names_the_problem():
+def test_real_actions_of_any_numeric_kind_are_accepted(started):
+    actions = {a: [0.5, -0.5] for a in started.agents}  # plain lists
+    actions["party_0"] = np.array([1, 0], dtype=np.int8)
+    actions["party_1"] = np.array([True, False])
+    actions["party_2"] = np.array([0.5, 0.25], dtype=object)
+    started.step(actions)
+    assert started.world.t == 1
+
+
+@pytest.mark.parametrize("actions", [{}, {"party_0": np.zeros(2)}], ids=["empty", "some"])
+def test_step_after_episode_end_names_the_problem(actions):
     env = fugitive_escape.parallel_env(max_timesteps=1)
     env.reset(seed=0)
     env.step(ok_actions(env))
-    with pytest.raises(ValueError, match="episode is over"):
-        env.step({"party_0": np.zeros(2)})
+    assert env.agents == []
+    message = r"step\(\) called after the episode is over .*; call reset\(\)"
+    with pytest.raises(EpisodeOverError, match=message) as err:
+        env.step(actions)  # {} used to fail deep in numpy: "operands could not be broadcast"
+    assert isinstance(err.value, RuntimeError) and isinstance(err.value, ValueError)
+    env.reset(seed=1)
+    env.step(ok_actions(env))  # usable again after reset()
+
+
+def test_aec_step_after_episode_end_warns_as_pettingzoo_does():
+    # PettingZoo's AEC convention (OrderEnforcingWrapper): warn and ignore, no exception
+    from pettingzoo.utils.env_logger import EnvLogger
+
+    env = fugitive_escape.env(max_timesteps=1)
+    env.reset(seed=0)
+    for _agent in env.agent_iter():
+        _, _, terminated, truncated, _ = env.last()
+        env.step(None if terminated or truncated else np.zeros(2))
+    EnvLogger.flush()
+    env.step(np.zeros(2))
+    assert any("step() called after all agents" in str(m) for m in EnvLogger.mqueue)
+    EnvLogger.flush()
 
 
 def test_step_before_reset_raises():
@@ -95,6 +130,8 @@ def test_out_of_range_actions_are_clipped_not_rejected(started):
         ({"terrain_low": 0.9, "terrain_high": 0.5}, "terrain_low"),
         ({"detection_factr": 4.0}, "detection_factr"),
         ({"n_search_parties": 0, "n_helicopters": 0}, "n_search_parties"),
+        ({"map_seed": -1}, "map_seed"),  # numpy's "expected non-negative integer" named nothing
+        ({"map_seed": 1.5}, "map_seed"),
     ],
 )
 def test_invalid_arguments_fail_at_construction_naming_the_argument(kwargs, name):

@@ -90,6 +90,57 @@ def test_other_format_and_missing_folder_are_refused(rows, tmp_path):
         load_dataset(tmp_path / "d")
 
 
+def _n_rows_plus_one(meta):
+    return meta | {"n_rows": meta["n_rows"] + 1}
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        # a JSON list used to raise AttributeError: 'list' object has no attribute 'get'
+        (lambda meta: [meta], r"metadata.json is corrupt: expected a JSON object .* got a JSON array"),
+        (lambda meta: "a dataset", r"metadata.json is corrupt: .* got a JSON string"),
+        # a wrong n_rows used to load silently
+        (_n_rows_plus_one, r"metadata.json says n_rows = {n_plus_1} but data.npz holds {n} rows"),
+        (lambda meta: {k: v for k, v in meta.items() if k != "n_rows"}, r"says n_rows = None but"),
+        (lambda meta: meta | {"env_kwargs": ["max_timesteps"]}, r"'env_kwargs' must be a JSON object"),
+        (lambda meta: meta | {"env_kwargs": {"max_timestep": 25}}, r"env_kwargs do not make a valid env"),
+    ],
+    ids=["list", "string", "n_rows_mismatch", "n_rows_missing", "env_kwargs_list", "env_kwargs_bad"],
+)
+def test_malformed_metadata_is_refused_naming_the_file(rows, tmp_path, edit, message):
+    save_dataset(tmp_path / "d", rows, SMALL, "heuristic", [3, 4])
+    meta_path = tmp_path / "d" / ds.METADATA_FILE
+    meta = json.loads(meta_path.read_text())
+    n = len(rows["t"])
+    assert meta["n_rows"] == n
+    meta_path.write_text(json.dumps(edit(meta)))
+    with pytest.raises(DatasetError, match=message.format(n=n, n_plus_1=n + 1)) as err:
+        load_dataset(tmp_path / "d")
+    assert str(tmp_path / "d") in str(err.value)
+
+
+def test_arrays_that_disagree_are_refused(rows, tmp_path):
+    import hashlib
+
+    save_dataset(tmp_path / "d", rows, SMALL, "heuristic", [3, 4])
+    data_path, meta_path = tmp_path / "d" / ds.DATA_FILE, tmp_path / "d" / ds.METADATA_FILE
+    short = dict(rows) | {"t": rows["t"][:-1]}
+    np.savez_compressed(data_path, **short)
+    meta = json.loads(meta_path.read_text())
+    meta["data_sha256"] = hashlib.sha256(data_path.read_bytes()).hexdigest()  # a consistent forgery
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(
+        DatasetError, match=rf"arrays disagree on the number of rows: .*'t': {len(rows['t']) - 1}"
+    ):
+        load_dataset(tmp_path / "d")
+    np.savez_compressed(data_path, **{k: v for k, v in rows.items() if k != "detected"})
+    meta["data_sha256"] = hashlib.sha256(data_path.read_bytes()).hexdigest()
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(DatasetError, match=r"lacks the arrays \['detected'\]"):
+        load_dataset(tmp_path / "d")
+
+
 def test_interrupted_write_leaves_nothing_that_loads(rows, tmp_path, monkeypatch):
     save_dataset(tmp_path / "d", rows, SMALL, "heuristic", [3, 4])  # an older, complete dataset
 

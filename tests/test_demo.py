@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 
 import pytest
 from PIL import Image
 
-from sb3_pmc.demo import DEFAULT_MODEL, run_demo
+from sb3_pmc.demo import DEFAULT_FILTER, DEFAULT_MODEL, main, run_demo
+from sb3_pmc.safe_load import ShippedFileMismatch
 
 
 def test_demo_compares_the_pretrained_team_with_heuristic_and_eed(tmp_path):
@@ -27,6 +29,23 @@ def test_demo_compares_the_pretrained_team_with_heuristic_and_eed(tmp_path):
 def test_demo_without_the_model_says_where_it_looked(tmp_path):
     with pytest.raises(FileNotFoundError, match="no pretrained model at"):
         run_demo(tmp_path, model=tmp_path / "absent.zip")
+
+
+def test_demo_refuses_a_model_or_filter_that_is_not_the_shipped_file(tmp_path, capsys):
+    ship = tmp_path / "pretrained"
+    ship.mkdir()
+    for p in (DEFAULT_MODEL, DEFAULT_FILTER, DEFAULT_MODEL.parent / "model_card.json"):
+        shutil.copy(p, ship)
+    model, filt = ship / DEFAULT_MODEL.name, ship / DEFAULT_FILTER.name
+    filt.write_bytes(filt.read_bytes() + b"\0")  # damaged
+    with pytest.raises(ShippedFileMismatch, match=r"pmc_heuristic\.pt is not the file its model card"):
+        run_demo(tmp_path / "out", model=model, filter_checkpoint=filt)
+    shutil.copy(DEFAULT_MODEL.parent / "FugitiveEscape-v0_seed2000.zip", model)  # swapped
+    with pytest.raises(SystemExit):
+        main(["--out", str(tmp_path / "out"), "--model", str(model)])
+    err = capsys.readouterr().err
+    assert "FugitiveEscape-v0.zip is not the file its model card" in err and "sha256 expected" in err
+    assert not (tmp_path / "out").exists()  # refused before any work
 
 
 @pytest.mark.slow

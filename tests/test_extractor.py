@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import os
 import subprocess
 import sys
 import textwrap
@@ -395,6 +396,27 @@ def test_loaded_model_has_the_original_filter_weights(trained, observations):
     copies = filter_copies(model)
     assert len(copies) == 4
     for ext in copies:
+        state = ext.filter.state_dict()
+        assert all(torch.equal(state[k], v) for k, v in trained["filter_state"].items())
+    np.testing.assert_array_equal(model.predict(observations.numpy(), deterministic=True)[0], run["actions"])
+
+
+def test_a_saved_model_loads_while_its_checkpoint_path_holds_an_unfinished_fit(trained, observations):
+    """A refit killed midway at the old path must not stop the model (whose zip has the
+    weights) from loading; before, the extractor re-read that file and raised."""
+    run = trained["runs"]["td3_filter"]
+    path = run["model"].policy.actor.features_extractor.filter_checkpoint
+    torch.manual_seed(99)  # other weights than the zip's
+    PMCFilter(run["model"].policy.actor.features_extractor.layout).save(
+        path, training={"fit_complete": False, "epochs_run": 3}
+    )
+    try:
+        with pytest.raises(FilterCheckpointError, match="did not finish"):
+            load_filter(path)
+        model = TD3.load(run["path"], device="cpu")
+    finally:
+        os.unlink(path)
+    for ext in filter_copies(model):
         state = ext.filter.state_dict()
         assert all(torch.equal(state[k], v) for k, v in trained["filter_state"].items())
     np.testing.assert_array_equal(model.predict(observations.numpy(), deterministic=True)[0], run["actions"])

@@ -9,6 +9,7 @@ import pytest
 from PIL import Image, ImageSequence
 
 import fugitive_escape
+from fugitive_escape.render import legend_band, legend_height, legend_scale
 from sb3_pmc.figures import (
     GAP,
     caption_height,
@@ -173,9 +174,11 @@ def test_side_by_side_replay_with_filter_is_deterministic(tmp_path, pmc_checkpoi
     frames = gif_frames(gif)
     assert len(frames) == 16  # steps 0, 2, ..., 30
     band = caption_height(size)
-    assert frames[0].shape == (band + size, 2 * size + GAP, 3)
-    with Image.open(strip) as im:  # 2 teams x 3 moments, each a captioned panel
-        assert im.size == (3 * size + 2 * GAP, 2 * (band + size) + GAP)
+    width = 2 * size + GAP
+    assert frames[0].shape == (band + size + legend_height(width, True, legend_scale(size)), width, 3)
+    with Image.open(strip) as im:  # 2 teams x 3 moments, each a captioned panel, and the legend
+        width = 3 * size + 2 * GAP
+        assert im.size == (width, 2 * (band + size) + GAP + legend_height(width, True, legend_scale(size)))
     # the same seed with the same (re-seeded) team objects gives the same files
     side_by_side_replay(teams, 7, tmp_path / "b.gif", tmp_path / "b.png", **kwargs)
     assert (tmp_path / "a.gif").read_bytes() == (tmp_path / "b.gif").read_bytes()
@@ -198,8 +201,9 @@ def test_replay_holds_the_last_frame_of_an_ended_episode(tmp_path):
     # after its end the shorter episode's panel stays as it was at its last step
     short = int(np.argmin(lengths))
     band, left = caption_height(size), short * (size + GAP)
+    legend_rows = images.legend_rows[0]
     held = [
-        f[:, left : left + size]
+        f[:-legend_rows, left : left + size]
         for s, f in zip(images.steps, images.frames, strict=True)
         if s >= lengths[short]
     ]
@@ -212,7 +216,37 @@ def test_replay_holds_the_last_frame_of_an_ended_episode(tmp_path):
     assert all(
         abs(s - n * f) <= every for s, f in zip(images.strip_steps, (1 / 6, 1 / 2, 5 / 6), strict=True)
     )
-    assert images.strip.size == (3 * size + 2 * GAP, 2 * (band + size) + GAP)
+    assert images.strip.size == (3 * size + 2 * GAP, 2 * (band + size) + GAP + images.legend_rows[1])
+
+
+@pytest.mark.parametrize("with_filter", [False, True])
+def test_replay_legend_is_a_band_below_unchanged_panels(with_filter, pmc_checkpoint):
+    size = 96
+    kwargs = {"filter_checkpoint": pmc_checkpoint if with_filter else None, "every": 5, "size": size}
+    kwargs["max_steps"] = 20
+    plain = replay_images(scripted_teams(), 3, legend=False, **kwargs)
+    framed = replay_images(scripted_teams(), 3, **kwargs)
+    assert plain.legend_rows == (0, 0)
+    assert framed.steps == plain.steps and framed.strip_steps == plain.strip_steps
+    scale = legend_scale(size)
+    # GIF frames: the panels as they are without a legend, then the legend (the mixture's
+    # entry only with a filter), the same in every frame
+    width = plain.frames[0].shape[1]
+    band = legend_band(width, gaussians=with_filter, scale=scale)
+    assert framed.legend_rows[0] == band.shape[0] == legend_height(width, with_filter, scale)
+    assert len(framed.frames) == len(plain.frames) == 5  # steps 0, 5, ..., 20
+    for with_legend, without in zip(framed.frames, plain.frames, strict=True):
+        h = without.shape[0]
+        assert with_legend.shape == (h + band.shape[0], width, 3)
+        np.testing.assert_array_equal(with_legend[:h], without)
+        np.testing.assert_array_equal(with_legend[h:], band)
+    # the strip: the same below its rows
+    strip, strip0 = np.asarray(framed.strip), np.asarray(plain.strip)
+    band = legend_band(strip0.shape[1], gaussians=with_filter, scale=scale)
+    assert framed.legend_rows[1] == band.shape[0]
+    np.testing.assert_array_equal(strip[: strip0.shape[0]], strip0)
+    np.testing.assert_array_equal(strip[strip0.shape[0] :], band)
+    assert strip.shape == (strip0.shape[0] + band.shape[0], strip0.shape[1], 3)
 
 
 def test_side_by_side_replay_rejects_bad_arguments(tmp_path):

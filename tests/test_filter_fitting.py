@@ -1,10 +1,11 @@
 """Fitting filters: overfitting a tiny dataset, checkpoints, TensorBoard, early stopping,
-NaN losses, seeds, the zoo-style config and the ``fit_filter`` command line."""
+NaN losses, interrupted fits, seeds, the zoo-style config and the ``fit_filter`` command line."""
 
 from __future__ import annotations
 
 import logging
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,7 +16,8 @@ from sb3_pmc.cli import parse_kwargs
 from sb3_pmc.data.dataset import load_dataset, save_dataset
 from sb3_pmc.data.rollout import collect_episodes
 from sb3_pmc.filters import FILTERS, PMCFilter, load_filter
-from sb3_pmc.filters.base import BaseFilter
+from sb3_pmc.filters import fit as fit_module
+from sb3_pmc.filters.base import BaseFilter, UnfinishedFitError
 from sb3_pmc.filters.fit import evaluate_filter, fit_filter, load_filter_config
 from sb3_pmc.filters.metrics import evaluate_mixture
 from sb3_pmc.filters.mixture import MixtureDecoder
@@ -75,6 +77,8 @@ def test_overfits_the_tiny_dataset_and_the_checkpoint_reloads_identically(arch, 
     assert training["best_val_nll"] == result.best_val_nll
     assert training["lr"] == FAST["lr"] and training["batch_size"] == 16
     assert len(training["history"]) == result.best_epoch and "git_revision" in training["provenance"]
+    assert training["fit_complete"] is True and training["stop_reason"] == result.stop_reason == "all_epochs"
+    assert training["epochs_run"] == 25
 
 
 def test_tensorboard_runs_are_numbered_and_hold_the_scalars(tiny, tmp_path):
@@ -97,7 +101,9 @@ def test_early_stopping_when_validation_does_not_improve(tiny, tmp_path):
     result = fit("fc", tiny, tmp_path / "fc.pt", epochs=10, lr=0.0, patience=1)
     assert result.epochs_run == 2 < 10 and result.stopped_early
     assert result.best_epoch == 1 and "no validation NLL improvement" in result.stopped_reason
-    assert load_filter(tmp_path / "fc.pt").training_metadata["best_epoch"] == 1
+    training = load_filter(tmp_path / "fc.pt").training_metadata
+    assert training["best_epoch"] == 1 and training["epochs_run"] == 2
+    assert training["fit_complete"] is True and training["stop_reason"] == "early_stopped"
 
 
 def nan_at(monkeypatch, first_nan: int, snapshot_at: int | None = None, snapshots: list | None = None):
@@ -139,6 +145,44 @@ def test_a_nan_loss_stops_training_and_keeps_the_last_good_checkpoint(tiny, tmp_
         assert torch.equal(value, epoch1[name]), name
         assert torch.equal(result.model.state_dict()[name], epoch1[name])
     assert loaded.training_metadata["best_epoch"] == 1
+    assert loaded.training_metadata["fit_complete"] is True
+    assert loaded.training_metadata["stop_reason"] == result.stop_reason == "nan_stopped"
+
+
+class Killed(Exception):
+    """Stands for a SIGKILL: the fit stops wherever it is, nothing after runs."""
+
+
+def test_a_fit_killed_midway_leaves_a_checkpoint_that_load_filter_refuses(tiny, tmp_path, monkeypatch):
+    original, calls = fit_module._evaluate_rows, []
+
+    def dies_at_the_third_validation(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 3:
+            raise Killed
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(fit_module, "_evaluate_rows", dies_at_the_third_validation)
+    out = tmp_path / "pmc.pt"
+    with pytest.raises(Killed):
+        fit("pmc", tiny, out, epochs=40)
+    assert out.is_file()  # the best of epochs 1-2, kept while it ran
+    with pytest.raises(UnfinishedFitError, match=r"did not finish .* of 40") as err:
+        load_filter(out)
+    assert str(out) in str(err.value) and "allow_unfinished=True" in str(err.value)
+    with pytest.warns(UserWarning, match="did not finish"):
+        loaded = load_filter(out, allow_unfinished=True)
+    assert loaded.training_metadata["fit_complete"] is False
+    assert loaded.training_metadata["best_epoch"] in (1, 2)
+
+
+def test_legacy_checkpoints_without_the_marker_still_load(tiny, tmp_path):
+    # written before fit_complete existed (its history stops at the best epoch: undecidable)
+    torch.manual_seed(0)
+    PMCFilter(tiny.layout).save(tmp_path / "old.pt", training={"epochs": 400, "best_epoch": 102})
+    assert "fit_complete" not in load_filter(tmp_path / "old.pt").training_metadata
+    shipped = load_filter(Path(fit_cli.__file__).resolve().parents[1] / "pretrained" / "pmc_heuristic.pt")
+    assert shipped.arch == "pmc" and "fit_complete" not in shipped.training_metadata
 
 
 def test_a_nan_loss_in_the_first_epoch_writes_no_checkpoint(tiny, tmp_path, monkeypatch):
@@ -296,3 +340,20 @@ def test_the_command_line_fits_and_prints_a_summary(tiny_path, tmp_path, capsys)
     assert "missing.yml not found" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         fit_cli.main([*argv[:1], "nope", *argv[2:]])
+
+
+def test_the_command_line_replaces_an_existing_out_only_with_overwrite(tiny_path, tmp_path, capsys):
+    out = tmp_path / "pmc.pt"
+    out.write_bytes(b"an earlier checkpoint")
+    argv = ["--model", "pmc", "--data", str(tiny_path), "--out", str(out), "--no-progress"]
+    argv += ["--params", "epochs:1", "batch_size:16", "val_fraction:0.34"]
+    with pytest.raises(SystemExit) as exit_info:
+        fit_cli.main(argv)
+    assert exit_info.value.code == 2
+    assert f"--out {out} exists; pass --overwrite to replace it" in capsys.readouterr().err
+    assert out.read_bytes() == b"an earlier checkpoint"
+    fit_cli.main([*argv, "--overwrite"])
+    assert load_filter(out).training_metadata["fit_complete"] is True
+    with pytest.raises(SystemExit):
+        fit_cli.main([*argv[:5], str(tmp_path), *argv[6:], "--overwrite"])
+    assert "is a folder" in capsys.readouterr().err

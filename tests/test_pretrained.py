@@ -4,6 +4,7 @@ and evaluate as their model card says."""
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -28,6 +29,15 @@ def test_the_folder_is_small_and_holds_the_filter_the_models_and_the_card():
     assert {"pmc_heuristic.pt", "FugitiveEscape-v0.zip", "MODEL_CARD.md", "model_card.json"} <= names
     assert len(CARD["models"]) >= 3  # one per training seed
     assert sum(p.stat().st_size for p in PRETRAINED.rglob("*") if p.is_file()) < 30e6
+
+
+def test_the_card_records_the_sha256_of_every_shipped_file():
+    from sb3_pmc.safe_load import sha256_of, verify_shipped
+
+    assert set(CARD["sha256"]) == {CARD["filter"], *CARD["models"]}
+    for name, digest in CARD["sha256"].items():
+        assert sha256_of(PRETRAINED / name) == digest == verify_shipped(PRETRAINED / name), name
+    assert all(digest in (PRETRAINED / "MODEL_CARD.md").read_text() for digest in CARD["sha256"].values())
 
 
 @pytest.mark.parametrize("name", sorted(CARD["models"]))
@@ -58,3 +68,18 @@ def test_enjoy_plays_the_pretrained_folder(tmp_path, capsys):
     assert results == [None]  # stopped by -n before the end
     assert (tmp_path / "e.gif").is_file()
     assert "Loaded" in capsys.readouterr().out
+
+
+def test_enjoy_writes_its_gif_under_the_working_directory_never_into_the_model_folder(tmp_path, monkeypatch):
+    from sb3_pmc import enjoy
+
+    models = tmp_path / "models"
+    models.mkdir()
+    shutil.copy(PRETRAINED / "FugitiveEscape-v0.zip", models)
+    monkeypatch.chdir(tmp_path)
+    flags = ["-f", "models", "-n", "4", "--gif-every", "2"]
+    enjoy.main(flags)
+    assert (tmp_path / "videos" / "models" / "FugitiveEscape-v0_seed100000.gif").is_file()
+    enjoy.main([*flags, "-o", str(tmp_path / "out"), "--seed", "7"])
+    assert (tmp_path / "out" / "models" / "FugitiveEscape-v0_seed7.gif").is_file()
+    assert [p.name for p in models.iterdir()] == ["FugitiveEscape-v0.zip"]  # nothing written beside the model

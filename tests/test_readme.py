@@ -1,22 +1,75 @@
-"""The README's Python snippets run as written."""
+"""The README's Python snippets run as written: each one on its own, in a fresh interpreter,
+from the repository root (as a reader pastes it), never concatenated with the others."""
 
 from __future__ import annotations
 
+import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
-README = Path(__file__).resolve().parent.parent / "README.md"
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+README = ROOT / "README.md"
 
 
-def test_readme_python_snippets_run(monkeypatch):
-    monkeypatch.chdir(README.parent)  # the snippets name pretrained/ relative to the repo
-    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), re.S)
-    assert blocks
-    namespace: dict = {}
-    exec(compile("\n".join(blocks), str(README), "exec"), namespace)  # our own README, not input
-    assert namespace["actions"].shape == (48, 2)  # 8 copies x 6 agents
-    assert len(namespace["infos"]) == 48
-    assert namespace["sac"].num_timesteps == 300  # journey 4: SAC with the filter extractor
+def python_snippets(text: str) -> list[str]:
+    """The ```python blocks of a markdown text, in order."""
+    return re.findall(r"```python\n(.*?)```", text, re.S)
+
+
+#: per snippet (found by a line it holds): a check appended to it, run in the same process
+CHECKS = {
+    'MADDPG.load("pretrained/FugitiveEscape-v0.zip"': (
+        "assert not env.agents; assert 'detection_rate' in infos['party_0']['episode_metrics']"
+    ),
+    "sac = SAC(": "assert sac.num_timesteps == 300",
+    "class ToLastDetection": (
+        "s = summarise(evaluate_policy_episodes(team, n_episodes=1, progress=False)); "
+        "assert s['episodes'] == 1 and 0 <= s['detection_rate_mean'] <= 1"
+    ),
+    "venv = make_vec_env(n_copies=8, seed=0)  # row i": (
+        "assert actions.shape == (48, 2) and len(infos) == 48 and rewards.shape == (48,)"
+    ),
+    "model = MADDPG(": "assert actions.shape == (48, 2); assert model.num_timesteps >= 6 * 200",
+}
+
+
+def _check_for(snippet: str) -> str:
+    found = [check for marker, check in CHECKS.items() if marker in snippet]
+    assert len(found) == 1, f"no (or more than one) check for the README snippet:\n{snippet[:300]}"
+    return found[0]
+
+
+def test_every_readme_snippet_has_a_check():
+    snippets = python_snippets(README.read_text())
+    assert len(snippets) == len(CHECKS)
+    for snippet in snippets:
+        _check_for(snippet)
+
+
+@pytest.mark.parametrize("index", range(len(python_snippets(README.read_text()))))
+def test_readme_snippet_runs_alone_in_a_fresh_interpreter(index, tmp_path):
+    snippet = python_snippets(README.read_text())[index]
+    script = tmp_path / f"snippet_{index}.py"
+    script.write_text(snippet + "\n" + _check_for(snippet) + "\n")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PYTEST")}
+    proc = subprocess.run(
+        [sys.executable, str(script)], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300
+    )
+    assert proc.returncode == 0, (
+        f"README snippet {index} failed:\n{snippet}\n--- stderr ---\n{proc.stderr[-3000:]}"
+    )
+
+
+def test_the_snippet_test_catches_a_snippet_that_needs_another_one(tmp_path):
+    """The way journey 5 used to fail: a name defined only in an earlier snippet."""
+    script = tmp_path / "s.py"
+    script.write_text("team = object()\nprint(env.layout)\n")
+    proc = subprocess.run([sys.executable, str(script)], cwd=ROOT, capture_output=True, text=True)
+    assert proc.returncode != 0 and "NameError" in proc.stderr
 
 
 def test_readme_names_the_main_and_the_reproduction_commands():

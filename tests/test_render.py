@@ -1,4 +1,4 @@
-"""Tests of fugitive_escape.render: frames, the background cache, GIFs, record_episode."""
+"""Tests of fugitive_escape.render: frames, the background cache, the legend, GIFs, record_episode."""
 
 from __future__ import annotations
 
@@ -150,3 +150,133 @@ def test_gif_gets_ordinary_file_permissions(tmp_path):
     umask = os.umask(0)
     os.umask(umask)
     assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~umask
+
+
+# -- legend --------------------------------------------------------------------------------
+class _Recording(dict):
+    """A ``MARKS`` stand-in that notes every style looked up."""
+
+    def __init__(self, *args):
+        super().__init__(*args)
+        self.used: set[str] = set()
+
+    def __getitem__(self, key):
+        self.used.add(key)
+        return super().__getitem__(key)
+
+
+def _legend_keys(gaussians: bool) -> set[str]:
+    return {k for e in render.legend_entries(gaussians) for k in e.marks}
+
+
+def test_legend_names_every_mark_style_once():
+    entries = render.legend_entries(gaussians=True)
+    assert _legend_keys(True) == set(render.MARKS)
+    assert _legend_keys(False) == set(render.MARKS) - {"mixture"}
+    keys = [k for e in entries for k in e.marks]
+    assert len(keys) == len(set(keys))  # each style in one entry
+    labels = [e.label for e in entries]
+    assert all(labels) and len(labels) == len(set(labels))
+
+
+def test_frames_draw_exactly_the_marks_of_the_legend(env, monkeypatch):
+    """Two frames with every situation (the helicopter flying, then grounded; detections by a
+    searcher and a camera; trails; a mixture) look up every style of the legend, no other."""
+    world = env.world
+    assert world.is_helicopter.any() and len(env.trail) > 1
+    recording = _Recording(render.MARKS)
+    monkeypatch.setattr(render, "MARKS", recording)
+    monkeypatch.setattr(render, "_BACKGROUNDS", type(render._BACKGROUNDS)())  # the terrain is drawn too
+    monkeypatch.setattr(world, "searcher_detected", np.eye(1, len(world.positions), dtype=bool)[0])
+    monkeypatch.setattr(world, "camera_detected", np.eye(1, len(world.cameras), dtype=bool)[0])
+    used = []
+    for t in (0, world.config.helicopter_flight_steps):  # flying, then grounded
+        monkeypatch.setattr(world, "t", t)
+        recording.used = set()
+        render.draw_frame(world, list(env.trail), size=160, gaussians=[(1.0, (0.5, 0.5), 0.05)])
+        used.append(recording.used)
+    assert "helicopter" in used[0] and "grounded" in used[1]
+    assert all(u <= _legend_keys(True) for u in used)
+    assert used[0] | used[1] == _legend_keys(True)
+    # no mixture, no mixture looked up
+    recording.used = set()
+    render.draw_frame(world, list(env.trail), size=160)
+    assert recording.used <= _legend_keys(False)
+
+
+def test_legend_icons_are_drawn_from_the_mark_styles(monkeypatch):
+    recording = _Recording(render.MARKS)
+    monkeypatch.setattr(render, "MARKS", recording)
+    render._legend_band.cache_clear()  # drawn once per arguments
+    band = render.legend_band(600, gaussians=True)
+    assert recording.used == set(render.MARKS)
+    # the opaque colours of the marks appear as they are on the map
+    opaque = [render.PARTY, render.HELICOPTER, render.EVADER, render.KNOWN_HIDEOUT, render.UNKNOWN_HIDEOUT]
+    opaque += [render.CAMERA_KNOWN, render.CAMERA_HIDDEN, render.DETECT, render.MOUNTAIN, render.FOREST]
+    opaque += [render.OPEN_GROUND, render.GOLD]
+    for color in opaque:
+        assert np.all(band == color, axis=-1).any(), color
+
+
+@pytest.mark.parametrize("width", [200, 512, 1160])
+def test_with_legend_adds_a_band_below_the_unchanged_frame(env, width):
+    frame = render.draw_frame(env.world, list(env.trail), size=width)
+    for gaussians in (False, True):
+        out = render.with_legend(frame, gaussians=gaussians)
+        scale = render.legend_scale(width)
+        height = render.legend_height(width, gaussians, scale)
+        assert out.shape == (width + height, width, 3) and out.dtype == np.uint8
+        np.testing.assert_array_equal(out[:width], frame)
+        np.testing.assert_array_equal(out[width:], render.legend_band(width, gaussians, scale))
+    assert render.legend_height(width, True) >= render.legend_height(width, False)
+
+
+def test_record_episode_frames_have_the_legend_below_the_map(tmp_path, monkeypatch):
+    save = render.save_gif
+
+    def record(legend: bool, path) -> list[np.ndarray]:
+        """The frames ``record_episode`` saves (before the GIF's palette)."""
+        e = fugitive_escape.parallel_env(render_mode="rgb_array", max_timesteps=3)
+        rng = np.random.default_rng(0)
+        frames = []
+
+        def keep(f, p, fps=10):
+            frames.extend(f)
+            return save(f, p, fps)
+
+        monkeypatch.setattr(render, "save_gif", keep)
+        render.record_episode(
+            e, lambda obs, _: {a: rng.uniform(-1, 1, 2) for a in obs}, path, 0, legend=legend
+        )
+        return frames
+
+    plain = record(False, tmp_path / "plain.gif")
+    framed = record(True, tmp_path / "legend.gif")
+    height = render.legend_height(SIZE)
+    band = render.legend_band(SIZE)
+    assert len(framed) == len(plain) == 4
+    for with_legend, without in zip(framed, plain, strict=True):
+        assert without.shape == (SIZE, SIZE, 3)  # env.render() keeps its size
+        assert with_legend.shape == (SIZE + height, SIZE, 3)
+        np.testing.assert_array_equal(with_legend[:SIZE], without)  # the map, pixel for pixel
+        np.testing.assert_array_equal(with_legend[SIZE:], band)
+    with Image.open(tmp_path / "legend.gif") as im:
+        assert im.size == (SIZE, SIZE + height)
+    with Image.open(tmp_path / "plain.gif") as im:
+        assert im.size == (SIZE, SIZE)
+
+
+def test_gif_keeps_the_colours_of_the_marks(env, tmp_path):
+    """The GIF's palette holds the marks' colours: before, the unknown hideouts came out in
+    the evader's red and the known ones in the detection yellow."""
+    frames = [render.with_legend(render.draw_frame(env.world, list(env.trail)))] * 2
+    path = render.save_gif(frames, tmp_path / "colours.gif")
+    with Image.open(path) as im:
+        back = np.asarray(im.convert("RGB"))
+    seen = []
+    for color in render._exact_colors():
+        mask = np.all(frames[0] == color, axis=-1)
+        if mask.any():
+            assert np.abs(back[mask].astype(int) - color).max() <= 8, color
+            seen.append(color)
+    assert {render.EVADER, render.UNKNOWN_HIDEOUT, render.KNOWN_HIDEOUT, render.DETECT} <= set(seen)

@@ -351,3 +351,90 @@ def test_exit_without_close_does_not_hang():
     )
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "done"
+
+
+# -- bad input ----------------------------------------------------------------------------------
+def _with(value: float, at: int) -> np.ndarray:
+    """A zero batch of 12 rows x 2 with ``value`` at flat index ``at``."""
+    batch = np.zeros(24)
+    batch[at] = value
+    return batch.reshape(12, 2)
+
+
+BAD_BATCHES = [  # for 2 copies x 6 agents = 12 rows
+    # was "Output array is the wrong shape" from deep inside SuperSuit
+    (np.zeros((12, 3)), r"must have shape \(12, 2\) .* got shape \(12, 3\)"),
+    (np.zeros((6, 2)), r"must have shape \(12, 2\) .* got shape \(6, 2\)"),
+    (np.zeros(24), r"must have shape \(12, 2\) .* got shape \(24,\)"),
+    (np.zeros((12, 2), dtype=complex) + 1j, r"real numbers, got dtype complex128"),  # was cast
+    (np.full((12, 2), "0.1"), r"real numbers, got dtype <U3"),
+    (_with(np.nan, 15), r"NaN or inf: row 7 \(copy 1, agent 'party_1'\)"),
+    (_with(np.inf, 0), r"NaN or inf: row 0 \(copy 0, agent 'party_0'\)"),
+]
+
+
+@pytest.mark.parametrize("num_cpus", [0, 2], ids=["in_process", "subprocesses"])
+def test_bad_action_batches_are_refused_here_and_the_vec_env_stays_usable(closing, num_cpus):
+    # subprocesses: a NaN used to end the worker (ConnectionResetError on the next call)
+    venv = closing(make_vec_env(2, ENV_KWARGS, seed=4, num_cpus=num_cpus))
+    local = closing(make_vec_env(2, ENV_KWARGS, seed=4)) if num_cpus else None
+    venv.reset()
+    steps = random_actions(2, 12, seed=3)
+    venv.step(steps[0])
+    for batch, message in BAD_BATCHES:
+        with pytest.raises(ValueError, match=message):
+            venv.step(batch)
+    obs, _, _, infos = venv.step(steps[1])  # nothing stepped on a refused batch
+    assert infos[0]["t"] == 2
+    if local is not None:
+        local.reset()
+        local.step(steps[0])
+        np.testing.assert_array_equal(obs, local.step(steps[1])[0])
+
+
+def test_after_an_error_inside_a_subprocess_the_vec_env_says_it_is_unusable(closing, monkeypatch):
+    from fugitive_escape.env import FugitiveEscapeEnv
+
+    original = FugitiveEscapeEnv.step
+
+    def fails_at_t1(self, actions):
+        if self.world.t == 1:
+            raise RuntimeError("boom in the env")
+        return original(self, actions)
+
+    monkeypatch.setattr(FugitiveEscapeEnv, "step", fails_at_t1)  # the forked children inherit it
+    venv = closing(make_vec_env(2, ENV_KWARGS, seed=0, num_cpus=2))
+    venv.reset()
+    actions = np.zeros((12, 2), dtype=np.float32)
+    venv.step(actions)
+    with pytest.raises(RuntimeError, match="boom in the env"):
+        venv.step(actions)
+    with pytest.raises(RuntimeError, match=r"unusable: .*\(RuntimeError: boom in the env\).* make a new one"):
+        venv.step(actions)  # was ConnectionResetError / BrokenPipeError
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "error", "message"),
+    [
+        ({"n_copies": True}, TypeError, "n_copies must be an int, got bool True"),
+        ({"n_copies": 2.0}, TypeError, "n_copies must be an int, got float"),
+        ({"n_copies": 0}, ValueError, "n_copies must be an int >= 1, got 0"),
+        ({"num_cpus": False}, TypeError, "num_cpus must be an int, got bool"),
+        ({"num_cpus": -1}, ValueError, "num_cpus must be an int >= 0"),
+        ({"seed": -1}, ValueError, "seed must be an int >= 0, got -1"),  # a subprocess would die of it
+        ({"seed": 1.5}, TypeError, "seed must be an int, got float 1.5"),  # was silently seed 1
+        ({"seed": True}, TypeError, "seed must be an int, got bool"),
+        ({"env_kwargs": ["max_timesteps"]}, TypeError, "env_kwargs must be a dict or None"),
+        ({"env_id": 3}, TypeError, "env_id must be a str"),
+    ],
+)
+def test_bad_make_vec_env_arguments_are_named(kwargs, error, message):
+    with pytest.raises(error, match=message):
+        make_vec_env(**kwargs)
+
+
+def test_numpy_ints_are_ints_and_seed_checks_its_argument(closing):
+    venv = closing(make_vec_env(np.int64(1), ENV_KWARGS, seed=np.int32(5), num_cpus=np.int64(0)))
+    assert venv.n_copies == 1 and venv.seed(np.int64(3))[0] == 3
+    with pytest.raises(ValueError, match="seed must be an int >= 0, got -3"):
+        venv.seed(-3)

@@ -21,6 +21,7 @@ from sb3_pmc import enjoy
 from sb3_pmc.extractor import FilterFeaturesExtractor
 from sb3_pmc.maddpg import MADDPG
 from sb3_pmc.train import ConfigError
+from sb3_pmc.train import cli as train_cli
 from sb3_pmc.train import main as train_main
 from sb3_pmc.vec_env import make_vec_env
 from sb3_pmc.zoo.config import (
@@ -236,6 +237,43 @@ def test_ctrl_c_saves_and_resume_continues(work):
     assert train_main(["--resume", *train_args(work, logs="logs_int")]) == run
 
 
+class StopAt(BaseCallback):
+    """End training early (a callback returning ``False``) at ``env_steps``."""
+
+    def __init__(self, env_steps: int) -> None:
+        super().__init__()
+        self.env_steps = env_steps
+
+    def _on_step(self) -> bool:
+        return self.model.env_steps < self.env_steps
+
+
+def test_a_short_run_still_evaluates_at_the_end(work):
+    # 64 env steps, far below the default --eval-freq (50 000)
+    run = train_main(train_args(work, "-n", "64", "--save-freq", "-1", logs="logs_short"))
+    with np.load(run / "evaluations.npz") as d:
+        np.testing.assert_array_equal(d["timesteps"], [64])
+        np.testing.assert_array_equal(d["n_episodes"], [2])
+    assert MADDPG.load(run / "best_model.zip").env_steps == 64
+    # --eval-freq -1: never, not even at the end
+    args = train_args(work, "-n", "64", "--save-freq", "-1", "--eval-freq", "-1", logs="logs_never")
+    run = train_main(args)
+    assert not (run / "evaluations.npz").exists() and not (run / "best_model.zip").exists()
+
+
+def test_final_evaluation_after_an_early_stop_but_not_after_ctrl_c(work):
+    args = train_args(work, "--eval-freq", "60", "--save-freq", "-1", logs="logs_stop")
+    run = train_main(args, callbacks=[StopAt(90)])
+    with np.load(run / "evaluations.npz") as d:
+        np.testing.assert_array_equal(d["timesteps"], [60, 90])  # the last step of the run
+    # Ctrl-C: the model is saved at once, no evaluation added
+    args = train_args(work, "--eval-freq", "60", "--save-freq", "-1", logs="logs_int_eval")
+    run = train_main(args, callbacks=[InterruptAt(90)])
+    assert MADDPG.load(run / f"{NAME}.zip").env_steps == 90
+    with np.load(run / "evaluations.npz") as d:
+        np.testing.assert_array_equal(d["timesteps"], [60])
+
+
 def test_trained_agent_starts_a_new_run(trained, work):
     args = train_args(
         work, "-i", str(trained / f"{NAME}.zip"), "-n", "64", "--eval-freq", "-1", logs="logs_i"
@@ -328,6 +366,38 @@ def test_config_errors_stop_the_cli_before_any_run(work, tmp_path):
     with pytest.raises(ConfigError, match=r"overlap sb3_pmc\.evaluate's test episodes"):
         train_main([*train_args(work, logs="logs_bad"), "--seed", "100000"])
     assert not marker.exists()  # never eval()ed
+    assert not (work / "logs_bad").exists()
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["-n", "-5"], "--n-timesteps -5: must be > 0 env steps (leave -n out for the config's)"),
+        (["-n", "0"], "--n-timesteps 0: must be > 0 env steps (leave -n out for the config's)"),
+        (["--eval-freq", "0"], "--eval-freq 0: must be >= 1 env steps, or -1 (never)"),
+        (["--eval-freq", "-5"], "--eval-freq -5: must be >= 1 env steps, or -1 (never)"),
+        (["--save-freq", "0"], "--save-freq 0: must be >= 1 env steps, or -1 (never)"),
+        (["--eval-episodes", "0"], "--eval-episodes 0: must be >= 1"),
+        (["--n-envs", "0"], "--n-envs 0: must be >= 1"),
+        (["--log-interval", "0"], "--log-interval 0: must be >= 1 episodes, or -1 (n_envs)"),
+        (["--num-threads", "0"], "--num-threads 0: must be >= 1, or -1 (torch's default)"),
+        (["--seed", "-5"], "--seed -5: must be >= 0, or -1 (random)"),
+    ],
+)
+def test_numeric_flags_out_of_range_are_refused(work, flags, message):
+    with pytest.raises(ConfigError) as err:
+        train_main(train_args(work, *flags, logs="logs_bad"))
+    assert str(err.value) == message
+    assert not (work / "logs_bad").exists()
+
+
+def test_the_cli_refuses_a_negative_n_with_exit_status_2(work, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        train_cli(train_args(work, "-n", "-5", logs="logs_bad"))
+    assert exit_info.value.code == 2
+    assert capsys.readouterr().err == (
+        "error: --n-timesteps -5: must be > 0 env steps (leave -n out for the config's)\n"
+    )
     assert not (work / "logs_bad").exists()
 
 

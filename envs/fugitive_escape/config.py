@@ -30,8 +30,8 @@ class FugitiveConfig:
     """All figures of the domain. Distances in cells (1 cell = 21 m), times in steps (1 min).
 
     :param map_size: side of the square map in cells.
-    :param map_seed: seed of the generated terrain and of nothing else; fixed by default so
-        the default map is the same everywhere.
+    :param map_seed: seed (an int >= 0) of the generated terrain and of nothing else; fixed
+        by default so the default map is the same everywhere.
     :param terrain_feature_scale: feature size of the fractal noise, in cells.
     :param terrain_octaves: number of noise octaves (each halves the scale).
     :param terrain_low: lower end of the min-max scaled visibility coefficient.
@@ -172,6 +172,7 @@ class FugitiveConfig:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
         non_negative = [
+            "map_seed",  # numpy's seeding would refuse it without naming the argument
             "n_known_hideouts",
             "n_unknown_hideouts",
             "n_search_parties",

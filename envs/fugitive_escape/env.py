@@ -24,6 +24,14 @@ from fugitive_escape.world import World
 TRAIL_LENGTH = 60
 
 
+class EpisodeOverError(RuntimeError, ValueError):
+    """``step()`` after the episode ended, before the next ``reset()``.
+
+    A ``RuntimeError`` like ``step()`` before the first ``reset()``; also a ``ValueError``,
+    which is what this case raised before (code that catches that keeps working).
+    """
+
+
 class FugitiveEscapeEnv(ParallelEnv):
     """A search team (search parties, helicopters; cameras are static) tracks a scripted
     evader on a 2428 x 2428 map with sparse detections.
@@ -104,12 +112,21 @@ class FugitiveEscapeEnv(ParallelEnv):
     def step(self, actions: Mapping[str, Any]):
         """One minute of the world: every searcher's action, then the evader, then detection.
 
-        :param actions: one action per live agent, each a finite array of shape (2,).
+        :param actions: one action per live agent, each a finite, real array of shape (2,).
         :raises ValueError: an action for an unknown agent, a missing action, or an action of
-            the wrong shape or with NaN / inf; the env is left unchanged.
+            the wrong shape, not numeric, complex or with NaN / inf; the env is left unchanged.
+        :raises RuntimeError: ``step()`` before ``reset()``.
+        :raises EpisodeOverError: ``step()`` after the episode ended (all agents terminated or
+            truncated together); call ``reset()``. (The AEC version instead warns and ignores
+            the call, as PettingZoo's ``OrderEnforcingWrapper`` does.)
         """
         if not self._started:
             raise RuntimeError("call reset() before step()")
+        if not self.agents:
+            raise EpisodeOverError(
+                "step() called after the episode is over (all agents terminated or truncated); "
+                "call reset() to start a new one"
+            )
         world = self.world
         world.step(self._action_array(actions))
         self._record_trail()
@@ -126,25 +143,26 @@ class FugitiveEscapeEnv(ParallelEnv):
         return observations, rewards, terminations, truncations, infos
 
     def _action_array(self, actions: Mapping[str, Any]) -> np.ndarray:
+        # Runs every step (thousands a second): no per-agent conversion copies, and the rare
+        # cases (not real numbers) are sorted out only when the dtype says so.
         if not isinstance(actions, Mapping):
             raise ValueError(f"actions must be a dict of agent -> action, got {type(actions).__name__}")
+        agents = self.agents
         for agent in actions:
-            if agent not in self.agent_index or agent not in self.agents:
-                live = self.agents or "none (the episode is over: call reset())"
-                raise ValueError(f"action for unknown agent {agent!r}; live agents: {live}")
-        out = np.empty((len(self.agents), 2))
-        for i, agent in enumerate(self.agents):
+            if agent not in self.agent_index or agent not in agents:
+                raise ValueError(f"action for unknown agent {agent!r}; live agents: {agents}")
+        out = np.empty((len(agents), 2))
+        for i, agent in enumerate(agents):
             if agent not in actions:
                 raise ValueError(f"no action for agent {agent!r}")
-            try:
-                a = np.asarray(actions[agent], dtype=np.float64)
-            except (TypeError, ValueError) as err:
-                raise ValueError(f"action for agent {agent!r} is not numeric: {err}") from None
+            a = np.asarray(actions[agent])
+            if a.dtype.kind not in "biuf":  # bool, int, unsigned, float: real numbers
+                a = _real_action(agent, a)
             if a.shape != (2,):
                 raise ValueError(f"action for agent {agent!r} must have shape (2,), got {a.shape}")
             out[i] = a
         if not np.isfinite(out).all():
-            bad = self.agents[int(np.flatnonzero(~np.isfinite(out).all(axis=1))[0])]
+            bad = agents[int(np.flatnonzero(~np.isfinite(out).all(axis=1))[0])]
             raise ValueError(f"action for agent {bad!r} contains NaN or inf: {actions[bad]!r}")
         return out
 
@@ -187,3 +205,18 @@ class FugitiveEscapeEnv(ParallelEnv):
         """Global state for centralised critics: every searcher's observation, concatenated
         (no hidden evader information)."""
         return self.world.observations().ravel()
+
+
+def _real_action(agent: str, a: np.ndarray) -> np.ndarray:
+    """``a`` (of a dtype other than bool / int / float) as float64, or a ValueError naming
+    ``agent``: complex actions are refused, not silently cast to their real part."""
+    if a.dtype.kind == "c":
+        raise ValueError(
+            f"action for agent {agent!r} is complex ({a.dtype}); actions must be real numbers, got {a!r}"
+        )
+    if a.dtype.kind != "O":  # strings, bytes, dates...
+        raise ValueError(f"action for agent {agent!r} is not numeric: dtype {a.dtype}, got {a!r}")
+    try:  # an object array of Python numbers; complex ones raise TypeError here
+        return a.astype(np.float64)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"action for agent {agent!r} is not a real number array: {err}") from None

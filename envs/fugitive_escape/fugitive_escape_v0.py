@@ -39,8 +39,11 @@ Per searcher a `Box(-1, 1, (2,), float32)` velocity command: each component is c
 [-1, 1], a vector longer than 1 is scaled to norm 1, and the velocity is the action times
 the searcher's max speed. Positions are rounded to cells, clipped to the map, and blocked
 by mountains (a blocked step slides along one axis or stays). Actions with NaN or inf,
-of the wrong shape, for an unknown agent, or missing raise `ValueError` naming the agent
-and leave the env unchanged.
+complex or not numbers, of the wrong shape, for an unknown agent, or missing raise
+`ValueError` naming the agent and leave the env unchanged. `step()` after the episode
+ended raises `fugitive_escape.env.EpisodeOverError` (both a `RuntimeError` and a
+`ValueError`): call `reset()`. The AEC `env()` instead warns and ignores such a call, as
+PettingZoo's `OrderEnforcingWrapper` does.
 
 ### Observation space
 Per searcher a flat `Box(float32)`, identical for all agents, with the versioned layout of
@@ -87,7 +90,7 @@ default: `map_seed=0`, `detection_factor=4.0` (3.0 low, 7.0 high), `max_timestep
 `n_search_parties=5`, `search_party_speed=20`, `n_helicopters=1`, `helicopter_speed=127`,
 `helicopter_flight_steps=200`, `helicopter_recharge_steps=40`, `evader_max_speed=15`,
 `n_known_hideouts=1`, `n_unknown_hideouts=2`, `n_random_cameras=33`, ... Invalid values
-raise `ValueError` naming the argument.
+(`map_seed=-1`, `n_search_parties=2.5`, ...) raise `ValueError` naming the argument.
 
 `render_mode="rgb_array"` draws terrain, mountain, hideouts (known / unknown), cameras,
 searchers with their detection ranges, the evader and recent trails;
@@ -95,6 +98,10 @@ searchers with their detection ranges, the evader and recent trails;
 
 ### Version History
 * v0: initial release (observation layout `fugitive-escape-obs-1`).
+* v0, later (errors only; dynamics, spaces and observations unchanged): complex actions and
+  string arrays are refused instead of cast; `step()` after the episode ended raises
+  `EpisodeOverError` for any actions (`{}` used to fail inside numpy); a negative
+  `map_seed` raises a `ValueError` naming it.
 """
 
 from pettingzoo.utils.conversions import parallel_to_aec

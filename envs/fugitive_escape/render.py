@@ -14,6 +14,12 @@ ground light, the mountain light grey) that is computed once per terrain and ima
 - the evader (red dot, white outline) and a header with the time and detection count;
 - optionally a Gaussian mixture (gold 1- and 2-sigma ellipses, opacity by weight).
 
+Every mark's colours, shape and size come from one table, :data:`MARKS`; the legend
+(:func:`legend_band`, :func:`with_legend`: a band below the map naming each mark with an
+icon drawn by the same code, :func:`legend_entries`) reads the same table.
+:meth:`FugitiveEscapeEnv.render` returns the map alone (``size x size``);
+:func:`record_episode` adds the legend to its GIF's frames unless told not to.
+
 Image row 0 is the north edge; a point ``(x, y)`` in cells maps to the pixel
 ``((x + 0.5) * s, (map_size - y - 0.5) * s)`` with ``s = size / map_size`` (:func:`to_pixel`).
 
@@ -28,6 +34,7 @@ import pathlib
 import tempfile
 import weakref
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -44,15 +51,9 @@ Color = tuple[int, ...]
 Trail = Sequence[tuple[np.ndarray, np.ndarray]]
 Gaussian = tuple[float, Sequence[float], Sequence[float] | float]
 
-# Terrain palette: (visibility, RGB) stops, interpolated linearly.
-_PALETTE_STOPS = (
-    (0.00, (10, 48, 24)),
-    (0.20, (24, 78, 40)),  # dense forest ("darkened" value)
-    (0.35, (64, 110, 54)),
-    (0.45, (98, 140, 70)),  # just above the dense-forest threshold
-    (0.80, (204, 216, 160)),  # open ground
-    (1.00, (232, 236, 200)),
-)
+FOREST = (24, 78, 40)  # dense forest ("darkened" value)
+MID_GROUND = (98, 140, 70)  # just above the dense-forest threshold
+OPEN_GROUND = (204, 216, 160)
 MOUNTAIN = (226, 226, 222)
 MOUNTAIN_EDGE = (150, 150, 146)
 KNOWN_HIDEOUT = (255, 150, 20)
@@ -67,6 +68,109 @@ EVADER = (235, 20, 20)
 DETECT = (255, 240, 0)
 GOLD = (255, 200, 0)
 OUTLINE = (15, 15, 15)
+WHITE = (255, 255, 255)
+
+# Terrain palette: (visibility, RGB) stops, interpolated linearly; the two named ones are
+# the "forest" and "open_ground" swatches of MARKS (read from there by the background).
+_PALETTE_STOPS = (
+    (0.00, (10, 48, 24)),
+    (0.20, "forest"),
+    (0.35, (64, 110, 54)),
+    (0.45, MID_GROUND),
+    (0.80, "open_ground"),
+    (1.00, (232, 236, 200)),
+)
+
+
+@dataclass(frozen=True)
+class MarkStyle:
+    """How one kind of mark looks: the frame and the legend both draw it from here.
+
+    :param glyph: the shape: ``"dot"``, ``"ring"``, ``"triangle"``, ``"square"``,
+        ``"star"``, ``"diamond"`` (drawn by :func:`_draw_mark`), ``"line"`` (a trail),
+        ``"ranges"`` (detection ranges), ``"ellipses"`` (a mixture component) or
+        ``"swatch"`` (a terrain colour).
+    :param fill: fill colour, RGB or RGBA (the colour of a line); ``None``: none.
+    :param outline: outline colour (a mixture's dark halo); ``None``: none.
+    :param radius: half-size in pixels at a 512 px frame.
+    :param width: outline or line width in pixels at a 512 px frame.
+    :param ring: colour of the mark's outer ring: the ``3 r100`` circle of detection
+        ranges, the ``hideout_radius`` circle of a hideout.
+    """
+
+    glyph: str
+    fill: Color | None = None
+    outline: Color | None = None
+    radius: float = 0.0
+    width: float = 1.0
+    ring: Color | None = None
+
+
+#: Every kind of mark a frame has, by name, in drawing order (bottom first).
+MARKS: dict[str, MarkStyle] = {
+    "forest": MarkStyle("swatch", fill=FOREST),
+    "open_ground": MarkStyle("swatch", fill=OPEN_GROUND),
+    "mountain": MarkStyle("swatch", fill=MOUNTAIN, outline=MOUNTAIN_EDGE),
+    "mixture": MarkStyle("ellipses", fill=GOLD, outline=(0, 0, 0), width=2.0),
+    "party_range": MarkStyle(
+        "ranges", fill=(*PARTY_RANGE, 60), outline=(*PARTY_RANGE, 235), ring=(*PARTY_RANGE, 175)
+    ),
+    "helicopter_range": MarkStyle(
+        "ranges", fill=(*HELICOPTER, 60), outline=(*HELICOPTER, 235), ring=(*HELICOPTER, 175)
+    ),
+    "grounded_range": MarkStyle(
+        "ranges", fill=(*GROUNDED, 20), outline=(*GROUNDED, 110), ring=(*GROUNDED, 80)
+    ),
+    "party_trail": MarkStyle("line", fill=(*PARTY, 170), width=1.5),
+    "helicopter_trail": MarkStyle("line", fill=(*HELICOPTER, 170), width=1.5),
+    "evader_trail": MarkStyle("line", fill=(*EVADER, 230), width=2.0),
+    "camera": MarkStyle("square", fill=CAMERA_KNOWN, outline=OUTLINE, radius=2.0),
+    "hidden_camera": MarkStyle("square", fill=CAMERA_HIDDEN, outline=OUTLINE, radius=2.0),
+    "known_hideout": MarkStyle(
+        "star", fill=KNOWN_HIDEOUT, outline=OUTLINE, radius=9.0, ring=(*KNOWN_HIDEOUT, 150)
+    ),
+    "unknown_hideout": MarkStyle(
+        "diamond", fill=UNKNOWN_HIDEOUT, outline=OUTLINE, radius=7.0, ring=(*UNKNOWN_HIDEOUT, 150)
+    ),
+    "detection": MarkStyle("ring", outline=DETECT, radius=9.0, width=2.0),
+    "party": MarkStyle("dot", fill=PARTY, outline=WHITE, radius=4.0),
+    "helicopter": MarkStyle("triangle", fill=HELICOPTER, outline=OUTLINE, radius=7.0),
+    "grounded": MarkStyle("triangle", fill=(*GROUNDED, 90), outline=(60, 60, 60), radius=7.0, width=2.0),
+    "evader": MarkStyle("dot", fill=EVADER, outline=WHITE, radius=5.0, width=1.5),
+}
+# a detecting camera's ring: smaller and thinner than a searcher's
+_CAMERA_DETECTION = {"radius": 5.0, "width": 1.5}
+
+
+@dataclass(frozen=True)
+class LegendEntry:
+    """One line of the legend: a label and the marks its icon shows (keys of :data:`MARKS`).
+
+    :param label: what the marks are.
+    :param marks: the keys of :data:`MARKS` the icon draws, bottom first.
+    """
+
+    label: str
+    marks: tuple[str, ...]
+
+
+_LEGEND = (
+    LegendEntry("search party + trail", ("party_trail", "party")),
+    LegendEntry("helicopter + trail", ("helicopter_trail", "helicopter")),
+    LegendEntry("grounded helicopter", ("grounded",)),
+    LegendEntry("evader + trail", ("evader_trail", "evader")),
+    # disc: detection certain (r100); ring: possible up to 3 r100 (search party, helicopter, grounded)
+    LegendEntry("sure / possible detection", ("party_range", "helicopter_range", "grounded_range")),
+    LegendEntry("detects the evader", ("detection",)),
+    LegendEntry("known hideout", ("known_hideout",)),
+    LegendEntry("unknown hideout", ("unknown_hideout",)),
+    LegendEntry("camera", ("camera",)),
+    LegendEntry("hidden camera", ("hidden_camera",)),
+    LegendEntry("mountain", ("mountain",)),
+    LegendEntry("dense forest", ("forest",)),
+    LegendEntry("open ground", ("open_ground",)),
+    LegendEntry("filter mixture, 1 & 2 sigma", ("mixture",)),
+)
 
 # background cache: terrain object -> {size: RGB image}; weak keys so a dropped map frees it
 _BACKGROUNDS: weakref.WeakKeyDictionary[Terrain, dict[int, Image.Image]] = weakref.WeakKeyDictionary()
@@ -96,15 +200,18 @@ def _compute_background(terrain: Terrain, size: int) -> Image.Image:
     vis = np.ascontiguousarray(terrain.visibility.T[::-1], dtype=np.float32)
     small = np.asarray(Image.fromarray(vis).resize((size, size), Image.Resampling.BOX))
     stops = np.array([v for v, _ in _PALETTE_STOPS])
-    colors = np.array([c for _, c in _PALETTE_STOPS], dtype=np.float64)
+    colors = np.array(
+        [MARKS[c].fill if isinstance(c, str) else c for _, c in _PALETTE_STOPS], dtype=np.float64
+    )
     rgb = np.stack([np.interp(small, stops, colors[:, k]) for k in range(3)], axis=-1)
     mountain = np.ascontiguousarray(terrain.mountain.T[::-1], dtype=np.float32)
     frac = np.asarray(Image.fromarray(mountain).resize((size, size), Image.Resampling.BOX))
     frac = frac[..., None]
-    rgb = rgb * (1.0 - frac) + np.array(MOUNTAIN, dtype=np.float64) * frac
+    mountain_style = MARKS["mountain"]
+    rgb = rgb * (1.0 - frac) + np.array(mountain_style.fill, dtype=np.float64) * frac
     # a thin darker rim on partially covered pixels makes the mountain's outline legible
     rim = (frac > 0.02) & (frac < 0.98)
-    rgb = np.where(rim, 0.5 * rgb + 0.5 * np.array(MOUNTAIN_EDGE), rgb)
+    rgb = np.where(rim, 0.5 * rgb + 0.5 * np.array(mountain_style.outline), rgb)
     image = Image.fromarray(np.clip(np.rint(rgb), 0, 255).astype(np.uint8))
     _draw_scale_bar(image, terrain.size)
     return image
@@ -158,6 +265,81 @@ def _triangle(c: np.ndarray, r: float) -> list[tuple[float, float]]:
     return [(c[0], c[1] - r), (c[0] + 0.87 * r, c[1] + 0.5 * r), (c[0] - 0.87 * r, c[1] + 0.5 * r)]
 
 
+def _px(width: float, u: float) -> int:
+    """A line width of ``width`` px at 512 px, at marker scale ``u`` (at least 1)."""
+    return max(1, round(width * u))
+
+
+def _draw_mark(draw: ImageDraw.ImageDraw, key: str, c: np.ndarray, u: float, **changes: Any) -> None:
+    """The point mark ``MARKS[key]`` centred on pixel ``c``.
+
+    :param draw: where to draw.
+    :param key: a key of :data:`MARKS` with a point glyph (dot, ring, triangle, square,
+        star, diamond, swatch).
+    :param c: centre ``(column, row)`` in pixels.
+    :param u: marker scale (1 at a 512 px frame).
+    :param changes: fields of the style to override (e.g. a camera's smaller ring).
+    """
+    st = replace(MARKS[key], **changes) if changes else MARKS[key]
+    r, w = st.radius * u, _px(st.width, u)
+    if st.glyph == "dot":
+        _circle(draw, c, r, fill=st.fill, outline=st.outline, width=w)
+    elif st.glyph == "ring":
+        _circle(draw, c, r, outline=st.outline, width=w)
+    elif st.glyph == "triangle":
+        draw.polygon(_triangle(c, r), fill=st.fill, outline=st.outline, width=w)
+    elif st.glyph in ("square", "swatch"):
+        draw.rectangle([c[0] - r, c[1] - r, c[0] + r, c[1] + r], fill=st.fill, outline=st.outline, width=w)
+    elif st.glyph == "star":
+        draw.polygon([tuple(p) for p in c + r * _STAR], fill=st.fill, outline=st.outline, width=w)
+    elif st.glyph == "diamond":
+        diamond = [(c[0], c[1] - r), (c[0] + r, c[1]), (c[0], c[1] + r), (c[0] - r, c[1])]
+        draw.polygon(diamond, fill=st.fill, outline=st.outline, width=w)
+    else:
+        raise ValueError(f"mark {key!r} has glyph {st.glyph!r}, not a point glyph")
+
+
+def _draw_ring(draw: ImageDraw.ImageDraw, key: str, c: np.ndarray, r: float, u: float) -> None:
+    """The outer ring of ``MARKS[key]`` (a hideout's radius) of ``r`` pixels around ``c``."""
+    _circle(draw, c, r, outline=MARKS[key].ring, width=_px(MARKS[key].width, u))
+
+
+def _draw_ranges(draw: ImageDraw.ImageDraw, key: str, c: np.ndarray, r: float, u: float) -> None:
+    """Detection ranges ``MARKS[key]`` around ``c``: ``r`` pixels filled, ``3 r`` outlined."""
+    st = MARKS[key]
+    w = _px(st.width, u)
+    _circle(draw, c, 3 * r, outline=st.ring, width=w)
+    _circle(draw, c, r, fill=st.fill, outline=st.outline, width=w)
+
+
+def _draw_line(draw: ImageDraw.ImageDraw, key: str, points: Sequence[tuple[float, float]], u: float) -> None:
+    """The polyline ``points`` (pixels) in the style of trail ``MARKS[key]``."""
+    st = MARKS[key]
+    draw.line(list(points), fill=st.fill, width=_px(st.width, u), joint="curve")
+
+
+def _draw_component(
+    draw: ImageDraw.ImageDraw, cx: float, cy: float, rx: float, ry: float, alpha: int, u: float
+) -> None:
+    """One mixture component (``MARKS["mixture"]``) at pixel ``(cx, cy)``: its 1-sigma
+    ellipse of half-axes ``(rx, ry)`` pixels (filled, with a dark halo), the 2-sigma one
+    and a cross at the mean; ``alpha`` sets its opacity."""
+    st = MARKS["mixture"]
+    gold, halo_color = st.fill[:3], st.outline[:3]
+    w1 = st.width  # the 2-sigma ellipse is half as wide
+    for k, width in ((2.0, w1 / 2), (1.0, w1)):
+        ex, ey = max(k * rx, 1.5 * u), max(k * ry, 1.5 * u)
+        box = [cx - ex, cy - ey, cx + ex, cy + ey]
+        if k == 1.0:  # a dark halo keeps the 1-sigma ring legible on open ground
+            halo = [box[0] - u, box[1] - u, box[2] + u, box[3] + u]
+            draw.ellipse(halo, outline=(*halo_color, alpha // 2), width=_px(width + 2, u))
+        fill = (*gold, alpha // 6) if k == 1.0 else None
+        draw.ellipse(box, fill=fill, outline=(*gold, alpha), width=_px(width, u))
+    d = 3 * u
+    draw.line([(cx - d, cy), (cx + d, cy)], fill=(*gold, alpha), width=_px(1, u))
+    draw.line([(cx, cy - d), (cx, cy + d)], fill=(*gold, alpha), width=_px(1, u))
+
+
 def _draw_gaussians(draw: ImageDraw.ImageDraw, gaussians: Sequence[Gaussian], size: int, u: float) -> None:
     comps = []
     for weight, mean, sigma in gaussians:
@@ -170,24 +352,16 @@ def _draw_gaussians(draw: ImageDraw.ImageDraw, gaussians: Sequence[Gaussian], si
     w_max = max(w for w, _, _ in comps)
     for w, m, sg in sorted(comps, key=lambda comp: comp[0]):
         alpha = int(255 * max(0.3, w / w_max))
-        cx, cy = m[0] * size, (1.0 - m[1]) * size
-        for k, width in ((2.0, 1), (1.0, 2)):
-            rx, ry = max(k * sg[0] * size, 1.5 * u), max(k * sg[1] * size, 1.5 * u)
-            box = [cx - rx, cy - ry, cx + rx, cy + ry]
-            if k == 1.0:  # a dark halo keeps the 1-sigma ring legible on open ground
-                halo = [box[0] - u, box[1] - u, box[2] + u, box[3] + u]
-                draw.ellipse(halo, outline=(0, 0, 0, alpha // 2), width=max(1, round((width + 2) * u)))
-            fill = (*GOLD, alpha // 6) if k == 1.0 else None
-            draw.ellipse(box, fill=fill, outline=(*GOLD, alpha), width=max(1, round(width * u)))
-        d = 3 * u
-        draw.line([(cx - d, cy), (cx + d, cy)], fill=(*GOLD, alpha), width=max(1, round(u)))
-        draw.line([(cx, cy - d), (cx, cy + d)], fill=(*GOLD, alpha), width=max(1, round(u)))
+        _draw_component(draw, m[0] * size, (1.0 - m[1]) * size, sg[0] * size, sg[1] * size, alpha, u)
 
 
 def draw_frame(
     world: World, trail: Trail, size: int = 512, gaussians: Sequence[Gaussian] | None = None
 ) -> np.ndarray:
     """One RGB frame of the current state of ``world``.
+
+    Every mark is drawn in its style of :data:`MARKS`; :func:`with_legend` adds a legend of
+    them below a frame.
 
     :param world: the episode (after :meth:`World.reset`).
     :param trail: recent steps, oldest first, as ``(evader_position (2,), searcher_positions
@@ -203,7 +377,7 @@ def draw_frame(
         raise ValueError(f"size must be >= 16 pixels, got {size}")
     terrain, c = world.terrain, world.config
     n_map = terrain.size
-    u = size / 512  # marker scale: sizes below are in pixels at 512 px
+    u = size / 512  # marker scale: sizes in MARKS are in pixels at 512 px
     s = size / n_map
     image = background(terrain, size).copy()
     draw = ImageDraw.Draw(image, "RGBA")  # RGBA colours blend into the RGB image
@@ -220,64 +394,48 @@ def draw_frame(
     grounded = world.grounded()
     heli = world.is_helicopter
     for i in range(len(positions)):
-        col = GROUNDED if grounded[i] else HELICOPTER if heli[i] else PARTY_RANGE
-        a_fill, a_in, a_out = (20, 110, 80) if grounded[i] else (60, 235, 175)
-        _circle(draw, pix[i], 3 * r100[i] * s, outline=(*col, a_out), width=max(1, round(u)))
-        _circle(draw, pix[i], r100[i] * s, fill=(*col, a_fill), outline=(*col, a_in), width=max(1, round(u)))
+        key = "grounded_range" if grounded[i] else "helicopter_range" if heli[i] else "party_range"
+        _draw_ranges(draw, key, pix[i], r100[i] * s, u)
 
     # trails
     if len(trail) > 1:
         ev_trail = to_pixel(np.array([e for e, _ in trail]), n_map, size)
         se_trail = to_pixel(np.array([p for _, p in trail]), n_map, size)  # (T, n, 2)
-        lw = max(1, round(1.5 * u))
         for i in range(se_trail.shape[1]):
-            col = HELICOPTER if heli[i] else PARTY
-            draw.line([tuple(p) for p in se_trail[:, i]], fill=(*col, 170), width=lw, joint="curve")
-        draw.line(
-            [tuple(p) for p in ev_trail], fill=(*EVADER, 230), width=max(1, round(2 * u)), joint="curve"
-        )
+            key = "helicopter_trail" if heli[i] else "party_trail"
+            _draw_line(draw, key, [tuple(p) for p in se_trail[:, i]], u)
+        _draw_line(draw, "evader_trail", [tuple(p) for p in ev_trail], u)
 
     # cameras
-    half = 2 * u
     cam_detected = np.asarray(world.camera_detected, dtype=bool)
     for cam, known, seen in zip(
         to_pixel(world.cameras, n_map, size), world.camera_known_to_evader, cam_detected, strict=True
     ):
-        box = [cam[0] - half, cam[1] - half, cam[0] + half, cam[1] + half]
         if seen:
-            _circle(draw, cam, half + 3 * u, outline=DETECT, width=max(1, round(1.5 * u)))
-        draw.rectangle(box, fill=CAMERA_KNOWN if known else CAMERA_HIDDEN, outline=OUTLINE)
+            _draw_mark(draw, "detection", cam, u, **_CAMERA_DETECTION)
+        _draw_mark(draw, "camera" if known else "hidden_camera", cam, u)
 
-    # hideouts (over the cameras that guard the known ones)
+    # hideouts (over the cameras that guard the known ones), each with its radius
     ring = c.hideout_radius * s
-    r_star = 9 * u
-    for h in to_pixel(world.known_hideouts, n_map, size):
-        _circle(draw, h, ring, outline=(*KNOWN_HIDEOUT, 150), width=max(1, round(u)))
-        draw.polygon([tuple(p) for p in h + r_star * _STAR], fill=KNOWN_HIDEOUT, outline=OUTLINE)
-    r_dia = 7 * u
-    for h in to_pixel(world.unknown_hideouts, n_map, size):
-        _circle(draw, h, ring, outline=(*UNKNOWN_HIDEOUT, 150), width=max(1, round(u)))
-        diamond = [(h[0], h[1] - r_dia), (h[0] + r_dia, h[1]), (h[0], h[1] + r_dia), (h[0] - r_dia, h[1])]
-        draw.polygon(diamond, fill=UNKNOWN_HIDEOUT, outline=OUTLINE)
+    for key, hideouts in (
+        ("known_hideout", world.known_hideouts),
+        ("unknown_hideout", world.unknown_hideouts),
+    ):
+        for h in to_pixel(hideouts, n_map, size):
+            _draw_ring(draw, key, h, ring, u)
+            _draw_mark(draw, key, h, u)
 
     # searchers
     detected = np.asarray(world.searcher_detected, dtype=bool)
     for i in range(len(positions)):
-        p = pix[i]
         if detected[i]:
-            _circle(draw, p, 9 * u, outline=DETECT, width=max(1, round(2 * u)))
-        if heli[i]:
-            tri = _triangle(p, 7 * u)
-            if grounded[i]:  # hollow and grey: no motion, no detection while recharging
-                draw.polygon(tri, fill=(*GROUNDED, 90), outline=(60, 60, 60), width=max(1, round(2 * u)))
-            else:
-                draw.polygon(tri, fill=HELICOPTER, outline=OUTLINE, width=max(1, round(u)))
-        else:
-            _circle(draw, p, 4 * u, fill=PARTY, outline=(255, 255, 255), width=max(1, round(u)))
+            _draw_mark(draw, "detection", pix[i], u)
+        # a grounded helicopter is hollow and grey: no motion, no detection while recharging
+        key = ("grounded" if grounded[i] else "helicopter") if heli[i] else "party"
+        _draw_mark(draw, key, pix[i], u)
 
     # evader
-    ev = to_pixel(world.evader.position, n_map, size)
-    _circle(draw, ev, 5 * u, fill=EVADER, outline=(255, 255, 255), width=max(1, round(1.5 * u)))
+    _draw_mark(draw, "evader", to_pixel(world.evader.position, n_map, size), u)
 
     # header
     n_det = int(detected.sum()) + int(cam_detected.sum())
@@ -290,12 +448,177 @@ def draw_frame(
     return np.array(image)  # a writable copy
 
 
+# -- legend --------------------------------------------------------------------------------
+LEGEND_BG = (28, 28, 28)
+LEGEND_FG = (235, 235, 235)
+_ICON_TILE = MID_GROUND  # behind the icons, so the marks look as on the map
+_SWATCH_FRAME = (120, 120, 120)  # around a swatch without an outline of its own
+
+
+def legend_entries(gaussians: bool = False) -> list[LegendEntry]:
+    """The legend's lines: one per kind of mark a frame can have, named as the marks they show.
+
+    :param gaussians: include the filter mixture's ellipses (draw it only where frames
+        have a mixture).
+    :return: the entries, in the legend's order; together their ``marks`` are every key of
+        :data:`MARKS` (less ``"mixture"`` without ``gaussians``).
+    """
+    return [e for e in _LEGEND if gaussians or "mixture" not in e.marks]
+
+
+def legend_scale(size: int) -> float:
+    """The legend's scale (1 for a 512 px map) for a map ``size`` pixels wide: never so small
+    that its text is hard to read, nor larger than twice the 512 px legend."""
+    return min(2.0, max(0.9, size / 512))
+
+
+@dataclass(frozen=True)
+class _Layout:
+    font: ImageFont.ImageFont | ImageFont.FreeTypeFont
+    scale: float  # of the icons (below the one asked for where that is too wide)
+    icon: float  # icon width
+    gap: float  # icon to label
+    col: float  # column width, labels and spacing included
+    row: float  # row height
+    margin: float  # around the grid
+    cols: int
+    rows: int
+    x0: float  # left of the first column (the grid is centred)
+
+
+def _layout(width: int, entries: Sequence[LegendEntry], scale: float, min_font: int = 10) -> _Layout:
+    font = _font(max(min_font, round(13 * scale)))
+    probe = ImageDraw.Draw(Image.new("RGB", (1, 1)))
+    text_w = max(probe.textlength(e.label, font=font) for e in entries)
+    icon, gap, spacing, margin = 34 * scale, 6 * scale, 14 * scale, 6 * scale
+    col = icon + gap + text_w + spacing
+    if col - spacing > width - 2 * margin and min_font > 8:  # too narrow for one column: shrink to fit
+        return _layout(width, entries, scale * (width - 2 * margin) / (col - spacing), min_font=8)
+    cols = max(1, min(len(entries), int((width - 2 * margin + spacing) // col)))
+    rows = -(-len(entries) // cols)
+    grid_w = cols * col - spacing
+    row = max(22 * scale, font.size * 1.5 if hasattr(font, "size") else 16.0)
+    x0 = max(margin, (width - grid_w) / 2)
+    return _Layout(font, scale, icon, gap, col, row, margin, cols, rows, x0)
+
+
+def legend_height(width: int, gaussians: bool = False, scale: float = 1.0) -> int:
+    """Height in pixels of :func:`legend_band` ``(width, gaussians, scale)``."""
+    lay = _layout(width, legend_entries(gaussians), scale)
+    return round(2 * lay.margin + lay.rows * lay.row)
+
+
+def _draw_icon(
+    draw: ImageDraw.ImageDraw, entry: LegendEntry, x: float, cy: float, lay: _Layout, u: float
+) -> None:
+    """The icon of ``entry`` in the box ``[x, x + lay.icon]`` around row ``cy``, each mark
+    drawn by the function that draws it on the map."""
+    ranges = [k for k in entry.marks if MARKS[k].glyph == "ranges"]
+    has_line = any(MARKS[k].glyph == "line" for k in entry.marks)
+    # a mark after a trail sits at the trail's head, on the right
+    cx = x + (0.72 if has_line else 0.5) * lay.icon
+    if not any(MARKS[k].glyph == "swatch" for k in entry.marks):
+        tile = [x + u, cy - 10 * u, x + lay.icon - u, cy + 10 * u]
+        draw.rounded_rectangle(tile, radius=3 * u, fill=_ICON_TILE)
+    for key in entry.marks:
+        glyph = MARKS[key].glyph
+        if glyph == "line":
+            _draw_line(draw, key, [(x + 2 * u, cy + 3 * u), (x + 0.4 * lay.icon, cy - 2 * u), (cx, cy)], u)
+        elif glyph == "ranges":  # side by side, small: r100 filled, 3 r100 outlined
+            dx = (ranges.index(key) - (len(ranges) - 1) / 2) * 9.8 * u
+            _draw_ranges(draw, key, np.array([x + lay.icon / 2 + dx, cy]), 1.6 * u, u)
+        elif glyph == "ellipses":
+            _draw_component(draw, cx, cy, 7 * u, 4 * u, 255, u)
+        elif glyph == "swatch":
+            st = MARKS[key]
+            box = [x + 4 * u, cy - 6 * u, x + lay.icon - 4 * u, cy + 6 * u]
+            draw.rectangle(box, fill=st.fill, outline=st.outline or _SWATCH_FRAME, width=_px(1, u))
+        else:
+            _draw_mark(draw, key, np.array([cx, cy]), u)
+
+
+def legend_band(width: int, gaussians: bool = False, scale: float = 1.0) -> np.ndarray:
+    """A legend of every mark, as a band ``width`` pixels wide to go below (or beside) maps.
+
+    Entries (:func:`legend_entries`) run left to right in as many columns as fit; each icon
+    is drawn with the style of :data:`MARKS` and the same drawing code as the map.
+
+    :param width: the band's width in pixels.
+    :param gaussians: include the filter mixture's entry.
+    :param scale: size of icons and text (1: as on a 512 px map; see :func:`legend_scale`).
+    :return: ``(legend_height(width, gaussians, scale), width, 3)`` uint8 array (a copy).
+    """
+    return _legend_band(int(width), bool(gaussians), float(scale)).copy()
+
+
+@functools.lru_cache(maxsize=16)
+def _legend_band(width: int, gaussians: bool, scale: float) -> np.ndarray:
+    """:func:`legend_band`, drawn once per arguments (every frame of a GIF has the same),
+    read-only."""
+    entries = legend_entries(gaussians)
+    lay = _layout(width, entries, scale)
+    image = Image.new("RGB", (width, legend_height(width, gaussians, scale)), LEGEND_BG)
+    draw = ImageDraw.Draw(image, "RGBA")
+    for i, entry in enumerate(entries):
+        r, col = divmod(i, lay.cols)
+        x = lay.x0 + col * lay.col
+        cy = lay.margin + (r + 0.5) * lay.row
+        _draw_icon(draw, entry, x, cy, lay, lay.scale)
+        draw.text((x + lay.icon + lay.gap, cy), entry.label, fill=LEGEND_FG, font=lay.font, anchor="lm")
+    band = np.array(image)
+    band.flags.writeable = False
+    return band
+
+
+def with_legend(frame: np.ndarray, gaussians: bool = False, scale: float | None = None) -> np.ndarray:
+    """``frame`` with :func:`legend_band` below it; the frame's pixels are kept as they are.
+
+    :param frame: ``(H, W, 3)`` uint8 image (a map, or several side by side).
+    :param gaussians: include the filter mixture's entry.
+    :param scale: legend scale; ``None``: :func:`legend_scale` of the frame's width.
+    :return: ``(H + legend_height, W, 3)`` uint8 array.
+    """
+    frame = np.asarray(frame)
+    width = frame.shape[1]
+    band = _legend_band(int(width), bool(gaussians), legend_scale(width) if scale is None else float(scale))
+    return np.concatenate([frame.astype(np.uint8, copy=False), band], axis=0)
+
+
+def _exact_colors() -> list[Color]:
+    """The opaque colours of the marks and the legend, which a GIF's palette keeps exactly."""
+    out: list[Color] = []
+    for st in MARKS.values():
+        for c in (st.fill, st.outline, st.ring):
+            if c is not None and (len(c) == 3 or c[3] == 255) and tuple(c[:3]) not in out:
+                out.append(tuple(c[:3]))
+    return out + [c for c in (LEGEND_BG, LEGEND_FG, _ICON_TILE, WHITE) if c not in out]
+
+
+def _gif_palette(images: Sequence[Image.Image]) -> Image.Image:
+    """One 256-colour palette for all ``images``: the marks' colours exactly (so that, e.g.,
+    the evader and the unknown hideouts keep their own colours), the rest fitted (median cut)
+    to up to 8 of the frames."""
+    exact = _exact_colors()
+    sample = list(images[:: max(1, len(images) // 8)][:8])
+    w, h = sample[0].size
+    mosaic = Image.new("RGB", (w, h * len(sample)))
+    for i, im in enumerate(sample):
+        mosaic.paste(im, (0, i * h))
+    n_fit = 256 - len(exact)
+    fitted = mosaic.quantize(n_fit, method=Image.Quantize.MEDIANCUT).getpalette() or []
+    fitted = (fitted + [0, 0, 0] * n_fit)[: 3 * n_fit]  # fewer colours than asked: pad
+    palette = Image.new("P", (1, 1))
+    palette.putpalette(fitted + [v for c in exact for v in c])
+    return palette
+
+
 def save_gif(frames: Sequence[np.ndarray], path: str | os.PathLike, fps: int = 10) -> pathlib.Path:
     """Write ``frames`` as a looping animated GIF, atomically.
 
     The GIF is written to a temporary file next to ``path`` and moved into place with
     :func:`os.replace`, so a reader never sees a partial file. Pillow merges consecutive
-    identical frames into one longer frame.
+    identical frames into one longer frame. All frames share one palette that holds the
+    marks' colours (:data:`MARKS`) exactly, the rest fitted to the frames (no dithering).
 
     :param frames: ``(H, W, 3)`` uint8 RGB arrays, all of one shape.
     :param path: destination; its parent folders are created.
@@ -317,6 +640,8 @@ def save_gif(frames: Sequence[np.ndarray], path: str | os.PathLike, fps: int = 1
         if a.shape != shape:
             raise ValueError(f"all frames must have one shape: frame 0 is {shape}, frame {i} is {a.shape}")
     images = [Image.fromarray(np.clip(a, 0, 255).astype(np.uint8)) for a in arrays]
+    palette = _gif_palette(images)
+    images = [im.quantize(palette=palette, dither=Image.Dither.NONE) for im in images]
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -383,11 +708,13 @@ def record_episode(
     seed: int | None = None,
     max_steps: int | None = None,
     every: int = 1,
+    legend: bool = True,
 ) -> dict:
     """Play one episode with ``policy`` and save it as a GIF.
 
     The first frame is the reset state; then every ``every``-th step is drawn, and the last
-    step always is.
+    step always is. Each frame is ``env.render()``, with a legend band below it
+    (:func:`with_legend`) unless ``legend`` is false.
 
     :param env: a Fugitive Escape ``ParallelEnv`` built with ``render_mode="rgb_array"``.
     :param policy: ``policy(observations, env) -> {agent: action}`` for the live agents.
@@ -395,6 +722,7 @@ def record_episode(
     :param seed: passed to ``env.reset``.
     :param max_steps: stop after this many steps even if the episode goes on.
     :param every: draw one frame every this many steps.
+    :param legend: add the legend below the map.
     :return: the final step's ``infos[agent]["episode_metrics"]`` when the episode ended,
         else ``{}``.
     :raises ValueError: the env's render_mode is not ``"rgb_array"``, or ``every < 1``.
@@ -405,7 +733,12 @@ def record_episode(
             f"got render_mode={getattr(env, 'render_mode', None)!r}"
         )
     frames: list[np.ndarray] = []
-    metrics, _ = play_episode(env, policy, seed, max_steps, every, lambda *_: frames.append(env.render()))
+
+    def draw(*_: Any) -> None:
+        frame = env.render()
+        frames.append(with_legend(frame) if legend else frame)
+
+    metrics, _ = play_episode(env, policy, seed, max_steps, every, draw)
     save_gif(frames, path, fps=env.metadata.get("render_fps", 10))
     return metrics
 

@@ -26,7 +26,8 @@ array                  shape, dtype      meaning
 (:meth:`ObservationLayout.to_dict`), ``possible_agents``, ``policy``, ``seeds``,
 ``n_episodes``, ``n_rows``, ``package_version``, ``data_sha256`` and the provenance of the
 run. Writes are atomic and the metadata is written last, so an interrupted collection
-leaves nothing that loads; loading verifies the hash and the layout.
+leaves nothing that loads; loading verifies the hash, the layout, that every array is there
+with the same number of rows, and that this number is the metadata's ``n_rows``.
 """
 
 from __future__ import annotations
@@ -146,7 +147,9 @@ def load_dataset(path: str | Path, expected_layout: ObservationLayout | None = N
     :param path: the dataset folder.
     :param expected_layout: refuse the dataset unless it was recorded with this layout
         (default: the layout the current env gives for the dataset's own env arguments).
-    :raises DatasetError: missing or corrupt files, another format, or a layout mismatch.
+    :raises DatasetError: missing or corrupt files, another format, a layout mismatch,
+        metadata that is not a JSON object, or arrays that disagree with each other or with
+        the metadata's ``n_rows``.
     """
     path = Path(path)
     meta_path, data_path = path / METADATA_FILE, path / DATA_FILE
@@ -154,8 +157,13 @@ def load_dataset(path: str | Path, expected_layout: ObservationLayout | None = N
         raise DatasetError(f"{path} is not a dataset (no {METADATA_FILE}: missing or interrupted)")
     try:
         metadata = json.loads(meta_path.read_text())
-    except json.JSONDecodeError as err:
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise DatasetError(f"{meta_path} is corrupt: {err}") from None
+    if not isinstance(metadata, dict):
+        raise DatasetError(
+            f"{meta_path} is corrupt: expected a JSON object of dataset metadata, "
+            f"got a JSON {_json_type(metadata)}"
+        )
     if metadata.get("format") != FORMAT_VERSION:
         raise DatasetError(f"{path}: dataset format {metadata.get('format')!r}, expected {FORMAT_VERSION!r}")
     if not data_path.is_file():
@@ -163,14 +171,42 @@ def load_dataset(path: str | Path, expected_layout: ObservationLayout | None = N
     data = data_path.read_bytes()
     if hashlib.sha256(data).hexdigest() != metadata.get("data_sha256"):
         raise DatasetError(f"{data_path} does not match the hash in {METADATA_FILE} (corrupt or replaced)")
-    if expected_layout is None:
-        expected_layout = fugitive_escape.parallel_env(**metadata["env_kwargs"]).layout
-    if metadata.get("layout") != expected_layout.to_dict():
+    env_kwargs = metadata.get("env_kwargs")
+    if not isinstance(env_kwargs, dict):
         raise DatasetError(
-            f"{path} was recorded with observation layout {metadata.get('layout', {}).get('version')!r} "
-            f"({metadata.get('layout', {}).get('fields')}), which does not match the current env's "
+            f"{meta_path}: 'env_kwargs' must be a JSON object of env arguments, got {env_kwargs!r}"
+        )
+    if expected_layout is None:
+        try:
+            expected_layout = fugitive_escape.parallel_env(**env_kwargs).layout
+        except ValueError as err:
+            raise DatasetError(f"{meta_path}: its env_kwargs do not make a valid env: {err}") from None
+    stored = metadata.get("layout")
+    if stored != expected_layout.to_dict():
+        stored = stored if isinstance(stored, dict) else {"version": stored}
+        raise DatasetError(
+            f"{path} was recorded with observation layout {stored.get('version')!r} "
+            f"({stored.get('fields')}), which does not match the current env's "
             f"{expected_layout.version!r} ({expected_layout.to_dict()['fields']}); collect it again"
         )
     with np.load(io.BytesIO(data)) as npz:
+        missing = [name for name in ARRAYS if name not in npz.files]
+        if missing:
+            raise DatasetError(f"{data_path} lacks the arrays {missing}")
         arrays = {name: npz[name] for name in ARRAYS}
+    rows = {name: len(a) if a.ndim else 0 for name, a in arrays.items()}
+    if len(set(rows.values())) != 1:
+        raise DatasetError(f"{data_path}: the arrays disagree on the number of rows: {rows}")
+    n_rows, stated = rows["t"], metadata.get("n_rows")
+    if isinstance(stated, bool) or not isinstance(stated, int) or stated != n_rows:
+        raise DatasetError(
+            f"{path}: {METADATA_FILE} says n_rows = {stated!r} but {DATA_FILE} holds {n_rows} rows "
+            "(metadata edited or from another dataset); collect it again"
+        )
     return Dataset(arrays, metadata)
+
+
+def _json_type(value: Any) -> str:
+    """The JSON name of a value's type, for messages."""
+    names = {list: "array", str: "string", bool: "boolean", int: "number", float: "number"}
+    return "null" if value is None else names.get(type(value), type(value).__name__)

@@ -6,7 +6,7 @@ evader's position in [0, 1]^2 (:mod:`sb3_pmc.filters.mixture`). Architectures: `
 :func:`load_filter`.
 """
 
-from sb3_pmc.filters.base import FILTERS, BaseFilter, FilterCheckpointError, load_filter
+from sb3_pmc.filters.base import FILTERS, BaseFilter, FilterCheckpointError, UnfinishedFitError, load_filter
 from sb3_pmc.filters.graph import GNNFilter, GraphEncoder, VRNNGNNFilter
 from sb3_pmc.filters.mixture import Mixture, MixtureDecoder, log_likelihood, mixture_nll
 from sb3_pmc.filters.pmc import FCFilter, PMCFilter
@@ -23,6 +23,7 @@ __all__ = [
     "Mixture",
     "MixtureDecoder",
     "PMCFilter",
+    "UnfinishedFitError",
     "VRNNFilter",
     "VRNNGNNFilter",
     "load_filter",

@@ -12,11 +12,19 @@ A checkpoint (:meth:`BaseFilter.save`) holds the architecture name and arguments
 observation layout, the weights and the training dataset's metadata, so
 :func:`load_filter` rebuilds the model without knowing how it was made, and refuses a file
 that is corrupt, of another format, or recorded with another observation layout.
+
+Checkpoints written by :func:`sb3_pmc.filters.fit.fit_filter` say whether their fit
+finished: ``training["fit_complete"]`` is ``False`` in the copies kept while it runs and
+``True`` (with ``training["stop_reason"]``) in the one written when it ends, so a fit that
+was killed leaves a file :func:`load_filter` refuses (:class:`UnfinishedFitError`) unless
+``allow_unfinished=True``. A checkpoint without the field (written before it existed, or by
+:meth:`BaseFilter.save` outside a fit) is of the legacy format and loads as before.
 """
 
 from __future__ import annotations
 
 import io
+import warnings
 from typing import Any, ClassVar
 
 import torch
@@ -33,6 +41,10 @@ FILTERS: dict[str, type[BaseFilter]] = {}
 
 class FilterCheckpointError(ValueError):
     """A filter checkpoint that is corrupt, of another format, or for another layout."""
+
+
+class UnfinishedFitError(FilterCheckpointError):
+    """A checkpoint kept while a fit ran, by a fit that never finished (killed, crashed)."""
 
 
 def register_filter(cls: type[BaseFilter]) -> type[BaseFilter]:
@@ -211,12 +223,38 @@ def filter_from_checkpoint(data: dict, expected_layout: ObservationLayout | None
     return model
 
 
-def load_filter(path, expected_layout: ObservationLayout | None = None) -> BaseFilter:
+def unfinished_fit(training: dict) -> str | None:
+    """Why a checkpoint's ``training`` metadata marks an unfinished fit, or ``None``.
+
+    ``None`` for a finished fit (``fit_complete`` true) and for the legacy format (no
+    ``fit_complete``): a legacy file cannot be judged, since its history stops at the best
+    epoch, so a killed fit and one that stopped early look alike.
+    """
+    if not isinstance(training, dict) or training.get("fit_complete", True) is not False:
+        return None
+    best, epochs = training.get("best_epoch", "?"), training.get("epochs", "?")
+    return (
+        f"the fit that wrote it did not finish (killed or crashed after epoch {best} of {epochs}, "
+        "the best validated until then, whose weights these are)"
+    )
+
+
+def load_filter(
+    path, expected_layout: ObservationLayout | None = None, *, allow_unfinished: bool = False
+) -> BaseFilter:
     """Load any filter checkpoint written by :meth:`BaseFilter.save`.
+
+    A checkpoint left by a fit that did not finish (see the module docstring) is refused by
+    default; with ``allow_unfinished=True`` it loads with a warning. Legacy checkpoints,
+    without the ``fit_complete`` marker, load without one.
 
     :param path: the checkpoint file.
     :param expected_layout: refuse a checkpoint trained on another observation layout.
+    :param allow_unfinished: load the checkpoint of an unfinished fit (with a
+        ``UserWarning``) instead of refusing it.
     :raises FilterCheckpointError: corrupt file, other format, other layout, bad weights.
+    :raises UnfinishedFitError: the checkpoint of an unfinished fit, unless
+        ``allow_unfinished``.
     """
     import sb3_pmc.filters  # noqa: F401  (registers every architecture)
 
@@ -226,4 +264,13 @@ def load_filter(path, expected_layout: ObservationLayout | None = None) -> BaseF
         raise
     except Exception as err:  # torch raises many types for a truncated or foreign file
         raise FilterCheckpointError(f"{path} is not a readable filter checkpoint: {err}") from None
-    return filter_from_checkpoint(data, expected_layout)
+    model = filter_from_checkpoint(data, expected_layout)
+    why = unfinished_fit(model.training_metadata)
+    if why is not None:
+        if not allow_unfinished:
+            raise UnfinishedFitError(
+                f"{path}: {why}. Fit again (python -m sb3_pmc.fit_filter ... --overwrite), or "
+                "pass allow_unfinished=True to load_filter to use it anyway"
+            )
+        warnings.warn(f"{path}: {why}; loaded anyway (allow_unfinished=True)", UserWarning, stacklevel=2)
+    return model

@@ -12,7 +12,12 @@ input) with Adam on the mixture NLL (:meth:`BaseFilter.training_loss`):
   it improves, and training stops after ``patience`` epochs without improvement;
 - a NaN / inf loss (or validation NLL) stops training with
   :attr:`FitResult.stopped_reason` set; the checkpoint on disk is then the last good one,
-  never a model with non-finite weights.
+  never a model with non-finite weights;
+- the checkpoints kept while training runs say ``training["fit_complete"] = False``; when
+  the fit ends the best one is written once more with ``fit_complete = True``,
+  ``stop_reason`` (:data:`STOP_REASONS`) and ``epochs_run``. A fit killed
+  midway (SIGKILL, a crash, Ctrl-C) thus leaves a file that
+  :func:`sb3_pmc.filters.load_filter` refuses unless ``allow_unfinished=True``.
 
 :func:`evaluate_filter` gives the Table 1 / 2 metrics (LL, ADE, CTP) on a whole dataset.
 
@@ -48,6 +53,10 @@ logger = logging.getLogger(__name__)
 
 EVAL_BATCH = 2048  # rows per validation chunk: sequence windows are (B, 16, A, D)
 
+#: ``training["stop_reason"]`` of a finished fit: every epoch ran, patience ran out, or a
+#: NaN / inf stopped it (the checkpoint is then the last good epoch's)
+STOP_REASONS = ("all_epochs", "early_stopped", "nan_stopped")
+
 
 @dataclass
 class FitResult:
@@ -67,6 +76,8 @@ class FitResult:
     :param seconds: wall time of the whole fit.
     :param model: the fitted filter with the best weights (those of the checkpoint), in eval
         mode; ``None`` if no checkpoint was written.
+    :param stop_reason: how the fit ended, one of :data:`STOP_REASONS` (also in the
+        checkpoint's ``training`` metadata, with ``fit_complete = True``).
     """
 
     best_epoch: int
@@ -81,6 +92,7 @@ class FitResult:
     n_val_rows: int = 0
     seconds: float = 0.0
     model: BaseFilter | None = field(default=None, repr=False)
+    stop_reason: str = "all_epochs"
 
     @property
     def seconds_per_epoch(self) -> float:
@@ -185,7 +197,10 @@ def fit_filter(
     :param arch: a registered architecture (``sb3_pmc.filters.FILTERS``).
     :param train_dataset: the training dataset (or its folder); the validation episodes are
         taken from it.
-    :param out_path: where the best checkpoint is written (atomically, at each improvement).
+    :param out_path: where the best checkpoint is written (atomically, at each improvement,
+        marked ``fit_complete = False``; once more at the end, marked ``True``). An existing
+        file is replaced at the first validated epoch (the command line refuses to without
+        ``--overwrite``).
     :param hparams: constructor arguments of the architecture (``hidden``...).
     :param epochs: maximum number of epochs.
     :param batch_size: rows per Adam step.
@@ -385,6 +400,8 @@ def _fit(
                     best_val_nll=best_val_nll,
                     best_val={k: record[k] for k in ("val_ll", "val_ade", "val_ctp")},
                     history=[dict(h) for h in history],
+                    # rewritten True at the end: a file left by a killed fit says it
+                    fit_complete=False,
                 )
                 model.save(out_path, dataset=dataset_meta, training=training_meta)
                 saved = out_path
@@ -404,7 +421,9 @@ def _fit(
         if writer is not None:
             writer.close()
 
-    if stopped_reason and stopped_reason.startswith(("nan", "non-finite")):
+    nan_stopped = bool(stopped_reason and stopped_reason.startswith(("nan", "non-finite")))
+    stop_reason = "nan_stopped" if nan_stopped else "early_stopped" if stopped_reason else "all_epochs"
+    if nan_stopped:
         if saved:
             kept = f"kept the checkpoint of epoch {best_epoch} at {saved}"
         else:
@@ -414,6 +433,11 @@ def _fit(
     if best_state is not None:
         model.load_state_dict(best_state)  # hand back the checkpoint's model, not the last one
         model.eval()
+        # the fit ended (not killed): the same weights again, now marked finished
+        training_meta.update(
+            fit_complete=True, stop_reason=stop_reason, stopped_reason=stopped_reason, epochs_run=epochs_run
+        )
+        model.save(out_path, dataset=dataset_meta, training=training_meta)
     return FitResult(
         best_epoch=best_epoch,
         best_val_nll=best_val_nll,
@@ -427,6 +451,7 @@ def _fit(
         n_val_rows=len(val_rows),
         seconds=time.perf_counter() - t_start,
         model=model if best_state is not None else None,
+        stop_reason=stop_reason,
     )
 
 

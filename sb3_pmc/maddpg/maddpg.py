@@ -20,6 +20,8 @@ converts.
 
 from __future__ import annotations
 
+import io
+import pathlib
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -110,6 +112,39 @@ class MADDPG(TD3):
         self.n_agents = n_agents
         if _init_setup_model:
             self._setup_model()
+
+    @classmethod
+    def load(
+        cls: type[SelfMADDPG],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs,
+    ) -> SelfMADDPG:
+        """SB3's ``load`` (arguments as there), refusing the zip of another algorithm by name.
+
+        Like every SB3 ``load`` it unpickles fields of the zip, which runs any code a tampered
+        file holds: use it on files you trust, :func:`sb3_pmc.safe_load.load_maddpg` on others.
+
+        :raises ValueError: the zip has no ``n_agents`` field, e.g. a plain SB3 ``TD3`` model
+            (the message names its algorithm and the ``load`` to use).
+        """
+        from sb3_pmc.safe_load import read_data, refuse_other_algorithms
+
+        # before SB3 builds the model, which without n_agents fails with "MADDPG needs 'n_agents'"
+        refuse_other_algorithms(read_data(path), "the model" if isinstance(path, io.IOBase) else str(path))
+        return super().load(
+            path,
+            env=env,
+            device=device,
+            custom_objects=custom_objects,
+            print_system_info=print_system_info,
+            force_reset=force_reset,
+            **kwargs,
+        )
 
     def _setup_model(self) -> None:
         if self.n_agents is None:

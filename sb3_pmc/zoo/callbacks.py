@@ -5,7 +5,9 @@
   the Table-3 test seeds of :mod:`sb3_pmc.evaluate`); logs ``eval/team_reward``,
   ``eval/detection_rate``, ``eval/closest_distance`` (and ``eval/filter_ll`` with a filter),
   appends to ``evaluations.npz`` and keeps ``best_model.zip`` — the model with the highest
-  mean evaluation *team reward* (the quantity MADDPG maximises).
+  mean evaluation *team reward* (the quantity MADDPG maximises). It also evaluates once at
+  the end of training unless an evaluation fell at or past the run's target (SB3 ends up
+  to one rollout past it; ``eval_at_end``), so every finished run has both files.
 - :class:`CheckpointCallback`: ``rl_model_<env steps>_steps.zip`` every ``save_freq`` env
   steps, written atomically (temp file in the same folder, then ``os.replace``).
 - :class:`EpisodeLogCallback`: one line per finished training episode (copy) in
@@ -14,6 +16,14 @@
   "team reward vs training episodes".
 - :class:`NoiseDecayCallback`: the ``lin_`` exploration-noise schedule.
 - :class:`ProgressBarCallback`: a tqdm bar over env steps.
+
+``evaluations.npz``: one row per evaluation. ``timesteps`` (env steps), ``agent_timesteps``
+(SB3's rows), ``n_episodes`` and ``filter_ll`` (with a filter) are 1-D; the per-episode
+arrays (:data:`PER_EPISODE_KEYS`: ``results`` = team rewards, ``ep_lengths``,
+``detection_rate``, ``closest_distance``, ``reached_hideout``) are ``(evaluations,
+episodes)``. When the episode count changed along the run (``--resume --eval-episodes``),
+the shorter rows are padded at the end with NaN (those arrays are then float: use
+``np.nanmean``, or the first ``n_episodes[i]`` entries of row ``i``).
 
 TensorBoard steps: SB3's own scalars (``train/*``, ``time/*``) use SB3's ``num_timesteps``
 (agent rows); ``eval/*`` use env steps; ``rollout/team_reward`` and ``rollout/detection_rate``
@@ -55,6 +65,14 @@ EPISODE_CSV_FIELDS = (
     "length",
     "reached_hideout",
 )
+#: the per-episode arrays of ``evaluations.npz`` and the type of their entries
+PER_EPISODE_KEYS: dict[str, type] = {
+    "results": float,
+    "ep_lengths": int,
+    "detection_rate": float,
+    "closest_distance": float,
+    "reached_hideout": bool,
+}
 
 
 def env_steps_of(model: BaseAlgorithm) -> int:
@@ -157,6 +175,9 @@ class EvalCallback(_EveryEnvSteps):
     :param save_path: the run folder (``best_model.zip``, ``evaluations.npz``).
     :param seed: first evaluation seed.
     :param verbose: print a line per evaluation.
+    :param eval_at_end: evaluate when training ends, unless the last evaluation was at or
+        past the target ``total_timesteps`` (or, for a run stopped early, at its last step);
+        ``False``: end without one, as the training loop does on Ctrl-C.
     """
 
     def __init__(
@@ -167,6 +188,7 @@ class EvalCallback(_EveryEnvSteps):
         save_path: str | os.PathLike,
         seed: int = VALIDATION_SEED,
         verbose: int = 0,
+        eval_at_end: bool = True,
     ) -> None:
         super().__init__(eval_freq, verbose)
         if n_eval_episodes < 1:
@@ -175,19 +197,32 @@ class EvalCallback(_EveryEnvSteps):
         self.env_kwargs = dict(env_kwargs)
         self.save_path = Path(save_path)
         self.seed = seed
+        self.eval_at_end = eval_at_end
         self.history: dict[str, list] = {}
         self.best_mean_reward = -np.inf
+        #: env steps of the newest evaluation (``None`` before the first)
+        self.last_eval_steps: int | None = None
 
     def _init_callback(self) -> None:
         super()._init_callback()
         # A resumed run appends to its evaluations (those past the checkpoint are dropped)
         path = self.save_path / "evaluations.npz"
         if path.exists() and not self.history:
-            with np.load(path) as data:
-                keep = data["timesteps"] <= env_steps_of(self.model)
-                self.history = {k: list(data[k][keep]) for k in data.files}
+            self.history = read_evaluations(path, max_env_steps=env_steps_of(self.model))
             if self.history.get("results"):
                 self.best_mean_reward = float(np.max([np.mean(r) for r in self.history["results"]]))
+            if self.history.get("timesteps"):
+                self.last_eval_steps = int(self.history["timesteps"][-1])
+
+    def _on_training_end(self) -> None:
+        if not self.eval_at_end:
+            return
+        # SB3 stops at the end of the rollout that reaches the target: an evaluation at or
+        # past the target is the final one (a run stopped early needs one at its last step)
+        n_agents = getattr(self.model, "n_agents", 1)
+        final = min(self.model._total_timesteps // n_agents, env_steps_of(self.model))
+        if self.last_eval_steps is None or self.last_eval_steps < final:
+            self.evaluate()
 
     def filter_module(self):
         """The frozen filter of the actor's features extractor, or ``None``."""
@@ -230,6 +265,7 @@ class EvalCallback(_EveryEnvSteps):
         record = {
             "timesteps": steps,
             "agent_timesteps": self.model.num_timesteps,
+            "n_episodes": len(episodes),
             "results": rewards,
             "ep_lengths": [int(e["length"]) for e in episodes],
             "detection_rate": [float(e["detection_rate"]) for e in episodes],
@@ -240,9 +276,8 @@ class EvalCallback(_EveryEnvSteps):
             record["filter_ll"] = filter_ll
         for key, value in record.items():
             self.history.setdefault(key, []).append(value)
-        buf = io.BytesIO()
-        np.savez(buf, **{k: np.asarray(v) for k, v in self.history.items()})
-        atomic_write_bytes(self.save_path / "evaluations.npz", buf.getvalue())
+        self.last_eval_steps = steps
+        write_evaluations(self.save_path / "evaluations.npz", self.history)
 
         new_best = means["team_reward"] > self.best_mean_reward
         if new_best:
@@ -260,6 +295,53 @@ class EvalCallback(_EveryEnvSteps):
 
     def _trigger(self, env_steps: int) -> None:
         self.evaluate()
+
+
+def _rows_to_array(rows: list) -> np.ndarray:
+    """One array of a column of evaluations; rows of different lengths padded with NaN."""
+    if any(np.ndim(r) == 0 for r in rows) or len({len(r) for r in rows}) <= 1:
+        return np.asarray(rows)  # scalars, or rows of one length: exact dtypes
+    out = np.full((len(rows), max(len(r) for r in rows)), np.nan)
+    for i, row in enumerate(rows):
+        out[i, : len(row)] = row
+    return out
+
+
+def write_evaluations(path: str | os.PathLike, history: dict[str, list]) -> Path:
+    """Write ``evaluations.npz`` atomically (ragged per-episode rows padded with NaN).
+
+    :param path: the file.
+    :param history: one list per key, one entry per evaluation (a list for the per-episode keys).
+    """
+    buf = io.BytesIO()
+    np.savez(buf, **{k: _rows_to_array(v) for k, v in history.items()})
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def read_evaluations(path: str | os.PathLike, max_env_steps: int | None = None) -> dict[str, list]:
+    """Read ``evaluations.npz`` back into lists, the NaN padding removed.
+
+    :param path: the file.
+    :param max_env_steps: keep only the evaluations at or before this many env steps.
+    :return: one list per key, one entry per evaluation; the per-episode entries are lists
+        of ``n_episodes`` values of their type (:data:`PER_EPISODE_KEYS`).
+    """
+    with np.load(path) as data:
+        arrays = {k: data[k] for k in data.files}
+    if max_env_steps is not None:
+        keep = arrays["timesteps"] <= max_env_steps
+        arrays = {k: v[keep] for k, v in arrays.items()}
+    # files written before n_episodes existed have rows of one length
+    counts = arrays.get("n_episodes", [np.shape(r)[0] for r in arrays["results"]])
+    history: dict[str, list] = {}
+    for key, rows in arrays.items():
+        if key in PER_EPISODE_KEYS:
+            cast = PER_EPISODE_KEYS[key]
+            history[key] = [[cast(x) for x in row[: int(n)]] for row, n in zip(rows, counts, strict=True)]
+        else:
+            history[key] = rows.tolist()
+    history["n_episodes"] = [int(n) for n in counts]
+    return history
 
 
 def evaluate_filter_episodes(

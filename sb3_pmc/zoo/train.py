@@ -17,23 +17,53 @@ Run folder, as the zoo's (``<name>`` is the block name, e.g. ``FugitiveEscape-v0
         <name>.zip                       final model (also written on Ctrl-C)
         best_model.zip                   best mean evaluation team reward
         rl_model_<env steps>_steps.zip   checkpoints (--save-freq)
-        evaluations.npz                  every evaluation (timesteps in env steps)
+        evaluations.npz                  every evaluation (timesteps in env steps; NaN-padded
+                                         rows if --eval-episodes changed on resume)
         progress_episodes.csv            one line per finished training episode
         replay_buffer.pkl                with --save-replay-buffer
         <name>/config.yml                the hyperparameters used (env steps; reloadable)
         <name>/sb3_kwargs.yml            the same in SB3's units, for reading
-        <name>/args.yml                  the command-line arguments (seed included)
+        <name>/args.yml                  the original run's flags (seed included; --resume
+                                         restores them)
         <name>/command.txt               the command (resumes appended)
     <tensorboard log>/<name>/MADDPG_<n>/ TensorBoard events (MATD3_<n> for matd3)
 
-Ctrl-C saves ``<name>.zip`` atomically and returns normally; ``--resume`` continues the
-newest run of ``<name>`` from its most advanced saved model.
+Evaluations: every ``--eval-freq`` env steps, and once more when training ends unless one
+fell at or past the target ``n_timesteps`` (SB3 stops up to one rollout past it), so every
+finished run has ``evaluations.npz`` and ``best_model.zip`` (``--eval-freq -1``: none at all).
+
+Ctrl-C saves ``<name>.zip`` atomically and returns normally, without the final evaluation
+(``best_model.zip`` is the best of the evaluations done so far).
+
+``--resume`` continues the newest run of ``<name>`` (under ``-f``/``--algo``, named by
+``--env``/``--variant``: give those as for the original run) from its most advanced saved
+model, with the run's own flags:
+
+- restored from ``<name>/args.yml`` (:data:`RESTORED_ON_RESUME`): ``--eval-freq``,
+  ``--eval-episodes``, ``--save-freq``, ``--save-replay-buffer``, ``-tb``, ``--vec-env``,
+  ``--device``, ``--num-threads``, ``--log-interval``, ``--verbose``, ``--progress``. Given
+  again, a flag overrides the saved value for this session (one log line each, e.g.
+  ``--eval-episodes: 2 (saved) -> 4 (given)``); ``args.yml`` keeps the original values, so
+  the next ``--resume`` goes back to them.
+- defining the run (:data:`FIXED_ON_RESUME`): ``--seed``, ``-conf``, ``-params``,
+  ``--env-kwargs``, ``--n-envs`` come from the run (``args.yml``, ``config.yml``). Given again
+  with a value that differs from the run's (for ``-params`` and ``--env-kwargs``: from the
+  values in its ``config.yml``) they are refused (exit status 2); the same values are
+  accepted and change nothing.
+- ``-n`` sets a new target (env steps in all) for this session: a longer run goes on past
+  the original one (``config.yml`` keeps the original target); not given, the target of
+  ``config.yml``.
+
+Numeric flags given with values outside their range (``-n 0``, ``--eval-freq 0``,
+``--n-envs 0``, ...) stop the run at start-up with the rule named; ``-1`` means "never" for
+``--eval-freq`` and ``--save-freq``, as ``--help`` says.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import glob
 import io
 import json
@@ -51,10 +81,11 @@ import torch as th
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_pmc.cli import parse_kwargs
+from sb3_pmc.cli import DEFAULT_NUM_THREADS, parse_kwargs
 from sb3_pmc.evaluate import EVAL_SEED
 from sb3_pmc.maddpg import MADDPG
 from sb3_pmc.provenance import write_text
+from sb3_pmc.safe_load import load_maddpg
 from sb3_pmc.vec_env import make_vec_env
 from sb3_pmc.zoo.callbacks import (
     VALIDATION_SEED,
@@ -83,6 +114,34 @@ TB_NAMES = {"maddpg": "MADDPG", "matd3": "MATD3"}
 #: sb3_pmc.evaluate's test episodes: a training seed range must not overlap them
 TEST_SEEDS = range(EVAL_SEED, EVAL_SEED + 10_000)
 EPISODE_CSV = "progress_episodes.csv"
+#: --resume: flags restored from the run's args.yml unless given again (then they override it)
+RESTORED_ON_RESUME = (
+    "eval_freq",
+    "eval_episodes",
+    "save_freq",
+    "save_replay_buffer",
+    "tensorboard_log",
+    "vec_env",
+    "device",
+    "num_threads",
+    "log_interval",
+    "verbose",
+    "progress",
+)
+#: --resume: flags that define the run; refused when given with another value than the run's
+FIXED_ON_RESUME = ("seed", "conf_file", "hyperparams", "env_kwargs", "n_envs")
+#: --resume: flags that find the run (or extend it, -n), or exclude --resume (-i)
+OWN_ON_RESUME = ("algo", "env", "variant", "log_folder", "n_timesteps", "resume", "trained_agent")
+RESUME_HELP = """\
+--resume continues the newest run of the block (give -f, --algo, --env and --variant
+as for the original run) with the flags it was started with (its args.yml):
+  --eval-freq, --eval-episodes, --save-freq, --save-replay-buffer, -tb, --vec-env,
+  --device, --num-threads, --log-interval, --verbose, --progress: restored; given
+  again, they override the saved values for this session (one log line each);
+  --seed, -conf, -params, --env-kwargs, --n-envs: they define the run; refused with
+  a value that differs from the run's;
+  -n: a new target in env steps (default: the run's).
+"""
 
 
 class ConfigError(ValueError):
@@ -91,37 +150,64 @@ class ConfigError(ValueError):
 
 def build_parser(prog: str = "python -m sb3_pmc.train") -> argparse.ArgumentParser:
     """The zoo's flags (step counts in env steps)."""
-    p = argparse.ArgumentParser(prog=prog, description="Train MADDPG / MATD3 from a zoo-style YAML config.")
+    p = argparse.ArgumentParser(
+        prog=prog,
+        description="Train MADDPG / MATD3 from a zoo-style YAML config.",
+        epilog=RESUME_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument(
         "--algo", default="maddpg", choices=sorted(ALGO_PRESETS), help="matd3 = MADDPG + TD3 tricks"
     )
     p.add_argument("--env", default="FugitiveEscape-v0", help="env id, or env id + '-<variant>'")
     p.add_argument("--variant", default=None, help="config block <env>-<variant>, e.g. BaseObs, PMC-Heu")
     p.add_argument("-conf", "--conf-file", default=None, help=f"YAML config (default {DEFAULT_CONF})")
-    p.add_argument("-n", "--n-timesteps", type=int, default=-1, help="env steps (overrides the config)")
-    p.add_argument("--seed", type=int, default=-1, help="seed (-1: random)")
+    p.add_argument(
+        "-n", "--n-timesteps", type=int, default=None, help="env steps, > 0 (default: the config's)"
+    )
+    p.add_argument("--seed", type=int, default=-1, help="seed, >= 0 (-1: random)")
     p.add_argument("-f", "--log-folder", default="logs", help="log folder")
     p.add_argument("-tb", "--tensorboard-log", default="", help="TensorBoard folder ('' for none)")
-    p.add_argument("--eval-freq", type=int, default=50_000, help="evaluate every N env steps (-1: never)")
-    p.add_argument("--eval-episodes", type=int, default=5, help="episodes per evaluation")
-    p.add_argument("--save-freq", type=int, default=50_000, help="checkpoint every N env steps (-1: never)")
-    p.add_argument("--save-replay-buffer", action="store_true", help="save the replay buffer with the model")
+    p.add_argument(
+        "--eval-freq",
+        type=int,
+        default=50_000,
+        help="evaluate every N >= 1 env steps and at the end (-1: never)",
+    )
+    p.add_argument("--eval-episodes", type=int, default=5, help="episodes per evaluation, >= 1")
+    p.add_argument(
+        "--save-freq", type=int, default=50_000, help="checkpoint every N >= 1 env steps (-1: never)"
+    )
+    p.add_argument(
+        "--save-replay-buffer",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="save the replay buffer with the model",
+    )
     p.add_argument("--env-kwargs", nargs="+", default=[], metavar="KEY:VALUE", help="env arguments")
     p.add_argument(
         "-params", "--hyperparams", nargs="+", default=[], metavar="KEY:VALUE", help="config overrides"
     )
     p.add_argument("-i", "--trained-agent", default="", help="start from this model .zip (a new run)")
-    p.add_argument("--resume", action="store_true", help="continue the newest run from its last save")
-    p.add_argument("--n-envs", type=int, default=None, help="env copies (overrides the config)")
+    p.add_argument(
+        "--resume", action="store_true", help="continue the newest run from its last save, with its flags"
+    )
+    p.add_argument("--n-envs", type=int, default=None, help="env copies, >= 1 (overrides the config)")
     p.add_argument(
         "--vec-env", default="dummy", choices=["dummy", "subproc"], help="copies in this process or not"
     )
     p.add_argument("--device", default="auto", help="torch device")
-    p.add_argument("--num-threads", type=int, default=-1, help="torch threads (-1: torch's default)")
     p.add_argument(
-        "--log-interval", type=int, default=-1, help="print every N training episodes (-1: n_envs)"
+        "--num-threads",
+        type=int,
+        default=DEFAULT_NUM_THREADS,
+        help=f"torch threads, >= 1 (default {DEFAULT_NUM_THREADS}: fastest for these small networks; "
+        "-1: torch's default)",
     )
-    p.add_argument("--verbose", type=int, default=1, help="0: quiet, 1: info")
+    p.add_argument(
+        "--log-interval", type=int, default=-1, help="print every N >= 1 training episodes (-1: n_envs)"
+    )
+    p.add_argument("--verbose", type=int, default=1, choices=[0, 1, 2], help="0: quiet, 1: info, 2: debug")
     p.add_argument(
         "-P",
         "--progress",
@@ -130,6 +216,122 @@ def build_parser(prog: str = "python -m sb3_pmc.train") -> argparse.ArgumentPars
         help="progress bar (default: on a TTY)",
     )
     return p
+
+
+def given_flags(argv: Sequence[str], parser: argparse.ArgumentParser | None = None) -> set[str]:
+    """The destinations of the flags ``argv`` names, whatever their value (a flag given with
+    its default value counts as given).
+
+    :param argv: the arguments.
+    :param parser: the parser (default :func:`build_parser`'s); its defaults are changed.
+    """
+    parser = parser or build_parser()
+    for action in parser._actions:  # no public API lists them; SUPPRESS: absent unless given
+        action.default = argparse.SUPPRESS
+    return set(vars(parser.parse_args(argv)))
+
+
+def _option(dest: str) -> str:
+    """The long option of a destination (``eval_episodes`` -> ``--eval-episodes``)."""
+    for action in build_parser()._actions:
+        if action.dest == dest:
+            return next(o for o in action.option_strings if o.startswith("--"))
+    raise KeyError(dest)
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, str):
+        return shlex.quote(value)
+    if isinstance(value, dict | list):
+        return yaml.safe_dump(value, default_flow_style=True, width=10_000).strip()
+    return "unset" if value is None else str(value)
+
+
+#: (destination, accepts the value, the rule); -1 keeps its meaning where --help gives one
+_FLAG_RULES = (
+    ("n_timesteps", lambda v: v is None or v > 0, "> 0 env steps (leave -n out for the config's)"),
+    ("seed", lambda v: v >= -1, ">= 0, or -1 (random)"),
+    ("eval_freq", lambda v: v == -1 or v >= 1, ">= 1 env steps, or -1 (never)"),
+    ("eval_episodes", lambda v: v >= 1, ">= 1"),
+    ("save_freq", lambda v: v == -1 or v >= 1, ">= 1 env steps, or -1 (never)"),
+    ("n_envs", lambda v: v is None or v >= 1, ">= 1"),
+    ("num_threads", lambda v: v == -1 or v >= 1, ">= 1, or -1 (torch's default)"),
+    ("log_interval", lambda v: v == -1 or v >= 1, ">= 1 episodes, or -1 (n_envs)"),
+)
+
+
+def check_flags(args: argparse.Namespace) -> None:
+    """Refuse numeric flags outside their range.
+
+    :param args: the parsed flags.
+    :raises ValueError: the first bad flag, with its rule.
+    """
+    for dest, ok, rule in _FLAG_RULES:
+        value = getattr(args, dest)
+        if not ok(value):
+            raise ValueError(f"{_option(dest)} {value}: must be {rule}")
+
+
+def _conf_path(conf: str | None) -> Path:
+    return Path(conf or DEFAULT_CONF).resolve()
+
+
+def _dotted(mapping: Any, key: str) -> Any:
+    """``mapping["a"]["b"]`` for ``key`` ``"a.b"`` (``None`` where absent)."""
+    for part in key.split("."):
+        if not isinstance(mapping, dict) or part not in mapping:
+            return None
+        mapping = mapping[part]
+    return mapping
+
+
+def _restore_flags(
+    args: argparse.Namespace, given: set[str], saved: dict[str, Any], hp: dict[str, Any], run_dir: Path
+) -> list[str]:
+    """``--resume``: put the run's flags (``args.yml``) into ``args`` where not given again.
+
+    :param args: the parsed flags (changed in place).
+    :param given: the destinations of the flags given on the command line.
+    :param saved: the run's ``args.yml``.
+    :param hp: the run's ``config.yml``.
+    :param run_dir: the run folder (for the messages).
+    :return: one line per given flag that overrides a saved value.
+    :raises ValueError: a flag of :data:`FIXED_ON_RESUME` that would change the run.
+    """
+    # (flag, given, the run's): compared with what the run used, so repeating the original
+    # flags (or -params / --env-kwargs that match its config.yml) is accepted
+    changes = []
+    if "seed" in given and args.seed != int(saved["seed"]):
+        changes.append(("--seed", str(args.seed), str(saved["seed"])))
+    if "conf_file" in given and _conf_path(args.conf_file) != _conf_path(saved.get("conf_file")):
+        changes.append(("--conf-file", _fmt(args.conf_file), _fmt(str(_conf_path(saved.get("conf_file"))))))
+    if "n_envs" in given and args.n_envs != hp.get("n_envs", 1):
+        changes.append(("--n-envs", str(args.n_envs), f"n_envs: {hp.get('n_envs', 1)}"))
+    for flag, items, base in (
+        ("--hyperparams", args.hyperparams, hp),
+        ("--env-kwargs", args.env_kwargs, hp.get("env_kwargs") or {}),
+    ):
+        for key, value in _kwargs(items, flag).items():
+            if value != _dotted(base, key):
+                changes.append((flag, f"{key}:{_fmt(value)}", f"{key}: {_fmt(_dotted(base, key))}"))
+    if changes:
+        flag, mine, theirs = changes[0]
+        raise ValueError(
+            f"--resume: {flag} {mine} given, but {run_dir} has {theirs}; {flag} defines the run "
+            "and cannot change on resume (leave it out)"
+        )
+    args.seed = int(saved["seed"])
+    overrides = []
+    for dest in RESTORED_ON_RESUME:
+        if dest not in saved:  # an args.yml of an older version: the parser's default
+            continue
+        if dest not in given:
+            setattr(args, dest, saved[dest])
+        elif getattr(args, dest) != saved[dest]:
+            overrides.append(
+                f"{_option(dest)}: {_fmt(saved[dest])} (saved) -> {_fmt(getattr(args, dest))} (given)"
+            )
+    return overrides
 
 
 def get_latest_run_id(log_path: str | os.PathLike, name: str) -> int:
@@ -219,37 +421,48 @@ def main(argv: Sequence[str] | None = None, callbacks: Sequence[BaseCallback] | 
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
     try:
-        setup = _setup(args)
+        setup = _setup(args, given_flags(argv))
     except ValueError as err:
         raise ConfigError(str(err)) from None
-    name, run_dir, hp, seed, resume_from, resume_buffer = setup
     if args.num_threads > 0:
         th.set_num_threads(args.num_threads)
+    hp = setup.hp
     n_envs = hp.get("n_envs", 1)
     num_cpus = min(n_envs, os.cpu_count() or 1) if args.vec_env == "subproc" else 0
-    venv = make_vec_env(n_copies=n_envs, env_kwargs=hp.get("env_kwargs"), seed=seed, num_cpus=num_cpus)
+    venv = make_vec_env(n_copies=n_envs, env_kwargs=hp.get("env_kwargs"), seed=setup.seed, num_cpus=num_cpus)
     try:
         try:
             resolved = resolve(hp, venv.n_agents, venv.layout, int(np.prod(venv.action_space.shape)))
         except ValueError as err:
-            raise ConfigError(f"{run_dir.name}: {err}") from None
-        return _train(
-            args, argv, name, run_dir, hp, resolved, venv, seed, resume_from, resume_buffer, callbacks
-        )
+            raise ConfigError(f"{setup.run_dir.name}: {err}") from None
+        return _train(args, argv, setup, resolved, venv, callbacks)
     finally:
         venv.close()
 
 
-def _setup(args: argparse.Namespace) -> tuple[str, Path, dict[str, Any], int, Path | None, Path | None]:
-    """Check the flags, read and check the config; no env, no model yet.
+@dataclasses.dataclass
+class _Setup:
+    """What :func:`_setup` found: the run and, for ``--resume``, where it goes on from."""
 
-    :return: block name, run folder, validated hyperparameters, seed, and for ``--resume``
-        the model and replay buffer to continue from.
+    name: str  #: the block name
+    run_dir: Path
+    hp: dict[str, Any]  #: validated hyperparameters
+    seed: int
+    resume_from: Path | None = None  #: the model to continue
+    resume_buffer: Path | None = None  #: its replay buffer, if saved
+    overrides: list[str] = dataclasses.field(default_factory=list)  #: resume flags given anew
+
+
+def _setup(args: argparse.Namespace, given: set[str]) -> _Setup:
+    """Check the flags, read and check the config; no env, no model yet. With ``--resume``,
+    ``args`` gets the run's flags (see :func:`_restore_flags`).
+
+    :param args: the parsed flags.
+    :param given: the destinations of the flags given on the command line.
     """
     if args.resume and args.trained_agent:
         raise ValueError("--resume and --trained-agent exclude each other")
-    if args.eval_episodes < 1:
-        raise ValueError(f"--eval-episodes must be >= 1, got {args.eval_episodes}")
+    check_flags(args)
     if args.trained_agent and not os.path.isfile(args.trained_agent):
         raise ValueError(f"--trained-agent {args.trained_agent!r}: no such file")
     name = run_name(args.env, args.variant)[2]
@@ -257,7 +470,7 @@ def _setup(args: argparse.Namespace) -> tuple[str, Path, dict[str, Any], int, Pa
     overrides = _kwargs(args.hyperparams, "--hyperparams")
 
     log_path = Path(args.log_folder) / args.algo
-    resume_from, resume_buffer = None, None
+    resume_from, resume_buffer, notes = None, None, []
     if args.resume:
         run_id = get_latest_run_id(log_path, name)
         if run_id == 0:
@@ -267,10 +480,12 @@ def _setup(args: argparse.Namespace) -> tuple[str, Path, dict[str, Any], int, Pa
             raise ValueError(f"--resume: {run_dir / name} has no config.yml and args.yml")
         saved = yaml.safe_load((run_dir / name / "config.yml").read_text())
         saved_args = yaml.safe_load((run_dir / name / "args.yml").read_text())
-        if args.n_timesteps > 0:
+        notes = _restore_flags(args, given, saved_args, saved, run_dir)
+        if args.n_timesteps is not None and args.n_timesteps != saved.get("n_timesteps"):
+            notes.append(f"--n-timesteps: {saved.get('n_timesteps')} (saved) -> {args.n_timesteps} (given)")
             saved["n_timesteps"] = args.n_timesteps
         hp = validate_hyperparams(saved, f"{run_dir / name / 'config.yml'}")
-        seed = int(saved_args["seed"])
+        seed = args.seed
         resume_from, resume_buffer = last_saved_model(run_dir, name)
     else:
         conf = args.conf_file or str(DEFAULT_CONF)
@@ -281,23 +496,27 @@ def _setup(args: argparse.Namespace) -> tuple[str, Path, dict[str, Any], int, Pa
             block["env_kwargs"] = {**(block.get("env_kwargs") or {}), **env_kwargs}
         if args.n_envs is not None:
             block["n_envs"] = args.n_envs
-        if args.n_timesteps > 0:
+        if args.n_timesteps is not None:
             block["n_timesteps"] = args.n_timesteps
         hp = validate_hyperparams(block, f"{conf} [{name}]")
         seed = args.seed if args.seed >= 0 else int(np.random.default_rng().integers(1_000, 90_000))
         run_dir = log_path / f"{name}_{get_latest_run_id(log_path, name) + 1}"
     _check_seed(seed, hp.get("n_envs", 1), args.eval_episodes)
-    return name, run_dir, hp, seed, resume_from, resume_buffer
+    return _Setup(name, run_dir, hp, seed, resume_from, resume_buffer, notes)
 
 
-def _train(args, argv, name, run_dir, hp, resolved, venv, seed, resume_from, resume_buffer, extra) -> Path:
+def _train(args, argv, setup: _Setup, resolved, venv, extra) -> Path:
+    name, run_dir, hp, seed = setup.name, setup.run_dir, setup.hp, setup.seed
+    resume_from, resume_buffer = setup.resume_from, setup.resume_buffer
     params_dir = run_dir / name
     tb = os.path.join(args.tensorboard_log, name) if args.tensorboard_log else None
     model_kwargs = dict(resolved.model_kwargs)
     if resume_from is not None:
         load_kwargs = {"device": args.device, **({"tensorboard_log": tb} if tb else {})}
-        model = MADDPG.load(resume_from, env=venv, **load_kwargs)
+        model = load_maddpg(resume_from, env=venv, **load_kwargs)
         print(f"Resuming {run_dir} from {resume_from} ({model.env_steps} env steps)")
+        for line in setup.overrides:
+            print(line)
         if resume_buffer is not None:
             model.load_replay_buffer(resume_buffer)
         else:
@@ -312,7 +531,7 @@ def _train(args, argv, name, run_dir, hp, resolved, venv, seed, resume_from, res
         if args.trained_agent:
             # the config's hyperparameters, the agent's networks (as the zoo's -i)
             overrides = {k: v for k, v in model_kwargs.items() if k not in ("policy", "policy_kwargs")}
-            model = MADDPG.load(
+            model = load_maddpg(
                 args.trained_agent,
                 env=venv,
                 device=args.device,
@@ -359,12 +578,12 @@ def _train(args, argv, name, run_dir, hp, resolved, venv, seed, resume_from, res
     if resolved.noise_schedule is not None:
         own.append(NoiseDecayCallback(resolved.noise_schedule, resolved.noise_decay_fraction))
     own.append(EpisodeLogCallback(run_dir / EPISODE_CSV, n_agents, start_episode))
+    evaluator = None
     if args.eval_freq > 0:
-        own.append(
-            EvalCallback(
-                args.eval_freq, args.eval_episodes, resolved.env_kwargs, run_dir, verbose=args.verbose
-            )
+        evaluator = EvalCallback(
+            args.eval_freq, args.eval_episodes, resolved.env_kwargs, run_dir, verbose=args.verbose
         )
+        own.append(evaluator)
     if args.save_freq > 0:
         own.append(
             CheckpointCallback(args.save_freq, run_dir, "rl_model", args.save_replay_buffer, args.verbose)
@@ -388,6 +607,8 @@ def _train(args, argv, name, run_dir, hp, resolved, venv, seed, resume_from, res
         )
     except KeyboardInterrupt:
         print(f"\nInterrupted at {model.env_steps} env steps: saving the model")
+        if evaluator is not None:
+            evaluator.eval_at_end = False  # Ctrl-C means stop now: no final evaluation
         for cb in own:  # SB3 skips on_training_end when learn() raises
             cb.on_training_end()
     path = atomic_save_model(model, run_dir / f"{name}.zip")
