@@ -29,8 +29,8 @@ def parse_kwargs(items: list[str] | None) -> dict[str, Any]:
 
 
 #: torch threads of every ``python -m sb3_pmc.*`` command unless ``--num-threads`` says
-#: otherwise. The networks here are small: one thread was 4.7x faster than two on SAC with
-#: the filter extractor on this 2-core machine, and far more when the other core is busy
+#: otherwise. The networks here are small: on an idle 2-core machine two threads took
+#: 0.84x-1.12x the time of one, and 2x-6x as long when another process held a core
 #: (``python -m sb3_pmc.bench threads``, ``results/bench_threads.json``).
 DEFAULT_NUM_THREADS = 1
 
