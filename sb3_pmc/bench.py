@@ -6,8 +6,11 @@ commands' default of one torch thread.
 
 ``train`` measures MADDPG training throughput (see :mod:`sb3_pmc.train_bench`).
 
-``filters`` trains every filter on the random and the heuristic dataset and writes the
-paper's Tables 1 and 2 for our data (see :mod:`sb3_pmc.filter_tables`).
+``filters`` fits every filter on the random and the heuristic dataset (PMC and FC with 3
+seeds, the PMC ablation) and writes the paper's Tables 1 and 2 for our data, the ablation
+and the split by time since the last detection (see :mod:`sb3_pmc.filter_tables`). Each
+finished fit leaves a record under ``results/filter_fits/``: run it again and it goes on
+where it stopped (``--time-limit MINUTES`` stops starting new fits).
 
 ``env`` measures, each as the median of ``--repeats`` runs in one process:
 
@@ -139,8 +142,14 @@ def main(argv: list[str] | None = None) -> None:
     p_f.add_argument("--test-episodes", type=int, default=100)
     p_f.add_argument("--workers", type=int, default=1, help="processes for dataset collection")
     p_f.add_argument("--conf", default=None, help="filters YAML (default zoo_configs/filters.yml)")
-    p_f.add_argument("--seed", type=int, default=0)
-    p_f.add_argument("--tensorboard-log", default=None)
+    p_f.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="fitting seeds")
+    p_f.add_argument("--seq-seeds", type=int, default=1, help="how many seeds the sequence models get")
+    p_f.add_argument(
+        "--ablation", nargs="*", default=["heuristic"], help="datasets of the PMC ablation table"
+    )
+    p_f.add_argument("--records", default=None, help="fit records (default OUT_DIR/filter_fits)")
+    p_f.add_argument("--jobs", type=int, default=2, help="fits at a time (one torch thread each)")
+    p_f.add_argument("--time-limit", type=float, default=None, help="minutes; start no fit after")
     p_rt = sub.add_parser("filters-rt", help="re-time every fitted filter (RT) in one quiet process")
     p_rt.add_argument("--data-dir", default="data")
     p_rt.add_argument("--ckpt-dir", default=None, help="default DATA_DIR/filters")
@@ -203,18 +212,37 @@ def main(argv: list[str] | None = None) -> None:
 
         if args.budget <= 0 or args.train_episodes < 2 or args.test_episodes < 1:
             parser.error("--budget must be > 0, --train-episodes >= 2, --test-episodes >= 1")
+        if args.jobs < 1 or (args.time_limit is not None and args.time_limit <= 0):
+            parser.error("--jobs must be >= 1 and --time-limit > 0")
         models = tuple(args.models or MODELS)
+        unknown = [m for m in models if m not in MODELS]
+        if unknown:
+            parser.error(f"--models: unknown {unknown}; choose from {list(MODELS)}")
         t0 = time.perf_counter()
-        results = build_tables(
-            args.data_dir, args.ckpt_dir, args.out_dir, models, tuple(args.policies), args.budget,
-            args.train_episodes, args.test_episodes, args.conf, args.workers, args.seed,
-            args.tensorboard_log,
-        )  # fmt: skip
+        try:
+            results = build_tables(
+                args.data_dir, args.ckpt_dir, args.out_dir, models, tuple(args.policies), args.budget,
+                args.train_episodes, args.test_episodes, args.conf, args.workers, tuple(args.seeds),
+                args.seq_seeds, tuple(args.ablation), args.records, args.jobs,
+                None if args.time_limit is None else 60 * args.time_limit,
+            )  # fmt: skip
+        except ValueError as err:
+            parser.error(str(err))
+        fits = results["fits"]
+        print(
+            f"fits: {fits['fitted']} fitted now, {fits['reused']} reused from their records, {fits['left']} left"
+        )
+        if not results["complete"]:
+            print(f"stopped at the time limit; run the same command again for the {fits['left']} fits left")
+            return
         for policy in args.policies:
-            print(f"\n{policy} dataset (test split):")
-            print(f"{'filter':<10}{'RT (s)':>11}{'LL':>9}{'ADE':>9}{'CTP':>8}")
+            print(f"\n{policy} dataset (test split, mean over seeds):")
+            print(f"{'filter':<10}{'seeds':>6}{'RT (s)':>11}{'LL':>9}{'ADE':>9}{'CTP':>8}")
             for r in results[policy]:
-                print(f"{r['label']:<10}{r['rt_s']:>11.2e}{r['ll']:>9.3f}{r['ade']:>9.4f}{r['ctp']:>8.3f}")
+                print(
+                    f"{r['label']:<10}{r['n_seeds']:>6}{r['rt_s']:>11.2e}{r['ll']:>9.3f}{r['ade']:>9.4f}"
+                    f"{r['ctp']:>8.3f}"
+                )
         print(f"\nwrote the tables under {args.out_dir}/ in {time.perf_counter() - t0:.0f} s")
 
     if args.what == "env":

@@ -47,6 +47,7 @@ from torch import nn
 
 from fugitive_escape.observation import BASE_FIELDS, DETECTION_RECORD, ObservationLayout
 from sb3_pmc.filters import FILTERS, BaseFilter, FilterCheckpointError, UnfinishedFitError, load_filter
+from sb3_pmc.filters.base import CHECKPOINT_FORMAT, upgrade_spec
 
 VARIANTS: tuple[str, ...] = ("base", "detections", "filter")
 # What the "detections" variant appends to the base observation, in this order
@@ -64,13 +65,16 @@ def _check_variant(variant: str) -> None:
 
 
 def filter_spec_of(model: BaseFilter, with_weights: bool = False) -> dict[str, Any]:
-    """What rebuilds ``model``'s architecture: ``{"arch", "hparams", "layout"}`` (plain types).
+    """What rebuilds ``model``'s architecture: ``{"format", "arch", "hparams", "layout"}``
+    (plain types). A spec without ``"format"`` (SB3 zips saved before filter checkpoint
+    format 2) is rebuilt as that format's architecture (:func:`sb3_pmc.filters.base.upgrade_spec`).
 
     :param model: a filter.
     :param with_weights: add its ``"state_dict"`` too (tensors: keep it out of SB3's
         ``policy_kwargs``, the zip carries the weights anyway).
     """
     spec: dict[str, Any] = {
+        "format": CHECKPOINT_FORMAT,
         "arch": model.arch,
         "hparams": dict(model.hparams),
         "layout": model.layout.to_dict(),
@@ -275,7 +279,8 @@ class FilterFeaturesExtractor(BaseFeaturesExtractor):
 
     @staticmethod
     def _filter_from_spec(spec: dict, layout: ObservationLayout) -> BaseFilter:
-        arch = spec.get("arch")
+        # a spec saved before format 2 records no format: its "pmc" is now "pmc_v1"
+        arch, hparams = upgrade_spec(spec.get("arch"), spec.get("hparams"), spec.get("format"))
         if arch not in FILTERS:
             raise FilterCheckpointError(f"unknown filter architecture {arch!r}; known: {sorted(FILTERS)}")
         cls = FILTERS[arch]
@@ -290,7 +295,7 @@ class FilterFeaturesExtractor(BaseFeaturesExtractor):
                 f"filter_spec was recorded with observation layout {spec_layout!r}, which does not "
                 f"match the env's {layout!r}; retrain the filter for this env"
             )
-        return cls(layout, **spec.get("hparams", {}))
+        return cls(layout, **hparams)
 
     # -- nn.Module -----------------------------------------------------------------------
     def train(self, mode: bool = True) -> FilterFeaturesExtractor:

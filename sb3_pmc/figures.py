@@ -5,6 +5,8 @@
   rolling mean, then averaged over the seeds with a min..max band; a second panel shows the
   detection rate the same way. Read from the ``progress_episodes.csv`` files that
   :mod:`sb3_pmc.zoo.train` writes, one per training seed.
+- :func:`dt_split_figure` (Tables 1-2 split by time since the last detection): LL and ADE
+  of every filter per bin of steps since the team's last detection, one column per dataset.
 - :func:`metric_bars` (Table 3 as a figure): detection rate, closest distance and reward
   of each evaluated team as bars with their standard deviation, learning teams
   (``...+MADDPG``) coloured apart from the scripted ones, optionally with the paper's
@@ -191,6 +193,49 @@ def training_curves(
     axes[0].set_title("Total team reward during training (mean, min..max over seeds)")
     axes[1].set_title("Detection rate during training (mean, min..max over seeds)")
     axes[0].legend(loc="best", fontsize="small")
+    return _save_figure(fig, path, dpi)
+
+
+# -- filters by time since the last detection ------------------------------------------
+def dt_split_figure(
+    rows_by_dataset: Mapping[str, Sequence[dict]], path: str | Path, *, dpi: int = DPI
+) -> Path:
+    """LL (top) and ADE (bottom) of every filter per bin of time since the last detection,
+    one column per dataset, grouped bars, the bins' share of the rows under their labels.
+
+    :param rows_by_dataset: dataset -> table rows with ``label`` and ``by_dt`` (bin ->
+        ``{"share", "ll", "ade"}``), as :func:`sb3_pmc.filter_tables.build_tables` returns.
+    :param path: the PNG to write.
+    :param dpi: resolution of the PNG.
+    :return: ``path``.
+    :raises ValueError: no dataset or no rows.
+    """
+    if not rows_by_dataset or not all(rows_by_dataset.values()):
+        raise ValueError("dt_split_figure needs rows for at least one dataset")
+    datasets = list(rows_by_dataset)
+    fig = _figure((5.5 * len(datasets) + 1.0, 6.4))
+    axes = np.asarray(fig.subplots(2, len(datasets), squeeze=False))
+    for col, dataset in enumerate(datasets):
+        rows = list(rows_by_dataset[dataset])
+        bins = list(rows[0]["by_dt"])
+        x = np.arange(len(bins))
+        width = 0.8 / len(rows)
+        for row_i, (metric, title) in enumerate((("ll", "LL ↑"), ("ade", "ADE ↓"))):
+            ax = axes[row_i, col]
+            for i, r in enumerate(rows):
+                values = [r["by_dt"][b][metric] for b in bins]
+                ax.bar(
+                    x - 0.4 + (i + 0.5) * width, values, width, label=r["label"], edgecolor="black", lw=0.4
+                )
+            shares = [rows[0]["by_dt"][b]["share"] for b in bins]
+            ax.set_xticks(x, [f"{b}\n({s:.0%} of rows)" for b, s in zip(bins, shares, strict=True)])
+            ax.set_title(f"{dataset} dataset: {title}")
+            ax.axhline(0.0, color="black", lw=0.6)
+            ax.grid(axis="y", alpha=0.3)
+        axes[1, col].set_xlabel("steps since the team's last detection")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncols=len(labels), fontsize="small")
+    fig.suptitle("Filters by time since the last detection (test split, mean over seeds)")
     return _save_figure(fig, path, dpi)
 
 

@@ -1,20 +1,35 @@
-"""The paper's Tables 1 and 2 on our data: every filter trained on the random and on the
-heuristic dataset, scored on the test split (``python -m sb3_pmc.bench filters``).
+"""The paper's Tables 1 and 2 on our data, the PMC ablation and the split by time since the
+last detection (``python -m sb3_pmc.bench filters``).
 
 Datasets (collected if absent, reused if present with the same seeds): training episodes
 seeded ``0 .. n_train - 1``, test episodes ``500 .. 500 + n_test - 1`` (published: 300 and
-100). Each model is fitted with its block of ``zoo_configs/filters.yml`` (epochs scaled by
-``budget``), its best checkpoint (validation NLL) is scored on the test split for LL, ADE
-and CTP, and timed for RT (median no-grad forward time of one batch of 128, one thread, after all
-fits so that no training shares the CPU).
-The tables are written as markdown and CSV next to the paper's numbers, with a check of
-the paper's claim: PMC best on LL, ADE and CTP, FC the closest baseline.
+100). The fits are :mod:`sb3_pmc.filter_fits`' plan: PMC and both FCs with every fitting
+seed, the sequence models with the first ``seq_seeds``, the ablation rows on the ablation
+datasets; each finished fit leaves a committed record, so the command resumes where it
+stopped (``--time-limit`` stops starting fits). Once every fit has its record it writes:
+
+- ``table1_filters_random.{md,csv}``, ``table2_filters_heuristic.{md,csv}``: mean ± std over
+  seeds of LL, ADE and CTP on the test split, the seed count, RT, the paper's numbers, and
+  a claim check (PMC vs FC beyond the seeds' spread: PMC's worst seed better than FC's
+  best);
+- ``filter_ablation.{md,csv}``: the authors' PMC and each single change back;
+- ``filter_dt_split.{md,csv}`` and ``figures/filter_dt_split.png``: LL and ADE per bin of
+  time since the last detection, for every model;
+- ``filters_<datasets>.json``: every number.
+
+FC is the better of its two mean parametrisations (sigmoid, clipped linear) by mean
+*validation* NLL over seeds (never by test metrics); both are listed. RT is the median
+no-grad forward time of one batch of 128 test rows, one thread, of a model of each row's
+architecture and hyperparameters, timed in one pass after the fits (the time of a forward
+pass does not depend on the fitted weights: denormals are flushed).
 """
 
 from __future__ import annotations
 
 import csv
 import io
+import shutil
+import statistics
 import time
 from pathlib import Path
 from typing import Any
@@ -32,6 +47,7 @@ TEST_FIRST_SEED = 500
 RT_BATCH = 128
 PAPER = {"random": TABLE1_RANDOM, "heuristic": TABLE2_HEURISTIC}
 TABLE_NAMES = {"random": "table1_filters_random", "heuristic": "table2_filters_heuristic"}
+METRICS = (("ll", "LL ↑", max), ("ade", "ADE ↓", min), ("ctp", "CTP ↑", max))
 
 
 def ensure_dataset(
@@ -70,126 +86,261 @@ def build_tables(
     test_episodes: int = 100,
     conf: str | Path | None = None,
     workers: int = 1,
-    seed: int = 0,
-    tensorboard_log: str | None = None,
+    seeds: tuple[int, ...] = (0, 1, 2),
+    seq_seeds: int = 1,
+    ablation_policies: tuple[str, ...] = ("heuristic",),
+    records_dir: str | Path | None = None,
+    n_jobs: int = 2,
+    time_limit_s: float | None = None,
     progress: bool = True,
-    num_threads: int | None = 1,
+    rt_repeats: int = 200,
 ) -> dict[str, Any]:
-    """Collect, fit, score and write the filter tables; return every number.
+    """Collect the datasets, run the fits that have no record, and, once all have one,
+    write every table; return every number (``{"complete": False, ...}`` while fits are left).
 
     :param data_dir: where the datasets live (collected there if absent).
-    :param ckpt_dir: where the fitted checkpoints go (default ``<data_dir>/filters``).
+    :param ckpt_dir: fitted checkpoints (default ``<data_dir>/filters``): one per fit under
+        ``<dataset>/``, and the first seed's PMC and FC as ``<arch>_<dataset>.pt``.
     :param out_dir: where the tables go.
-    :param models: architectures, in table order.
+    :param models: architectures of Tables 1 and 2, in table order.
     :param policies: datasets (``random`` -> Table 1, ``heuristic`` -> Table 2).
     :param budget: scales every model's epochs (at least 1).
     :param train_episodes: training episodes per dataset.
     :param test_episodes: test episodes per dataset.
     :param conf: the filters YAML (default ``zoo_configs/filters.yml``).
     :param workers: processes for collection.
-    :param seed: training seed.
-    :param tensorboard_log: TensorBoard folder for the fits.
+    :param seeds: fitting seeds of PMC, FC and the ablation rows.
+    :param seq_seeds: how many of ``seeds`` the sequence models are fitted with.
+    :param ablation_policies: datasets that get the ablation table (only those in
+        ``policies`` and only when ``pmc`` is in ``models``).
+    :param records_dir: fit records (default ``<out_dir>/filter_fits``).
+    :param n_jobs: fits run at a time, one torch thread each.
+    :param time_limit_s: start no new fit after this many seconds.
     :param progress: show progress bars.
-    :param num_threads: torch threads while fitting (1 is fastest for these small models on
-        a shared 2-core CPU; ``None`` keeps torch's setting).
+    :param rt_repeats: timed forward passes per RT figure.
     """
-    from sb3_pmc.filters import load_filter
-    from sb3_pmc.filters.fit import evaluate_filter, fit_filter, load_filter_config
-    from sb3_pmc.filters.metrics import forward_time
+    from sb3_pmc.filter_fits import (
+        checkpoint_path,
+        code_fingerprint,
+        job_key,
+        plan_jobs,
+        read_record,
+        record_path,
+        run_jobs,
+    )
     from sb3_pmc.fit_filter import DEFAULT_CONF
 
     prov = provenance()  # the revision that runs, not the one at the end of a long run
     data_dir = Path(data_dir)
     ckpt_dir = Path(ckpt_dir) if ckpt_dir else data_dir / "filters"
+    records_dir = Path(records_dir) if records_dir else Path(out_dir) / "filter_fits"
     conf = conf or DEFAULT_CONF
+    timings: dict[str, float] = {}
+    dirs: dict[str, tuple[str, str]] = {}
+    tests: dict[str, Dataset] = {}
+    for policy in policies:
+        t0 = time.perf_counter()
+        train_dir, test_dir = data_dir / f"{policy}_train", data_dir / f"{policy}_test"
+        ensure_dataset(train_dir, policy, list(range(train_episodes)), workers, progress)
+        test_seeds = list(range(TEST_FIRST_SEED, TEST_FIRST_SEED + test_episodes))
+        tests[policy] = ensure_dataset(test_dir, policy, test_seeds, workers, progress)
+        dirs[policy] = (str(train_dir), str(test_dir))
+        timings[f"datasets_{policy}_s"] = time.perf_counter() - t0
+    ablations = tuple(p for p in ablation_policies if p in policies) if "pmc" in models else ()
+    jobs = plan_jobs(conf, policies, seeds, seq_seeds, ablations, budget, models)
+    first = seeds[0]
+
+    def table_checkpoint(job) -> bool:  # reproduce and the shipped filter need these files
+        return job.seed == first and job.row in ("pmc", "fc_sigmoid", "fc_clip")
+
+    t0 = time.perf_counter()
+    ran = run_jobs(jobs, dirs, ckpt_dir, records_dir, n_jobs, time_limit_s, progress, table_checkpoint)
+    timings["fits_s"] = time.perf_counter() - t0
     results: dict[str, Any] = {
+        "complete": not ran["left"],
         "budget": budget,
         "train_episodes": train_episodes,
         "test_episodes": test_episodes,
+        "seeds": list(seeds),
+        "seq_seeds": seq_seeds,
+        "fits": {k: len(v) for k, v in ran.items()},
+        "left": ran["left"],
+        "timings_s": timings,
     }
-    timings: dict[str, float] = {}
-    rt_jobs: list = []
+    if ran["left"]:
+        return results
+    fingerprint = code_fingerprint()
+    shas = {p: tuple(load_dataset(d).metadata["data_sha256"] for d in dirs[p]) for p in policies}
+    records: dict[str, dict[str, list[dict]]] = {p: {} for p in policies}
+    for job in jobs:
+        rec = read_record(record_path(records_dir, job), job_key(job, *shas[job.dataset], fingerprint))
+        if rec is None:
+            raise RuntimeError(f"fit {job.dataset}/{job.name} has no matching record after running")
+        records[job.dataset].setdefault(job.row, []).append(rec)
     for policy in policies:
-        t0 = time.perf_counter()
-        train = ensure_dataset(
-            data_dir / f"{policy}_train", policy, list(range(train_episodes)), workers, progress
-        )
-        test_seeds = list(range(TEST_FIRST_SEED, TEST_FIRST_SEED + test_episodes))
-        test = ensure_dataset(data_dir / f"{policy}_test", policy, test_seeds, workers, progress)
-        timings[f"datasets_{policy}_s"] = time.perf_counter() - t0
-        rows = []
-        for arch in models:
-            t0 = time.perf_counter()
-            cfg = load_filter_config(conf, arch, {})
-            epochs = max(1, round(cfg["epochs"] * budget))
-            path = ckpt_dir / f"{arch}_{policy}.pt"
-            fit = fit_filter(
-                arch,
-                train,
-                path,
-                cfg["hparams"],
-                epochs=epochs,
-                batch_size=cfg["batch_size"],
-                lr=cfg["lr"],
-                weight_decay=cfg["weight_decay"],
-                patience=cfg["patience"],
-                val_fraction=cfg["val_fraction"],
-                seed=seed,
-                tensorboard_log=tensorboard_log,
-                progress=progress,
-                num_threads=num_threads,
-            )
-            model = load_filter(path)
-            scores = evaluate_filter(model, test)
-            rt_jobs.append((len(rows), policy, model, test))
-            rows.append(
-                {
-                    "model": arch,
-                    "label": FILTER_LABELS.get(arch, arch),
-                    "rt_s": float("nan"),
-                    **{k: scores[k] for k in ("ll", "ade", "ctp")},
-                    "epochs_run": fit.epochs_run,
-                    "best_epoch": fit.best_epoch,
-                    "best_val_nll": fit.best_val_nll,
-                    "checkpoint": str(path),
-                    "fit_s": time.perf_counter() - t0,
-                }
-            )
-            timings[f"fit_{arch}_{policy}_s"] = rows[-1]["fit_s"]
+        rows = table_rows(records[policy], models)
+        for r in rows:
+            r["rt_s"] = time_row(r["arch"], r["hparams"], tests[policy], rt_repeats)
         results[policy] = rows
-    # RT after every fit, all in one pass: no fit shares the CPU with the timing
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        for i, policy, model, test in rt_jobs:
-            x = rt_batch(model, test, np.arange(len(test)))
-            results[policy][i]["rt_s"] = forward_time(model, x, repeats=200, warmup=20)
-    finally:
-        torch.set_num_threads(threads)
-    results["timings_s"] = timings
+        results[f"{policy}_fc_variants"] = [
+            summarise_row(records[policy][k], k) for k in records[policy] if k.startswith("fc_")
+        ]
+        if policy in ablations:
+            results[f"{policy}_ablation"] = ablation_rows(records[policy])
+        for arch in ("pmc", "fc"):  # the tables' checkpoint of each, first seed
+            row = next((r for r in rows if r["model"] == arch), None)
+            if row is not None:
+                job = next(j for j in jobs if j.dataset == policy and j.row == row["row"] and j.seed == first)
+                shutil.copyfile(checkpoint_path(ckpt_dir, job), ckpt_dir / f"{arch}_{policy}.pt")
     write_tables(results, out_dir, policies, prov)
     return results
 
 
+def _mean_std(values: list[float]) -> tuple[float, float]:
+    return float(np.mean(values)), float(np.std(values)) if len(values) > 1 else 0.0
+
+
+def _mean_finite(values: list[float]) -> float:
+    """Mean of the finite values (NaN: a bin without rows), NaN if there are none."""
+    finite = [v for v in values if np.isfinite(v)]
+    return float(np.mean(finite)) if finite else float("nan")
+
+
+def summarise_row(recs: list[dict], row: str) -> dict[str, Any]:
+    """Mean, std, min and max over seeds of one row's records."""
+    job = recs[0]["job"]
+    out: dict[str, Any] = {
+        "row": row,
+        "model": job["arch"] if not row.startswith("fc_") else "fc",
+        "arch": job["arch"],
+        "hparams": job["config"]["hparams"],
+        "seeds": [r["job"]["seed"] for r in recs],
+        "n_seeds": len(recs),
+    }
+    for m, _, _ in METRICS:
+        values = [r["test"][m] for r in recs]
+        out[m], out[f"{m}_std"] = _mean_std(values)
+        out[f"{m}_min"], out[f"{m}_max"] = float(min(values)), float(max(values))
+    out["val_nll"] = float(np.mean([r["fit"]["best_val_nll"] for r in recs]))
+    out["epochs_run"] = statistics.median(r["fit"]["epochs_run"] for r in recs)
+    out["best_epoch"] = statistics.median(r["fit"]["best_epoch"] for r in recs)
+    out["fit_s"] = float(np.mean([r["fit"]["seconds"] for r in recs]))
+    bins = recs[0]["test_by_time_since_detection"]
+    out["by_dt"] = {
+        b: {
+            "share": bins[b]["share"],
+            **{
+                m: _mean_finite([r["test_by_time_since_detection"][b][m] for r in recs])
+                for m in ("ll", "ade")
+            },
+        }
+        for b in bins
+    }
+    return out
+
+
+def table_rows(recs: dict[str, list[dict]], models: tuple[str, ...]) -> list[dict[str, Any]]:
+    """The Table 1/2 rows in ``models`` order; FC = the FC variant of lower validation NLL."""
+    rows = []
+    for arch in models:
+        if arch == "fc":
+            variants = [summarise_row(recs[k], k) for k in ("fc_sigmoid", "fc_clip") if k in recs]
+            row = min(variants, key=lambda r: r["val_nll"])
+        else:
+            row = summarise_row(recs[arch], arch)
+        row["label"] = FILTER_LABELS.get(arch, arch)
+        rows.append(row)
+    return rows
+
+
+def ablation_rows(recs: dict[str, list[dict]]) -> list[dict[str, Any]]:
+    """The ablation rows that have records, in :data:`sb3_pmc.filter_fits.ABLATIONS` order."""
+    from sb3_pmc.filter_fits import ABLATION_LABELS, ABLATIONS
+
+    rows = []
+    for name in ABLATIONS:
+        if name in recs:
+            row = summarise_row(recs[name], name)
+            row["label"] = ABLATION_LABELS[name]
+            rows.append(row)
+    return rows
+
+
+def time_row(arch: str, hparams: dict[str, Any], test: Dataset, repeats: int = 200) -> float:
+    """RT: median forward time of a fresh ``arch`` model on one batch of test rows, one thread."""
+    from sb3_pmc.filters import make_filter
+    from sb3_pmc.filters.metrics import forward_time
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        torch.manual_seed(0)
+        model = make_filter(arch, test.layout, **hparams)
+        return forward_time(model, rt_batch(model, test, np.arange(len(test))), repeats=repeats, warmup=20)
+    finally:
+        torch.set_num_threads(threads)
+
+
 def claim_check(rows: list[dict[str, Any]]) -> list[str]:
-    """Sentences on the paper's claim (PMC best on LL, ADE, CTP; FC the closest baseline)."""
+    """Sentences on the paper's claim: PMC ahead of FC (beyond the seeds' spread: PMC's worst
+    seed better than FC's best), PMC best of all, FC the closest baseline, RT."""
     by = {r["model"]: r for r in rows}
     if "pmc" not in by or len(by) < 2:
         return []
+    pmc = by["pmc"]
     lines = []
-    for metric, better, fmt in (("ll", max, ".3f"), ("ade", min, ".4f"), ("ctp", max, ".3f")):
-        best_other = better((r for r in rows if r["model"] != "pmc"), key=lambda r: r[metric])
-        pmc = by["pmc"][metric]
-        wins = better(pmc, best_other[metric]) == pmc and pmc != best_other[metric]
-        lines.append(
-            f"- {metric.upper()}: PMC {pmc:{fmt}} vs best baseline {best_other['label']} "
-            f"{best_other[metric]:{fmt}}: PMC {'wins' if wins else 'does not win'} "
-            f"(margin {abs(pmc - best_other[metric]):{fmt}})."
-        )
+    if "fc" in by:
+        fc = by["fc"]
+        for m, name, better in METRICS:
+            fmt = ".4f" if m == "ade" else ".3f"
+            worst_pmc = pmc[f"{m}_min"] if better is max else pmc[f"{m}_max"]
+            best_fc = fc[f"{m}_max"] if better is max else fc[f"{m}_min"]
+            ahead = better(pmc[m], fc[m]) == pmc[m] and pmc[m] != fc[m]
+            beyond = better(worst_pmc, best_fc) == worst_pmc and worst_pmc != best_fc
+            verdict = (
+                "ahead beyond the seeds' spread"
+                if beyond
+                else ("ahead, within the spread" if ahead else "behind")
+            )
+            lines.append(
+                f"- {name.split()[0]}: PMC {pmc[m]:{fmt}} ± {pmc[f'{m}_std']:{fmt}} ({pmc['n_seeds']} seeds) vs FC "
+                f"{fc[m]:{fmt}} ± {fc[f'{m}_std']:{fmt}} ({fc['n_seeds']} seeds): PMC {verdict} "
+                f"(PMC's worst seed {worst_pmc:{fmt}}, FC's best {best_fc:{fmt}})."
+            )
     others = [r for r in rows if r["model"] != "pmc"]
-    closest = max(others, key=lambda r: r["ll"])
-    lines.append(f"- Closest baseline on LL: {closest['label']} (the paper: FC).")
+    best_other = max(others, key=lambda r: r["ll"])
+    lines.append(
+        f"- Best on LL: {'PMC' if pmc['ll'] > best_other['ll'] else best_other['label']}; closest "
+        f"baseline on LL: {best_other['label']} (the paper: PMC, then FC)."
+    )
+    if "fc" in by and by["fc"]["rt_s"] > 0:
+        ratio = pmc["rt_s"] / by["fc"]["rt_s"]
+        ok = ratio <= 2 and pmc["rt_s"] < 2e-4
+        lines.append(
+            f"- RT: PMC {pmc['rt_s'] * 1e3:.3f} ms, {ratio:.2f}x FC's "
+            f"({'within' if ok else 'outside'} the target: at most 2x FC and under 0.2 ms)."
+        )
     return lines
+
+
+def _provenance_lines(prov: dict, results: dict) -> list[str]:
+    return [
+        f"Command: `{prov['command']}`  ",
+        f"Git revision: `{prov['git_revision']}`  ",
+        f"Machine: {prov['machine']}  ",
+        f"Date (UTC): {prov['date_utc']}  ",
+        f"Data: {results['train_episodes']} training episodes (seeds 0-{results['train_episodes'] - 1}), "
+        f"{results['test_episodes']} test episodes (seeds {TEST_FIRST_SEED}-"
+        f"{TEST_FIRST_SEED + results['test_episodes'] - 1}); epochs scaled by budget {results['budget']}; "
+        f"fitting seeds {results['seeds']} (sequence models: the first {results['seq_seeds']}). "
+        "Metrics on the test split, mean ± std over seeds. Fits reused from their records "
+        "(`results/filter_fits/`) where nothing they depend on changed.",
+    ]
+
+
+def _pm(row: dict, m: str) -> str:
+    fmt = ".4f" if m == "ade" else ".3f"
+    return f"{row[m]:{fmt}} ± {row[f'{m}_std']:{fmt}}"
 
 
 def _table_markdown(policy: str, rows: list[dict[str, Any]], results: dict, prov: dict) -> str:
@@ -198,39 +349,96 @@ def _table_markdown(policy: str, rows: list[dict[str, Any]], results: dict, prov
     lines = [
         f"# {title} dataset, filter metrics on the test split",
         "",
-        f"Command: `{prov['command']}`  ",
-        f"Git revision: `{prov['git_revision']}`  ",
-        f"Machine: {prov['machine']}  ",
-        f"Date (UTC): {prov['date_utc']}  ",
-        f"Data: {results['train_episodes']} training episodes (seeds 0-{results['train_episodes'] - 1}), "
-        f"{results['test_episodes']} test episodes (seeds {TEST_FIRST_SEED}-"
-        f"{TEST_FIRST_SEED + results['test_episodes'] - 1}); epochs scaled by budget {results['budget']}. "
+        *_provenance_lines(prov, results),
         f"RT: median forward time of one batch of {RT_BATCH}, one CPU thread, timed after all fits.",
         "",
-        "| filter | RT (s) | LL ↑ | ADE ↓ | CTP ↑ | epochs (best) | paper RT | paper LL | paper ADE | paper CTP |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| filter | seeds | RT (s) | LL ↑ | ADE ↓ | CTP ↑ | epochs (best), median | paper RT | paper LL | paper ADE | paper CTP |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         p = paper.get(r["model"])
         ref = f"{p[0]:.2e} | {p[1]:.2f} | {p[2]:.3f} | {p[3]:.3f}" if p else "– | – | – | –"
+        label = r["label"] + (f" ({r['hparams'].get('means')} means)" if r["model"] == "fc" else "")
         lines.append(
-            f"| {r['label']} | {r['rt_s']:.2e} | {r['ll']:.3f} | {r['ade']:.4f} | {r['ctp']:.3f} "
-            f"| {r['epochs_run']} ({r['best_epoch']}) | {ref} |"
+            f"| {label} | {r['n_seeds']} | {r['rt_s']:.2e} | {_pm(r, 'll')} | {_pm(r, 'ade')} | {_pm(r, 'ctp')} "
+            f"| {r['epochs_run']:g} ({r['best_epoch']:g}) | {ref} |"
         )
+    variants = results.get(f"{policy}_fc_variants") or []
+    if len(variants) > 1:
+        lines += ["", "FC's two mean parametrisations (the table's FC: lower mean validation NLL):", ""]
+        lines += [
+            f"- {v['row']}: validation NLL {v['val_nll']:.3f}; test LL {_pm(v, 'll')}, ADE {_pm(v, 'ade')}, "
+            f"CTP {_pm(v, 'ctp')}"
+            for v in variants
+        ]
     check = claim_check(rows)
     if check:
         lines += ["", "The paper's claim on this dataset:", "", *check]
     return "\n".join(lines) + "\n"
 
 
-def _table_csv(rows: list[dict[str, Any]], prov: dict) -> str:
+def _ablation_markdown(policy: str, rows: list[dict[str, Any]], results: dict, prov: dict) -> str:
+    lines = [
+        f"# PMC ablation, {policy} dataset: the authors' layout and each single change back toward our first PMC",
+        "",
+        *_provenance_lines(prov, results),
+        "",
+        "| PMC | change | seeds | LL ↑ | ADE ↓ | CTP ↑ | ΔLL vs authors' | epochs (best), median |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    base = next((r for r in rows if r["row"] == "pmc"), None)
+    for r in rows:
+        delta = f"{r['ll'] - base['ll']:+.3f}" if base is not None else "–"
+        change = ", ".join(f"{k}={v}" for k, v in r["hparams"].items()) if r["row"] != "pmc" else "–"
+        if r["row"] not in ("pmc", "pmc_v1") and base is not None:
+            change = ", ".join(f"{k}={v}" for k, v in r["hparams"].items() if base["hparams"].get(k) != v)
+        lines.append(
+            f"| {r['label']} | {change} | {r['n_seeds']} | {_pm(r, 'll')} | {_pm(r, 'ade')} | {_pm(r, 'ctp')} "
+            f"| {delta} | {r['epochs_run']:g} ({r['best_epoch']:g}) |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _dt_markdown(results: dict, policies: tuple[str, ...], prov: dict) -> str:
+    lines = [
+        "# LL and ADE by time since the team's last detection (test split)",
+        "",
+        *_provenance_lines(prov, results),
+        "",
+    ]
+    for policy in policies:
+        rows = results[policy]
+        bins = list(rows[0]["by_dt"])
+        shares = ", ".join(f"{b}: {rows[0]['by_dt'][b]['share']:.0%}" for b in bins)
+        lines += [
+            f"## {policy} dataset (share of rows per bin of steps since the last detection: {shares})",
+            "",
+            "| filter | "
+            + " | ".join(f"LL dt {b}" for b in bins)
+            + " | "
+            + " | ".join(f"ADE dt {b}" for b in bins)
+            + " |",
+            "|---|" + "---|" * (2 * len(bins)),
+        ]
+        for r in rows:
+            ll = " | ".join(f"{r['by_dt'][b]['ll']:.3f}" for b in bins)
+            de = " | ".join(f"{r['by_dt'][b]['ade']:.4f}" for b in bins)
+            lines.append(f"| {r['label']} | {ll} | {de} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _csv(rows: list[dict[str, Any]], prov: dict, fields: list[str]) -> str:
     buf = io.StringIO()
     buf.write(f"# command: {prov['command']}\n# git: {prov['git_revision']}\n# machine: {prov['machine']}\n")
-    fields = ["model", "rt_s", "ll", "ade", "ctp", "epochs_run", "best_epoch", "best_val_nll"]
     w = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore", lineterminator="\n")
     w.writeheader()
     w.writerows(rows)
     return buf.getvalue()
+
+
+_ROW_FIELDS = ["model", "row", "n_seeds", "rt_s", "ll", "ll_std", "ade", "ade_std", "ctp", "ctp_std",
+               "val_nll", "epochs_run", "best_epoch"]  # fmt: skip
 
 
 def write_tables(
@@ -239,7 +447,9 @@ def write_tables(
     policies: tuple[str, ...],
     prov: dict[str, str] | None = None,
 ) -> list[Path]:
-    """Markdown + CSV per dataset, and all numbers as JSON, under ``out_dir``."""
+    """Markdown + CSV per table, the dt-split figure, and all numbers as JSON, under ``out_dir``."""
+    from sb3_pmc.figures import dt_split_figure
+
     out_dir = Path(out_dir)
     prov = prov or provenance()
     written = []
@@ -248,7 +458,35 @@ def write_tables(
         written.append(
             write_text(out_dir / f"{name}.md", _table_markdown(policy, results[policy], results, prov))
         )
-        written.append(write_text(out_dir / f"{name}.csv", _table_csv(results[policy], prov)))
+        written.append(write_text(out_dir / f"{name}.csv", _csv(results[policy], prov, _ROW_FIELDS)))
+        if results.get(f"{policy}_ablation"):
+            rows = results[f"{policy}_ablation"]
+            written.append(
+                write_text(
+                    out_dir / f"filter_ablation_{policy}.md", _ablation_markdown(policy, rows, results, prov)
+                )
+            )
+            written.append(
+                write_text(
+                    out_dir / f"filter_ablation_{policy}.csv", _csv(rows, prov, ["label", *_ROW_FIELDS])
+                )
+            )
+    written.append(write_text(out_dir / "filter_dt_split.md", _dt_markdown(results, policies, prov)))
+    dt_rows = [
+        {"dataset": p, "model": r["model"], "bin": b, **r["by_dt"][b]}
+        for p in policies
+        for r in results[p]
+        for b in r["by_dt"]
+    ]
+    written.append(
+        write_text(
+            out_dir / "filter_dt_split.csv",
+            _csv(dt_rows, prov, ["dataset", "model", "bin", "share", "ll", "ade"]),
+        )
+    )
+    written.append(
+        dt_split_figure({p: results[p] for p in policies}, out_dir / "figures" / "filter_dt_split.png")
+    )
     name = "filters_" + "_".join(policies)  # one JSON per run, so runs per dataset can go in parallel
     written.append(write_json(out_dir / f"{name}.json", {"provenance": prov, **results}))
     return written
@@ -264,9 +502,8 @@ def time_checkpoints(
 ) -> list[dict[str, Any]]:
     """RT of fitted checkpoints on an otherwise idle machine (``python -m sb3_pmc.bench filters-rt``).
 
-    The fits time RT right after training, while other work may share the CPU; this re-times
-    every checkpoint in one process, one thread, batch 128 of the test split, so the ratios
-    between models (PMC / FC) are measured in the same run.
+    Re-times every ``<ckpt_dir>/<arch>_<policy>.pt`` in one process, one thread, batch 128 of
+    the test split, so the ratios between models (PMC / FC) are measured in the same run.
     """
     from sb3_pmc.filters import load_filter
     from sb3_pmc.filters.metrics import forward_time

@@ -89,9 +89,10 @@ def stage_filters(work: Path, budget: float, reuse: bool, progress: bool) -> dic
     if reuse and all(p.is_file() for p in ckpts.values()):
         from sb3_pmc.filters import load_filter
 
-        for p in ckpts.values():  # refuses a corrupt file or another observation layout
-            load_filter(p)
-        return {"reused": sorted(str(p) for p in ckpts.values())}
+        # refuses a corrupt file or another observation layout; a checkpoint of another
+        # architecture than its name says (an old-format PMC now loads as pmc_v1) is refitted
+        if all(load_filter(p).arch == p.stem.split("_")[0] for p in ckpts.values()):
+            return {"reused": sorted(str(p) for p in ckpts.values())}
     results = build_tables(
         data_dir=work,
         ckpt_dir=work / "filters",
@@ -100,6 +101,10 @@ def stage_filters(work: Path, budget: float, reuse: bool, progress: bool) -> dic
         budget=budget,
         train_episodes=_scaled(300, budget, 4),
         test_episodes=_scaled(100, budget, 2),
+        seeds=(0,),
+        seq_seeds=0,
+        ablation_policies=(),
+        records_dir=work / "filter_fits",
         progress=progress,
     )
     return {"timings_s": results["timings_s"], "checkpoints": sorted(str(p) for p in ckpts.values())}

@@ -3,6 +3,7 @@ NaN losses, interrupted fits, seeds, the zoo-style config and the ``fit_filter``
 
 from __future__ import annotations
 
+import inspect
 import logging
 import math
 from pathlib import Path
@@ -182,7 +183,8 @@ def test_legacy_checkpoints_without_the_marker_still_load(tiny, tmp_path):
     PMCFilter(tiny.layout).save(tmp_path / "old.pt", training={"epochs": 400, "best_epoch": 102})
     assert "fit_complete" not in load_filter(tmp_path / "old.pt").training_metadata
     shipped = load_filter(Path(fit_cli.__file__).resolve().parents[1] / "pretrained" / "pmc_heuristic.pt")
-    assert shipped.arch == "pmc" and "fit_complete" not in shipped.training_metadata
+    # checkpoint format 1: its "pmc" is the first version (tests/test_filter_checkpoint_versions.py)
+    assert shipped.arch == "pmc_v1" and "fit_complete" not in shipped.training_metadata
 
 
 def test_a_nan_loss_in_the_first_epoch_writes_no_checkpoint(tiny, tmp_path, monkeypatch):
@@ -249,8 +251,9 @@ def test_sequence_filters_fit_and_evaluate_through_the_same_path(tiny, tmp_path,
 
 def test_the_repository_config_holds_the_published_settings():
     pmc = load_filter_config(fit_cli.DEFAULT_CONF, "pmc")
+    authors = {"means": "clip", "sigma": "exp", "gate": "per_head", "motion": "linear", "prior_nll": True}
     assert pmc == {
-        "hparams": {"hidden": 16},
+        "hparams": {"hidden": 16, **authors},
         "epochs": 200,
         "batch_size": 128,
         "lr": 1e-3,
@@ -258,7 +261,12 @@ def test_the_repository_config_holds_the_published_settings():
         "patience": 20,
         "val_fraction": 0.1,
     }
-    assert load_filter_config(fit_cli.DEFAULT_CONF, "fc")["hparams"] == {"hidden": 32}
+    defaults = {
+        k: v.default for k, v in inspect.signature(PMCFilter.__init__).parameters.items() if k in authors
+    }
+    assert defaults == authors  # the config states the class defaults: the authors' layout
+    assert load_filter_config(fit_cli.DEFAULT_CONF, "fc")["hparams"] == {"hidden": 32, "means": "sigmoid"}
+    assert load_filter_config(fit_cli.DEFAULT_CONF, "pmc_v1")["hparams"] == {"hidden": 16}
     import yaml
 
     blocks = yaml.safe_load(fit_cli.DEFAULT_CONF.read_text())
@@ -271,9 +279,13 @@ def test_overrides_from_the_command_line():
     overrides = parse_kwargs(["lr:5e-4", "hparams.hidden:24", "epochs:3"])  # 5e-4 arrives a str
     config = load_filter_config(fit_cli.DEFAULT_CONF, "pmc", overrides)
     assert config["lr"] == 5e-4 and isinstance(config["lr"], float)
-    assert config["hparams"] == {"hidden": 24} and config["epochs"] == 3
+    assert config["hparams"]["hidden"] == 24 and config["epochs"] == 3
     merged = load_filter_config(fit_cli.DEFAULT_CONF, "pmc", {"hparams": {"n_gaussians": 4}})
-    assert merged["hparams"] == {"hidden": 16, "n_gaussians": 4}
+    assert merged["hparams"]["hidden"] == 16 and merged["hparams"]["n_gaussians"] == 4
+    # an ablation is one switch on the command line
+    ablation = parse_kwargs(["hparams.means:sigmoid", "hparams.prior_nll:false"])
+    hparams = load_filter_config(fit_cli.DEFAULT_CONF, "pmc", ablation)["hparams"]
+    assert hparams["means"] == "sigmoid" and hparams["prior_nll"] is False and hparams["gate"] == "per_head"
 
 
 @pytest.mark.parametrize(
@@ -292,6 +304,9 @@ def test_overrides_from_the_command_line():
         ("pmc: {}", {"hparams.hiden": 3}, "hparams.hiden"),
         ("pmc: {}", {"lr.x": 3}, "lr.x"),
         ("pmc: {}", {"batch_size": True}, "batch_size"),
+        ("pmc: {hparams: {gate: none}}", {}, "hparams.gate"),
+        ("pmc: {}", {"hparams.means": "tanh"}, "hparams.means"),
+        ("pmc: {}", {"hparams.prior_nll": "yes"}, "hparams.prior_nll"),
     ],
 )
 def test_config_errors_name_the_key_and_the_file(tmp_path, block, overrides, named):

@@ -1,13 +1,25 @@
-"""The mixture decoder's NLL and the filter metrics against hand-computed values."""
+"""The mixture decoder (its modes and its one sigma floor), its NLL, and the filter metrics
+against hand-computed values."""
 
 from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 
 from sb3_pmc.filters.metrics import ade, box_mass, ctp, evaluate_mixture
-from sb3_pmc.filters.mixture import SIGMA_MIN, Mixture, MixtureDecoder, log_likelihood, mixture_nll
+from sb3_pmc.filters.mixture import (
+    SIGMA_MAX,
+    SIGMA_MIN,
+    SIGMA_MODES,
+    Mixture,
+    MixtureDecoder,
+    log_likelihood,
+    mixture_means,
+    mixture_nll,
+    mixture_sigmas,
+)
 
 
 def make(weights, means, sigmas) -> Mixture:
@@ -84,3 +96,54 @@ def test_ade_and_ctp_on_a_two_component_case():
     # a tight component on the truth counts with its weight
     m2 = make([[0.6, 0.4]], [[[0.5, 0.5], [0.5, 0.5]]], [[[0.2, 0.2], [0.01, 0.01]]])
     assert math.isclose(ctp(m2, y).item(), 0.4)
+
+
+def test_mean_and_sigma_modes():
+    raw = torch.tensor([-2.0, -1e-3, 0.0, 0.3, 1.0, 7.0])
+    torch.testing.assert_close(mixture_means(raw, "clip"), raw.clamp(0, 1))
+    torch.testing.assert_close(mixture_means(raw, "sigmoid"), torch.sigmoid(raw))
+    assert torch.equal(mixture_means(raw, "linear"), raw)
+    for mode in SIGMA_MODES:
+        s = mixture_sigmas(torch.tensor([-100.0, 0.0, 1e4]), mode)
+        assert torch.isfinite(s).all() and s[0] == SIGMA_MIN and s[2] == SIGMA_MAX
+    torch.testing.assert_close(
+        mixture_sigmas(torch.tensor([-1.0]), "exp"), torch.exp(torch.tensor([-1.0])) + SIGMA_MIN
+    )
+    with pytest.raises(ValueError, match="means must be one of"):
+        MixtureDecoder(4, means="tanh")
+
+
+def test_exp_sigmas_give_finite_gradients_where_exp_would_overflow():
+    dec = MixtureDecoder(2, n_gaussians=2, means="clip", sigmas="exp")
+    with torch.no_grad():
+        dec.sigma.bias.fill_(200.0)  # exp(200) is inf in float32
+    loss = mixture_nll(dec(torch.ones(3, 2)), torch.full((3, 2), 0.5))
+    loss.backward()
+    assert torch.isfinite(loss) and all(torch.isfinite(p.grad).all() for p in dec.parameters())
+
+
+def test_one_sigma_floor_for_every_model():
+    """Every filter decodes through the shared MixtureDecoder, whose floor (and cap) is the
+    same for every mean and sigma mode: the LL of every model has the same upper bound."""
+    import fugitive_escape
+    from fugitive_escape.observation import ObservationLayout
+    from sb3_pmc.filters import FILTERS, make_filter
+
+    layout = ObservationLayout.for_config(fugitive_escape.FugitiveConfig())
+    variants = [(arch, {}) for arch in FILTERS] + [("pmc", {"sigma": "softplus"}), ("fc", {"means": "clip"})]
+    for arch, hparams in variants:
+        decoders = [
+            m for m in make_filter(arch, layout, **hparams).modules() if isinstance(m, MixtureDecoder)
+        ]
+        assert decoders, arch
+        for dec in decoders:
+            emb = torch.randn(4, dec.sigma.in_features)
+            with torch.no_grad():
+                dec.sigma.weight.zero_()
+                dec.sigma.bias.fill_(-60.0)
+            assert (dec(emb).sigmas == SIGMA_MIN).all(), arch
+            with torch.no_grad():
+                dec.sigma.bias.fill_(60.0)
+            assert (dec(emb).sigmas == SIGMA_MAX).all(), arch
+    # the bound: one Gaussian at its floor exactly on the truth
+    assert math.isclose(-2 * math.log(SIGMA_MIN) - math.log(2 * math.pi), 11.978, abs_tol=1e-3)

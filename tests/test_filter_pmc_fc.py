@@ -1,4 +1,6 @@
-"""PMC and FC: inputs read by name, the motion model, overfitting, self-describing checkpoints."""
+"""PMC (the authors' layout, its ablation switches, the first version) and FC: inputs read
+by name, the motion model, copying the motion estimate, overfitting, self-describing
+checkpoints, forward time."""
 
 from __future__ import annotations
 
@@ -8,7 +10,9 @@ import torch
 
 import fugitive_escape
 from fugitive_escape.observation import ObservationLayout
-from sb3_pmc.filters import FCFilter, FilterCheckpointError, PMCFilter, load_filter, make_filter
+from sb3_pmc.filters import FCFilter, FilterCheckpointError, PMCFilter, PMCv1Filter, load_filter, make_filter
+from sb3_pmc.filters.mixture import mixture_nll
+from sb3_pmc.filters.pmc import HEADS
 
 LAYOUT = ObservationLayout.for_config(fugitive_escape.FugitiveConfig())
 
@@ -35,7 +39,7 @@ def test_motion_model_is_constant_velocity_from_the_last_detection():
 def test_filters_take_full_observations_or_detection_fields_and_reject_others():
     torch.manual_seed(0)
     x = observation_with(last=(0, 2200.0, 2300.0, 0.0, 0.0), dt_steps=10)
-    for model in (PMCFilter(LAYOUT), FCFilter(LAYOUT)):
+    for model in (PMCFilter(LAYOUT), PMCv1Filter(LAYOUT), FCFilter(LAYOUT)):
         full = model.predict(x)
         fields = model.predict(x[:, LAYOUT.detection_slice])
         for a, b in zip(full, fields, strict=True):
@@ -60,11 +64,14 @@ def tiny_problem(n: int = 256, seed: int = 0) -> tuple[torch.Tensor, torch.Tenso
     return torch.from_numpy(obs), torch.from_numpy(np.clip(y, 0, 1).astype(np.float32))
 
 
-@pytest.mark.parametrize("arch", ["pmc", "fc"])
-def test_each_model_overfits_a_tiny_dataset(arch):
+OVERFIT = [("pmc", {}), ("pmc", {"means": "sigmoid"}), ("pmc_v1", {}), ("fc", {}), ("fc", {"means": "clip"})]
+
+
+@pytest.mark.parametrize(("arch", "hparams"), OVERFIT)
+def test_each_model_overfits_a_tiny_dataset(arch, hparams):
     torch.manual_seed(0)
     x, y = tiny_problem()
-    model = make_filter(arch, LAYOUT)
+    model = make_filter(arch, LAYOUT, **hparams)
     opt = torch.optim.Adam(model.parameters(), lr=1e-2)
     start = float(model.training_loss(x, y)[0].detach())
     for _ in range(300):
@@ -75,10 +82,18 @@ def test_each_model_overfits_a_tiny_dataset(arch):
     assert float(loss.detach()) < start - 3.0
 
 
-@pytest.mark.parametrize("arch", ["pmc", "fc"])
-def test_checkpoint_round_trip_gives_identical_outputs(arch, tmp_path):
+ROUND_TRIP = [
+    ("pmc", {}),
+    ("pmc", {"means": "sigmoid", "sigma": "softplus", "gate": "scalar", "motion": "mlp", "prior_nll": False}),
+    ("pmc_v1", {}),
+    ("fc", {"means": "clip"}),
+]
+
+
+@pytest.mark.parametrize(("arch", "hparams"), ROUND_TRIP)
+def test_checkpoint_round_trip_gives_identical_outputs(arch, hparams, tmp_path):
     torch.manual_seed(1)
-    model = make_filter(arch, LAYOUT, hidden=12)
+    model = make_filter(arch, LAYOUT, hidden=12, **hparams)
     x, _ = tiny_problem(32)
     model.save(tmp_path / "f.pt", dataset={"policy": "heuristic"}, training={"epochs": 3})
     loaded = load_filter(tmp_path / "f.pt", expected_layout=LAYOUT)
@@ -124,6 +139,12 @@ def test_unknown_architecture_or_argument():
         make_filter("kalman", LAYOUT)
     with pytest.raises(ValueError, match="bad arguments"):
         make_filter("pmc", LAYOUT, depth=3)
+    with pytest.raises(ValueError, match="gate must be one of 'per_head', 'scalar'; got 'none'"):
+        make_filter("pmc", LAYOUT, gate="none")
+    with pytest.raises(ValueError, match="prior_nll must be True or False"):
+        make_filter("pmc", LAYOUT, prior_nll="yes")
+    with pytest.raises(ValueError, match="means must be one of 'sigmoid', 'clip'"):
+        make_filter("fc", LAYOUT, means="linear")
 
 
 def test_checkpoints_flush_denormal_weights(tmp_path):
@@ -140,3 +161,173 @@ def test_checkpoints_flush_denormal_weights(tmp_path):
     t = torch.tensor([1e-45, 1.0, -1e-38, 2e-38])
     assert flush_denormals(t).tolist() == [0.0, 1.0, 0.0, t[3].item()]  # 2e-38 is a normal float
     assert flush_denormals(torch.tensor([3])).tolist() == [3]
+
+
+# -- the authors' layout ---------------------------------------------------------------------
+
+
+def dt_zero_rows(n: int = 256, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Rows just detected (dt = 0): the motion estimate is the evader's exact position,
+    including the map's corners."""
+    rng = np.random.default_rng(seed)
+    obs = np.zeros((n, LAYOUT.size), dtype=np.float32)
+    pos = rng.uniform(0, 1, (n, 2))
+    pos[:4] = [[0, 0], [1, 1], [0, 1], [1, 0]]
+    obs[:, LAYOUT["last_detection"]] = np.column_stack(
+        [rng.uniform(0, 0.5, n), pos, rng.uniform(-1, 1, (n, 2))]
+    )
+    obs[:, LAYOUT["previous_detection"]] = [-1, 0, 0, 0, 0]
+    obs[:, LAYOUT["evader_start"]] = rng.uniform(0, 1, (n, 2))
+    obs[:, LAYOUT["time_since_detection"]] = 0.0
+    return torch.from_numpy(obs), torch.from_numpy(pos.astype(np.float32))
+
+
+def set_copy_weights(model: PMCFilter) -> None:
+    """Gates fully open to the motion branch; the means' motion embedding and head pass
+    (x_hat, y_hat) through unchanged to every component's mean."""
+    with torch.no_grad():
+        for gate in model.gate.values():
+            gate[-1].weight.zero_()
+            gate[-1].bias.copy_(torch.tensor([-30.0, 30.0]))  # (prior, motion) logits
+        motion = model.motion["means"]
+        motion.weight.zero_()
+        motion.bias.zero_()
+        motion.weight[0, 0] = motion.weight[1, 1] = 1.0  # hidden 0, 1 = x_hat, y_hat (>= 0: ReLU passes)
+        head = model.decoder.mean
+        head.weight.zero_()
+        head.bias.zero_()
+        head.weight[0::2, 0] = head.weight[1::2, 1] = 1.0  # every mean = (hidden 0, hidden 1)
+
+
+def top_mean_error(model: PMCFilter, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """``(B,)`` max-coordinate error of the heaviest component's mean."""
+    mixture = model.predict(x)
+    top = mixture.weights.argmax(dim=-1)
+    return (mixture.means[torch.arange(len(x)), top] - y).abs().max(dim=-1).values
+
+
+def test_the_authors_layout_copies_the_motion_estimate_at_dt_zero_and_a_sigmoid_cannot():
+    x, y = dt_zero_rows()
+    errors = {}
+    for means in ("clip", "sigmoid"):
+        torch.manual_seed(0)
+        model = PMCFilter(LAYOUT, means=means)
+        set_copy_weights(model)
+        if means == "clip":
+            # the linear path is the identity: every mean is x_hat, corners included
+            torch.testing.assert_close(
+                model.predict(x).means, y[:, None].expand(-1, 8, -1), rtol=0, atol=1e-6
+            )
+        else:
+            torch.testing.assert_close(model.predict(x).means[:, 0], torch.sigmoid(y))
+        # a few hundred Adam steps on the NLL from there
+        opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+        for _ in range(200):
+            loss, _ = model.training_loss(x, y)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        errors[means] = top_mean_error(model, x, y)
+    assert errors["clip"].max() < 1e-3  # the copy is a minimum of the NLL: it stays
+    # the sigmoid never reaches 0 or 1: at the corners it is far off, and off in the middle
+    assert errors["sigmoid"][:4].min() > 1e-2 and errors["sigmoid"].median() > 1e-3
+
+
+def test_gates_are_one_softmax_per_head_summing_to_one():
+    torch.manual_seed(0)
+    x, _ = tiny_problem(16)
+    per_head = PMCFilter(LAYOUT).gates(x)
+    assert set(per_head) == set(HEADS)
+    for w in per_head.values():
+        assert w.shape == (16, 2) and (w > 0).all()
+        torch.testing.assert_close(w.sum(dim=-1), torch.ones(16))
+    assert not torch.allclose(per_head["weights"], per_head["means"])  # separate gates
+    scalar = PMCFilter(LAYOUT, gate="scalar").gates(x)
+    assert scalar["weights"] is scalar["means"] is scalar["sigmas"]  # one alpha for all heads
+    torch.testing.assert_close(scalar["means"].sum(dim=-1), torch.ones(16))
+
+
+def test_the_authors_layout_has_their_parameters():
+    shapes = {n: tuple(p.shape) for n, p in PMCFilter(LAYOUT).named_parameters()}
+    for h in HEADS:
+        assert shapes[f"motion.{h}.weight"] == (16, 3)  # one Linear(3, 16) per head
+        assert shapes[f"gate.{h}.0.weight"] == (16, 6) and shapes[f"gate.{h}.2.weight"] == (2, 16)
+        assert shapes[f"prior.embed.{h}.0.weight"] == (16, 3) and shapes[f"prior.embed.{h}.2.weight"] == (
+            16,
+            16,
+        )
+    for part in ("decoder", "prior.decoder"):  # the combined heads and the prior's own
+        assert shapes[f"{part}.logits.weight"] == (8, 16) and shapes[f"{part}.mean.weight"] == (16, 16)
+        assert shapes[f"{part}.sigma.weight"] == (16, 16)
+    assert len(shapes) == 3 * 2 + 3 * 4 + 3 * 4 + 2 * 6
+
+
+def param_shapes(**hparams) -> dict[str, tuple[int, ...]]:
+    return {n: tuple(p.shape) for n, p in PMCFilter(LAYOUT, **hparams).named_parameters()}
+
+
+@pytest.mark.parametrize(
+    ("switch", "value", "part"),
+    [("gate", "scalar", "gate."), ("motion", "mlp", "motion."), ("means", "sigmoid", None),
+     ("sigma", "softplus", None), ("prior_nll", False, None)],
+)  # fmt: skip
+def test_each_ablation_switch_changes_only_the_part_it_names(switch, value, part):
+    default, changed = param_shapes(), param_shapes(**{switch: value})
+    differ = {n for n in default.keys() | changed.keys() if default.get(n) != changed.get(n)}
+    if part is None:  # a parametrisation or a loss term: the same parameters
+        assert not differ
+    else:
+        assert differ and all(n.startswith(part) for n in differ), differ
+    assert PMCFilter(LAYOUT, **{switch: value}).hparams == {**PMCFilter(LAYOUT).hparams, switch: value}
+
+
+@pytest.mark.parametrize(
+    ("switch", "value", "changes"), [("means", "sigmoid", "means"), ("sigma", "softplus", "sigmas")]
+)
+def test_the_parametrisation_switches_change_only_their_output(switch, value, changes):
+    torch.manual_seed(0)
+    a = PMCFilter(LAYOUT)
+    b = PMCFilter(LAYOUT, **{switch: value})
+    b.load_state_dict(a.state_dict())
+    x, _ = tiny_problem(64)
+    out_a, out_b = a.predict(x)._asdict(), b.predict(x)._asdict()
+    for name in out_a:
+        assert torch.equal(out_a[name], out_b[name]) == (name != changes), name
+
+
+def test_the_prior_nll_changes_the_loss_not_the_reported_nll_and_detaches_the_prior():
+    torch.manual_seed(0)
+    with_term = PMCFilter(LAYOUT)
+    without = PMCFilter(LAYOUT, prior_nll=False)
+    without.load_state_dict(with_term.state_dict())
+    x, y = tiny_problem(64)
+    for u, v in zip(with_term.predict(x), without.predict(x), strict=True):
+        assert torch.equal(u, v)  # the same combined mixture
+    loss_a, nll_a = with_term.training_loss(x, y)
+    loss_b, nll_b = without.training_loss(x, y)
+    prior_own = mixture_nll(with_term.prior(with_term.inputs(x)["prior"]), y)
+    torch.testing.assert_close(nll_a, nll_b, rtol=0, atol=0)
+    torch.testing.assert_close(nll_a, mixture_nll(with_term(x), y))  # the combined model's only
+    torch.testing.assert_close(loss_a, nll_a + prior_own)
+    assert torch.equal(loss_b, nll_b)
+    # the authors detach the prior embedding: the combined NLL alone does not train the prior
+    nll_a.backward()
+    assert all(p.grad is None for p in with_term.prior.parameters())
+    nll_b.backward()  # without the term nothing is detached: the prior learns through it
+    assert all(p.grad is not None for p in without.prior.embed.parameters())
+
+
+def test_fc_means_modes_share_parameters_and_clip_reaches_the_map_edges():
+    torch.manual_seed(0)
+    sig = FCFilter(LAYOUT)
+    clip = FCFilter(LAYOUT, means="clip")
+    assert sig.hparams["means"] == "sigmoid" and clip.hparams["means"] == "clip"
+    clip.load_state_dict(sig.state_dict())  # the same parameters
+    with torch.no_grad():
+        for model in (sig, clip):
+            model.decoder.mean.bias[0::2] = -5.0  # raw x means far below the map
+            model.decoder.mean.bias[1::2] = 5.0  # raw y means far above it
+    x, _ = tiny_problem(16)
+    m_sig, m_clip = sig.predict(x).means, clip.predict(x).means
+    assert ((m_sig > 0) & (m_sig < 1)).all()
+    assert (m_clip[..., 0] == 0).all() and (m_clip[..., 1] == 1).all()

@@ -8,7 +8,22 @@
 
 # Adam lr 1e-3, weight decay 1e-4, batch 128 for every model, as published.
 pmc:
-  # published: hidden 16, 8 Gaussians, 200 epochs
+  # published: hidden 16, 8 Gaussians, 200 epochs. The authors' layout (models/decoder.py):
+  # clip(linear, 0, 1) means, exp sigmas, one gate per head, one Linear(3, 16) per head on
+  # the motion estimate, the prior network's own NLL added to the loss. Each ablation is one
+  # switch, e.g. --params hparams.means:sigmoid (sigma:softplus, gate:scalar, motion:mlp,
+  # prior_nll:false); the checkpoint records them.
+  hparams: {hidden: 16, means: clip, sigma: exp, gate: per_head, motion: linear, prior_nll: true}
+  epochs: 200
+  batch_size: 128
+  lr: !!float 1e-3
+  weight_decay: !!float 1e-4
+  patience: 20
+  val_fraction: 0.1
+
+pmc_v1:
+  # this package's first PMC (old checkpoints load as it): MLP branches, one scalar alpha,
+  # sigmoid means, softplus sigmas, the combined NLL only
   hparams: {hidden: 16}
   epochs: 200
   batch_size: 128
@@ -18,8 +33,9 @@ pmc:
   val_fraction: 0.1
 
 fc:
-  # published: hidden 32
-  hparams: {hidden: 32}
+  # published: hidden 32; means: the better of sigmoid and clip(linear, 0, 1) (the baseline
+  # must be fair)
+  hparams: {hidden: 32, means: sigmoid}
   epochs: 200
   batch_size: 128
   lr: !!float 1e-3
@@ -28,41 +44,42 @@ fc:
   val_fraction: 0.1
 
 # The sequence models read 16-step windows of the whole team's observations; an epoch
-# costs 10-20 times more CPU time than PMC's, so on a 2-core CPU they run 10 epochs (not the
-# published 200) with patience 3. Pass --params epochs:200 patience:20 for the full schedule.
+# costs 10-20 times more CPU time than PMC's. They run the published schedule too (200
+# epochs, early stopping with patience 20); python -m sb3_pmc.bench filters fits them with
+# fewer seeds (--seq-seeds) and resumes across sessions from its fit records.
 lstm:
   hparams: {hidden: 32}
-  epochs: 10
+  epochs: 200
   batch_size: 128
   lr: !!float 1e-3
   weight_decay: !!float 1e-4
-  patience: 3
+  patience: 20
   val_fraction: 0.1
 
 gnn:
   hparams: {hidden: 32}
-  epochs: 10
+  epochs: 200
   batch_size: 128
   lr: !!float 1e-3
   weight_decay: !!float 1e-4
-  patience: 3
+  patience: 20
   val_fraction: 0.1
 
 vrnn:
   # latent 8 and KL weight 0.01, as published
   hparams: {hidden: 32, latent: 8, kl_weight: 0.01}
-  epochs: 10
+  epochs: 200
   batch_size: 128
   lr: !!float 1e-3
   weight_decay: !!float 1e-4
-  patience: 3
+  patience: 20
   val_fraction: 0.1
 
 vrnn_gnn:
   hparams: {hidden: 32, latent: 8, kl_weight: 0.01}
-  epochs: 10
+  epochs: 200
   batch_size: 128
   lr: !!float 1e-3
   weight_decay: !!float 1e-4
-  patience: 3
+  patience: 20
   val_fraction: 0.1

@@ -2,14 +2,15 @@
 
 Every filter maps what the search team knows to a mixture of 8 diagonal Gaussians over the
 evader's position in [0, 1]^2 (:mod:`sb3_pmc.filters.mixture`). Architectures: ``pmc``
-(the paper's), ``fc``, ``lstm``, ``gnn``, ``vrnn``, ``vrnn_gnn``; load any checkpoint with
-:func:`load_filter`.
+(the paper's, as the authors' code builds it), ``pmc_v1`` (this package's first PMC, which
+old checkpoints load as), ``fc``, ``lstm``, ``gnn``, ``vrnn``, ``vrnn_gnn``; load any
+checkpoint with :func:`load_filter`.
 """
 
 from sb3_pmc.filters.base import FILTERS, BaseFilter, FilterCheckpointError, UnfinishedFitError, load_filter
 from sb3_pmc.filters.graph import GNNFilter, GraphEncoder, VRNNGNNFilter
 from sb3_pmc.filters.mixture import Mixture, MixtureDecoder, log_likelihood, mixture_nll
-from sb3_pmc.filters.pmc import FCFilter, PMCFilter
+from sb3_pmc.filters.pmc import FCFilter, PMCFilter, PMCv1Filter
 from sb3_pmc.filters.recurrent import LSTMFilter, VRNNFilter
 
 __all__ = [
@@ -23,6 +24,7 @@ __all__ = [
     "Mixture",
     "MixtureDecoder",
     "PMCFilter",
+    "PMCv1Filter",
     "UnfinishedFitError",
     "VRNNFilter",
     "VRNNGNNFilter",

@@ -13,6 +13,15 @@ observation layout, the weights and the training dataset's metadata, so
 :func:`load_filter` rebuilds the model without knowing how it was made, and refuses a file
 that is corrupt, of another format, or recorded with another observation layout.
 
+**Format versions.** :data:`CHECKPOINT_FORMAT` is ``"sb3-pmc-filter-2"``: format 2 is when
+``"pmc"`` became the authors' layout (:mod:`sb3_pmc.filters.pmc`). A format-1 checkpoint
+still loads, as what it was (:func:`upgrade_spec`): its ``"pmc"`` is this package's first PMC,
+now ``"pmc_v1"``, and its ``"fc"`` the sigmoid-means FC; every other architecture is
+unchanged. The same rule rebuilds a filter spec recorded in an SB3 zip
+(:func:`sb3_pmc.extractor.filter_spec_of`): a spec without ``"format"`` was written before
+format 2, so the shipped MADDPG zips keep their filter. A checkpoint of any other format is
+refused with a message naming its format and the refit command.
+
 Checkpoints written by :func:`sb3_pmc.filters.fit.fit_filter` say whether their fit
 finished: ``training["fit_complete"]`` is ``False`` in the copies kept while it runs and
 ``True`` (with ``training["stop_reason"]``) in the one written when it ends, so a fit that
@@ -35,7 +44,16 @@ from sb3_pmc.filters.mixture import N_GAUSSIANS, Mixture, mixture_nll
 from sb3_pmc.provenance import atomic_write_bytes
 from sb3_pmc.version import __version__
 
-CHECKPOINT_FORMAT = "sb3-pmc-filter-1"
+CHECKPOINT_FORMAT = "sb3-pmc-filter-2"
+#: what each earlier format's architecture names are now: ``{format: {arch: (arch, hparams)}}``
+#: (the hparams are added to the recorded ones: defaults that changed since)
+LEGACY_FORMATS: dict[str, dict[str, tuple[str, dict[str, Any]]]] = {
+    # format 2: "pmc" is the authors' layout; FC got a choice of means (the default may change)
+    "sb3-pmc-filter-1": {"pmc": ("pmc_v1", {}), "fc": ("fc", {"means": "sigmoid"})},
+}
+#: the format of a filter spec that records none (written before format 2)
+SPEC_FORMAT_WITHOUT_VERSION = "sb3-pmc-filter-1"
+REFIT_COMMAND = "python -m sb3_pmc.fit_filter --model pmc --data DIR --out PATH --overwrite"
 FILTERS: dict[str, type[BaseFilter]] = {}
 
 
@@ -45,6 +63,28 @@ class FilterCheckpointError(ValueError):
 
 class UnfinishedFitError(FilterCheckpointError):
     """A checkpoint kept while a fit ran, by a fit that never finished (killed, crashed)."""
+
+
+def upgrade_spec(arch: Any, hparams: dict[str, Any] | None, fmt: str | None) -> tuple[Any, dict[str, Any]]:
+    """The architecture name and hparams of today for ones recorded in format ``fmt``.
+
+    :param arch: the recorded architecture name.
+    :param hparams: the recorded constructor arguments.
+    :param fmt: the recorded format (``None``: a filter spec written before format 2).
+    :return: ``(arch, hparams)`` to build now; unchanged for the current format.
+    :raises FilterCheckpointError: a format this version cannot read.
+    """
+    fmt = SPEC_FORMAT_WITHOUT_VERSION if fmt is None else fmt
+    hparams = dict(hparams or {})
+    if fmt == CHECKPOINT_FORMAT:
+        return arch, hparams
+    if fmt not in LEGACY_FORMATS:
+        known = ", ".join(map(repr, [CHECKPOINT_FORMAT, *LEGACY_FORMATS]))
+        raise FilterCheckpointError(
+            f"filter checkpoint format {fmt!r} is not one this version reads ({known}); refit it: {REFIT_COMMAND}"
+        )
+    new_arch, added = LEGACY_FORMATS[fmt].get(arch, (arch, {}))
+    return new_arch, {**added, **hparams}
 
 
 def register_filter(cls: type[BaseFilter]) -> type[BaseFilter]:
@@ -136,6 +176,8 @@ class BaseFilter(nn.Module):
     arch: ClassVar[str] = "base"
     input_kind: ClassVar[str] = "detections"  # or "sequence"
     window: ClassVar[int] = 1
+    #: the allowed values of the hparams that are choices (checked by the config reader)
+    hparam_choices: ClassVar[dict[str, tuple]] = {}
 
     def __init__(self, layout: ObservationLayout, n_gaussians: int = N_GAUSSIANS) -> None:
         super().__init__()
@@ -192,10 +234,11 @@ class BaseFilter(nn.Module):
 
 def filter_from_checkpoint(data: dict, expected_layout: ObservationLayout | None = None) -> BaseFilter:
     """Rebuild a filter from a checkpoint dict (see :func:`load_filter`)."""
-    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
-        got = data.get("format") if isinstance(data, dict) else type(data).__name__
+    fmt = data.get("format") if isinstance(data, dict) else None
+    if not isinstance(fmt, str) or not fmt.startswith("sb3-pmc-filter-"):
+        got = fmt if isinstance(data, dict) else type(data).__name__
         raise FilterCheckpointError(f"not a filter checkpoint of format {CHECKPOINT_FORMAT!r} (got {got!r})")
-    arch = data.get("arch")
+    arch, hparams = upgrade_spec(data.get("arch"), data.get("hparams"), fmt)
     if arch not in FILTERS:
         raise FilterCheckpointError(f"unknown filter architecture {arch!r}; known: {sorted(FILTERS)}")
     try:
@@ -213,11 +256,13 @@ def filter_from_checkpoint(data: dict, expected_layout: ObservationLayout | None
             f"the checkpoint was trained on observation layout {layout!r}, which does not match the "
             f"env's {expected_layout!r} ({differ}); retrain the filter for this env"
         )
-    model = FILTERS[arch](layout, **data["hparams"])
+    model = FILTERS[arch](layout, **hparams)
     try:
         model.load_state_dict({k: flush_denormals(v) for k, v in data["state_dict"].items()})
     except RuntimeError as err:
-        raise FilterCheckpointError(f"checkpoint weights do not fit a {arch} filter: {err}") from None
+        raise FilterCheckpointError(
+            f"checkpoint weights (format {fmt!r}) do not fit a {arch} filter: {err}; refit it: {REFIT_COMMAND}"
+        ) from None
     model.dataset_metadata = data.get("dataset", {})
     model.training_metadata = data.get("training", {})
     return model

@@ -549,6 +549,11 @@ def _check_hparams(
         # the default's type is the argument's type (int, float, bool, str); others pass as is
         kind = type(default) if isinstance(default, bool | int | float | str) else None
         out[key] = _coerce(at, name, value, kind) if kind is not None else value
+        choices = FILTERS[model].hparam_choices.get(key)
+        if choices is not None and out[key] not in choices:
+            raise ValueError(
+                f"{at}: {name!r} of filter {model!r} must be one of {list(choices)}, got {out[key]!r}"
+            )
     missing = [n for n, p in named.items() if p.default is inspect.Parameter.empty and n not in out]
     if missing:
         raise ValueError(f"{where}: filter {model!r} needs hparams {missing}")

@@ -1,39 +1,218 @@
-"""PMC, the paper's prior-motion combined filter, and FC, its closest baseline.
+"""PMC, the paper's prior-motion combined filter as the authors' code builds it; its first
+version (``pmc_v1``, kept for old checkpoints); and FC, its closest baseline.
 
-PMC (paper section "PMC Filter System Design"):
+**PMC** (``"pmc"``) follows ``SelectiveMixtureDensityMLP`` and ``MixtureDensityMLP`` of the
+authors' ``models/decoder.py`` (built by ``models/configure_model.py``: ``sel_mlp`` with
+``dynamic_input_dim = 3``, ``sel_input_dim = 6``, hidden 16, 8 Gaussians; trained in
+``blue_bc/maddpg_filtering.py``, ``update_filter``). Its six inputs, read by name
+(:class:`~sb3_pmc.filters.base.DetectionFields`): ``t, x0, y0`` (the authors'
+``prior_input = filtering_input[..., 0:3]``), ``x_hat, y_hat, dt`` (``dynamic_input``) and
+all six for the gates (``sel_input``). For each head ``h`` of (weights, means, sigmas):
 
-- prior network: an MLP on (x0, y0, t), what past trajectories say about where evaders go;
-- motion model: constant velocity from the last detection,
-  ``x_hat = x_last + dt * v_last``, computed inside the model from the detection fields,
-  then an MLP on (x_hat, y_hat, dt);
-- confidence network: an MLP on the six inputs (t, x0, y0, x_hat, y_hat, dt) gives one
-  scalar ``alpha`` (softmax over two; the paper's scalar weight, not the authors' code's one
-  alpha per head), and ``G = alpha * prior + (1 - alpha) * motion``;
-- the shared mixture decoder on ``G``.
+- prior embedding ``p_h = Linear(3, 16) -> ReLU -> Linear(16, 16)`` on ``(t, x0, y0)``
+  (``MixtureDensityMLP.pi_embedding / mu_embedding / sigma_embedding``); the prior is a
+  mixture-density net of its own, with heads ``ReLU -> Linear`` (``.pi / .mu / .sigma``)
+  that only serve its auxiliary NLL;
+- motion embedding ``m_h = Linear(3, 16)`` on ``(x_hat, y_hat, dt)``
+  (``pi_info2_embedding`` ...), with ``x_hat = x_last + dt * v_last`` (constant velocity);
+- gate ``w_h = softmax(Linear(6, 16) -> ReLU -> Linear(16, 2))`` on the six inputs
+  (``pi_attention_weight`` ...);
+- ``hidden_h = w_h[0] * p_h + w_h[1] * m_h``, the prior embedding detached
+  (``pi_hidden.detach() * pi_weight[:, 0:1] + self.pi_info2_embedding(x_info2) * pi_weight[:, 1:2]``);
+- head ``ReLU -> Linear`` (``self.pi / self.mu / self.sigma``); weights softmax + floor,
+  means ``clip(linear, 0, 1)``, sigmas ``exp + floor``, capped at 1.
 
-FC gets the same raw information, (t, x0, y0, last two detections (t, x, y, vx, vy), dt),
-through a plain MLP and the same decoder.
+The loss is the combined NLL plus the prior's own NLL from its own heads (the authors call
+``prior_network.compute_loss`` and the combined ``compute_loss`` and step one optimiser on
+both); the prior is trained only by the latter, since its embedding reaches the combined
+model detached.
+
+**Paper vs code.** The paper's text has one scalar confidence ``alpha`` and
+``G = alpha p + (1 - alpha) m`` fed to one decoder, trained by the combined NLL alone ("the
+entire network including the prior network"); the code has one gate per head and the prior
+trained by its own NLL. The defaults here are the code's; each step back is a switch:
+
+- ``means``: ``"clip"`` (authors) or ``"sigmoid"``;
+- ``sigma``: ``"exp"`` (authors) or ``"softplus"``;
+- ``gate``: ``"per_head"`` (authors) or ``"scalar"`` (one gate MLP, its weights shared by
+  the three heads: the paper's alpha);
+- ``motion``: ``"linear"`` (authors: one ``Linear(3, 16)`` per head) or ``"mlp"`` (two
+  hidden ReLU layers per head, as the paper's "several fully connected layers");
+- ``prior_nll``: ``True`` (authors: the auxiliary term, the prior embedding detached) or
+  ``False`` (the combined NLL alone, and nothing detached, so the prior is trained through
+  it as the paper's text says).
+
+Deviations from the authors' code: the weight floor is renormalised and the sigma floor is
+the package's single :data:`~sb3_pmc.filters.mixture.SIGMA_MIN` (1e-3, theirs 1e-4); the
+prior's auxiliary sigmas are capped at 1 like the combined ones (theirs are not); the
+motion estimate is clipped to the map (:meth:`DetectionFields.decode`).
+
+**PMC v1** (``"pmc_v1"``): this package's first PMC, kept as it was so that checkpoints and
+MADDPG zips written before the authors' layout load and act as before (checkpoint format
+``sb3-pmc-filter-1`` maps ``"pmc"`` to it, :mod:`sb3_pmc.filters.base`); it is also the
+"every change back" reference: a 2-hidden-layer MLP prior on ``(x0, y0, t)`` and motion MLP
+on ``(x_hat, y_hat, dt)`` to one shared embedding each, one scalar alpha from an MLP on the
+six inputs, the shared sigmoid / softplus decoder on ``G``, the combined NLL only.
+
+**FC** gets the same raw information, ``(t, x0, y0, last two detections (t, x, y, vx, vy),
+dt)``, through a plain MLP and the shared decoder, with either mean parametrisation.
 """
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import torch
+from torch import nn
 
 from fugitive_escape.observation import ObservationLayout
 from sb3_pmc.filters.base import BaseFilter, mlp, register_filter
-from sb3_pmc.filters.mixture import N_GAUSSIANS, Mixture, MixtureDecoder
+from sb3_pmc.filters.mixture import N_GAUSSIANS, Mixture, MixtureDecoder, check_mode, mixture_nll
+
+#: the mixture's three heads, each with its own prior embedding, motion embedding and gate
+HEADS: tuple[str, ...] = ("weights", "means", "sigmas")
+#: the gate's key in ``gate`` when one gate serves every head (``gate="scalar"``)
+SHARED_GATE = "all"
+PMC_CHOICES: dict[str, tuple] = {
+    "means": ("clip", "sigmoid"),
+    "sigma": ("exp", "softplus"),
+    "gate": ("per_head", "scalar"),
+    "motion": ("linear", "mlp"),
+    "prior_nll": (True, False),
+}
+
+
+class PriorNetwork(nn.Module):
+    """The authors' ``MixtureDensityMLP`` on ``(t, x0, y0)``: one embedding per head, and
+    heads of its own for its auxiliary NLL (unbounded means, as theirs).
+
+    :param hidden: width of the embeddings.
+    :param n_gaussians: mixture components.
+    """
+
+    def __init__(self, hidden: int, n_gaussians: int) -> None:
+        super().__init__()
+        # Linear -> ReLU -> Linear: the embedding ends linear, the head starts with the ReLU
+        self.embed = nn.ModuleDict({h: mlp(3, hidden, hidden, layers=1) for h in HEADS})
+        self.decoder = MixtureDecoder(hidden, n_gaussians, means="linear", sigmas="exp")
+
+    def embeddings(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``{head: (B, hidden)}`` prior embeddings of ``x = (t, x0, y0)``."""
+        return {h: self.embed[h](x) for h in HEADS}
+
+    def mixture(self, embeddings: dict[str, torch.Tensor]) -> Mixture:
+        """The prior's own mixture (for its auxiliary NLL) from its embeddings."""
+        return self.decoder.heads(*(torch.relu(embeddings[h]) for h in HEADS))
+
+    def forward(self, x: torch.Tensor) -> Mixture:
+        return self.mixture(self.embeddings(x))
 
 
 @register_filter
 class PMCFilter(BaseFilter):
-    """Prior network + constant-velocity motion model + confidence weight.
+    """The authors' PMC: prior mixture-density net + linear motion branch + per-head gates.
+
+    :param layout: the env's observation layout.
+    :param hidden: width of every embedding and hidden layer (published: 16).
+    :param n_gaussians: mixture components (published: 8).
+    :param means: ``"clip"`` (authors: ``clip(linear, 0, 1)``) or ``"sigmoid"``.
+    :param sigma: ``"exp"`` (authors) or ``"softplus"``, plus the shared floor, capped at 1.
+    :param gate: ``"per_head"`` (authors: one gate per head) or ``"scalar"`` (the paper's
+        one alpha for all three heads).
+    :param motion: ``"linear"`` (authors: one ``Linear(3, hidden)`` per head on
+        ``(x_hat, y_hat, dt)``) or ``"mlp"`` (two hidden ReLU layers per head).
+    :param prior_nll: add the prior network's own NLL to the loss and detach the prior
+        embedding in the combination (authors), or train everything by the combined NLL.
+    """
+
+    arch = "pmc"
+    hparam_choices: ClassVar[dict[str, tuple]] = PMC_CHOICES
+
+    def __init__(
+        self,
+        layout: ObservationLayout,
+        hidden: int = 16,
+        n_gaussians: int = N_GAUSSIANS,
+        means: str = "clip",
+        sigma: str = "exp",
+        gate: str = "per_head",
+        motion: str = "linear",
+        prior_nll: bool = True,
+    ) -> None:
+        super().__init__(layout, n_gaussians)
+        for name, value in (("means", means), ("sigma", sigma), ("gate", gate), ("motion", motion)):
+            check_mode(name, value, PMC_CHOICES[name])
+        if not isinstance(prior_nll, bool):
+            raise ValueError(f"prior_nll must be True or False; got {prior_nll!r}")
+        self.hparams.update(
+            hidden=hidden, means=means, sigma=sigma, gate=gate, motion=motion, prior_nll=prior_nll
+        )
+        self.prior_nll = prior_nll
+        self.prior = PriorNetwork(hidden, n_gaussians)
+        if motion == "linear":
+            self.motion = nn.ModuleDict({h: nn.Linear(3, hidden) for h in HEADS})
+        else:
+            self.motion = nn.ModuleDict({h: mlp(3, hidden, hidden) for h in HEADS})
+        # Linear(6, hidden) -> ReLU -> Linear(hidden, 2), then a softmax over the two
+        gate_keys = HEADS if gate == "per_head" else (SHARED_GATE,)
+        self.gate = nn.ModuleDict({g: mlp(6, hidden, 2, layers=1) for g in gate_keys})
+        self.decoder = MixtureDecoder(hidden, n_gaussians, means=means, sigmas=sigma)
+
+    def inputs(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The authors' three inputs: ``prior (t, x0, y0)``, ``motion (x_hat, y_hat, dt)``
+        and ``select`` (all six, for the gates)."""
+        f = self.fields.decode(self.fields.of(x))
+        prior = torch.cat([f["t"], f["start"]], dim=-1)
+        motion = torch.cat([f["motion"], f["dt"]], dim=-1)
+        return {"prior": prior, "motion": motion, "select": torch.cat([prior, motion], dim=-1)}
+
+    def gates(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``{head: (B, 2)}`` gate weights (prior, motion), each row a softmax summing to 1."""
+        return self._gates(self.inputs(x)["select"])
+
+    def _gates(self, select: torch.Tensor) -> dict[str, torch.Tensor]:
+        if SHARED_GATE in self.gate:
+            shared = torch.softmax(self.gate[SHARED_GATE](select), dim=-1)
+            return dict.fromkeys(HEADS, shared)
+        return {h: torch.softmax(self.gate[h](select), dim=-1) for h in HEADS}
+
+    def _combined(self, inputs: dict[str, torch.Tensor], prior: dict[str, torch.Tensor]) -> Mixture:
+        weights = self._gates(inputs["select"])
+        hidden = []
+        for h in HEADS:
+            # the authors detach the prior here: it learns from its own NLL only
+            p = prior[h].detach() if self.prior_nll else prior[h]
+            w = weights[h]
+            combined = w[:, 0:1] * p + w[:, 1:2] * self.motion[h](inputs["motion"])
+            hidden.append(torch.relu(combined))  # the heads are ReLU -> Linear
+        return self.decoder.heads(*hidden)
+
+    def forward(self, x: torch.Tensor) -> Mixture:
+        inputs = self.inputs(x)
+        return self._combined(inputs, self.prior.embeddings(inputs["prior"]))
+
+    def training_loss(self, x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(loss, NLL)``: the NLL is the combined model's; with ``prior_nll`` the loss adds
+        the prior network's own NLL (one backward pass of the sum, as the authors' two)."""
+        inputs = self.inputs(x)
+        prior = self.prior.embeddings(inputs["prior"])
+        nll = mixture_nll(self._combined(inputs, prior), y)
+        if not self.prior_nll:
+            return nll, nll
+        return nll + mixture_nll(self.prior.mixture(prior), y), nll
+
+
+@register_filter
+class PMCv1Filter(BaseFilter):
+    """This package's first PMC (checkpoint format 1's ``"pmc"``), unchanged: MLP prior,
+    MLP motion branch, one scalar confidence alpha, the shared sigmoid / softplus decoder.
 
     :param layout: the env's observation layout.
     :param hidden: width of every hidden layer (published: 16).
     :param n_gaussians: mixture components (published: 8).
     """
 
-    arch = "pmc"
+    arch = "pmc_v1"
 
     def __init__(self, layout: ObservationLayout, hidden: int = 16, n_gaussians: int = N_GAUSSIANS) -> None:
         super().__init__(layout, n_gaussians)
@@ -63,15 +242,25 @@ class FCFilter(BaseFilter):
     :param layout: the env's observation layout.
     :param hidden: width of the hidden layers (published: 32).
     :param n_gaussians: mixture components.
+    :param means: ``"sigmoid"`` or ``"clip"`` (``clip(linear, 0, 1)``, PMC's): the baseline
+        gets whichever fits better.
     """
 
     arch = "fc"
+    hparam_choices: ClassVar[dict[str, tuple]] = {"means": ("sigmoid", "clip")}
 
-    def __init__(self, layout: ObservationLayout, hidden: int = 32, n_gaussians: int = N_GAUSSIANS) -> None:
+    def __init__(
+        self,
+        layout: ObservationLayout,
+        hidden: int = 32,
+        n_gaussians: int = N_GAUSSIANS,
+        means: str = "sigmoid",
+    ) -> None:
         super().__init__(layout, n_gaussians)
-        self.hparams["hidden"] = hidden
+        check_mode("means", means, self.hparam_choices["means"])
+        self.hparams.update(hidden=hidden, means=means)
         self.encoder = mlp(14, hidden, hidden)
-        self.decoder = MixtureDecoder(hidden, n_gaussians)
+        self.decoder = MixtureDecoder(hidden, n_gaussians, means=means)
 
     def forward(self, x: torch.Tensor) -> Mixture:
         f = self.fields.decode(self.fields.of(x))
