@@ -181,6 +181,8 @@ def build_tables(
         rows = table_rows(records[policy], models)
         for r in rows:
             r["rt_s"] = time_row(r["arch"], r["hparams"], tests[policy], rt_repeats)
+            if _fusable(r):
+                r["rt_fused_s"] = time_row(r["arch"], r["hparams"], tests[policy], rt_repeats, fused=True)
         results[policy] = rows
         results[f"{policy}_fc_variants"] = [
             summarise_row(records[policy][k], k) for k in records[policy] if k.startswith("fc_")
@@ -266,9 +268,16 @@ def ablation_rows(recs: dict[str, list[dict]]) -> list[dict[str, Any]]:
     return rows
 
 
-def time_row(arch: str, hparams: dict[str, Any], test: Dataset, repeats: int = 200) -> float:
-    """RT: median forward time of a fresh ``arch`` model on one batch of test rows, one thread."""
+def time_row(
+    arch: str, hparams: dict[str, Any], test: Dataset, repeats: int = 200, fused: bool = False
+) -> float:
+    """RT: median forward time of a fresh ``arch`` model on one batch of test rows, one thread.
+
+    :param fused: time PMC's fused inference form (:mod:`sb3_pmc.filters.fused`, the same
+        function as three matrix products) instead of the module as trained.
+    """
     from sb3_pmc.filters import make_filter
+    from sb3_pmc.filters.fused import fuse
     from sb3_pmc.filters.metrics import forward_time
 
     threads = torch.get_num_threads()
@@ -276,9 +285,14 @@ def time_row(arch: str, hparams: dict[str, Any], test: Dataset, repeats: int = 2
     try:
         torch.manual_seed(0)
         model = make_filter(arch, test.layout, **hparams)
-        return forward_time(model, rt_batch(model, test, np.arange(len(test))), repeats=repeats, warmup=20)
+        x = rt_batch(model, test, np.arange(len(test)))
+        return forward_time(fuse(model) if fused else model, x, repeats=repeats, warmup=20)
     finally:
         torch.set_num_threads(threads)
+
+
+def _fusable(row: dict[str, Any]) -> bool:
+    return row["arch"] == "pmc" and row["hparams"].get("motion", "linear") == "linear"
 
 
 def claim_check(rows: list[dict[str, Any]]) -> list[str]:
@@ -314,12 +328,16 @@ def claim_check(rows: list[dict[str, Any]]) -> list[str]:
         f"baseline on LL: {best_other['label']} (the paper: PMC, then FC)."
     )
     if "fc" in by and by["fc"]["rt_s"] > 0:
-        ratio = pmc["rt_s"] / by["fc"]["rt_s"]
-        ok = ratio <= 2 and pmc["rt_s"] < 2e-4
-        lines.append(
-            f"- RT: PMC {pmc['rt_s'] * 1e3:.3f} ms, {ratio:.2f}x FC's "
-            f"({'within' if ok else 'outside'} the target: at most 2x FC and under 0.2 ms)."
-        )
+        fc_rt = by["fc"]["rt_s"]
+        forms = [("module as trained", pmc["rt_s"])]
+        if "rt_fused_s" in pmc:
+            forms.append(("fused inference form, the same function", pmc["rt_fused_s"]))
+        for form, rt in forms:
+            ok = rt / fc_rt <= 2 and rt < 2e-4
+            lines.append(
+                f"- RT, PMC {form}: {rt * 1e3:.3f} ms, {rt / fc_rt:.2f}x FC's {fc_rt * 1e3:.3f} ms "
+                f"({'within' if ok else 'outside'} the target: at most 2x FC and under 0.2 ms)."
+            )
     return lines
 
 
@@ -350,17 +368,19 @@ def _table_markdown(policy: str, rows: list[dict[str, Any]], results: dict, prov
         f"# {title} dataset, filter metrics on the test split",
         "",
         *_provenance_lines(prov, results),
-        f"RT: median forward time of one batch of {RT_BATCH}, one CPU thread, timed after all fits.",
+        f"RT: median forward time of one batch of {RT_BATCH}, one CPU thread, timed after all fits "
+        "(RT fused: PMC's inference form as three matrix products, `sb3_pmc.filters.fused`).",
         "",
-        "| filter | seeds | RT (s) | LL ↑ | ADE ↓ | CTP ↑ | epochs (best), median | paper RT | paper LL | paper ADE | paper CTP |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| filter | seeds | RT (s) | RT fused (s) | LL ↑ | ADE ↓ | CTP ↑ | epochs (best), median | paper RT | paper LL | paper ADE | paper CTP |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         p = paper.get(r["model"])
         ref = f"{p[0]:.2e} | {p[1]:.2f} | {p[2]:.3f} | {p[3]:.3f}" if p else "– | – | – | –"
         label = r["label"] + (f" ({r['hparams'].get('means')} means)" if r["model"] == "fc" else "")
+        fused = f"{r['rt_fused_s']:.2e}" if "rt_fused_s" in r else "–"
         lines.append(
-            f"| {label} | {r['n_seeds']} | {r['rt_s']:.2e} | {_pm(r, 'll')} | {_pm(r, 'ade')} | {_pm(r, 'ctp')} "
+            f"| {label} | {r['n_seeds']} | {r['rt_s']:.2e} | {fused} | {_pm(r, 'll')} | {_pm(r, 'ade')} | {_pm(r, 'ctp')} "
             f"| {r['epochs_run']:g} ({r['best_epoch']:g}) | {ref} |"
         )
     variants = results.get(f"{policy}_fc_variants") or []
@@ -437,7 +457,7 @@ def _csv(rows: list[dict[str, Any]], prov: dict, fields: list[str]) -> str:
     return buf.getvalue()
 
 
-_ROW_FIELDS = ["model", "row", "n_seeds", "rt_s", "ll", "ll_std", "ade", "ade_std", "ctp", "ctp_std",
+_ROW_FIELDS = ["model", "row", "n_seeds", "rt_s", "rt_fused_s", "ll", "ll_std", "ade", "ade_std", "ctp", "ctp_std",
                "val_nll", "epochs_run", "best_epoch"]  # fmt: skip
 
 
