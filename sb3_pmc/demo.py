@@ -7,7 +7,7 @@ must have the sha256 that ``pretrained/model_card.json`` records), evaluates it 
 writes into ``--out``: ``table.md`` (with the paper's numbers), ``bars.png`` (detection
 rate, closest distance, reward with error bars) and ``replay.gif`` + ``replay_strip.png``
 (Heuristic and the pretrained team side by side on the first episode, with the PMC
-filter's Gaussians drawn on the map). About 20 seconds on 2 cores with the default 5 episodes.
+filter's Gaussians drawn on the map). About 10 seconds on 2 cores with the default 5 episodes.
 """
 
 from __future__ import annotations

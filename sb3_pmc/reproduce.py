@@ -354,8 +354,56 @@ def stage_pretrained(
 
 
 def shipped_files(card: dict[str, Any]) -> list[str]:
-    """The files of a shipped folder that its card records a sha256 of: the filter and the models."""
-    return [card["filter"], *card["models"]]
+    """The files of a shipped folder that its card records a sha256 of: the filter, the
+    filter the agents were trained with when that is another file, and the models."""
+    agents = card.get("agents_filter")
+    return [card["filter"], *([agents] if agents and agents != card["filter"] else []), *card["models"]]
+
+
+#: where ``--ship-filter`` keeps the filter the shipped agents were trained with
+AGENTS_FILTER_NAME = "pmc_heuristic_agents.pt"
+
+
+def ship_filter(checkpoint: str | Path, ship: str | Path) -> list[str]:
+    """Replace the shipped filter of ``ship`` by ``checkpoint`` (``--ship-filter CKPT --ship
+    DIR``), keeping the agents' own filter beside it.
+
+    The shipped agents carry the weights of the filter they were trained with inside their
+    zips; the first time the filter is replaced, that file is kept as
+    :data:`AGENTS_FILTER_NAME` (``card["agents_filter"]``), so the card still names what the
+    agents read. The card records the new filter's fit and the command, and every hash.
+
+    :raises FileNotFoundError: no card in ``ship`` or no checkpoint.
+    :raises ValueError: a checkpoint of an unfinished fit, of another layout or corrupt.
+    """
+    from sb3_pmc.filters import load_filter
+
+    ship, checkpoint = Path(ship), Path(checkpoint)
+    path = ship / "model_card.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"no model card {path} (python -m sb3_pmc.reproduce --ship {ship} makes one)")
+    card = json.loads(path.read_text())
+    old = ship / card["filter"]
+    new = load_filter(checkpoint, expected_layout=load_filter(old).layout)  # refuses an unfinished fit
+    if not card.get("agents_filter"):
+        os.replace(old, ship / AGENTS_FILTER_NAME)
+        card["agents_filter"] = AGENTS_FILTER_NAME
+    tmp = ship / f".{card['filter']}.tmp"
+    shutil.copyfile(checkpoint, tmp)
+    os.replace(tmp, ship / card["filter"])
+    training = new.training_metadata
+    card["filter_refit"] = {
+        "provenance": provenance(),
+        "source": str(checkpoint),
+        "arch": new.arch,
+        "hparams": dict(new.hparams),
+        "epochs_run": training.get("epochs_run"),
+        "best_epoch": training.get("best_epoch"),
+        "best_val_nll": training.get("best_val_nll"),
+        "dataset": {k: new.dataset_metadata.get(k) for k in ("policy", "n_episodes", "data_sha256")},
+    }
+    card["sha256_provenance"] = provenance()
+    return [str(ship / card["filter"]), *write_card(ship, card)]
 
 
 def write_card(ship: Path, card: dict[str, Any]) -> list[str]:
@@ -416,8 +464,30 @@ def model_card_markdown(card: dict[str, Any]) -> str:
         "",
         "MADDPG (`sb3_pmc.MADDPG`, a TD3 subclass with a centralised critic per searcher) whose",
         "actors and critics read the base observation plus the frozen PMC filter's 8 Gaussians",
-        f"(the filter, fitted on the heuristic team's data, is `{card['filter']}` and also travels",
-        "inside every zip). One model per training seed; `" + card["default_model"] + "` is the first.",
+        *(
+            [
+                f"(the filter they were trained with, fitted on the heuristic team's data, is `{card['agents_filter']}`",
+                "and also travels inside every zip). One model per training seed; `"
+                + card["default_model"]
+                + "` is the first.",
+                "",
+                f"`{card['filter']}` is the filter refitted since ({card['filter_refit']['arch']}: the "
+                "authors' layout), for new",
+                "training runs and the filter-guided teams; the agents above do not read it:",
+                f"`{card['filter_refit']['provenance']['command']}` (git revision",
+                f"`{card['filter_refit']['provenance']['git_revision']}`), from `{card['filter_refit']['source']}`,",
+                f"{card['filter_refit']['epochs_run']} epochs (best {card['filter_refit']['best_epoch']}, "
+                f"validation NLL {card['filter_refit']['best_val_nll']:.3f}).",
+                "",
+            ]
+            if card.get("agents_filter") and card.get("filter_refit")
+            else [
+                f"(the filter, fitted on the heuristic team's data, is `{card['filter']}` and also travels",
+                "inside every zip). One model per training seed; `"
+                + card["default_model"]
+                + "` is the first.",
+            ]
+        ),
         "The zips carry no optimiser moments (half the size): they act exactly as trained, and",
         "training one further restarts Adam's running averages.",
         "",
@@ -684,12 +754,27 @@ def main(argv: list[str] | None = None) -> None:
         metavar="DIR",
         help="only re-record the sha256 of DIR's shipped files in its model card (and MODEL_CARD.md)",
     )
+    p.add_argument(
+        "--ship-filter",
+        default=None,
+        metavar="CKPT",
+        help="only replace the shipped filter of --ship DIR by CKPT (the agents' own is kept beside it)",
+    )
     add_num_threads_argument(p)  # this process's evaluation; each training run has 1
     args = p.parse_args(argv)
     try:
         set_num_threads(args.num_threads)
     except ValueError as err:
         p.error(str(err))
+    if args.ship_filter is not None:
+        if args.ship is None:
+            p.error("--ship-filter needs --ship DIR (the shipped folder)")
+        try:
+            written = ship_filter(args.ship_filter, args.ship)
+        except (FileNotFoundError, ValueError) as err:
+            p.error(str(err))
+        print("\n".join(f"wrote {w}" for w in written))
+        return
     if args.rehash_shipped is not None:
         try:
             written = rehash_shipped(args.rehash_shipped)

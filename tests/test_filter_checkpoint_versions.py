@@ -6,6 +6,7 @@ exactly as before; a format this version cannot read is refused with the refit c
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,9 @@ from sb3_pmc.filters.base import CHECKPOINT_FORMAT, REFIT_COMMAND, upgrade_spec
 
 LAYOUT = ObservationLayout.for_config(fugitive_escape.FugitiveConfig())
 PRETRAINED = Path(__file__).resolve().parent.parent / "pretrained"
+_CARD = json.loads((PRETRAINED / "model_card.json").read_text())
+#: the filter the shipped agents were trained with (format 1; after a refit it sits beside the new one)
+AGENTS_FILTER = PRETRAINED / _CARD.get("agents_filter", _CARD["filter"])
 FORMAT_1 = "sb3-pmc-filter-1"
 
 
@@ -72,8 +76,8 @@ def test_a_format_1_pmc_checkpoint_loads_as_the_first_version_and_resaves_as_for
     assert type(load_filter(tmp_path / "new.pt")) is PMCv1Filter
 
 
-def test_the_shipped_filter_is_format_1_and_loads_as_the_first_version():
-    path = PRETRAINED / "pmc_heuristic.pt"
+def test_the_shipped_agents_filter_is_format_1_and_loads_as_the_first_version():
+    path = AGENTS_FILTER
     raw = torch.load(path, weights_only=True)
     assert raw["format"] == FORMAT_1 and raw["arch"] == "pmc"
     model = load_filter(path)
@@ -155,7 +159,7 @@ def test_the_shipped_maddpg_zip_acts_exactly_as_before(loader):
     )
     np.testing.assert_allclose(model.predict(obs, deterministic=True)[0], BEFORE_ACTIONS, atol=1e-5)
     # and its filter is the shipped checkpoint's, loaded as the first version
-    shipped = load_filter(PRETRAINED / "pmc_heuristic.pt")
+    shipped = load_filter(AGENTS_FILTER)
     for a, b in zip(
         ext.filter.predict(torch.from_numpy(obs)), shipped.predict(torch.from_numpy(obs)), strict=True
     ):

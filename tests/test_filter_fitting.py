@@ -4,6 +4,7 @@ NaN losses, interrupted fits, seeds, the zoo-style config and the ``fit_filter``
 from __future__ import annotations
 
 import inspect
+import json
 import logging
 import math
 from pathlib import Path
@@ -182,7 +183,9 @@ def test_legacy_checkpoints_without_the_marker_still_load(tiny, tmp_path):
     torch.manual_seed(0)
     PMCFilter(tiny.layout).save(tmp_path / "old.pt", training={"epochs": 400, "best_epoch": 102})
     assert "fit_complete" not in load_filter(tmp_path / "old.pt").training_metadata
-    shipped = load_filter(Path(fit_cli.__file__).resolve().parents[1] / "pretrained" / "pmc_heuristic.pt")
+    pretrained = Path(fit_cli.__file__).resolve().parents[1] / "pretrained"
+    card = json.loads((pretrained / "model_card.json").read_text())
+    shipped = load_filter(pretrained / card.get("agents_filter", card["filter"]))  # the agents' one
     # checkpoint format 1: its "pmc" is the first version (tests/test_filter_checkpoint_versions.py)
     assert shipped.arch == "pmc_v1" and "fit_complete" not in shipped.training_metadata
 

@@ -31,7 +31,9 @@ def test_filter_tables_end_to_end_with_seeds_ablation_and_dt_split(tmp_path, cap
     assert "paper LL" in md and "The paper's claim on this dataset" in md and "PMC's worst seed" in md
     assert "FC's two mean parametrisations" in md and "fc_clip" in md and "fc_sigmoid" in md
     csv = (results / "table2_filters_heuristic.csv").read_text().splitlines()
-    assert csv[0].startswith("# command:") and csv[3].startswith("model,row,n_seeds,rt_s,rt_fused_s,ll,ll_std")
+    assert csv[0].startswith("# command:") and csv[3].startswith(
+        "model,row,n_seeds,rt_s,rt_fused_s,ll,ll_std"
+    )
     data = json.loads((results / "filters_heuristic.json").read_text())
     rows = data["heuristic"]
     assert [r["model"] for r in rows] == ["fc", "pmc"] and data["complete"]

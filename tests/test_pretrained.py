@@ -32,9 +32,10 @@ def test_the_folder_is_small_and_holds_the_filter_the_models_and_the_card():
 
 
 def test_the_card_records_the_sha256_of_every_shipped_file():
+    from sb3_pmc.reproduce import shipped_files
     from sb3_pmc.safe_load import sha256_of, verify_shipped
 
-    assert set(CARD["sha256"]) == {CARD["filter"], *CARD["models"]}
+    assert set(CARD["sha256"]) == set(shipped_files(CARD)) >= {CARD["filter"], *CARD["models"]}
     for name, digest in CARD["sha256"].items():
         assert sha256_of(PRETRAINED / name) == digest == verify_shipped(PRETRAINED / name), name
     assert all(digest in (PRETRAINED / "MODEL_CARD.md").read_text() for digest in CARD["sha256"].values())

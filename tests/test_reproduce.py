@@ -140,3 +140,44 @@ def test_an_interrupted_run_is_resumed_from_its_last_checkpoint(tmp_path, monkey
     monkeypatch.setattr(reproduce.subprocess, "run", lambda cmd, **kw: started.append(cmd) or _Done())
     reproduce._run_one(("BaseObs", 7, ["train"], tmp_path, tmp_path / "log.txt", 1000))
     assert started == [["train", "--resume"]]
+
+
+def test_ship_filter_replaces_the_shipped_filter_and_keeps_the_agents_own(tmp_path, capsys):
+    import shutil
+    from pathlib import Path
+
+    import torch
+
+    from sb3_pmc.filters import PMCFilter, load_filter
+    from sb3_pmc.safe_load import sha256_of, verify_shipped
+
+    shipped = Path(reproduce.__file__).resolve().parents[1] / "pretrained"
+    ship = tmp_path / "pretrained"
+    shutil.copytree(shipped, ship)
+    before = json.loads((ship / "model_card.json").read_text())
+    # the agents' filter: the shipped one until a first refit, then the file kept beside it
+    agents_hash = sha256_of(ship / before.get("agents_filter", before["filter"]))
+    old_hash = sha256_of(ship / "pmc_heuristic.pt")
+    layout = load_filter(ship / "pmc_heuristic.pt").layout
+    torch.manual_seed(0)
+    unfinished, refit = tmp_path / "unfinished.pt", tmp_path / "refit.pt"
+    PMCFilter(layout).save(unfinished, training={"fit_complete": False, "epochs_run": 3})
+    with pytest.raises(SystemExit):
+        reproduce.main(["--ship-filter", str(unfinished), "--ship", str(ship)])
+    assert "did not finish" in capsys.readouterr().err and sha256_of(ship / "pmc_heuristic.pt") == old_hash
+    meta = {"fit_complete": True, "epochs_run": 40, "best_epoch": 20, "best_val_nll": -8.5}
+    PMCFilter(layout).save(refit, training=meta)
+    for _ in range(2):  # a second refit keeps the agents' filter, not the first refit
+        reproduce.main(["--ship-filter", str(refit), "--ship", str(ship)])
+    card = json.loads((ship / "model_card.json").read_text())
+    assert card["agents_filter"] == reproduce.AGENTS_FILTER_NAME
+    assert sha256_of(ship / reproduce.AGENTS_FILTER_NAME) == agents_hash  # what the agents were trained with
+    assert sha256_of(ship / "pmc_heuristic.pt") == sha256_of(refit)
+    assert load_filter(ship / "pmc_heuristic.pt").arch == "pmc" and card["filter_refit"]["best_epoch"] == 20
+    assert set(card["sha256"]) == {"pmc_heuristic.pt", reproduce.AGENTS_FILTER_NAME, *card["models"]}
+    for name in card["sha256"]:
+        verify_shipped(ship / name)
+    md = (ship / "MODEL_CARD.md").read_text()
+    assert reproduce.AGENTS_FILTER_NAME in md and "refitted since" in md and "validation NLL -8.500" in md
+    with pytest.raises(SystemExit):
+        reproduce.main(["--ship-filter", str(refit)])  # needs --ship
