@@ -136,7 +136,7 @@ def test_job_key_changes_with_what_the_result_depends_on():
     assert base != job_key(job, "x", "b", "c") != job_key(job, "a", "x", "c") != job_key(job, "a", "b", "x")
 
 
-def test_code_fingerprint_ignores_docstrings_but_not_code(tmp_path, monkeypatch):
+def test_code_fingerprint_ignores_docstrings_but_not_code():
     import ast
 
     src = 'def f(x):\n    """Doc."""\n    return x + 1\n'
