@@ -120,7 +120,8 @@ def model_label(model) -> str:
     """The paper's row label of a trained MADDPG model, from its features extractor:
     ``BaseObs+MADDPG``, ``Detections+MADDPG`` or e.g. ``PMC(Heu)+MADDPG`` (the filter's
     architecture, and the dataset it was fitted on from its checkpoint's file name,
-    ``{arch}_{policy}.pt`` as ``fit_filter`` writes them)."""
+    ``{arch}_{policy}.pt`` as ``fit_filter`` writes them); the extractor's lead options
+    add ``+LastDet`` (last detection appended) and ``@<U>c`` (offsets in units of U cells)."""
     kwargs = model.policy_kwargs.get("features_extractor_kwargs") or {}
     variant = kwargs.get("variant", "base")
     if variant == "base":
@@ -131,6 +132,11 @@ def model_label(model) -> str:
     stem = Path(str(kwargs.get("filter_checkpoint") or "")).stem
     policy = stem[len(arch) + 1 :] if stem.startswith(f"{arch}_") else ""
     tag = f"({POLICY_TAGS.get(policy, policy)})" if policy else ""
+    # the lead options (departures) get their own label: "PMC(Heu)+LastDet@50c+MADDPG"
+    if kwargs.get("append_last_detection"):
+        tag += "+LastDet"
+    if kwargs.get("offset_unit") is not None:
+        tag += f"@{float(kwargs['offset_unit']):g}c"
     return f"{arch.upper()}{tag}+MADDPG"
 
 

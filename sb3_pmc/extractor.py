@@ -14,6 +14,19 @@ observation variants:
   by weight (largest first), ``(lambda_i, mu_x - own_x, mu_y - own_y, sigma_x, sigma_y)``
   (``5 K`` = 40 numbers for the published 8 Gaussians; positions in [0, 1] map units).
 
+Two options of the ``"filter"`` variant depart from the paper on purpose (off by default;
+see docs/design.md, "Observations that let the actor lead"):
+
+- ``append_last_detection=True`` appends the team's last detection record
+  ``(t, x, y, vx, vy)`` and ``time_since_detection`` (6 numbers): the evader's last known
+  velocity, which the Gaussians (an estimate of the current position) do not carry, so an
+  actor can aim where the evader will be when detection is checked;
+- ``offset_unit=U`` (cells) gives the Gaussians' offsets and sigmas as
+  ``tanh(cells / U)`` instead of map units (where one cell is ``1 / map_size`` = 4e-4, so
+  the last cells of an approach are invisible to a small network), and the appended
+  record's ``(x, y)`` relative to the searcher, in the same units (0 while there is no
+  detection yet).
+
 The filter is trained offline and frozen here: it runs under ``torch.no_grad()``, always in
 eval mode (whatever ``.train()`` SB3 calls), and its weights are kept as *buffers*, not
 parameters. That last point matters: SB3's target networks are updated with
@@ -45,7 +58,7 @@ import torch
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-from fugitive_escape.observation import BASE_FIELDS, DETECTION_RECORD, ObservationLayout
+from fugitive_escape.observation import BASE_FIELDS, DETECTION_RECORD, MISSING_TIME, ObservationLayout
 from sb3_pmc.filters import FILTERS, BaseFilter, FilterCheckpointError, UnfinishedFitError, load_filter
 from sb3_pmc.filters.base import CHECKPOINT_FORMAT, upgrade_spec
 
@@ -53,6 +66,11 @@ VARIANTS: tuple[str, ...] = ("base", "detections", "filter")
 # What the "detections" variant appends to the base observation, in this order
 DETECTION_VARIANT_FIELDS: tuple[str, ...] = ("last_detection", "previous_detection", "time_since_detection")
 GAUSSIAN_FEATURES: tuple[str, ...] = ("lambda", "dmu_x", "dmu_y", "sigma_x", "sigma_y")
+# What append_last_detection adds after the Gaussians, in this order
+LAST_DETECTION_FIELDS: tuple[str, ...] = ("last_detection", "time_since_detection")
+# Parts of a detection record, by name
+_REC_T = DETECTION_RECORD.index("t")
+_REC_XY = slice(DETECTION_RECORD.index("x"), DETECTION_RECORD.index("y") + 1)
 
 
 def _as_layout(layout: ObservationLayout | dict) -> ObservationLayout:
@@ -88,6 +106,8 @@ def filter_features_kwargs(
     checkpoint_path: str | os.PathLike,
     variant: str = "filter",
     layout: ObservationLayout | dict | None = None,
+    append_last_detection: bool = False,
+    offset_unit: float | None = None,
 ) -> dict[str, Any]:
     """The ``features_extractor_kwargs`` for a filter checkpoint, loadable without the file.
 
@@ -102,10 +122,14 @@ def filter_features_kwargs(
     :param layout: the env's observation layout; when given, a checkpoint recorded with
         another layout is refused (:class:`FilterCheckpointError`). Without it the layout
         is the checkpoint's, and only the observation size is checked against the env.
+    :param append_last_detection: see :class:`FilterFeaturesExtractor` (a departure).
+    :param offset_unit: see :class:`FilterFeaturesExtractor` (a departure).
     :raises FileNotFoundError: no such checkpoint.
     :raises FilterCheckpointError: corrupt file, or a layout other than ``layout``.
+    :raises ValueError: an option outside the ``"filter"`` variant, or a bad ``offset_unit``.
     """
     _check_variant(variant)
+    options = _lead_options(variant, append_last_detection, offset_unit)
     expected = None if layout is None else _as_layout(layout)
     model = load_filter(checkpoint_path, expected_layout=expected)
     spec = filter_spec_of(model)
@@ -114,26 +138,58 @@ def filter_features_kwargs(
         "layout": spec["layout"],
         "filter_checkpoint": os.fspath(checkpoint_path),
         "filter_spec": spec,
+        **options,
     }
+
+
+def _lead_options(variant: str, append_last_detection: bool, offset_unit: float | None) -> dict[str, Any]:
+    """The non-default lead options as extractor kwargs (none: the paper's extractor, whose
+    kwargs and saved zips stay exactly as before)."""
+    if not isinstance(append_last_detection, bool):
+        raise ValueError(f"append_last_detection must be true or false, got {append_last_detection!r}")
+    if offset_unit is not None and (
+        isinstance(offset_unit, bool) or not isinstance(offset_unit, int | float) or not offset_unit > 0
+    ):
+        raise ValueError(f"offset_unit must be a positive number of cells or None, got {offset_unit!r}")
+    options: dict[str, Any] = {}
+    if append_last_detection:
+        options["append_last_detection"] = True
+    if offset_unit is not None:
+        options["offset_unit"] = float(offset_unit)
+    if options and variant != "filter":
+        raise ValueError(f"{', '.join(options)} only apply to the 'filter' variant, not {variant!r}")
+    return options
 
 
 def observation_variant_kwargs(
     variant: str,
     layout: ObservationLayout | dict,
     checkpoint: str | os.PathLike | None = None,
+    append_last_detection: bool = False,
+    offset_unit: float | None = None,
 ) -> dict[str, Any]:
     """``features_extractor_kwargs`` for any variant (what training configs call).
 
     :param variant: ``"base"``, ``"detections"`` or ``"filter"``.
     :param layout: the env's observation layout.
     :param checkpoint: the filter checkpoint; required for ``"filter"``, ignored otherwise.
-    :raises ValueError: an unknown variant, or ``"filter"`` without a checkpoint.
+    :param append_last_detection: ``"filter"`` only, see :class:`FilterFeaturesExtractor`.
+    :param offset_unit: ``"filter"`` only, see :class:`FilterFeaturesExtractor`.
+    :raises ValueError: an unknown variant, ``"filter"`` without a checkpoint, or an option
+        of another variant.
     """
     _check_variant(variant)
     if variant == "filter":
         if checkpoint is None:
             raise ValueError('the "filter" observation variant needs a filter checkpoint')
-        return filter_features_kwargs(checkpoint, variant, layout=layout)
+        return filter_features_kwargs(
+            checkpoint,
+            variant,
+            layout=layout,
+            append_last_detection=append_last_detection,
+            offset_unit=offset_unit,
+        )
+    _lead_options(variant, append_last_detection, offset_unit)
     return {"variant": variant, "layout": _as_layout(layout).to_dict()}
 
 
@@ -164,8 +220,14 @@ class FilterFeaturesExtractor(BaseFeaturesExtractor):
         Without weights in it, they come from ``filter_checkpoint`` when that file exists,
         else from a later ``load_state_dict`` (SB3's ``load``); a forward pass before
         either raises ``RuntimeError`` rather than using an untrained filter.
-    :raises ValueError: an unknown variant, no layout, or an observation space whose shape
-        is not the layout's.
+    :param append_last_detection: ``"filter"`` variant only: append the team's last
+        detection record ``(t, x, y, vx, vy)`` and ``time_since_detection`` after the
+        Gaussians (a departure from the paper: lets the actor lead the evader).
+    :param offset_unit: ``"filter"`` variant only: give the Gaussians' offsets and sigmas
+        (and the appended record's position, relative to the searcher) as
+        ``tanh(cells / offset_unit)`` instead of map units (a departure; ``None``: map units).
+    :raises ValueError: an unknown variant, no layout, an observation space whose shape
+        is not the layout's, or an option of another variant.
     :raises FilterCheckpointError: a checkpoint or spec for another observation layout, or
         of a filter that does not read single observations.
     :raises FileNotFoundError: the checkpoint is absent and there is no ``filter_spec``.
@@ -178,8 +240,11 @@ class FilterFeaturesExtractor(BaseFeaturesExtractor):
         variant: str = "filter",
         filter_checkpoint: str | os.PathLike | None = None,
         filter_spec: dict | None = None,
+        append_last_detection: bool = False,
+        offset_unit: float | None = None,
     ) -> None:
         _check_variant(variant)
+        _lead_options(variant, append_last_detection, offset_unit)
         if filter_checkpoint is not None:
             filter_checkpoint = os.fspath(filter_checkpoint)
         loaded: BaseFilter | None = None  # a checkpoint already read for its layout
@@ -211,11 +276,17 @@ class FilterFeaturesExtractor(BaseFeaturesExtractor):
         else:
             model, missing = self._build_filter(lay, filter_checkpoint, filter_spec, loaded)
             features_dim = lay.base_size + len(GAUSSIAN_FEATURES) * model.n_gaussians
+            if append_last_detection:
+                features_dim += sum(lay.fields[n].size for n in LAST_DETECTION_FIELDS)
         super().__init__(observation_space, features_dim)
         self.layout = lay
         self.variant = variant
         self.filter_checkpoint = filter_checkpoint
         self._own = lay["own_position"]
+        self.append_last_detection = append_last_detection
+        self.offset_unit = None if offset_unit is None else float(offset_unit)
+        # map units -> offset units (tanh argument)
+        self._offset_scale = None if offset_unit is None else lay.map_size / float(offset_unit)
         self._filter_weights_loaded = not missing
         self._no_weights_reason = missing
         self.filter: BaseFilter | None = None
@@ -314,12 +385,87 @@ class FilterFeaturesExtractor(BaseFeaturesExtractor):
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
         """``(B, features_dim)`` features of ``(B, D)`` observations (one filter call)."""
+        if self.variant != "filter":
+            return self._plain_features(observations)
+        return self._filter_features(observations, self._sorted_mixture(observations))
+
+    def forward_joint(self, observations: torch.Tensor) -> torch.Tensor:
+        """``(B, A, features_dim)`` features of joint observations ``(B, A, D)`` (every agent
+        of one env copy and step): :meth:`forward` of each row, with the filter run once per
+        joint observation, since its input (the detection fields) is the same for every
+        agent of a copy (A times fewer filter calls)."""
+        b, a, d = observations.shape
+        flat = observations.reshape(b * a, d)
+        if self.variant != "filter":
+            return self._plain_features(flat).view(b, a, -1)
+        mixture = tuple(t.repeat_interleave(a, dim=0) for t in self._sorted_mixture(observations[:, 0]))
+        return self._filter_features(flat, mixture).view(b, a, -1)
+
+    def critic_input_dim(self, n_agents: int) -> int:
+        """Width of :meth:`critic_input` for ``n_agents`` agents."""
+        lay = self.layout
+        k = self.filter.n_gaussians if self.filter is not None else 0
+        width = lay.fields["time"].size + lay.fields["known_hideouts"].size
+        width += n_agents * (lay.fields["own_position"].size + lay.fields["detected_now"].size)
+        if self.variant == "detections":
+            width += sum(lay.fields[n].size for n in DETECTION_VARIANT_FIELDS)
+        elif self.variant == "filter":
+            width += len(GAUSSIAN_FEATURES) * k
+            if self.append_last_detection:
+                width += sum(lay.fields[n].size for n in LAST_DETECTION_FIELDS)
+            if self._offset_scale is not None:
+                width += n_agents * 4  # offsets to the top Gaussian and to the last detection
+        return width
+
+    def critic_input(self, observations: torch.Tensor) -> torch.Tensor:
+        """``(B, critic_input_dim)``: what a centralised critic needs of joint observations
+        ``(B, A, D)``, each shared field once (a compact critic input).
+
+        The concatenation of every agent's features repeats the shared fields A times
+        (time, hideouts, the detections, the filter's mixture) and carries the constant
+        identities and every position relative to every searcher; all of that is a linear
+        function of: time, every agent's own position and ``detected_now``, the known
+        hideouts in map coordinates and the mixture once, with its means in map
+        coordinates, so a critic whose first layer is linear sees the same information.
+        With ``offset_unit`` (nonlinear offsets) each agent's offsets to the top Gaussian and
+        to the last detection in those units are added, which the linear map cannot make.
+        """
+        lay = self.layout
+        b = observations.shape[0]
+        first = observations[:, 0]
+        own = observations[:, :, self._own]  # (B, A, 2)
+        hideouts = first[:, lay["known_hideouts"]].view(b, -1, 2) + own[:, :1]
+        parts = [
+            first[:, lay["time"]],
+            own.flatten(1),
+            observations[:, :, lay["detected_now"]].flatten(1),
+            hideouts.flatten(1),
+        ]
+        if self.variant == "detections":
+            parts += [first[:, lay[n]] for n in DETECTION_VARIANT_FIELDS]
+        elif self.variant == "filter":
+            weights, means, sigmas = self._sorted_mixture(first)
+            parts += [weights, means.flatten(1), sigmas.flatten(1)]
+            record = first[:, lay["last_detection"]]
+            if self.append_last_detection:
+                parts += [record, first[:, lay["time_since_detection"]]]
+            if self._offset_scale is not None:
+                top = torch.tanh((means[:, None, 0] - own) * self._offset_scale)  # (B, A, 2)
+                missing = (record[:, _REC_T] == MISSING_TIME)[:, None, None]
+                last = torch.tanh((record[:, None, _REC_XY] - own) * self._offset_scale)
+                parts += [top.flatten(1), torch.where(missing, torch.zeros_like(last), last).flatten(1)]
+        return torch.cat(parts, dim=1)
+
+    def _plain_features(self, observations: torch.Tensor) -> torch.Tensor:
         lay = self.layout
         base = observations[:, lay.base_slice]
         if self.variant == "base":
             return base
-        if self.variant == "detections":
-            return torch.cat([base] + [observations[:, lay[n]] for n in DETECTION_VARIANT_FIELDS], dim=1)
+        return torch.cat([base] + [observations[:, lay[n]] for n in DETECTION_VARIANT_FIELDS], dim=1)
+
+    def _sorted_mixture(self, observations: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The filter's weights ``(N, K)``, means and sigmas ``(N, K, 2)`` (map units),
+        sorted by weight, largest first."""
         if not self._filter_weights_loaded:
             raise RuntimeError(
                 f"the filter has no trained weights ({self._no_weights_reason}) and no state dict "
@@ -330,10 +476,29 @@ class FilterFeaturesExtractor(BaseFeaturesExtractor):
             mixture = self.filter(observations)
             weights, order = torch.sort(mixture.log_weights.exp(), dim=1, descending=True, stable=True)
             pick = order[:, :, None].expand(-1, -1, 2)
-            means = torch.gather(mixture.means, 1, pick) - observations[:, None, self._own]
-            sigmas = torch.gather(mixture.sigmas, 1, pick)
-            gaussians = torch.cat([weights[:, :, None], means, sigmas], dim=2)  # (B, K, 5)
-        return torch.cat([base, gaussians.flatten(1)], dim=1)
+            return weights, torch.gather(mixture.means, 1, pick), torch.gather(mixture.sigmas, 1, pick)
+
+    def _filter_features(
+        self, observations: torch.Tensor, mixture: tuple[torch.Tensor, torch.Tensor, torch.Tensor]
+    ) -> torch.Tensor:
+        lay = self.layout
+        weights, means, sigmas = mixture
+        own = observations[:, self._own]
+        means = means - own[:, None, :]
+        if self._offset_scale is not None:
+            means = torch.tanh(means * self._offset_scale)
+            sigmas = torch.tanh(sigmas * self._offset_scale)
+        gaussians = torch.cat([weights[:, :, None], means, sigmas], dim=2)  # (B, K, 5)
+        parts = [observations[:, lay.base_slice], gaussians.flatten(1)]
+        if self.append_last_detection:
+            record = observations[:, lay["last_detection"]]
+            if self._offset_scale is not None:
+                missing = record[:, _REC_T : _REC_T + 1] == MISSING_TIME
+                rel = torch.tanh((record[:, _REC_XY] - own) * self._offset_scale)
+                record = record.clone()
+                record[:, _REC_XY] = torch.where(missing, torch.zeros_like(rel), rel)
+            parts += [record, observations[:, lay["time_since_detection"]]]
+        return torch.cat(parts, dim=1)
 
     # -- introspection -------------------------------------------------------------------
     @property
@@ -347,4 +512,6 @@ class FilterFeaturesExtractor(BaseFeaturesExtractor):
                 names += [f"{n}.{p}" for p in DETECTION_RECORD] if size == len(DETECTION_RECORD) else [n]
         elif self.variant == "filter":
             names += [f"g{k}.{p}" for k in range(self.filter.n_gaussians) for p in GAUSSIAN_FEATURES]
+            if self.append_last_detection:
+                names += [f"last_detection.{p}" for p in DETECTION_RECORD] + ["time_since_detection"]
         return names

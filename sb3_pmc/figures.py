@@ -5,6 +5,8 @@
   rolling mean, then averaged over the seeds with a min..max band; a second panel shows the
   detection rate the same way. Read from the ``progress_episodes.csv`` files that
   :mod:`sb3_pmc.zoo.train` writes, one per training seed.
+- :func:`learning_curves_figure` (the learning ablation): validation detection rate against
+  env steps of several training configurations, mean and min..max band over seeds.
 - :func:`dt_split_figure` (Tables 1-2 split by time since the last detection): LL and ADE
   of every filter per bin of steps since the team's last detection, one column per dataset.
 - :func:`metric_bars` (Table 3 as a figure): detection rate, closest distance and reward
@@ -193,6 +195,55 @@ def training_curves(
     axes[0].set_title("Total team reward during training (mean, min..max over seeds)")
     axes[1].set_title("Detection rate during training (mean, min..max over seeds)")
     axes[0].legend(loc="best", fontsize="small")
+    return _save_figure(fig, path, dpi)
+
+
+# -- validation curves of training configurations ---------------------------------------
+def learning_curves_figure(
+    curves: Mapping[str, Sequence[Mapping[str, Sequence[float]]]],
+    path: str | Path,
+    title: str = "validation detection rate",
+    reference: Mapping[str, float] | None = None,
+    *,
+    dpi: int = DPI,
+) -> Path:
+    """Validation detection rate against env steps, one line per configuration: the mean
+    over its seeds with a min..max band, seeds cut to the evaluations all of them reached.
+
+    :param curves: config -> one ``{"env_steps": [...], "detection_rate": [...]}`` per seed.
+    :param path: the PNG to write.
+    :param title: the figure's title.
+    :param reference: label -> a constant drawn as a dashed line (e.g. the heuristic's rate
+        on the same validation episodes).
+    :param dpi: resolution of the PNG.
+    :return: ``path``.
+    :raises ValueError: no configuration with any evaluation.
+    """
+    from matplotlib import colormaps
+
+    series = {k: [c for c in v if len(c["detection_rate"])] for k, v in curves.items()}
+    series = {k: v for k, v in series.items() if v}
+    if not series:
+        raise ValueError("learning_curves_figure: no configuration has an evaluation")
+    cmap = colormaps["tab10"]
+    fig = _figure((9.0, 5.0))
+    ax = fig.subplots()
+    for k, (label, seeds) in enumerate(series.items()):
+        n = min(len(c["detection_rate"]) for c in seeds)
+        x = np.asarray(seeds[0]["env_steps"][:n], dtype=float)
+        y = np.stack([np.asarray(c["detection_rate"][:n], dtype=float) for c in seeds])
+        color = cmap(k % cmap.N)
+        ax.plot(x, y.mean(axis=0), color=color, lw=1.6, marker="o", ms=3,
+                label=f"{label} ({len(seeds)} seed{'s' * (len(seeds) > 1)})")  # fmt: skip
+        if len(seeds) > 1:
+            ax.fill_between(x, y.min(axis=0), y.max(axis=0), color=color, alpha=0.15, lw=0)
+    for name, value in (reference or {}).items():
+        ax.axhline(value, color="black", ls="--", lw=1.0, label=name)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("detection rate on validation episodes")
+    ax.set_title(f"{title} (mean, min..max over seeds)")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
     return _save_figure(fig, path, dpi)
 
 

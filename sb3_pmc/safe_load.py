@@ -24,8 +24,12 @@ classes are accepted.
 and the action noise are rebuilt, the replay buffer starts empty (as after any SB3 load; load
 a saved one with ``load_replay_buffer``). What is not restored: ``_last_obs`` (the env is
 reset on the next ``learn``, as SB3 does when an env is passed to ``load``), the episode-info
-buffers (start empty), and, for an Ornstein-Uhlenbeck noise kept per env copy, ``theta`` and
-``dt`` (SB3's JSON keeps only ``mu`` and ``sigma``: the defaults are used, with a warning).
+buffers (start empty), for an Ornstein-Uhlenbeck noise kept per env copy, ``theta`` and
+``dt`` (SB3's JSON keeps only ``mu`` and ``sigma``: the defaults are used, with a warning),
+and the state of a noise process (SB3 resets the noise at the start of every ``learn``
+anyway). sb3_pmc's own noises (:mod:`sb3_pmc.maddpg.noise`: the discrete OU noise, the
+per-agent noise with its multipliers and current scale) are rebuilt from their JSON values
+and exact reprs, like SB3's; any other noise class is refused.
 
 **Shipped files.** :func:`verify_shipped` checks a file against the sha256 recorded in the
 ``model_card.json`` of its folder (``python -m sb3_pmc.reproduce --ship`` writes them;
@@ -106,6 +110,9 @@ _POLICY_CLASSES = {("sb3_pmc.maddpg.policies", "MADDPGPolicy")}
 _REPLAY_BUFFER_CLASSES = {("sb3_pmc.maddpg.buffers", "JointReplayBuffer")}
 _TYPE_ALIASES = "stable_baselines3.common.type_aliases"
 _NOISES = ("NormalActionNoise", "OrnsteinUhlenbeckActionNoise")
+# sb3_pmc's own noises (sb3_pmc.maddpg.noise), rebuilt from their JSON values and reprs
+_OUR_NOISE_MODULE = "sb3_pmc.maddpg.noise."
+_OUR_NOISES = ("DiscreteOUActionNoise", "PerAgentActionNoise")
 _DTYPE = re.compile(r"^(u?int(8|16|32|64)|float(16|32|64))$")
 _NUMBER = r"[-+]?(?:inf|nan|(?:\d+\.?\d*|\.\d+)(?:e[-+]?\d+)?)"
 
@@ -421,13 +428,39 @@ def _space(item: dict[str, Any], key: str, name: str):
     return spaces.Box(low=low, high=high, shape=shape, dtype=np.dtype(dtype))
 
 
+def _discrete_ou_from_repr(text: str, key: str, name: str):
+    """A :class:`~sb3_pmc.maddpg.noise.DiscreteOUActionNoise` from its repr (every value
+    written exactly), or ``None`` when ``text`` is not one."""
+    from sb3_pmc.maddpg.noise import DiscreteOUActionNoise
+
+    m = re.fullmatch(
+        rf"DiscreteOUActionNoise\(mu=(\[[^\]]*\]), sigma=(\[[^\]]*\]), theta=({_NUMBER}), "
+        rf"dt=({_NUMBER}), scale=({_NUMBER})\)",
+        text,
+        re.I,
+    )
+    if not m:
+        return None
+    mu = _array(m.group(1), f"{key}.mu", name)
+    sigma = _array(m.group(2), f"{key}.sigma", name, shape=mu.shape)
+    theta, dt, scale = (float(m.group(i)) for i in (3, 4, 5))
+    try:
+        return DiscreteOUActionNoise(mu, sigma, theta=theta, dt=dt, scale=scale)
+    except ValueError as err:
+        raise _refuse(name, key, f"holds a DiscreteOUActionNoise that is not valid ({err})") from None
+
+
 def _noise_from_repr(text: Any, key: str, name: str):
     from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 
+    if isinstance(text, str) and (ou := _discrete_ou_from_repr(text, key, name)) is not None:
+        return ou
     m = re.fullmatch(r"(\w+)\(mu=(.*?), sigma=(.*)\)", text, re.S) if isinstance(text, str) else None
     if not m or m.group(1) not in _NOISES:
         raise _refuse(
-            name, key, f"holds the noise {str(text)[:80]!r}, not a Normal or Ornstein-Uhlenbeck one"
+            name,
+            key,
+            f"holds the noise {str(text)[:80]!r}, not a Normal, Ornstein-Uhlenbeck or DiscreteOU one",
         )
     mu = _array(m.group(2), f"{key}.mu", name)
     sigma = _array(m.group(3), f"{key}.sigma", name, shape=mu.shape)
@@ -446,6 +479,8 @@ def _noise(item: dict[str, Any], key: str, name: str):
 
     kind = _class_string(item.get(":type:")) or ""
     cls = kind.rpartition(".")[2]
+    if kind.startswith(_OUR_NOISE_MODULE) and cls in _OUR_NOISES:
+        return _our_noise(item, cls, key, name)
     if not kind.startswith("stable_baselines3.common.noise."):
         raise _refuse(name, key, f"is a {item.get(':type:')}, not one of SB3's action noises")
     if cls == "VectorizedActionNoise":
@@ -469,6 +504,42 @@ def _noise(item: dict[str, Any], key: str, name: str):
     return OrnsteinUhlenbeckActionNoise(
         mean=mu, sigma=sigma, theta=float(theta), dt=float(dt), initial_noise=initial, dtype=dtype
     )
+
+
+def _our_noise(item: dict[str, Any], cls: str, key: str, name: str):
+    """sb3_pmc's noises, from the JSON values SB3 writes beside the pickle: a
+    ``DiscreteOUActionNoise``'s attributes; a ``PerAgentActionNoise``'s base noise (its
+    repr), rows, multipliers and scale. The processes' states are not kept (SB3 resets the
+    noise at the start of every ``learn``)."""
+    from sb3_pmc.maddpg.noise import DiscreteOUActionNoise, PerAgentActionNoise
+
+    def number(attr: str) -> float:
+        v = item.get(attr)
+        if not isinstance(v, (int, float)) or isinstance(v, bool):
+            raise _refuse(name, key, f"has {attr} = {v!r}, not a number")
+        return float(v)
+
+    if cls == "DiscreteOUActionNoise":
+        mu = _array(item.get("_mu"), f"{key}._mu", name)
+        sigma = _array(item.get("_sigma"), f"{key}._sigma", name, shape=mu.shape)
+        try:
+            return DiscreteOUActionNoise(
+                mu, sigma, theta=number("_theta"), dt=number("_dt"), scale=number("scale")
+            )
+        except ValueError as err:
+            raise _refuse(name, key, f"is not a valid DiscreteOUActionNoise ({err})") from None
+    n_envs, multipliers = item.get("n_envs"), item.get("multipliers")
+    if not isinstance(n_envs, int) or isinstance(n_envs, bool) or n_envs < 1:
+        raise _refuse(name, key, f"has n_envs = {n_envs!r}, not an int >= 1")
+    if not isinstance(multipliers, list):
+        raise _refuse(name, key, f"has multipliers = {str(multipliers)[:80]!r}, not a list of numbers")
+    base = _noise_from_repr(item.get("_base_noise"), f"{key}._base_noise", name)
+    try:
+        return PerAgentActionNoise(
+            base, n_envs, _array(multipliers, f"{key}.multipliers", name), number("scale")
+        )
+    except ValueError as err:
+        raise _refuse(name, key, f"is not a valid PerAgentActionNoise ({err})") from None
 
 
 def _schedule_from_repr(text: Any, key: str, name: str):

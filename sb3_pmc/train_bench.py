@@ -35,14 +35,15 @@ def _resolved(block_name: str, filter_path: str, overrides: dict[str, Any], venv
         select_block,
         validate_hyperparams,
     )
-    from sb3_pmc.zoo.train import DEFAULT_CONF
+    from sb3_pmc.zoo.train import DEFAULT_CONF, agent_max_speeds
 
     block = select_block(load_config_file(DEFAULT_CONF), block_name, DEFAULT_CONF)
     block = apply_overrides(
         block, {"policy_kwargs.features_extractor.filter_checkpoint": filter_path, **overrides}
     )
     hp = validate_hyperparams(block, f"{DEFAULT_CONF} [{block_name}]")
-    return hp, resolve(hp, venv.n_agents, venv.layout, 2)
+    speeds = agent_max_speeds(hp.get("env_kwargs"))
+    return hp, resolve(hp, venv.n_agents, venv.layout, 2, agent_speeds=speeds)
 
 
 def _update_time(model, repeats: int) -> float:

@@ -163,6 +163,70 @@ def test_filter_variant_sorts_gaussians_and_centres_them_on_the_searcher(
     )
 
 
+def test_lead_options_append_the_last_detection_and_scale_offsets_to_cells(
+    single_env, layout, checkpoint, observations
+):
+    space = single_env.observation_space
+    # the env always has a last detection (the start); add a row without one, as a record
+    # that does not exist yet is written (t = MISSING_TIME, zeros elsewhere)
+    none_yet = observations[:1].clone()
+    none_yet[:, layout["last_detection"]] = torch.tensor([-1.0, 0.0, 0.0, 0.0, 0.0])
+    observations = torch.cat([observations, none_yet])
+    paper = extractor(space, checkpoint, layout)(observations)
+    kwargs = observation_variant_kwargs(
+        "filter", layout, checkpoint, append_last_detection=True, offset_unit=50
+    )
+    assert kwargs["append_last_detection"] is True and kwargs["offset_unit"] == 50.0
+    ext = FilterFeaturesExtractor(space, **kwargs)
+    assert ext.features_dim == paper.shape[1] + 6 and len(ext.feature_names) == ext.features_dim
+    assert ext.feature_names[-6:] == [f"last_detection.{p}" for p in ("t", "x", "y", "vx", "vy")] + [
+        "time_since_detection"
+    ]
+    features = ext(observations)
+    n = len(observations)
+    base, k5 = layout.base_size, 5 * 8
+    torch.testing.assert_close(features[:, :base], paper[:, :base], rtol=0, atol=0)
+    # Gaussians: same weights and order, offsets and sigmas as tanh(cells / 50)
+    ours, ref = features[:, base : base + k5].reshape(n, 8, 5), paper[:, base:].reshape(n, 8, 5)
+    np.testing.assert_array_equal(ours[:, :, 0].numpy(), ref[:, :, 0].numpy())
+    np.testing.assert_allclose(
+        ours[:, :, 1:].numpy(), np.tanh(ref[:, :, 1:].numpy() * layout.map_size / 50), rtol=1e-6, atol=1e-7
+    )
+    # the record: t, vx, vy as observed; x, y relative to the searcher in 50-cell units, 0 if none
+    record = observations[:, layout["last_detection"]].numpy()
+    own = observations[:, layout["own_position"]].numpy()
+    expected = record.copy()
+    rel = np.tanh((record[:, 1:3] - own) * layout.map_size / 50)
+    expected[:, 1:3] = np.where(record[:, :1] == -1.0, 0.0, rel)
+    got = features[:, base + k5 :].numpy()
+    np.testing.assert_allclose(got[:, :5], expected, rtol=1e-6, atol=1e-7)
+    np.testing.assert_array_equal(got[:, 5], observations[:, layout["time_since_detection"]].numpy()[:, 0])
+    assert (record[:, 0] == -1.0).any() and (record[:, 0] >= 0).any()  # both cases are covered
+    # without offset_unit the record is appended as observed (map units)
+    plain = FilterFeaturesExtractor(
+        space, **observation_variant_kwargs("filter", layout, checkpoint, append_last_detection=True)
+    )(observations)
+    np.testing.assert_array_equal(plain[:, : base + k5].numpy(), paper.numpy())
+    np.testing.assert_array_equal(plain[:, base + k5 : base + k5 + 5].numpy(), record)
+
+
+def test_lead_options_are_refused_outside_the_filter_variant_or_with_bad_values(
+    single_env, layout, checkpoint
+):
+    space = single_env.observation_space
+    with pytest.raises(ValueError, match="only apply to the 'filter' variant"):
+        observation_variant_kwargs("detections", layout, append_last_detection=True)
+    with pytest.raises(ValueError, match="only apply to the 'filter' variant"):
+        FilterFeaturesExtractor(space, layout=layout.to_dict(), variant="base", offset_unit=50.0)
+    for bad in (0, -3.0, True, "50"):
+        with pytest.raises(ValueError, match="offset_unit must be a positive number"):
+            observation_variant_kwargs("filter", layout, checkpoint, offset_unit=bad)
+    # the paper's kwargs stay as they were: no option keys at all
+    assert not {"append_last_detection", "offset_unit"} & set(
+        observation_variant_kwargs("filter", layout, checkpoint)
+    )
+
+
 # -- frozen filter -------------------------------------------------------------------------
 def test_filter_is_frozen_under_adam_weight_decay_and_train_mode(
     single_env, layout, checkpoint, observations

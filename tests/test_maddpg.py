@@ -53,6 +53,104 @@ def test_joint_buffer_samples_one_copy_at_one_step():
     np.testing.assert_allclose(s.actions[:, :, 0].numpy(), code / 1e4, rtol=1e-6)
 
 
+def _filled_buffers(n_copies: int, n_agents: int, steps: int, capacity: int, seed: int = 0):
+    """Twin buffers fed the same ``steps`` steps (rewards of a different scale per agent):
+    ``(normalised, default, rewards added)``; obs encode (step, row) as above."""
+    rows = n_copies * n_agents
+    space = spaces.Box(-1e6, 1e6, (3,))
+    kwargs = dict(n_envs=rows, n_agents=n_agents)
+    norm = JointReplayBuffer(
+        capacity * rows, space, spaces.Box(-1, 1, (2,)), normalize_rewards=True, **kwargs
+    )
+    plain = JointReplayBuffer(capacity * rows, space, spaces.Box(-1, 1, (2,)), **kwargs)
+    rng = np.random.default_rng(seed)
+    scale = np.tile(10.0 ** np.arange(n_agents), n_copies)
+    added = []
+    for step in range(steps):
+        code = step * 100 + np.arange(rows)
+        obs = np.repeat(code[:, None], 3, axis=1).astype(np.float32)
+        reward = (rng.normal(size=rows) * scale + scale).astype(np.float32)
+        action = rng.uniform(-1, 1, (rows, 2)).astype(np.float32)
+        done = rng.random(rows) < 0.1
+        for buf in (norm, plain):
+            buf.add(obs, obs + 0.5, action, reward, done, [{"TimeLimit.truncated": False}] * rows)
+        added.append(reward)
+    return norm, plain, np.array(added)
+
+
+@pytest.mark.parametrize(("steps", "capacity"), [(7, 20), (20, 20), (53, 20)])
+def test_normalised_rewards_are_z_scores_over_the_stored_transitions(steps, capacity):
+    n_copies, n_agents = 3, 2
+    norm, plain, added = _filled_buffers(n_copies, n_agents, steps, capacity)
+    stored = added[-capacity:] if steps > capacity else added  # what a full buffer still holds
+    np.testing.assert_array_equal(np.sort(norm.rewards[: norm.size()], axis=0), np.sort(stored, axis=0))
+    per_agent = stored.astype(np.float64).reshape(-1, n_copies, n_agents)
+    mean, std = per_agent.mean(axis=(0, 1)), per_agent.std(axis=(0, 1))
+    got_mean, got_std = norm.reward_stats()
+    np.testing.assert_allclose(got_mean, mean, rtol=1e-12)
+    np.testing.assert_allclose(got_std, std, rtol=1e-9)
+
+    np.random.seed(1)
+    s = norm.sample(256)
+    np.random.seed(1)
+    p = plain.sample(256)
+    code = s.observations[:, :, 0].numpy().astype(int)
+    step, row = code // 100, code % 100
+    raw = norm.rewards[step % capacity, row].astype(np.float64)
+    np.testing.assert_allclose(
+        s.rewards.numpy(), ((raw - mean) / std).astype(np.float32), rtol=1e-5, atol=1e-6
+    )
+    assert s.rewards.dtype == p.rewards.dtype == th.float32
+    # the other fields are those of the plain buffer, bit for bit; its rewards are the raw ones
+    for field in ("observations", "actions", "next_observations", "dones"):
+        assert th.equal(getattr(s, field), getattr(p, field)), field
+    assert th.equal(p.rewards, th.as_tensor(plain.rewards[step % capacity, row]))
+
+
+def test_normalised_rewards_divide_by_1_without_spread():
+    # one copy, one step: one transition per agent
+    norm, _, added = _filled_buffers(1, 2, 1, 10)
+    mean, std = norm.reward_stats()
+    np.testing.assert_array_equal(std, [1.0, 1.0])
+    np.testing.assert_allclose(mean, added[0])
+    np.testing.assert_array_equal(norm.sample(4).rewards.numpy(), np.zeros((4, 2), np.float32))
+    # a constant reward: std 0, divided by 1
+    buf = JointReplayBuffer(40, spaces.Box(-1, 1, (3,)), spaces.Box(-1, 1, (2,)), n_envs=4, n_agents=2,
+                            normalize_rewards=True)  # fmt: skip
+    for _ in range(15):  # past the wrap-around at 10 steps
+        buf.add(np.zeros((4, 3)), np.zeros((4, 3)), np.zeros((4, 2)), np.array([2.0, 5.0, 2.0, 5.0]),
+                np.zeros(4), [{}] * 4)  # fmt: skip
+    mean, std = buf.reward_stats()
+    np.testing.assert_array_equal(mean, [2.0, 5.0])
+    np.testing.assert_array_equal(std, [1.0, 1.0])
+    np.testing.assert_array_equal(buf.sample(8).rewards.numpy(), np.zeros((8, 2), np.float32))
+    buf.reset()
+    np.testing.assert_array_equal(buf.reward_stats()[0], [0.0, 0.0])
+    with pytest.raises(ValueError, match="normalize_rewards=True"):
+        JointReplayBuffer(
+            40, spaces.Box(-1, 1, (3,)), spaces.Box(-1, 1, (2,)), n_envs=4, n_agents=2
+        ).reward_stats()
+
+
+def test_reward_normalisation_is_off_by_default_and_bit_identical_to_before():
+    venv = make_vec_env(n_copies=1, env_kwargs=TINY, seed=0)
+    model = MADDPG("MlpPolicy", venv, seed=0, **SMALL, learning_starts=10, batch_size=8)
+    assert not model.replay_buffer.normalize_rewards and model.replay_buffer_kwargs == {"n_agents": 6}
+    model.learn(6 * 20)
+    buf = model.replay_buffer
+    np.random.seed(0)
+    inds = np.random.randint(0, buf.size(), size=16)
+    np.random.seed(1)
+    data = buf._get_samples(inds)
+    np.random.seed(1)  # the copies the sampler draws (one here)
+    copies = np.random.randint(0, buf.n_copies, size=16)
+    rows = copies[:, None] * 6 + np.arange(6)
+    assert th.equal(data.rewards, th.as_tensor(buf.rewards[inds[:, None], rows]))
+    on = MADDPG("MlpPolicy", venv, seed=0, **SMALL, replay_buffer_kwargs={"normalize_rewards": True})
+    assert on.replay_buffer.normalize_rewards and on.replay_buffer.n_agents == 6
+    venv.close()
+
+
 def test_joint_buffer_refuses_rows_that_are_not_whole_copies():
     with pytest.raises(ValueError, match="whole number of copies"):
         JointReplayBuffer(100, spaces.Box(-1, 1, (3,)), spaces.Box(-1, 1, (2,)), n_envs=5, n_agents=2)
@@ -250,5 +348,104 @@ def test_cached_features_give_the_same_targets_as_recomputing_them():
     data = model.replay_buffer.sample(16)
     assert model._frozen_shared_features()
     with th.no_grad():
-        nf = model.critic_target.features(data.next_observations)
-    th.testing.assert_close(model.critic_targets(data), model.critic_targets(data, nf))
+        actor_nf, nf = model.critic_target.joint_features(data.next_observations)
+    th.testing.assert_close(model.critic_targets(data), model.critic_targets(data, nf, actor_nf))
+
+
+def test_a_shared_input_first_layer_equals_the_grouped_one():
+    from sb3_pmc.maddpg.policies import GroupedMLP
+
+    th.manual_seed(0)
+    net = GroupedMLP(4, 6, 1, [5, 3], th.nn.ReLU, squash=False)
+    x = th.randn(9, 6)
+    th.testing.assert_close(
+        net.forward_shared(x), net(x.unsqueeze(0).expand(4, -1, -1)), rtol=1e-6, atol=1e-6
+    )
+
+
+def _filter_model(tmp_path, critic_input: str, **options):
+    from sb3_pmc.extractor import FilterFeaturesExtractor, observation_variant_kwargs
+    from sb3_pmc.filters import PMCFilter
+
+    venv = make_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
+    ckpt = tmp_path / "pmc.pt"
+    th.manual_seed(0)
+    PMCFilter(venv.layout, hidden=8).save(ckpt)
+    fx_kwargs = observation_variant_kwargs("filter", venv.layout, str(ckpt), **options)
+    model = MADDPG(
+        "MlpPolicy", venv, seed=0, learning_starts=20, batch_size=16, buffer_size=6_000,
+        policy_kwargs={**SMALL_NETS, "features_extractor_class": FilterFeaturesExtractor,
+                       "features_extractor_kwargs": fx_kwargs, "critic_input": critic_input},
+    )  # fmt: skip
+    return venv, model
+
+
+def test_joint_features_run_the_filter_once_per_copy_and_equal_the_rows_features(tmp_path):
+    _, model = _filter_model(tmp_path, "concat", append_last_detection=True, offset_unit=50.0)
+    model.learn(12 * 30)
+    np.random.seed(0)
+    obs = model.replay_buffer.sample(32).observations  # (B, A, D)
+    fx = model.policy.actor.features_extractor
+    calls = []
+    fx.filter.register_forward_hook(lambda m, args, out: calls.append(args[0].shape[0]))
+    joint = fx.forward_joint(obs)
+    assert calls == [32]  # not 32 x 6
+    rows = fx(obs.reshape(-1, obs.shape[-1])).view(joint.shape)
+    th.testing.assert_close(joint, rows, rtol=1e-5, atol=1e-6)
+
+
+def test_the_compact_critic_input_is_a_linear_re_encoding_of_the_concatenated_one(tmp_path):
+    # every agent's paper features (relative positions, identities, the mixture 6 times) are
+    # an affine function of the compact input: a linear first layer sees the same information
+    _, model = _filter_model(tmp_path, "compact")
+    model.learn(12 * 60)
+    np.random.seed(1)
+    obs = model.replay_buffer.sample(400).observations
+    fx = model.policy.actor.features_extractor
+    with th.no_grad():
+        compact = fx.critic_input(obs).double()
+        concat = fx.forward_joint(obs).reshape(len(obs), -1).double()
+    assert compact.shape[1] == fx.critic_input_dim(6) and compact.shape[1] * 3 < concat.shape[1]
+    design = np.concatenate([compact.numpy(), np.ones((len(obs), 1))], axis=1)
+    solution = np.linalg.lstsq(design, concat.numpy(), rcond=None)[
+        0
+    ]  # (torch's gelsy is off when rank-deficient)
+    residual = np.abs(design @ solution - concat.numpy()).max()
+    assert residual < 1e-5, residual
+
+
+def test_a_compact_critic_learns_saves_and_loads(tmp_path):
+    venv, model = _filter_model(tmp_path, "compact", append_last_detection=True, offset_unit=50.0)
+    fx = model.policy.actor.features_extractor
+    first = model.critic.q_networks[0][0].weight
+    assert first.shape[1] == fx.critic_input_dim(6) + 6 * 2  # + every agent's action
+    model.learn(12 * 40)
+    assert model._n_updates > 0
+    model.save(tmp_path / "m.zip")
+    loaded = MADDPG.load(tmp_path / "m.zip", env=venv)
+    assert loaded.critic.critic_input == "compact"
+    obs = venv.reset()
+    np.testing.assert_array_equal(
+        loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0]
+    )
+    np.random.seed(0)
+    data = model.replay_buffer.sample(8)
+    th.testing.assert_close(
+        loaded.critic(data.observations, data.actions)[0], model.critic(data.observations, data.actions)[0]
+    )
+
+
+def test_a_compact_critic_needs_an_extractor_that_offers_it():
+    venv = make_vec_env(n_copies=1, env_kwargs=TINY, seed=0)
+    with pytest.raises(ValueError, match="critic_input='compact' needs a features extractor"):
+        MADDPG(
+            "MlpPolicy",
+            venv,
+            seed=0,
+            buffer_size=600,
+            policy_kwargs={**SMALL_NETS, "critic_input": "compact"},
+        )
+    with pytest.raises(ValueError, match="critic_input must be one of concat, compact"):
+        MADDPG(
+            "MlpPolicy", venv, seed=0, buffer_size=600, policy_kwargs={**SMALL_NETS, "critic_input": "dedup"}
+        )

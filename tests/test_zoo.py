@@ -343,6 +343,34 @@ def check(block_updates: dict) -> dict:
             {"policy_kwargs": {"features_extractor": {"variant": "filter"}}},
             r"'policy_kwargs\.features_extractor\.filter_checkpoint'",
         ),
+        (
+            {"policy_kwargs": {"features_extractor": {"variant": "base", "offset_unit": 50.0}}},
+            r"'policy_kwargs\.features_extractor\.offset_unit': only variant filter takes it",
+        ),
+        (
+            {
+                "policy_kwargs": {
+                    "features_extractor": {
+                        "variant": "filter",
+                        "filter_checkpoint": "f.pt",
+                        "offset_unit": -5.0,
+                    }
+                }
+            },
+            r"'policy_kwargs\.features_extractor\.offset_unit': must be in",
+        ),
+        (
+            {
+                "policy_kwargs": {
+                    "features_extractor": {
+                        "variant": "filter",
+                        "filter_checkpoint": "f.pt",
+                        "append_last_detection": "yes",
+                    }
+                }
+            },
+            r"'policy_kwargs\.features_extractor\.append_last_detection': expected true or false",
+        ),
     ],
 )
 def test_bad_keys_and_values_name_the_key(update, pattern):
@@ -463,6 +491,29 @@ def test_the_shipped_config_has_every_paper_row():
     assert extractors["FugitiveEscape-v0-PMC-Heu"]["filter_checkpoint"] == "data/filters/pmc_heuristic.pt"
     base = checked["FugitiveEscape-v0-BaseObs"]
     assert env_steps_to_sb3(base, 6)["train_freq"] == round(base["train_freq"] / base["n_envs"])
+
+
+def test_lead_options_reach_the_extractor_and_the_row_label(tmp_path):
+    from sb3_pmc.evaluate import model_label
+    from sb3_pmc.filters import PMCFilter
+
+    venv = make_vec_env(1, ENV_KWARGS, seed=0)
+    checkpoint = tmp_path / "pmc_heuristic.pt"
+    PMCFilter(venv.layout, hidden=4).save(checkpoint)
+    fe = {"variant": "filter", "filter_checkpoint": str(checkpoint), "append_last_detection": True,
+          "offset_unit": 50}  # fmt: skip
+    resolved = resolve(validate_hyperparams({**TINY, "policy_kwargs": {"features_extractor": fe}}),
+                       venv.n_agents, venv.layout, 2)  # fmt: skip
+    fe_kwargs = resolved.model_kwargs["policy_kwargs"]["features_extractor_kwargs"]
+    assert (fe_kwargs["append_last_detection"], fe_kwargs["offset_unit"]) == (True, 50.0)
+    assert resolved.describe()["policy_kwargs"]["features_extractor_kwargs"] == {
+        "variant": "filter", "filter_checkpoint": str(checkpoint), "append_last_detection": True, "offset_unit": 50.0
+    }  # fmt: skip
+    model = MADDPG(env=venv, **resolved.model_kwargs)
+    extractor = model.policy.actor.features_extractor
+    assert (extractor.append_last_detection, extractor.offset_unit) == (True, 50.0)
+    assert model_label(model) == "PMC(Heu)+LastDet@50c+MADDPG"
+    venv.close()
 
 
 def test_a_missing_filter_checkpoint_is_named_with_the_command_that_makes_it(tmp_path):

@@ -31,11 +31,21 @@
 # (a number or lin_<number>: linear to 0 over training), buffer_size, learning_starts,
 # batch_size, train_freq (env steps, or [k, episode]), gradient_steps, gamma, tau,
 # policy_delay, target_policy_noise, target_noise_clip, max_grad_norm (or null),
-# noise_type (normal, ornstein-uhlenbeck or null), noise_std (a number or lin_<number>:
-# decays linearly to 0), noise_decay_fraction (lin_ noise reaches 0 after this share of
-# training; default 1).
+# noise_type (normal, ornstein-uhlenbeck, ou-discrete or null), noise_std (the noise's
+# amplitude: normal's std, ou-discrete's output scale; a number or lin_<number>: decays
+# linearly to 0), noise_decay_fraction (lin_ noise reaches 0 after this share of training;
+# default 1), noise_theta and noise_sigma (ou-discrete only; defaults 0.15 and 15),
+# noise_per_agent (equal, the default, or speed: agent i's noise x min_speed / max_speed_i,
+# the same in cells per step: 1 for the parties, 20/127 for the helicopter; normal or
+# ou-discrete), normalize_rewards (true: each agent's sampled reward z-normalised over the
+# stored transitions; default false).
+# ou-discrete is the authors' OU noise: x += theta (0 - x) + sigma N(0, 1) per env step, x = 0
+# at each episode start, action noise = noise_std x; theirs was noise_std: lin_0.1,
+# noise_decay_fraction: 0.75 (stationary std 2.85 at first: actions mostly +-1 for ~7 steps).
+# SB3's ornstein-uhlenbeck is another process (dt 0.01, no output scale).
 # Classes are dotted paths from an allow-list (torch.nn.ReLU, torch.nn.Tanh, torch.optim.Adam,
-# sb3_pmc.extractor.FilterFeaturesExtractor, stable_baselines3.common.noise.*ActionNoise).
+# sb3_pmc.extractor.FilterFeaturesExtractor, stable_baselines3.common.noise.*ActionNoise,
+# sb3_pmc.maddpg.noise.DiscreteOUActionNoise).
 # Floats need a dot or !!float: PyYAML reads a bare 1e-3 as a string.
 # Override from the command line: -params batch_size:256 policy_kwargs.net_arch:[32,32]
 #

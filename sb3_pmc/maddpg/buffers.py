@@ -6,11 +6,17 @@ On the agents-as-envs VecEnv of :mod:`sb3_pmc.vec_env`, the rows of env copy ``c
 ``c * n_agents .. c * n_agents + n_agents - 1``. Storage is therefore unchanged; sampling
 picks a (step, copy) pair and returns every agent of that copy at that step, which is what a
 centralised critic needs.
+
+With ``normalize_rewards=True`` each agent's sampled reward is z-normalised, as in the
+authors' buffer: minus the mean of that agent's rewards over the filled part of the buffer,
+divided by their std. The mean and std come from float64 running sums per agent kept by
+``add`` (minus the rows a full buffer overwrites, and recomputed exactly at each
+wrap-around so rounding does not build up), not from a pass over the buffer per sample.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch as th
@@ -45,7 +51,16 @@ class JointReplayBuffer(ReplayBuffer):
     :param n_agents: agents per env copy.
     :param optimize_memory_usage: not supported (the joint sampler reads next observations).
     :param handle_timeout_termination: time-limit truncations bootstrap (recommended).
+    :param normalize_rewards: sample each agent's reward as ``(r - mean) / std`` over the
+        transitions stored now (that agent's rewards, every copy); divided by 1 instead
+        where the std is 0 or only one transition is stored. The stored rewards are not
+        changed.
     """
+
+    # class-level defaults: a buffer pickled before the option existed loads as "off"
+    normalize_rewards: bool = False
+    _reward_sum: np.ndarray | None = None
+    _reward_sq_sum: np.ndarray | None = None
 
     def __init__(
         self,
@@ -57,6 +72,7 @@ class JointReplayBuffer(ReplayBuffer):
         optimize_memory_usage: bool = False,
         handle_timeout_termination: bool = True,
         n_agents: int = 1,
+        normalize_rewards: bool = False,
     ):
         if optimize_memory_usage:
             raise ValueError("JointReplayBuffer does not support optimize_memory_usage=True")
@@ -73,6 +89,70 @@ class JointReplayBuffer(ReplayBuffer):
         )
         self.n_agents = n_agents
         self.n_copies = n_envs // n_agents
+        self.normalize_rewards = bool(normalize_rewards)
+        self._reset_reward_sums()
+
+    def _agent_sums(self, rewards: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-agent sums of ``rewards`` (``(..., n_envs)``) and of their squares, float64."""
+        r = rewards.astype(np.float64).reshape(-1, self.n_copies, self.n_agents)
+        return r.sum(axis=(0, 1)), (r * r).sum(axis=(0, 1))
+
+    def _reset_reward_sums(self) -> None:
+        self._reward_sum = np.zeros(self.n_agents)
+        self._reward_sq_sum = np.zeros(self.n_agents)
+
+    def _recompute_reward_sums(self) -> None:
+        """The sums from the stored rewards (once per wrap-around: O(1) per ``add`` on average)."""
+        self._reward_sum, self._reward_sq_sum = self._agent_sums(self.rewards[: self.size()])
+
+    def reset(self) -> None:
+        super().reset()
+        self._reset_reward_sums()
+
+    def add(
+        self,
+        obs: np.ndarray,
+        next_obs: np.ndarray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        if not self.normalize_rewards:
+            super().add(obs, next_obs, action, reward, done, infos)
+            return
+        if self._reward_sum is None:  # e.g. the flag set on a buffer built without it
+            self._recompute_reward_sums()
+        if self.full:  # this step's rows are about to be overwritten: take them out
+            old_sum, old_sq = self._agent_sums(self.rewards[self.pos])
+            self._reward_sum -= old_sum
+            self._reward_sq_sum -= old_sq
+        super().add(obs, next_obs, action, reward, done, infos)
+        if self.pos == 0:  # wrapped around: exact sums again
+            self._recompute_reward_sums()
+        else:
+            # what was stored (float32), so the statistics are those of the stored rewards
+            new_sum, new_sq = self._agent_sums(self.rewards[self.pos - 1])
+            self._reward_sum += new_sum
+            self._reward_sq_sum += new_sq
+
+    def reward_stats(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-agent ``(mean, std)`` of the stored rewards, ``(n_agents,)`` each; the std is 1
+        where it is 0 or at most one transition is stored (what the rewards are divided by).
+
+        :raises ValueError: the buffer was built without ``normalize_rewards``.
+        """
+        if not self.normalize_rewards or self._reward_sum is None:
+            raise ValueError("reward_stats needs a JointReplayBuffer(normalize_rewards=True)")
+        n = self.size() * self.n_copies
+        if n == 0:
+            return np.zeros(self.n_agents), np.ones(self.n_agents)
+        mean = self._reward_sum / n
+        # population std, as numpy's default (the authors'); rounding can make it slightly < 0
+        var = np.maximum(self._reward_sq_sum / n - mean * mean, 0.0)
+        std = np.sqrt(var)
+        std = np.where((std > 0) & (n > 1), std, 1.0)
+        return mean, std
 
     def _get_samples(
         self, batch_inds: np.ndarray, env: VecNormalize | None = None
@@ -84,6 +164,10 @@ class JointReplayBuffer(ReplayBuffer):
         next_obs = self._normalize_obs(self.next_observations[steps, rows], env)
         # every agent of a copy ends together; a truncation is not a termination
         done = self.dones[batch_inds, rows[:, 0]] * (1 - self.timeouts[batch_inds, rows[:, 0]])
-        rewards = self._normalize_reward(self.rewards[steps, rows], env)
+        rewards = self.rewards[steps, rows]
+        if self.normalize_rewards:
+            mean, std = self.reward_stats()
+            rewards = ((rewards - mean) / std).astype(np.float32)  # agent k is column k
+        rewards = self._normalize_reward(rewards, env)
         data = (obs, self.actions[steps, rows], next_obs, done.reshape(-1, 1), rewards)
         return JointReplayBufferSamples(*tuple(map(self.to_torch, data)))

@@ -10,6 +10,12 @@ Defaults reproduce MADDPG: one critic per agent, no target policy smoothing, no 
 gradient-norm clipping 0.5. TD3's twin critics (``policy_kwargs=dict(n_critics=2)``),
 target noise (``target_policy_noise``) and policy delay (``policy_delay``) give MATD3.
 
+Exploration noise is SB3's ``action_noise``, one row per VecEnv row: SB3 copies a one-row
+noise per row; :class:`~sb3_pmc.maddpg.noise.PerAgentActionNoise` (with the authors'
+:class:`~sb3_pmc.maddpg.noise.DiscreteOUActionNoise`, or per-agent multipliers) is already
+one. ``replay_buffer_kwargs=dict(normalize_rewards=True)`` trains the critics on per-agent
+z-normalised rewards, as the authors' buffer does.
+
 **Units.** MADDPG counts the way SB3 does: one VecEnv step advances ``num_timesteps`` by
 ``num_envs`` = copies x agents, so ``total_timesteps``, ``learning_starts`` and
 ``buffer_size`` are in *agent steps* (rows; one joint transition = ``n_agents`` rows), and
@@ -27,7 +33,8 @@ from typing import Any, ClassVar, TypeVar
 import numpy as np
 import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.noise import ActionNoise, VectorizedActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import polyak_update
@@ -203,12 +210,14 @@ class MADDPG(TD3):
             self._n_updates += 1
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             n = data.rewards.shape[1]
-            features = next_features = None
+            features = next_features = actor_features = next_actor_features = None
             if cache:
                 with th.no_grad():
-                    features = self.critic.features(data.observations)
-                    next_features = self.critic_target.features(data.next_observations)
-            target_q = self.critic_targets(data, next_features)
+                    actor_features, features = self.critic.joint_features(data.observations)
+                    next_actor_features, next_features = self.critic_target.joint_features(
+                        data.next_observations
+                    )
+            target_q = self.critic_targets(data, next_features, next_actor_features)
             if features is None:
                 current_q = self.critic(data.observations, data.actions)
             else:
@@ -225,7 +234,7 @@ class MADDPG(TD3):
             self.critic.optimizer.step()
 
             if self._n_updates % self.policy_delay == 0:
-                actor_losses.append(self._actor_step(data, features) / n)
+                actor_losses.append(self._actor_step(data, features, actor_features) / n)
                 polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
                 polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
                 polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
@@ -237,21 +246,24 @@ class MADDPG(TD3):
         self.logger.record("train/critic_loss", np.mean(critic_losses))
 
     @th.no_grad()
-    def critic_targets(self, data, next_features: th.Tensor | None = None) -> th.Tensor:
+    def critic_targets(
+        self, data, next_features: th.Tensor | None = None, next_actor_features: th.Tensor | None = None
+    ) -> th.Tensor:
         """``(B, A)`` TD targets ``r_i + gamma * (1 - terminated) * min_k Q'_k,i(o', mu'(o'))``.
 
         :param data: a :class:`JointReplayBufferSamples` batch (``dones`` is 0 for a
             time-limit truncation, so it bootstraps).
-        :param next_features: the target networks' ``(B, A * F)`` features of the next
-            observations, when already computed.
+        :param next_features: the target critic's ``(B, C)`` input of the next observations,
+            when already computed (with ``next_actor_features``, the ``(B, A, F)`` features
+            the target actors read).
+        :param next_actor_features: see ``next_features``.
         """
         next_obs = data.next_observations
-        if next_features is None:
+        if next_features is None or next_actor_features is None:
             next_features = self.critic_target.features(next_obs)
             next_actions = self.actor_target.forward_joint(next_obs)
         else:
-            b, a = next_obs.shape[:2]
-            next_actions = self.actor_target.actions_from_features(next_features.view(b, a, -1))
+            next_actions = self.actor_target.actions_from_features(next_actor_features)
         if self.target_policy_noise > 0:
             noise = th.randn_like(next_actions) * self.target_policy_noise
             next_actions = (
@@ -269,23 +281,39 @@ class MADDPG(TD3):
         )
         return data.rewards + (1 - data.dones) * self.gamma * next_q
 
-    def _actor_step(self, data, features: th.Tensor | None = None) -> float:
-        """One actor update: agent i's fresh action, every other agent's from the buffer."""
+    def _actor_step(
+        self, data, features: th.Tensor | None = None, actor_features: th.Tensor | None = None
+    ) -> float:
+        """One actor update: agent i's fresh action, every other agent's from the buffer.
+
+        :param features: the critic's ``(B, C)`` input, when already computed (with
+            ``actor_features``, the ``(B, A, F)`` features of the shared extractor).
+        :param actor_features: see ``features``.
+        """
         obs, actions = data.observations, data.actions
-        b, n, _ = actions.shape
-        if features is None:
+        n = actions.shape[1]
+        if features is None or actor_features is None:
             fresh = self.actor.forward_joint(obs)  # (B, A, d)
             with th.no_grad():
                 features = self.critic.features(obs)
         else:
-            fresh = self.actor.actions_from_features(features.view(b, n, -1))
+            fresh = self.actor.actions_from_features(actor_features)
         # variant i (first axis) replaces slot i only: (A, B, A, d)
         eye = th.eye(n, device=fresh.device).view(n, 1, n, 1)
         joint = eye * fresh.unsqueeze(0) + (1 - eye) * actions.unsqueeze(0)
-        own_q = self.critic.q_own(features, joint, 0)  # (B, A): Q_i of variant i
-        actor_loss = -own_q.mean(dim=0).sum()
-        self.actor.optimizer.zero_grad()
-        actor_loss.backward()
+        # The critics' weight gradients of the actor loss are never used (the critic step
+        # zeroes them first): not computing them saves a third of this backward pass.
+        critic_params = [p for p in self.critic.parameters() if p.requires_grad]
+        for p in critic_params:
+            p.requires_grad_(False)
+        try:
+            own_q = self.critic.q_own(features, joint, 0)  # (B, A): Q_i of variant i
+            actor_loss = -own_q.mean(dim=0).sum()
+            self.actor.optimizer.zero_grad()
+            actor_loss.backward()
+        finally:
+            for p in critic_params:
+                p.requires_grad_(True)
         self._clip(self.actor)
         self.actor.optimizer.step()
         return actor_loss.item()
@@ -300,6 +328,27 @@ class MADDPG(TD3):
         trainable = [p for p in module.features_extractor.parameters() if p.requires_grad]
         if trainable:
             th.nn.utils.clip_grad_norm_(trainable, self.max_grad_norm)
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        noise = self.action_noise
+        if (
+            isinstance(noise, VectorizedActionNoise)
+            and self.env is not None
+            and noise.n_envs != self.env.num_envs
+        ):
+            # SB3 would only fail at the first noisy step, on a shape mismatch
+            raise ValueError(
+                f"action_noise has {noise.n_envs} rows, the env {self.env.num_envs}: build the noise "
+                "for this env (one row per copy and agent)"
+            )
+        return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
 
     def learn(
         self: SelfMADDPG,

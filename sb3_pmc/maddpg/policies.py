@@ -50,6 +50,13 @@ class GroupedLinear(nn.Module):
     def forward(self, x: th.Tensor) -> th.Tensor:
         return th.baddbmm(self.bias, x, self.weight)
 
+    def forward_shared(self, x: th.Tensor) -> th.Tensor:
+        """The same as ``forward(x.expand(G, B, in))`` for one input ``(B, in)`` that every
+        group reads (a centralised critic's joint input): one wide matmul instead of G."""
+        g, i, o = self.weight.shape
+        wide = self.weight.permute(1, 0, 2).reshape(i, g * o)
+        return th.addmm(self.bias.reshape(1, g * o), x, wide).view(-1, g, o).transpose(0, 1)
+
 
 class GroupedMLP(nn.Sequential):
     """``G`` MLPs of the same shape (one per agent), evaluated together.
@@ -84,6 +91,14 @@ class GroupedMLP(nn.Sequential):
             layers.append(nn.Tanh())
         super().__init__(*layers)
         self.groups = groups
+
+    def forward_shared(self, x: th.Tensor) -> th.Tensor:
+        """``(G, B, out)`` of one input ``(B, in)`` shared by every group."""
+        first, *rest = self
+        y = first.forward_shared(x)
+        for layer in rest:
+            y = layer(y)
+        return y
 
     def clip_grad_norm_(self, max_norm: float) -> None:
         """Clip the gradient of each group's network to ``max_norm`` separately."""
@@ -167,9 +182,7 @@ class MultiAgentActor(BasePolicy):
 
     def forward_joint(self, obs: th.Tensor) -> th.Tensor:
         """Actions ``(B, A, act_dim)`` for joint observations ``(B, A, D)`` (slot k = agent k)."""
-        b, a, d = obs.shape
-        features = self.extract_features(obs.reshape(b * a, d), self.features_extractor).view(b, a, -1)
-        return self.actions_from_features(features)
+        return self.actions_from_features(joint_features(self.features_extractor, obs))
 
     def actions_from_features(self, features: th.Tensor) -> th.Tensor:
         """Actions ``(B, A, act_dim)`` from joint features ``(B, A, F)``."""
@@ -180,6 +193,21 @@ class MultiAgentActor(BasePolicy):
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         return self(observation)
+
+
+def joint_features(extractor: BaseFeaturesExtractor, obs: th.Tensor) -> th.Tensor:
+    """``(B, A, F)`` features of joint observations ``(B, A, D)``: the extractor's own
+    ``forward_joint`` where it has one (it may share work across the agents of a copy),
+    else its ``forward`` on every row."""
+    if hasattr(extractor, "forward_joint"):
+        return extractor.forward_joint(obs)
+    b, a, d = obs.shape
+    return extractor(obs.reshape(b * a, d)).view(b, a, -1)
+
+
+#: what a centralised critic reads: every agent's features side by side (the paper's), or
+#: the extractor's compact joint input (each shared field once; ``critic_input``)
+CRITIC_INPUTS = ("concat", "compact")
 
 
 class CentralCritic(BaseModel):
@@ -196,6 +224,10 @@ class CentralCritic(BaseModel):
     :param activation_fn: hidden activation.
     :param normalize_images: SB3's flag.
     :param share_features_extractor: the extractor is the actor's (then no gradient from here).
+    :param critic_input: ``"concat"``: every agent's features side by side (``A * F``, the
+        paper's); ``"compact"``: the extractor's ``critic_input`` (each shared field once,
+        far narrower: see :meth:`sb3_pmc.extractor.FilterFeaturesExtractor.critic_input`).
+    :raises ValueError: ``"compact"`` with an extractor that has no ``critic_input``.
     """
 
     def __init__(
@@ -211,6 +243,7 @@ class CentralCritic(BaseModel):
         activation_fn: type[nn.Module] = nn.ReLU,
         normalize_images: bool = True,
         share_features_extractor: bool = False,
+        critic_input: str = "concat",
     ):
         super().__init__(
             observation_space,
@@ -218,10 +251,23 @@ class CentralCritic(BaseModel):
             features_extractor=features_extractor,
             normalize_images=normalize_images,
         )
+        if critic_input not in CRITIC_INPUTS:
+            raise ValueError(f"critic_input must be one of {', '.join(CRITIC_INPUTS)}, got {critic_input!r}")
+        if critic_input == "compact" and not hasattr(features_extractor, "critic_input"):
+            raise ValueError(
+                f"critic_input='compact' needs a features extractor with critic_input(); "
+                f"{type(features_extractor).__name__} has none (use FilterFeaturesExtractor or 'concat')"
+            )
         self.n_agents, self.n_critics, self.share_parameters = n_agents, n_critics, share_parameters
         self.share_features_extractor = share_features_extractor
+        self.critic_input = critic_input
         self.action_dim = get_action_dim(action_space)
-        in_dim = n_agents * (features_dim + self.action_dim) + (n_agents if share_parameters else 0)
+        obs_dim = (
+            features_extractor.critic_input_dim(n_agents)
+            if critic_input == "compact"
+            else n_agents * features_dim
+        )
+        in_dim = obs_dim + n_agents * self.action_dim + (n_agents if share_parameters else 0)
         groups = 1 if share_parameters else n_agents
         self.q_networks = nn.ModuleList(
             GroupedMLP(groups, in_dim, 1, net_arch, activation_fn, squash=False) for _ in range(n_critics)
@@ -229,21 +275,34 @@ class CentralCritic(BaseModel):
         self.register_buffer("_agent_onehot", th.eye(n_agents), persistent=False)
 
     def features(self, obs: th.Tensor) -> th.Tensor:
-        """``(B, A * F)`` features of every agent's observation of joint ``obs (B, A, D)``."""
-        b, a, d = obs.shape
+        """``(B, C)`` critic input of joint ``obs (B, A, D)``: every agent's features side by
+        side (``C = A * F``) or the compact input (``critic_input="compact"``)."""
+        if self.critic_input == "compact":
+            with th.set_grad_enabled(not self.share_features_extractor):
+                return self.features_extractor.critic_input(obs)
+        return self.joint_features(obs)[1]
+
+    def joint_features(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """``(every agent's features (B, A, F), critic input (B, C))`` of joint ``obs (B, A, D)``;
+        with a shared extractor the first are also the actors' features, so one call serves
+        the critic and the actor update."""
         with th.set_grad_enabled(not self.share_features_extractor):
-            f = self.extract_features(obs.reshape(b * a, d), self.features_extractor)
-        return f.reshape(b, -1)
+            f = joint_features(self.features_extractor, obs)
+            if self.critic_input == "compact":
+                return f, self.features_extractor.critic_input(obs)
+        return f, f.reshape(f.shape[0], -1)
 
     def q_from_features(self, features: th.Tensor, actions: th.Tensor, critic: int = 0) -> th.Tensor:
         """``(B, A)``: critic ``critic``'s Q of every agent for joint ``actions (B, A, d)``."""
         x = th.cat([features, actions.reshape(actions.shape[0], -1)], dim=1)
+        if not self.share_parameters:  # one wide first layer for the input every agent reads
+            return self.q_networks[critic].forward_shared(x).squeeze(-1).T
         return self._q(x.unsqueeze(0).expand(self.n_agents, -1, -1), critic)
 
     def q_own(self, features: th.Tensor, joint: th.Tensor, critic: int = 0) -> th.Tensor:
         """``(B, A)``: ``Q_i`` of agent ``i`` on its own action variant ``joint[i] (B, A, d)``.
 
-        :param features: ``(B, A * F)`` joint features.
+        :param features: ``(B, C)`` critic input (:meth:`features`).
         :param joint: ``(A, B, A, d)``, variant ``i`` for agent ``i``.
         """
         a, b = joint.shape[:2]
@@ -293,6 +352,8 @@ class MADDPGPolicy(TD3Policy):
     :param share_parameters: one actor (and one critic per twin) for all agents.
     :param identity: ``(start, stop)`` of the one-hot agent identity in the observation, for
         envs without an :class:`ObservationLayout` (else read from ``layout``).
+    :param critic_input: ``"concat"`` (every agent's features, the paper's critic input) or
+        ``"compact"`` (each shared field once; see :class:`CentralCritic`).
     """
 
     def __init__(
@@ -313,7 +374,11 @@ class MADDPGPolicy(TD3Policy):
         layout: dict | None = None,
         share_parameters: bool = False,
         identity: tuple[int, int] | None = None,
+        critic_input: str = "concat",
     ):
+        if critic_input not in CRITIC_INPUTS:
+            raise ValueError(f"critic_input must be one of {', '.join(CRITIC_INPUTS)}, got {critic_input!r}")
+        self.critic_input = critic_input
         if n_agents is None or (layout is None and identity is None):
             raise ValueError(
                 "MADDPGPolicy needs n_agents and a layout or identity (MADDPG sets them from the env)"
@@ -349,6 +414,7 @@ class MADDPGPolicy(TD3Policy):
             layout=self.layout,
             share_parameters=self.share_parameters,
             identity=self.identity,
+            critic_input=self.critic_input,
         )
         return data
 
@@ -360,9 +426,12 @@ class MADDPGPolicy(TD3Policy):
 
     def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> CentralCritic:
         kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
-        return CentralCritic(n_agents=self.n_agents, share_parameters=self.share_parameters, **kwargs).to(
-            self.device
-        )
+        return CentralCritic(
+            n_agents=self.n_agents,
+            share_parameters=self.share_parameters,
+            critic_input=self.critic_input,
+            **kwargs,
+        ).to(self.device)
 
 
 MlpPolicy = MADDPGPolicy

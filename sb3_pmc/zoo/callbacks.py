@@ -14,7 +14,7 @@
   ``progress_episodes.csv`` and TensorBoard ``rollout/team_reward`` /
   ``rollout/detection_rate`` with the training-episode number as the step, for the curve
   "team reward vs training episodes".
-- :class:`NoiseDecayCallback`: the ``lin_`` exploration-noise schedule.
+- :class:`NoiseDecayCallback`: the ``lin_`` exploration-noise schedule (any of the noises).
 - :class:`ProgressBarCallback`: a tqdm bar over env steps.
 
 ``evaluations.npz``: one row per evaluation. ``timesteps`` (env steps), ``agent_timesteps``
@@ -44,11 +44,11 @@ import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Logger, TensorBoardOutputFormat
-from stable_baselines3.common.noise import VectorizedActionNoise
 from stable_baselines3.common.save_util import save_to_pkl
 from tqdm import tqdm
 
 from sb3_pmc.evaluate import evaluate_policy_episodes
+from sb3_pmc.maddpg.noise import set_noise_scale
 from sb3_pmc.provenance import atomic_write, atomic_write_bytes
 from sb3_pmc.zoo.config import LinearSchedule
 
@@ -449,7 +449,12 @@ class NoiseDecayCallback(BaseCallback):
 
     The scale at progress ``p`` (0 at the start, 1 at the end of this run's total) is
     ``schedule(1 - min(1, p / decay_fraction))``: linear from ``schedule.start`` to
-    ``schedule.end`` over the first ``decay_fraction`` of training, then constant.
+    ``schedule.end`` over the first ``decay_fraction`` of training, then constant. It is
+    set at the start of training and of every rollout
+    (:func:`~sb3_pmc.maddpg.noise.set_noise_scale`): the ``sigma`` of a Normal (or SB3
+    Ornstein-Uhlenbeck) noise, the *output* scale of a
+    :class:`~sb3_pmc.maddpg.noise.DiscreteOUActionNoise` (its process is left as it is), times
+    each agent's multiplier in a :class:`~sb3_pmc.maddpg.noise.PerAgentActionNoise`.
 
     :param schedule: the noise scale schedule (``lin_<std>``).
     :param decay_fraction: share of training over which it decays.
@@ -459,17 +464,16 @@ class NoiseDecayCallback(BaseCallback):
         super().__init__()
         self.schedule = schedule
         self.decay_fraction = decay_fraction
-        self.sigma = schedule(1.0)
+        #: the scale last set
+        self.scale = schedule(1.0)
 
     def _update(self) -> None:
         noise = self.model.action_noise
         if noise is None:
             return
         progress = 1.0 - self.model._current_progress_remaining
-        self.sigma = self.schedule(1.0 - min(1.0, progress / self.decay_fraction))
-        # SB3 makes one copy per row (VectorizedActionNoise); both noise classes keep _sigma
-        for n in noise.noises if isinstance(noise, VectorizedActionNoise) else [noise]:
-            n._sigma = np.full_like(np.asarray(n._sigma, dtype=float), self.sigma)
+        self.scale = self.schedule(1.0 - min(1.0, progress / self.decay_fraction))
+        set_noise_scale(noise, self.scale)
 
     def _on_training_start(self) -> None:
         self._update()

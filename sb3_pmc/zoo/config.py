@@ -14,6 +14,14 @@ steps* (one step of one env copy). :func:`resolve` converts them: the first thre
 ``max(1, round(train_freq / n_envs))`` (each VecEnv step is ``n_envs`` env steps); a
 ``train_freq`` of ``[k, episode]`` means ``k`` finished copy-episodes (SB3: ``k * n_agents``
 rows).
+
+Exploration noise: ``noise_type`` and ``noise_std`` (the amplitude: a Normal noise's std,
+or the output scale of ``ou-discrete``, the authors' discrete OU process of
+:mod:`sb3_pmc.maddpg.noise` with ``noise_theta`` and ``noise_sigma``); ``lin_<number>``
+decays it to 0 over ``noise_decay_fraction`` of training; ``noise_per_agent: speed`` gives
+agent ``i`` the amplitude times ``min_speed / max_speed_i``. ``normalize_rewards: true``
+samples each agent's reward z-normalised over the stored transitions
+(:class:`~sb3_pmc.maddpg.buffers.JointReplayBuffer`).
 """
 
 from __future__ import annotations
@@ -24,7 +32,7 @@ import importlib
 import math
 import os
 import re
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -47,11 +55,14 @@ ALLOWED_CLASSES: dict[str, str] = {
     "sb3_pmc.extractor.FilterFeaturesExtractor": "features_extractor",
     "stable_baselines3.common.noise.NormalActionNoise": "noise",
     "stable_baselines3.common.noise.OrnsteinUhlenbeckActionNoise": "noise",
+    "sb3_pmc.maddpg.noise.DiscreteOUActionNoise": "noise",
 }
-#: ``noise_type`` short names (the zoo's) and the class each stands for.
+#: ``noise_type`` short names (the zoo's, and ``ou-discrete``: the authors' OU noise) and
+#: the class each stands for.
 NOISE_TYPES: dict[str, str] = {
     "normal": "stable_baselines3.common.noise.NormalActionNoise",
     "ornstein-uhlenbeck": "stable_baselines3.common.noise.OrnsteinUhlenbeckActionNoise",
+    "ou-discrete": "sb3_pmc.maddpg.noise.DiscreteOUActionNoise",
 }
 DEFAULT_EXTRACTOR = "sb3_pmc.extractor.FilterFeaturesExtractor"
 #: ``--algo`` presets applied over the YAML block (before ``-params``). MATD3 = MADDPG with
@@ -287,11 +298,16 @@ def _features_extractor(value: Any, key: str) -> dict[str, Any]:
         raise _fail(
             key, f"expected a mapping like {{variant: filter, filter_checkpoint: PATH}}, got {value!r}"
         )
-    _check_keys(value, {"variant", "filter_checkpoint", "class"}, key)
+    _check_keys(value, {"variant", "filter_checkpoint", "class", *LEAD_OPTIONS}, key)
     out = dict(value)
     if "variant" not in out:
         raise _fail(key, f"needs a variant: one of {', '.join(VARIANTS)}")
     out["variant"] = _choice(*VARIANTS)(out["variant"], f"{key}.variant")
+    for name, check in LEAD_OPTIONS.items():
+        if name in out:
+            out[name] = check(out[name], f"{key}.{name}")
+            if out["variant"] != "filter":
+                raise _fail(f"{key}.{name}", f"only variant filter takes it, not {out['variant']!r}")
     if "class" in out:
         out["class"] = _allowed_class("features_extractor")(out["class"], f"{key}.class")
     checkpoint = out.get("filter_checkpoint")
@@ -305,6 +321,12 @@ def _features_extractor(value: Any, key: str) -> dict[str, Any]:
     return out
 
 
+#: Options of the filter variant that let the actor lead (departures, see the extractor).
+LEAD_OPTIONS: dict[str, Callable[[Any, str], Any]] = {
+    "append_last_detection": _bool,
+    "offset_unit": _optional(_float(0.0, lo_open=True)),
+}
+
 POLICY_KWARGS: dict[str, Callable[[Any, str], Any]] = {
     "net_arch": _net_arch,
     "activation_fn": _allowed_class("activation"),
@@ -314,6 +336,7 @@ POLICY_KWARGS: dict[str, Callable[[Any, str], Any]] = {
     "optimizer_class": _allowed_class("optimizer"),
     "optimizer_kwargs": _plain_mapping,
     "features_extractor": _features_extractor,
+    "critic_input": _choice("concat", "compact"),
 }
 
 
@@ -362,14 +385,31 @@ HYPERPARAMS: dict[str, Param] = {
     "target_policy_noise": Param(_float(0.0), None, "target smoothing noise (TD3; 0 for MADDPG)"),
     "target_noise_clip": Param(_float(0.0), None, "clip of the target smoothing noise"),
     "max_grad_norm": Param(_optional(_float(0.0, lo_open=True)), None, "gradient-norm clip or null"),
-    "noise_type": Param(_noise_type, None, "normal, ornstein-uhlenbeck, an allowed class or null"),
+    "noise_type": Param(
+        _noise_type, None, "normal, ornstein-uhlenbeck, ou-discrete (the authors'), an allowed class or null"
+    ),
     "noise_std": Param(
-        _schedule(positive=False), None, "noise scale: a number or lin_<number> (decays to 0)"
+        _schedule(positive=False),
+        None,
+        "noise scale (normal: the std; ou-discrete: the output scale): a number or lin_<number>",
     ),
     "noise_decay_fraction": Param(
         _float(0.0, 1.0, lo_open=True), None, "lin_ noise reaches 0 after this share of training"
     ),
+    # |1 - theta| < 1 keeps the discrete process stationary; above 1 it overshoots the mean
+    "noise_theta": Param(_float(0.0, 1.0, lo_open=True), 0.15, "ou-discrete: mean reversion per step"),
+    "noise_sigma": Param(_float(0.0, lo_open=True), 15.0, "ou-discrete: the process's sigma"),
+    "noise_per_agent": Param(
+        _choice("equal", "speed"),
+        "equal",
+        "equal: one noise scale; speed: x min_speed / max_speed_i (the same in cells per step)",
+    ),
+    "normalize_rewards": Param(
+        _bool, False, "sample each agent's reward z-normalised over the stored transitions"
+    ),
 }
+#: the noise keys that only ``noise_type: ou-discrete`` takes
+OU_DISCRETE_KEYS = ("noise_theta", "noise_sigma")
 
 
 def _check_keys(block: Mapping, allowed: set[str], where: str) -> None:
@@ -392,7 +432,8 @@ def validate_hyperparams(block: Mapping[str, Any], where: str = "config") -> dic
         every error.
     :raises ValueError: an unknown key (with the closest allowed one), a wrong type or value,
         a class outside :data:`ALLOWED_CLASSES`, ``noise_std`` without ``noise_type`` or the
-        other way round, or no ``n_timesteps``.
+        other way round, a noise key the noise type does not take (:func:`_check_noise_keys`),
+        or no ``n_timesteps``.
     """
     try:
         if not isinstance(block, Mapping):
@@ -405,9 +446,37 @@ def validate_hyperparams(block: Mapping[str, Any], where: str = "config") -> dic
             raise _fail("noise_std", "noise_type and noise_std go together (both, or neither / null)")
         if "noise_decay_fraction" in out and not isinstance(out.get("noise_std"), str):
             raise _fail("noise_decay_fraction", "only applies to a decaying noise_std: lin_<number>")
+        _check_noise_keys(out)
     except ValueError as err:
         raise ValueError(f"{where}: {err}") from None
     return out
+
+
+def noise_class_path(noise_type: str) -> str:
+    """The dotted class path of a ``noise_type`` (a short name or an allowed class path)."""
+    return NOISE_TYPES.get(noise_type, noise_type)
+
+
+def _check_noise_keys(hp: Mapping[str, Any]) -> None:
+    """The noise keys that depend on ``noise_type``.
+
+    :raises ValueError: ``noise_theta`` / ``noise_sigma`` without ``noise_type: ou-discrete``,
+        ``noise_per_agent`` without a noise, or ``speed`` with SB3's Ornstein-Uhlenbeck noise.
+    """
+    noise_type = hp.get("noise_type")
+    path = None if noise_type is None else noise_class_path(noise_type)
+    for key in OU_DISCRETE_KEYS:
+        if key in hp and path != NOISE_TYPES["ou-discrete"]:
+            raise _fail(key, f"only applies to noise_type: ou-discrete, not {noise_type!r}")
+    if "noise_per_agent" in hp:
+        if path is None:
+            raise _fail("noise_per_agent", "needs a noise_type (and noise_std)")
+        scalable = (NOISE_TYPES["normal"], NOISE_TYPES["ou-discrete"])
+        if hp["noise_per_agent"] == "speed" and path not in scalable:
+            # SB3's OU noise has no output scale to multiply: its sigma feeds its state
+            raise _fail(
+                "noise_per_agent", f"speed works with noise_type normal or ou-discrete, not {noise_type!r}"
+            )
 
 
 # -- files, blocks, overrides -----------------------------------------------------------------
@@ -522,14 +591,24 @@ def env_steps_to_sb3(hp: Mapping[str, Any], n_agents: int) -> dict[str, Any]:
     }
 
 
-def resolve(hp: Mapping[str, Any], n_agents: int, layout: Any, action_dim: int) -> ResolvedConfig:
+def resolve(
+    hp: Mapping[str, Any],
+    n_agents: int,
+    layout: Any,
+    action_dim: int,
+    agent_speeds: Sequence[float] | None = None,
+) -> ResolvedConfig:
     """Turn a validated block into :class:`MADDPG` arguments in SB3's units.
 
     :param hp: a block checked by :func:`validate_hyperparams`.
     :param n_agents: agents per env copy (``FugitiveVecEnv.n_agents``).
     :param layout: the env's :class:`ObservationLayout` (for the features extractor).
     :param action_dim: size of one agent's action (for the action noise).
-    :raises ValueError: a filter checkpoint that is missing, corrupt or for another layout.
+    :param agent_speeds: each agent's top speed, in row order (``possible_agents``), which
+        an action of 1 moves it; needed by ``noise_per_agent: speed`` only. The env knows
+        them (:func:`sb3_pmc.zoo.train.agent_max_speeds`); MADDPG itself does not.
+    :raises ValueError: a filter checkpoint that is missing, corrupt or for another layout;
+        ``noise_per_agent: speed`` without ``agent_speeds``.
     """
     from sb3_pmc.extractor import observation_variant_kwargs
     from sb3_pmc.filters import FilterCheckpointError
@@ -572,7 +651,8 @@ def resolve(hp: Mapping[str, Any], n_agents: int, layout: Any, action_dim: int) 
                 cls_path = value.get("class", DEFAULT_EXTRACTOR)
                 checkpoint = value.get("filter_checkpoint")
                 try:
-                    fe_kwargs = observation_variant_kwargs(value["variant"], layout, checkpoint)
+                    options = {k: value[k] for k in LEAD_OPTIONS if k in value}
+                    fe_kwargs = observation_variant_kwargs(value["variant"], layout, checkpoint, **options)
                 except FileNotFoundError:
                     raise _fail(
                         f"{where}.filter_checkpoint",
@@ -585,7 +665,7 @@ def resolve(hp: Mapping[str, Any], n_agents: int, layout: Any, action_dim: int) 
                 policy_kwargs["features_extractor_kwargs"] = fe_kwargs
                 plain_pk["features_extractor_class"] = cls_path
                 plain_pk["features_extractor_kwargs"] = {
-                    k: v for k, v in fe_kwargs.items() if k in ("variant", "filter_checkpoint")
+                    k: v for k, v in fe_kwargs.items() if k in ("variant", "filter_checkpoint", *LEAD_OPTIONS)
                 }
             else:
                 policy_kwargs[key] = plain_pk[key] = copy.deepcopy(value)
@@ -594,15 +674,20 @@ def resolve(hp: Mapping[str, Any], n_agents: int, layout: Any, action_dim: int) 
 
     schedule, fraction = None, 1.0
     if hp.get("noise_type") is not None:
-        noise_cls = resolve_class(NOISE_TYPES.get(hp["noise_type"], hp["noise_type"]), "noise_type")
         std = parse_schedule(hp["noise_std"], "noise_std")
         if isinstance(std, LinearSchedule):
             schedule, fraction = std, hp.get("noise_decay_fraction", 1.0)
-        sigma0 = std(1.0) if isinstance(std, LinearSchedule) else std
-        kwargs["action_noise"] = noise_cls(mean=np.zeros(action_dim), sigma=sigma0 * np.ones(action_dim))
-        plain["action_noise"] = f"{noise_cls.__name__}(sigma={sigma0})"
+        kwargs["action_noise"], plain["action_noise"] = _action_noise(
+            hp, std, hp.get("n_envs", 1) * n_agents, n_agents, action_dim, agent_speeds
+        )
         if schedule is not None:
-            plain["action_noise"] += f", sigma -> 0 linearly over {fraction:g} of training"
+            is_ou = noise_class_path(hp["noise_type"]) == NOISE_TYPES["ou-discrete"]
+            what = "output scale" if is_ou else "sigma"
+            plain["action_noise"] += f", {what} -> 0 linearly over {fraction:g} of training"
+    if hp.get("normalize_rewards"):
+        # only when on: a block without the key builds exactly the buffer it did before
+        kwargs["replay_buffer_kwargs"] = {"normalize_rewards": True}
+        plain["replay_buffer_kwargs"] = {"normalize_rewards": True}
 
     return ResolvedConfig(
         n_envs=hp.get("n_envs", 1),
@@ -616,6 +701,63 @@ def resolve(hp: Mapping[str, Any], n_agents: int, layout: Any, action_dim: int) 
         filter_checkpoint=checkpoint,
         _plain=plain,
     )
+
+
+def _action_noise(
+    hp: Mapping[str, Any],
+    std: float | LinearSchedule,
+    n_rows: int,
+    n_agents: int,
+    action_dim: int,
+    agent_speeds: Sequence[float] | None,
+) -> tuple[Any, str]:
+    """The exploration noise of a validated block with a ``noise_type``, and its description.
+
+    ``normal`` / ``ornstein-uhlenbeck`` with equal agents: the SB3 noise of one row (SB3's
+    ``learn`` copies it per row, as before). ``ou-discrete``, or ``noise_per_agent: speed``:
+    a :class:`~sb3_pmc.maddpg.noise.PerAgentActionNoise` of ``n_rows`` rows.
+
+    :param hp: the block.
+    :param std: ``noise_std`` parsed (its start value is the initial scale).
+    :param n_rows: VecEnv rows (copies x agents).
+    :param n_agents: agents per copy.
+    :param action_dim: size of one agent's action.
+    :param agent_speeds: each agent's top speed in row order (for ``speed``).
+    :raises ValueError: ``speed`` without ``agent_speeds`` of ``n_agents`` values.
+    """
+    from sb3_pmc.maddpg.noise import DiscreteOUActionNoise, PerAgentActionNoise, speed_multipliers
+
+    noise_cls = resolve_class(noise_class_path(hp["noise_type"]), "noise_type")
+    scale0 = std(1.0) if isinstance(std, LinearSchedule) else std
+    zeros = np.zeros(action_dim)
+    per_agent = hp.get("noise_per_agent", HYPERPARAMS["noise_per_agent"].default)
+    if noise_cls is DiscreteOUActionNoise:
+        theta = hp.get("noise_theta", HYPERPARAMS["noise_theta"].default)
+        sigma = hp.get("noise_sigma", HYPERPARAMS["noise_sigma"].default)
+        base = DiscreteOUActionNoise(zeros, np.full(action_dim, sigma), theta=theta, scale=scale0)
+        text = (
+            f"DiscreteOUActionNoise(theta={theta}, sigma={sigma}, dt=1, scale={scale0}): "
+            f"x += theta * (0 - x) + sigma * N(0, 1) per env step, x = 0 at each episode start, "
+            f"action noise = scale * x (stationary std {float(base.stationary_std[0]):.3g})"
+        )
+    else:
+        base = noise_cls(mean=zeros, sigma=scale0 * np.ones(action_dim))
+        text = f"{noise_cls.__name__}(sigma={scale0})"
+        if per_agent == "equal":
+            return base, text
+    if per_agent == "speed":
+        if agent_speeds is None or len(agent_speeds) != n_agents:
+            raise _fail(
+                "noise_per_agent",
+                f"speed needs the {n_agents} agents' max speeds (resolve(..., agent_speeds=...)), "
+                f"got {agent_speeds!r}",
+            )
+        multipliers = speed_multipliers(agent_speeds)
+    else:
+        multipliers = np.ones(n_agents)
+    noise = PerAgentActionNoise(base, n_rows, multipliers, scale0)
+    text += f", one per VecEnv row, x per agent {[round(float(m), 4) for m in multipliers]} ({per_agent})"
+    return noise, text
 
 
 def _fit_command(checkpoint: str) -> str:

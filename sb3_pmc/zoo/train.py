@@ -411,6 +411,30 @@ def _dump_yaml(path: Path, data: Any) -> None:
     write_text(path, yaml.safe_dump(data, sort_keys=True, default_flow_style=None))
 
 
+def agent_max_speeds(
+    env_kwargs: dict[str, Any] | None, possible_agents: Sequence[str] | None = None
+) -> list[float]:
+    """Each agent's top speed in cells per step (an action of 1 moves it this far), in the
+    VecEnv's row order: ``possible_agents`` (5 search parties at 20, then the helicopter at
+    127 by default). Read from the env itself, so :class:`MADDPG` needs no knowledge of it.
+
+    :param env_kwargs: the env's arguments.
+    :param possible_agents: the VecEnv's agents, checked against the env's (``None``: not checked).
+    :raises ValueError: ``possible_agents`` is not the env's list.
+    """
+    import fugitive_escape
+
+    env = fugitive_escape.make("FugitiveEscape-v0", **(env_kwargs or {})).unwrapped
+    try:
+        agents = list(env.possible_agents)
+        if possible_agents is not None and list(possible_agents) != agents:
+            raise ValueError(f"the VecEnv's agents {list(possible_agents)} are not the env's {agents}")
+        # the world's speed of searcher i is the speed of agent possible_agents[i]
+        return [float(env.world.max_speed[env.agent_index[a]]) for a in agents]
+    finally:
+        env.close()
+
+
 def main(argv: Sequence[str] | None = None, callbacks: Sequence[BaseCallback] | None = None) -> Path:
     """Train as the command line says; return the run folder.
 
@@ -432,7 +456,10 @@ def main(argv: Sequence[str] | None = None, callbacks: Sequence[BaseCallback] | 
     venv = make_vec_env(n_copies=n_envs, env_kwargs=hp.get("env_kwargs"), seed=setup.seed, num_cpus=num_cpus)
     try:
         try:
-            resolved = resolve(hp, venv.n_agents, venv.layout, int(np.prod(venv.action_space.shape)))
+            speeds = agent_max_speeds(hp.get("env_kwargs"), venv.possible_agents)
+            resolved = resolve(
+                hp, venv.n_agents, venv.layout, int(np.prod(venv.action_space.shape)), agent_speeds=speeds
+            )
         except ValueError as err:
             raise ConfigError(f"{setup.run_dir.name}: {err}") from None
         return _train(args, argv, setup, resolved, venv, callbacks)

@@ -1,0 +1,426 @@
+"""Which training change helps the learned team: ``python -m sb3_pmc.learning_ablation``.
+
+Trains PMC(Heu)+MADDPG (the YAML's default block, with the refitted filter
+``pretrained/pmc_heuristic.pt``) with each change of :data:`CONFIGS` alone and all together,
+``--seeds`` training seeds each, at one env-step budget (``--steps``), as
+``python -m sb3_pmc.train`` subprocesses (``--jobs`` at a time, one torch thread each).
+Every run evaluates on validation episodes only (the training loop's seeds
+``VALIDATION_SEED + i``, never Table 3's evaluation seeds) ``--evals`` times.
+
+Each finished run leaves a small record, ``<records>/<config>_s<seed>.json``: its validation
+curve (detection rate, team reward, closest distance at every evaluation), wall time,
+throughput, the exact overrides and a key over everything that defines the run (block after
+overrides, budget, seed, evaluation settings). A run whose record matches is not trained
+again; an interrupted run resumes from its last checkpoint (``--resume`` of the training
+CLI); ``--time-limit`` stops starting new runs. Records are what travels between sessions and
+machines (commit them); run folders and replay buffers stay in ``--work``.
+
+When records exist, ``<out>/learning_ablation.{md,csv,json}`` (mean +- std over seeds of the
+final and the best validation detection rate, and of the team reward; the seed count per
+row) and ``<out>/figures/learning_ablation.png`` (validation detection-rate curves, mean and
+spread over seeds) are written from them, each file saying which command, git revision and
+machine produced it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_pmc.provenance import provenance, write_json, write_text
+
+ENV_ID = "FugitiveEscape-v0"
+BLOCK = "PMC-Heu"
+FILTER = "pretrained/pmc_heuristic.pt"
+_FE = "policy_kwargs.features_extractor"
+#: the authors' exploration (their OUNoise: theta 0.15, sigma 15, dt 1, output x 0.1 -> 0
+#: linearly over 75% of training)
+AUTHORS_NOISE = (
+    "noise_type:ou-discrete",
+    "noise_std:lin_0.1",
+    "noise_decay_fraction:0.75",
+    "noise_theta:0.15",
+    "noise_sigma:15.0",
+)
+LAST_DETECTION = (f"{_FE}.append_last_detection:true",)
+OFFSETS_50 = (f"{_FE}.offset_unit:50.0",)
+SPEED_NOISE = ("noise_per_agent:speed",)
+REWARD_NORM = ("normalize_rewards:true",)
+COMPACT_CRITIC = ("policy_kwargs.critic_input:compact",)
+#: name -> ``-params`` overrides of the PMC-Heu block (the first is the default)
+CONFIGS: dict[str, tuple[str, ...]] = {
+    "default": (),
+    "last_detection": LAST_DETECTION,
+    "offsets_50c": OFFSETS_50,
+    "lead": LAST_DETECTION + OFFSETS_50,
+    "authors_noise": AUTHORS_NOISE,
+    "speed_noise": SPEED_NOISE,
+    "reward_norm": REWARD_NORM,
+    "compact_critic": COMPACT_CRITIC,
+    "all": LAST_DETECTION + OFFSETS_50 + AUTHORS_NOISE + SPEED_NOISE + REWARD_NORM + COMPACT_CRITIC,
+}
+DEFAULT_SEEDS = (11, 12, 13)
+
+
+@dataclass(frozen=True)
+class Run:
+    """One training run of the ablation.
+
+    :param config: a name of :data:`CONFIGS`.
+    :param seed: training seed.
+    :param steps: env steps.
+    :param evals: validation evaluations over the run (every ``steps // evals`` env steps).
+    :param eval_episodes: validation episodes per evaluation.
+    """
+
+    config: str
+    seed: int
+    steps: int
+    evals: int
+    eval_episodes: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.config}_s{self.seed}"
+
+    @property
+    def params(self) -> list[str]:
+        return [f"{_FE}.filter_checkpoint:{FILTER}", *CONFIGS[self.config]]
+
+
+def run_block(run: Run, conf: Path) -> dict[str, Any]:
+    """The validated YAML block of ``run`` after its overrides (what defines it).
+
+    :raises ValueError: an override the schema refuses.
+    """
+    from sb3_pmc.cli import parse_kwargs
+    from sb3_pmc.zoo.config import apply_overrides, load_config_file, select_block, validate_hyperparams
+
+    name = f"{ENV_ID}-{BLOCK}"
+    block = apply_overrides(select_block(load_config_file(conf), name, conf), parse_kwargs(run.params))
+    block["n_timesteps"] = run.steps
+    return validate_hyperparams(block, f"{conf} [{name}] + {run.config}")
+
+
+def run_key(run: Run, conf: Path) -> str:
+    """sha256 over everything that defines ``run``'s result (not the code revision: the
+    record names it; rerun with ``--rerun`` after a change that should count)."""
+    blob = json.dumps(
+        {"block": run_block(run, conf), "seed": run.seed, "evals": run.evals, "episodes": run.eval_episodes},
+        sort_keys=True,
+        default=str,
+    )
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def plan(configs: list[str], seeds: list[int], steps: int, evals: int, eval_episodes: int) -> list[Run]:
+    """Runs seed-major (every config of the first seed, then the next), so a partial
+    ablation already compares every config.
+
+    :raises ValueError: an unknown config name.
+    """
+    unknown = [c for c in configs if c not in CONFIGS]
+    if unknown:
+        raise ValueError(f"unknown config(s) {', '.join(unknown)}; configs: {', '.join(CONFIGS)}")
+    return [Run(c, s, steps, evals, eval_episodes) for s in seeds for c in configs]
+
+
+def train_command(run: Run, work: Path, conf: Path) -> list[str]:
+    """The ``python -m sb3_pmc.train`` command line of ``run``."""
+    interval = max(1, run.steps // run.evals)
+    return [
+        sys.executable, "-m", "sb3_pmc.train", "--algo", "maddpg", "--env", ENV_ID, "--variant", BLOCK,
+        "-conf", str(conf), "--seed", str(run.seed), "-n", str(run.steps), "-f", str(run_folder(work, run)),
+        "-tb", str(work / "tensorboard" / run.name), "--eval-freq", str(interval),
+        "--eval-episodes", str(run.eval_episodes), "--save-freq", str(interval), "--num-threads", "1",
+        "--no-progress", "--verbose", "0", "-params", *run.params,
+    ]  # fmt: skip
+
+
+def run_folder(work: Path, run: Run) -> Path:
+    return work / "logs" / run.name
+
+
+def _run_dir(work: Path, run: Run) -> Path | None:
+    from sb3_pmc.zoo.train import get_latest_run_id
+
+    log_path = run_folder(work, run) / "maddpg"
+    name = f"{ENV_ID}-{BLOCK}"
+    run_id = get_latest_run_id(log_path, name)
+    return log_path / f"{name}_{run_id}" if run_id else None
+
+
+def read_record(path: Path, key: str) -> dict[str, Any] | None:
+    """The record at ``path`` if it is for ``key`` (else ``None``: absent, stale or corrupt)."""
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return record if isinstance(record, dict) and record.get("key") == key else None
+
+
+def _curve(run_dir: Path) -> dict[str, list[float]]:
+    from sb3_pmc.zoo.callbacks import read_evaluations
+
+    history = read_evaluations(run_dir / "evaluations.npz")
+    out: dict[str, list[float]] = {"env_steps": [int(s) for s in history["timesteps"]]}
+    for name, key in (
+        ("detection_rate", "detection_rate"),
+        ("team_reward", "results"),
+        ("closest_distance", "closest_distance"),
+    ):
+        out[name] = [float(np.nanmean(np.asarray(row, dtype=float))) for row in history[key]]
+    return out
+
+
+def train_one(run: Run, work: Path, conf: Path, key: str) -> dict[str, Any]:
+    """Train (or resume) ``run`` and return its record."""
+    name = f"{ENV_ID}-{BLOCK}"
+    cmd = train_command(run, work, conf)
+    existing = _run_dir(work, run)
+    if existing is not None and (existing / f"{name}.zip").is_file():
+        existing = None  # a finished run whose record is missing or stale: train a fresh one
+    elif existing is not None and any(existing.glob("rl_model_*_steps.zip")):
+        cmd = [*cmd, "--resume"]
+    log = work / "logs" / f"{run.name}.log"
+    log.parent.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    with open(log, "a") as f:
+        f.write(f"$ {' '.join(cmd)}\n")
+        f.flush()
+        env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+        proc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env, check=False)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        tail = "".join(log.read_text().splitlines(keepends=True)[-15:])
+        raise RuntimeError(f"run {run.name} failed (exit {proc.returncode}); {log}:\n{tail}")
+    run_dir = _run_dir(work, run)
+    curve = _curve(run_dir)
+    return {
+        "key": key,
+        "config": run.config,
+        "seed": run.seed,
+        "params": list(CONFIGS[run.config]),
+        "filter": FILTER,
+        "env_steps": run.steps,
+        "evals": run.evals,
+        "eval_episodes": run.eval_episodes,
+        "wall_s_this_session": wall,
+        "resumed": "--resume" in cmd,
+        "curve": curve,
+        "final_detection_rate": curve["detection_rate"][-1],
+        "best_detection_rate": max(curve["detection_rate"]),
+        "best_at_env_steps": curve["env_steps"][int(np.argmax(curve["detection_rate"]))],
+        "final_team_reward": curve["team_reward"][-1],
+        "provenance": provenance(" ".join(cmd)),
+    }
+
+
+def run_all(
+    runs: list[Run], work: Path, conf: Path, records: Path, jobs: int, time_limit_s: float | None, rerun: bool
+) -> dict[str, list[str]]:
+    """Train every run without a matching record, ``jobs`` at a time.
+
+    :return: ``{"reused", "trained", "left"}`` run names.
+    """
+    from tqdm import tqdm
+
+    todo, reused = [], []
+    for run in runs:
+        key = run_key(run, conf)
+        if not rerun and read_record(records / f"{run.name}.json", key) is not None:
+            reused.append(run.name)
+        else:
+            todo.append((run, key))
+    t0 = time.monotonic()
+    trained: list[str] = []
+    left: list[str] = []
+
+    def job(item: tuple[Run, str]) -> str:
+        run, key = item
+        if time_limit_s is not None and time.monotonic() - t0 > time_limit_s:
+            left.append(run.name)
+            return run.name
+        write_json(records / f"{run.name}.json", train_one(run, work, conf, key))
+        trained.append(run.name)
+        return run.name
+
+    with (
+        ThreadPoolExecutor(max_workers=jobs) as pool,
+        tqdm(total=len(todo), desc="training runs", unit="run") as bar,
+    ):
+        for name in pool.map(job, todo):
+            bar.set_postfix_str(name)
+            bar.update(1)
+    return {"reused": reused, "trained": trained, "left": left}
+
+
+def heuristic_reference(records: Path, eval_episodes: int) -> dict[str, Any]:
+    """The heuristic team's mean detection rate on the same validation episodes (its record
+    ``<records>/heuristic_validation.json``, evaluated once and reused)."""
+    from sb3_pmc.evaluate import evaluate_teams
+    from sb3_pmc.zoo.callbacks import VALIDATION_SEED
+
+    key = hashlib.sha256(f"heuristic {VALIDATION_SEED} {eval_episodes}".encode()).hexdigest()
+    path = records / "heuristic_validation.json"
+    record = read_record(path, key)
+    if record is None:
+        row = evaluate_teams(["heuristic"], eval_episodes, VALIDATION_SEED, progress=False)[0]
+        record = {
+            "key": key,
+            "team": row["team"],
+            "seed": VALIDATION_SEED,
+            "episodes": eval_episodes,
+            "detection_rate": row["summary"]["detection_rate_mean"],
+            "team_reward": row["summary"]["reward_mean"],
+            "provenance": provenance(),
+        }
+        write_json(path, record)
+    return record
+
+
+# ---------------------------------------------------------------------------- tables
+def load_records(records: Path, runs: list[Run], conf: Path) -> dict[str, list[dict[str, Any]]]:
+    """Matching records per config, in plan order (configs without any left out)."""
+    out: dict[str, list[dict[str, Any]]] = {}
+    for run in runs:
+        record = read_record(records / f"{run.name}.json", run_key(run, conf))
+        if record is not None:
+            out.setdefault(run.config, []).append(record)
+    return out
+
+
+def _pm(values: list[float]) -> str:
+    return f"{np.mean(values):.3f} +- {np.std(values):.3f}"
+
+
+def summarise(by_config: dict[str, list[dict[str, Any]]], n_seeds: int) -> list[dict[str, Any]]:
+    """One row per config: mean and std over seeds of the final / best validation detection
+    rate and final team reward, and the median wall time per run."""
+    rows = []
+    for config, recs in by_config.items():
+        row: dict[str, Any] = {"config": config, "seeds": len(recs), "of_seeds": n_seeds}
+        for metric in ("final_detection_rate", "best_detection_rate", "final_team_reward"):
+            values = [r[metric] for r in recs]
+            row[f"{metric}_mean"], row[f"{metric}_std"] = float(np.mean(values)), float(np.std(values))
+        row["median_wall_min"] = float(np.median([r["wall_s_this_session"] for r in recs]) / 60)
+        row["changes"] = " ".join(CONFIGS[config]) or "(the YAML default)"
+        rows.append(row)
+    return rows
+
+
+def write_outputs(
+    by_config: dict[str, list[dict[str, Any]]], runs: list[Run], out: Path, heuristic: dict[str, Any]
+) -> list[Path]:
+    """``learning_ablation.{md,csv,json}`` and ``figures/learning_ablation.png``."""
+    from sb3_pmc.figures import learning_curves_figure
+
+    n_seeds = len({r.seed for r in runs})
+    steps = runs[0].steps
+    rows = summarise(by_config, n_seeds)
+    prov = provenance()
+    lines = [
+        f"# Learning ablation: PMC(Heu)+MADDPG at {steps:,} env steps",
+        "",
+        f"Produced by `{prov['command']}` at git {prov['git_revision']} on {prov['machine']} ({prov['date_utc']}).",
+        "",
+        f"Validation detection rate (mean +- std over training seeds; {runs[0].eval_episodes} validation "
+        f"episodes per evaluation, {runs[0].evals} evaluations per run; never Table 3's evaluation seeds). "
+        "'final' is the last evaluation, 'best' the best one of the run. The heuristic team detects "
+        f"{heuristic['detection_rate']:.3f} of the time on the same validation episodes.",
+        "",
+        "| config | seeds | final detection | best detection | final team reward | wall min/run | changes |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        recs = by_config[row["config"]]
+        lines.append(
+            f"| {row['config']} | {row['seeds']} of {n_seeds} | {_pm([r['final_detection_rate'] for r in recs])} | "
+            f"{_pm([r['best_detection_rate'] for r in recs])} | {_pm([r['final_team_reward'] for r in recs])} | "
+            f"{row['median_wall_min']:.1f} | `{row['changes']}` |"
+        )
+    if any(row["seeds"] < n_seeds for row in rows):
+        lines += [
+            "",
+            "Rows with fewer seeds than planned are unfinished; rerun the command to complete them.",
+        ]
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [write_text(out / "learning_ablation.md", "\n".join(lines) + "\n")]
+    header = list(rows[0]) if rows else ["config"]
+    csv = [",".join(header)] + [",".join(str(r[h]) for h in header) for r in rows]
+    paths.append(write_text(out / "learning_ablation.csv", "\n".join(csv) + "\n"))
+    paths.append(
+        write_json(out / "learning_ablation.json", {"provenance": prov, "heuristic": heuristic, "rows": rows})
+    )
+    curves = {c: [r["curve"] for r in recs] for c, recs in by_config.items()}
+    paths.append(
+        learning_curves_figure(
+            curves,
+            out / "figures" / "learning_ablation.png",
+            title=f"PMC(Heu)+MADDPG, validation detection rate ({steps:,} env steps)",
+            reference={
+                f"Heuristic ({heuristic['episodes']} validation episodes)": heuristic["detection_rate"]
+            },
+        )
+    )
+    return paths
+
+
+def main(argv: list[str] | None = None) -> None:
+    from sb3_pmc.zoo.train import DEFAULT_CONF
+
+    p = argparse.ArgumentParser(
+        prog="python -m sb3_pmc.learning_ablation", description=__doc__.split("\n")[0]
+    )
+    p.add_argument("--configs", nargs="+", default=list(CONFIGS), help=f"from {', '.join(CONFIGS)}")
+    p.add_argument("--seeds", nargs="+", type=int, default=list(DEFAULT_SEEDS), help="training seeds")
+    p.add_argument("--steps", type=int, default=300_000, help="env steps per run")
+    p.add_argument("--evals", type=int, default=6, help="validation evaluations per run")
+    p.add_argument("--eval-episodes", type=int, default=20, help="validation episodes per evaluation")
+    p.add_argument("--jobs", type=int, default=2, help="runs at a time (one torch thread each)")
+    p.add_argument("--time-limit", type=float, default=None, help="minutes: start no new run after this")
+    p.add_argument("--work", type=Path, default=Path("runs/learning_ablation"), help="run folders")
+    p.add_argument("--records", type=Path, default=Path("results/learning_ablation"), help="run records")
+    p.add_argument("--out", type=Path, default=Path("results"), help="tables and figure")
+    p.add_argument("-conf", type=Path, default=Path(DEFAULT_CONF), help="YAML config")
+    p.add_argument("--rerun", action="store_true", help="train again even where a record matches")
+    p.add_argument(
+        "--tables-only", action="store_true", help="write the tables from the records, train nothing"
+    )
+    args = p.parse_args(argv)
+    for flag, value, low in (("--steps", args.steps, 1), ("--evals", args.evals, 1), ("--jobs", args.jobs, 1),
+                             ("--eval-episodes", args.eval_episodes, 1)):  # fmt: skip
+        if value < low:
+            p.error(f"{flag} must be >= {low}, got {value}")
+    if not Path(FILTER).is_file():
+        p.error(f"the filter {FILTER} is missing (run from the repository root)")
+    try:
+        runs = plan(args.configs, args.seeds, args.steps, args.evals, args.eval_episodes)
+        for run in {r.config: r for r in runs}.values():
+            run_key(run, args.conf)  # every override is checked before any run starts
+    except ValueError as err:
+        p.error(str(err))
+    if not args.tables_only:
+        limit = None if args.time_limit is None else args.time_limit * 60
+        done = run_all(runs, args.work, args.conf, args.records, args.jobs, limit, args.rerun)
+        print(f"runs: {len(done['reused'])} reused, {len(done['trained'])} trained, {len(done['left'])} left")
+    by_config = load_records(args.records, runs, args.conf)
+    if by_config:
+        heuristic = heuristic_reference(args.records, args.eval_episodes)
+        for path in write_outputs(by_config, runs, args.out, heuristic):
+            print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,107 @@
+"""The learning ablation's plan, run keys, records and tables (no training here: the runs
+are ``python -m sb3_pmc.train`` subprocesses, tested in test_zoo)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from sb3_pmc import learning_ablation as la
+from sb3_pmc.zoo.train import DEFAULT_CONF
+
+CONF = Path(DEFAULT_CONF)
+
+
+def test_the_plan_is_seed_major_and_refuses_unknown_configs():
+    runs = la.plan(["default", "lead"], [1, 2], 1000, 4, 5)
+    assert [r.name for r in runs] == ["default_s1", "lead_s1", "default_s2", "lead_s2"]
+    with pytest.raises(ValueError, match=r"unknown config.*leed.*configs: default"):
+        la.plan(["leed"], [1], 1000, 4, 5)
+
+
+def test_every_config_is_a_valid_block_with_the_refit_filter():
+    for name in la.CONFIGS:
+        block = la.run_block(la.Run(name, 1, 1000, 4, 5), CONF)
+        fe = block["policy_kwargs"]["features_extractor"]
+        assert fe["filter_checkpoint"] == la.FILTER and block["n_timesteps"] == 1000
+    lead = la.run_block(la.Run("all", 1, 1000, 4, 5), CONF)
+    assert lead["policy_kwargs"]["features_extractor"]["append_last_detection"] is True
+    assert lead["normalize_rewards"] is True and lead["noise_type"] == "ou-discrete"
+
+
+def test_run_keys_change_with_what_defines_a_run_and_only_with_it():
+    base = la.Run("default", 1, 1000, 4, 5)
+    key = la.run_key(base, CONF)
+    assert key == la.run_key(la.Run("default", 1, 1000, 4, 5), CONF)
+    others = [
+        la.Run("lead", 1, 1000, 4, 5),
+        la.Run("default", 2, 1000, 4, 5),
+        la.Run("default", 1, 2000, 4, 5),
+        la.Run("default", 1, 1000, 5, 5),
+        la.Run("default", 1, 1000, 4, 6),
+    ]
+    assert len({key, *(la.run_key(r, CONF) for r in others)}) == 1 + len(others)
+
+
+def _record(run: la.Run, rates: list[float]) -> dict:
+    steps = [run.steps // len(rates) * (i + 1) for i in range(len(rates))]
+    return {
+        "key": la.run_key(run, CONF),
+        "config": run.config,
+        "seed": run.seed,
+        "wall_s_this_session": 60.0,
+        "curve": {
+            "env_steps": steps,
+            "detection_rate": rates,
+            "team_reward": rates,
+            "closest_distance": rates,
+        },
+        "final_detection_rate": rates[-1],
+        "best_detection_rate": max(rates),
+        "final_team_reward": rates[-1],
+    }
+
+
+def test_records_are_reused_only_when_their_key_matches(tmp_path):
+    run = la.Run("default", 1, 1000, 2, 5)
+    path = tmp_path / f"{run.name}.json"
+    path.write_text(json.dumps(_record(run, [0.1, 0.2])))
+    assert la.read_record(path, la.run_key(run, CONF))["final_detection_rate"] == 0.2
+    assert la.read_record(path, la.run_key(la.Run("default", 1, 2000, 2, 5), CONF)) is None
+    path.write_text("{not json")
+    assert la.read_record(path, la.run_key(run, CONF)) is None
+
+
+def test_tables_and_figure_from_records_say_how_many_seeds_finished(tmp_path):
+    runs = la.plan(["default", "lead"], [1, 2], 1000, 2, 5)
+    records = tmp_path / "records"
+    records.mkdir()
+    for run, rates in zip(runs[:3], ([0.1, 0.3], [0.2, 0.5], [0.1, 0.2]), strict=True):
+        (records / f"{run.name}.json").write_text(json.dumps(_record(run, rates)))
+    by_config = la.load_records(records, runs, CONF)
+    assert {c: [r["seed"] for r in v] for c, v in by_config.items()} == {"default": [1, 2], "lead": [1]}
+    rows = la.summarise(by_config, 2)
+    assert [(r["config"], r["seeds"]) for r in rows] == [("default", 2), ("lead", 1)]
+    assert rows[0]["final_detection_rate_mean"] == pytest.approx(0.25)
+    assert rows[0]["best_detection_rate_std"] == pytest.approx(0.05)
+    heuristic = {"detection_rate": 0.6, "episodes": 5}
+    paths = la.write_outputs(by_config, runs, tmp_path / "out", heuristic)
+    md = (tmp_path / "out" / "learning_ablation.md").read_text()
+    assert "| default | 2 of 2 | 0.250 +- 0.050 |" in md
+    assert "| lead | 1 of 2 | 0.500 +- 0.000 |" in md and "unfinished" in md
+    assert "0.600 of the time" in md
+    png = tmp_path / "out" / "figures" / "learning_ablation.png"
+    assert png in paths and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_cli_refuses_bad_flags_before_training(capsys, monkeypatch):
+    monkeypatch.chdir(Path(__file__).resolve().parents[1])
+    for argv, message in (
+        (["--steps", "0"], "--steps must be >= 1"),
+        (["--configs", "nope"], "unknown config"),
+    ):
+        with pytest.raises(SystemExit) as exit_info:
+            la.main([*argv, "--tables-only"])
+        assert exit_info.value.code == 2 and message in capsys.readouterr().err
