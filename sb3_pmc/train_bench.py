@@ -116,6 +116,14 @@ def bench_train(
             authors.replay_buffer = model.replay_buffer
             authors.set_logger(configure(None, []))  # train() logs; learn() was never called
             authors_update_s = _update_time(authors, max(update_repeats // 3, 5))
+
+            # the compact critic input (each shared field once), same buffer, same run
+            _, compact_cfg = _resolved(block, path, {"policy_kwargs.critic_input": "compact"}, venv)
+            compact = MADDPG(env=venv, seed=seed, **compact_cfg.model_kwargs)
+            compact.replay_buffer = model.replay_buffer
+            compact.set_logger(configure(None, []))
+            compact_update_s = _update_time(compact, update_repeats)
+            update_s = _update_time(model, update_repeats)  # again, interleaved: the ratio is fair
         venv.close()
     finally:
         th.set_num_threads(old_threads)
@@ -129,6 +137,8 @@ def bench_train(
         "updates_during_learn": n_updates,
         "update_ms": update_s * 1e3,
         "act_only_env_steps_per_s": act_sps,
+        "compact_critic_update_ms": compact_update_s * 1e3,
+        "compact_critic_speedup": update_s / compact_update_s,
         "authors_update_ms": authors_update_s * 1e3,
         # their schedule: one update per env step, so env steps/s <= 1 / update time
         "authors_env_steps_per_s_bound": 1.0 / authors_update_s,
@@ -147,6 +157,10 @@ def print_train(r: dict[str, Any]) -> None:
         f"  training (with updates): {r['learn_env_steps_per_s']:,.0f} env steps/s ({r['updates_during_learn']} updates)"
     )
     print(f"  one gradient update    : {r['update_ms']:.1f} ms (median)")
+    print(
+        f"  with the compact critic: {r['compact_critic_update_ms']:.1f} ms "
+        f"({r['compact_critic_speedup']:.2f}x faster, same buffer)"
+    )
     print(f"  acting only            : {r['act_only_env_steps_per_s']:,.0f} env steps/s")
     print(
         f"  authors' nets (256, batch 256), one update per env step: {r['authors_update_ms']:.1f} ms per update "

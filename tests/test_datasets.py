@@ -196,3 +196,44 @@ def test_dataset_files_get_ordinary_permissions(rows, tmp_path):
     os.umask(umask)
     for name in (ds.DATA_FILE, ds.METADATA_FILE):
         assert stat.S_IMODE((tmp_path / "d" / name).stat().st_mode) == 0o666 & ~umask
+
+
+# -- targets some steps ahead (sb3_pmc.data.ahead) -----------------------------------------
+def test_shifted_targets_are_the_same_episode_steps_later(rows, tmp_path):
+    from sb3_pmc.data.ahead import main as ahead_main
+    from sb3_pmc.data.ahead import shift_targets
+
+    save_dataset(tmp_path / "d", rows, SMALL, "heuristic", [3, 4])
+    source = load_dataset(tmp_path / "d")
+    for steps in (1, 3):
+        out = shift_targets(source, steps)
+        keep = []
+        for e in (3, 4):
+            idx = np.flatnonzero(rows["episode"] == e)
+            keep.append((idx[:-steps], idx[steps:]))
+        inputs = np.concatenate([k for k, _ in keep])
+        ahead = np.concatenate([a for _, a in keep])
+        for name in ("detection_fields", "observations", "detected", "episode", "t"):
+            np.testing.assert_array_equal(out[name], rows[name][inputs])
+        for name in ("evader_position", "evader_velocity"):
+            np.testing.assert_array_equal(out[name], rows[name][ahead])
+    ahead_main(["--data", str(tmp_path / "d"), "--out", str(tmp_path / "a")])
+    written = load_dataset(tmp_path / "a")
+    assert written.metadata["target_steps_ahead"] == 1
+    assert written.metadata["source_data_sha256"] == source.metadata["data_sha256"]
+    assert len(written) == len(source) - 2  # one row less per episode
+
+
+def test_shifting_refuses_bad_steps_rows_out_of_order_and_clashing_metadata(rows, tmp_path):
+    from sb3_pmc.data.ahead import shift_targets
+
+    save_dataset(tmp_path / "d", rows, SMALL, "heuristic", [3, 4])
+    source = load_dataset(tmp_path / "d")
+    with pytest.raises(ValueError, match="steps must be >= 1"):
+        shift_targets(source, 0)
+    shuffled = ds.Dataset({k: v[::-1] for k, v in source.arrays.items()}, source.metadata)
+    with pytest.raises(ValueError, match="not consecutive steps"):
+        shift_targets(shuffled, 1)
+    with pytest.raises(ValueError, match="may not replace the standard fields"):
+        save_dataset(tmp_path / "x", rows, SMALL, "heuristic", [3, 4], extra_metadata={"policy": "random"})
+    assert not (tmp_path / "x").exists()

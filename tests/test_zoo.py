@@ -305,7 +305,9 @@ def test_filter_variant_trains_and_logs_the_filter_likelihood(work):
         },
     }
     conf = write_conf(work / "filter.yml", {NAME: block})
-    run = train_main(train_args(work, "--eval-freq", "60", conf=conf, logs="logs_filter"))
+    run = train_main(
+        train_args(work, "--eval-freq", "60", "--diagnostics-episodes", "1", conf=conf, logs="logs_filter")
+    )
     model = MADDPG.load(run / f"{NAME}.zip")
     extractor = model.policy.actor.features_extractor
     assert isinstance(extractor, FilterFeaturesExtractor) and extractor.variant == "filter"
@@ -315,6 +317,10 @@ def test_filter_variant_trains_and_logs_the_filter_likelihood(work):
     acc = EventAccumulator(str(work / "tb_logs_filter" / NAME / "MADDPG_1"))
     acc.Reload()
     assert "eval/filter_ll" in acc.Tags()["scalars"]
+    # --diagnostics-episodes: where the team falls short, at each evaluation
+    assert {"diag/swap_gap", "diag/median_distance_r100", "diag/losses_per_episode"} <= set(
+        acc.Tags()["scalars"]
+    )
 
 
 # -- the schema ---------------------------------------------------------------------------

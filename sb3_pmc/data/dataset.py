@@ -49,6 +49,11 @@ from sb3_pmc.version import __version__
 FORMAT_VERSION = "sb3-pmc-dataset-1"
 DATA_FILE = "data.npz"
 METADATA_FILE = "metadata.json"
+#: the fields every metadata.json has
+METADATA_FIELDS = (
+    "format", "env_kwargs", "layout", "possible_agents", "policy", "seeds", "n_episodes", "n_rows",
+    "package_version", "data_sha256", "provenance",
+)  # fmt: skip
 ARRAYS = (
     "detection_fields",
     "observations",
@@ -96,6 +101,7 @@ def save_dataset(
     seeds: list[int],
     overwrite: bool = False,
     command: str | None = None,
+    extra_metadata: dict[str, Any] | None = None,
 ) -> Path:
     """Write a dataset folder atomically (data first, metadata with its hash last).
 
@@ -106,6 +112,8 @@ def save_dataset(
     :param seeds: the episode seeds.
     :param overwrite: replace an existing dataset folder.
     :param command: provenance command (default: this process's command line).
+    :param extra_metadata: more JSON fields for ``metadata.json`` (e.g. a derived dataset's
+        ``target_steps_ahead``); they may not replace the standard ones.
     :raises FileExistsError: ``out`` exists and is not empty, unless ``overwrite``.
     """
     out = Path(out)
@@ -115,6 +123,9 @@ def save_dataset(
     n = {name: len(arrays[name]) for name in ARRAYS}
     if len(set(n.values())) != 1:
         raise ValueError(f"dataset arrays disagree on the number of rows: {n}")
+    clash = sorted(set(extra_metadata or {}) & set(METADATA_FIELDS))
+    if clash:
+        raise ValueError(f"extra_metadata may not replace the standard fields {clash}")
     if out.exists() and any(out.iterdir()) and not overwrite:
         raise FileExistsError(f"{out} exists and is not empty; pass --overwrite to replace it")
     out.mkdir(parents=True, exist_ok=True)
@@ -137,6 +148,7 @@ def save_dataset(
         "data_sha256": hashlib.sha256(data).hexdigest(),
         "provenance": provenance(command),
     }
+    metadata.update(extra_metadata or {})
     write_json(out / METADATA_FILE, metadata)
     return out
 

@@ -178,6 +178,10 @@ class EvalCallback(_EveryEnvSteps):
     :param eval_at_end: evaluate when training ends, unless the last evaluation was at or
         past the target ``total_timesteps`` (or, for a run stopped early, at its last step);
         ``False``: end without one, as the training loop does on Ctrl-C.
+    :param diagnostics_episodes: also log :func:`sb3_pmc.diagnostics.diagnostics_scalars`
+        (the parties' swap gap, distance / r100, losses of contact, the critics' action
+        alignment) on this many of the same validation episodes, as ``diag/*`` scalars
+        (0: off; each costs about two more evaluations of that size).
     """
 
     def __init__(
@@ -189,10 +193,14 @@ class EvalCallback(_EveryEnvSteps):
         seed: int = VALIDATION_SEED,
         verbose: int = 0,
         eval_at_end: bool = True,
+        diagnostics_episodes: int = 0,
     ) -> None:
         super().__init__(eval_freq, verbose)
         if n_eval_episodes < 1:
             raise ValueError(f"n_eval_episodes must be >= 1, got {n_eval_episodes}")
+        if diagnostics_episodes < 0:
+            raise ValueError(f"diagnostics_episodes must be >= 0, got {diagnostics_episodes}")
+        self.diagnostics_episodes = diagnostics_episodes
         self.n_eval_episodes = n_eval_episodes
         self.env_kwargs = dict(env_kwargs)
         self.save_path = Path(save_path)
@@ -259,6 +267,17 @@ class EvalCallback(_EveryEnvSteps):
             self.logger.record(f"eval/{name}", value, exclude=("tensorboard",))  # stdout table
             if writer is not None:
                 writer.add_scalar(f"eval/{name}", value, steps)
+        diagnostics: dict[str, float] = {}
+        if self.diagnostics_episodes:
+            from sb3_pmc.diagnostics import diagnostics_scalars  # local: it imports the evaluation
+
+            diagnostics = diagnostics_scalars(
+                self.model, self.diagnostics_episodes, self.seed, self.env_kwargs
+            )
+            for name, value in diagnostics.items():
+                self.logger.record(f"diag/{name}", value, exclude=("tensorboard",))
+                if writer is not None:
+                    writer.add_scalar(f"diag/{name}", value, steps)
         if writer is not None:
             writer.flush()
 

@@ -40,7 +40,7 @@ Ctrl-C saves ``<name>.zip`` atomically and returns normally, without the final e
 model, with the run's own flags:
 
 - restored from ``<name>/args.yml`` (:data:`RESTORED_ON_RESUME`): ``--eval-freq``,
-  ``--eval-episodes``, ``--save-freq``, ``--save-replay-buffer``, ``-tb``, ``--vec-env``,
+  ``--eval-episodes``, ``--diagnostics-episodes``, ``--save-freq``, ``--save-replay-buffer``, ``-tb``, ``--vec-env``,
   ``--device``, ``--num-threads``, ``--log-interval``, ``--verbose``, ``--progress``. Given
   again, a flag overrides the saved value for this session (one log line each, e.g.
   ``--eval-episodes: 2 (saved) -> 4 (given)``); ``args.yml`` keeps the original values, so
@@ -118,6 +118,7 @@ EPISODE_CSV = "progress_episodes.csv"
 RESTORED_ON_RESUME = (
     "eval_freq",
     "eval_episodes",
+    "diagnostics_episodes",
     "save_freq",
     "save_replay_buffer",
     "tensorboard_log",
@@ -135,8 +136,9 @@ OWN_ON_RESUME = ("algo", "env", "variant", "log_folder", "n_timesteps", "resume"
 RESUME_HELP = """\
 --resume continues the newest run of the block (give -f, --algo, --env and --variant
 as for the original run) with the flags it was started with (its args.yml):
-  --eval-freq, --eval-episodes, --save-freq, --save-replay-buffer, -tb, --vec-env,
-  --device, --num-threads, --log-interval, --verbose, --progress: restored; given
+  --eval-freq, --eval-episodes, --diagnostics-episodes, --save-freq,
+  --save-replay-buffer, -tb, --vec-env, --device, --num-threads, --log-interval,
+  --verbose, --progress: restored; given
   again, they override the saved values for this session (one log line each);
   --seed, -conf, -params, --env-kwargs, --n-envs: they define the run; refused with
   a value that differs from the run's;
@@ -175,6 +177,13 @@ def build_parser(prog: str = "python -m sb3_pmc.train") -> argparse.ArgumentPars
         help="evaluate every N >= 1 env steps and at the end (-1: never)",
     )
     p.add_argument("--eval-episodes", type=int, default=5, help="episodes per evaluation, >= 1")
+    p.add_argument(
+        "--diagnostics-episodes",
+        type=int,
+        default=0,
+        help="at each evaluation, log diag/* scalars (swap gap, distance / r100, contact losses, "
+        "critic alignment) on N validation episodes (0: off)",
+    )
     p.add_argument(
         "--save-freq", type=int, default=50_000, help="checkpoint every N >= 1 env steps (-1: never)"
     )
@@ -253,6 +262,7 @@ _FLAG_RULES = (
     ("seed", lambda v: v >= -1, ">= 0, or -1 (random)"),
     ("eval_freq", lambda v: v == -1 or v >= 1, ">= 1 env steps, or -1 (never)"),
     ("eval_episodes", lambda v: v >= 1, ">= 1"),
+    ("diagnostics_episodes", lambda v: v >= 0, ">= 0"),
     ("save_freq", lambda v: v == -1 or v >= 1, ">= 1 env steps, or -1 (never)"),
     ("n_envs", lambda v: v is None or v >= 1, ">= 1"),
     ("num_threads", lambda v: v == -1 or v >= 1, ">= 1, or -1 (torch's default)"),
@@ -608,7 +618,12 @@ def _train(args, argv, setup: _Setup, resolved, venv, extra) -> Path:
     evaluator = None
     if args.eval_freq > 0:
         evaluator = EvalCallback(
-            args.eval_freq, args.eval_episodes, resolved.env_kwargs, run_dir, verbose=args.verbose
+            args.eval_freq,
+            args.eval_episodes,
+            resolved.env_kwargs,
+            run_dir,
+            verbose=args.verbose,
+            diagnostics_episodes=args.diagnostics_episodes,
         )
         own.append(evaluator)
     if args.save_freq > 0:
