@@ -189,8 +189,12 @@ def train_one(run: Run, work: Path, conf: Path, key: str) -> dict[str, Any]:
     name = f"{ENV_ID}-{BLOCK}"
     cmd = train_command(run, work, conf)
     existing = _run_dir(work, run)
-    if existing is not None and (existing / f"{name}.zip").is_file():
-        existing = None  # a finished run whose record is missing or stale: train a fresh one
+    finished = existing is not None and (existing / f"{name}.zip").is_file()
+    if finished and _same_run(existing / name, run):
+        # finished, but its record was never written (the command was stopped meanwhile)
+        return _record(run, key, existing, cmd, wall=None)
+    if finished:
+        existing = None  # a finished run of other settings: train a fresh one beside it
     elif existing is not None and any(existing.glob("rl_model_*_steps.zip")):
         cmd = [*cmd, "--resume"]
     log = work / "logs" / f"{run.name}.log"
@@ -205,8 +209,40 @@ def train_one(run: Run, work: Path, conf: Path, key: str) -> dict[str, Any]:
     if proc.returncode != 0:
         tail = "".join(log.read_text().splitlines(keepends=True)[-15:])
         raise RuntimeError(f"run {run.name} failed (exit {proc.returncode}); {log}:\n{tail}")
-    run_dir = _run_dir(work, run)
+    return _record(run, key, _run_dir(work, run), cmd, wall)
+
+
+def _same_run(config_dir: Path, run: Run) -> bool:
+    """Whether the run whose ``args.yml`` is in ``config_dir`` is ``run`` (seed, steps,
+    overrides and evaluation settings)."""
+    import yaml
+
+    from sb3_pmc.cli import parse_kwargs
+
+    try:
+        saved = yaml.safe_load((config_dir / "args.yml").read_text()) or {}
+    except (OSError, yaml.YAMLError):
+        return False
+    return (
+        saved.get("seed") == run.seed
+        and saved.get("n_timesteps") == run.steps
+        and saved.get("eval_freq") == max(1, run.steps // run.evals)
+        and saved.get("eval_episodes") == run.eval_episodes
+        and saved.get("hyperparams") == parse_kwargs(run.params)
+    )
+
+
+def _run_wall_s(run_dir: Path) -> float:
+    """A finished run's wall time from its files: its command line written at the start,
+    its final model at the end."""
+    name = f"{ENV_ID}-{BLOCK}"
+    return (run_dir / f"{name}.zip").stat().st_mtime - (run_dir / name / "command.txt").stat().st_mtime
+
+
+def _record(run: Run, key: str, run_dir: Path, cmd: list[str], wall: float | None) -> dict[str, Any]:
     curve = _curve(run_dir)
+    if wall is None:  # recovered from the run folder: its own timing
+        wall = _run_wall_s(run_dir)
     return {
         "key": key,
         "config": run.config,

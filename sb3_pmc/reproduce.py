@@ -59,6 +59,8 @@ LEARNING_ROWS: tuple[tuple[str, str, str | None], ...] = (
     ("FC-Heu", "FC(Heu)+MADDPG", "fc_heuristic"),
     ("PMC-Random", "PMC(Random)+MADDPG", "pmc_random"),
     ("PMC-Heu", "PMC(Heu)+MADDPG", "pmc_heuristic"),
+    # not the paper's: its observation departs (the last detection, 50-cell offsets)
+    ("PMC-Heu-Lead", "PMC(Heu)+LastDet@50c+MADDPG", "pmc_heuristic"),
 )
 SCRIPTED_ROWS: tuple[str, ...] = ("heuristic", "eed", "highest-prob:{pmc}", "filter-search:{pmc}")
 DEFAULT_SEEDS = (1000, 2000, 3000)

@@ -105,3 +105,38 @@ def test_the_cli_refuses_bad_flags_before_training(capsys, monkeypatch):
         with pytest.raises(SystemExit) as exit_info:
             la.main([*argv, "--tables-only"])
         assert exit_info.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_a_finished_run_without_its_record_is_recovered_not_trained_again(tmp_path, monkeypatch):
+    import yaml
+
+    from sb3_pmc.cli import parse_kwargs
+    from sb3_pmc.zoo.callbacks import write_evaluations
+
+    run = la.Run("lead", 3, 1000, 2, 2)
+    work = tmp_path / "work"
+    run_dir = la.run_folder(work, run) / "maddpg" / f"{la.ENV_ID}-{la.BLOCK}_1"
+    config_dir = run_dir / f"{la.ENV_ID}-{la.BLOCK}"
+    config_dir.mkdir(parents=True)
+    args = {"seed": 3, "n_timesteps": 1000, "eval_freq": 500, "eval_episodes": 2,
+            "hyperparams": parse_kwargs(run.params)}  # fmt: skip
+    (config_dir / "args.yml").write_text(yaml.safe_dump(args))
+    (config_dir / "command.txt").write_text("python -m sb3_pmc.train ...\n")
+    history = {"timesteps": [500, 1000], "results": [[0.1, 0.3], [0.5, 0.7]],
+               "detection_rate": [[0.1, 0.2], [0.4, 0.6]], "closest_distance": [[0.2, 0.2], [0.1, 0.1]]}  # fmt: skip
+    write_evaluations(run_dir / "evaluations.npz", history)
+    (run_dir / f"{la.ENV_ID}-{la.BLOCK}.zip").write_bytes(b"")
+
+    real_run = la.subprocess.run
+
+    def no_training(cmd, *args, **kwargs):
+        if "sb3_pmc.train" in cmd:
+            raise AssertionError("a finished run was trained again")
+        return real_run(cmd, *args, **kwargs)  # git, for the record's provenance
+
+    monkeypatch.setattr(la.subprocess, "run", no_training)
+    record = la.train_one(run, work, CONF, "k")
+    assert record["curve"]["detection_rate"] == pytest.approx([0.15, 0.5])
+    assert record["final_detection_rate"] == pytest.approx(0.5) and record["key"] == "k"
+    # another seed's settings do not match: that one would be trained
+    assert not la._same_run(config_dir, la.Run("lead", 4, 1000, 2, 2))

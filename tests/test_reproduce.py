@@ -86,10 +86,12 @@ def test_reproduce_at_the_smallest_budget_writes_every_row_and_figure(tmp_path):
         "Heuristic", "EED", "PMC(Heu)+Highest-Prob", "PMC(Heu)+Search",
         *(label for _, label, _ in reproduce.LEARNING_ROWS),
     ]  # fmt: skip
-    assert set(teams) == set(TABLE3)  # every row of the paper's table
+    assert set(teams) >= set(TABLE3)  # every row of the paper's table (and ours beside them)
     for r in result["rows"]:
         assert r["summary"]["episodes"] == (2 * 3 if r["team"].endswith("+MADDPG") else 2)
-    assert len(result["runs"]) == 6 * 3 and result["seeds"] == list(reproduce.DEFAULT_SEEDS)
+    assert len(result["runs"]) == len(reproduce.LEARNING_ROWS) * 3 and result["seeds"] == list(
+        reproduce.DEFAULT_SEEDS
+    )
     assert set(result["stage_wall_s"]) >= {
         "filters (datasets + FC/PMC fits)",
         "training (all runs)",

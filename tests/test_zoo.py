@@ -487,7 +487,7 @@ def test_resolve_builds_maddpg_arguments_and_matd3_preset():
 def test_the_shipped_config_has_every_paper_row():
     path = ROOT / "zoo_configs" / "maddpg.yml"
     blocks = load_config_file(path)
-    rows = ["BaseObs", "Detections", "FC-Random", "FC-Heu", "PMC-Random", "PMC-Heu"]
+    rows = ["BaseObs", "Detections", "FC-Random", "FC-Heu", "PMC-Random", "PMC-Heu", "PMC-Heu-Lead"]
     assert set(blocks) == {"FugitiveEscape-v0", *(f"FugitiveEscape-v0-{r}" for r in rows)}
     checked = {name: validate_hyperparams(select_block(blocks, name, path), name) for name in blocks}
     assert checked["FugitiveEscape-v0"] == checked["FugitiveEscape-v0-PMC-Heu"]
@@ -495,6 +495,9 @@ def test_the_shipped_config_has_every_paper_row():
     assert extractors["FugitiveEscape-v0-BaseObs"] == {"variant": "base"}
     assert extractors["FugitiveEscape-v0-FC-Random"]["filter_checkpoint"] == "data/filters/fc_random.pt"
     assert extractors["FugitiveEscape-v0-PMC-Heu"]["filter_checkpoint"] == "data/filters/pmc_heuristic.pt"
+    lead = extractors["FugitiveEscape-v0-PMC-Heu-Lead"]
+    assert (lead["append_last_detection"], lead["offset_unit"]) == (True, 50.0)
+    assert lead["filter_checkpoint"] == "data/filters/pmc_heuristic.pt"
     base = checked["FugitiveEscape-v0-BaseObs"]
     assert env_steps_to_sb3(base, 6)["train_freq"] == round(base["train_freq"] / base["n_envs"])
 

@@ -10,6 +10,7 @@
 #   FugitiveEscape-v0-FC-Heu        + an FC filter trained on the heuristic team's data
 #   FugitiveEscape-v0-PMC-Random    + a PMC filter trained on the random team's data
 #   FugitiveEscape-v0-PMC-Heu       + a PMC filter trained on the heuristic team's data
+#   FugitiveEscape-v0-PMC-Heu-Lead  PMC-Heu + the last detection and 50-cell offsets (departures)
 #   FugitiveEscape-v0               the default: the same as PMC-Heu
 # Pick one with --variant (python -m sb3_pmc.train --variant BaseObs) or by its full name
 # (--env FugitiveEscape-v0-BaseObs). The block name is also the run's name in the logs
@@ -121,6 +122,21 @@ FugitiveEscape-v0-PMC-Heu: &pmc_heu
   policy_kwargs:
     <<: *nets
     features_extractor: {variant: filter, filter_checkpoint: data/filters/pmc_heuristic.pt}
+
+# PMC(Heu) with observations that let the actor lead (departures from the paper, see
+# docs/design.md "Observations that let the actor lead"): the last detection (position,
+# velocity) and the time since appended, the Gaussians' offsets in units of 50 cells
+# (tanh-squashed) instead of map units. Chosen on validation episodes by
+# python -m sb3_pmc.learning_ablation (results/learning_ablation.md).
+FugitiveEscape-v0-PMC-Heu-Lead:
+  <<: *common
+  policy_kwargs:
+    <<: *nets
+    features_extractor:
+      variant: filter
+      filter_checkpoint: data/filters/pmc_heuristic.pt
+      append_last_detection: true
+      offset_unit: 50.0
 
 # The default block (no --variant): the paper's method, PMC(Heu).
 FugitiveEscape-v0: *pmc_heu
