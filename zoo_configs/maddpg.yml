@@ -28,7 +28,9 @@
 # Keys: n_timesteps, policy (MlpPolicy), policy_kwargs (a YAML mapping, never a string:
 # net_arch, activation_fn, n_critics, share_parameters, share_features_extractor,
 # optimizer_class, optimizer_kwargs, features_extractor: {variant: base | detections |
-# filter, filter_checkpoint: PATH}), n_envs (env copies), env_kwargs, learning_rate
+# filter, filter_checkpoint: PATH, and for filter: append_last_detection: true|false,
+# offset_unit: CELLS or null}, critic_input: concat (the paper's) | compact (each shared
+# field once)), n_envs (env copies), env_kwargs, learning_rate
 # (a number or lin_<number>: linear to 0 over training), buffer_size, learning_starts,
 # batch_size, train_freq (env steps, or [k, episode]), gradient_steps, gamma, tau,
 # policy_delay, target_policy_noise, target_noise_clip, max_grad_norm (or null),
