@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import time
+from pathlib import Path
 from typing import Any
 
 import yaml
@@ -58,3 +62,25 @@ def set_num_threads(n: int) -> None:
     import torch
 
     torch.set_num_threads(n)
+
+
+def run_logged(cmd: list[str], log: Path, what: str) -> float:
+    """Run ``cmd`` with one BLAS/OpenMP thread, its output appended to ``log`` (after the
+    command line); return its wall time in seconds.
+
+    :param cmd: the command line.
+    :param log: the log file (its folder is made).
+    :param what: what the command is, for the error (e.g. ``"training PMC-Heu seed 7"``).
+    :raises RuntimeError: a non-zero exit, with the log's last lines.
+    """
+    log.parent.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    with open(log, "a") as f:
+        f.write(f"$ {' '.join(cmd)}\n")
+        f.flush()
+        env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+        proc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env, check=False)
+    if proc.returncode != 0:
+        tail = "".join(log.read_text().splitlines(keepends=True)[-15:])
+        raise RuntimeError(f"{what} failed (exit {proc.returncode}); {log}:\n{tail}")
+    return time.perf_counter() - t0

@@ -27,7 +27,7 @@ from fugitive_escape.config import FugitiveConfig
 from fugitive_escape.metrics import METRIC_NAMES
 from sb3_pmc.cli import add_num_threads_argument, parse_kwargs, set_num_threads
 from sb3_pmc.paper import TABLE3
-from sb3_pmc.provenance import provenance, write_json, write_text
+from sb3_pmc.provenance import comment_header, provenance, write_json, write_text
 from sb3_pmc.teams import TEAM_NAMES, dict_policy, make_team
 from sb3_pmc.vec_env import make_vec_env
 
@@ -344,8 +344,7 @@ def main(argv: list[str] | None = None) -> None:
                 "rows": rows,
             },
         )
-        write_text(f"{args.out}.csv", f"# command: {prov['command']}\n# git: {prov['git_revision']}\n"
-                   f"# machine: {prov['machine']}\n" + to_csv(rows))  # fmt: skip
+        write_text(f"{args.out}.csv", comment_header(prov) + to_csv(rows))
         write_text(f"{args.out}.md", to_markdown(rows, prov))
         print(f"\nwrote {args.out}.json, {args.out}.csv and {args.out}.md")
     for r in rows:

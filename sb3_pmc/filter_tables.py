@@ -39,7 +39,7 @@ import torch
 
 from sb3_pmc.data.dataset import Dataset, DatasetError, load_dataset, save_dataset
 from sb3_pmc.paper import FILTER_LABELS, TABLE1_RANDOM, TABLE2_HEURISTIC
-from sb3_pmc.provenance import provenance, write_json, write_text
+from sb3_pmc.provenance import comment_header, provenance, write_json, write_text
 
 MODELS = ("lstm", "gnn", "vrnn", "vrnn_gnn", "fc", "pmc")
 POLICIES = ("random", "heuristic")
@@ -450,7 +450,7 @@ def _dt_markdown(results: dict, policies: tuple[str, ...], prov: dict) -> str:
 
 def _csv(rows: list[dict[str, Any]], prov: dict, fields: list[str]) -> str:
     buf = io.StringIO()
-    buf.write(f"# command: {prov['command']}\n# git: {prov['git_revision']}\n# machine: {prov['machine']}\n")
+    buf.write(comment_header(prov))
     w = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore", lineterminator="\n")
     w.writeheader()
     w.writerows(rows)

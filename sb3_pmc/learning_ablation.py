@@ -25,10 +25,10 @@ machine produced it.
 from __future__ import annotations
 
 import argparse
+import csv
 import hashlib
+import io
 import json
-import os
-import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -38,7 +38,8 @@ from typing import Any
 
 import numpy as np
 
-from sb3_pmc.provenance import provenance, write_json, write_text
+from sb3_pmc.cli import run_logged
+from sb3_pmc.provenance import comment_header, provenance, write_json, write_text
 
 ENV_ID = "FugitiveEscape-v0"
 BLOCK = "PMC-Heu"
@@ -197,18 +198,7 @@ def train_one(run: Run, work: Path, conf: Path, key: str) -> dict[str, Any]:
         existing = None  # a finished run of other settings: train a fresh one beside it
     elif existing is not None and any(existing.glob("rl_model_*_steps.zip")):
         cmd = [*cmd, "--resume"]
-    log = work / "logs" / f"{run.name}.log"
-    log.parent.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    with open(log, "a") as f:
-        f.write(f"$ {' '.join(cmd)}\n")
-        f.flush()
-        env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-        proc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env, check=False)
-    wall = time.perf_counter() - t0
-    if proc.returncode != 0:
-        tail = "".join(log.read_text().splitlines(keepends=True)[-15:])
-        raise RuntimeError(f"run {run.name} failed (exit {proc.returncode}); {log}:\n{tail}")
+    wall = run_logged(cmd, work / "logs" / f"{run.name}.log", f"run {run.name}")
     return _record(run, key, _run_dir(work, run), cmd, wall)
 
 
@@ -393,9 +383,11 @@ def write_outputs(
         ]
     out.mkdir(parents=True, exist_ok=True)
     paths = [write_text(out / "learning_ablation.md", "\n".join(lines) + "\n")]
-    header = list(rows[0]) if rows else ["config"]
-    csv = [",".join(header)] + [",".join(str(r[h]) for h in header) for r in rows]
-    paths.append(write_text(out / "learning_ablation.csv", "\n".join(csv) + "\n"))
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    paths.append(write_text(out / "learning_ablation.csv", comment_header(prov) + buf.getvalue()))
     paths.append(
         write_json(out / "learning_ablation.json", {"provenance": prov, "heuristic": heuristic, "rows": rows})
     )

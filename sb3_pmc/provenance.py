@@ -74,6 +74,11 @@ def provenance(command: str | None = None) -> dict[str, str]:
     }
 
 
+def comment_header(prov: dict[str, str]) -> str:
+    """The ``# command:``, ``# git:`` and ``# machine:`` lines a CSV file starts with."""
+    return f"# command: {prov['command']}\n# git: {prov['git_revision']}\n# machine: {prov['machine']}\n"
+
+
 def atomic_write(path: str | Path, write: Callable[[BinaryIO], object]) -> Path:
     """Call ``write(file)`` on a temp file in ``path``'s folder, then rename it to ``path``:
     a reader sees the old file or the whole new one, never half of it.

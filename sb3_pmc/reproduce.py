@@ -36,7 +36,6 @@ import argparse
 import json
 import os
 import shutil
-import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -45,10 +44,10 @@ from typing import Any
 
 import numpy as np
 
-from sb3_pmc.cli import add_num_threads_argument, set_num_threads
+from sb3_pmc.cli import add_num_threads_argument, run_logged, set_num_threads
 from sb3_pmc.evaluate import EVAL_SEED, evaluate_policy_episodes, evaluate_teams, resolve_team, summarise
 from sb3_pmc.paper import TABLE3
-from sb3_pmc.provenance import provenance, write_json, write_text
+from sb3_pmc.provenance import comment_header, provenance, write_json, write_text
 
 ENV_ID = "FugitiveEscape-v0"
 #: learning rows: (maddpg.yml variant, Table 3 label, filter checkpoint stem or None)
@@ -160,23 +159,14 @@ def _run_one(job: tuple[str, int, list[str], Path, Path, int]) -> dict[str, Any]
         return {"variant": variant, "seed": seed, "run": str(run), "reused": True, "wall_s": 0.0}
     if run is not None and any(run.glob("rl_model_*_steps.zip")):
         cmd = [*cmd, "--resume"]  # an interrupted run goes on from its last checkpoint
-    log.parent.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    with open(log, "a") as f:
-        f.write(f"$ {' '.join(cmd)}\n")
-        f.flush()
-        env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-        proc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env, check=False)
-    if proc.returncode != 0:
-        tail = "".join(log.read_text().splitlines(keepends=True)[-15:])
-        raise RuntimeError(f"training {name} seed {seed} failed (exit {proc.returncode}); {log}:\n{tail}")
+    wall = run_logged(cmd, log, f"training {name} seed {seed}")
     run = run_dir_of(work, variant, seed)
     return {
         "variant": variant,
         "seed": seed,
         "run": str(run),
         "reused": False,
-        "wall_s": time.perf_counter() - t0,
+        "wall_s": wall,
     }
 
 
@@ -635,9 +625,7 @@ def table_csv(result: dict[str, Any]) -> str:
     cols = [f"{m}_{s}" for m in METRICS for s in ("mean", "std")]
     seed_cols = [f"seed_{m}_{s}" for m in METRICS for s in ("mean", "std")]
     lines = [
-        f"# command: {prov['command']}",
-        f"# git: {prov['git_revision']}",
-        f"# machine: {prov['machine']}",
+        comment_header(prov).rstrip("\n"),
         ",".join(["team", "episodes", "seeds", *cols, *seed_cols, *(f"paper_{m}_{s}" for m in METRICS for s in ("mean", "std"))]),
     ]  # fmt: skip
     for r in result["rows"]:

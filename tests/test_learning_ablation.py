@@ -92,6 +92,9 @@ def test_tables_and_figure_from_records_say_how_many_seeds_finished(tmp_path):
     assert "| default | 2 of 2 | 0.250 +- 0.050 |" in md
     assert "| lead | 1 of 2 | 0.500 +- 0.000 |" in md and "unfinished" in md
     assert "0.600 of the time" in md
+    csv_lines = (tmp_path / "out" / "learning_ablation.csv").read_text().splitlines()
+    assert csv_lines[0].startswith("# command: ") and csv_lines[1].startswith("# git: ")
+    assert csv_lines[3].startswith("config,seeds,of_seeds,") and csv_lines[4].startswith("default,2,2,")
     png = tmp_path / "out" / "figures" / "learning_ablation.png"
     assert png in paths and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -127,14 +130,16 @@ def test_a_finished_run_without_its_record_is_recovered_not_trained_again(tmp_pa
     write_evaluations(run_dir / "evaluations.npz", history)
     (run_dir / f"{la.ENV_ID}-{la.BLOCK}.zip").write_bytes(b"")
 
-    real_run = la.subprocess.run
+    import subprocess
+
+    real_run = subprocess.run
 
     def no_training(cmd, *args, **kwargs):
         if "sb3_pmc.train" in cmd:
             raise AssertionError("a finished run was trained again")
         return real_run(cmd, *args, **kwargs)  # git, for the record's provenance
 
-    monkeypatch.setattr(la.subprocess, "run", no_training)
+    monkeypatch.setattr(subprocess, "run", no_training)
     record = la.train_one(run, work, CONF, "k")
     assert record["curve"]["detection_rate"] == pytest.approx([0.15, 0.5])
     assert record["final_detection_rate"] == pytest.approx(0.5) and record["key"] == "k"

@@ -123,7 +123,7 @@ def test_a_finished_run_is_reused_only_for_the_same_training_length(tmp_path, mo
     job = ("BaseObs", 7, ["never-run"], tmp_path, tmp_path / "log.txt")
     assert reproduce._run_one((*job, 1000))["reused"] is True
     started = []
-    monkeypatch.setattr(reproduce.subprocess, "run", lambda cmd, **kw: started.append(cmd) or _Done())
+    monkeypatch.setattr(subprocess, "run", lambda cmd, **kw: started.append(cmd) or _Done())
     record = reproduce._run_one((*job, 2000))  # another budget: a new run, not the old one
     assert started == [["never-run"]] and record["reused"] is False
 
@@ -139,7 +139,7 @@ def test_an_interrupted_run_is_resumed_from_its_last_checkpoint(tmp_path, monkey
     (run / name / "config.yml").write_text("n_timesteps: 1000\n")
     (run / "rl_model_500_steps.zip").write_bytes(b"checkpoint")
     started = []
-    monkeypatch.setattr(reproduce.subprocess, "run", lambda cmd, **kw: started.append(cmd) or _Done())
+    monkeypatch.setattr(subprocess, "run", lambda cmd, **kw: started.append(cmd) or _Done())
     reproduce._run_one(("BaseObs", 7, ["train"], tmp_path, tmp_path / "log.txt", 1000))
     assert started == [["train", "--resume"]]
 
