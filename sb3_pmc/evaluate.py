@@ -121,7 +121,8 @@ def model_label(model) -> str:
     ``BaseObs+MADDPG``, ``Detections+MADDPG`` or e.g. ``PMC(Heu)+MADDPG`` (the filter's
     architecture, and the dataset it was fitted on from its checkpoint's file name,
     ``{arch}_{policy}.pt`` as ``fit_filter`` writes them); the extractor's lead options
-    add ``+LastDet`` (last detection appended) and ``@<U>c`` (offsets in units of U cells)."""
+    add ``+LastDet`` (last detection appended) and ``@<U>c`` (offsets in units of U cells),
+    a prior action ``+Residual(Highest-Prob)`` (residual actors on that rule)."""
     kwargs = model.policy_kwargs.get("features_extractor_kwargs") or {}
     variant = kwargs.get("variant", "base")
     if variant == "base":
@@ -137,6 +138,8 @@ def model_label(model) -> str:
         tag += "+LastDet"
     if kwargs.get("offset_unit") is not None:
         tag += f"@{float(kwargs['offset_unit']):g}c"
+    if kwargs.get("prior_action") == "top_gaussian":
+        tag += "+Residual(Highest-Prob)"
     return f"{arch.upper()}{tag}+MADDPG"
 
 

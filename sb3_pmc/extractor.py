@@ -27,6 +27,13 @@ see docs/design.md, "Observations that let the actor lead"):
   record's ``(x, y)`` relative to the searcher, in the same units (0 while there is no
   detection yet).
 
+A third option, ``prior_action="top_gaussian"`` (with ``agent_speeds``, each agent's top
+speed in cells per step in identity order), appends the action of the scripted
+PMC(Heu)+Highest-Prob rule for the row's searcher: toward the filter's most probable
+Gaussian's mean, at most full speed, landing on it when within reach (2 numbers, last).
+:class:`sb3_pmc.maddpg.policies.MultiAgentActor` then acts residually: its network's output
+is added to this prior action (a departure: residual policy learning on a scripted prior).
+
 The filter is trained offline and frozen here: it runs under ``torch.no_grad()``, always in
 eval mode (whatever ``.train()`` SB3 calls), and its weights are kept as *buffers*, not
 parameters. That last point matters: SB3's target networks are updated with
@@ -68,6 +75,8 @@ DETECTION_VARIANT_FIELDS: tuple[str, ...] = ("last_detection", "previous_detecti
 GAUSSIAN_FEATURES: tuple[str, ...] = ("lambda", "dmu_x", "dmu_y", "sigma_x", "sigma_y")
 # What append_last_detection adds after the Gaussians, in this order
 LAST_DETECTION_FIELDS: tuple[str, ...] = ("last_detection", "time_since_detection")
+#: scripted actions an extractor can append for a residual actor (``prior_action``)
+PRIOR_ACTIONS: tuple[str, ...] = ("top_gaussian",)
 # Parts of a detection record, by name
 _REC_T = DETECTION_RECORD.index("t")
 _REC_XY = slice(DETECTION_RECORD.index("x"), DETECTION_RECORD.index("y") + 1)
@@ -108,6 +117,8 @@ def filter_features_kwargs(
     layout: ObservationLayout | dict | None = None,
     append_last_detection: bool = False,
     offset_unit: float | None = None,
+    prior_action: str | None = None,
+    agent_speeds: list[float] | None = None,
 ) -> dict[str, Any]:
     """The ``features_extractor_kwargs`` for a filter checkpoint, loadable without the file.
 
@@ -124,12 +135,14 @@ def filter_features_kwargs(
         is the checkpoint's, and only the observation size is checked against the env.
     :param append_last_detection: see :class:`FilterFeaturesExtractor` (a departure).
     :param offset_unit: see :class:`FilterFeaturesExtractor` (a departure).
+    :param prior_action: see :class:`FilterFeaturesExtractor` (a departure).
+    :param agent_speeds: with ``prior_action``: each agent's top speed, identity order.
     :raises FileNotFoundError: no such checkpoint.
     :raises FilterCheckpointError: corrupt file, or a layout other than ``layout``.
     :raises ValueError: an option outside the ``"filter"`` variant, or a bad ``offset_unit``.
     """
     _check_variant(variant)
-    options = _lead_options(variant, append_last_detection, offset_unit)
+    options = _lead_options(variant, append_last_detection, offset_unit, prior_action, agent_speeds)
     expected = None if layout is None else _as_layout(layout)
     model = load_filter(checkpoint_path, expected_layout=expected)
     spec = filter_spec_of(model)
@@ -142,7 +155,13 @@ def filter_features_kwargs(
     }
 
 
-def _lead_options(variant: str, append_last_detection: bool, offset_unit: float | None) -> dict[str, Any]:
+def _lead_options(
+    variant: str,
+    append_last_detection: bool,
+    offset_unit: float | None,
+    prior_action: str | None = None,
+    agent_speeds: list[float] | tuple[float, ...] | None = None,
+) -> dict[str, Any]:
     """The non-default lead options as extractor kwargs (none: the paper's extractor, whose
     kwargs and saved zips stay exactly as before)."""
     if not isinstance(append_last_detection, bool):
@@ -156,6 +175,22 @@ def _lead_options(variant: str, append_last_detection: bool, offset_unit: float 
         options["append_last_detection"] = True
     if offset_unit is not None:
         options["offset_unit"] = float(offset_unit)
+    if prior_action is not None:
+        if prior_action not in PRIOR_ACTIONS:
+            raise ValueError(
+                f"prior_action must be one of {', '.join(PRIOR_ACTIONS)} or None, got {prior_action!r}"
+            )
+        speeds = list(agent_speeds or [])
+        if not speeds or not all(
+            isinstance(v, int | float) and not isinstance(v, bool) and v > 0 for v in speeds
+        ):
+            raise ValueError(
+                f"prior_action needs agent_speeds: each agent's top speed (cells per step, > 0), got {agent_speeds!r}"
+            )
+        options["prior_action"] = prior_action
+        options["agent_speeds"] = [float(v) for v in speeds]
+    elif agent_speeds is not None:
+        raise ValueError("agent_speeds is only used with prior_action")
     if options and variant != "filter":
         raise ValueError(f"{', '.join(options)} only apply to the 'filter' variant, not {variant!r}")
     return options
@@ -167,6 +202,8 @@ def observation_variant_kwargs(
     checkpoint: str | os.PathLike | None = None,
     append_last_detection: bool = False,
     offset_unit: float | None = None,
+    prior_action: str | None = None,
+    agent_speeds: list[float] | None = None,
 ) -> dict[str, Any]:
     """``features_extractor_kwargs`` for any variant (what training configs call).
 
@@ -175,6 +212,8 @@ def observation_variant_kwargs(
     :param checkpoint: the filter checkpoint; required for ``"filter"``, ignored otherwise.
     :param append_last_detection: ``"filter"`` only, see :class:`FilterFeaturesExtractor`.
     :param offset_unit: ``"filter"`` only, see :class:`FilterFeaturesExtractor`.
+    :param prior_action: ``"filter"`` only, see :class:`FilterFeaturesExtractor`.
+    :param agent_speeds: with ``prior_action``: each agent's top speed, identity order.
     :raises ValueError: an unknown variant, ``"filter"`` without a checkpoint, or an option
         of another variant.
     """
@@ -188,8 +227,10 @@ def observation_variant_kwargs(
             layout=layout,
             append_last_detection=append_last_detection,
             offset_unit=offset_unit,
+            prior_action=prior_action,
+            agent_speeds=agent_speeds,
         )
-    _lead_options(variant, append_last_detection, offset_unit)
+    _lead_options(variant, append_last_detection, offset_unit, prior_action, agent_speeds)
     return {"variant": variant, "layout": _as_layout(layout).to_dict()}
 
 
@@ -242,9 +283,11 @@ class FilterFeaturesExtractor(BaseFeaturesExtractor):
         filter_spec: dict | None = None,
         append_last_detection: bool = False,
         offset_unit: float | None = None,
+        prior_action: str | None = None,
+        agent_speeds: list[float] | None = None,
     ) -> None:
         _check_variant(variant)
-        _lead_options(variant, append_last_detection, offset_unit)
+        _lead_options(variant, append_last_detection, offset_unit, prior_action, agent_speeds)
         if filter_checkpoint is not None:
             filter_checkpoint = os.fspath(filter_checkpoint)
         loaded: BaseFilter | None = None  # a checkpoint already read for its layout
@@ -278,6 +321,13 @@ class FilterFeaturesExtractor(BaseFeaturesExtractor):
             features_dim = lay.base_size + len(GAUSSIAN_FEATURES) * model.n_gaussians
             if append_last_detection:
                 features_dim += sum(lay.fields[n].size for n in LAST_DETECTION_FIELDS)
+            if prior_action is not None:
+                if len(agent_speeds) != lay.fields["identity"].size:
+                    raise ValueError(
+                        f"agent_speeds has {len(agent_speeds)} values for the "
+                        f"{lay.fields['identity'].size} agents of the observation's identity field"
+                    )
+                features_dim += lay.fields["own_position"].size  # one action: as many as a position
         super().__init__(observation_space, features_dim)
         self.layout = lay
         self.variant = variant
@@ -287,6 +337,11 @@ class FilterFeaturesExtractor(BaseFeaturesExtractor):
         self.offset_unit = None if offset_unit is None else float(offset_unit)
         # map units -> offset units (tanh argument)
         self._offset_scale = None if offset_unit is None else lay.map_size / float(offset_unit)
+        self.prior_action = prior_action
+        self.agent_speeds = None if agent_speeds is None else [float(v) for v in agent_speeds]
+        # not in the state dict: rebuilt from the kwargs, so older zips load unchanged
+        speeds = torch.tensor(self.agent_speeds or [], dtype=torch.float32)
+        self.register_buffer("_agent_speeds", speeds, persistent=False)
         self._filter_weights_loaded = not missing
         self._no_weights_reason = missing
         self.filter: BaseFilter | None = None
@@ -498,7 +553,28 @@ class FilterFeaturesExtractor(BaseFeaturesExtractor):
                 record = record.clone()
                 record[:, _REC_XY] = torch.where(missing, torch.zeros_like(rel), rel)
             parts += [record, observations[:, lay["time_since_detection"]]]
+        if self.prior_action is not None:
+            parts.append(self._prior_action(observations, mixture[1][:, 0]))
         return torch.cat(parts, dim=1)
+
+    @property
+    def prior_action_dim(self) -> int:
+        """Width of the prior action at the end of the features (0 without ``prior_action``)."""
+        return 0 if self.prior_action is None else self.layout.fields["own_position"].size
+
+    def prior_actions(self, features: torch.Tensor) -> torch.Tensor:
+        """The prior actions ``(..., d)`` at the end of features ``(..., features_dim)``."""
+        if self.prior_action is None:
+            raise ValueError("this extractor appends no prior action (prior_action=None)")
+        return features[..., -self.prior_action_dim :]
+
+    def _prior_action(self, observations: torch.Tensor, top_mean: torch.Tensor) -> torch.Tensor:
+        """PMC(Heu)+Highest-Prob's action (``sb3_pmc.teams.base.steer`` toward the top
+        Gaussian's mean) for each row: ``(B, 2)``, norm at most 1."""
+        lay = self.layout
+        speed = observations[:, lay["identity"]] @ self._agent_speeds  # the row's agent's top speed
+        step = (top_mean - observations[:, self._own]) * lay.map_size / speed[:, None]
+        return step / torch.linalg.vector_norm(step, dim=1, keepdim=True).clamp(min=1.0)
 
     # -- introspection -------------------------------------------------------------------
     @property
@@ -514,4 +590,6 @@ class FilterFeaturesExtractor(BaseFeaturesExtractor):
             names += [f"g{k}.{p}" for k in range(self.filter.n_gaussians) for p in GAUSSIAN_FEATURES]
             if self.append_last_detection:
                 names += [f"last_detection.{p}" for p in DETECTION_RECORD] + ["time_since_detection"]
+            if self.prior_action is not None:
+                names += [f"prior_action[{i}]" for i in range(self.prior_action_dim)]
         return names

@@ -59,6 +59,10 @@ OFFSETS_50 = (f"{_FE}.offset_unit:50.0",)
 SPEED_NOISE = ("noise_per_agent:speed",)
 REWARD_NORM = ("normalize_rewards:true",)
 COMPACT_CRITIC = ("policy_kwargs.critic_input:compact",)
+#: residual actors on the PMC(Heu)+Highest-Prob rule (the extractor appends its action)
+RESIDUAL = (f"{_FE}.prior_action:top_gaussian",)
+#: the critics learn alone for the first 100 k env steps
+BURN_IN = ("actor_learning_starts:100000",)
 #: name -> ``-params`` overrides of the PMC-Heu block (the first is the default)
 CONFIGS: dict[str, tuple[str, ...]] = {
     "default": (),
@@ -69,6 +73,14 @@ CONFIGS: dict[str, tuple[str, ...]] = {
     "speed_noise": SPEED_NOISE,
     "reward_norm": REWARD_NORM,
     "compact_critic": COMPACT_CRITIC,
+    # the lead inputs with noise the helicopter can hover in (its diagnostics: it detects on
+    # 2% of airborne steps with the parties' noise in action units, 12.7 cells > its r100)
+    "lead_speed_noise": LAST_DETECTION + OFFSETS_50 + SPEED_NOISE,
+    "lead_residual": LAST_DETECTION + OFFSETS_50 + RESIDUAL,
+    # ... with the critics learning alone for the first 100 k env steps (a burn-in)
+    "lead_residual_burnin": LAST_DETECTION + OFFSETS_50 + RESIDUAL + BURN_IN,
+    # ... and TD3+BC's anchor: the residual leaves 0 only where the critic's gain outweighs it
+    "lead_residual_anchor": LAST_DETECTION + OFFSETS_50 + RESIDUAL + BURN_IN + ("residual_alpha:2.5",),
     "all": LAST_DETECTION + OFFSETS_50 + AUTHORS_NOISE + SPEED_NOISE + REWARD_NORM + COMPACT_CRITIC,
 }
 DEFAULT_SEEDS = (11, 12, 13)

@@ -39,6 +39,7 @@ import shutil
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -60,6 +61,10 @@ LEARNING_ROWS: tuple[tuple[str, str, str | None], ...] = (
     ("PMC-Heu", "PMC(Heu)+MADDPG", "pmc_heuristic"),
     # not the paper's: its observation departs (the last detection, 50-cell offsets)
     ("PMC-Heu-Lead", "PMC(Heu)+LastDet@50c+MADDPG", "pmc_heuristic"),
+    # ... and exploration noise scaled to each agent's speed
+    ("PMC-Heu-Lead-SpeedNoise", "PMC(Heu)+LastDet@50c+SpeedNoise+MADDPG", "pmc_heuristic"),
+    # ... residual actors on the PMC(Heu)+Highest-Prob rule
+    ("PMC-Heu-Residual", "PMC(Heu)+LastDet@50c+Residual(Highest-Prob)+MADDPG", "pmc_heuristic"),
 )
 SCRIPTED_ROWS: tuple[str, ...] = ("heuristic", "eed", "highest-prob:{pmc}", "filter-search:{pmc}")
 DEFAULT_SEEDS = (1000, 2000, 3000)
@@ -73,12 +78,17 @@ def _scaled(value: float, budget: float, minimum: int) -> int:
     return max(minimum, round(value * budget))
 
 
-def _block_steps(conf: Path, variant: str) -> tuple[int, int]:
-    """``n_timesteps`` and ``learning_starts`` of a maddpg.yml block (env steps)."""
+def _block_steps(conf: Path, variant: str) -> tuple[int, int, int]:
+    """``n_timesteps``, ``learning_starts`` and ``actor_learning_starts`` of a maddpg.yml
+    block (env steps; the budget scales all three)."""
     from sb3_pmc.zoo.config import load_config_file, select_block, validate_hyperparams
 
     block = validate_hyperparams(select_block(load_config_file(conf), f"{ENV_ID}-{variant}", conf))
-    return int(block["n_timesteps"]), int(block.get("learning_starts", 100))
+    return (
+        int(block["n_timesteps"]),
+        int(block.get("learning_starts", 100)),
+        int(block.get("actor_learning_starts", 0)),
+    )
 
 
 # ---------------------------------------------------------------------------- stage 1
@@ -113,7 +123,14 @@ def stage_filters(work: Path, budget: float, reuse: bool, progress: bool) -> dic
 
 # ---------------------------------------------------------------------------- stage 2
 def train_command(
-    variant: str, seed: int, work: Path, n_steps: int, learning_starts: int, conf: Path, filt: str | None
+    variant: str,
+    seed: int,
+    work: Path,
+    n_steps: int,
+    learning_starts: int,
+    conf: Path,
+    filt: str | None,
+    actor_learning_starts: int = 0,
 ) -> list[str]:
     """The ``python -m sb3_pmc.train`` command line of one run."""
     interval = max(1, n_steps // 5)
@@ -124,6 +141,8 @@ def train_command(
         "--num-threads", "1", "--no-progress", "--verbose", "0",
     ]  # fmt: skip
     params = [f"learning_starts:{learning_starts}"]
+    if actor_learning_starts:
+        params.append(f"actor_learning_starts:{actor_learning_starts}")
     if filt:  # the checkpoints of stage 1, wherever --work puts them
         params.append(f"policy_kwargs.features_extractor.filter_checkpoint:{work / 'filters' / f'{filt}.pt'}")
     return [*cmd, "-params", *params]
@@ -149,53 +168,131 @@ def _run_length(run: Path, name: str) -> int | None:
     return int((yaml.safe_load(config.read_text()) or {}).get("n_timesteps", -1))
 
 
-def _run_one(job: tuple[str, int, list[str], Path, Path, int]) -> dict[str, Any]:
-    variant, seed, cmd, work, log, n_steps = job
-    run = run_dir_of(work, variant, seed)
+def run_block(
+    conf: Path,
+    variant: str,
+    n_steps: int,
+    learning_starts: int,
+    filt: Path | None,
+    actor_learning_starts: int = 0,
+) -> dict[str, Any]:
+    """The validated ``maddpg.yml`` block of one run after its overrides (what defines it)."""
+    from sb3_pmc.zoo.config import apply_overrides, load_config_file, select_block, validate_hyperparams
+
     name = f"{ENV_ID}-{variant}"
-    if run is not None and _run_length(run, name) != n_steps:
+    overrides: dict[str, Any] = {"n_timesteps": n_steps, "learning_starts": learning_starts}
+    if actor_learning_starts:
+        overrides["actor_learning_starts"] = actor_learning_starts
+    if filt is not None:
+        overrides["policy_kwargs.features_extractor.filter_checkpoint"] = str(filt)
+    block = apply_overrides(select_block(load_config_file(conf), name, conf), overrides)
+    return validate_hyperparams(block, f"{conf} [{name}]")
+
+
+@dataclass(frozen=True)
+class TrainingJob:
+    """One (variant, seed) of Table 3: its command, log, length and record key."""
+
+    variant: str
+    seed: int
+    cmd: list[str]
+    work: Path
+    log: Path
+    n_steps: int
+    key: str
+
+
+def _evaluate_run(job: TrainingJob, run: Path, n_episodes: int) -> tuple[Path, list[dict[str, Any]]]:
+    """Table 3's episodes for one run's model (``best_model.zip`` if there is one)."""
+    from fugitive_escape.config import FugitiveConfig
+
+    path = model_path(run, job.variant)
+    _, model = resolve_team(str(path), FugitiveConfig.from_kwargs(), 0)
+    episodes = evaluate_policy_episodes(model, n_episodes, EVAL_SEED, progress=False)
+    return path, episodes
+
+
+def _run_one(job: TrainingJob, records: Path, n_episodes: int) -> dict[str, Any]:
+    """Train (or resume, or reuse) one run, evaluate it on Table 3's episodes and write its
+    record; a matching record means neither happens again."""
+    from sb3_pmc import table3_records
+
+    rec_path = table3_records.record_path(records, job.variant, job.seed)
+    record = table3_records.read_record(rec_path, job.key)
+    if record is not None:
+        return {**record, "from_record": str(rec_path)}
+    run = run_dir_of(job.work, job.variant, job.seed)
+    name = f"{ENV_ID}-{job.variant}"
+    if run is not None and _run_length(run, name) != job.n_steps:
         run = None  # a run of another budget: start a new one beside it
+    cmd = list(job.cmd)
     if run is not None and (run / f"{name}.zip").is_file():
-        return {"variant": variant, "seed": seed, "run": str(run), "reused": True, "wall_s": 0.0}
-    if run is not None and any(run.glob("rl_model_*_steps.zip")):
-        cmd = [*cmd, "--resume"]  # an interrupted run goes on from its last checkpoint
-    wall = run_logged(cmd, log, f"training {name} seed {seed}")
-    run = run_dir_of(work, variant, seed)
-    return {
-        "variant": variant,
-        "seed": seed,
-        "run": str(run),
-        "reused": False,
-        "wall_s": wall,
-    }
+        wall = 0.0  # trained by an earlier command, never recorded
+    else:
+        if run is not None and any(run.glob("rl_model_*_steps.zip")):
+            cmd = [*cmd, "--resume"]  # an interrupted run goes on from its last checkpoint
+        wall = run_logged(cmd, job.log, f"training {name} seed {job.seed}")
+        run = run_dir_of(job.work, job.variant, job.seed)
+    evaluated, episodes = _evaluate_run(job, run, n_episodes)
+    record = table3_records.make_record(
+        job.key, job.variant, job.seed, job.n_steps, run, evaluated, episodes, wall, cmd
+    )
+    table3_records.write_record(records, record)
+    return {**record, "from_record": None}
 
 
 def stage_training(
-    work: Path, budget: float, seeds: list[int], jobs: int, conf: Path, variants: list[str], progress: bool
+    work: Path,
+    budget: float,
+    seeds: list[int],
+    jobs: int,
+    conf: Path,
+    variants: list[str],
+    progress: bool,
+    records: Path,
+    n_episodes: int,
 ) -> list[dict[str, Any]]:
-    """Train every (variant, seed), ``jobs`` at a time; return one record per run."""
+    """Train and evaluate every (variant, seed), ``jobs`` at a time; return one record per run
+    (see :mod:`sb3_pmc.table3_records`: a run with a matching record in ``records`` is
+    neither trained nor evaluated again)."""
     from tqdm import tqdm
+
+    from sb3_pmc import table3_records
 
     todo = []
     for variant, _, filt in LEARNING_ROWS:
         if variant not in variants:
             continue
-        steps, starts = _block_steps(conf, variant)
+        steps, starts, actor_starts = _block_steps(conf, variant)
         n_steps = _scaled(steps, budget, 400)
         learning_starts = min(_scaled(starts, budget, 100), n_steps // 2)
+        actor_learning_starts = round(actor_starts * budget)
+        filt_path = work / "filters" / f"{filt}.pt" if filt else None
+        block = table3_records.block_for_key(
+            run_block(conf, variant, n_steps, learning_starts, filt_path, actor_learning_starts)
+        )
         for seed in seeds:
-            cmd = train_command(variant, seed, work, n_steps, learning_starts, conf, filt)
+            cmd = train_command(
+                variant, seed, work, n_steps, learning_starts, conf, filt, actor_learning_starts
+            )
             log = work / "logs" / f"seed_{seed}" / f"{variant}.log"
-            todo.append((variant, seed, cmd, work, log, n_steps))
-    records = []
+            key = table3_records.run_key(block, seed, n_episodes, EVAL_SEED)
+            todo.append(TrainingJob(variant, seed, cmd, work, log, n_steps, key))
+    out = []
     with (
         ThreadPoolExecutor(max_workers=jobs) as pool,
         tqdm(total=len(todo), desc="training runs", unit="run", disable=not progress) as bar,
     ):
-        for record in pool.map(_run_one, todo):
-            records.append(record)
+        for record in pool.map(lambda job: _run_one(job, records, n_episodes), todo):
+            out.append(record)
             bar.update(1)
-    return records
+    return out
+
+
+def run_summary(record: dict[str, Any]) -> dict[str, Any]:
+    """What ``table3.json`` says of one run (its record without the per-episode data)."""
+    keep = ("variant", "seed", "env_steps", "run", "evaluated_model", "wall_s", "from_record")
+    return {k: record.get(k) for k in keep} | {"git_revision": record["provenance"].get("git_revision")}
 
 
 # ---------------------------------------------------------------------------- stage 3
@@ -226,25 +323,14 @@ def pooled_row(label: str, per_seed: dict[int, list[dict[str, Any]]]) -> dict[st
 def stage_evaluation(
     work: Path, runs: list[dict[str, Any]], n_episodes: int, progress: bool
 ) -> list[dict[str, Any]]:
-    """Every Table 3 row on the same ``n_episodes`` evaluation episodes."""
-    from fugitive_escape.config import FugitiveConfig
-
+    """Every Table 3 row on the same ``n_episodes`` evaluation episodes: the scripted teams
+    evaluated here, the learning rows from their runs' records (evaluated in stage 2)."""
     pmc = work / "filters" / "pmc_heuristic.pt"
     rows = evaluate_teams([s.format(pmc=pmc) for s in SCRIPTED_ROWS], n_episodes, progress=progress)
-    config = FugitiveConfig.from_kwargs()
     for variant, label, _ in LEARNING_ROWS:
-        mine = [r for r in runs if r["variant"] == variant]
-        if not mine:
-            continue
-        per_seed = {}
-        for r in mine:
-            path = model_path(Path(r["run"]), variant)
-            _, model = resolve_team(str(path), config, 0)
-            per_seed[r["seed"]] = evaluate_policy_episodes(
-                model, n_episodes, EVAL_SEED, progress=progress, desc=f"{label} seed {r['seed']}"
-            )
-            r["evaluated_model"] = str(path)
-        rows.append(pooled_row(label, per_seed))
+        mine = sorted((r for r in runs if r["variant"] == variant), key=lambda r: r["seed"])
+        if mine:
+            rows.append(pooled_row(label, {r["seed"]: r["episodes"] for r in mine}))
     return rows
 
 
@@ -260,17 +346,18 @@ def stage_figures(
     fig_dir = out / "figures"
     curves = {}
     for variant, label, _ in LEARNING_ROWS:
-        csvs = [Path(r["run"]) / "progress_episodes.csv" for r in runs if r["variant"] == variant]
-        if csvs:
-            curves[label] = csvs
+        mine = [r["training_curve"] for r in runs if r["variant"] == variant]
+        if mine:
+            curves[label] = mine
     written = {}
     if curves:
         written["training_curves"] = str(figures.training_curves(curves, fig_dir / "training_curves.png"))
     written["metric_bars"] = str(figures.metric_bars(rows, fig_dir / "table3_bars.png", paper=TABLE3))
-    pmc_runs = [r for r in runs if r["variant"] == "PMC-Heu"]
+    # the replay needs a model on this machine (a run recorded elsewhere has none here)
+    pmc_runs = [r for r in runs if r["variant"] == "PMC-Heu" and Path(r["evaluated_model"]).is_file()]
     if pmc_runs:
         config = FugitiveConfig.from_kwargs()
-        _, model = resolve_team(str(model_path(Path(pmc_runs[0]["run"]), "PMC-Heu")), config, 0)
+        _, model = resolve_team(pmc_runs[0]["evaluated_model"], config, 0)
         gif, strip = figures.side_by_side_replay(
             [("Heuristic", make_team("heuristic", config, seed=0)), ("PMC(Heu)+MADDPG", model)],
             EVAL_SEED,
@@ -294,6 +381,9 @@ def stage_pretrained(
     pmc_runs = sorted((r for r in runs if r["variant"] == "PMC-Heu"), key=lambda r: r["seed"])
     if not pmc_runs:
         raise ValueError("--ship needs the PMC-Heu variant trained")
+    absent = [r["evaluated_model"] for r in pmc_runs if not Path(r["evaluated_model"]).is_file()]
+    if absent:  # a record from another machine carries no model
+        raise ValueError(f"--ship needs the models on this machine; absent: {', '.join(absent)}")
     ship.mkdir(parents=True, exist_ok=True)
     written = []
 
@@ -307,7 +397,7 @@ def stage_pretrained(
     seeds = {}
     row = next(x for x in rows if x["team"] == "PMC(Heu)+MADDPG")
     for i, r in enumerate(pmc_runs):
-        src = model_path(Path(r["run"]), "PMC-Heu")
+        src = Path(r["evaluated_model"])
         # the first seed is <env>.zip, what enjoy -f pretrained/ and the demo load
         name = f"{SHIPPED_NAME}.zip" if i == 0 else f"{SHIPPED_NAME}_seed{r['seed']}.zip"
         model = slim_model(src)
@@ -610,6 +700,24 @@ def table_markdown(result: dict[str, Any]) -> str:
             f"| {s['reward_mean']:.2f} ± {s['reward_std']:.2f} | {paper} |"
         )
     lines += ["", "## The paper's claims", ""] + [f"- {c}" for c in result["claims"]]
+    if result.get("runs"):
+        lines += [
+            "",
+            "## Training runs",
+            "",
+            f"Each run's record is in `{result.get('records', '')}` (reused by a later command with the "
+            "same settings). Wall time: training only, this machine's or the recording machine's "
+            "(0: trained by an earlier command).",
+            "",
+            "| row | seed | env steps | training wall (min) | evaluated model | from record | git |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for r in result["runs"]:
+            lines.append(
+                f"| {r['variant']} | {r['seed']} | {r.get('env_steps')} | {(r.get('wall_s') or 0) / 60:.1f} "
+                f"| `{Path(str(r.get('evaluated_model'))).name}` | {'yes' if r.get('from_record') else 'no'} "
+                f"| `{str(r.get('git_revision'))[:12]}` |"
+            )
     lines += ["", "## Wall time per stage", "", "| stage | seconds |", "|---|---|"]
     lines += [f"| {k} | {v:.0f} |" for k, v in result["stage_wall_s"].items()]
     lines += ["", "Reward: the env's summed team reward per step, averaged over the episode (not the"
@@ -650,6 +758,7 @@ def reproduce(
     ship: str | Path | None = None,
     progress: bool = True,
     episodes: int | None = None,
+    records: str | Path | None = None,
 ) -> dict[str, Any]:
     """Run every stage; write ``<out>/table3.{md,csv,json}`` and ``<out>/figures/``.
 
@@ -664,6 +773,9 @@ def reproduce(
     :param ship: copy the PMC(Heu) filter and models into this folder with a model card.
     :param progress: progress bars.
     :param episodes: evaluation episodes per row (default 50 x budget, at least 2).
+    :param records: the runs' records (default ``<out>/table3_runs``; see
+        :mod:`sb3_pmc.table3_records`): a run with a matching record is reused, a finished
+        one gets its record at once, so the command can stop and go on on another machine.
     """
     from sb3_pmc.zoo.train import DEFAULT_CONF
 
@@ -682,18 +794,19 @@ def reproduce(
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"--seeds must differ, got {seeds}")
     work, out, conf = Path(work), Path(out), Path(conf or DEFAULT_CONF)
+    records = Path(records) if records is not None else out / "table3_runs"
+    n_episodes = episodes or _scaled(50, budget, 2)
     prov = provenance()
     walls: dict[str, float] = {}
     t0 = time.perf_counter()
     filters = stage_filters(work, budget, reuse_filters, progress)
     walls["filters (datasets + FC/PMC fits)"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    runs = stage_training(work, budget, seeds, jobs, conf, variants, progress)
-    walls["training (all runs)"] = time.perf_counter() - t0
+    runs = stage_training(work, budget, seeds, jobs, conf, variants, progress, records, n_episodes)
+    walls["training + evaluation of the learning runs"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    n_episodes = episodes or _scaled(50, budget, 2)
     rows = stage_evaluation(work, runs, n_episodes, progress)
-    walls["evaluation"] = time.perf_counter() - t0
+    walls["evaluation of the scripted teams"] = time.perf_counter() - t0
     result: dict[str, Any] = {
         "provenance": prov,
         "budget": budget,
@@ -701,7 +814,8 @@ def reproduce(
         "episodes": n_episodes,
         "train_env_steps": _scaled(_block_steps(conf, variants[0])[0], budget, 400),
         "filters": filters,
-        "runs": runs,
+        "runs": [run_summary(r) for r in runs],
+        "records": str(records),
         "rows": rows,
         "claims": claim_check(rows),
         "stage_wall_s": walls,
@@ -736,6 +850,12 @@ def main(argv: list[str] | None = None) -> None:
     )
     p.add_argument(
         "--episodes", type=int, default=None, help="evaluation episodes per row (default 50 x budget)"
+    )
+    p.add_argument(
+        "--records",
+        default=None,
+        metavar="DIR",
+        help="finished runs' records, reused when their settings match (default <out>/table3_runs)",
     )
     p.add_argument("--no-progress", action="store_true")
     p.add_argument(
@@ -775,7 +895,7 @@ def main(argv: list[str] | None = None) -> None:
     try:
         result = reproduce(
             args.budget, args.seeds, args.work, args.out, args.jobs, args.conf_file, args.variants,
-            args.reuse_filters, args.ship, not args.no_progress, args.episodes,
+            args.reuse_filters, args.ship, not args.no_progress, args.episodes, args.records,
         )  # fmt: skip
     except ValueError as err:
         p.error(str(err))

@@ -484,3 +484,57 @@ def test_a_saved_model_loads_while_its_checkpoint_path_holds_an_unfinished_fit(t
         state = ext.filter.state_dict()
         assert all(torch.equal(state[k], v) for k, v in trained["filter_state"].items())
     np.testing.assert_array_equal(model.predict(observations.numpy(), deterministic=True)[0], run["actions"])
+
+
+def test_the_prior_action_is_the_highest_prob_rule_toward_the_top_gaussian(
+    single_env, layout, checkpoint, observations
+):
+    from sb3_pmc.teams.base import steer
+
+    space = single_env.observation_space
+    n_agents = layout.fields["identity"].size
+    speeds = [20.0] * (n_agents - 1) + [127.0]
+    kwargs = observation_variant_kwargs(
+        "filter", layout, checkpoint, offset_unit=50, prior_action="top_gaussian", agent_speeds=speeds
+    )
+    ext = FilterFeaturesExtractor(space, **kwargs)
+    plain = FilterFeaturesExtractor(
+        space, **observation_variant_kwargs("filter", layout, checkpoint, offset_unit=50)
+    )
+    assert ext.features_dim == plain.features_dim + 2 and ext.feature_names[-2:] == [
+        "prior_action[0]",
+        "prior_action[1]",
+    ]
+    # every agent's row: the same observations with each identity in turn
+    rows = []
+    for i in range(n_agents):
+        o = observations.clone()
+        o[:, layout["identity"]] = torch.eye(n_agents)[i]
+        rows.append(o)
+    obs = torch.cat(rows)
+    features = ext(obs)
+    torch.testing.assert_close(features[:, :-2], plain(obs), rtol=0, atol=0)
+    mixture = load_filter(checkpoint).predict(obs)
+    top = mixture.means[torch.arange(len(obs)), mixture.weights.argmax(dim=1)].numpy() * layout.map_size
+    own = obs[:, layout["own_position"]].numpy() * layout.map_size
+    speed = np.repeat(speeds, len(observations))
+    np.testing.assert_allclose(
+        ext.prior_actions(features).numpy(), steer(own, top, speed), rtol=1e-5, atol=1e-6
+    )
+
+
+def test_a_prior_action_needs_the_agents_speeds_and_the_filter_variant(single_env, layout, checkpoint):
+    n_agents = layout.fields["identity"].size
+    with pytest.raises(ValueError, match="prior_action needs agent_speeds"):
+        observation_variant_kwargs("filter", layout, checkpoint, prior_action="top_gaussian")
+    with pytest.raises(ValueError, match="prior_action must be one of top_gaussian"):
+        observation_variant_kwargs("filter", layout, checkpoint, prior_action="nearest", agent_speeds=[1.0])
+    with pytest.raises(ValueError, match="only apply to the 'filter' variant"):
+        observation_variant_kwargs("base", layout, prior_action="top_gaussian", agent_speeds=[1.0] * n_agents)
+    with pytest.raises(ValueError, match="agent_speeds has 2 values"):
+        FilterFeaturesExtractor(
+            single_env.observation_space,
+            **observation_variant_kwargs(
+                "filter", layout, checkpoint, prior_action="top_gaussian", agent_speeds=[1.0, 2.0]
+            ),
+        )

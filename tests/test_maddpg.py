@@ -363,6 +363,40 @@ def test_a_shared_input_first_layer_equals_the_grouped_one():
     )
 
 
+def test_a_split_first_layer_equals_the_grouped_one_on_the_concatenated_input():
+    from sb3_pmc.maddpg.policies import GroupedMLP
+
+    th.manual_seed(0)
+    net = GroupedMLP(4, 6 + 3, 1, [5, 3], th.nn.ReLU, squash=False)
+    shared, own = th.randn(9, 6), th.randn(4, 9, 3, requires_grad=True)
+    split = net.forward_split(shared, own)
+    full = net(th.cat([shared.unsqueeze(0).expand(4, -1, -1), own], dim=2))
+    th.testing.assert_close(split, full, rtol=1e-6, atol=1e-6)
+    (g_split,) = th.autograd.grad(split.sum(), own)
+    (g_full,) = th.autograd.grad(full.sum(), own)
+    th.testing.assert_close(g_split, g_full, rtol=1e-6, atol=1e-6)
+
+
+def test_the_actor_step_q_equals_the_critic_on_each_agents_own_variant():
+    # q_own (the split first layer) against the plain per-agent critic on the joint input
+    venv = make_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
+    model = MADDPG("MlpPolicy", venv, seed=0, learning_starts=20, batch_size=16, **SMALL)
+    model.learn(12 * 30)
+    np.random.seed(0)
+    data = model.replay_buffer.sample(16)
+    with th.no_grad():
+        features = model.critic.features(data.observations)
+        fresh = model.actor.forward_joint(data.observations)
+        n = fresh.shape[1]
+        eye = th.eye(n).view(n, 1, n, 1)
+        joint = eye * fresh.unsqueeze(0) + (1 - eye) * data.actions.unsqueeze(0)
+        own = model.critic.q_own(features, joint, 0)
+        expected = th.stack(
+            [model.critic.q_from_features(features, joint[i], 0)[:, i] for i in range(n)], dim=1
+        )
+    th.testing.assert_close(own, expected, rtol=1e-5, atol=1e-6)
+
+
 def _filter_model(tmp_path, critic_input: str, **options):
     from sb3_pmc.extractor import FilterFeaturesExtractor, observation_variant_kwargs
     from sb3_pmc.filters import PMCFilter
@@ -449,3 +483,83 @@ def test_a_compact_critic_needs_an_extractor_that_offers_it():
         MADDPG(
             "MlpPolicy", venv, seed=0, buffer_size=600, policy_kwargs={**SMALL_NETS, "critic_input": "dedup"}
         )
+
+
+def test_residual_actors_add_their_output_to_the_prior_action_and_start_as_the_rule(tmp_path):
+    from sb3_pmc.safe_load import load_maddpg
+    from sb3_pmc.zoo.train import agent_max_speeds
+
+    venv = make_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
+    speeds = agent_max_speeds(TINY, venv.possible_agents)
+    _, model = _filter_model(
+        tmp_path, "concat", offset_unit=50.0, prior_action="top_gaussian", agent_speeds=speeds
+    )
+    actor, fx = model.actor, model.actor.features_extractor
+    assert actor.residual
+    obs = th.as_tensor(venv.reset()).float()
+    with th.no_grad():
+        prior = fx.prior_actions(fx(obs))
+        raw = actor.mu(fx(obs).unsqueeze(0).expand(actor.n_agents, -1, -1))[
+            actor.agent_ids(obs), th.arange(len(obs))
+        ]
+        acts = actor(obs)
+    th.testing.assert_close(acts, (prior + raw).clamp(-1, 1))
+    assert float((acts - prior).abs().max()) < 0.05  # untrained: the Highest-Prob rule, nearly
+    # the joint path (the updates') acts the same as the row path
+    with th.no_grad():
+        joint = actor.forward_joint(obs.view(2, actor.n_agents, -1)).reshape(len(obs), -1)
+    th.testing.assert_close(joint, acts, rtol=1e-5, atol=1e-6)
+    model.learn(12 * 30)  # trains through the residual
+    model.save(tmp_path / "residual.zip")
+    loaded = load_maddpg(tmp_path / "residual.zip", device="cpu")
+    np.testing.assert_array_equal(
+        loaded.predict(obs.numpy(), deterministic=True)[0], model.predict(obs.numpy(), deterministic=True)[0]
+    )
+    assert loaded.actor.residual
+
+
+def test_no_actor_update_before_actor_learning_starts():
+    venv = make_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
+    with pytest.raises(ValueError, match="actor_learning_starts must be an int >= 0"):
+        MADDPG("MlpPolicy", venv, actor_learning_starts=-1, **SMALL)
+    model = MADDPG(
+        "MlpPolicy", venv, seed=0, learning_starts=20, batch_size=16, actor_learning_starts=12 * 60, **SMALL
+    )
+    before = [p.detach().clone() for p in model.actor.parameters()]
+    critic_before = [p.detach().clone() for p in model.critic.parameters()]
+    model.learn(12 * 50)  # updates, all before actor_learning_starts
+    assert model._n_updates > 0
+    for p, q in zip(model.actor.parameters(), before, strict=True):
+        th.testing.assert_close(p, q, rtol=0, atol=0)
+    assert any(not th.equal(p, q) for p, q in zip(model.critic.parameters(), critic_before, strict=True))
+    model.learn(12 * 40, reset_num_timesteps=False)  # past it: the actors learn too
+    assert any(not th.equal(p, q) for p, q in zip(model.actor.parameters(), before, strict=True))
+
+
+def test_the_residual_anchor_pulls_residuals_toward_the_prior(tmp_path):
+    from sb3_pmc.zoo.train import agent_max_speeds
+
+    venv = make_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
+    with pytest.raises(ValueError, match="residual_alpha must be a number > 0"):
+        MADDPG("MlpPolicy", venv, residual_alpha=0.0, **SMALL)
+    speeds = agent_max_speeds(TINY, venv.possible_agents)
+    _, model = _filter_model(
+        tmp_path, "concat", offset_unit=50.0, prior_action="top_gaussian", agent_speeds=speeds
+    )
+    model.learn(12 * 30)  # fills the buffer
+    model.residual_alpha = 1e-6  # the anchor dominates: residuals must shrink
+    last = model.actor.mu[-2]  # the output layer (before the tanh)
+    with th.no_grad():
+        last.bias.fill_(0.5)
+    np.random.seed(0)
+    data = model.replay_buffer.sample(16)
+    fx = model.actor.features_extractor
+
+    def residual_size() -> float:
+        with th.no_grad():
+            return float(model.actor.outputs_from_features(fx.forward_joint(data.observations)).abs().mean())
+
+    before = residual_size()
+    for _ in range(20):
+        model._actor_step(data)
+    assert residual_size() < 0.8 * before

@@ -4,6 +4,7 @@ the pieces that need no training."""
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 
@@ -72,6 +73,19 @@ def test_train_command_points_the_filter_rows_at_the_pipelines_checkpoints(tmp_p
     )
 
 
+def test_a_critic_burn_in_is_scaled_with_the_budget_and_reaches_the_training_command(tmp_path):
+    conf = tmp_path / "maddpg.yml"
+    conf.write_text(
+        "FugitiveEscape-v0-BaseObs:\n  n_timesteps: 1000\n  learning_starts: 100\n"
+        "  actor_learning_starts: 300\n  policy_kwargs: {features_extractor: {variant: base}}\n"
+    )
+    assert reproduce._block_steps(conf, "BaseObs") == (1000, 100, 300)
+    cmd = reproduce.train_command("BaseObs", 7, tmp_path, 500, 50, conf, None, actor_learning_starts=150)
+    assert cmd[cmd.index("-params") + 1 :] == ["learning_starts:50", "actor_learning_starts:150"]
+    block = reproduce.run_block(conf, "BaseObs", 500, 50, None, 150)
+    assert (block["n_timesteps"], block["learning_starts"], block["actor_learning_starts"]) == (500, 50, 150)
+
+
 @pytest.mark.slow
 def test_reproduce_at_the_smallest_budget_writes_every_row_and_figure(tmp_path):
     work, out, ship = tmp_path / "work", tmp_path / "out", tmp_path / "pretrained"
@@ -94,8 +108,8 @@ def test_reproduce_at_the_smallest_budget_writes_every_row_and_figure(tmp_path):
     )
     assert set(result["stage_wall_s"]) >= {
         "filters (datasets + FC/PMC fits)",
-        "training (all runs)",
-        "evaluation",
+        "training + evaluation of the learning runs",
+        "evaluation of the scripted teams",
     }
     for name in ("training_curves.png", "table3_bars.png", "replay_heuristic_vs_pmc_maddpg_strip.png"):
         with Image.open(out / "figures" / name) as im:
@@ -107,40 +121,108 @@ def test_reproduce_at_the_smallest_budget_writes_every_row_and_figure(tmp_path):
     assert (out / "table3.csv").read_text().startswith("# command: ")
     card = json.loads((ship / "model_card.json").read_text())
     assert len(card["models"]) == 3 and (ship / "FugitiveEscape-v0.zip").is_file()
-    # a second run reuses every finished training run instead of training again
+    assert "## Training runs" in md
+    records = sorted(p.name for p in (out / "table3_runs").iterdir())
+    assert records == sorted(
+        f"{v}_s{s}.json" for v, _, _ in reproduce.LEARNING_ROWS for s in reproduce.DEFAULT_SEEDS
+    )
+    # a second run reuses every run's record instead of training and evaluating again
     subprocess.run([*cmd, "--reuse-filters"], check=True, capture_output=True, text=True, timeout=900)
     again = json.loads((out / "table3.json").read_text())
-    assert all(r["reused"] for r in again["runs"])
+    assert all(r["from_record"] for r in again["runs"])
     assert [r["summary"] for r in again["rows"]] == [r["summary"] for r in result["rows"]]
+    # "another machine": only the records and the filters travel, no run folder, no model
+    shutil.rmtree(work / "logs")
+    elsewhere = [c for c in cmd if c not in ("--ship", str(ship))] + ["--reuse-filters"]
+    subprocess.run(elsewhere, check=True, capture_output=True, text=True, timeout=900)
+    third = json.loads((out / "table3.json").read_text())
+    assert [r["summary"] for r in third["rows"]] == [r["summary"] for r in result["rows"]]
+    assert not (work / "logs").exists() or not any((work / "logs").rglob("*.zip"))  # nothing trained
+    with Image.open(out / "figures" / "training_curves.png") as im:
+        assert im.size[0] > 100  # drawn from the records' curves
 
 
-def test_a_finished_run_is_reused_only_for_the_same_training_length(tmp_path, monkeypatch):
+def _finished_run(tmp_path, steps: int, model: bool = True):
     name = f"{reproduce.ENV_ID}-BaseObs"
     run = tmp_path / "logs" / "seed_7" / "maddpg" / f"{name}_1"
     (run / name).mkdir(parents=True)
-    (run / name / "config.yml").write_text("n_timesteps: 1000\n")
-    (run / f"{name}.zip").write_bytes(b"model")
-    job = ("BaseObs", 7, ["never-run"], tmp_path, tmp_path / "log.txt")
-    assert reproduce._run_one((*job, 1000))["reused"] is True
+    (run / name / "config.yml").write_text(f"n_timesteps: {steps}\n")
+    (run / "progress_episodes.csv").write_text(
+        "episode,env_steps,team_reward,detection_rate,closest_distance,length,reached_hideout\n"
+        "1,100,0.5,0.25,0.1,100,1\n"
+    )
+    (run / (f"{name}.zip" if model else "rl_model_500_steps.zip")).write_bytes(b"model")
+    return run
+
+
+def _job(tmp_path, steps: int, cmd: list[str], key: str = "k1") -> reproduce.TrainingJob:
+    return reproduce.TrainingJob("BaseObs", 7, cmd, tmp_path, tmp_path / "log.txt", steps, key)
+
+
+@pytest.fixture
+def fake_evaluation(monkeypatch):
+    """Evaluation without a model: every run scores the same two episodes."""
+    evaluated = []
+
+    def evaluate(job, run, n_episodes):
+        evaluated.append((job.variant, job.seed))
+        return run / "best_model.zip", _episodes([0.5, 0.25])
+
+    monkeypatch.setattr(reproduce, "_evaluate_run", evaluate)
+    return evaluated
+
+
+def test_a_finished_run_is_reused_only_for_the_same_training_length(tmp_path, monkeypatch, fake_evaluation):
+    _finished_run(tmp_path, 1000)
+    records = tmp_path / "records"
+    record = reproduce._run_one(_job(tmp_path, 1000, ["never-run"]), records, 2)
+    assert record["wall_s"] == 0.0 and record["from_record"] is None  # trained before, now recorded
     started = []
-    monkeypatch.setattr(subprocess, "run", lambda cmd, **kw: started.append(cmd) or _Done())
-    record = reproduce._run_one((*job, 2000))  # another budget: a new run, not the old one
-    assert started == [["never-run"]] and record["reused"] is False
+    monkeypatch.setattr(reproduce, "run_logged", lambda cmd, log, what: started.append(cmd) or 1.0)
+    record = reproduce._run_one(_job(tmp_path, 2000, ["never-run"], key="k2"), records, 2)
+    assert started == [["never-run"]]  # another budget: a new run, not the old one
 
 
-class _Done:
-    returncode = 0
+def test_a_run_with_a_matching_record_is_neither_trained_nor_evaluated(
+    tmp_path, monkeypatch, fake_evaluation
+):
+    records = tmp_path / "records"
+    _finished_run(tmp_path, 1000)
+    first = reproduce._run_one(_job(tmp_path, 1000, ["train"]), records, 2)
+    assert fake_evaluation == [("BaseObs", 7)]
+    shutil.rmtree(tmp_path / "logs")  # another machine: the record alone
+    monkeypatch.setattr(reproduce, "run_logged", lambda cmd, log, what: pytest.fail(f"started {cmd}"))
+    again = reproduce._run_one(_job(tmp_path, 1000, ["train"]), records, 2)
+    assert fake_evaluation == [("BaseObs", 7)] and again["from_record"]
+    assert again["episodes"] == first["episodes"] == _episodes([0.5, 0.25])
+    assert again["training_curve"]["detection_rate"] == [0.25]
 
 
-def test_an_interrupted_run_is_resumed_from_its_last_checkpoint(tmp_path, monkeypatch):
-    name = f"{reproduce.ENV_ID}-BaseObs"
-    run = tmp_path / "logs" / "seed_7" / "maddpg" / f"{name}_1"
-    (run / name).mkdir(parents=True)
-    (run / name / "config.yml").write_text("n_timesteps: 1000\n")
-    (run / "rl_model_500_steps.zip").write_bytes(b"checkpoint")
+def test_a_stale_record_is_trained_again_and_a_corrupt_one_is_refused(tmp_path, monkeypatch, fake_evaluation):
+    records = tmp_path / "records"
+    _finished_run(tmp_path, 1000)
+    reproduce._run_one(_job(tmp_path, 1000, ["train"]), records, 2)
+    shutil.rmtree(tmp_path / "logs")
     started = []
-    monkeypatch.setattr(subprocess, "run", lambda cmd, **kw: started.append(cmd) or _Done())
-    reproduce._run_one(("BaseObs", 7, ["train"], tmp_path, tmp_path / "log.txt", 1000))
+
+    def fake_train(cmd, log, what):
+        started.append(cmd)
+        _finished_run(tmp_path, 1000)
+        return 1.0
+
+    monkeypatch.setattr(reproduce, "run_logged", fake_train)
+    reproduce._run_one(_job(tmp_path, 1000, ["train"], key="other settings"), records, 2)
+    assert started == [["train"]]
+    (records / "BaseObs_s7.json").write_text("{not json")
+    with pytest.raises(ValueError, match=r"BaseObs_s7.json is corrupt"):
+        reproduce._run_one(_job(tmp_path, 1000, ["train"]), records, 2)
+
+
+def test_an_interrupted_run_is_resumed_from_its_last_checkpoint(tmp_path, monkeypatch, fake_evaluation):
+    _finished_run(tmp_path, 1000, model=False)
+    started = []
+    monkeypatch.setattr(reproduce, "run_logged", lambda cmd, log, what: started.append(cmd) or 1.0)
+    reproduce._run_one(_job(tmp_path, 1000, ["train"]), tmp_path / "records", 2)
     assert started == [["train", "--resume"]]
 
 

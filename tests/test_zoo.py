@@ -452,9 +452,11 @@ def test_env_steps_are_converted_to_sb3_units():
     assert env_steps_to_sb3(hp, 6) == {
         "total_timesteps": 6000,
         "learning_starts": 600,
+        "actor_learning_starts": 0,
         "buffer_size": 30000,
         "train_freq": 16,  # VecEnv steps of 4 copies
     }
+    assert env_steps_to_sb3({**hp, "actor_learning_starts": 50}, 6)["actor_learning_starts"] == 300
     assert env_steps_to_sb3({**hp, "n_envs": 8, "train_freq": 3}, 6)["train_freq"] == 1  # at least one
     assert env_steps_to_sb3({**hp, "train_freq": 100}, 6)["train_freq"] == 25
     assert env_steps_to_sb3({**hp, "train_freq": [2, "episode"]}, 6)["train_freq"] == (12, "episode")
@@ -488,6 +490,7 @@ def test_the_shipped_config_has_every_paper_row():
     path = ROOT / "zoo_configs" / "maddpg.yml"
     blocks = load_config_file(path)
     rows = ["BaseObs", "Detections", "FC-Random", "FC-Heu", "PMC-Random", "PMC-Heu", "PMC-Heu-Lead"]
+    rows += ["PMC-Heu-Lead-SpeedNoise", "PMC-Heu-Residual"]
     assert set(blocks) == {"FugitiveEscape-v0", *(f"FugitiveEscape-v0-{r}" for r in rows)}
     checked = {name: validate_hyperparams(select_block(blocks, name, path), name) for name in blocks}
     assert checked["FugitiveEscape-v0"] == checked["FugitiveEscape-v0-PMC-Heu"]
@@ -498,6 +501,11 @@ def test_the_shipped_config_has_every_paper_row():
     lead = extractors["FugitiveEscape-v0-PMC-Heu-Lead"]
     assert (lead["append_last_detection"], lead["offset_unit"]) == (True, 50.0)
     assert lead["filter_checkpoint"] == "data/filters/pmc_heuristic.pt"
+    speed = checked["FugitiveEscape-v0-PMC-Heu-Lead-SpeedNoise"]
+    assert speed["policy_kwargs"]["features_extractor"] == lead and speed["noise_per_agent"] == "speed"
+    assert checked["FugitiveEscape-v0-PMC-Heu-Lead"].get("noise_per_agent", "equal") == "equal"
+    residual = extractors["FugitiveEscape-v0-PMC-Heu-Residual"]
+    assert residual == {**lead, "prior_action": "top_gaussian"}
     base = checked["FugitiveEscape-v0-BaseObs"]
     assert env_steps_to_sb3(base, 6)["train_freq"] == round(base["train_freq"] / base["n_envs"])
 
@@ -522,6 +530,29 @@ def test_lead_options_reach_the_extractor_and_the_row_label(tmp_path):
     extractor = model.policy.actor.features_extractor
     assert (extractor.append_last_detection, extractor.offset_unit) == (True, 50.0)
     assert model_label(model) == "PMC(Heu)+LastDet@50c+MADDPG"
+    venv.close()
+
+
+def test_a_prior_action_gets_the_envs_speeds_and_a_residual_label(tmp_path):
+    from sb3_pmc.evaluate import model_label
+    from sb3_pmc.filters import PMCFilter
+    from sb3_pmc.zoo.train import agent_max_speeds
+
+    venv = make_vec_env(1, ENV_KWARGS, seed=0)
+    checkpoint = tmp_path / "pmc_heuristic.pt"
+    PMCFilter(venv.layout, hidden=4).save(checkpoint)
+    fe = {"variant": "filter", "filter_checkpoint": str(checkpoint), "prior_action": "top_gaussian"}
+    hp = validate_hyperparams({**TINY, "policy_kwargs": {"features_extractor": fe}})
+    with pytest.raises(ValueError, match=r"prior_action needs the agents' max speeds"):
+        resolve(hp, venv.n_agents, venv.layout, 2)
+    speeds = agent_max_speeds(ENV_KWARGS, venv.possible_agents)
+    resolved = resolve(hp, venv.n_agents, venv.layout, 2, agent_speeds=speeds)
+    fe_kwargs = resolved.model_kwargs["policy_kwargs"]["features_extractor_kwargs"]
+    assert (fe_kwargs["prior_action"], fe_kwargs["agent_speeds"]) == ("top_gaussian", speeds)
+    model = MADDPG(env=venv, **resolved.model_kwargs)
+    assert model.policy.actor.residual and model_label(model) == "PMC(Heu)+Residual(Highest-Prob)+MADDPG"
+    with pytest.raises(ValueError, match=r"prior_action.*expected one of 'top_gaussian'"):
+        validate_hyperparams({**TINY, "policy_kwargs": {"features_extractor": {**fe, "prior_action": "x"}}})
     venv.close()
 
 

@@ -11,6 +11,8 @@
 #   FugitiveEscape-v0-PMC-Random    + a PMC filter trained on the random team's data
 #   FugitiveEscape-v0-PMC-Heu       + a PMC filter trained on the heuristic team's data
 #   FugitiveEscape-v0-PMC-Heu-Lead  PMC-Heu + the last detection and 50-cell offsets (departures)
+#   FugitiveEscape-v0-PMC-Heu-Lead-SpeedNoise  Lead + noise scaled to each agent's speed (departures)
+#   FugitiveEscape-v0-PMC-Heu-Residual  Lead + residual actors on the Highest-Prob rule (departures)
 #   FugitiveEscape-v0               the default: the same as PMC-Heu
 # Pick one with --variant (python -m sb3_pmc.train --variant BaseObs) or by its full name
 # (--env FugitiveEscape-v0-BaseObs). The block name is also the run's name in the logs
@@ -29,7 +31,7 @@
 # net_arch, activation_fn, n_critics, share_parameters, share_features_extractor,
 # optimizer_class, optimizer_kwargs, features_extractor: {variant: base | detections |
 # filter, filter_checkpoint: PATH, and for filter: append_last_detection: true|false,
-# offset_unit: CELLS or null}, critic_input: concat (the paper's) | compact (each shared
+# offset_unit: CELLS or null, prior_action: top_gaussian or null (residual actors)}, critic_input: concat (the paper's) | compact (each shared
 # field once)), n_envs (env copies), env_kwargs, learning_rate
 # (a number or lin_<number>: linear to 0 over training), buffer_size, learning_starts,
 # batch_size, train_freq (env steps, or [k, episode]), gradient_steps, gamma, tau,
@@ -139,6 +141,35 @@ FugitiveEscape-v0-PMC-Heu-Lead:
       filter_checkpoint: data/filters/pmc_heuristic.pt
       append_last_detection: true
       offset_unit: 50.0
+
+# Lead + exploration noise of the same size in cells per step for every agent
+# (noise_per_agent: speed: the helicopter's x 20/127), so the helicopter's noise (12.7 cells
+# per step otherwise) is narrower than its detection range and a lock-on can be learned.
+FugitiveEscape-v0-PMC-Heu-Lead-SpeedNoise:
+  <<: *common
+  noise_per_agent: speed
+  policy_kwargs:
+    <<: *nets
+    features_extractor:
+      variant: filter
+      filter_checkpoint: data/filters/pmc_heuristic.pt
+      append_last_detection: true
+      offset_unit: 50.0
+
+# Lead + residual actors: each actor's output is added to the action of the scripted
+# PMC(Heu)+Highest-Prob rule (toward the filter's top Gaussian, landing on it when within
+# reach), which the extractor appends to the features (prior_action; the agents' speeds
+# come from the env). The output layers start near 0: the untrained team is that rule.
+FugitiveEscape-v0-PMC-Heu-Residual:
+  <<: *common
+  policy_kwargs:
+    <<: *nets
+    features_extractor:
+      variant: filter
+      filter_checkpoint: data/filters/pmc_heuristic.pt
+      append_last_detection: true
+      offset_unit: 50.0
+      prior_action: top_gaussian
 
 # The default block (no --variant): the paper's method, PMC(Heu).
 FugitiveEscape-v0: *pmc_heu

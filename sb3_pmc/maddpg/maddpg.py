@@ -42,7 +42,7 @@ from stable_baselines3.td3.td3 import TD3
 from torch.nn import functional as F
 
 from sb3_pmc.maddpg.buffers import JointReplayBuffer
-from sb3_pmc.maddpg.policies import MADDPGPolicy, MlpPolicy
+from sb3_pmc.maddpg.policies import MADDPGPolicy, MlpPolicy, joint_features
 
 SelfMADDPG = TypeVar("SelfMADDPG", bound="MADDPG")
 
@@ -54,6 +54,15 @@ class MADDPG(TD3):
 
     :param max_grad_norm: clip each agent's actor and critic gradient to this norm
         (``None``: no clipping).
+    :param actor_learning_starts: no actor update before ``num_timesteps`` (agent rows, like
+        ``learning_starts``) reaches this: the critics learn the actors' values first (a
+        burn-in for residual actors on a scripted prior, which a random critic's gradients
+        would otherwise pull off the prior). 0: the actors learn from the first update.
+    :param residual_alpha: residual actors only (an extractor with ``prior_action``): agent
+        i's actor loss becomes ``-residual_alpha * Q_i / mean|Q_i| + mean ||residual_i||^2``,
+        TD3+BC's form (Fujimoto & Gu 2021) with the prior's action as the behaviour action:
+        a residual moves off 0 only as far as the critic's gain outweighs it. ``None``: the
+        plain MADDPG loss ``-Q_i``.
     :param n_agents: agents per env copy; read from the env's ``n_agents`` when ``None``.
     """
 
@@ -80,6 +89,8 @@ class MADDPG(TD3):
         target_policy_noise: float = 0.0,
         target_noise_clip: float = 0.5,
         max_grad_norm: float | None = 0.5,
+        actor_learning_starts: int = 0,
+        residual_alpha: float | None = None,
         n_agents: int | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -116,6 +127,18 @@ class MADDPG(TD3):
             _init_setup_model=False,
         )
         self.max_grad_norm = max_grad_norm
+        if (
+            isinstance(actor_learning_starts, bool)
+            or not isinstance(actor_learning_starts, int)
+            or actor_learning_starts < 0
+        ):
+            raise ValueError(f"actor_learning_starts must be an int >= 0, got {actor_learning_starts!r}")
+        self.actor_learning_starts = actor_learning_starts
+        if residual_alpha is not None and not (
+            isinstance(residual_alpha, int | float) and residual_alpha > 0
+        ):
+            raise ValueError(f"residual_alpha must be a number > 0 or None, got {residual_alpha!r}")
+        self.residual_alpha = None if residual_alpha is None else float(residual_alpha)
         self.n_agents = n_agents
         if _init_setup_model:
             self._setup_model()
@@ -234,7 +257,8 @@ class MADDPG(TD3):
             self.critic.optimizer.step()
 
             if self._n_updates % self.policy_delay == 0:
-                actor_losses.append(self._actor_step(data, features, actor_features) / n)
+                if self.num_timesteps >= self.actor_learning_starts:
+                    actor_losses.append(self._actor_step(data, features, actor_features) / n)
                 polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
                 polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
                 polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
@@ -293,11 +317,11 @@ class MADDPG(TD3):
         obs, actions = data.observations, data.actions
         n = actions.shape[1]
         if features is None or actor_features is None:
-            fresh = self.actor.forward_joint(obs)  # (B, A, d)
+            actor_features = joint_features(self.actor.features_extractor, obs)
             with th.no_grad():
                 features = self.critic.features(obs)
-        else:
-            fresh = self.actor.actions_from_features(actor_features)
+        outputs = self.actor.outputs_from_features(actor_features)  # (B, A, d)
+        fresh = self.actor.with_prior(outputs, actor_features)
         # variant i (first axis) replaces slot i only: (A, B, A, d)
         eye = th.eye(n, device=fresh.device).view(n, 1, n, 1)
         joint = eye * fresh.unsqueeze(0) + (1 - eye) * actions.unsqueeze(0)
@@ -308,7 +332,12 @@ class MADDPG(TD3):
             p.requires_grad_(False)
         try:
             own_q = self.critic.q_own(features, joint, 0)  # (B, A): Q_i of variant i
-            actor_loss = -own_q.mean(dim=0).sum()
+            if self.residual_alpha is not None and self.actor.residual:
+                scale = self.residual_alpha / own_q.detach().abs().mean(dim=0).clamp(min=1e-6)
+                penalty = outputs.pow(2).sum(dim=2).mean(dim=0)  # (A,): each agent's residual size
+                actor_loss = (-scale * own_q.mean(dim=0) + penalty).sum()
+            else:
+                actor_loss = -own_q.mean(dim=0).sum()
             self.actor.optimizer.zero_grad()
             actor_loss.backward()
         finally:

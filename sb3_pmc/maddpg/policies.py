@@ -100,6 +100,23 @@ class GroupedMLP(nn.Sequential):
             y = layer(y)
         return y
 
+    def forward_split(self, shared: th.Tensor, own: th.Tensor) -> th.Tensor:
+        """The same as ``forward(cat([shared.expand(G, B, S), own], dim=2))`` for an input whose
+        first ``S`` columns ``shared (B, S)`` every group reads and whose last ones
+        ``own (G, B, O)`` differ per group, without building the ``(G, B, S + O)`` input: the
+        first layer is linear, so its shared part is one wide matmul (and gets no gradient
+        when ``shared`` needs none) and only the ``O`` columns go through a batched one.
+        """
+        first, *rest = self
+        g, _, o = first.weight.shape
+        s = shared.shape[1]
+        w_shared = first.weight[:, :s, :].permute(1, 0, 2).reshape(s, g * o)
+        y = (shared @ w_shared).view(-1, g, o).transpose(0, 1)  # (G, B, o)
+        y = th.baddbmm(first.bias + y, own, first.weight[:, s:, :])
+        for layer in rest:
+            y = layer(y)
+        return y
+
     def clip_grad_norm_(self, max_norm: float) -> None:
         """Clip the gradient of each group's network to ``max_norm`` separately."""
         grads = [p.grad for p in self.parameters() if p.grad is not None]
@@ -124,6 +141,11 @@ class MultiAgentActor(BasePolicy):
     :param share_parameters: one actor network for every agent.
     :param activation_fn: hidden activation.
     :param normalize_images: SB3's flag (unused for flat observations).
+
+    An extractor that appends a scripted prior action to its features (a
+    :class:`~sb3_pmc.extractor.FilterFeaturesExtractor` with ``prior_action``) makes the
+    actors residual: action = clip(prior + network output, -1, 1). The output layer starts
+    near 0, so an untrained team acts as the prior's scripted team.
     """
 
     def __init__(
@@ -153,6 +175,18 @@ class MultiAgentActor(BasePolicy):
         self.mu = GroupedMLP(
             1 if share_parameters else n_agents, features_dim, action_dim, net_arch, activation_fn, True
         )
+        self.residual = getattr(features_extractor, "prior_action", None) is not None
+        if self.residual and features_extractor.prior_action_dim != action_dim:
+            raise ValueError(
+                f"the extractor's prior action has {features_extractor.prior_action_dim} numbers, "
+                f"the action {action_dim}"
+            )
+
+    def with_prior(self, actions: th.Tensor, features: th.Tensor) -> th.Tensor:
+        """``clip(prior + actions, -1, 1)`` for residual actors, else ``actions`` as they are."""
+        if not self.residual:
+            return actions
+        return (actions + self.features_extractor.prior_actions(features)).clamp(-1.0, 1.0)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -176,9 +210,9 @@ class MultiAgentActor(BasePolicy):
         features = self.extract_features(obs, self.features_extractor)
         b = features.shape[0]
         if self.share_parameters:
-            return self.mu(features.unsqueeze(0))[0]
+            return self.with_prior(self.mu(features.unsqueeze(0))[0], features)
         every = self.mu(features.unsqueeze(0).expand(self.n_agents, b, -1))  # (A, B, d): all actors
-        return every[self.agent_ids(obs), th.arange(b, device=features.device)]
+        return self.with_prior(every[self.agent_ids(obs), th.arange(b, device=features.device)], features)
 
     def forward_joint(self, obs: th.Tensor) -> th.Tensor:
         """Actions ``(B, A, act_dim)`` for joint observations ``(B, A, D)`` (slot k = agent k)."""
@@ -186,6 +220,11 @@ class MultiAgentActor(BasePolicy):
 
     def actions_from_features(self, features: th.Tensor) -> th.Tensor:
         """Actions ``(B, A, act_dim)`` from joint features ``(B, A, F)``."""
+        return self.with_prior(self.outputs_from_features(features), features)
+
+    def outputs_from_features(self, features: th.Tensor) -> th.Tensor:
+        """The networks' outputs ``(B, A, act_dim)`` for joint features ``(B, A, F)``: the
+        actions, or with a prior action (:attr:`residual`) what is added to it."""
         b, a, f = features.shape
         if self.share_parameters:
             return self.mu(features.reshape(1, b * a, f)).view(b, a, -1)
@@ -306,6 +345,8 @@ class CentralCritic(BaseModel):
         :param joint: ``(A, B, A, d)``, variant ``i`` for agent ``i``.
         """
         a, b = joint.shape[:2]
+        if not self.share_parameters:  # the features once, not once per agent (forward_split)
+            return self.q_networks[critic].forward_split(features, joint.reshape(a, b, -1)).squeeze(-1).T
         x = th.cat([features.unsqueeze(0).expand(a, -1, -1), joint.reshape(a, b, -1)], dim=2)
         return self._q(x, critic)
 

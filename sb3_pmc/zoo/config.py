@@ -325,6 +325,8 @@ def _features_extractor(value: Any, key: str) -> dict[str, Any]:
 LEAD_OPTIONS: dict[str, Callable[[Any, str], Any]] = {
     "append_last_detection": _bool,
     "offset_unit": _optional(_float(0.0, lo_open=True)),
+    # a residual actor on a scripted prior (resolve() fills in the agents' speeds)
+    "prior_action": _optional(_choice("top_gaussian")),
 }
 
 POLICY_KWARGS: dict[str, Callable[[Any, str], Any]] = {
@@ -376,6 +378,14 @@ HYPERPARAMS: dict[str, Param] = {
     "learning_rate": Param(_schedule(positive=True), None, "a number or lin_<number>"),
     "buffer_size": Param(_int(1), 200_000, "replay capacity in env steps (x n_agents rows)"),
     "learning_starts": Param(_int(0), 1_000, "env steps of uniform random actions before updates"),
+    "actor_learning_starts": Param(
+        _int(0), 0, "env steps before the first actor update (the critic learns alone until then)"
+    ),
+    "residual_alpha": Param(
+        _optional(_float(0.0, lo_open=True)),
+        None,
+        "residual actors: TD3+BC-style weight of Q against the residual's size, or null",
+    ),
     "batch_size": Param(_int(1), None, "joint transitions per update"),
     "train_freq": Param(_train_freq, 1, "env steps between updates, or [k, episode]"),
     "gradient_steps": Param(_int(1), None, "updates per train_freq"),
@@ -572,7 +582,7 @@ def env_steps_to_sb3(hp: Mapping[str, Any], n_agents: int) -> dict[str, Any]:
 
     :param hp: a validated block (:func:`validate_hyperparams`).
     :param n_agents: agents per env copy.
-    :return: ``total_timesteps``, ``learning_starts``, ``buffer_size`` (agent rows) and
+    :return: ``total_timesteps``, ``learning_starts``, ``actor_learning_starts``, ``buffer_size`` (agent rows) and
         ``train_freq`` (VecEnv steps, or ``(k * n_agents, "episode")``).
     """
     n_envs = hp.get("n_envs", HYPERPARAMS["n_envs"].default)
@@ -586,6 +596,7 @@ def env_steps_to_sb3(hp: Mapping[str, Any], n_agents: int) -> dict[str, Any]:
     return {
         "total_timesteps": hp["n_timesteps"] * n_agents,
         "learning_starts": hp.get("learning_starts", HYPERPARAMS["learning_starts"].default) * n_agents,
+        "actor_learning_starts": hp.get("actor_learning_starts", 0) * n_agents,
         "buffer_size": hp.get("buffer_size", HYPERPARAMS["buffer_size"].default) * n_agents,
         "train_freq": train_freq,
     }
@@ -620,10 +631,14 @@ def resolve(
         "buffer_size": units["buffer_size"],
         "train_freq": units["train_freq"],
     }
+    if hp.get("actor_learning_starts"):
+        # only when set: a block without the key builds exactly the model it did before
+        kwargs["actor_learning_starts"] = units["actor_learning_starts"]
     plain: dict[str, Any] = {"total_timesteps": units["total_timesteps"], "n_agents": n_agents, **kwargs}
     if isinstance(units["train_freq"], tuple):
         plain["train_freq"] = list(units["train_freq"])
     for key in (
+        "residual_alpha",
         "batch_size",
         "gradient_steps",
         "gamma",
@@ -652,6 +667,12 @@ def resolve(
                 checkpoint = value.get("filter_checkpoint")
                 try:
                     options = {k: value[k] for k in LEAD_OPTIONS if k in value}
+                    if options.get("prior_action") is not None:
+                        if agent_speeds is None:
+                            raise ValueError(
+                                f"{where}.prior_action needs the agents' max speeds (resolve(..., agent_speeds=...))"
+                            )
+                        options["agent_speeds"] = list(agent_speeds)
                     fe_kwargs = observation_variant_kwargs(value["variant"], layout, checkpoint, **options)
                 except FileNotFoundError:
                     raise _fail(
@@ -665,7 +686,9 @@ def resolve(
                 policy_kwargs["features_extractor_kwargs"] = fe_kwargs
                 plain_pk["features_extractor_class"] = cls_path
                 plain_pk["features_extractor_kwargs"] = {
-                    k: v for k, v in fe_kwargs.items() if k in ("variant", "filter_checkpoint", *LEAD_OPTIONS)
+                    k: v
+                    for k, v in fe_kwargs.items()
+                    if k in ("variant", "filter_checkpoint", "agent_speeds", *LEAD_OPTIONS)
                 }
             else:
                 policy_kwargs[key] = plain_pk[key] = copy.deepcopy(value)
