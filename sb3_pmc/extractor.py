@@ -267,6 +267,11 @@ class FilterFeaturesExtractor(BaseFeaturesExtractor):
     :param offset_unit: ``"filter"`` variant only: give the Gaussians' offsets and sigmas
         (and the appended record's position, relative to the searcher) as
         ``tanh(cells / offset_unit)`` instead of map units (a departure; ``None``: map units).
+    :param prior_action: ``"filter"`` variant only: ``"top_gaussian"`` appends the
+        PMC(Heu)+Highest-Prob rule's action for the row's searcher (2 numbers, last), which
+        makes :class:`~sb3_pmc.maddpg.policies.MultiAgentActor` residual (a departure).
+    :param agent_speeds: with ``prior_action``: each agent's top speed in cells per step, in
+        the order of the observation's identity one-hot.
     :raises ValueError: an unknown variant, no layout, an observation space whose shape
         is not the layout's, or an option of another variant.
     :raises FilterCheckpointError: a checkpoint or spec for another observation layout, or

@@ -84,6 +84,8 @@ CONFIGS: dict[str, tuple[str, ...]] = {
     "all": LAST_DETECTION + OFFSETS_50 + AUTHORS_NOISE + SPEED_NOISE + REWARD_NORM + COMPACT_CRITIC,
 }
 DEFAULT_SEEDS = (11, 12, 13)
+#: the residual actors' configs get a figure of their own (with "lead", what they build on)
+RESIDUAL_CONFIGS = ("lead_residual", "lead_residual_burnin", "lead_residual_anchor")
 
 
 @dataclass(frozen=True)
@@ -404,16 +406,22 @@ def write_outputs(
         write_json(out / "learning_ablation.json", {"provenance": prov, "heuristic": heuristic, "rows": rows})
     )
     curves = {c: [r["curve"] for r in recs] for c, recs in by_config.items()}
-    paths.append(
-        learning_curves_figure(
-            curves,
-            out / "figures" / "learning_ablation.png",
-            title=f"PMC(Heu)+MADDPG, validation detection rate ({steps:,} env steps)",
-            reference={
-                f"Heuristic ({heuristic['episodes']} validation episodes)": heuristic["detection_rate"]
-            },
-        )
-    )
+    reference = {f"Heuristic ({heuristic['episodes']} validation episodes)": heuristic["detection_rate"]}
+    residual = [c for c in RESIDUAL_CONFIGS if c in curves]
+    groups = {"learning_ablation.png": ("", [c for c in curves if c not in RESIDUAL_CONFIGS])}
+    if residual:
+        both = [c for c in ("lead", *residual) if c in curves]
+        groups["learning_ablation_residual.png"] = (", residual actors on Highest-Prob", both)
+    for name, (what, configs) in groups.items():
+        if configs:
+            paths.append(
+                learning_curves_figure(
+                    {c: curves[c] for c in configs},
+                    out / "figures" / name,
+                    title=f"PMC(Heu)+MADDPG{what}, validation detection rate ({steps:,} env steps)",
+                    reference=reference,
+                )
+            )
     return paths
 
 

@@ -92,11 +92,18 @@ def _block_steps(conf: Path, variant: str) -> tuple[int, int, int]:
 
 
 # ---------------------------------------------------------------------------- stage 1
-def stage_filters(work: Path, budget: float, reuse: bool, progress: bool) -> dict[str, Any]:
-    """Fit FC and PMC on both datasets (or reuse ``<work>/filters/*.pt`` with ``reuse``)."""
+def stage_filters(
+    work: Path, budget: float, reuse: bool, progress: bool, variants: list[str] | None = None
+) -> dict[str, Any]:
+    """Fit FC and PMC on both datasets (or reuse ``<work>/filters/*.pt`` with ``reuse``: the
+    checkpoints the rows of ``variants`` read and ``pmc_heuristic.pt``, which the scripted
+    filter-guided rows read; default every row)."""
     from sb3_pmc.filter_tables import build_tables
 
-    ckpts = {stem: work / "filters" / f"{stem}.pt" for _, _, stem in LEARNING_ROWS if stem}
+    needed = {"pmc_heuristic"} | {
+        stem for variant, _, stem in LEARNING_ROWS if stem and (variants is None or variant in variants)
+    }
+    ckpts = {stem: work / "filters" / f"{stem}.pt" for stem in sorted(needed)}
     if reuse and all(p.is_file() for p in ckpts.values()):
         from sb3_pmc.filters import load_filter
 
@@ -202,14 +209,15 @@ class TrainingJob:
     key: str
 
 
-def _evaluate_run(job: TrainingJob, run: Path, n_episodes: int) -> tuple[Path, list[dict[str, Any]]]:
-    """Table 3's episodes for one run's model (``best_model.zip`` if there is one)."""
+def _evaluate_run(job: TrainingJob, run: Path, n_episodes: int) -> tuple[Path, list[dict[str, Any]], int]:
+    """Table 3's episodes for one run's model (``best_model.zip`` if there is one), and the
+    env steps that model had trained for."""
     from fugitive_escape.config import FugitiveConfig
 
     path = model_path(run, job.variant)
     _, model = resolve_team(str(path), FugitiveConfig.from_kwargs(), 0)
     episodes = evaluate_policy_episodes(model, n_episodes, EVAL_SEED, progress=False)
-    return path, episodes
+    return path, episodes, int(model.num_timesteps // model.n_agents)
 
 
 def _run_one(job: TrainingJob, records: Path, n_episodes: int) -> dict[str, Any]:
@@ -220,6 +228,13 @@ def _run_one(job: TrainingJob, records: Path, n_episodes: int) -> dict[str, Any]
     rec_path = table3_records.record_path(records, job.variant, job.seed)
     record = table3_records.read_record(rec_path, job.key)
     if record is not None:
+        if "evaluated_env_steps" not in record and Path(record["evaluated_model"]).is_file():
+            # a record written before the field existed: the model here says
+            from sb3_pmc.safe_load import read_data
+
+            data = read_data(record["evaluated_model"])
+            record["evaluated_env_steps"] = int(data["num_timesteps"]) // int(data["n_agents"])
+            table3_records.write_record(records, record)
         return {**record, "from_record": str(rec_path)}
     run = run_dir_of(job.work, job.variant, job.seed)
     name = f"{ENV_ID}-{job.variant}"
@@ -233,10 +248,11 @@ def _run_one(job: TrainingJob, records: Path, n_episodes: int) -> dict[str, Any]
             cmd = [*cmd, "--resume"]  # an interrupted run goes on from its last checkpoint
         wall = run_logged(cmd, job.log, f"training {name} seed {job.seed}")
         run = run_dir_of(job.work, job.variant, job.seed)
-    evaluated, episodes = _evaluate_run(job, run, n_episodes)
+    evaluated, episodes, evaluated_steps = _evaluate_run(job, run, n_episodes)
     record = table3_records.make_record(
         job.key, job.variant, job.seed, job.n_steps, run, evaluated, episodes, wall, cmd
     )
+    record["evaluated_env_steps"] = evaluated_steps  # where the validation-chosen model was
     table3_records.write_record(records, record)
     return {**record, "from_record": None}
 
@@ -291,7 +307,16 @@ def stage_training(
 
 def run_summary(record: dict[str, Any]) -> dict[str, Any]:
     """What ``table3.json`` says of one run (its record without the per-episode data)."""
-    keep = ("variant", "seed", "env_steps", "run", "evaluated_model", "wall_s", "from_record")
+    keep = (
+        "variant",
+        "seed",
+        "env_steps",
+        "evaluated_env_steps",
+        "run",
+        "evaluated_model",
+        "wall_s",
+        "from_record",
+    )
     return {k: record.get(k) for k in keep} | {"git_revision": record["provenance"].get("git_revision")}
 
 
@@ -371,16 +396,28 @@ def stage_figures(
 
 # ---------------------------------------------------------------------------- stage 5
 def stage_pretrained(
-    ship: Path, work: Path, runs: list[dict[str, Any]], rows: list[dict[str, Any]], prov: dict, budget: float
+    ship: Path,
+    work: Path,
+    runs: list[dict[str, Any]],
+    rows: list[dict[str, Any]],
+    prov: dict,
+    budget: float,
+    variant: str = "PMC-Heu",
 ) -> list[str]:
-    """Copy the PMC(Heu) filter and PMC(Heu)+MADDPG models into ``ship`` with a model card
-    (which records the sha256 of every shipped file)."""
+    """Copy the PMC(Heu) filter and the models of the ``variant`` row (default
+    PMC(Heu)+MADDPG) into ``ship`` with a model card (which records the sha256 of every
+    shipped file)."""
     from sb3_pmc.safe_load import load_maddpg
     from sb3_pmc.zoo.callbacks import atomic_save_model
 
-    pmc_runs = sorted((r for r in runs if r["variant"] == "PMC-Heu"), key=lambda r: r["seed"])
+    label = next((lab for v, lab, _ in LEARNING_ROWS if v == variant), None)
+    if label is None:
+        raise ValueError(
+            f"--ship-variant {variant!r} is not a learning row; choose from {[v for v, _, _ in LEARNING_ROWS]}"
+        )
+    pmc_runs = sorted((r for r in runs if r["variant"] == variant), key=lambda r: r["seed"])
     if not pmc_runs:
-        raise ValueError("--ship needs the PMC-Heu variant trained")
+        raise ValueError(f"--ship needs the {variant} variant trained")
     absent = [r["evaluated_model"] for r in pmc_runs if not Path(r["evaluated_model"]).is_file()]
     if absent:  # a record from another machine carries no model
         raise ValueError(f"--ship needs the models on this machine; absent: {', '.join(absent)}")
@@ -395,7 +432,7 @@ def stage_pretrained(
 
     copy(work / "filters" / "pmc_heuristic.pt", ship / "pmc_heuristic.pt")
     seeds = {}
-    row = next(x for x in rows if x["team"] == "PMC(Heu)+MADDPG")
+    row = next(x for x in rows if x["team"] == label)
     for i, r in enumerate(pmc_runs):
         src = Path(r["evaluated_model"])
         # the first seed is <env>.zip, what enjoy -f pretrained/ and the demo load
@@ -404,7 +441,7 @@ def stage_pretrained(
         atomic_save_model(model, ship / name)
         written.append(str(ship / name))
         if i == 0:
-            config = Path(r["run"]) / f"{ENV_ID}-PMC-Heu" / "config.yml"
+            config = Path(r["run"]) / f"{ENV_ID}-{variant}" / "config.yml"
             if config.is_file():
                 (ship / SHIPPED_NAME).mkdir(exist_ok=True)
                 copy(config, ship / SHIPPED_NAME / "config.yml")
@@ -421,16 +458,14 @@ def stage_pretrained(
     card = {
         "provenance": prov,
         "budget": budget,
-        "config_block": f"{ENV_ID}-PMC-Heu (zoo_configs/maddpg.yml)",
+        "config_block": f"{ENV_ID}-{variant} (zoo_configs/maddpg.yml)",
+        "variant": variant,
+        "folder": str(ship),
         "filter": "pmc_heuristic.pt",
         "default_model": f"{SHIPPED_NAME}.zip",
         "evaluation_first_seed": EVAL_SEED,
         "models": seeds,
-        "row": {
-            k: v
-            for k, v in next(x for x in rows if x["team"] == "PMC(Heu)+MADDPG").items()
-            if k != "episodes"
-        },
+        "row": {k: v for k, v in row.items() if k != "episodes"},
     }
     return written + write_card(ship, card)
 
@@ -541,8 +576,10 @@ def model_card_markdown(card: dict[str, Any]) -> str:
     """The human-readable model card."""
     p = card["provenance"]
     s = card["row"]["summary"]
+    team = card["row"].get("team", "PMC(Heu)+MADDPG")
+    variant, folder = card.get("variant", "PMC-Heu"), card.get("folder", "pretrained")
     lines = [
-        "# Pretrained PMC(Heu)+MADDPG for FugitiveEscape-v0",
+        f"# Pretrained {team} for FugitiveEscape-v0",
         "",
         "MADDPG (`sb3_pmc.MADDPG`, a TD3 subclass with a centralised critic per searcher) whose",
         "actors and critics read the base observation plus the frozen PMC filter's 8 Gaussians",
@@ -570,16 +607,25 @@ def model_card_markdown(card: dict[str, Any]) -> str:
                 + "` is the first.",
             ]
         ),
+        *(
+            [
+                f"This row departs from the paper's method ({team}; the block `{card['config_block']}`):",
+                "see docs/design.md for what each part of its name changes.",
+                "",
+            ]
+            if variant != "PMC-Heu"
+            else []
+        ),
         "The zips carry no optimiser moments (half the size): they act exactly as trained, and",
         "training one further restarts Adam's running averages.",
         "",
         f"- Config: `{card['config_block']}`, budget {card['budget']} of the YAML's training length",
         f"- Produced by: `{p['command']}`",
         f"- Git revision: `{p['git_revision']}`; machine: {p['machine']}; date (UTC): {p['date_utc']}",
-        "- Retrain one: `python -m sb3_pmc.train --variant PMC-Heu --seed 1000 -f logs`",
+        f"- Retrain one: `python -m sb3_pmc.train --variant {variant} --seed 1000 -f logs`",
         "- Load: `from sb3_pmc.safe_load import load_maddpg; "
-        "model = load_maddpg('pretrained/FugitiveEscape-v0.zip')`",
-        "- Watch: `python -m sb3_pmc.enjoy --algo maddpg --env FugitiveEscape-v0 -f pretrained/`",
+        f"model = load_maddpg('{folder}/FugitiveEscape-v0.zip')`",
+        f"- Watch: `python -m sb3_pmc.enjoy --algo maddpg --env FugitiveEscape-v0 -f {folder}/`",
         "",
         "**Loading safely.** An SB3 zip keeps some fields (policy class and keyword arguments,",
         "spaces, schedules, noise, ...) as pickles, and `MADDPG.load` / `TD3.load` unpickle them:",
@@ -709,13 +755,14 @@ def table_markdown(result: dict[str, Any]) -> str:
             "same settings). Wall time: training only, this machine's or the recording machine's "
             "(0: trained by an earlier command).",
             "",
-            "| row | seed | env steps | training wall (min) | evaluated model | from record | git |",
+            "| row | seed | env steps | training wall (min) | evaluated model (its env steps) | from record | git |",
             "|---|---|---|---|---|---|---|",
         ]
         for r in result["runs"]:
             lines.append(
                 f"| {r['variant']} | {r['seed']} | {r.get('env_steps')} | {(r.get('wall_s') or 0) / 60:.1f} "
-                f"| `{Path(str(r.get('evaluated_model'))).name}` | {'yes' if r.get('from_record') else 'no'} "
+                f"| `{Path(str(r.get('evaluated_model'))).name}` ({r.get('evaluated_env_steps', '?')}) "
+                f"| {'yes' if r.get('from_record') else 'no'} "
                 f"| `{str(r.get('git_revision'))[:12]}` |"
             )
     lines += ["", "## Wall time per stage", "", "| stage | seconds |", "|---|---|"]
@@ -759,6 +806,7 @@ def reproduce(
     progress: bool = True,
     episodes: int | None = None,
     records: str | Path | None = None,
+    ship_variant: str = "PMC-Heu",
 ) -> dict[str, Any]:
     """Run every stage; write ``<out>/table3.{md,csv,json}`` and ``<out>/figures/``.
 
@@ -776,6 +824,7 @@ def reproduce(
     :param records: the runs' records (default ``<out>/table3_runs``; see
         :mod:`sb3_pmc.table3_records`): a run with a matching record is reused, a finished
         one gets its record at once, so the command can stop and go on on another machine.
+    :param ship_variant: the learning row whose models ``ship`` receives.
     """
     from sb3_pmc.zoo.train import DEFAULT_CONF
 
@@ -799,7 +848,7 @@ def reproduce(
     prov = provenance()
     walls: dict[str, float] = {}
     t0 = time.perf_counter()
-    filters = stage_filters(work, budget, reuse_filters, progress)
+    filters = stage_filters(work, budget, reuse_filters, progress, variants)
     walls["filters (datasets + FC/PMC fits)"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     runs = stage_training(work, budget, seeds, jobs, conf, variants, progress, records, n_episodes)
@@ -825,7 +874,7 @@ def reproduce(
     walls["figures"] = time.perf_counter() - t0
     if ship is not None:
         t0 = time.perf_counter()
-        result["pretrained"] = stage_pretrained(Path(ship), work, runs, rows, prov, budget)
+        result["pretrained"] = stage_pretrained(Path(ship), work, runs, rows, prov, budget, ship_variant)
         walls["pretrained"] = time.perf_counter() - t0
     write_json(out / "table3.json", result)
     write_text(out / "table3.csv", table_csv(result))
@@ -847,6 +896,12 @@ def main(argv: list[str] | None = None) -> None:
     )
     p.add_argument(
         "--ship", default=None, metavar="DIR", help="copy the PMC(Heu) models to DIR with a model card"
+    )
+    p.add_argument(
+        "--ship-variant",
+        default="PMC-Heu",
+        metavar="VARIANT",
+        help="the learning row whose models --ship receives (default PMC-Heu)",
     )
     p.add_argument(
         "--episodes", type=int, default=None, help="evaluation episodes per row (default 50 x budget)"
@@ -896,6 +951,7 @@ def main(argv: list[str] | None = None) -> None:
         result = reproduce(
             args.budget, args.seeds, args.work, args.out, args.jobs, args.conf_file, args.variants,
             args.reuse_filters, args.ship, not args.no_progress, args.episodes, args.records,
+            args.ship_variant,
         )  # fmt: skip
     except ValueError as err:
         p.error(str(err))

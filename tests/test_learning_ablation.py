@@ -97,6 +97,15 @@ def test_tables_and_figure_from_records_say_how_many_seeds_finished(tmp_path):
     assert csv_lines[3].startswith("config,seeds,of_seeds,") and csv_lines[4].startswith("default,2,2,")
     png = tmp_path / "out" / "figures" / "learning_ablation.png"
     assert png in paths and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not (tmp_path / "out" / "figures" / "learning_ablation_residual.png").exists()
+
+
+def test_the_residual_configs_get_a_figure_of_their_own(tmp_path):
+    runs = la.plan(["lead", "lead_residual_anchor"], [1], 1000, 2, 5)
+    by_config = {r.config: [_record(r, [0.4, 0.5])] for r in runs}
+    paths = la.write_outputs(by_config, runs, tmp_path, {"detection_rate": 0.6, "episodes": 5})
+    figures = tmp_path / "figures"
+    assert figures / "learning_ablation.png" in paths and figures / "learning_ablation_residual.png" in paths
 
 
 def test_the_cli_refuses_bad_flags_before_training(capsys, monkeypatch):

@@ -542,6 +542,8 @@ def test_the_residual_anchor_pulls_residuals_toward_the_prior(tmp_path):
     venv = make_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
     with pytest.raises(ValueError, match="residual_alpha must be a number > 0"):
         MADDPG("MlpPolicy", venv, residual_alpha=0.0, **SMALL)
+    with pytest.raises(ValueError, match="these actors have none"):
+        MADDPG("MlpPolicy", venv, residual_alpha=2.5, **SMALL)
     speeds = agent_max_speeds(TINY, venv.possible_agents)
     _, model = _filter_model(
         tmp_path, "concat", offset_unit=50.0, prior_action="top_gaussian", agent_speeds=speeds

@@ -14,6 +14,9 @@ import pytest
 
 PRETRAINED = Path(__file__).resolve().parent.parent / "pretrained"
 CARD = json.loads((PRETRAINED / "model_card.json").read_text())
+#: every shipped folder: pretrained/ and any subfolder with a model card of its own
+FOLDERS = [PRETRAINED, *sorted(d for d in PRETRAINED.iterdir() if (d / "model_card.json").is_file())]
+CARDS = {f: json.loads((f / "model_card.json").read_text()) for f in FOLDERS}
 
 FRESH_PROCESS = """
 import json, sys
@@ -31,25 +34,31 @@ def test_the_folder_is_small_and_holds_the_filter_the_models_and_the_card():
     assert sum(p.stat().st_size for p in PRETRAINED.rglob("*") if p.is_file()) < 30e6
 
 
-def test_the_card_records_the_sha256_of_every_shipped_file():
+@pytest.mark.parametrize("folder", FOLDERS, ids=lambda f: f.name)
+def test_the_card_records_the_sha256_of_every_shipped_file(folder):
     from sb3_pmc.reproduce import shipped_files
     from sb3_pmc.safe_load import sha256_of, verify_shipped
 
-    assert set(CARD["sha256"]) == set(shipped_files(CARD)) >= {CARD["filter"], *CARD["models"]}
-    for name, digest in CARD["sha256"].items():
-        assert sha256_of(PRETRAINED / name) == digest == verify_shipped(PRETRAINED / name), name
-    assert all(digest in (PRETRAINED / "MODEL_CARD.md").read_text() for digest in CARD["sha256"].values())
+    card = CARDS[folder]
+    assert set(card["sha256"]) == set(shipped_files(card)) >= {card["filter"], *card["models"]}
+    for name, digest in card["sha256"].items():
+        assert sha256_of(folder / name) == digest == verify_shipped(folder / name), name
+    assert all(digest in (folder / "MODEL_CARD.md").read_text() for digest in card["sha256"].values())
 
 
-@pytest.mark.parametrize("name", sorted(CARD["models"]))
-def test_a_pretrained_agent_loads_in_a_fresh_process_and_matches_its_model_card(name):
+@pytest.mark.parametrize(
+    "folder, name",
+    [(f, n) for f in FOLDERS for n in sorted(CARDS[f]["models"])],
+    ids=lambda x: getattr(x, "name", x),
+)
+def test_a_pretrained_agent_loads_in_a_fresh_process_and_matches_its_model_card(folder, name):
     n = 5
     out = subprocess.run(
-        [sys.executable, "-c", FRESH_PROCESS, str(PRETRAINED / name), str(n)],
+        [sys.executable, "-c", FRESH_PROCESS, str(folder / name), str(n)],
         capture_output=True, text=True, check=True, cwd="/",  # no repo files but the zip
     ).stdout  # fmt: skip
     got = json.loads(out.splitlines()[-1])
-    card = CARD["models"][name]
+    card = CARDS[folder]["models"][name]
     quick = card["first_5_episodes"]
     for m in ("detection_rate", "closest_distance"):
         # the same 5 episodes: equal up to float noise across platforms

@@ -86,6 +86,32 @@ def test_a_critic_burn_in_is_scaled_with_the_budget_and_reaches_the_training_com
     assert (block["n_timesteps"], block["learning_starts"], block["actor_learning_starts"]) == (500, 50, 150)
 
 
+def test_reused_filters_are_only_those_the_chosen_rows_read(tmp_path, monkeypatch):
+    from sb3_pmc.filters import PMCFilter
+    from sb3_pmc.vec_env import make_vec_env
+
+    (tmp_path / "filters").mkdir()
+    PMCFilter(make_vec_env(1, seed=0).layout, hidden=4).save(tmp_path / "filters" / "pmc_heuristic.pt")
+    fitted = []
+    monkeypatch.setattr(
+        "sb3_pmc.filter_tables.build_tables", lambda **kw: fitted.append(kw) or {"timings_s": {}}
+    )
+    got = reproduce.stage_filters(tmp_path, 1.0, True, False, ["PMC-Heu", "PMC-Heu-Lead"])
+    assert got == {"reused": [str(tmp_path / "filters" / "pmc_heuristic.pt")]} and not fitted
+    reproduce.stage_filters(tmp_path, 1.0, True, False, ["FC-Heu"])  # fc_heuristic.pt absent: fit
+    assert len(fitted) == 1
+
+
+def test_ship_takes_the_chosen_rows_models_and_refuses_others(tmp_path):
+    with pytest.raises(ValueError, match="'Nope' is not a learning row"):
+        reproduce.stage_pretrained(tmp_path, tmp_path, [], [], {}, 1.0, "Nope")
+    with pytest.raises(ValueError, match="needs the PMC-Heu-Residual variant trained"):
+        reproduce.stage_pretrained(tmp_path, tmp_path, [], [], {}, 1.0, "PMC-Heu-Residual")
+    elsewhere = [{"variant": "PMC-Heu", "seed": 1, "evaluated_model": str(tmp_path / "absent.zip")}]
+    with pytest.raises(ValueError, match="needs the models on this machine"):
+        reproduce.stage_pretrained(tmp_path, tmp_path, elsewhere, [], {}, 1.0)
+
+
 @pytest.mark.slow
 def test_reproduce_at_the_smallest_budget_writes_every_row_and_figure(tmp_path):
     work, out, ship = tmp_path / "work", tmp_path / "out", tmp_path / "pretrained"
@@ -93,7 +119,7 @@ def test_reproduce_at_the_smallest_budget_writes_every_row_and_figure(tmp_path):
         sys.executable, "-m", "sb3_pmc.reproduce", "--budget", "0.002", "--work", str(work),
         "--out", str(out), "--ship", str(ship), "--episodes", "2", "--no-progress",
     ]  # fmt: skip
-    subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=900)
+    subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=1800)
     result = json.loads((out / "table3.json").read_text())
     teams = [r["team"] for r in result["rows"]]
     assert teams == [
@@ -127,14 +153,14 @@ def test_reproduce_at_the_smallest_budget_writes_every_row_and_figure(tmp_path):
         f"{v}_s{s}.json" for v, _, _ in reproduce.LEARNING_ROWS for s in reproduce.DEFAULT_SEEDS
     )
     # a second run reuses every run's record instead of training and evaluating again
-    subprocess.run([*cmd, "--reuse-filters"], check=True, capture_output=True, text=True, timeout=900)
+    subprocess.run([*cmd, "--reuse-filters"], check=True, capture_output=True, text=True, timeout=1800)
     again = json.loads((out / "table3.json").read_text())
     assert all(r["from_record"] for r in again["runs"])
     assert [r["summary"] for r in again["rows"]] == [r["summary"] for r in result["rows"]]
     # "another machine": only the records and the filters travel, no run folder, no model
     shutil.rmtree(work / "logs")
     elsewhere = [c for c in cmd if c not in ("--ship", str(ship))] + ["--reuse-filters"]
-    subprocess.run(elsewhere, check=True, capture_output=True, text=True, timeout=900)
+    subprocess.run(elsewhere, check=True, capture_output=True, text=True, timeout=1800)
     third = json.loads((out / "table3.json").read_text())
     assert [r["summary"] for r in third["rows"]] == [r["summary"] for r in result["rows"]]
     assert not (work / "logs").exists() or not any((work / "logs").rglob("*.zip"))  # nothing trained
@@ -166,7 +192,7 @@ def fake_evaluation(monkeypatch):
 
     def evaluate(job, run, n_episodes):
         evaluated.append((job.variant, job.seed))
-        return run / "best_model.zip", _episodes([0.5, 0.25])
+        return run / "best_model.zip", _episodes([0.5, 0.25]), 900
 
     monkeypatch.setattr(reproduce, "_evaluate_run", evaluate)
     return evaluated
@@ -195,7 +221,7 @@ def test_a_run_with_a_matching_record_is_neither_trained_nor_evaluated(
     again = reproduce._run_one(_job(tmp_path, 1000, ["train"]), records, 2)
     assert fake_evaluation == [("BaseObs", 7)] and again["from_record"]
     assert again["episodes"] == first["episodes"] == _episodes([0.5, 0.25])
-    assert again["training_curve"]["detection_rate"] == [0.25]
+    assert again["training_curve"]["detection_rate"] == [0.25] and again["evaluated_env_steps"] == 900
 
 
 def test_a_stale_record_is_trained_again_and_a_corrupt_one_is_refused(tmp_path, monkeypatch, fake_evaluation):

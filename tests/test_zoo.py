@@ -506,6 +506,8 @@ def test_the_shipped_config_has_every_paper_row():
     assert checked["FugitiveEscape-v0-PMC-Heu-Lead"].get("noise_per_agent", "equal") == "equal"
     residual = extractors["FugitiveEscape-v0-PMC-Heu-Residual"]
     assert residual == {**lead, "prior_action": "top_gaussian"}
+    res_block = checked["FugitiveEscape-v0-PMC-Heu-Residual"]
+    assert (res_block["actor_learning_starts"], res_block["residual_alpha"]) == (500_000, 2.5)
     base = checked["FugitiveEscape-v0-BaseObs"]
     assert env_steps_to_sb3(base, 6)["train_freq"] == round(base["train_freq"] / base["n_envs"])
 

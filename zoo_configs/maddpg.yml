@@ -160,8 +160,13 @@ FugitiveEscape-v0-PMC-Heu-Lead-SpeedNoise:
 # PMC(Heu)+Highest-Prob rule (toward the filter's top Gaussian, landing on it when within
 # reach), which the extractor appends to the features (prior_action; the agents' speeds
 # come from the env). The output layers start near 0: the untrained team is that rule.
+# The critics learn alone for the first third of training (a random critic's gradients
+# pull the actors off the rule: validation detection 0.88 -> 0.01 in 50 k env steps), and
+# the residual is anchored to 0 in TD3+BC's form (alpha 2.5, their default).
 FugitiveEscape-v0-PMC-Heu-Residual:
   <<: *common
+  actor_learning_starts: 500000
+  residual_alpha: 2.5
   policy_kwargs:
     <<: *nets
     features_extractor:

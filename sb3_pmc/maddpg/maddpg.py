@@ -197,6 +197,11 @@ class MADDPG(TD3):
         if issubclass(self.replay_buffer_class, JointReplayBuffer):
             self.replay_buffer_kwargs = {**self.replay_buffer_kwargs, "n_agents": self.n_agents}
         super()._setup_model()
+        if self.residual_alpha is not None and not self.actor.residual:
+            raise ValueError(
+                "residual_alpha anchors residual actors to their prior action; these actors have "
+                "none (give the features extractor prior_action, or leave residual_alpha None)"
+            )
 
     def _env_attr(self, name: str):
         if self.env is None:
@@ -332,7 +337,7 @@ class MADDPG(TD3):
             p.requires_grad_(False)
         try:
             own_q = self.critic.q_own(features, joint, 0)  # (B, A): Q_i of variant i
-            if self.residual_alpha is not None and self.actor.residual:
+            if self.residual_alpha is not None:
                 scale = self.residual_alpha / own_q.detach().abs().mean(dim=0).clamp(min=1e-6)
                 penalty = outputs.pow(2).sum(dim=2).mean(dim=0)  # (A,): each agent's residual size
                 actor_loss = (-scale * own_q.mean(dim=0) + penalty).sum()
