@@ -124,7 +124,11 @@ def rolling_mean(x: np.ndarray, window: int) -> np.ndarray:
 
 
 def training_curves(
-    runs: dict[str, list[str | Path]], path: str | Path, window: int = 20, *, dpi: int = DPI
+    runs: Mapping[str, Sequence[str | Path | Mapping[str, Sequence[float]]]],
+    path: str | Path,
+    window: int = 20,
+    *,
+    dpi: int = DPI,
 ) -> Path:
     """Team reward and detection rate against training episode, one line per row.
 
@@ -132,8 +136,9 @@ def training_curves(
     the shortest one and drawn as their mean with a min..max band across seeds.
 
     :param runs: row label (e.g. ``"PMC(Heu)+MADDPG"``) -> the ``progress_episodes.csv``
-        files of its training seeds. ``team_reward`` there is the episode's Table-3 reward
-        (per step, summed over the searchers).
+        files of its training seeds, or their columns as :func:`read_progress` returns them
+        (what a Table 3 run record keeps). ``team_reward`` there is the episode's Table-3
+        reward (per step, summed over the searchers).
     :param path: the PNG to write.
     :param window: rolling-mean window, in episodes.
     :param dpi: resolution of the PNG.
@@ -148,10 +153,13 @@ def training_curves(
     for label, files in runs.items():
         loaded = []
         for f in files:
-            if not Path(f).exists():
+            if isinstance(f, Mapping):
+                data = {c: np.asarray(f[c], dtype=float) for c in _CURVE_COLUMNS}
+            elif not Path(f).exists():
                 warnings.warn(f"{label}: {f} does not exist; left out", stacklevel=2)
                 continue
-            data = read_progress(f)
+            else:
+                data = read_progress(f)
             if len(data["total_reward"]) == 0:
                 warnings.warn(f"{label}: {f} has no episodes; left out", stacklevel=2)
                 continue

@@ -93,6 +93,18 @@ def test_training_curves_writes_a_png(tmp_path):
     assert not list((tmp_path / "figs").glob(".*.tmp"))  # atomic write left no temp file
 
 
+def test_training_curves_from_records_columns_draw_the_same_picture_as_from_the_csvs(tmp_path):
+    from sb3_pmc.figures import read_progress
+
+    rng = np.random.default_rng(0)
+    csvs = [write_progress(tmp_path / f"pmc{s}.csv", 40 + 5 * s, rng) for s in range(2)]
+    columns = [{c: list(v) for c, v in read_progress(f).items()} for f in csvs]  # as a record keeps them
+    a = training_curves({"PMC(Heu)+MADDPG": csvs}, tmp_path / "a.png", window=5)
+    b = training_curves({"PMC(Heu)+MADDPG": columns}, tmp_path / "b.png", window=5)
+    with Image.open(a) as ia, Image.open(b) as ib:
+        np.testing.assert_array_equal(np.asarray(ia), np.asarray(ib))
+
+
 def test_training_curves_skips_empty_rows_with_a_warning(tmp_path):
     rng = np.random.default_rng(1)
     (tmp_path / "empty.csv").write_text(HEADER)
