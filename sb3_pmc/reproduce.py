@@ -697,8 +697,10 @@ def claim_check(rows: list[dict[str, Any]]) -> list[str]:
             out.append(
                 f"PMC(Heu)+MADDPG vs {other}: {dr:.3f} vs {o:.3f} ({'higher' if dr > o else 'NOT higher'})."
             )
-    pmc_rows = [t for t in by if t.startswith("PMC(") and t.endswith("+MADDPG")]
-    others = [t for t in by if t.endswith("+MADDPG") and t not in pmc_rows]
+    # the paper's claim is about the paper's rows; ours with departures are checked below
+    paper_rows = [t for t in by if t.endswith("+MADDPG") and t in TABLE3]
+    pmc_rows = [t for t in paper_rows if t.startswith("PMC(")]
+    others = [t for t in paper_rows if t not in pmc_rows]
     if pmc_rows and others:
         worst_pmc = min(pmc_rows, key=lambda t: by[t]["detection_rate_mean"])
         best_other = max(others, key=lambda t: by[t]["detection_rate_mean"])
@@ -708,7 +710,21 @@ def claim_check(rows: list[dict[str, Any]]) -> list[str]:
             f"{by[worst_pmc]['detection_rate_mean']:.3f}, strongest other {best_other} "
             f"{by[best_other]['detection_rate_mean']:.3f} — {'holds' if holds else 'does NOT hold'}."
         )
+    if "Heuristic" in by:
+        h = by["Heuristic"]["detection_rate_mean"]
+        for t in by:
+            if t.endswith("+MADDPG") and t not in TABLE3:
+                d = by[t]["detection_rate_mean"]
+                out.append(
+                    f"{t} (departures from the paper) vs Heuristic: {d:.3f} vs {h:.3f} "
+                    f"({'higher' if d > h else 'NOT higher'})."
+                )
     return out
+
+
+def _short_revision(rev: str) -> str:
+    """12 hex digits, keeping a ``-dirty`` mark."""
+    return rev[:12] + ("-dirty" if rev.endswith("-dirty") else "")
 
 
 def table_markdown(result: dict[str, Any]) -> str:
@@ -763,7 +779,7 @@ def table_markdown(result: dict[str, Any]) -> str:
                 f"| {r['variant']} | {r['seed']} | {r.get('env_steps')} | {(r.get('wall_s') or 0) / 60:.1f} "
                 f"| `{Path(str(r.get('evaluated_model'))).name}` ({r.get('evaluated_env_steps', '?')}) "
                 f"| {'yes' if r.get('from_record') else 'no'} "
-                f"| `{str(r.get('git_revision'))[:12]}` |"
+                f"| `{_short_revision(str(r.get('git_revision')))}` |"
             )
     lines += ["", "## Wall time per stage", "", "| stage | seconds |", "|---|---|"]
     lines += [f"| {k} | {v:.0f} |" for k, v in result["stage_wall_s"].items()]

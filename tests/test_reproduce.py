@@ -48,6 +48,14 @@ def test_claim_check_says_what_holds_and_what_does_not():
     assert "does NOT hold" in claims[0] and "EED" in claims[0]
     assert "NOT higher" in claims[1] and "NOT higher" in claims[2]
     assert "holds" in claims[3] and "NOT" not in claims[3]
+    # a row with departures is checked against the heuristic, and left out of the paper's claim
+    ours = [*rows, {"team": "PMC(Heu)+LastDet@50c+MADDPG", "summary": {"detection_rate_mean": 0.2}}]
+    claims = reproduce.claim_check(ours)
+    assert "holds" in claims[3] and "NOT" not in claims[3]
+    assert (
+        claims[4]
+        == "PMC(Heu)+LastDet@50c+MADDPG (departures from the paper) vs Heuristic: 0.200 vs 0.500 (NOT higher)."
+    )
 
 
 def test_bad_arguments_are_refused_before_any_work(tmp_path):
