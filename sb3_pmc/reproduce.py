@@ -609,8 +609,10 @@ def model_card_markdown(card: dict[str, Any]) -> str:
         ),
         *(
             [
+                "",
                 f"This row departs from the paper's method ({team}; the block `{card['config_block']}`):",
-                "see docs/design.md for what each part of its name changes.",
+                "see docs/design.md for what each part of its name changes, and the README for how",
+                "it compares with its parts alone.",
                 "",
             ]
             if variant != "PMC-Heu"
