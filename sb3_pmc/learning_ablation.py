@@ -408,17 +408,17 @@ def write_outputs(
     curves = {c: [r["curve"] for r in recs] for c, recs in by_config.items()}
     reference = {f"Heuristic ({heuristic['episodes']} validation episodes)": heuristic["detection_rate"]}
     residual = [c for c in RESIDUAL_CONFIGS if c in curves]
-    groups = {"learning_ablation.png": ("", [c for c in curves if c not in RESIDUAL_CONFIGS])}
+    groups = {"learning_ablation.png": ("PMC(Heu)+MADDPG", [c for c in curves if c not in RESIDUAL_CONFIGS])}
     if residual:
         both = [c for c in ("lead", *residual) if c in curves]
-        groups["learning_ablation_residual.png"] = (", residual actors on Highest-Prob", both)
+        groups["learning_ablation_residual.png"] = ("Residual actors", both)
     for name, (what, configs) in groups.items():
         if configs:
             paths.append(
                 learning_curves_figure(
                     {c: curves[c] for c in configs},
                     out / "figures" / name,
-                    title=f"PMC(Heu)+MADDPG{what}, validation detection rate ({steps:,} env steps)",
+                    title=f"{what}: validation detection rate ({steps:,} env steps)",
                     reference=reference,
                 )
             )
