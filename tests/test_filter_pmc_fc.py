@@ -74,12 +74,16 @@ def test_each_model_overfits_a_tiny_dataset(arch, hparams):
     model = make_filter(arch, LAYOUT, **hparams)
     opt = torch.optim.Adam(model.parameters(), lr=1e-2)
     start = float(model.training_loss(x, y)[0].detach())
+    best = start
     for _ in range(300):
         loss, _ = model.training_loss(x, y)
         opt.zero_grad()
         loss.backward()
         opt.step()
-    assert float(loss.detach()) < start - 3.0
+        best = min(best, float(loss.detach()))
+    # the best loss, not the last: at lr 1e-2 Adam spikes, and which step a spike lands on
+    # depends on the CPU's float rounding (pmc_v1 on an AMD EPYC: best -6.1, last +0.63)
+    assert best < start - 3.0
 
 
 ROUND_TRIP = [
