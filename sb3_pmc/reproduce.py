@@ -6,21 +6,24 @@ Stages (each one's wall time goes into the results):
    PMC filters fitted on each (:func:`sb3_pmc.filter_tables.build_tables`, models
    ``fc, pmc``; their Tables 1/2 go to ``<work>/filter_tables``);
 2. **training** — every learning row of Table 3 (the ``zoo_configs/maddpg.yml`` blocks
-   BaseObs, Detections, FC-Random, FC-Heu, PMC-Random, PMC-Heu) for every training seed,
-   as ``python -m sb3_pmc.train`` subprocesses, ``--jobs`` at a time, one torch thread each;
-   runs land in ``<work>/logs/seed_<s>/maddpg/<block>_<n>/``. A finished run is reused and
-   an interrupted one resumed from its last checkpoint, so the command can be re-run after
-   an interruption;
-3. **evaluation** — every row with :mod:`sb3_pmc.evaluate` on the same ``--episodes``
-   evaluation episodes (seeds 100000 + i): Heuristic, EED, PMC(Heu)+Highest-Prob,
-   PMC(Heu)+Search, and each learning row's model of every seed (``best_model.zip``: the
-   model with the best detection rate on the *validation* seeds during training, never on
-   these test seeds); a learning row pools its seeds' episodes (mean +- std over all
+   BaseObs, Detections, FC-Random, FC-Heu, PMC-Random, PMC-Heu, and ours with departures
+   from the paper: PMC-Heu-Lead, -Lead-SpeedNoise, -Residual) for every training seed, as
+   ``python -m sb3_pmc.train`` subprocesses, ``--jobs`` at a time, one torch thread each;
+   runs land in ``<work>/logs/seed_<s>/maddpg/<block>_<n>/``. Each run's model
+   (``best_model.zip``: the best on the *validation* seeds during training, never on the
+   test seeds) is evaluated on the ``--episodes`` test episodes as soon as it is trained and
+   a record of it is written (``--records``, :mod:`sb3_pmc.table3_records`): a run with a
+   matching record is neither trained nor evaluated again, a finished run without one is
+   recorded, an interrupted one resumed from its last checkpoint, so the command can be
+   stopped, its records committed, and finished later on another machine;
+3. **evaluation** — the scripted rows with :mod:`sb3_pmc.evaluate` on the same test
+   episodes (seeds 100000 + i): Heuristic, EED, PMC(Heu)+Highest-Prob, PMC(Heu)+Search;
+   a learning row pools its seeds' episodes from their records (mean +- std over all
    episodes) and also reports the spread of the per-seed means (mean +- std over seeds);
 4. **figures** — training curves, the metric bars, side-by-side replays (Heuristic vs
    PMC(Heu)+MADDPG, same seed, the PMC Gaussians drawn) as GIF and three-frame strip;
 5. **pretrained** (``--ship DIR`` only) — the PMC(Heu) filter and the PMC(Heu)+MADDPG models
-   copied into ``DIR`` with a model card that records every shipped file's sha256 (checked by
+   (or another row's, ``--ship-variant``) copied into ``DIR`` with a model card that records every shipped file's sha256 (checked by
    :mod:`sb3_pmc.safe_load` before loading; ``--rehash-shipped DIR`` re-records them in an
    existing folder and rewrites its ``MODEL_CARD.md``, running nothing else).
 
