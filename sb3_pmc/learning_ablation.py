@@ -40,6 +40,7 @@ import numpy as np
 
 from sb3_pmc.cli import run_logged
 from sb3_pmc.provenance import comment_header, provenance, write_json, write_text
+from sb3_pmc.table3_records import validation_curve
 
 ENV_ID = "FugitiveEscape-v0"
 BLOCK = "PMC-Heu"
@@ -185,20 +186,6 @@ def read_record(path: Path, key: str) -> dict[str, Any] | None:
     return record if isinstance(record, dict) and record.get("key") == key else None
 
 
-def _curve(run_dir: Path) -> dict[str, list[float]]:
-    from sb3_pmc.zoo.callbacks import read_evaluations
-
-    history = read_evaluations(run_dir / "evaluations.npz")
-    out: dict[str, list[float]] = {"env_steps": [int(s) for s in history["timesteps"]]}
-    for name, key in (
-        ("detection_rate", "detection_rate"),
-        ("team_reward", "results"),
-        ("closest_distance", "closest_distance"),
-    ):
-        out[name] = [float(np.nanmean(np.asarray(row, dtype=float))) for row in history[key]]
-    return out
-
-
 def train_one(run: Run, work: Path, conf: Path, key: str) -> dict[str, Any]:
     """Train (or resume) ``run`` and return its record."""
     name = f"{ENV_ID}-{BLOCK}"
@@ -244,7 +231,7 @@ def _run_wall_s(run_dir: Path) -> float:
 
 
 def _record(run: Run, key: str, run_dir: Path, cmd: list[str], wall: float | None) -> dict[str, Any]:
-    curve = _curve(run_dir)
+    curve = validation_curve(run_dir)
     if wall is None:  # recovered from the run folder: its own timing
         wall = _run_wall_s(run_dir)
     return {

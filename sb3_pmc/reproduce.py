@@ -231,13 +231,6 @@ def _run_one(job: TrainingJob, records: Path, n_episodes: int) -> dict[str, Any]
     rec_path = table3_records.record_path(records, job.variant, job.seed)
     record = table3_records.read_record(rec_path, job.key)
     if record is not None:
-        if "evaluated_env_steps" not in record and Path(record["evaluated_model"]).is_file():
-            # a record written before the field existed: the model here says
-            from sb3_pmc.safe_load import read_data
-
-            data = read_data(record["evaluated_model"])
-            record["evaluated_env_steps"] = int(data["num_timesteps"]) // int(data["n_agents"])
-            table3_records.write_record(records, record)
         return {**record, "from_record": str(rec_path)}
     run = run_dir_of(job.work, job.variant, job.seed)
     name = f"{ENV_ID}-{job.variant}"
@@ -253,9 +246,8 @@ def _run_one(job: TrainingJob, records: Path, n_episodes: int) -> dict[str, Any]
         run = run_dir_of(job.work, job.variant, job.seed)
     evaluated, episodes, evaluated_steps = _evaluate_run(job, run, n_episodes)
     record = table3_records.make_record(
-        job.key, job.variant, job.seed, job.n_steps, run, evaluated, episodes, wall, cmd
+        job.key, job.variant, job.seed, job.n_steps, run, evaluated, evaluated_steps, episodes, wall, cmd
     )
-    record["evaluated_env_steps"] = evaluated_steps  # where the validation-chosen model was
     table3_records.write_record(records, record)
     return {**record, "from_record": None}
 

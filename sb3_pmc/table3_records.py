@@ -121,7 +121,9 @@ def training_curve(progress_csv: Path) -> dict[str, list[float]]:
 
 
 def validation_curve(run_dir: Path) -> dict[str, list[float]]:
-    """The run's evaluations on validation episodes (env steps, detection rate, team reward)."""
+    """The run's evaluations on validation episodes: env steps, and the detection rate, team
+    reward and closest distance of each evaluation (mean over its episodes); ``{}`` for a run
+    without ``evaluations.npz``. The learning ablation's records use it too."""
     from sb3_pmc.zoo.callbacks import read_evaluations
 
     path = run_dir / "evaluations.npz"
@@ -129,7 +131,11 @@ def validation_curve(run_dir: Path) -> dict[str, list[float]]:
         return {}
     history = read_evaluations(path)
     out: dict[str, list[float]] = {"env_steps": [int(s) for s in history["timesteps"]]}
-    for name, field in (("detection_rate", "detection_rate"), ("team_reward", "results")):
+    for name, field in (
+        ("detection_rate", "detection_rate"),
+        ("team_reward", "results"),
+        ("closest_distance", "closest_distance"),
+    ):
         out[name] = [float(np.nanmean(np.asarray(row, dtype=float))) for row in history[field]]
     return out
 
@@ -141,6 +147,7 @@ def make_record(
     env_steps: int,
     run_dir: Path,
     evaluated_model: Path,
+    evaluated_env_steps: int,
     episodes: list[dict[str, Any]],
     wall_s: float,
     command: list[str],
@@ -153,6 +160,8 @@ def make_record(
     :param env_steps: env steps it was trained for.
     :param run_dir: the run folder (``progress_episodes.csv``, ``evaluations.npz``).
     :param evaluated_model: the model evaluated on Table 3's episodes.
+    :param evaluated_env_steps: the env steps that model had trained for (where the
+        validation-chosen checkpoint was).
     :param episodes: that evaluation's per-episode metrics.
     :param wall_s: training wall time (seconds; 0 for a run trained before this command).
     :param command: the training command line.
@@ -164,6 +173,7 @@ def make_record(
         "env_steps": env_steps,
         "run": str(run_dir),
         "evaluated_model": str(evaluated_model),
+        "evaluated_env_steps": evaluated_env_steps,
         "episodes": episodes,
         "training_curve": training_curve(run_dir / "progress_episodes.csv"),
         "validation_curve": validation_curve(run_dir),

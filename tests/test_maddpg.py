@@ -340,12 +340,17 @@ def test_grouped_gradient_clipping_is_per_agent():
         th.testing.assert_close(p.grad[1], b[1])  # the small one is untouched
 
 
-def test_cached_features_give_the_same_targets_as_recomputing_them():
+def _trained_model_and_batch():
+    """A small MADDPG after a few updates, and a seeded batch of its buffer."""
     venv = make_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
     model = MADDPG("MlpPolicy", venv, seed=0, learning_starts=20, batch_size=16, **SMALL)
     model.learn(12 * 30)
     np.random.seed(0)
-    data = model.replay_buffer.sample(16)
+    return model, model.replay_buffer.sample(16)
+
+
+def test_cached_features_give_the_same_targets_as_recomputing_them():
+    model, data = _trained_model_and_batch()
     assert model._frozen_shared_features()
     with th.no_grad():
         actor_nf, nf = model.critic_target.joint_features(data.next_observations)
@@ -379,11 +384,7 @@ def test_a_split_first_layer_equals_the_grouped_one_on_the_concatenated_input():
 
 def test_the_actor_step_q_equals_the_critic_on_each_agents_own_variant():
     # q_own (the split first layer) against the plain per-agent critic on the joint input
-    venv = make_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
-    model = MADDPG("MlpPolicy", venv, seed=0, learning_starts=20, batch_size=16, **SMALL)
-    model.learn(12 * 30)
-    np.random.seed(0)
-    data = model.replay_buffer.sample(16)
+    model, data = _trained_model_and_batch()
     with th.no_grad():
         features = model.critic.features(data.observations)
         fresh = model.actor.forward_joint(data.observations)
