@@ -51,10 +51,17 @@ import torch as th
 
 from fugitive_escape.config import FugitiveConfig
 from fugitive_escape.detection import certain_range
-from fugitive_escape.observation import ObservationLayout
+from fugitive_escape.observation import (
+    ObservationLayout,
+    record_exists,
+    record_position,
+    record_time,
+    record_velocity,
+)
 from fugitive_escape.terrain import get_terrain
+from fugitive_escape.world import helicopters_grounded
 from sb3_pmc.evaluate import evaluate_policy_episodes
-from sb3_pmc.teams.base import Steering, steer
+from sb3_pmc.teams.steering import Steering, steer
 
 #: First seed of the diagnostic episodes: the training callback's validation seeds
 #: (``sb3_pmc.zoo.callbacks.VALIDATION_SEED``; repeated here so that importing this module
@@ -121,9 +128,8 @@ def _max_speed(config: FugitiveConfig, ids: np.ndarray) -> np.ndarray:
 
 def _grounded(config: FugitiveConfig, t: int) -> np.ndarray:
     """``(n,)`` searchers grounded at step ``t`` (the helicopters' battery schedule)."""
-    cycle = config.helicopter_flight_steps + config.helicopter_recharge_steps
     heli = np.arange(config.n_searchers) >= config.n_search_parties
-    return heli & ((t % cycle) >= config.helicopter_flight_steps)
+    return heli & helicopters_grounded(config, t)
 
 
 # -- the filter --------------------------------------------------------------------------
@@ -176,7 +182,7 @@ def toward_targets(
     :param target: ``(R, 2)`` targets, cells.
     :param ids: ``(R,)`` agent indices (their max speeds).
     :param detour: clip the target into the map, push it out of mountains and go round a
-        mountain in the way (:class:`sb3_pmc.teams.base.Steering`, as the scripted teams do);
+        mountain in the way (:class:`sb3_pmc.teams.steering.Steering`, as the scripted teams do);
         ``False``: the straight line.
     :return: ``(R, 2)`` float32 actions.
     """
@@ -320,11 +326,12 @@ def lead_targets(
     :return: ``(mask (R,), target (R, 2) cells)``.
     """
     obs = np.asarray(obs, dtype=np.float64)
-    record = layout.denormalise_detection(layout.get(obs, "last_detection"))  # t, x, y, vx, vy
-    exists = layout.get(obs, "last_detection")[:, 0] > -0.5  # MISSING_TIME is -1
-    now = layout.get(obs, "time")[:, 0] * layout.max_timesteps
-    age = np.rint(now - record[:, 0])
-    detected_at, velocity = record[:, 1:3], record[:, 3:5]
+    normalised = layout.get(obs, "last_detection")
+    record = layout.denormalise_detection(normalised)
+    exists = record_exists(normalised)
+    now = layout.scalar(obs, "time") * layout.max_timesteps
+    age = np.rint(now - record_time(record))
+    detected_at, velocity = record_position(record), record_velocity(record)
     position = layout.get(obs, "own_position") * layout.map_size
     near = np.sqrt(((position - detected_at) ** 2).sum(axis=1)) <= radius
     mask = exists & (age <= max_age) & near

@@ -65,7 +65,14 @@ import torch
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-from fugitive_escape.observation import BASE_FIELDS, DETECTION_RECORD, MISSING_TIME, ObservationLayout
+from fugitive_escape.observation import (
+    BASE_FIELDS,
+    DETECTION_RECORD,
+    RECORD_POSITION,
+    ObservationLayout,
+    record_exists,
+    record_position,
+)
 from sb3_pmc.filters import FILTERS, BaseFilter, FilterCheckpointError, UnfinishedFitError, load_filter
 from sb3_pmc.filters.base import CHECKPOINT_FORMAT, upgrade_spec
 
@@ -77,9 +84,6 @@ GAUSSIAN_FEATURES: tuple[str, ...] = ("lambda", "dmu_x", "dmu_y", "sigma_x", "si
 LAST_DETECTION_FIELDS: tuple[str, ...] = ("last_detection", "time_since_detection")
 #: scripted actions an extractor can append for a residual actor (``prior_action``)
 PRIOR_ACTIONS: tuple[str, ...] = ("top_gaussian",)
-# Parts of a detection record, by name
-_REC_T = DETECTION_RECORD.index("t")
-_REC_XY = slice(DETECTION_RECORD.index("x"), DETECTION_RECORD.index("y") + 1)
 
 
 def _as_layout(layout: ObservationLayout | dict) -> ObservationLayout:
@@ -511,8 +515,8 @@ class FilterFeaturesExtractor(BaseFeaturesExtractor):
                 parts += [record, first[:, lay["time_since_detection"]]]
             if self._offset_scale is not None:
                 top = torch.tanh((means[:, None, 0] - own) * self._offset_scale)  # (B, A, 2)
-                missing = (record[:, _REC_T] == MISSING_TIME)[:, None, None]
-                last = torch.tanh((record[:, None, _REC_XY] - own) * self._offset_scale)
+                missing = ~record_exists(record)[:, None, None]
+                last = torch.tanh((record_position(record)[:, None] - own) * self._offset_scale)
                 parts += [top.flatten(1), torch.where(missing, torch.zeros_like(last), last).flatten(1)]
         return torch.cat(parts, dim=1)
 
@@ -553,10 +557,10 @@ class FilterFeaturesExtractor(BaseFeaturesExtractor):
         if self.append_last_detection:
             record = observations[:, lay["last_detection"]]
             if self._offset_scale is not None:
-                missing = record[:, _REC_T : _REC_T + 1] == MISSING_TIME
-                rel = torch.tanh((record[:, _REC_XY] - own) * self._offset_scale)
+                missing = ~record_exists(record, keepdims=True)
+                rel = torch.tanh((record_position(record) - own) * self._offset_scale)
                 record = record.clone()
-                record[:, _REC_XY] = torch.where(missing, torch.zeros_like(rel), rel)
+                record[:, RECORD_POSITION] = torch.where(missing, torch.zeros_like(rel), rel)
             parts += [record, observations[:, lay["time_since_detection"]]]
         if self.prior_action is not None:
             parts.append(self._prior_action(observations, mixture[1][:, 0]))
@@ -574,7 +578,7 @@ class FilterFeaturesExtractor(BaseFeaturesExtractor):
         return features[..., -self.prior_action_dim :]
 
     def _prior_action(self, observations: torch.Tensor, top_mean: torch.Tensor) -> torch.Tensor:
-        """PMC(Heu)+Highest-Prob's action (``sb3_pmc.teams.base.steer`` toward the top
+        """PMC(Heu)+Highest-Prob's action (``sb3_pmc.teams.steering.steer`` toward the top
         Gaussian's mean) for each row: ``(B, 2)``, norm at most 1."""
         lay = self.layout
         speed = observations[:, lay["identity"]] @ self._agent_speeds  # the row's agent's top speed

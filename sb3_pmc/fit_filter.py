@@ -20,9 +20,10 @@ import sys
 from pathlib import Path
 
 from sb3_pmc.cli import parse_kwargs
+from sb3_pmc.zoo.config import default_config_path
 
-#: the repository's config, next to the package (an editable install or a source checkout)
-DEFAULT_CONF = Path(__file__).resolve().parent.parent / "zoo_configs" / "filters.yml"
+#: the shipped filter config (package data: found from a wheel as from the repository)
+DEFAULT_CONF = default_config_path("filters")
 
 
 def build_parser() -> argparse.ArgumentParser:

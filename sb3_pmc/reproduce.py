@@ -10,8 +10,8 @@ Stages (each one's wall time goes into the results):
    from the paper: PMC-Heu-Lead, -Lead-SpeedNoise, -Residual) for every training seed, as
    ``python -m sb3_pmc.train`` subprocesses, ``--jobs`` at a time, one torch thread each;
    runs land in ``<work>/logs/seed_<s>/maddpg/<block>_<n>/``. Each run's model
-   (``best_model.zip``: the best on the *validation* seeds during training, never on the
-   test seeds) is evaluated on the ``--episodes`` test episodes as soon as it is trained and
+   (``best_model.zip``: the best mean team reward on the *validation* seeds during
+   training, never on the test seeds) is evaluated on the ``--episodes`` test episodes as soon as it is trained and
    a record of it is written (``--records``, :mod:`sb3_pmc.table3_records`): a run with a
    matching record is neither trained nor evaluated again, a finished run without one is
    recorded, an interrupted one resumed from its last checkpoint, so the command can be

@@ -50,7 +50,7 @@ import contextlib
 import functools
 import secrets
 import weakref
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -100,10 +100,17 @@ class _CopyWrapper(BaseParallelWrapper):
         return obs, {agent: {_RESET_INFO_KEY: info} for agent, info in infos.items()}
 
 
-def _make_copy(env_id: str, env_kwargs: dict[str, Any], copy_index: int) -> Any:
+EnvSource = str | Callable[..., ParallelEnv]
+
+
+def _build(env_id: EnvSource, env_kwargs: dict[str, Any]) -> ParallelEnv:
+    """A registered id through :func:`fugitive_escape.make`, a factory by calling it."""
+    return fugitive_escape.make(env_id, **env_kwargs) if isinstance(env_id, str) else env_id(**env_kwargs)
+
+
+def _make_copy(env_id: EnvSource, env_kwargs: dict[str, Any], copy_index: int) -> Any:
     """Constructor of copy ``copy_index`` (module level, so subprocesses can unpickle it)."""
-    env = fugitive_escape.make(env_id, **env_kwargs)
-    return supersuit.pettingzoo_env_to_vec_env_v1(_CopyWrapper(env, copy_index))
+    return supersuit.pettingzoo_env_to_vec_env_v1(_CopyWrapper(_build(env_id, env_kwargs), copy_index))
 
 
 class FugitiveVecEnv(SB3VecEnvWrapper):
@@ -114,6 +121,8 @@ class FugitiveVecEnv(SB3VecEnvWrapper):
     :param n_copies: number of copies.
     :param possible_agents: the agents of one copy, in row order.
     :param layout: the env's ``ObservationLayout`` (``None`` for envs without one).
+    :param identity_field: ``(start, stop)`` of the observation's agent-identity one-hot, as
+        the env's ``identity_field`` says (``None`` for envs without one).
     :param render_mode: the env's render mode.
     :param seed: base seed of the first ``reset()``; ``None`` draws one at random.
     """
@@ -127,6 +136,7 @@ class FugitiveVecEnv(SB3VecEnvWrapper):
         layout: ObservationLayout | None,
         render_mode: str | None,
         seed: int | None = None,
+        identity_field: tuple[int, int] | None = None,
     ) -> None:
         if venv.num_envs != n_agents * n_copies:
             raise ValueError(f"venv has {venv.num_envs} rows, expected {n_copies} x {n_agents}")
@@ -135,6 +145,7 @@ class FugitiveVecEnv(SB3VecEnvWrapper):
         self.n_copies = n_copies
         self.possible_agents = list(possible_agents)
         self.layout = layout
+        self.identity_field = identity_field
         self._render_mode = render_mode
         self._failure: str | None = None  # an error that left the subprocesses unusable
         # Subprocesses are not daemons: without a close() before exit, multiprocessing would
@@ -324,7 +335,7 @@ def make_vec_env(
     env_kwargs: dict | None = None,
     seed: int | None = None,
     num_cpus: int = 0,
-    env_id: str = "FugitiveEscape-v0",
+    env_id: EnvSource = "FugitiveEscape-v0",
 ) -> FugitiveVecEnv:
     """Build an SB3 VecEnv of ``n_copies`` copies of the env, one row per (copy, agent).
 
@@ -337,7 +348,9 @@ def make_vec_env(
         overrides it.
     :param num_cpus: 0 or 1 runs every copy in this process; more runs the copies in
         ``min(num_cpus, n_copies)`` subprocesses.
-    :param env_id: registered env id.
+    :param env_id: a registered env id (:func:`fugitive_escape.make`) or a factory of
+        PettingZoo ParallelEnvs called with ``env_kwargs`` (as SB3's ``make_vec_env`` takes
+        an id or a callable; picklable, e.g. a module-level class, for ``num_cpus > 1``).
     :return: the VecEnv.
     :raises TypeError: an argument of the wrong type (``n_copies=True``, ``seed=1.5``...).
     :raises ValueError: an int argument out of range.
@@ -348,16 +361,19 @@ def make_vec_env(
         seed = _check_int("seed", seed, 0)
     if env_kwargs is not None and not isinstance(env_kwargs, Mapping):
         raise TypeError(f"env_kwargs must be a dict or None, got {type(env_kwargs).__name__} {env_kwargs!r}")
-    if not isinstance(env_id, str):
-        raise TypeError(f"env_id must be a str, got {type(env_id).__name__} {env_id!r}")
+    if not (isinstance(env_id, str) or callable(env_id)):
+        raise TypeError(
+            f"env_id must be a registered id (str) or a ParallelEnv factory, got {type(env_id).__name__} {env_id!r}"
+        )
     env_kwargs = dict(env_kwargs or {})
     # One env here for the spaces and layout (children can't be asked); it also builds the
     # map in this process, which forked subprocesses inherit.
-    probe = fugitive_escape.make(env_id, **env_kwargs)
+    probe = _build(env_id, env_kwargs)
     possible_agents = list(probe.possible_agents)
     obs_space: spaces.Space = probe.observation_space(possible_agents[0])
     act_space: spaces.Space = probe.action_space(possible_agents[0])
     layout = getattr(probe.unwrapped, "layout", None)
+    identity_field = getattr(probe.unwrapped, "identity_field", None)
     render_mode = probe.unwrapped.render_mode
     probe.close()
 
@@ -373,6 +389,9 @@ def make_vec_env(
             layout=layout,
             render_mode=render_mode,
             seed=seed,
+            identity_field=None
+            if identity_field is None
+            else (int(identity_field[0]), int(identity_field[1])),
         )
     except BaseException:
         _close_venv(venv)  # don't leave subprocesses behind

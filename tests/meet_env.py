@@ -12,14 +12,14 @@ import gymnasium
 import numpy as np
 from pettingzoo import ParallelEnv
 
-import fugitive_escape
-
-MEET_ID = "SB3PMCTestMeet-v0"
 IDENTITY = (0, 2)
 
 
 class MeetEnv(ParallelEnv):
+    """Build VecEnvs of it with ``make_vec_env(env_id=MeetEnv)``: no registry needed."""
+
     metadata = {"name": "meet_v0", "render_modes": [], "is_parallelizable": True}
+    identity_field = IDENTITY  # where the agent one-hot is, for MADDPG
 
     def __init__(self, max_steps: int = 20, render_mode=None):
         self.possible_agents = ["walker_0", "walker_1"]
@@ -75,7 +75,3 @@ class MeetEnv(ParallelEnv):
             dict.fromkeys(agents, trunc),
             {a: dict(info) for a in agents},
         )
-
-
-if MEET_ID not in fugitive_escape.registered_ids():
-    fugitive_escape.register(MEET_ID, MeetEnv)

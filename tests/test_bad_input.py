@@ -142,3 +142,143 @@ def test_invalid_arguments_fail_at_construction_naming_the_argument(kwargs, name
 def test_invalid_render_mode():
     with pytest.raises(ValueError, match="render_mode"):
         fugitive_escape.parallel_env(render_mode="human")
+
+
+# -- configs: the training and the filter-fitting YAML follow one schema (sb3_pmc.zoo.schema) --
+def _training_value(tmp_path, key: str, text: str):
+    """``key: <text>`` through a maddpg.yml block, as ``python -m sb3_pmc.train`` reads it."""
+    from sb3_pmc.zoo.config import load_config_file, select_block, validate_hyperparams
+
+    path = tmp_path / "maddpg.yml"
+    path.write_text(f"X:\n  n_timesteps: 100\n  {key}: {text}\n")
+    return validate_hyperparams(select_block(load_config_file(path), "X", path), f"{path} [X]")[key]
+
+
+def _filter_value(tmp_path, key: str, text: str):
+    """``key: <text>`` through a filters.yml block, as ``python -m sb3_pmc.fit_filter`` reads it."""
+    from sb3_pmc.filters.fit import load_filter_config
+
+    path = tmp_path / "filters.yml"
+    path.write_text(f"pmc:\n  {key}: {text}\n")
+    return load_filter_config(path, "pmc")[key]
+
+
+def _problem(err: pytest.ExceptionInfo, key: str) -> str:
+    """What the message says after the key it names (the message must name it)."""
+    message = str(err.value)
+    assert f"'{key}': " in message, message
+    return message.split(f"'{key}': ", 1)[1]
+
+
+# the training key and the filter key with the same rule: a number >= 0; an integer >= 1
+REAL_KEYS = ("target_policy_noise", "lr")
+INT_KEYS = ("batch_size", "batch_size")
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "fast",
+        ".nan",
+        ".inf",
+        "'nan'",
+        "'inf'",
+        "'1e-3x'",
+        "' 1e-3'",
+        "'1_0e-3'",
+        "'0x10'",
+        "true",
+        "null",
+        "[0.001]",
+        "{a: 1}",
+        "-1e-3",
+    ],
+)
+def test_a_bad_number_is_refused_by_both_configs_with_the_same_message(tmp_path, text):
+    train_key, filter_key = REAL_KEYS
+    with pytest.raises(ValueError) as train_err:
+        _training_value(tmp_path, train_key, text)
+    with pytest.raises(ValueError) as filter_err:
+        _filter_value(tmp_path, filter_key, text)
+    assert str(tmp_path) in str(train_err.value) and str(tmp_path) in str(filter_err.value)
+    assert _problem(train_err, train_key) == _problem(filter_err, filter_key)
+
+
+@pytest.mark.parametrize("text", ["2.5", "'2.5'", "3e-1", "many", "true", "0", "-3", "[8]"])
+def test_a_bad_integer_is_refused_by_both_configs_with_the_same_message(tmp_path, text):
+    train_key, filter_key = INT_KEYS
+    with pytest.raises(ValueError) as train_err:
+        _training_value(tmp_path, train_key, text)
+    with pytest.raises(ValueError) as filter_err:
+        _filter_value(tmp_path, filter_key, text)
+    assert _problem(train_err, train_key) == _problem(filter_err, filter_key)
+
+
+@pytest.mark.parametrize(
+    "text", ["1e-3", "1E-3", "+1e-3", ".1e-2", "1.0e-3", "0.001", "!!float 1e-3", "'1e-3'", '"1e-3"']
+)
+def test_a_good_number_is_taken_by_both_configs_as_the_same_float(tmp_path, text):
+    train_key, filter_key = REAL_KEYS
+    taken = _training_value(tmp_path, train_key, text), _filter_value(tmp_path, filter_key, text)
+    assert taken == (0.001, 0.001) and all(type(v) is float for v in taken)
+
+
+@pytest.mark.parametrize("text", ["300", "3e2", "'3e2'", "!!float 3e2", "300.0", "3.0e+2"])
+def test_a_good_integer_is_taken_by_both_configs_as_the_same_int(tmp_path, text):
+    train_key, filter_key = INT_KEYS
+    taken = _training_value(tmp_path, train_key, text), _filter_value(tmp_path, filter_key, text)
+    assert taken == (300, 300) and all(type(v) is int for v in taken)
+
+
+def test_command_line_overrides_follow_the_same_rule():
+    # `-params target_policy_noise:1e-3` and `--params lr:1e-3` arrive as the string "1e-3"
+    from sb3_pmc.cli import parse_kwargs
+    from sb3_pmc.filters.fit import load_filter_config
+    from sb3_pmc.zoo.config import default_config_path, validate_hyperparams
+
+    overrides = parse_kwargs(["target_policy_noise:1e-3", "lr:1e-3", "batch_size:3e2"])
+    assert overrides["lr"] == "1e-3"
+    hp = validate_hyperparams(
+        {"n_timesteps": 100, **{k: overrides[k] for k in ("target_policy_noise", "batch_size")}}
+    )
+    config = load_filter_config(
+        default_config_path("filters"), "pmc", {k: overrides[k] for k in ("lr", "batch_size")}
+    )
+    assert (
+        (hp["target_policy_noise"], hp["batch_size"]) == (config["lr"], config["batch_size"]) == (0.001, 300)
+    )
+    bad = parse_kwargs(["lr:1e-3x"])["lr"]
+    with pytest.raises(ValueError, match=r"override 'lr' .*'lr': expected a number, got str '1e-3x'"):
+        load_filter_config(default_config_path("filters"), "pmc", {"lr": bad})
+    with pytest.raises(ValueError, match=r"'target_policy_noise': expected a number, got str '1e-3x'"):
+        validate_hyperparams({"n_timesteps": 100, "target_policy_noise": bad})
+
+
+def test_the_number_string_rule():
+    from sb3_pmc.zoo.schema import number_from_string
+
+    for text, value in [
+        ("1e-3", 1e-3),
+        ("-2.5E+4", -2.5e4),
+        (".5", 0.5),
+        ("3e5", 3e5),
+        ("7", 7.0),
+        ("1.", 1.0),
+    ]:
+        assert number_from_string(text) == value
+    for text in [
+        "nan",
+        "inf",
+        "-inf",
+        "infinity",
+        "1_000",
+        "0x10",
+        " 1",
+        "1 ",
+        "1e",
+        "e3",
+        "",
+        "1e-3x",
+        "1/2",
+    ]:
+        assert number_from_string(text) is None, text

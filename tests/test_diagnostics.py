@@ -11,7 +11,7 @@ import torch as th
 from fugitive_escape.config import FugitiveConfig
 from fugitive_escape.observation import ObservationLayout
 from sb3_pmc import diagnostics as dg
-from sb3_pmc.teams.base import clip_unit
+from sb3_pmc.teams.steering import clip_unit
 
 TINY = {"max_timesteps": 30}
 CONFIG = FugitiveConfig.from_kwargs(**TINY)

@@ -489,7 +489,7 @@ def test_a_saved_model_loads_while_its_checkpoint_path_holds_an_unfinished_fit(t
 def test_the_prior_action_is_the_highest_prob_rule_toward_the_top_gaussian(
     single_env, layout, checkpoint, observations
 ):
-    from sb3_pmc.teams.base import steer
+    from sb3_pmc.teams.steering import steer
 
     space = single_env.observation_space
     n_agents = layout.fields["identity"].size

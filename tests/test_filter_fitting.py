@@ -297,6 +297,9 @@ def test_overrides_from_the_command_line():
         ("pmc: {epochz: 3}", {}, "epochz"),
         ("pmc: {epochs: many}", {}, "epochs"),
         ("pmc: {lr: fast}", {}, "lr"),
+        ("pmc: {lr: 1e-3x}", {}, "lr"),
+        ("pmc: {lr: .nan}", {}, "lr"),
+        ("pmc: {}", {"lr": "nan"}, "lr"),
         ("pmc: {patience: 2.5}", {}, "patience"),
         ("pmc: {hparams: 16}", {}, "hparams"),
         ("pmc: {hparams: {hiden: 16}}", {}, "hparams.hiden"),
@@ -332,8 +335,10 @@ def test_unknown_models_and_unreadable_files(tmp_path):
     path.write_text("pmc: [1, 2\n")
     with pytest.raises(ValueError, match="not readable YAML"):
         load_filter_config(path, "pmc")
-    path.write_text("pmc: {lr: 1e-3}\n")  # PyYAML reads 1e-3 as a string; it still means 0.001
+    # PyYAML reads 1e-3 as a string; it still means 0.001 (sb3_pmc.zoo.schema, as in training)
+    path.write_text("pmc: {lr: 1e-3, epochs: 2e2}\n")
     assert load_filter_config(path, "pmc")["lr"] == 1e-3
+    assert load_filter_config(path, "pmc")["epochs"] == 200
     with pytest.raises(FileNotFoundError):
         load_filter_config(tmp_path / "missing.yml", "pmc")
 

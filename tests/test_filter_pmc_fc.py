@@ -12,7 +12,7 @@ import fugitive_escape
 from fugitive_escape.observation import ObservationLayout
 from sb3_pmc.filters import FCFilter, FilterCheckpointError, PMCFilter, PMCv1Filter, load_filter, make_filter
 from sb3_pmc.filters.mixture import mixture_nll
-from sb3_pmc.filters.pmc import HEADS
+from sb3_pmc.filters.pmc import FC_INPUT, HEADS, MOTION_INPUT, PRIOR_INPUT, SELECT_INPUT, V1_PRIOR_INPUT
 
 LAYOUT = ObservationLayout.for_config(fugitive_escape.FugitiveConfig())
 
@@ -34,6 +34,22 @@ def test_motion_model_is_constant_velocity_from_the_last_detection():
     expected = np.array([1000.0 - 15 * 20, 1200.0 + 5 * 20]) / 2428
     np.testing.assert_allclose(f["motion"][0].numpy(), expected, rtol=1e-5)
     np.testing.assert_allclose(f["t"][0].numpy(), [120 / 4320], rtol=1e-5)
+
+
+def test_input_widths_follow_the_layout_and_stay_the_published_ones():
+    fields = PMCFilter(LAYOUT).fields
+    decoded = fields.decode(fields.of(observation_with(last=(100, 1000.0, 1200.0, -15.0, 5.0), dt_steps=20)))
+    assert fields.widths == {k: v.shape[-1] for k, v in decoded.items()}
+    # the authors' (t, x0, y0), (x_hat, y_hat, dt) and all six; FC's 14 raw numbers
+    widths = [fields.width(*n) for n in (PRIOR_INPUT, MOTION_INPUT, SELECT_INPUT, V1_PRIOR_INPUT, FC_INPUT)]
+    assert widths == [3, 3, 6, 3, 14]
+    pmc, v1, fc = PMCFilter(LAYOUT, motion="mlp"), PMCv1Filter(LAYOUT), FCFilter(LAYOUT)
+    for h in HEADS:
+        assert pmc.prior.embed[h][0].in_features == 3 and pmc.motion[h][0].in_features == 3
+        assert pmc.gate[h][0].in_features == 6
+    assert PMCFilter(LAYOUT).motion[HEADS[0]].in_features == 3
+    assert (v1.prior[0].in_features, v1.motion[0].in_features, v1.confidence[0].in_features) == (3, 3, 6)
+    assert fc.encoder[0].in_features == 14
 
 
 def test_filters_take_full_observations_or_detection_fields_and_reject_others():

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
-from meet_env import IDENTITY, MEET_ID
+from meet_env import IDENTITY, MeetEnv
 from stable_baselines3.common.noise import NormalActionNoise, VectorizedActionNoise
 
 from sb3_pmc.maddpg import MADDPG, JointReplayBuffer
@@ -208,14 +208,15 @@ def test_defaults_are_maddpg_and_matd3_is_an_option():
 
 def test_learns_to_meet_within_a_small_budget():
     th.set_num_threads(1)
-    venv = make_vec_env(n_copies=8, seed=0, env_id=MEET_ID)
+    venv = make_vec_env(n_copies=8, seed=0, env_id=MeetEnv)
     noise = VectorizedActionNoise(NormalActionNoise(np.zeros(2), 0.3 * np.ones(2)), venv.num_envs)
     model = MADDPG(
         "MlpPolicy", venv, seed=0, action_noise=noise, learning_starts=500, batch_size=128, gamma=0.9,
-        learning_rate=3e-3, policy_kwargs={"identity": IDENTITY, "net_arch": [32, 32]},
+        learning_rate=3e-3, policy_kwargs={"net_arch": [32, 32]},
     )  # fmt: skip
+    assert model.policy.identity == IDENTITY  # from the env's identity_field
     model.learn(16 * 300)
-    ev = make_vec_env(n_copies=20, seed=1000, env_id=MEET_ID)
+    ev = make_vec_env(n_copies=20, seed=1000, env_id=MeetEnv)
 
     def final_distance(act) -> float:
         obs = ev.reset()
@@ -228,6 +229,52 @@ def test_learns_to_meet_within_a_small_budget():
     trained = final_distance(lambda o: model.predict(o, deterministic=True)[0])
     assert random > 0.8
     assert trained < 0.2
+
+
+class _NoIdentityMeet(MeetEnv):
+    identity_field = None
+
+
+def test_the_identity_field_comes_from_the_env_or_policy_kwargs_and_is_required():
+    venv = make_vec_env(n_copies=1, env_kwargs=TINY, seed=0)
+    model = MADDPG("MlpPolicy", venv, seed=0, **SMALL)
+    field = venv.layout.fields["identity"]
+    assert model.policy.identity == (field.start, field.start + field.size) == venv.identity_field
+    assert SMALL_NETS == {"net_arch": [16, 16]}  # the caller's policy_kwargs are left as they were
+    bare = make_vec_env(n_copies=1, seed=0, env_id=_NoIdentityMeet)
+    with pytest.raises(ValueError, match="identity_field"):
+        MADDPG("MlpPolicy", bare, seed=0, **SMALL)
+    model = MADDPG(
+        "MlpPolicy", bare, seed=0, buffer_size=6_000, policy_kwargs={**SMALL_NETS, "identity": IDENTITY}
+    )
+    assert model.policy.identity == IDENTITY
+
+
+def test_a_policy_saved_with_the_legacy_layout_kwarg_gets_the_same_identity():
+    venv = make_vec_env(n_copies=1, env_kwargs=TINY, seed=0)
+    legacy = {"n_agents": 6, "layout": venv.layout.to_dict(), **SMALL_NETS}
+    model = MADDPG("MlpPolicy", venv, seed=0, buffer_size=6_000, policy_kwargs=legacy)
+    assert model.policy.identity == venv.identity_field
+    assert "layout" not in model.policy._get_constructor_parameters()
+    with pytest.raises(ValueError, match="no identity field"):
+        MADDPG("MlpPolicy", venv, seed=0, buffer_size=6_000, policy_kwargs={"layout": {"fields": {}}})
+
+
+def test_the_algorithm_package_knows_no_env():
+    """``sb3_pmc.maddpg`` works on any env that says where its identity one-hot is."""
+    import ast
+    from pathlib import Path
+
+    import sb3_pmc.maddpg
+
+    imported = set()
+    for path in Path(sb3_pmc.maddpg.__file__).parent.glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                imported |= {a.name for a in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                imported.add(node.module)
+    assert not {m for m in imported if m.split(".")[0] == "fugitive_escape"}
 
 
 def test_learn_names_the_run_after_the_algorithm(tmp_path):

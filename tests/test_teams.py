@@ -252,6 +252,22 @@ def rollout_obs(env, seed: int, steps: int, team) -> list[np.ndarray]:
     return out
 
 
+def test_team_reads_the_env_grounding_schedule_from_the_observed_time():
+    env = fugitive_escape.parallel_env(helicopter_flight_steps=20, helicopter_recharge_steps=6)
+    team = HeuristicTeam(config_of(env), seed=0)
+    obs, _ = env.reset(seed=1)
+    ids = np.arange(N)[None]
+    seen = []
+    for _ in range(60):
+        o = np.stack([obs[a] for a in env.possible_agents])
+        grounded = team.grounded(team.decode(o[None].astype(np.float64)).t, ids)[0]
+        np.testing.assert_array_equal(grounded, env.world.grounded())
+        seen.append(grounded.any())
+        actions, _ = team.predict(o)
+        obs, *_ = env.step({a: actions[i] for i, a in enumerate(env.possible_agents)})
+    assert any(seen) and not all(seen)
+
+
 @pytest.mark.parametrize("name", TEAM_NAMES)
 def test_same_observations_and_seed_give_the_same_actions(env, name):
     stream = rollout_obs(env, 3, 60, make_team(name, env, seed=5))

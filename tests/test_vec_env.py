@@ -425,7 +425,7 @@ def test_after_an_error_inside_a_subprocess_the_vec_env_says_it_is_unusable(clos
         ({"seed": 1.5}, TypeError, "seed must be an int, got float 1.5"),  # was silently seed 1
         ({"seed": True}, TypeError, "seed must be an int, got bool"),
         ({"env_kwargs": ["max_timesteps"]}, TypeError, "env_kwargs must be a dict or None"),
-        ({"env_id": 3}, TypeError, "env_id must be a str"),
+        ({"env_id": 3}, TypeError, "env_id must be a registered id"),
     ],
 )
 def test_bad_make_vec_env_arguments_are_named(kwargs, error, message):

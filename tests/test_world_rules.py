@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 import fugitive_escape
+from fugitive_escape.world import helicopters_grounded
 
 
 def zero_actions(env):
@@ -63,6 +64,29 @@ def test_helicopter_flies_200_steps_then_is_grounded_for_40():
     # grounded steps: the detection at t in [200, 240) is impossible for the helicopter
     grounded_t = np.arange(1, 246)[~np.array(can_detect)]
     np.testing.assert_array_equal(grounded_t, np.arange(200, 240))
+
+
+def test_grounding_schedule_is_the_helicopter_state_over_a_rollout():
+    env = fugitive_escape.parallel_env(
+        max_timesteps=600, helicopter_flight_steps=30, helicopter_recharge_steps=7
+    )
+    env.reset(seed=2)
+    w, c = env.world, env.world.config
+    heli = w.is_helicopter
+    schedule, state, moved = [], [], []
+    for _ in range(100):
+        schedule.append(helicopters_grounded(c, w.t))
+        state.append(w.grounded())
+        before = w.positions.copy()
+        env.step({a: np.array([0.6, -0.6]) * (1 if w.t % 2 == 0 else -1) for a in env.agents})
+        moved.append((w.positions != before).any(axis=1))
+    schedule, state, moved = np.array(schedule), np.array(state), np.array(moved)
+    assert schedule.any() and not schedule.all()  # both phases, several cycles
+    np.testing.assert_array_equal(state, schedule[:, None] & heli)  # parties never ground
+    np.testing.assert_array_equal(moved[:, heli], ~schedule[:, None])  # grounded: stays put
+    # vectorised over steps: the same schedule
+    np.testing.assert_array_equal(helicopters_grounded(c, np.arange(100)), schedule)
+    np.testing.assert_array_equal(np.flatnonzero(schedule[:37]), np.arange(30, 37))
 
 
 def test_grounded_helicopter_does_not_detect_even_on_top_of_the_evader():

@@ -335,7 +335,11 @@ def check(block_updates: dict) -> dict:
         ({"policy_kwargs": {"net_arc": [8]}}, r"'policy_kwargs\.net_arc' \(did you mean 'net_arch'\?\)"),
         ({"batch_size": "big"}, r"'batch_size': expected an integer, got str"),
         ({"batch_size": True}, r"'batch_size': expected an integer, got bool"),
-        ({"gamma": "1e-3"}, r"'gamma': expected a number.*!!float"),
+        ({"gamma": "1e-3x"}, r"'gamma': expected a number, got str '1e-3x'"),
+        ({"gamma": "nan"}, r"'gamma': expected a number, got str 'nan'"),
+        ({"gamma": float("nan")}, r"'gamma': expected a finite number"),
+        ({"batch_size": "2.5"}, r"'batch_size': expected an integer, got str '2.5'"),
+        ({"learning_rate": "lin_1_000"}, r"'learning_rate': expected a number or lin_"),
         ({"gamma": 1.5}, r"'gamma': must be in"),
         ({"learning_rate": "lin_fast"}, r"'learning_rate': expected a number or lin_"),
         ({"policy_kwargs": {"activation_fn": "os.system"}}, r"'policy_kwargs\.activation_fn'.*allow-list"),
@@ -443,8 +447,48 @@ def test_lin_schedule_values_and_pickling():
     assert schedule(0.0) == 0.0  # end of training
     assert pickle.loads(pickle.dumps(schedule)) == schedule
     assert parse_schedule(3e-4) == 3e-4
+    assert parse_schedule("3e-4") == 3e-4  # a number string is a constant (sb3_pmc.zoo.schema)
     with pytest.raises(ValueError, match="'noise_std'"):
         parse_schedule("lin_-1", "noise_std")
+
+
+def test_numbers_written_as_strings_are_numbers(tmp_path):
+    # PyYAML reads 1e-3 and 3e5 as strings; the schema takes them as the numbers they are
+    path = tmp_path / "c.yml"
+    path.write_text(
+        "X: {n_timesteps: 3e5, gamma: 9.9e-1, tau: 5e-3, learning_rate: 1e-3, batch_size: 1.28e2,\n"
+        "    noise_type: normal, noise_std: 1e-1, train_freq: [1e0, episode]}\n"
+    )
+    raw = load_config_file(path)["X"]
+    assert isinstance(raw["learning_rate"], str)  # what PyYAML gives
+    hp = validate_hyperparams(raw, "c.yml [X]")
+    assert hp == {
+        "n_timesteps": 300_000,
+        "gamma": 0.99,
+        "tau": 0.005,
+        "learning_rate": 0.001,
+        "batch_size": 128,
+        "noise_type": "normal",
+        "noise_std": 0.1,
+        "train_freq": [1, "episode"],
+    }
+    assert type(hp["n_timesteps"]) is int and type(hp["learning_rate"]) is float
+    assert yaml.safe_load(yaml.safe_dump(hp)) == hp  # config.yml saves the numbers
+
+
+def test_the_default_configs_are_found_through_the_package():
+    from sb3_pmc import fit_filter
+    from sb3_pmc.zoo import train as zoo_train
+    from sb3_pmc.zoo.config import default_config_path
+
+    # an editable install or a source checkout: the repository's top-level zoo_configs/
+    assert default_config_path("maddpg").resolve() == (ROOT / "zoo_configs" / "maddpg.yml").resolve()
+    assert default_config_path("matd3") == default_config_path("maddpg")
+    assert default_config_path("filters").resolve() == (ROOT / "zoo_configs" / "filters.yml").resolve()
+    assert default_config_path("maddpg") == zoo_train.DEFAULT_CONF
+    assert default_config_path("filters") == fit_filter.DEFAULT_CONF
+    with pytest.raises(ValueError, match=r"no default config for 'ppo'; known: maddpg, matd3, filters"):
+        default_config_path("ppo")
 
 
 def test_env_steps_are_converted_to_sb3_units():
@@ -487,7 +531,9 @@ def test_resolve_builds_maddpg_arguments_and_matd3_preset():
 
 
 def test_the_shipped_config_has_every_paper_row():
-    path = ROOT / "zoo_configs" / "maddpg.yml"
+    from sb3_pmc.zoo.config import default_config_path
+
+    path = default_config_path("maddpg")
     blocks = load_config_file(path)
     rows = ["BaseObs", "Detections", "FC-Random", "FC-Heu", "PMC-Random", "PMC-Heu", "PMC-Heu-Lead"]
     rows += ["PMC-Heu-Lead-SpeedNoise", "PMC-Heu-Residual"]

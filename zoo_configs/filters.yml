@@ -3,7 +3,8 @@
 # Keys: hparams (constructor arguments of the architecture), epochs, batch_size, lr,
 # weight_decay, patience (epochs without a better validation NLL before stopping) and
 # val_fraction (share of the training episodes held out, whole episodes).
-# Floats need a dot or !!float: PyYAML reads a bare 1e-3 as a string.
+# A bare 1e-3 (a string to PyYAML) is read as the number wherever a number is expected
+# (sb3_pmc.zoo.schema); !!float 1e-3 works too.
 # Override from the command line: --params lr:5e-4 hparams.hidden:24 epochs:20
 
 # Adam lr 1e-3, weight decay 1e-4, batch 128 for every model, as published.

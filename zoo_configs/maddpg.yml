@@ -51,7 +51,8 @@
 # Classes are dotted paths from an allow-list (torch.nn.ReLU, torch.nn.Tanh, torch.optim.Adam,
 # sb3_pmc.extractor.FilterFeaturesExtractor, stable_baselines3.common.noise.*ActionNoise,
 # sb3_pmc.maddpg.noise.DiscreteOUActionNoise).
-# Floats need a dot or !!float: PyYAML reads a bare 1e-3 as a string.
+# A bare 1e-3 (a string to PyYAML) is read as the number wherever a number is expected
+# (sb3_pmc.zoo.schema); !!float 1e-3 works too.
 # Override from the command line: -params batch_size:256 policy_kwargs.net_arch:[32,32]
 #
 # Filter checkpoints (paths relative to the working directory) are what

@@ -80,6 +80,14 @@ class FugitiveEscapeEnv(ParallelEnv):
         self._check_known(agent)
         return gymnasium.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
 
+    @property
+    def identity_field(self) -> tuple[int, int]:
+        """``(start, stop)`` of the observation's agent-identity one-hot (row ``i`` of the
+        one-hot is ``possible_agents[i]``): how agent-generic learners such as
+        :class:`sb3_pmc.maddpg.MADDPG` tell the agents apart without knowing this env."""
+        f = self.layout.fields["identity"]
+        return (f.start, f.start + f.size)
+
     def _check_known(self, agent: str) -> None:
         if agent not in self.agent_index:
             raise ValueError(f"unknown agent {agent!r}; agents are {self.possible_agents}")

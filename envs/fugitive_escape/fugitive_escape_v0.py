@@ -48,7 +48,8 @@ PettingZoo's `OrderEnforcingWrapper` does.
 ### Observation space
 Per searcher a flat `Box(float32)`, identical for all agents, with the versioned layout of
 `fugitive_escape.observation.ObservationLayout` (always read fields by name:
-`env.layout["own_position"]`):
+`env.layout["own_position"]`; `env.identity_field` is the identity one-hot's
+`(start, stop)`, for agent-generic learners):
 
 | field | size | meaning |
 |---|---|---|
@@ -102,6 +103,7 @@ searchers with their detection ranges, the evader and recent trails;
   string arrays are refused instead of cast; `step()` after the episode ended raises
   `EpisodeOverError` for any actions (`{}` used to fail inside numpy); a negative
   `map_seed` raises a `ValueError` naming it.
+* v0, later (API only): `identity_field` property, the identity one-hot's `(start, stop)`.
 """
 
 from pettingzoo.utils.conversions import parallel_to_aec

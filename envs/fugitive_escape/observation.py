@@ -27,19 +27,85 @@ A detection record is (t / max_timesteps, x / map_size, y / map_size, vx / v_sca
 vy / v_scale) with ``v_scale`` = the evader's max speed. A record that does not exist yet
 (before the second detection) has ``t = MISSING_TIME`` (-1) and zeros elsewhere. Turn a
 normalised record back into cells and steps with :meth:`ObservationLayout.denormalise_detection`.
+
+Read a record's parts by name, normalised or not, numpy or torch: :func:`record_time`,
+:func:`record_position`, :func:`record_velocity` and :func:`record_exists`; build a raw one
+(steps and cells, as the world keeps it) with :func:`detection_record`. One-number fields
+read with :meth:`ObservationLayout.scalar`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
+ArrayT = TypeVar("ArrayT")  # a numpy array or a torch tensor
+
 OBSERVATION_VERSION = "fugitive-escape-obs-1"
+#: the time of a record that does not exist yet (every real record has t >= 0)
 MISSING_TIME = -1.0
+#: the parts of a detection record, in order
 DETECTION_RECORD = ("t", "x", "y", "vx", "vy")
+RECORD_SIZE = len(DETECTION_RECORD)
 BASE_FIELDS = ("time", "own_position", "identity", "known_hideouts", "other_searchers", "detected_now")
 DETECTION_FIELDS = ("evader_start", "last_detection", "previous_detection", "time_since_detection")
+
+
+def _record_parts(*parts: str) -> slice:
+    """The slice of the consecutive ``parts`` of a detection record."""
+    start = DETECTION_RECORD.index(parts[0])
+    if DETECTION_RECORD[start : start + len(parts)] != parts:
+        raise ValueError(f"{parts} are not consecutive parts of a record {DETECTION_RECORD}")
+    return slice(start, start + len(parts))
+
+
+#: where a record's time, position (x, y) and velocity (vx, vy) live in it
+RECORD_TIME = _record_parts("t")
+RECORD_POSITION = _record_parts("x", "y")
+RECORD_VELOCITY = _record_parts("vx", "vy")
+# halfway between a missing record's time and the earliest real one (t = 0)
+_EXISTS_ABOVE = MISSING_TIME / 2
+
+
+def record_time(record: ArrayT, keepdims: bool = False) -> ArrayT:
+    """The time of ``(..., 5)`` records (numpy or torch): ``(...)``, or ``(..., 1)`` with
+    ``keepdims``."""
+    return record[..., RECORD_TIME] if keepdims else record[..., RECORD_TIME.start]
+
+
+def record_position(record: ArrayT) -> ArrayT:
+    """The ``(..., 2)`` position (x, y) of ``(..., 5)`` records (numpy or torch)."""
+    return record[..., RECORD_POSITION]
+
+
+def record_velocity(record: ArrayT) -> ArrayT:
+    """The ``(..., 2)`` velocity (vx, vy) of ``(..., 5)`` records (numpy or torch)."""
+    return record[..., RECORD_VELOCITY]
+
+
+def record_exists(record: ArrayT, keepdims: bool = False) -> ArrayT:
+    """Whether each record of ``(..., 5)`` exists: its time is not :data:`MISSING_TIME`
+    (normalised; still negative after :meth:`ObservationLayout.denormalise_detection`).
+
+    :return: ``(...)`` booleans, or ``(..., 1)`` with ``keepdims``.
+    """
+    return record_time(record, keepdims) > _EXISTS_ABOVE
+
+
+def detection_record(t: float, position: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+    """A raw ``(5,)`` float64 record (t in steps, position in cells, velocity in cells/step).
+
+    :param t: the step of the detection.
+    :param position: ``(2,)`` the evader's position.
+    :param velocity: ``(2,)`` the evader's velocity of that step.
+    """
+    record = np.empty(RECORD_SIZE, dtype=np.float64)
+    record[RECORD_TIME] = t
+    record[RECORD_POSITION] = position
+    record[RECORD_VELOCITY] = velocity
+    return record
 
 
 @dataclass(frozen=True)
@@ -90,8 +156,8 @@ class ObservationLayout:
             ("other_searchers", 2 * (n_searchers - 1), -1.0, 1.0),
             ("detected_now", 1, 0.0, 1.0),
             ("evader_start", 2, 0.0, 1.0),
-            ("last_detection", 5, -1.0, 1.0),
-            ("previous_detection", 5, -1.0, 1.0),
+            ("last_detection", RECORD_SIZE, -1.0, 1.0),
+            ("previous_detection", RECORD_SIZE, -1.0, 1.0),
             ("time_since_detection", 1, 0.0, 1.0),
         )
         self.fields: dict[str, Field] = {}
@@ -105,6 +171,10 @@ class ObservationLayout:
         self.high = np.empty(self.size, dtype=np.float32)
         for f in self.fields.values():
             self.low[f.slice], self.high[f.slice] = f.low, f.high
+        units = {"t": max_timesteps, "x": map_size, "y": map_size, "vx": velocity_scale, "vy": velocity_scale}
+        #: ``(5,)`` what a normalised record's parts are multiplied by to be steps and cells
+        self.record_scale = np.array([units[p] for p in DETECTION_RECORD], dtype=np.float64)
+        self.record_scale.setflags(write=False)
 
     @classmethod
     def for_config(cls, config) -> ObservationLayout:
@@ -128,6 +198,14 @@ class ObservationLayout:
         """Field ``name`` of one observation or a batch (last axis is the layout)."""
         return obs[..., self[name]]
 
+    def scalar(self, obs: np.ndarray, name: str) -> np.ndarray:
+        """One-number field ``name`` of one observation or a batch, without the field axis
+        (``(...)`` from ``(..., size)``)."""
+        sl = self[name]  # a helpful KeyError for an unknown name
+        if sl.stop - sl.start != 1:
+            raise ValueError(f"observation field {name!r} holds {sl.stop - sl.start} numbers, not one")
+        return obs[..., sl.start]
+
     @property
     def base_slice(self) -> slice:
         """The base observation (everything but the detection fields)."""
@@ -138,18 +216,17 @@ class ObservationLayout:
         """The detection fields (start, last two detections, time since)."""
         return slice(self.base_size, self.size)
 
-    def record_slice(self, record: str, part: str) -> slice:
-        """Slice of one part (``t, x, y, vx, vy``) of a detection record field."""
-        base = self.fields[record].start
-        i = DETECTION_RECORD.index(part)
-        return slice(base + i, base + i + 1)
+    def detection_field(self, name: str) -> slice:
+        """The slice of detection field ``name`` within the detection fields (the
+        ``detection_slice`` of an observation)."""
+        if name not in DETECTION_FIELDS:
+            raise KeyError(f"no detection field {name!r}; detection fields: {', '.join(DETECTION_FIELDS)}")
+        s = self[name]
+        return slice(s.start - self.base_size, s.stop - self.base_size)
 
     def denormalise_detection(self, record: np.ndarray) -> np.ndarray:
         """A ``(..., 5)`` normalised record back to (t steps, x, y cells, vx, vy cells/step)."""
-        scale = np.array(
-            [self.max_timesteps, self.map_size, self.map_size, self.velocity_scale, self.velocity_scale]
-        )
-        return np.asarray(record, dtype=np.float64) * scale
+        return np.asarray(record, dtype=np.float64) * self.record_scale
 
     def to_dict(self) -> dict:
         """Everything that makes two layouts compatible (stored in datasets and checkpoints)."""
@@ -253,23 +330,19 @@ class ObservationBuilder:
         :param previous: the detection before it, or ``None``.
         """
         lay = self.layout
-        scale = np.array(
-            [lay.max_timesteps, lay.map_size, lay.map_size, lay.velocity_scale, lay.velocity_scale]
-        )
         out = np.zeros(lay.size - lay.base_size, dtype=np.float32)
-        b = lay.base_size
-        out[lay["evader_start"].start - b : lay["evader_start"].stop - b] = evader_start / lay.map_size
+        out[lay.detection_field("evader_start")] = evader_start / lay.map_size
         for name, rec in (("last_detection", last), ("previous_detection", previous)):
-            sl = lay[name]
+            sl = lay.detection_field(name)
             if rec is None:
-                out[sl.start - b] = MISSING_TIME
+                out[sl][RECORD_TIME] = MISSING_TIME  # the other parts stay 0
             else:
-                out[sl.start - b : sl.stop - b] = np.clip(rec / scale, -1.0, 1.0)
+                out[sl] = np.clip(rec / lay.record_scale, -1.0, 1.0)
         self.update_time_since(out, t, last)
         return out
 
     def update_time_since(self, fields: np.ndarray, t: int, last: np.ndarray | None) -> None:
         """Refresh only ``time_since_detection`` in detection fields built earlier (in place)."""
         lay = self.layout
-        dt = (t - last[0]) if last is not None else t
-        fields[lay["time_since_detection"].start - lay.base_size] = min(dt / lay.max_timesteps, 1.0)
+        dt = (t - record_time(last)) if last is not None else t
+        fields[lay.detection_field("time_since_detection")] = min(dt / lay.max_timesteps, 1.0)

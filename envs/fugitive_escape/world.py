@@ -22,9 +22,23 @@ from fugitive_escape.config import FugitiveConfig
 from fugitive_escape.detection import certain_range, detect
 from fugitive_escape.evader import Evader
 from fugitive_escape.metrics import EpisodeMetrics
-from fugitive_escape.observation import ObservationBuilder, ObservationLayout
+from fugitive_escape.observation import ObservationBuilder, ObservationLayout, detection_record
 from fugitive_escape.planner import get_planner, hideout_candidates
 from fugitive_escape.terrain import get_terrain
+
+
+def helicopters_grounded(config: FugitiveConfig, t: int | np.ndarray) -> bool | np.ndarray:
+    """Whether the battery schedule grounds the helicopters at step ``t`` (any shape).
+
+    Every helicopter flies ``helicopter_flight_steps`` steps from t = 0, then recharges on
+    the ground (no motion, no detection) for ``helicopter_recharge_steps``, and so on. The
+    schedule is published: the scripted teams read it too.
+
+    :param config: the domain figures.
+    :param t: the step, or an array of steps.
+    """
+    cycle = config.helicopter_flight_steps + config.helicopter_recharge_steps
+    return (t % cycle) >= config.helicopter_flight_steps
 
 
 class World:
@@ -111,9 +125,7 @@ class World:
     # -- one step ------------------------------------------------------------------------
     def grounded(self) -> np.ndarray:
         """``(n,)`` mask of helicopters grounded for recharging at the current step."""
-        c = self.config
-        cycle = c.helicopter_flight_steps + c.helicopter_recharge_steps
-        return self.is_helicopter & ((self.t % cycle) >= c.helicopter_flight_steps)
+        return self.is_helicopter & helicopters_grounded(self.config, self.t)
 
     def step(self, actions: np.ndarray) -> None:
         """Advance one step.
@@ -191,7 +203,7 @@ class World:
             and (self.camera_detected & self.camera_known_to_evader).any()
         )
         if seen.any():
-            record = np.array([self.t, *ev.position, *ev.velocity], dtype=np.float64)
+            record = detection_record(self.t, ev.position, ev.velocity)
             self.previous_detection, self.last_detection = self.last_detection, record
 
     # -- what the team sees --------------------------------------------------------------

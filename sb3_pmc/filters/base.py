@@ -39,7 +39,14 @@ from typing import Any, ClassVar
 import torch
 from torch import nn
 
-from fugitive_escape.observation import ObservationLayout
+from fugitive_escape.observation import (
+    RECORD_POSITION,
+    ObservationLayout,
+    record_exists,
+    record_position,
+    record_time,
+    record_velocity,
+)
 from sb3_pmc.filters.mixture import N_GAUSSIANS, Mixture, mixture_nll
 from sb3_pmc.provenance import atomic_write_bytes
 from sb3_pmc.version import __version__
@@ -101,21 +108,30 @@ class DetectionFields:
 
     def __init__(self, layout: ObservationLayout) -> None:
         self.layout = layout
-        base = layout.base_size
-        self.size = layout.size - base
-
-        def rel(name: str) -> slice:
-            s = layout[name]
-            return slice(s.start - base, s.stop - base)
-
+        self.size = layout.size - layout.base_size
         self._start, self._last, self._prev, self._dt = (
-            rel("evader_start"),
-            rel("last_detection"),
-            rel("previous_detection"),
-            rel("time_since_detection"),
+            layout.detection_field(name)
+            for name in ("evader_start", "last_detection", "previous_detection", "time_since_detection")
         )
         # x_hat = x_last + dt * v_last, in map units: dt is in T units, v in v_scale units
         self.motion_scale = layout.max_timesteps * layout.velocity_scale / layout.map_size
+
+        def width(s: slice) -> int:
+            return s.stop - s.start
+
+        #: the last-axis width of each entry of :meth:`decode`
+        self.widths: dict[str, int] = {
+            "t": width(self._dt),  # the record's time plus dt, or dt alone
+            "start": width(self._start),
+            "last": width(self._last),
+            "previous": width(self._prev),
+            "dt": width(self._dt),
+            "motion": width(RECORD_POSITION),
+        }
+
+    def width(self, *names: str) -> int:
+        """The width of the entries ``names`` of :meth:`decode` concatenated (a branch's input)."""
+        return sum(self.widths[n] for n in names)
 
     def of(self, x: torch.Tensor) -> torch.Tensor:
         """The detection fields of ``x``: a full observation ``(..., D)`` or the fields."""
@@ -134,10 +150,10 @@ class DetectionFields:
         last = fields[..., self._last]
         prev = fields[..., self._prev]
         dt = fields[..., self._dt]
-        has_last = last[..., :1] > -0.5  # a missing record has t = -1
-        t = torch.where(has_last, last[..., :1] + dt, dt)
-        origin = torch.where(has_last, last[..., 1:3], start)
-        velocity = torch.where(has_last, last[..., 3:5], torch.zeros_like(start))
+        has_last = record_exists(last, keepdims=True)
+        t = torch.where(has_last, record_time(last, keepdims=True) + dt, dt)
+        origin = torch.where(has_last, record_position(last), start)
+        velocity = torch.where(has_last, record_velocity(last), torch.zeros_like(start))
         motion = (origin + dt * self.motion_scale * velocity).clamp(0.0, 1.0)
         return {"t": t, "start": start, "last": last, "previous": prev, "dt": dt, "motion": motion}
 

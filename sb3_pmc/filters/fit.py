@@ -23,17 +23,20 @@ input) with Adam on the mixture NLL (:meth:`BaseFilter.training_loss`):
 
 :func:`load_filter_config` reads one block of ``zoo_configs/filters.yml`` with
 ``yaml.safe_load`` (never ``eval()``), applies ``key:value`` overrides (dotted for nested
-keys, ``hparams.hidden:24``) and checks every key, type and range.
+keys, ``hparams.hidden:24``) and checks every key, type and range with the value rules of
+:mod:`sb3_pmc.zoo.schema`, the training config's too (so ``lr: 1e-3``, which PyYAML reads as
+a string, is 0.001 in both).
 """
 
 from __future__ import annotations
 
-import contextlib
+import difflib
 import inspect
 import logging
 import math
 import re
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -48,6 +51,8 @@ from sb3_pmc.filters.base import FILTERS, BaseFilter
 from sb3_pmc.filters.metrics import evaluate_mixture
 from sb3_pmc.filters.training_data import FilterData
 from sb3_pmc.provenance import provenance
+from sb3_pmc.zoo import schema
+from sb3_pmc.zoo.schema import Param
 
 logger = logging.getLogger(__name__)
 
@@ -475,48 +480,35 @@ def _check_fit_args(epochs, batch_size, lr, weight_decay, patience, val_fraction
 
 # -- configuration -----------------------------------------------------------------------
 
-#: every key of a model block, its type, and its value when the block leaves it out
-CONFIG_KEYS: dict[str, tuple[type, Any]] = {
-    "hparams": (dict, {}),
-    "epochs": (int, 200),
-    "batch_size": (int, 128),
-    "lr": (float, 1e-3),
-    "weight_decay": (float, 1e-4),
-    "patience": (int, 20),
-    "val_fraction": (float, 0.1),
-}
-_RANGES = {
-    "epochs": (lambda v: v >= 1, ">= 1"),
-    "batch_size": (lambda v: v >= 1, ">= 1"),
-    "lr": (lambda v: v >= 0, ">= 0"),
-    "weight_decay": (lambda v: v >= 0, ">= 0"),
-    "patience": (lambda v: v >= 1, ">= 1"),
-    "val_fraction": (lambda v: 0 < v < 1, "in (0, 1)"),
+#: every key of a model block: its check (:mod:`sb3_pmc.zoo.schema`, the rules of the training
+#: config too) and its value when the block leaves it out
+CONFIG_KEYS: dict[str, Param] = {
+    "hparams": Param(schema.mapping, {}, "constructor arguments of the architecture"),
+    "epochs": Param(schema.integer(1), 200, "maximum number of epochs"),
+    "batch_size": Param(schema.integer(1), 128, "rows per Adam step"),
+    "lr": Param(schema.real(0.0), 1e-3, "Adam learning rate"),
+    "weight_decay": Param(schema.real(0.0), 1e-4, "Adam weight decay"),
+    "patience": Param(schema.integer(1), 20, "epochs without a better validation NLL before stopping"),
+    "val_fraction": Param(
+        schema.real(0.0, 1.0, lo_open=True, hi_open=True), 0.1, "share of the episodes held out"
+    ),
 }
 
 
-def _coerce(where: str, key: str, value: Any, kind: type) -> Any:
-    """``value`` as ``kind``, or a ValueError naming ``key``; numbers read from YAML strings.
+def _checked(where: str, key: str, value: Any, check: schema.Checker) -> Any:
+    """``check(value, key)``, its error prefixed with ``where`` (the file and block, or the override)."""
+    try:
+        return check(value, key)
+    except ValueError as err:
+        raise ValueError(f"{where}: {err}") from None
 
-    PyYAML reads ``1e-3`` (no dot) as a string, so a float key accepts a string that
-    ``float()`` parses; nothing is ever evaluated.
-    """
-    if kind is float:
-        if isinstance(value, str):
-            with contextlib.suppress(ValueError):
-                value = float(value)
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-            raise ValueError(
-                f"{where}: {key!r} must be a finite number, got {type(value).__name__} {value!r}"
-            )
-        return float(value)
-    if kind is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ValueError(f"{where}: {key!r} must be an integer, got {type(value).__name__} {value!r}")
-        return value
-    if not isinstance(value, kind):
-        raise ValueError(f"{where}: {key!r} must be a {kind.__name__}, got {type(value).__name__} {value!r}")
-    return value
+
+def _check_key(where: str, key: Any, allowed: Mapping[str, Any]) -> None:
+    """Refuse ``key`` outside ``allowed``, naming the closest allowed one (the schema's rule)."""
+    try:
+        schema.check_keys({key: None}, allowed, "")
+    except ValueError as err:
+        raise ValueError(f"{where}: {err}") from None
 
 
 def _hparam_spec(model: str) -> tuple[dict[str, inspect.Parameter], bool]:
@@ -544,11 +536,12 @@ def _check_hparams(
             if var_kw:
                 out[key] = value
                 continue
-            raise ValueError(f"{at}: unknown key {name!r} for filter {model!r}; known: {sorted(named)}")
-        default = named[key].default
+            close = difflib.get_close_matches(key, sorted(named), n=1, cutoff=0.6)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ValueError(f"{at}: unknown key {name!r}{hint} for filter {model!r}; known: {sorted(named)}")
         # the default's type is the argument's type (int, float, bool, str); others pass as is
-        kind = type(default) if isinstance(default, bool | int | float | str) else None
-        out[key] = _coerce(at, name, value, kind) if kind is not None else value
+        check = schema.checker_for_default(named[key].default)
+        out[key] = _checked(at, name, value, check) if check is not None else value
         choices = FILTERS[model].hparam_choices.get(key)
         if choices is not None and out[key] not in choices:
             raise ValueError(
@@ -563,9 +556,9 @@ def _check_hparams(
 def _apply_override(config: dict[str, Any], key: str, value: Any, where: str) -> None:
     head, dot, rest = key.partition(".")
     if head not in CONFIG_KEYS:
-        raise ValueError(f"{where}: unknown key {key!r}; known: {sorted(CONFIG_KEYS)}")
+        _check_key(where, key, CONFIG_KEYS)
     if dot:
-        if CONFIG_KEYS[head][0] is not dict or "." in rest or not rest:
+        if head != "hparams" or "." in rest or not rest:
             raise ValueError(f"{where}: {key!r} is not a valid dotted key (only hparams.<name> nests)")
         config[head] = {**config[head], rest: value}
     elif head == "hparams" and isinstance(value, dict):
@@ -623,15 +616,14 @@ def load_filter_config(
         raise ValueError(f"{where}: expected a mapping of settings, got {type(block).__name__}")
 
     config = {
-        key: (dict(default) if isinstance(default, dict) else default)
-        for key, (_, default) in CONFIG_KEYS.items()
+        key: (dict(param.default) if isinstance(param.default, dict) else param.default)
+        for key, param in CONFIG_KEYS.items()
     }
     for key, value in block.items():
-        if key not in CONFIG_KEYS:
-            raise ValueError(f"{where}: unknown key {key!r}; known: {sorted(CONFIG_KEYS)}")
-        if CONFIG_KEYS[key][0] is dict and not isinstance(value, dict):
-            raise ValueError(f"{where}: {key!r} must be a mapping, got {type(value).__name__} {value!r}")
-        config[key] = dict(value) if isinstance(value, dict) else value
+        _check_key(where, key, CONFIG_KEYS)
+        if key == "hparams":  # checked here: overrides merge into it
+            value = _checked(where, key, value, schema.mapping)
+        config[key] = value
     source = dict.fromkeys(CONFIG_KEYS, where)  # where each value came from, for the errors
     hsource: dict[str, str] = {}
     for key, value in (overrides or {}).items():
@@ -646,9 +638,7 @@ def load_filter_config(
         else:
             source[head] = origin
 
-    for key, (kind, _) in CONFIG_KEYS.items():
-        config[key] = _coerce(source[key], key, config[key], kind)
-        if key in _RANGES and not _RANGES[key][0](config[key]):
-            raise ValueError(f"{source[key]}: {key!r} must be {_RANGES[key][1]}, got {config[key]!r}")
+    for key, param in CONFIG_KEYS.items():
+        config[key] = _checked(source[key], key, config[key], param.check)
     config["hparams"] = _check_hparams(where, model, config["hparams"], hsource)
     return config

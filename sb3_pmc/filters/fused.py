@@ -24,7 +24,7 @@ import torch
 from torch import nn
 
 from sb3_pmc.filters.mixture import Mixture, mixture_means, mixture_sigmas, mixture_weights
-from sb3_pmc.filters.pmc import HEADS, SHARED_GATE, PMCFilter
+from sb3_pmc.filters.pmc import HEADS, PRIOR_INPUT, SELECT_INPUT, SHARED_GATE, PMCFilter
 
 
 class FusedPMC(nn.Module):
@@ -55,10 +55,12 @@ class FusedPMC(nn.Module):
             gate2 = [model.gate[g][2] for g in gates]
             motion = [model.motion[x] for x in HEADS]
             n1 = 3 * h + self.n_gates * h + 3 * h
-            w1 = torch.zeros(6, n1)
-            w1[:3, : 3 * h] = torch.cat([lin.weight.T for lin in prior1], dim=1)  # (t, x0, y0)
+            # select is the prior's inputs (t, x0, y0), then the motion branch's
+            n_prior = model.fields.width(*PRIOR_INPUT)
+            w1 = torch.zeros(model.fields.width(*SELECT_INPUT), n1)
+            w1[:n_prior, : 3 * h] = torch.cat([lin.weight.T for lin in prior1], dim=1)
             w1[:, 3 * h : 3 * h + self.n_gates * h] = torch.cat([lin.weight.T for lin in gate1], dim=1)
-            w1[3:, 3 * h + self.n_gates * h :] = torch.cat([lin.weight.T for lin in motion], dim=1)
+            w1[n_prior:, 3 * h + self.n_gates * h :] = torch.cat([lin.weight.T for lin in motion], dim=1)
             b1 = torch.cat([lin.bias for lin in (*prior1, *gate1, *motion)])
             # a softmax over two logits is a sigmoid of their difference: one column per gate
             gate_diff = [(lin.weight[0] - lin.weight[1])[:, None] for lin in gate2]

@@ -73,6 +73,16 @@ from sb3_pmc.filters.mixture import N_GAUSSIANS, Mixture, MixtureDecoder, check_
 HEADS: tuple[str, ...] = ("weights", "means", "sigmas")
 #: the gate's key in ``gate`` when one gate serves every head (``gate="scalar"``)
 SHARED_GATE = "all"
+#: what each branch reads of :meth:`DetectionFields.decode`, in order (the input widths
+#: follow): the prior ``(t, x0, y0)`` (the authors' ``prior_input``), the motion branch
+#: ``(x_hat, y_hat, dt)`` (``dynamic_input``) and the gates all six (``sel_input``)
+PRIOR_INPUT: tuple[str, ...] = ("t", "start")
+MOTION_INPUT: tuple[str, ...] = ("motion", "dt")
+SELECT_INPUT: tuple[str, ...] = PRIOR_INPUT + MOTION_INPUT
+#: PMC v1's prior reads ``(x0, y0, t)``
+V1_PRIOR_INPUT: tuple[str, ...] = ("start", "t")
+#: FC reads ``(t, x0, y0, last two records (t, x, y, vx, vy), dt)``
+FC_INPUT: tuple[str, ...] = ("t", "start", "last", "previous", "dt")
 PMC_CHOICES: dict[str, tuple] = {
     "means": ("clip", "sigmoid"),
     "sigma": ("exp", "softplus"),
@@ -86,14 +96,15 @@ class PriorNetwork(nn.Module):
     """The authors' ``MixtureDensityMLP`` on ``(t, x0, y0)``: one embedding per head, and
     heads of its own for its auxiliary NLL (unbounded means, as theirs).
 
+    :param in_dim: width of its input (3: ``t, x0, y0``).
     :param hidden: width of the embeddings.
     :param n_gaussians: mixture components.
     """
 
-    def __init__(self, hidden: int, n_gaussians: int) -> None:
+    def __init__(self, in_dim: int, hidden: int, n_gaussians: int) -> None:
         super().__init__()
         # Linear -> ReLU -> Linear: the embedding ends linear, the head starts with the ReLU
-        self.embed = nn.ModuleDict({h: mlp(3, hidden, hidden, layers=1) for h in HEADS})
+        self.embed = nn.ModuleDict({h: mlp(in_dim, hidden, hidden, layers=1) for h in HEADS})
         self.decoder = MixtureDecoder(hidden, n_gaussians, means="linear", sigmas="exp")
 
     def embeddings(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -148,22 +159,24 @@ class PMCFilter(BaseFilter):
             hidden=hidden, means=means, sigma=sigma, gate=gate, motion=motion, prior_nll=prior_nll
         )
         self.prior_nll = prior_nll
-        self.prior = PriorNetwork(hidden, n_gaussians)
+        width = self.fields.width
+        self.prior = PriorNetwork(width(*PRIOR_INPUT), hidden, n_gaussians)
         if motion == "linear":
-            self.motion = nn.ModuleDict({h: nn.Linear(3, hidden) for h in HEADS})
+            self.motion = nn.ModuleDict({h: nn.Linear(width(*MOTION_INPUT), hidden) for h in HEADS})
         else:
-            self.motion = nn.ModuleDict({h: mlp(3, hidden, hidden) for h in HEADS})
+            self.motion = nn.ModuleDict({h: mlp(width(*MOTION_INPUT), hidden, hidden) for h in HEADS})
         # Linear(6, hidden) -> ReLU -> Linear(hidden, 2), then a softmax over the two
         gate_keys = HEADS if gate == "per_head" else (SHARED_GATE,)
-        self.gate = nn.ModuleDict({g: mlp(6, hidden, 2, layers=1) for g in gate_keys})
+        self.gate = nn.ModuleDict({g: mlp(width(*SELECT_INPUT), hidden, 2, layers=1) for g in gate_keys})
         self.decoder = MixtureDecoder(hidden, n_gaussians, means=means, sigmas=sigma)
 
     def inputs(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         """The authors' three inputs: ``prior (t, x0, y0)``, ``motion (x_hat, y_hat, dt)``
         and ``select`` (all six, for the gates)."""
         f = self.fields.decode(self.fields.of(x))
-        prior = torch.cat([f["t"], f["start"]], dim=-1)
-        motion = torch.cat([f["motion"], f["dt"]], dim=-1)
+        prior = torch.cat([f[k] for k in PRIOR_INPUT], dim=-1)
+        motion = torch.cat([f[k] for k in MOTION_INPUT], dim=-1)
+        # SELECT_INPUT: the prior's inputs, then the motion branch's
         return {"prior": prior, "motion": motion, "select": torch.cat([prior, motion], dim=-1)}
 
     def gates(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -217,17 +230,18 @@ class PMCv1Filter(BaseFilter):
     def __init__(self, layout: ObservationLayout, hidden: int = 16, n_gaussians: int = N_GAUSSIANS) -> None:
         super().__init__(layout, n_gaussians)
         self.hparams["hidden"] = hidden
-        self.prior = mlp(3, hidden, hidden)
-        self.motion = mlp(3, hidden, hidden)
-        self.confidence = mlp(6, hidden, 2)
+        width = self.fields.width
+        self.prior = mlp(width(*V1_PRIOR_INPUT), hidden, hidden)
+        self.motion = mlp(width(*MOTION_INPUT), hidden, hidden)
+        self.confidence = mlp(width(*SELECT_INPUT), hidden, 2)
         self.decoder = MixtureDecoder(hidden, n_gaussians)
 
     def embed(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The fused embedding ``G`` and ``alpha`` (weight of the prior), from observations."""
         f = self.fields.decode(self.fields.of(x))
-        prior = self.prior(torch.cat([f["start"], f["t"]], dim=-1))
-        motion = self.motion(torch.cat([f["motion"], f["dt"]], dim=-1))
-        inputs = torch.cat([f["t"], f["start"], f["motion"], f["dt"]], dim=-1)
+        prior = self.prior(torch.cat([f[k] for k in V1_PRIOR_INPUT], dim=-1))
+        motion = self.motion(torch.cat([f[k] for k in MOTION_INPUT], dim=-1))
+        inputs = torch.cat([f[k] for k in SELECT_INPUT], dim=-1)
         alpha = torch.softmax(self.confidence(inputs), dim=-1)[..., :1]
         return alpha * prior + (1.0 - alpha) * motion, alpha
 
@@ -259,10 +273,10 @@ class FCFilter(BaseFilter):
         super().__init__(layout, n_gaussians)
         check_mode("means", means, self.hparam_choices["means"])
         self.hparams.update(hidden=hidden, means=means)
-        self.encoder = mlp(14, hidden, hidden)
+        self.encoder = mlp(self.fields.width(*FC_INPUT), hidden, hidden)
         self.decoder = MixtureDecoder(hidden, n_gaussians, means=means)
 
     def forward(self, x: torch.Tensor) -> Mixture:
         f = self.fields.decode(self.fields.of(x))
-        raw = torch.cat([f["t"], f["start"], f["last"], f["previous"], f["dt"]], dim=-1)
+        raw = torch.cat([f[k] for k in FC_INPUT], dim=-1)
         return self.decoder(torch.relu(self.encoder(raw)))

@@ -183,13 +183,17 @@ class MADDPG(TD3):
             raise ValueError(
                 f"the VecEnv has {self.n_envs} rows, not a whole number of copies of {self.n_agents} agents"
             )
+        # SB3 keeps the caller's dict: fill in a copy, so one dict can build several models
+        self.policy_kwargs = dict(self.policy_kwargs)
         if "layout" not in self.policy_kwargs and "identity" not in self.policy_kwargs:
-            layout = self._env_attr("layout")
-            if layout is None:
+            # the env says where its agent-identity one-hot is; nothing else of it is read here
+            identity = self._env_attr("identity_field")
+            if identity is None:
                 raise ValueError(
-                    "the env has no observation layout: pass policy_kwargs=dict(identity=(start, stop))"
+                    "the env has no identity_field (its agent-identity one-hot): pass "
+                    "policy_kwargs=dict(identity=(start, stop))"
                 )
-            self.policy_kwargs["layout"] = layout.to_dict()
+            self.policy_kwargs["identity"] = (int(identity[0]), int(identity[1]))
         self.policy_kwargs.setdefault("n_agents", self.n_agents)
         self.policy_kwargs.setdefault("n_critics", 1)
         if self.replay_buffer_class is None:

@@ -26,8 +26,6 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.td3.policies import TD3Policy
 from torch import nn
 
-from fugitive_escape.observation import ObservationLayout
-
 OUTPUT_INIT = 3e-3
 
 
@@ -388,11 +386,12 @@ class MADDPGPolicy(TD3Policy):
         yes, unlike TD3: our extractors have no trainable parameters, so the features of a
         batch are computed once and the frozen filter is stored twice instead of four times).
     :param n_agents: agents per env copy (set by :class:`MADDPG` from the env).
-    :param layout: the env's observation layout (``ObservationLayout.to_dict()``), for the
-        agent identity field; set by :class:`MADDPG` from the env.
+    :param layout: legacy: models saved before ``identity`` was set from the env's
+        ``identity_field`` carry the Fugitive Escape layout's ``to_dict()`` here; only its
+        identity field is read. New models leave it ``None``.
     :param share_parameters: one actor (and one critic per twin) for all agents.
-    :param identity: ``(start, stop)`` of the one-hot agent identity in the observation, for
-        envs without an :class:`ObservationLayout` (else read from ``layout``).
+    :param identity: ``(start, stop)`` of the one-hot agent identity in the observation (set
+        by :class:`MADDPG` from the env's ``identity_field``).
     :param critic_input: ``"concat"`` (every agent's features, the paper's critic input) or
         ``"compact"`` (each shared field once; see :class:`CentralCritic`).
     """
@@ -421,13 +420,10 @@ class MADDPGPolicy(TD3Policy):
             raise ValueError(f"critic_input must be one of {', '.join(CRITIC_INPUTS)}, got {critic_input!r}")
         self.critic_input = critic_input
         if n_agents is None or (layout is None and identity is None):
-            raise ValueError(
-                "MADDPGPolicy needs n_agents and a layout or identity (MADDPG sets them from the env)"
-            )
-        self.n_agents, self.layout, self.share_parameters = n_agents, layout, share_parameters
+            raise ValueError("MADDPGPolicy needs n_agents and identity (MADDPG sets them from the env)")
+        self.n_agents, self.share_parameters = n_agents, share_parameters
         if identity is None:
-            field = ObservationLayout.from_dict(layout)["identity"]
-            identity = (field.start, field.stop)
+            identity = _legacy_identity(layout)
         if identity[1] - identity[0] != n_agents:
             raise ValueError(f"the identity field {identity} must be a one-hot over the {n_agents} agents")
         self.identity = (int(identity[0]), int(identity[1]))
@@ -452,7 +448,6 @@ class MADDPGPolicy(TD3Policy):
         data = super()._get_constructor_parameters()
         data.update(
             n_agents=self.n_agents,
-            layout=self.layout,
             share_parameters=self.share_parameters,
             identity=self.identity,
             critic_input=self.critic_input,
@@ -473,6 +468,15 @@ class MADDPGPolicy(TD3Policy):
             critic_input=self.critic_input,
             **kwargs,
         ).to(self.device)
+
+
+def _legacy_identity(layout: dict) -> tuple[int, int]:
+    """The identity field of a saved layout dict (``{"fields": {"identity": [start, size]}}``)."""
+    try:
+        start, size = layout["fields"]["identity"]
+    except (KeyError, TypeError, ValueError):
+        raise ValueError(f"the saved policy's layout has no identity field: {layout!r}") from None
+    return (int(start), int(start) + int(size))
 
 
 MlpPolicy = MADDPGPolicy

@@ -12,11 +12,12 @@ from collections.abc import Mapping
 from typing import Any
 
 from fugitive_escape.config import FugitiveConfig
-from sb3_pmc.teams.base import ScriptedTeam, Steering, TeamObservation, dict_policy
+from sb3_pmc.teams.base import ScriptedTeam, TeamObservation, dict_policy
 from sb3_pmc.teams.eed import EEDTeam
 from sb3_pmc.teams.filter_guided import FilterGuidedTeam
 from sb3_pmc.teams.heuristic import HeuristicTeam, intercept_point
 from sb3_pmc.teams.random_team import RandomTeam
+from sb3_pmc.teams.steering import Steering
 
 TEAMS: dict[str, type[ScriptedTeam]] = {
     "random": RandomTeam,

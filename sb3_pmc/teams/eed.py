@@ -30,7 +30,9 @@ from __future__ import annotations
 import numpy as np
 
 from fugitive_escape.config import FugitiveConfig
-from sb3_pmc.teams.base import ScriptedTeam, TeamObservation, clip_unit, unit
+from fugitive_escape.observation import RECORD_SIZE, record_position, record_time, record_velocity
+from sb3_pmc.teams.base import ScriptedTeam, TeamObservation
+from sb3_pmc.teams.steering import clip_unit, unit
 
 _EPS = 1e-9
 
@@ -90,7 +92,7 @@ class EEDTeam(ScriptedTeam):
         n = self.n_agents
         self.repulsion_radius = np.full(n_copies, self.radius_start)
         self.velocity = np.zeros((n_copies, n, 2))  # previous action, units of v_max
-        self.personal = np.zeros((n_copies, n, 5))  # own latest detection (t, x, y, vx, vy)
+        self.personal = np.zeros((n_copies, n, RECORD_SIZE))  # own latest detection (t, x, y, vx, vy)
         self.has_personal = np.zeros((n_copies, n), dtype=bool)
         self.seen_time = np.full(n_copies, -1.0)
 
@@ -104,10 +106,11 @@ class EEDTeam(ScriptedTeam):
     def _act(self, obs: TeamObservation, ids: np.ndarray, speed: np.ndarray) -> np.ndarray:
         pos = obs.position
         n_copies, n = ids.shape
-        new = obs.has_last & (obs.last[:, 0] > self.seen_time + 0.5)
-        self.seen_time = np.where(new, obs.last[:, 0], self.seen_time)
+        last_t = record_time(obs.last)
+        new = obs.has_last & (last_t > self.seen_time + 0.5)
+        self.seen_time = np.where(new, last_t, self.seen_time)
         # tracked: a fresh detection after the start camera's (searchers or cameras)
-        tracked = new & (obs.last[:, 0] > 0.5)
+        tracked = new & (last_t > 0.5)
         r = np.where(
             tracked,
             np.maximum(self.radius_min, self.repulsion_radius * self.radius_shrink),
@@ -115,13 +118,15 @@ class EEDTeam(ScriptedTeam):
         )
         self.repulsion_radius = r
         mine = obs.detected_now & new[:, None]
-        self.personal[mine] = np.broadcast_to(obs.last[:, None], (n_copies, n, 5))[mine]
+        self.personal[mine] = np.broadcast_to(obs.last[:, None], self.personal.shape)[mine]
         self.has_personal |= mine
 
         st = self.steering
         global_best = np.where(obs.has_last[:, None], self._extrapolate(obs.last, obs.t), obs.evader_start)
         global_best = st.reachable(global_best)
-        personal = st.reachable(self._extrapolate(self.personal.reshape(-1, 5), np.repeat(obs.t, n)))
+        personal = st.reachable(
+            self._extrapolate(self.personal.reshape(-1, RECORD_SIZE), np.repeat(obs.t, n))
+        )
         personal = np.where(self.has_personal[..., None], personal.reshape(pos.shape), global_best[:, None])
         # attraction heads for each best via a mountain detour when the line is blocked
         flat = pos.reshape(-1, 2)
@@ -148,5 +153,5 @@ class EEDTeam(ScriptedTeam):
 
     def _extrapolate(self, record: np.ndarray, t: np.ndarray) -> np.ndarray:
         """``(R, 2)`` records ``(t, x, y, vx, vy)`` extrapolated to step ``t + 1`` (capped)."""
-        h = np.clip(t + 1 - record[:, 0], 0, self.extrapolation_cap)
-        return record[:, 1:3] + record[:, 3:5] * h[:, None]
+        h = np.clip(t + 1 - record_time(record), 0, self.extrapolation_cap)
+        return record_position(record) + record_velocity(record) * h[:, None]

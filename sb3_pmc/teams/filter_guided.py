@@ -18,7 +18,8 @@ import numpy as np
 import torch
 
 from fugitive_escape.config import FugitiveConfig
-from sb3_pmc.teams.base import ScriptedTeam, TeamObservation, steer
+from sb3_pmc.teams.base import ScriptedTeam, TeamObservation
+from sb3_pmc.teams.steering import steer
 
 
 class FilterGuidedTeam(ScriptedTeam):

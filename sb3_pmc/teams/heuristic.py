@@ -22,7 +22,7 @@ two detections, shared by all rows) and switches every searcher between:
 
 Every target is clipped into the map and pushed out of mountains, and a straight line that
 crosses a mountain is replaced by a detour via one of its corners
-(:class:`sb3_pmc.teams.base.Steering`). The helicopter uses the same logic at its speed,
+(:class:`sb3_pmc.teams.steering.Steering`). The helicopter uses the same logic at its speed,
 with wider spiral legs. All geometry is vector maths (no angles), so headings of +-pi/2 or
 +-pi and searchers slower than the evader need no special cases.
 """
@@ -32,7 +32,9 @@ from __future__ import annotations
 import numpy as np
 
 from fugitive_escape.config import FugitiveConfig
-from sb3_pmc.teams.base import ScriptedTeam, TeamObservation, steer, unit
+from fugitive_escape.observation import record_position, record_time, record_velocity
+from sb3_pmc.teams.base import ScriptedTeam, TeamObservation
+from sb3_pmc.teams.steering import steer, unit
 
 MODE_RANDOM, MODE_FIRST, MODE_TRACK, MODE_SEARCH = 0, 1, 2, 3
 MODE_NAMES = ("random_spiral", "first_detection", "track", "search")
@@ -186,19 +188,20 @@ class HeuristicTeam(ScriptedTeam):
             self._needs_centre[c] = False
 
         # new team detections (the record's time changed); t = 0 is the start camera
-        new = obs.has_last & (obs.last[:, 0] > self.seen_time + 0.5)
-        self.seen_time = np.where(new, obs.last[:, 0], self.seen_time)
-        real = new & (obs.last[:, 0] > 0.5)
+        last_t = record_time(obs.last)
+        new = obs.has_last & (last_t > self.seen_time + 0.5)
+        self.seen_time = np.where(new, last_t, self.seen_time)
+        real = new & (last_t > 0.5)
         self.n_detections += real
         first = real & (self.n_detections == 1)
         later = real & (self.n_detections > 1)
         self.mode[first] = MODE_FIRST
-        self.first_point[first] = obs.last[first, 1:3]
+        self.first_point[first] = record_position(obs.last)[first]
         self.mode[later] = MODE_TRACK
 
         velocity = self.velocity_estimate(obs)
         age = obs.age
-        p = obs.last[:, 1:3]
+        p = record_position(obs.last)
         # the evader now and at the next step (when the team's move is judged), extrapolated
         # at constant velocity over at most extrapolation_cap steps
         horizon = np.minimum(np.where(np.isfinite(age), age, 0.0), self.extrapolation_cap)
@@ -257,11 +260,12 @@ class HeuristicTeam(ScriptedTeam):
 
         :param obs: the decoded observations.
         """
-        v = obs.last[:, 3:5].copy()
-        dt = obs.last[:, 0] - obs.previous[:, 0]
+        v = record_velocity(obs.last).copy()
+        dt = record_time(obs.last) - record_time(obs.previous)
         still = (np.abs(v).sum(-1) < _EPS) & obs.has_previous & (dt > 0.5)
         if still.any():
-            v[still] = (obs.last[still, 1:3] - obs.previous[still, 1:3]) / dt[still, None]
+            moved = record_position(obs.last)[still] - record_position(obs.previous)[still]
+            v[still] = moved / dt[still, None]
         direction, norm = unit(v)
         return direction * np.minimum(norm, self.config.evader_max_speed)[:, None]
 

@@ -167,7 +167,8 @@ class CheckpointCallback(_EveryEnvSteps):
 
 
 class EvalCallback(_EveryEnvSteps):
-    """Evaluate every ``eval_freq`` env steps on fixed episodes; keep the best model.
+    """Evaluate every ``eval_freq`` env steps on fixed episodes; keep the best model (the
+    highest mean team reward, as SB3's ``EvalCallback``; the detection rate is logged too).
 
     :param eval_freq: env steps between evaluations.
     :param n_eval_episodes: episodes per evaluation (seeds ``seed .. seed + n - 1``).

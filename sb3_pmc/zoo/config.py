@@ -6,7 +6,13 @@ keys starting with ``_`` only hold YAML anchors and are not blocks. It is read w
 ``yaml.safe_load`` and never passed to ``eval()``: every key is checked against
 :data:`HYPERPARAMS` (an unknown key, a typo or a wrong type is a :class:`ValueError` that
 names the key and suggests the closest allowed one), and classes are named by dotted path
-and imported only if the path is in :data:`ALLOWED_CLASSES`.
+and imported only if the path is in :data:`ALLOWED_CLASSES`. Values follow the rules of
+:mod:`sb3_pmc.zoo.schema`, shared with the filter-fitting config (numbers, integers,
+booleans; a number written as a string, such as PyYAML's ``1e-3``, is that number).
+
+The default files ship inside the package (``sb3_pmc.zoo_configs``, the repository's
+top-level ``zoo_configs/`` folder); :func:`default_config_path` finds them, in a source
+checkout, an editable install or a wheel alike.
 
 Units: ``n_timesteps``, ``learning_starts``, ``buffer_size`` and ``train_freq`` are *env
 steps* (one step of one env copy). :func:`resolve` converts them: the first three times
@@ -29,7 +35,7 @@ from __future__ import annotations
 import copy
 import difflib
 import importlib
-import math
+import importlib.resources
 import os
 import re
 from collections.abc import Callable, Mapping, Sequence
@@ -39,6 +45,21 @@ from typing import Any
 
 import numpy as np
 import yaml
+
+from sb3_pmc.zoo.schema import (
+    Param,
+    boolean,
+    check_keys,
+    choice,
+    fail,
+    int_list,
+    integer,
+    number,
+    number_from_string,
+    optional,
+    real,
+    type_name,
+)
 
 #: Dotted class paths a config may name, and what each may be used for.
 ALLOWED_CLASSES: dict[str, str] = {
@@ -102,83 +123,20 @@ class LinearSchedule:
 
 
 # -- value checkers: (value, key) -> normalised value, or ValueError naming the key ----------
-def _fail(key: str, problem: str) -> ValueError:
-    return ValueError(f"{key!r}: {problem}")
-
-
-def _type_name(value: Any) -> str:
-    return "null" if value is None else type(value).__name__
-
-
-def _number(value: Any, key: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        hint = ""
-        if isinstance(value, str) and re.fullmatch(r"[-+]?\d+(\.\d*)?[eE][-+]?\d+", value.strip()):
-            # PyYAML reads 1e-3 (no dot) as a string
-            hint = f" (PyYAML reads {value!r} as a string: write !!float {value} or put a dot in it)"
-        raise _fail(key, f"expected a number, got {_type_name(value)} {value!r}{hint}")
-    if not math.isfinite(value):
-        raise _fail(key, f"expected a finite number, got {value!r}")
-    return float(value)
-
-
-def _int(minimum: int) -> Callable[[Any, str], int]:
-    def check(value: Any, key: str) -> int:
-        # !!float 3e5 is a float: accept whole numbers written that way (zoo style)
-        if isinstance(value, float) and value.is_integer():
-            value = int(value)
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise _fail(key, f"expected an integer, got {_type_name(value)} {value!r}")
-        if value < minimum:
-            raise _fail(key, f"must be >= {minimum}, got {value}")
-        return value
-
-    return check
-
-
-def _float(lo: float, hi: float = math.inf, lo_open: bool = False) -> Callable[[Any, str], float]:
-    def check(value: Any, key: str) -> float:
-        x = _number(value, key)
-        if x < lo or (lo_open and x == lo) or x > hi:
-            bounds = f"{'(' if lo_open else '['}{lo}, {hi}]"
-            raise _fail(key, f"must be in {bounds}, got {x}")
-        return x
-
-    return check
-
-
-def _optional(inner: Callable[[Any, str], Any]) -> Callable[[Any, str], Any]:
-    def check(value: Any, key: str) -> Any:
-        return None if value is None else inner(value, key)
-
-    return check
-
-
-def _bool(value: Any, key: str) -> bool:
-    if not isinstance(value, bool):
-        raise _fail(key, f"expected true or false, got {_type_name(value)} {value!r}")
-    return value
-
-
-def _choice(*choices: str) -> Callable[[Any, str], str]:
-    def check(value: Any, key: str) -> str:
-        if value not in choices:
-            raise _fail(key, f"expected one of {', '.join(map(repr, choices))}, got {value!r}")
-        return value
-
-    return check
+# The generic ones (numbers, integers, booleans, choices...) are sb3_pmc.zoo.schema's, shared
+# with the filter-fitting config; these are the ones only this file has.
 
 
 def _schedule(positive: bool) -> Callable[[Any, str], float | str]:
     """A number, or ``lin_<number>`` (kept as the string; :func:`parse_schedule` builds it)."""
 
     def check(value: Any, key: str) -> float | str:
-        if isinstance(value, str):
+        if isinstance(value, str) and number_from_string(value) is None:
             parse_schedule(value, key)
             return value
-        x = _number(value, key)
+        x = number(value, key)  # a number string ("1e-3") is saved as the number
         if x < 0 or (positive and x == 0):
-            raise _fail(key, f"must be {'> 0' if positive else '>= 0'}, got {x}")
+            raise fail(key, f"must be {'> 0' if positive else '>= 0'}, got {x}")
         return x
 
     return check
@@ -187,18 +145,18 @@ def _schedule(positive: bool) -> Callable[[Any, str], float | str]:
 def parse_schedule(value: float | str, key: str = "learning_rate") -> float | LinearSchedule:
     """A constant, or the :class:`LinearSchedule` of ``"lin_<start>"`` (``start -> 0``).
 
-    :param value: a number or ``"lin_<float>"``.
+    :param value: a number (or a number string, :mod:`sb3_pmc.zoo.schema`) or ``"lin_<number>"``.
     :param key: the config key, for the error message.
     :raises ValueError: anything else.
     """
+    if isinstance(value, str) and number_from_string(value) is not None:
+        return number_from_string(value)
     if isinstance(value, str):
         m = _LIN.match(value.strip())
-        try:
-            start = float(m.group(1)) if m else math.nan
-        except ValueError:
-            start = math.nan
-        if not math.isfinite(start) or start < 0:
-            raise _fail(key, f"expected a number or lin_<number> (e.g. lin_5e-4), got {value!r}")
+        # the <number> follows the schema's rule for numbers written as strings
+        start = number_from_string(m.group(1)) if m else None
+        if start is None or start < 0:
+            raise fail(key, f"expected a number or lin_<number> (e.g. lin_5e-4), got {value!r}")
         return LinearSchedule(start, 0.0)
     return float(value)
 
@@ -208,12 +166,12 @@ def _allowed_class(group: str | None) -> Callable[[Any, str], str]:
 
     def check(value: Any, key: str) -> str:
         if not isinstance(value, str):
-            raise _fail(key, f"expected a dotted class path, got {_type_name(value)} {value!r}")
+            raise fail(key, f"expected a dotted class path, got {type_name(value)} {value!r}")
         allowed = [path for path, g in ALLOWED_CLASSES.items() if group is None or g == group]
         if value not in allowed:
             close = difflib.get_close_matches(value, allowed, n=1, cutoff=0.5)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise _fail(key, f"class {value!r} is not in the allow-list{hint}; allowed: {', '.join(allowed)}")
+            raise fail(key, f"class {value!r} is not in the allow-list{hint}; allowed: {', '.join(allowed)}")
         return value
 
     return check
@@ -240,43 +198,37 @@ def _noise_type(value: Any, key: str) -> str | None:
     choices = [*NOISE_TYPES, *(p for p, g in ALLOWED_CLASSES.items() if g == "noise")]
     close = difflib.get_close_matches(str(value), choices, n=1, cutoff=0.5)
     hint = f" (did you mean {close[0]!r}?)" if close else ""
-    raise _fail(key, f"unknown noise type {value!r}{hint}; choose from {', '.join(choices)} or null")
+    raise fail(key, f"unknown noise type {value!r}{hint}; choose from {', '.join(choices)} or null")
 
 
 def _train_freq(value: Any, key: str) -> int | list:
     if isinstance(value, list | tuple):
         if len(value) != 2 or value[1] not in ("step", "episode"):
-            raise _fail(key, f"expected an integer or [integer, step|episode], got {value!r}")
-        return [_int(1)(value[0], key), value[1]]
-    return _int(1)(value, key)
-
-
-def _int_list(value: Any, key: str) -> list[int]:
-    if not isinstance(value, list):
-        raise _fail(key, f"expected a list of layer sizes, got {_type_name(value)} {value!r}")
-    return [_int(1)(v, f"{key}[{i}]") for i, v in enumerate(value)]
+            raise fail(key, f"expected an integer or [integer, step|episode], got {value!r}")
+        return [integer(1)(value[0], key), value[1]]
+    return integer(1)(value, key)
 
 
 def _net_arch(value: Any, key: str) -> list[int] | dict[str, list[int]]:
     if isinstance(value, dict):
-        _check_keys(value, {"pi", "qf"}, key)
+        check_keys(value, {"pi", "qf"}, key)
         missing = {"pi", "qf"} - set(value)
         if missing:
-            raise _fail(key, f"needs both pi and qf, missing {', '.join(sorted(missing))}")
-        return {k: _int_list(v, f"{key}.{k}") for k, v in value.items()}
-    return _int_list(value, key)
+            raise fail(key, f"needs both pi and qf, missing {', '.join(sorted(missing))}")
+        return {k: int_list(v, f"{key}.{k}") for k, v in value.items()}
+    return int_list(value, key)
 
 
 def _plain_mapping(value: Any, key: str) -> dict[str, Any]:
     """A mapping of names to plain YAML scalars or lists of them."""
     if not isinstance(value, dict):
-        raise _fail(key, f"expected a mapping, got {_type_name(value)} {value!r}")
+        raise fail(key, f"expected a mapping, got {type_name(value)} {value!r}")
     for k, v in value.items():
         items = v if isinstance(v, list) else [v]
         if not isinstance(k, str) or not all(
             isinstance(x, bool | int | float | str) or x is None for x in items
         ):
-            raise _fail(f"{key}.{k}", f"expected a number, string, boolean or a list of them, got {v!r}")
+            raise fail(f"{key}.{k}", f"expected a number, string, boolean or a list of them, got {v!r}")
     return dict(value)
 
 
@@ -287,7 +239,7 @@ def _env_kwargs(value: Any, key: str) -> dict[str, Any]:
     try:  # the env's own check names the bad argument and lists the valid ones
         FugitiveConfig.from_kwargs(**value)
     except (TypeError, ValueError) as err:
-        raise _fail(key, str(err)) from None
+        raise fail(key, str(err)) from None
     return value
 
 
@@ -295,106 +247,92 @@ def _features_extractor(value: Any, key: str) -> dict[str, Any]:
     from sb3_pmc.extractor import VARIANTS
 
     if not isinstance(value, dict):
-        raise _fail(
+        raise fail(
             key, f"expected a mapping like {{variant: filter, filter_checkpoint: PATH}}, got {value!r}"
         )
-    _check_keys(value, {"variant", "filter_checkpoint", "class", *LEAD_OPTIONS}, key)
+    check_keys(value, {"variant", "filter_checkpoint", "class", *LEAD_OPTIONS}, key)
     out = dict(value)
     if "variant" not in out:
-        raise _fail(key, f"needs a variant: one of {', '.join(VARIANTS)}")
-    out["variant"] = _choice(*VARIANTS)(out["variant"], f"{key}.variant")
+        raise fail(key, f"needs a variant: one of {', '.join(VARIANTS)}")
+    out["variant"] = choice(*VARIANTS)(out["variant"], f"{key}.variant")
     for name, check in LEAD_OPTIONS.items():
         if name in out:
             out[name] = check(out[name], f"{key}.{name}")
             if out["variant"] != "filter":
-                raise _fail(f"{key}.{name}", f"only variant filter takes it, not {out['variant']!r}")
+                raise fail(f"{key}.{name}", f"only variant filter takes it, not {out['variant']!r}")
     if "class" in out:
         out["class"] = _allowed_class("features_extractor")(out["class"], f"{key}.class")
     checkpoint = out.get("filter_checkpoint")
     if out["variant"] == "filter":
         if not isinstance(checkpoint, str) or not checkpoint:
-            raise _fail(
+            raise fail(
                 f"{key}.filter_checkpoint", f"variant filter needs a checkpoint path, got {checkpoint!r}"
             )
     elif checkpoint is not None:
-        raise _fail(f"{key}.filter_checkpoint", f"only variant filter uses a filter, not {out['variant']!r}")
+        raise fail(f"{key}.filter_checkpoint", f"only variant filter uses a filter, not {out['variant']!r}")
     return out
 
 
 #: Options of the filter variant that let the actor lead (departures, see the extractor).
 LEAD_OPTIONS: dict[str, Callable[[Any, str], Any]] = {
-    "append_last_detection": _bool,
-    "offset_unit": _optional(_float(0.0, lo_open=True)),
+    "append_last_detection": boolean,
+    "offset_unit": optional(real(0.0, lo_open=True)),
     # a residual actor on a scripted prior (resolve() fills in the agents' speeds)
-    "prior_action": _optional(_choice("top_gaussian")),
+    "prior_action": optional(choice("top_gaussian")),
 }
 
 POLICY_KWARGS: dict[str, Callable[[Any, str], Any]] = {
     "net_arch": _net_arch,
     "activation_fn": _allowed_class("activation"),
-    "n_critics": _int(1),
-    "share_parameters": _bool,
-    "share_features_extractor": _bool,
+    "n_critics": integer(1),
+    "share_parameters": boolean,
+    "share_features_extractor": boolean,
     "optimizer_class": _allowed_class("optimizer"),
     "optimizer_kwargs": _plain_mapping,
     "features_extractor": _features_extractor,
-    "critic_input": _choice("concat", "compact"),
+    "critic_input": choice("concat", "compact"),
 }
 
 
 def _policy_kwargs(value: Any, key: str) -> dict[str, Any]:
     if isinstance(value, str):
-        raise _fail(
+        raise fail(
             key,
             "must be a YAML mapping (e.g. {net_arch: [64, 64]}), not a string: strings are never eval()ed",
         )
     if not isinstance(value, dict):
-        raise _fail(key, f"expected a mapping, got {_type_name(value)} {value!r}")
-    _check_keys(value, set(POLICY_KWARGS), key)
+        raise fail(key, f"expected a mapping, got {type_name(value)} {value!r}")
+    check_keys(value, set(POLICY_KWARGS), key)
     return {k: POLICY_KWARGS[k](v, f"{key}.{k}") for k, v in value.items()}
-
-
-@dataclass(frozen=True)
-class Param:
-    """One allowed key of a block.
-
-    :param check: ``check(value, key)`` -> normalised value; raises ``ValueError``.
-    :param default: used when the block omits the key (``None``: MADDPG's own default).
-    :param doc: one line for the documentation.
-    """
-
-    check: Callable[[Any, str], Any]
-    default: Any = None
-    doc: str = ""
 
 
 #: Every key a block may hold. Step counts are env steps.
 HYPERPARAMS: dict[str, Param] = {
-    "n_timesteps": Param(_int(1), None, "env steps of training (x n_agents = SB3 total_timesteps)"),
-    "policy": Param(_choice("MlpPolicy"), "MlpPolicy", "the policy class alias"),
+    "n_timesteps": Param(integer(1), None, "env steps of training (x n_agents = SB3 total_timesteps)"),
+    "policy": Param(choice("MlpPolicy"), "MlpPolicy", "the policy class alias"),
     "policy_kwargs": Param(_policy_kwargs, None, "a YAML mapping (see POLICY_KWARGS)"),
-    "n_envs": Param(_int(1), 1, "env copies in the VecEnv"),
+    "n_envs": Param(integer(1), 1, "env copies in the VecEnv"),
     "env_kwargs": Param(_env_kwargs, None, "arguments of the env"),
     "learning_rate": Param(_schedule(positive=True), None, "a number or lin_<number>"),
-    "buffer_size": Param(_int(1), 200_000, "replay capacity in env steps (x n_agents rows)"),
-    "learning_starts": Param(_int(0), 1_000, "env steps of uniform random actions before updates"),
+    "buffer_size": Param(integer(1), 200_000, "replay capacity in env steps (x n_agents rows)"),
+    "learning_starts": Param(integer(0), 1_000, "env steps of uniform random actions before updates"),
     "actor_learning_starts": Param(
-        _int(0), 0, "env steps before the first actor update (the critic learns alone until then)"
+        integer(0), 0, "env steps before the first actor update (the critic learns alone until then)"
     ),
     "residual_alpha": Param(
-        _optional(_float(0.0, lo_open=True)),
+        optional(real(0.0, lo_open=True)),
         None,
         "residual actors: TD3+BC-style weight of Q against the residual's size, or null",
     ),
-    "batch_size": Param(_int(1), None, "joint transitions per update"),
+    "batch_size": Param(integer(1), None, "joint transitions per update"),
     "train_freq": Param(_train_freq, 1, "env steps between updates, or [k, episode]"),
-    "gradient_steps": Param(_int(1), None, "updates per train_freq"),
-    "gamma": Param(_float(0.0, 1.0), None, "discount"),
-    "tau": Param(_float(0.0, 1.0, lo_open=True), None, "Polyak coefficient"),
-    "policy_delay": Param(_int(1), None, "critic updates per actor update (TD3; 1 for MADDPG)"),
-    "target_policy_noise": Param(_float(0.0), None, "target smoothing noise (TD3; 0 for MADDPG)"),
-    "target_noise_clip": Param(_float(0.0), None, "clip of the target smoothing noise"),
-    "max_grad_norm": Param(_optional(_float(0.0, lo_open=True)), None, "gradient-norm clip or null"),
+    "gradient_steps": Param(integer(1), None, "updates per train_freq"),
+    "gamma": Param(real(0.0, 1.0), None, "discount"),
+    "tau": Param(real(0.0, 1.0, lo_open=True), None, "Polyak coefficient"),
+    "policy_delay": Param(integer(1), None, "critic updates per actor update (TD3; 1 for MADDPG)"),
+    "target_policy_noise": Param(real(0.0), None, "target smoothing noise (TD3; 0 for MADDPG)"),
+    "target_noise_clip": Param(real(0.0), None, "clip of the target smoothing noise"),
+    "max_grad_norm": Param(optional(real(0.0, lo_open=True)), None, "gradient-norm clip or null"),
     "noise_type": Param(
         _noise_type, None, "normal, ornstein-uhlenbeck, ou-discrete (the authors'), an allowed class or null"
     ),
@@ -404,31 +342,22 @@ HYPERPARAMS: dict[str, Param] = {
         "noise scale (normal: the std; ou-discrete: the output scale): a number or lin_<number>",
     ),
     "noise_decay_fraction": Param(
-        _float(0.0, 1.0, lo_open=True), None, "lin_ noise reaches 0 after this share of training"
+        real(0.0, 1.0, lo_open=True), None, "lin_ noise reaches 0 after this share of training"
     ),
     # |1 - theta| < 1 keeps the discrete process stationary; above 1 it overshoots the mean
-    "noise_theta": Param(_float(0.0, 1.0, lo_open=True), 0.15, "ou-discrete: mean reversion per step"),
-    "noise_sigma": Param(_float(0.0, lo_open=True), 15.0, "ou-discrete: the process's sigma"),
+    "noise_theta": Param(real(0.0, 1.0, lo_open=True), 0.15, "ou-discrete: mean reversion per step"),
+    "noise_sigma": Param(real(0.0, lo_open=True), 15.0, "ou-discrete: the process's sigma"),
     "noise_per_agent": Param(
-        _choice("equal", "speed"),
+        choice("equal", "speed"),
         "equal",
         "equal: one noise scale; speed: x min_speed / max_speed_i (the same in cells per step)",
     ),
     "normalize_rewards": Param(
-        _bool, False, "sample each agent's reward z-normalised over the stored transitions"
+        boolean, False, "sample each agent's reward z-normalised over the stored transitions"
     ),
 }
 #: the noise keys that only ``noise_type: ou-discrete`` takes
 OU_DISCRETE_KEYS = ("noise_theta", "noise_sigma")
-
-
-def _check_keys(block: Mapping, allowed: set[str], where: str) -> None:
-    for key in block:
-        if key not in allowed:
-            close = difflib.get_close_matches(str(key), sorted(allowed), n=1, cutoff=0.6)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            name = f"{where}.{key}" if where else str(key)
-            raise ValueError(f"unknown key {name!r}{hint}; allowed keys: {', '.join(sorted(allowed))}")
 
 
 def validate_hyperparams(block: Mapping[str, Any], where: str = "config") -> dict[str, Any]:
@@ -447,15 +376,15 @@ def validate_hyperparams(block: Mapping[str, Any], where: str = "config") -> dic
     """
     try:
         if not isinstance(block, Mapping):
-            raise ValueError(f"a block must be a mapping of keys, got {_type_name(block)}")
-        _check_keys(block, set(HYPERPARAMS), "")
+            raise ValueError(f"a block must be a mapping of keys, got {type_name(block)}")
+        check_keys(block, set(HYPERPARAMS), "")
         out = {k: HYPERPARAMS[k].check(v, k) for k, v in block.items()}
         if "n_timesteps" not in out:
-            raise _fail("n_timesteps", "missing (give it in the block or with -n)")
+            raise fail("n_timesteps", "missing (give it in the block or with -n)")
         if (out.get("noise_type") is None) != (out.get("noise_std") is None):
-            raise _fail("noise_std", "noise_type and noise_std go together (both, or neither / null)")
+            raise fail("noise_std", "noise_type and noise_std go together (both, or neither / null)")
         if "noise_decay_fraction" in out and not isinstance(out.get("noise_std"), str):
-            raise _fail("noise_decay_fraction", "only applies to a decaying noise_std: lin_<number>")
+            raise fail("noise_decay_fraction", "only applies to a decaying noise_std: lin_<number>")
         _check_noise_keys(out)
     except ValueError as err:
         raise ValueError(f"{where}: {err}") from None
@@ -477,19 +406,50 @@ def _check_noise_keys(hp: Mapping[str, Any]) -> None:
     path = None if noise_type is None else noise_class_path(noise_type)
     for key in OU_DISCRETE_KEYS:
         if key in hp and path != NOISE_TYPES["ou-discrete"]:
-            raise _fail(key, f"only applies to noise_type: ou-discrete, not {noise_type!r}")
+            raise fail(key, f"only applies to noise_type: ou-discrete, not {noise_type!r}")
     if "noise_per_agent" in hp:
         if path is None:
-            raise _fail("noise_per_agent", "needs a noise_type (and noise_std)")
+            raise fail("noise_per_agent", "needs a noise_type (and noise_std)")
         scalable = (NOISE_TYPES["normal"], NOISE_TYPES["ou-discrete"])
         if hp["noise_per_agent"] == "speed" and path not in scalable:
             # SB3's OU noise has no output scale to multiply: its sigma feeds its state
-            raise _fail(
+            raise fail(
                 "noise_per_agent", f"speed works with noise_type normal or ou-discrete, not {noise_type!r}"
             )
 
 
 # -- files, blocks, overrides -----------------------------------------------------------------
+#: The package holding the default YAML files (setup.cfg maps it to the top-level zoo_configs/).
+CONFIG_PACKAGE = "sb3_pmc.zoo_configs"
+#: The default file of each ``--algo`` (MATD3 is MADDPG's file with a preset) and of the filters.
+DEFAULT_CONFIGS: dict[str, str] = {"maddpg": "maddpg.yml", "matd3": "maddpg.yml", "filters": "filters.yml"}
+
+
+def default_config_path(name: str = "maddpg") -> Path:
+    """The default YAML file of ``name``, shipped as package data (:data:`CONFIG_PACKAGE`).
+
+    Found with :mod:`importlib.resources` in an installed wheel. Where no
+    ``sb3_pmc.zoo_configs`` can be imported -- the source tree on ``sys.path``, or an
+    editable install (setuptools' editable finder serves only mapped folders that have an
+    ``__init__.py``) -- ``sb3_pmc`` is the repository's own folder, and the repository's
+    top-level ``zoo_configs/`` next to it is used.
+
+    :param name: an ``--algo`` (``"maddpg"``, ``"matd3"``) or ``"filters"``.
+    :return: the file's path (it may be missing in a broken install: callers check).
+    :raises ValueError: an unknown ``name``.
+    """
+    if name not in DEFAULT_CONFIGS:
+        raise ValueError(f"no default config for {name!r}; known: {', '.join(DEFAULT_CONFIGS)}")
+    try:
+        root = importlib.resources.files(CONFIG_PACKAGE)
+    except ModuleNotFoundError:  # a source checkout: sb3_pmc/ and zoo_configs/ side by side
+        root = Path(__file__).resolve().parents[2] / "zoo_configs"
+    path = root / DEFAULT_CONFIGS[name]
+    if not isinstance(path, Path):  # e.g. a zipped install: the callers need a real file
+        raise RuntimeError(f"{CONFIG_PACKAGE} is not on the file system ({path!r}); install sb3-pmc unzipped")
+    return path
+
+
 def load_config_file(path: str | os.PathLike) -> dict[str, Any]:
     """The blocks of a YAML config (``yaml.safe_load``; ``_``-prefixed anchor holders dropped).
 
@@ -520,7 +480,7 @@ def select_block(blocks: Mapping[str, Any], name: str, path: str | os.PathLike =
         raise ValueError(f"{path}: no block {name!r}{hint}; blocks: {', '.join(blocks)}")
     block = blocks[name]
     if not isinstance(block, dict):
-        raise ValueError(f"{path} [{name}]: a block must be a mapping of keys, got {_type_name(block)}")
+        raise ValueError(f"{path} [{name}]: a block must be a mapping of keys, got {type_name(block)}")
     return copy.deepcopy(block)
 
 
@@ -675,13 +635,13 @@ def resolve(
                         options["agent_speeds"] = list(agent_speeds)
                     fe_kwargs = observation_variant_kwargs(value["variant"], layout, checkpoint, **options)
                 except FileNotFoundError:
-                    raise _fail(
+                    raise fail(
                         f"{where}.filter_checkpoint",
                         f"no filter checkpoint at {checkpoint!r} (relative paths are from "
                         f"{os.getcwd()}); train one with {_fit_command(checkpoint)}",
                     ) from None
                 except FilterCheckpointError as err:
-                    raise _fail(f"{where}.filter_checkpoint", str(err)) from None
+                    raise fail(f"{where}.filter_checkpoint", str(err)) from None
                 policy_kwargs["features_extractor_class"] = resolve_class(cls_path, f"{where}.class")
                 policy_kwargs["features_extractor_kwargs"] = fe_kwargs
                 plain_pk["features_extractor_class"] = cls_path
@@ -770,7 +730,7 @@ def _action_noise(
             return base, text
     if per_agent == "speed":
         if agent_speeds is None or len(agent_speeds) != n_agents:
-            raise _fail(
+            raise fail(
                 "noise_per_agent",
                 f"speed needs the {n_agents} agents' max speeds (resolve(..., agent_speeds=...)), "
                 f"got {agent_speeds!r}",

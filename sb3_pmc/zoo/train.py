@@ -100,6 +100,7 @@ from sb3_pmc.zoo.callbacks import (
 from sb3_pmc.zoo.config import (
     ALGO_PRESETS,
     apply_overrides,
+    default_config_path,
     load_config_file,
     resolve,
     run_name,
@@ -107,8 +108,8 @@ from sb3_pmc.zoo.config import (
     validate_hyperparams,
 )
 
-#: the repository's config, next to the package (an editable install or a source checkout)
-DEFAULT_CONF = Path(__file__).resolve().parents[2] / "zoo_configs" / "maddpg.yml"
+#: the shipped MADDPG config (package data: :func:`sb3_pmc.zoo.config.default_config_path`)
+DEFAULT_CONF = default_config_path("maddpg")
 #: TensorBoard run names (``<tb>/<name>/<TB_NAME>_<n>``)
 TB_NAMES = {"maddpg": "MADDPG", "matd3": "MATD3"}
 #: sb3_pmc.evaluate's test episodes: a training seed range must not overlap them
