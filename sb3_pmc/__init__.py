@@ -5,11 +5,14 @@
 imported on first use, so the torch-free tools (collection, scripted teams) start fast.
 """
 
+from sb3_pmc import _legacy
 from sb3_pmc.version import __version__
+
+_legacy.install()  # modules that moved keep their old import paths (pickled in model zips)
 
 __all__ = ["MADDPG", "FilterFeaturesExtractor", "__version__"]
 
-_LAZY = {"MADDPG": "sb3_pmc.maddpg", "FilterFeaturesExtractor": "sb3_pmc.extractor"}
+_LAZY = {"MADDPG": "sb3_pmc.maddpg", "FilterFeaturesExtractor": "sb3_pmc.common.extractors"}
 
 
 def __getattr__(name: str):

@@ -19,7 +19,7 @@ import logging
 import sys
 from pathlib import Path
 
-from sb3_pmc.cli import parse_kwargs
+from sb3_pmc.common.cli import parse_kwargs
 from sb3_pmc.zoo.config import default_config_path
 
 #: the shipped filter config (package data: found from a wheel as from the repository)

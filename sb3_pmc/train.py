@@ -2,12 +2,12 @@
 --env FugitiveEscape-v0 --variant BaseObs``.
 
 A thin entry point; the flags, the config schema and the log layout are documented in
-:mod:`sb3_pmc.zoo.train` and :mod:`sb3_pmc.zoo.config`.
+:mod:`sb3_pmc.zoo.experiment` and :mod:`sb3_pmc.zoo.config`.
 """
 
 from __future__ import annotations
 
-from sb3_pmc.zoo.train import ConfigError, build_parser, cli, main
+from sb3_pmc.zoo.experiment import ConfigError, build_parser, cli, main
 
 __all__ = ["ConfigError", "build_parser", "cli", "main"]
 

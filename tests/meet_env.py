@@ -16,7 +16,7 @@ IDENTITY = (0, 2)
 
 
 class MeetEnv(ParallelEnv):
-    """Build VecEnvs of it with ``make_vec_env(env_id=MeetEnv)``: no registry needed."""
+    """Build VecEnvs of it with ``make_parallel_vec_env(env_id=MeetEnv)``: no registry needed."""
 
     metadata = {"name": "meet_v0", "render_modes": [], "is_parallelizable": True}
     identity_field = IDENTITY  # where the agent one-hot is, for MADDPG

@@ -232,7 +232,7 @@ def test_a_good_integer_is_taken_by_both_configs_as_the_same_int(tmp_path, text)
 
 def test_command_line_overrides_follow_the_same_rule():
     # `-params target_policy_noise:1e-3` and `--params lr:1e-3` arrive as the string "1e-3"
-    from sb3_pmc.cli import parse_kwargs
+    from sb3_pmc.common.cli import parse_kwargs
     from sb3_pmc.filters.fit import load_filter_config
     from sb3_pmc.zoo.config import default_config_path, validate_hyperparams
 

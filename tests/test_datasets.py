@@ -7,7 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from sb3_pmc import collect as collect_cli
+from sb3_pmc import collect as collect_command
+from sb3_pmc.data import collection as collect_cli
 from sb3_pmc.data import dataset as ds
 from sb3_pmc.data.dataset import DatasetError, load_dataset, save_dataset
 from sb3_pmc.data.rollout import collect_episodes
@@ -159,9 +160,9 @@ def test_interrupted_collection_writes_nothing(tmp_path, monkeypatch):
     def crash(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(collect_cli, "collect", crash)
+    monkeypatch.setattr(collect_command, "collect", crash)
     with pytest.raises(KeyboardInterrupt):
-        collect_cli.main(["--policy", "random", "--episodes", "1", "--out", str(tmp_path / "d")])
+        collect_command.main(["--policy", "random", "--episodes", "1", "--out", str(tmp_path / "d")])
     with pytest.raises(DatasetError):
         load_dataset(tmp_path / "d")
 
@@ -171,13 +172,13 @@ def test_existing_output_is_refused_without_overwrite(rows, tmp_path, capsys):
     with pytest.raises(FileExistsError, match="--overwrite"):
         save_dataset(tmp_path / "d", rows, SMALL, "heuristic", [3, 4])
     with pytest.raises(SystemExit):
-        collect_cli.main(["--policy", "random", "--episodes", "1", "--out", str(tmp_path / "d")])
+        collect_command.main(["--policy", "random", "--episodes", "1", "--out", str(tmp_path / "d")])
     assert "--overwrite" in capsys.readouterr().err
 
 
 def test_collect_command_line(tmp_path):
     out = tmp_path / "random"
-    collect_cli.main(
+    collect_command.main(
         ["--policy", "random", "--episodes", "2", "--seed", "500", "--out", str(out),
          "--env-kwargs", "max_timesteps:10"]
     )  # fmt: skip
@@ -200,8 +201,8 @@ def test_dataset_files_get_ordinary_permissions(rows, tmp_path):
 
 # -- targets some steps ahead (sb3_pmc.data.ahead) -----------------------------------------
 def test_shifted_targets_are_the_same_episode_steps_later(rows, tmp_path):
-    from sb3_pmc.data.ahead import main as ahead_main
     from sb3_pmc.data.ahead import shift_targets
+    from sb3_pmc.shift_dataset import main as ahead_main
 
     save_dataset(tmp_path / "d", rows, SMALL, "heuristic", [3, 4])
     source = load_dataset(tmp_path / "d")

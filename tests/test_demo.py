@@ -9,8 +9,9 @@ import sys
 import pytest
 from PIL import Image
 
-from sb3_pmc.demo import DEFAULT_FILTER, DEFAULT_MODEL, main, run_demo
-from sb3_pmc.safe_load import ShippedFileMismatch
+from sb3_pmc.common.safe_load import ShippedFileMismatch
+from sb3_pmc.demo import main
+from sb3_pmc.paper.demo import DEFAULT_FILTER, DEFAULT_MODEL, run_demo
 
 
 def test_demo_compares_the_pretrained_team_with_heuristic_and_eed(tmp_path):

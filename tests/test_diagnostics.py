@@ -10,7 +10,8 @@ import torch as th
 
 from fugitive_escape.config import FugitiveConfig
 from fugitive_escape.observation import ObservationLayout
-from sb3_pmc import diagnostics as dg
+from sb3_pmc import diagnose as diagnose_command
+from sb3_pmc.common import diagnostics as dg
 from sb3_pmc.teams.steering import clip_unit
 
 TINY = {"max_timesteps": 30}
@@ -20,13 +21,13 @@ CONFIG = FugitiveConfig.from_kwargs(**TINY)
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     """An untrained MADDPG (8 hidden units) on an untrained PMC filter (hidden=4), saved."""
-    from sb3_pmc.extractor import FilterFeaturesExtractor, filter_features_kwargs
+    from sb3_pmc.common.extractors import FilterFeaturesExtractor, filter_features_kwargs
+    from sb3_pmc.common.vec_env import make_parallel_vec_env
     from sb3_pmc.filters import PMCFilter
     from sb3_pmc.maddpg import MADDPG
-    from sb3_pmc.vec_env import make_vec_env
 
     folder = tmp_path_factory.mktemp("diag")
-    venv = make_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
+    venv = make_parallel_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
     th.manual_seed(0)
     PMCFilter(venv.layout, hidden=4).save(folder / "pmc.pt")
     model = MADDPG(
@@ -89,7 +90,7 @@ def test_swap_replaces_exactly_the_chosen_agents_actions(tiny, agents):
 
 
 def test_swap_gap_runs_both_arms_on_the_same_episodes(tiny):
-    from sb3_pmc.evaluate import evaluate_policy_episodes
+    from sb3_pmc.common.evaluation import evaluate_policy_episodes
 
     model, _, _ = tiny
     result = dg.swap_gap(model, 2, seed=7, env_kwargs=TINY)
@@ -225,7 +226,7 @@ def test_distance_over_r100_on_a_hand_made_state():
 
 def test_contact_profile_of_the_heuristic_agrees_with_the_env_rules():
     """Within r100 of a searcher detection is certain; beyond 3 r100 of every one, impossible."""
-    from sb3_pmc.evaluate import evaluate_policy_episodes
+    from sb3_pmc.common.evaluation import evaluate_policy_episodes
     from sb3_pmc.teams import make_team
 
     kwargs = {"max_timesteps": 120}
@@ -287,11 +288,9 @@ def test_diagnostics_scalars_are_finite_floats(tiny):
 
 
 def test_command_line_writes_its_json(tiny, tmp_path, capsys):
-    from sb3_pmc import diagnose
-
     _, _, folder = tiny
     out = tmp_path / "diag" / "model.json"
-    diagnose.main(
+    diagnose_command.main(
         [str(folder / "model.zip"), "--episodes", "2", "--seed", "11", "--env-kwargs", "max_timesteps:30",
          "--states", "16", "--out", str(out), "--no-progress"]
     )  # fmt: skip

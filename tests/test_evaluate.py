@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from fugitive_escape.metrics import EpisodeMetrics
-from sb3_pmc import evaluate
+from sb3_pmc import evaluate as evaluate_command
+from sb3_pmc.common import evaluation as evaluate
 
 SMALL = {"max_timesteps": 40}
 
@@ -73,7 +74,7 @@ def test_env_metrics_match_a_recomputation_from_the_steps():
 
 def test_command_line_writes_json_csv_and_markdown(tmp_path, capsys):
     out = tmp_path / "results" / "table"
-    evaluate.main(
+    evaluate_command.main(
         ["--teams", "random", "heuristic", "-n", "2", "--env-kwargs", "max_timesteps:20", "--out", str(out)]
     )
     printed = capsys.readouterr().out
@@ -90,7 +91,7 @@ def test_command_line_writes_json_csv_and_markdown(tmp_path, capsys):
 
 def test_unknown_team_is_a_clear_error(capsys):
     with pytest.raises(SystemExit):
-        evaluate.main(["--teams", "genius"])
+        evaluate_command.main(["--teams", "genius"])
     assert "unknown team 'genius'" in capsys.readouterr().err
 
 
@@ -153,12 +154,16 @@ def _saved_model(tmp_path, variant: str, ckpt_name: str = "pmc_heuristic.pt", en
     """A small untrained MADDPG saved to ``tmp_path`` (its layout from ``env_kwargs``)."""
     import torch as th
 
-    from sb3_pmc.extractor import FilterFeaturesExtractor, filter_features_kwargs, observation_variant_kwargs
+    from sb3_pmc.common.extractors import (
+        FilterFeaturesExtractor,
+        filter_features_kwargs,
+        observation_variant_kwargs,
+    )
+    from sb3_pmc.common.vec_env import make_parallel_vec_env
     from sb3_pmc.filters import PMCFilter
     from sb3_pmc.maddpg import MADDPG
-    from sb3_pmc.vec_env import make_vec_env
 
-    venv = make_vec_env(n_copies=1, env_kwargs=env_kwargs or SMALL, seed=0)
+    venv = make_parallel_vec_env(n_copies=1, env_kwargs=env_kwargs or SMALL, seed=0)
     if variant == "filter":
         th.manual_seed(0)
         PMCFilter(venv.layout).save(tmp_path / ckpt_name)

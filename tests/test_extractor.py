@@ -27,16 +27,16 @@ from stable_baselines3.common.utils import polyak_update
 
 import fugitive_escape
 from fugitive_escape import FugitiveConfig, ObservationLayout
-from sb3_pmc import single_agent
-from sb3_pmc.extractor import (
+from sb3_pmc.common import single_agent
+from sb3_pmc.common.extractors import (
     DETECTION_VARIANT_FIELDS,
     GAUSSIAN_FEATURES,
     FilterFeaturesExtractor,
     filter_features_kwargs,
     observation_variant_kwargs,
 )
+from sb3_pmc.common.single_agent import SingleSearcherEnv
 from sb3_pmc.filters import FilterCheckpointError, PMCFilter, load_filter
-from sb3_pmc.single_agent import SingleSearcherEnv
 from sb3_pmc.teams import make_team
 
 MAX_T = 40  # short episodes: the layout (and so the filter) is for this env

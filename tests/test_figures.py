@@ -10,7 +10,7 @@ from PIL import Image, ImageSequence
 
 import fugitive_escape
 from fugitive_escape.render import legend_band, legend_height, legend_scale
-from sb3_pmc.figures import (
+from sb3_pmc.paper.figures import (
     GAP,
     caption_height,
     metric_bars,
@@ -20,7 +20,7 @@ from sb3_pmc.figures import (
     strip_steps,
     training_curves,
 )
-from sb3_pmc.paper import TABLE3
+from sb3_pmc.paper.numbers import TABLE3
 from sb3_pmc.teams import dict_policy, make_team
 
 HEADER = "episode,env_steps,team_reward,detection_rate,closest_distance,length,reached_hideout\n"
@@ -94,7 +94,7 @@ def test_training_curves_writes_a_png(tmp_path):
 
 
 def test_training_curves_from_records_columns_draw_the_same_picture_as_from_the_csvs(tmp_path):
-    from sb3_pmc.figures import read_progress
+    from sb3_pmc.paper.figures import read_progress
 
     rng = np.random.default_rng(0)
     csvs = [write_progress(tmp_path / f"pmc{s}.csv", 40 + 5 * s, rng) for s in range(2)]

@@ -6,7 +6,7 @@ import json
 
 import torch
 
-from sb3_pmc import filter_ahead
+from sb3_pmc import filter_ahead as filter_ahead_command
 from sb3_pmc.data.dataset import load_dataset, save_dataset
 from sb3_pmc.data.rollout import collect_episodes
 from sb3_pmc.filters import PMCFilter
@@ -32,7 +32,7 @@ def test_filter_ahead_fits_scores_and_reuses_its_records(tmp_path, capsys):
     args = ["--data", str(data), "--records", str(tmp_path / "records"), "--checkpoints", str(tmp_path / "ckpt"),
             "--out", str(tmp_path / "out"), "--reference", str(reference), "--seeds", "0", "--jobs", "1",
             "--budget", "0.005"]  # fmt: skip
-    filter_ahead.main(args)
+    filter_ahead_command.main(args)
     ahead = load_dataset(data / "heuristic_ahead1_test")
     assert ahead.metadata["target_steps_ahead"] == 1
     assert len(ahead) == len(load_dataset(data / "heuristic_test")) - 1  # one episode, one row less
@@ -43,7 +43,7 @@ def test_filter_ahead_fits_scores_and_reuses_its_records(tmp_path, capsys):
     records = sorted(p.name for p in (tmp_path / "records" / "heuristic_ahead1").glob("*.json"))
     assert records == ["fc_clip_s0.json", "fc_sigmoid_s0.json", "pmc_s0.json"]
     before = {n: (tmp_path / "records" / "heuristic_ahead1" / n).read_text() for n in records}
-    filter_ahead.main(args)  # everything reused
+    filter_ahead_command.main(args)  # everything reused
     after = {n: (tmp_path / "records" / "heuristic_ahead1" / n).read_text() for n in records}
     assert after == before
     rows = json.loads((tmp_path / "out" / "filter_ahead1.json").read_text())["rows"]

@@ -15,7 +15,7 @@ import torch
 
 import fugitive_escape
 from fugitive_escape.observation import ObservationLayout
-from sb3_pmc.extractor import FilterFeaturesExtractor, filter_spec_of
+from sb3_pmc.common.extractors import FilterFeaturesExtractor, filter_spec_of
 from sb3_pmc.filters import FCFilter, FilterCheckpointError, PMCFilter, PMCv1Filter, load_filter, make_filter
 from sb3_pmc.filters.base import CHECKPOINT_FORMAT, REFIT_COMMAND, upgrade_spec
 
@@ -145,7 +145,7 @@ def test_a_filter_spec_without_format_is_the_first_version():
 @pytest.mark.parametrize("loader", ["safe", "sb3"])
 def test_the_shipped_maddpg_zip_acts_exactly_as_before(loader):
     from sb3_pmc import MADDPG
-    from sb3_pmc.safe_load import load_maddpg
+    from sb3_pmc.common.safe_load import load_maddpg
 
     path = PRETRAINED / "FugitiveEscape-v0.zip"
     model = load_maddpg(path, device="cpu") if loader == "safe" else MADDPG.load(path, device="cpu")

@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from sb3_pmc import fit_filter as fit_cli
-from sb3_pmc.cli import parse_kwargs
+from sb3_pmc.common.cli import parse_kwargs
 from sb3_pmc.data.dataset import load_dataset, save_dataset
 from sb3_pmc.data.rollout import collect_episodes
 from sb3_pmc.filters import FILTERS, PMCFilter, load_filter

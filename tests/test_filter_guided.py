@@ -7,7 +7,7 @@ import pytest
 import torch
 
 import fugitive_escape
-from sb3_pmc import evaluate
+from sb3_pmc.common import evaluation as evaluate
 from sb3_pmc.filters import PMCFilter
 from sb3_pmc.teams import FilterGuidedTeam
 

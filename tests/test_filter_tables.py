@@ -7,9 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from sb3_pmc import bench, filter_fits
-from sb3_pmc.filter_fits import DT_BINS, FitJob, job_key, plan_jobs, split_by_time_since_detection
+from sb3_pmc import bench as bench_command
 from sb3_pmc.fit_filter import DEFAULT_CONF
+from sb3_pmc.paper import filter_fits
+from sb3_pmc.paper.filter_fits import DT_BINS, FitJob, job_key, plan_jobs, split_by_time_since_detection
 
 TINY = ["--train-episodes", "3", "--test-episodes", "1", "--budget", "0.01", "--jobs", "1"]
 
@@ -19,7 +20,7 @@ def _common(tmp_path) -> list[str]:
 
 
 def test_filter_tables_end_to_end_with_seeds_ablation_and_dt_split(tmp_path, capsys):
-    bench.main(
+    bench_command.main(
         ["filters", *_common(tmp_path), "--models", "fc", "pmc", "--policies", "heuristic",
          "--seeds", "0", "1", *TINY]
     )  # fmt: skip
@@ -59,7 +60,7 @@ def test_filter_tables_end_to_end_with_seeds_ablation_and_dt_split(tmp_path, cap
     # a second run reuses the datasets and every fit from its record
     meta = (tmp_path / "data" / "heuristic_train" / "metadata.json").stat().st_mtime
     before = {p.name: p.read_text() for p in (results / "filter_fits" / "heuristic").glob("*.json")}
-    bench.main(
+    bench_command.main(
         ["filters", *_common(tmp_path), "--models", "fc", "pmc", "--policies", "heuristic",
          "--seeds", "0", "1", *TINY]
     )  # fmt: skip
@@ -72,11 +73,11 @@ def test_filter_tables_end_to_end_with_seeds_ablation_and_dt_split(tmp_path, cap
 def test_a_time_limit_stops_starting_fits_and_the_next_run_goes_on(tmp_path, capsys):
     args = ["filters", *_common(tmp_path), "--models", "pmc", "--policies", "random", "--seeds", "0", "1",
             "--ablation", *TINY]  # fmt: skip
-    bench.main([*args, "--time-limit", "1e-9"])  # the first fit starts, no other
+    bench_command.main([*args, "--time-limit", "1e-9"])  # the first fit starts, no other
     out = capsys.readouterr().out
     assert "1 fitted now, 0 reused" in out and "1 left" in out and "run the same command again" in out
     assert not (tmp_path / "results" / "table1_filters_random.md").exists()
-    bench.main(args)
+    bench_command.main(args)
     assert "1 fitted now, 1 reused" in capsys.readouterr().out
     assert (tmp_path / "results" / "table1_filters_random.md").is_file()
 
@@ -84,22 +85,22 @@ def test_a_time_limit_stops_starting_fits_and_the_next_run_goes_on(tmp_path, cap
 def test_a_record_of_another_config_is_refitted_not_reused(tmp_path, capsys):
     args = ["filters", *_common(tmp_path), "--models", "pmc", "--policies", "random", "--seeds", "0",
             "--ablation", *TINY]  # fmt: skip
-    bench.main(args)
+    bench_command.main(args)
     capsys.readouterr()
     record = tmp_path / "results" / "filter_fits" / "random" / "pmc_s0.json"
     data = json.loads(record.read_text())
     data["key"] = "0" * 64  # as if fitted with another config, data or code
     record.write_text(json.dumps(data))
-    bench.main(args)
+    bench_command.main(args)
     assert "1 fitted now, 0 reused" in capsys.readouterr().out
     assert json.loads(record.read_text())["key"] != "0" * 64
 
 
 def test_filters_rt_retimes_the_table_checkpoints(tmp_path, capsys):
-    bench.main(["filters", *_common(tmp_path), "--models", "fc", "pmc", "--policies", "random", "heuristic",
+    bench_command.main(["filters", *_common(tmp_path), "--models", "fc", "pmc", "--policies", "random", "heuristic",
                 "--seeds", "0", "--ablation", "--train-episodes", "2", "--test-episodes", "1",
                 "--budget", "0.005"])  # fmt: skip
-    from sb3_pmc.filter_tables import time_checkpoints
+    from sb3_pmc.paper.filter_tables import time_checkpoints
 
     rows = time_checkpoints(tmp_path / "data" / "filters", tmp_path / "data", tmp_path / "results",
                             models=("fc", "pmc"), repeats=5)  # fmt: skip
@@ -157,7 +158,7 @@ def test_split_by_time_since_detection_bins_every_row_once():
 
 @pytest.mark.slow
 def test_bench_train_reports_throughput(tmp_path, capsys):
-    bench.main(["train", "--env-steps", "200", "--threads", "1", "--out", str(tmp_path / "t.json")])
+    bench_command.main(["train", "--env-steps", "200", "--threads", "1", "--out", str(tmp_path / "t.json")])
     out = capsys.readouterr().out
     assert "env steps/s" in out and "one gradient update" in out
     data = json.loads((tmp_path / "t.json").read_text())

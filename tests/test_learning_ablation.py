@@ -8,8 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from sb3_pmc import learning_ablation as la
-from sb3_pmc.zoo.train import DEFAULT_CONF
+from sb3_pmc import learning_ablation as learning_ablation_command
+from sb3_pmc.paper import learning_ablation as la
+from sb3_pmc.zoo.experiment import DEFAULT_CONF
 
 CONF = Path(DEFAULT_CONF)
 
@@ -115,14 +116,14 @@ def test_the_cli_refuses_bad_flags_before_training(capsys, monkeypatch):
         (["--configs", "nope"], "unknown config"),
     ):
         with pytest.raises(SystemExit) as exit_info:
-            la.main([*argv, "--tables-only"])
+            learning_ablation_command.main([*argv, "--tables-only"])
         assert exit_info.value.code == 2 and message in capsys.readouterr().err
 
 
 def test_a_finished_run_without_its_record_is_recovered_not_trained_again(tmp_path, monkeypatch):
     import yaml
 
-    from sb3_pmc.cli import parse_kwargs
+    from sb3_pmc.common.cli import parse_kwargs
     from sb3_pmc.zoo.callbacks import write_evaluations
 
     run = la.Run("lead", 3, 1000, 2, 2)

@@ -13,8 +13,8 @@ from gymnasium import spaces
 from meet_env import IDENTITY, MeetEnv
 from stable_baselines3.common.noise import NormalActionNoise, VectorizedActionNoise
 
+from sb3_pmc.common.vec_env import make_parallel_vec_env
 from sb3_pmc.maddpg import MADDPG, JointReplayBuffer
-from sb3_pmc.vec_env import make_vec_env
 
 TINY = {"max_timesteps": 30}
 SMALL_NETS = {"net_arch": [16, 16]}
@@ -133,7 +133,7 @@ def test_normalised_rewards_divide_by_1_without_spread():
 
 
 def test_reward_normalisation_is_off_by_default_and_bit_identical_to_before():
-    venv = make_vec_env(n_copies=1, env_kwargs=TINY, seed=0)
+    venv = make_parallel_vec_env(n_copies=1, env_kwargs=TINY, seed=0)
     model = MADDPG("MlpPolicy", venv, seed=0, **SMALL, learning_starts=10, batch_size=8)
     assert not model.replay_buffer.normalize_rewards and model.replay_buffer_kwargs == {"n_agents": 6}
     model.learn(6 * 20)
@@ -157,7 +157,7 @@ def test_joint_buffer_refuses_rows_that_are_not_whole_copies():
 
 
 def test_truncation_bootstraps_and_termination_does_not():
-    venv = make_vec_env(n_copies=1, env_kwargs=TINY, seed=0)
+    venv = make_parallel_vec_env(n_copies=1, env_kwargs=TINY, seed=0)
     model = MADDPG("MlpPolicy", venv, seed=0, **SMALL, gamma=0.9)
     buf = model.replay_buffer
     obs = venv.reset()
@@ -177,7 +177,7 @@ def test_truncation_bootstraps_and_termination_does_not():
 
 
 def test_actor_acts_on_the_batch_on_shuffled_rows_and_on_one_agent_alone():
-    venv = make_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
+    venv = make_parallel_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
     model = MADDPG("MlpPolicy", venv, seed=0, **SMALL)
     obs = venv.reset()
     batch, _ = model.predict(obs, deterministic=True)
@@ -191,7 +191,7 @@ def test_actor_acts_on_the_batch_on_shuffled_rows_and_on_one_agent_alone():
 
 
 def test_defaults_are_maddpg_and_matd3_is_an_option():
-    venv = make_vec_env(n_copies=1, env_kwargs=TINY, seed=0)
+    venv = make_parallel_vec_env(n_copies=1, env_kwargs=TINY, seed=0)
     m = MADDPG("MlpPolicy", venv, seed=0, **SMALL)
     assert m.critic.n_critics == 1 and m.policy_delay == 1 and m.target_policy_noise == 0.0
     matd3 = MADDPG(
@@ -208,7 +208,7 @@ def test_defaults_are_maddpg_and_matd3_is_an_option():
 
 def test_learns_to_meet_within_a_small_budget():
     th.set_num_threads(1)
-    venv = make_vec_env(n_copies=8, seed=0, env_id=MeetEnv)
+    venv = make_parallel_vec_env(n_copies=8, seed=0, env_id=MeetEnv)
     noise = VectorizedActionNoise(NormalActionNoise(np.zeros(2), 0.3 * np.ones(2)), venv.num_envs)
     model = MADDPG(
         "MlpPolicy", venv, seed=0, action_noise=noise, learning_starts=500, batch_size=128, gamma=0.9,
@@ -216,7 +216,7 @@ def test_learns_to_meet_within_a_small_budget():
     )  # fmt: skip
     assert model.policy.identity == IDENTITY  # from the env's identity_field
     model.learn(16 * 300)
-    ev = make_vec_env(n_copies=20, seed=1000, env_id=MeetEnv)
+    ev = make_parallel_vec_env(n_copies=20, seed=1000, env_id=MeetEnv)
 
     def final_distance(act) -> float:
         obs = ev.reset()
@@ -236,12 +236,12 @@ class _NoIdentityMeet(MeetEnv):
 
 
 def test_the_identity_field_comes_from_the_env_or_policy_kwargs_and_is_required():
-    venv = make_vec_env(n_copies=1, env_kwargs=TINY, seed=0)
+    venv = make_parallel_vec_env(n_copies=1, env_kwargs=TINY, seed=0)
     model = MADDPG("MlpPolicy", venv, seed=0, **SMALL)
     field = venv.layout.fields["identity"]
     assert model.policy.identity == (field.start, field.start + field.size) == venv.identity_field
     assert SMALL_NETS == {"net_arch": [16, 16]}  # the caller's policy_kwargs are left as they were
-    bare = make_vec_env(n_copies=1, seed=0, env_id=_NoIdentityMeet)
+    bare = make_parallel_vec_env(n_copies=1, seed=0, env_id=_NoIdentityMeet)
     with pytest.raises(ValueError, match="identity_field"):
         MADDPG("MlpPolicy", bare, seed=0, **SMALL)
     model = MADDPG(
@@ -251,7 +251,7 @@ def test_the_identity_field_comes_from_the_env_or_policy_kwargs_and_is_required(
 
 
 def test_a_policy_saved_with_the_legacy_layout_kwarg_gets_the_same_identity():
-    venv = make_vec_env(n_copies=1, env_kwargs=TINY, seed=0)
+    venv = make_parallel_vec_env(n_copies=1, env_kwargs=TINY, seed=0)
     legacy = {"n_agents": 6, "layout": venv.layout.to_dict(), **SMALL_NETS}
     model = MADDPG("MlpPolicy", venv, seed=0, buffer_size=6_000, policy_kwargs=legacy)
     assert model.policy.identity == venv.identity_field
@@ -278,7 +278,7 @@ def test_the_algorithm_package_knows_no_env():
 
 
 def test_learn_names_the_run_after_the_algorithm(tmp_path):
-    venv = make_vec_env(n_copies=1, env_kwargs=TINY, seed=0)
+    venv = make_parallel_vec_env(n_copies=1, env_kwargs=TINY, seed=0)
     model = MADDPG("MlpPolicy", venv, seed=0, **SMALL, tensorboard_log=str(tmp_path), learning_starts=5)
     model.learn(6 * 12)
     assert [p.name for p in tmp_path.iterdir()] == ["MADDPG_1"]
@@ -286,7 +286,7 @@ def test_learn_names_the_run_after_the_algorithm(tmp_path):
 
 
 def test_save_load_in_a_fresh_process_gives_identical_actions_and_learning_continues(tmp_path):
-    venv = make_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
+    venv = make_parallel_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
     model = MADDPG("MlpPolicy", venv, seed=0, **SMALL, learning_starts=20, batch_size=16)
     model.learn(12 * 40)
     obs = venv.reset()
@@ -326,10 +326,14 @@ def test_save_load_in_a_fresh_process_gives_identical_actions_and_learning_conti
 
 @pytest.mark.parametrize("variant", ["base", "detections", "filter"])
 def test_observation_variants_learn_save_and_load_and_the_filter_stays_frozen(variant, tmp_path):
-    from sb3_pmc.extractor import FilterFeaturesExtractor, filter_features_kwargs, observation_variant_kwargs
+    from sb3_pmc.common.extractors import (
+        FilterFeaturesExtractor,
+        filter_features_kwargs,
+        observation_variant_kwargs,
+    )
     from sb3_pmc.filters import PMCFilter
 
-    venv = make_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
+    venv = make_parallel_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
     ckpt = tmp_path / "pmc.pt"
     if variant == "filter":
         th.manual_seed(0)
@@ -389,7 +393,7 @@ def test_grouped_gradient_clipping_is_per_agent():
 
 def _trained_model_and_batch():
     """A small MADDPG after a few updates, and a seeded batch of its buffer."""
-    venv = make_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
+    venv = make_parallel_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
     model = MADDPG("MlpPolicy", venv, seed=0, learning_starts=20, batch_size=16, **SMALL)
     model.learn(12 * 30)
     np.random.seed(0)
@@ -446,10 +450,10 @@ def test_the_actor_step_q_equals_the_critic_on_each_agents_own_variant():
 
 
 def _filter_model(tmp_path, critic_input: str, **options):
-    from sb3_pmc.extractor import FilterFeaturesExtractor, observation_variant_kwargs
+    from sb3_pmc.common.extractors import FilterFeaturesExtractor, observation_variant_kwargs
     from sb3_pmc.filters import PMCFilter
 
-    venv = make_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
+    venv = make_parallel_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
     ckpt = tmp_path / "pmc.pt"
     th.manual_seed(0)
     PMCFilter(venv.layout, hidden=8).save(ckpt)
@@ -518,7 +522,7 @@ def test_a_compact_critic_learns_saves_and_loads(tmp_path):
 
 
 def test_a_compact_critic_needs_an_extractor_that_offers_it():
-    venv = make_vec_env(n_copies=1, env_kwargs=TINY, seed=0)
+    venv = make_parallel_vec_env(n_copies=1, env_kwargs=TINY, seed=0)
     with pytest.raises(ValueError, match="critic_input='compact' needs a features extractor"):
         MADDPG(
             "MlpPolicy",
@@ -534,10 +538,10 @@ def test_a_compact_critic_needs_an_extractor_that_offers_it():
 
 
 def test_residual_actors_add_their_output_to_the_prior_action_and_start_as_the_rule(tmp_path):
-    from sb3_pmc.safe_load import load_maddpg
-    from sb3_pmc.zoo.train import agent_max_speeds
+    from sb3_pmc.common.safe_load import load_maddpg
+    from sb3_pmc.zoo.experiment import agent_max_speeds
 
-    venv = make_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
+    venv = make_parallel_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
     speeds = agent_max_speeds(TINY, venv.possible_agents)
     _, model = _filter_model(
         tmp_path, "concat", offset_unit=50.0, prior_action="top_gaussian", agent_speeds=speeds
@@ -567,7 +571,7 @@ def test_residual_actors_add_their_output_to_the_prior_action_and_start_as_the_r
 
 
 def test_no_actor_update_before_actor_learning_starts():
-    venv = make_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
+    venv = make_parallel_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
     with pytest.raises(ValueError, match="actor_learning_starts must be an int >= 0"):
         MADDPG("MlpPolicy", venv, actor_learning_starts=-1, **SMALL)
     model = MADDPG(
@@ -585,9 +589,9 @@ def test_no_actor_update_before_actor_learning_starts():
 
 
 def test_the_residual_anchor_pulls_residuals_toward_the_prior(tmp_path):
-    from sb3_pmc.zoo.train import agent_max_speeds
+    from sb3_pmc.zoo.experiment import agent_max_speeds
 
-    venv = make_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
+    venv = make_parallel_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
     with pytest.raises(ValueError, match="residual_alpha must be a number > 0"):
         MADDPG("MlpPolicy", venv, residual_alpha=0.0, **SMALL)
     with pytest.raises(ValueError, match="these actors have none"):

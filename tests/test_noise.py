@@ -18,14 +18,14 @@ from stable_baselines3.common.noise import (
 )
 
 import fugitive_escape
+from sb3_pmc.common.safe_load import load_maddpg, read_data, safe_custom_objects
+from sb3_pmc.common.vec_env import make_parallel_vec_env
 from sb3_pmc.maddpg import MADDPG
 from sb3_pmc.maddpg.noise import DiscreteOUActionNoise, PerAgentActionNoise, speed_multipliers
-from sb3_pmc.safe_load import load_maddpg, read_data, safe_custom_objects
 from sb3_pmc.train import main as train_main
-from sb3_pmc.vec_env import make_vec_env
 from sb3_pmc.zoo.callbacks import NoiseDecayCallback
 from sb3_pmc.zoo.config import LinearSchedule, resolve, validate_hyperparams
-from sb3_pmc.zoo.train import agent_max_speeds
+from sb3_pmc.zoo.experiment import agent_max_speeds
 
 ENV_KWARGS = {"max_timesteps": 30}
 N_AGENTS = 6
@@ -148,7 +148,7 @@ def test_reset_zeroes_only_the_given_rows():
 def test_speed_multipliers_of_the_default_env_follow_possible_agents():
     env = fugitive_escape.make("FugitiveEscape-v0")
     assert env.possible_agents == [f"party_{i}" for i in range(5)] + ["helicopter_0"]
-    venv = make_vec_env(1, seed=0)
+    venv = make_parallel_vec_env(1, seed=0)
     speeds = agent_max_speeds({}, venv.possible_agents)
     venv.close()
     assert speeds == [20.0] * 5 + [127.0]
@@ -237,7 +237,7 @@ def test_bad_noise_keys_name_the_key(update, pattern):
 
 
 def test_the_noise_keys_resolve_into_the_authors_noise_and_the_reward_switch():
-    venv = make_vec_env(1, ENV_KWARGS, seed=0)
+    venv = make_parallel_vec_env(1, ENV_KWARGS, seed=0)
     hp = check({"noise_theta": 0.2, "noise_sigma": 10.0})
     resolved = resolve(hp, venv.n_agents, venv.layout, 2, agent_speeds=agent_max_speeds(ENV_KWARGS))
     noise = resolved.model_kwargs["action_noise"]
@@ -276,7 +276,7 @@ def test_the_noise_keys_resolve_into_the_authors_noise_and_the_reward_switch():
 
 # -- a model trained with it ------------------------------------------------------------------
 def tiny_model(seed: int = 0) -> tuple[MADDPG, object]:
-    venv = make_vec_env(n_copies=2, env_kwargs=ENV_KWARGS, seed=seed)
+    venv = make_parallel_vec_env(n_copies=2, env_kwargs=ENV_KWARGS, seed=seed)
     noise = PerAgentActionNoise(
         DiscreteOUActionNoise(np.zeros(2), np.full(2, 15.0), scale=0.1), venv.num_envs, SPEED_MULT
     )
@@ -346,7 +346,7 @@ def test_a_noise_for_another_number_of_rows_is_refused():
 
 
 def test_the_safe_loader_refuses_a_per_agent_noise_it_cannot_rebuild(tmp_path):
-    from sb3_pmc.safe_load import UnsafeModelError
+    from sb3_pmc.common.safe_load import UnsafeModelError
 
     model, venv = tiny_model()
     model.save(tmp_path / "m.zip")

@@ -12,6 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from sb3_pmc import enjoy as enjoy_command
+
 PRETRAINED = Path(__file__).resolve().parent.parent / "pretrained"
 CARD = json.loads((PRETRAINED / "model_card.json").read_text())
 #: every shipped folder: pretrained/ and any subfolder with a model card of its own
@@ -21,7 +23,7 @@ CARDS = {f: json.loads((f / "model_card.json").read_text()) for f in FOLDERS}
 FRESH_PROCESS = """
 import json, sys
 from sb3_pmc import MADDPG
-from sb3_pmc.evaluate import EVAL_SEED, evaluate_policy_episodes, summarise
+from sb3_pmc.common.evaluation import EVAL_SEED, evaluate_policy_episodes, summarise
 model = MADDPG.load(sys.argv[1], device="cpu")
 print(json.dumps(summarise(evaluate_policy_episodes(model, int(sys.argv[2]), EVAL_SEED, progress=False))))
 """
@@ -36,8 +38,8 @@ def test_the_folder_is_small_and_holds_the_filter_the_models_and_the_card():
 
 @pytest.mark.parametrize("folder", FOLDERS, ids=lambda f: f.name)
 def test_the_card_records_the_sha256_of_every_shipped_file(folder):
-    from sb3_pmc.reproduce import shipped_files
-    from sb3_pmc.safe_load import sha256_of, verify_shipped
+    from sb3_pmc.common.safe_load import sha256_of, verify_shipped
+    from sb3_pmc.paper.table3 import shipped_files
 
     card = CARDS[folder]
     assert set(card["sha256"]) == set(shipped_files(card)) >= {card["filter"], *card["models"]}
@@ -69,9 +71,7 @@ def test_a_pretrained_agent_loads_in_a_fresh_process_and_matches_its_model_card(
 
 
 def test_enjoy_plays_the_pretrained_folder(tmp_path, capsys):
-    from sb3_pmc import enjoy
-
-    results = enjoy.main(
+    results = enjoy_command.main(
         ["--algo", "maddpg", "--env", "FugitiveEscape-v0", "-f", str(PRETRAINED), "--gif", str(tmp_path / "e.gif"),
          "-n", "40", "--gif-every", "10"]
     )  # fmt: skip
@@ -81,15 +81,13 @@ def test_enjoy_plays_the_pretrained_folder(tmp_path, capsys):
 
 
 def test_enjoy_writes_its_gif_under_the_working_directory_never_into_the_model_folder(tmp_path, monkeypatch):
-    from sb3_pmc import enjoy
-
     models = tmp_path / "models"
     models.mkdir()
     shutil.copy(PRETRAINED / "FugitiveEscape-v0.zip", models)
     monkeypatch.chdir(tmp_path)
     flags = ["-f", "models", "-n", "4", "--gif-every", "2"]
-    enjoy.main(flags)
+    enjoy_command.main(flags)
     assert (tmp_path / "videos" / "models" / "FugitiveEscape-v0_seed100000.gif").is_file()
-    enjoy.main([*flags, "-o", str(tmp_path / "out"), "--seed", "7"])
+    enjoy_command.main([*flags, "-o", str(tmp_path / "out"), "--seed", "7"])
     assert (tmp_path / "out" / "models" / "FugitiveEscape-v0_seed7.gif").is_file()
     assert [p.name for p in models.iterdir()] == ["FugitiveEscape-v0.zip"]  # nothing written beside the model

@@ -30,7 +30,7 @@ CHECKS = {
         "s = summarise(evaluate_policy_episodes(team, n_episodes=1, progress=False)); "
         "assert s['episodes'] == 1 and 0 <= s['detection_rate_mean'] <= 1"
     ),
-    "venv = make_vec_env(n_copies=8, seed=0)  # row i": (
+    "venv = make_parallel_vec_env(n_copies=8, seed=0)  # row i:": (
         "assert actions.shape == (48, 2) and len(infos) == 48 and rewards.shape == (48,)"
     ),
     "model = MADDPG(": "assert actions.shape == (48, 2); assert model.num_timesteps >= 6 * 200",

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from sb3_pmc import reproduce
-from sb3_pmc.paper import TABLE3
+from sb3_pmc import reproduce as reproduce_command
+from sb3_pmc.paper import table3 as reproduce
+from sb3_pmc.paper.numbers import TABLE3
 
 
 def _episodes(dr: list[float]) -> list[dict]:
@@ -95,14 +96,16 @@ def test_a_critic_burn_in_is_scaled_with_the_budget_and_reaches_the_training_com
 
 
 def test_reused_filters_are_only_those_the_chosen_rows_read(tmp_path, monkeypatch):
+    from sb3_pmc.common.vec_env import make_parallel_vec_env
     from sb3_pmc.filters import PMCFilter
-    from sb3_pmc.vec_env import make_vec_env
 
     (tmp_path / "filters").mkdir()
-    PMCFilter(make_vec_env(1, seed=0).layout, hidden=4).save(tmp_path / "filters" / "pmc_heuristic.pt")
+    PMCFilter(make_parallel_vec_env(1, seed=0).layout, hidden=4).save(
+        tmp_path / "filters" / "pmc_heuristic.pt"
+    )
     fitted = []
     monkeypatch.setattr(
-        "sb3_pmc.filter_tables.build_tables", lambda **kw: fitted.append(kw) or {"timings_s": {}}
+        "sb3_pmc.paper.filter_tables.build_tables", lambda **kw: fitted.append(kw) or {"timings_s": {}}
     )
     got = reproduce.stage_filters(tmp_path, 1.0, True, False, ["PMC-Heu", "PMC-Heu-Lead"])
     assert got == {"reused": [str(tmp_path / "filters" / "pmc_heuristic.pt")]} and not fitted
@@ -266,10 +269,10 @@ def test_ship_filter_replaces_the_shipped_filter_and_keeps_the_agents_own(tmp_pa
 
     import torch
 
+    from sb3_pmc.common.safe_load import sha256_of, verify_shipped
     from sb3_pmc.filters import PMCFilter, load_filter
-    from sb3_pmc.safe_load import sha256_of, verify_shipped
 
-    shipped = Path(reproduce.__file__).resolve().parents[1] / "pretrained"
+    shipped = Path(reproduce.__file__).resolve().parents[2] / "pretrained"
     ship = tmp_path / "pretrained"
     shutil.copytree(shipped, ship)
     before = json.loads((ship / "model_card.json").read_text())
@@ -281,12 +284,12 @@ def test_ship_filter_replaces_the_shipped_filter_and_keeps_the_agents_own(tmp_pa
     unfinished, refit = tmp_path / "unfinished.pt", tmp_path / "refit.pt"
     PMCFilter(layout).save(unfinished, training={"fit_complete": False, "epochs_run": 3})
     with pytest.raises(SystemExit):
-        reproduce.main(["--ship-filter", str(unfinished), "--ship", str(ship)])
+        reproduce_command.main(["--ship-filter", str(unfinished), "--ship", str(ship)])
     assert "did not finish" in capsys.readouterr().err and sha256_of(ship / "pmc_heuristic.pt") == old_hash
     meta = {"fit_complete": True, "epochs_run": 40, "best_epoch": 20, "best_val_nll": -8.5}
     PMCFilter(layout).save(refit, training=meta)
     for _ in range(2):  # a second refit keeps the agents' filter, not the first refit
-        reproduce.main(["--ship-filter", str(refit), "--ship", str(ship)])
+        reproduce_command.main(["--ship-filter", str(refit), "--ship", str(ship)])
     card = json.loads((ship / "model_card.json").read_text())
     assert card["agents_filter"] == reproduce.AGENTS_FILTER_NAME
     assert sha256_of(ship / reproduce.AGENTS_FILTER_NAME) == agents_hash  # what the agents were trained with
@@ -298,4 +301,4 @@ def test_ship_filter_replaces_the_shipped_filter_and_keeps_the_agents_own(tmp_pa
     md = (ship / "MODEL_CARD.md").read_text()
     assert reproduce.AGENTS_FILTER_NAME in md and "refitted since" in md and "validation NLL -8.500" in md
     with pytest.raises(SystemExit):
-        reproduce.main(["--ship-filter", str(refit)])  # needs --ship
+        reproduce_command.main(["--ship-filter", str(refit)])  # needs --ship

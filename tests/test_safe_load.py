@@ -1,4 +1,4 @@
-"""``sb3_pmc.safe_load``: the project's loaders run no code from a model zip, act exactly as
+"""``sb3_pmc.common.safe_load``: the project's loaders run no code from a model zip, act exactly as
 ``MADDPG.load``, refuse what they cannot rebuild, check shipped hashes; MADDPG.load names a TD3 zip."""
 
 from __future__ import annotations
@@ -15,11 +15,10 @@ import numpy as np
 import pytest
 import torch as th
 
-from sb3_pmc import enjoy, reproduce
-from sb3_pmc.demo import run_demo
-from sb3_pmc.evaluate import resolve_team
-from sb3_pmc.maddpg import MADDPG
-from sb3_pmc.safe_load import (
+from sb3_pmc import enjoy as enjoy_command
+from sb3_pmc import reproduce as reproduce_command
+from sb3_pmc.common.evaluation import resolve_team
+from sb3_pmc.common.safe_load import (
     ShippedFileMismatch,
     UnsafeModelError,
     load_maddpg,
@@ -27,7 +26,10 @@ from sb3_pmc.safe_load import (
     safe_custom_objects,
     sha256_of,
 )
-from sb3_pmc.vec_env import make_vec_env
+from sb3_pmc.common.vec_env import make_parallel_vec_env
+from sb3_pmc.maddpg import MADDPG
+from sb3_pmc.paper import table3 as reproduce
+from sb3_pmc.paper.demo import run_demo
 
 PRETRAINED = Path(__file__).resolve().parent.parent / "pretrained"
 SHIPPED = PRETRAINED / "FugitiveEscape-v0.zip"
@@ -90,7 +92,7 @@ def test_a_tampered_zip_runs_no_code_through_demo_evaluate_and_enjoy(tampered, t
     assert r["rows"][0]["team"] == "PMC(Heu)+MADDPG"
     label, model = resolve_team(str(path), FugitiveConfig.from_kwargs(), 0)  # evaluate's loader
     assert label == "PMC(Heu)+MADDPG" and model.n_agents == 6
-    assert enjoy.main(["-f", str(path.parent), "--no-render", "-n", "3"]) == [None]
+    assert enjoy_command.main(["-f", str(path.parent), "--no-render", "-n", "3"]) == [None]
     assert not any(m.exists() for m in markers)
     # the test can fail: SB3's own load runs both payloads, and the model still works
     plain = MADDPG.load(path, device="cpu")
@@ -121,7 +123,7 @@ def test_weights_that_are_not_plain_tensors_are_refused(tmp_path):
 
 
 def test_a_safely_loaded_shipped_model_acts_exactly_as_maddpg_load():
-    venv = make_vec_env(n_copies=2, seed=3)
+    venv = make_parallel_vec_env(n_copies=2, seed=3)
     obs = [venv.reset()]
     rng = np.random.default_rng(0)
     for _ in range(20):
@@ -145,7 +147,7 @@ def test_a_safely_loaded_model_trains_on(tmp_path):
 
     from sb3_pmc.zoo.config import LinearSchedule
 
-    venv = make_vec_env(n_copies=1, env_kwargs={"max_timesteps": 30}, seed=0)
+    venv = make_parallel_vec_env(n_copies=1, env_kwargs={"max_timesteps": 30}, seed=0)
     noise = NormalActionNoise(mean=np.zeros(2), sigma=np.full(2, 0.3))
     model = MADDPG(
         "MlpPolicy", venv, learning_rate=LinearSchedule(1e-3), buffer_size=2000, learning_starts=60,
@@ -204,13 +206,13 @@ def test_a_space_the_json_cannot_rebuild_comes_from_the_env(tmp_path):
     path = rewrite_zip(
         SHIPPED, tmp_path / "m.zip", lambda d: d["observation_space"].update(low="[0. ... 0.]")
     )
-    venv = make_vec_env(n_copies=1, seed=0)
+    venv = make_parallel_vec_env(n_copies=1, seed=0)
     assert load_maddpg(path, env=venv, device="cpu").observation_space == venv.observation_space
     venv.close()
 
 
 def test_every_class_a_zoo_config_may_name_is_allowed():
-    from sb3_pmc.safe_load import _ALLOWED_POLICY_CLASSES
+    from sb3_pmc.common.safe_load import _ALLOWED_POLICY_CLASSES
     from sb3_pmc.zoo.config import ALLOWED_CLASSES, resolve_class
 
     keys = {
@@ -248,7 +250,7 @@ def test_a_swapped_shipped_model_is_refused_until_its_hash_is_re_recorded(shippe
     with pytest.raises(ShippedFileMismatch, match=message):
         resolve_team(str(model), FugitiveConfig.from_kwargs(), 0)
     with pytest.raises(ShippedFileMismatch, match=message):
-        enjoy.main(["-f", str(shipped_copy), "--no-render", "-n", "1"])
+        enjoy_command.main(["-f", str(shipped_copy), "--no-render", "-n", "1"])
     written = reproduce.rehash_shipped(shipped_copy)
     assert sorted(Path(w).name for w in written) == ["MODEL_CARD.md", "model_card.json"]
     card = json.loads((shipped_copy / "model_card.json").read_text())
@@ -259,5 +261,5 @@ def test_a_swapped_shipped_model_is_refused_until_its_hash_is_re_recorded(shippe
 
 def test_rehash_shipped_names_a_folder_without_a_card(tmp_path, capsys):
     with pytest.raises(SystemExit):
-        reproduce.main(["--rehash-shipped", str(tmp_path)])
+        reproduce_command.main(["--rehash-shipped", str(tmp_path)])
     assert "no model card" in capsys.readouterr().err

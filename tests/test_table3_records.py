@@ -1,4 +1,4 @@
-"""Records of finished Table 3 runs (:mod:`sb3_pmc.table3_records`): what their key covers,
+"""Records of finished Table 3 runs (:mod:`sb3_pmc.paper.table3_records`): what their key covers,
 and that a corrupt record is refused."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from sb3_pmc import table3_records as rec
+from sb3_pmc.paper import table3_records as rec
 
 
 def _block(path) -> dict:

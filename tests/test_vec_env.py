@@ -1,8 +1,8 @@
-"""The SB3 VecEnv of :mod:`sb3_pmc.vec_env`: row order, seeding, and the SuperSuit defects.
+"""The SB3 VecEnv of :mod:`sb3_pmc.common.vec_env`: row order, seeding, and the SuperSuit defects.
 
 Each defect test first shows the defect on the plain SuperSuit stack
 (``concat_vec_envs_v1(pettingzoo_env_to_vec_env_v1(env), n, base_class="stable_baselines3")``),
-then that :func:`make_vec_env` does not have it.
+then that :func:`make_parallel_vec_env` does not have it.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import supersuit as ss
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 import fugitive_escape
-from sb3_pmc.vec_env import FugitiveVecEnv, make_vec_env
+from sb3_pmc.common.vec_env import FugitiveVecEnv, make_parallel_vec_env
 
 EPISODE = 20  # max_timesteps of the small test episodes
 ENV_KWARGS = {"max_timesteps": EPISODE}
@@ -87,7 +87,7 @@ def rollout(venv, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
 def test_api_and_row_order(closing):
     env, _, _ = raw_reset(None)
     n = len(env.possible_agents)
-    venv = closing(make_vec_env(3, ENV_KWARGS, seed=7))
+    venv = closing(make_parallel_vec_env(3, ENV_KWARGS, seed=7))
     assert isinstance(venv, FugitiveVecEnv)
     assert (venv.n_agents, venv.n_copies, venv.num_envs) == (n, 3, 3 * n)
     assert venv.possible_agents == env.possible_agents
@@ -112,7 +112,7 @@ def test_api_and_row_order(closing):
 def test_render_mode_attr(closing):
     with pytest.raises(AttributeError):  # SuperSuit asks the gymnasium VectorEnv for get_attr
         plain_stack(1).get_attr("render_mode")
-    venv = closing(make_vec_env(2, ENV_KWARGS, seed=0))
+    venv = closing(make_parallel_vec_env(2, ENV_KWARGS, seed=0))
     assert venv.get_attr("render_mode") == [None] * venv.num_envs
     assert venv.render_mode is None
     assert venv.get_attr("possible_agents", indices=0) == [venv.possible_agents]
@@ -121,8 +121,8 @@ def test_render_mode_attr(closing):
 # -- seeding ---------------------------------------------------------------------------------
 def test_same_seed_same_episodes_and_copies_differ(closing):
     actions = random_actions(32, 12)  # 32 steps: one auto-reset at step 20
-    obs_a, rew_a, done_a = rollout(closing(make_vec_env(2, ENV_KWARGS, seed=5)), actions)
-    obs_b, rew_b, done_b = rollout(closing(make_vec_env(2, ENV_KWARGS, seed=5)), actions)
+    obs_a, rew_a, done_a = rollout(closing(make_parallel_vec_env(2, ENV_KWARGS, seed=5)), actions)
+    obs_b, rew_b, done_b = rollout(closing(make_parallel_vec_env(2, ENV_KWARGS, seed=5)), actions)
     np.testing.assert_array_equal(obs_a, obs_b)
     np.testing.assert_array_equal(rew_a, rew_b)
     np.testing.assert_array_equal(done_a, done_b)
@@ -132,15 +132,15 @@ def test_same_seed_same_episodes_and_copies_differ(closing):
     # copy 0 and copy 1 play different episodes, before and after the auto-reset
     assert not np.array_equal(obs_a[:, :6], obs_a[:, 6:])
     assert not np.array_equal(obs_a[EPISODE:, :6], obs_a[EPISODE:, 6:])
-    obs_c, _, _ = rollout(closing(make_vec_env(2, ENV_KWARGS, seed=6)), actions)
+    obs_c, _, _ = rollout(closing(make_parallel_vec_env(2, ENV_KWARGS, seed=6)), actions)
     assert not np.array_equal(obs_a, obs_c)
 
 
 def test_seed_none_still_gives_distinct_copies(closing):
-    venv = closing(make_vec_env(2, ENV_KWARGS))
+    venv = closing(make_parallel_vec_env(2, ENV_KWARGS))
     obs = venv.reset()
     assert not np.array_equal(obs[:6], obs[6:])
-    assert not np.array_equal(obs, closing(make_vec_env(2, ENV_KWARGS)).reset())
+    assert not np.array_equal(obs, closing(make_parallel_vec_env(2, ENV_KWARGS)).reset())
 
 
 def test_defect1_seed_works_with_sb3_semantics(closing):
@@ -154,9 +154,9 @@ def test_defect1_seed_works_with_sb3_semantics(closing):
     with pytest.raises(AttributeError):  # reset(seed=...) goes through the same seed()
         plain.reset(seed=0)
 
-    venv = closing(make_vec_env(2, ENV_KWARGS))
+    venv = closing(make_parallel_vec_env(2, ENV_KWARGS))
     assert venv.seed(11) == [11] * 6 + [12] * 6  # per row: its copy's seed
-    expected = closing(make_vec_env(2, ENV_KWARGS, seed=11)).reset()
+    expected = closing(make_parallel_vec_env(2, ENV_KWARGS, seed=11)).reset()
     np.testing.assert_array_equal(venv.reset(), expected)
     np.testing.assert_array_equal(venv.reset(seed=11), expected)
     # seeds are used once: a reset without seed() continues each copy's generator
@@ -169,7 +169,7 @@ def test_defect1_seed_and_options_reach_each_copy(closing):
     plain.reset(options={"x": 1})
     assert plain.reset_infos[0]["options_arg"] is None  # SuperSuit drops the options
 
-    venv = closing(make_vec_env(2, ENV_KWARGS, seed=4, env_id=RECORDER_ID))
+    venv = closing(make_parallel_vec_env(2, ENV_KWARGS, seed=4, env_id=RECORDER_ID))
     venv.set_options({"x": 1})
     venv.reset()
     assert [info["seed_arg"] for info in venv.reset_infos] == [4] * 6 + [5] * 6
@@ -192,7 +192,7 @@ def test_defect2_timeouts_are_flagged(closing):
     assert not any("TimeLimit.truncated" in info for info in infos)  # reads as a termination
 
     env, _, _ = raw_reset(3)
-    venv = closing(make_vec_env(1, ENV_KWARGS, seed=3))
+    venv = closing(make_parallel_vec_env(1, ENV_KWARGS, seed=3))
     venv.reset()
     for t in range(1, EPISODE + 1):
         _, _, dones, infos = venv.step(actions)
@@ -204,7 +204,7 @@ def test_defect2_timeouts_are_flagged(closing):
         np.testing.assert_array_equal(infos[k]["terminal_observation"], raw_obs[agent])
 
     # a termination is not a timeout (a huge hideout radius ends the first step)
-    venv = closing(make_vec_env(1, {"max_timesteps": EPISODE, "hideout_radius": 1e5}, seed=3))
+    venv = closing(make_parallel_vec_env(1, {"max_timesteps": EPISODE, "hideout_radius": 1e5}, seed=3))
     venv.reset()
     _, _, dones, infos = venv.step(actions)
     assert dones.all()
@@ -220,7 +220,7 @@ def test_defect3_copies_are_not_clones(closing):
     obs, _, _, _ = plain.step(np.zeros((12, 2), np.float32))
     np.testing.assert_array_equal(obs[:6], obs[6:])
 
-    venv = closing(make_vec_env(2, ENV_KWARGS, seed=0))
+    venv = closing(make_parallel_vec_env(2, ENV_KWARGS, seed=0))
     obs = venv.reset()
     assert not np.array_equal(obs[:6], obs[6:])
     for c in range(2):
@@ -245,7 +245,7 @@ def test_defect4_final_step_infos_survive_auto_reset(closing):
     np.testing.assert_array_equal(infos[0]["evader_position"], next_pos)  # clobbered
     assert infos[0]["t"] == 0
 
-    venv = closing(make_vec_env(1, ENV_KWARGS, seed=2))
+    venv = closing(make_parallel_vec_env(1, ENV_KWARGS, seed=2))
     venv.reset()
     for a in actions:
         obs, _, _, infos = venv.step(a)
@@ -287,7 +287,7 @@ def test_td3_learns_and_replay_buffer_gets_timeouts(closing):
     np.testing.assert_array_equal(model.replay_buffer.dones[:10], expected)
     np.testing.assert_array_equal(model.replay_buffer.timeouts[:10], np.zeros_like(expected))  # defect
 
-    venv = closing(make_vec_env(1, short))
+    venv = closing(make_parallel_vec_env(1, short))
     model = _td3(venv, seed=0).learn(total_timesteps=60)
     assert model.replay_buffer.pos == 10
     np.testing.assert_array_equal(model.replay_buffer.dones[:10], expected)
@@ -302,8 +302,8 @@ def test_subprocesses_match_in_process(closing):
     np.testing.assert_array_equal(obs[6:12], obs[12:18])
     assert len(infos) == 2  # reset infos come back per process, still compressed
 
-    procs = closing(make_vec_env(4, ENV_KWARGS, seed=10, num_cpus=2))
-    local = closing(make_vec_env(4, ENV_KWARGS, seed=10))
+    procs = closing(make_parallel_vec_env(4, ENV_KWARGS, seed=10, num_cpus=2))
+    local = closing(make_parallel_vec_env(4, ENV_KWARGS, seed=10))
     assert (procs.n_agents, procs.n_copies, procs.possible_agents) == (6, 4, local.possible_agents)
     assert procs.layout == local.layout
     assert procs.get_attr("render_mode") == [None] * 24
@@ -343,7 +343,7 @@ def test_exit_without_close_does_not_hang():
     # SuperSuit's subprocesses are not daemons: multiprocessing waits for them at exit forever
     script = "import fugitive_escape as fe, supersuit as ss\n{}\nv.reset()\nprint('done')"
     plain = "v = ss.concat_vec_envs_v1(ss.pettingzoo_env_to_vec_env_v1(fe.parallel_env(max_timesteps=20)), 2, num_cpus=2, base_class='stable_baselines3').venv"
-    ours = "from sb3_pmc.vec_env import make_vec_env\nv = make_vec_env(2, {'max_timesteps': 20}, seed=0, num_cpus=2)"
+    ours = "from sb3_pmc.common.vec_env import make_parallel_vec_env\nv = make_parallel_vec_env(2, {'max_timesteps': 20}, seed=0, num_cpus=2)"
     with pytest.raises(subprocess.TimeoutExpired):
         subprocess.run([sys.executable, "-c", script.format(plain)], capture_output=True, timeout=5)
     result = subprocess.run(
@@ -376,8 +376,8 @@ BAD_BATCHES = [  # for 2 copies x 6 agents = 12 rows
 @pytest.mark.parametrize("num_cpus", [0, 2], ids=["in_process", "subprocesses"])
 def test_bad_action_batches_are_refused_here_and_the_vec_env_stays_usable(closing, num_cpus):
     # subprocesses: a NaN used to end the worker (ConnectionResetError on the next call)
-    venv = closing(make_vec_env(2, ENV_KWARGS, seed=4, num_cpus=num_cpus))
-    local = closing(make_vec_env(2, ENV_KWARGS, seed=4)) if num_cpus else None
+    venv = closing(make_parallel_vec_env(2, ENV_KWARGS, seed=4, num_cpus=num_cpus))
+    local = closing(make_parallel_vec_env(2, ENV_KWARGS, seed=4)) if num_cpus else None
     venv.reset()
     steps = random_actions(2, 12, seed=3)
     venv.step(steps[0])
@@ -403,7 +403,7 @@ def test_after_an_error_inside_a_subprocess_the_vec_env_says_it_is_unusable(clos
         return original(self, actions)
 
     monkeypatch.setattr(FugitiveEscapeEnv, "step", fails_at_t1)  # the forked children inherit it
-    venv = closing(make_vec_env(2, ENV_KWARGS, seed=0, num_cpus=2))
+    venv = closing(make_parallel_vec_env(2, ENV_KWARGS, seed=0, num_cpus=2))
     venv.reset()
     actions = np.zeros((12, 2), dtype=np.float32)
     venv.step(actions)
@@ -430,11 +430,11 @@ def test_after_an_error_inside_a_subprocess_the_vec_env_says_it_is_unusable(clos
 )
 def test_bad_make_vec_env_arguments_are_named(kwargs, error, message):
     with pytest.raises(error, match=message):
-        make_vec_env(**kwargs)
+        make_parallel_vec_env(**kwargs)
 
 
 def test_numpy_ints_are_ints_and_seed_checks_its_argument(closing):
-    venv = closing(make_vec_env(np.int64(1), ENV_KWARGS, seed=np.int32(5), num_cpus=np.int64(0)))
+    venv = closing(make_parallel_vec_env(np.int64(1), ENV_KWARGS, seed=np.int32(5), num_cpus=np.int64(0)))
     assert venv.n_copies == 1 and venv.seed(np.int64(3))[0] == 3
     with pytest.raises(ValueError, match="seed must be an int >= 0, got -3"):
         venv.seed(-3)

@@ -17,13 +17,13 @@ import yaml
 from stable_baselines3.common.callbacks import BaseCallback
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from sb3_pmc import enjoy
-from sb3_pmc.extractor import FilterFeaturesExtractor
+from sb3_pmc import enjoy as enjoy_command
+from sb3_pmc.common.extractors import FilterFeaturesExtractor
+from sb3_pmc.common.vec_env import make_parallel_vec_env
 from sb3_pmc.maddpg import MADDPG
 from sb3_pmc.train import ConfigError
 from sb3_pmc.train import cli as train_cli
 from sb3_pmc.train import main as train_main
-from sb3_pmc.vec_env import make_vec_env
 from sb3_pmc.zoo.config import (
     ALGO_PRESETS,
     LinearSchedule,
@@ -148,7 +148,7 @@ def test_the_model_uses_sb3_units(trained):
 
 
 def test_model_loads_in_a_fresh_process_with_the_same_actions(trained, tmp_path):
-    venv = make_vec_env(2, ENV_KWARGS, seed=123)
+    venv = make_parallel_vec_env(2, ENV_KWARGS, seed=123)
     obs = venv.reset()
     for _ in range(5):
         obs, *_ = venv.step(np.random.default_rng(0).uniform(-1, 1, (venv.num_envs, 2)).astype(np.float32))
@@ -177,7 +177,9 @@ def test_model_loads_in_a_fresh_process_with_the_same_actions(trained, tmp_path)
 
 def test_enjoy_plays_the_run_and_writes_a_gif(trained, work, tmp_path, capsys):
     gif = tmp_path / "episode.gif"
-    results = enjoy.main(["--env", NAME, "-f", str(work / "logs"), "--episodes", "2", "--gif", str(gif)])
+    results = enjoy_command.main(
+        ["--env", NAME, "-f", str(work / "logs"), "--episodes", "2", "--gif", str(gif)]
+    )
     assert len(results) == 2 and all(r["length"] == 30 for r in results)
     assert gif.stat().st_size > 0 and gif.read_bytes()[:6] == b"GIF89a"
     assert "episode 1 (seed 100001): detection rate" in capsys.readouterr().out
@@ -185,10 +187,10 @@ def test_enjoy_plays_the_run_and_writes_a_gif(trained, work, tmp_path, capsys):
     pretrained = tmp_path / "pretrained"
     pretrained.mkdir()
     shutil.copy(trained / f"{NAME}.zip", pretrained)
-    assert enjoy.main(["--env", "FugitiveEscape-v0", "--variant", "Detections", "-f", str(pretrained),
+    assert enjoy_command.main(["--env", "FugitiveEscape-v0", "--variant", "Detections", "-f", str(pretrained),
                        "--no-render", "-n", "10"]) == [None]  # fmt: skip
     with pytest.raises(FileNotFoundError, match=r"best_model\.zip"):
-        enjoy.main(["--env", NAME, "-f", str(pretrained), "--load-best", "--no-render"])
+        enjoy_command.main(["--env", NAME, "-f", str(pretrained), "--load-best", "--no-render"])
 
 
 # -- Ctrl-C, --resume, -i -----------------------------------------------------------------
@@ -507,7 +509,7 @@ def test_env_steps_are_converted_to_sb3_units():
 
 
 def test_resolve_builds_maddpg_arguments_and_matd3_preset():
-    venv = make_vec_env(1, ENV_KWARGS, seed=0)
+    venv = make_parallel_vec_env(1, ENV_KWARGS, seed=0)
     block = apply_overrides(TINY, ALGO_PRESETS["matd3"])
     block = apply_overrides(block, {"policy_kwargs.activation_fn": "torch.nn.Tanh", "policy_delay": 3})
     resolved = resolve(validate_hyperparams(block), venv.n_agents, venv.layout, 2)
@@ -559,10 +561,10 @@ def test_the_shipped_config_has_every_paper_row():
 
 
 def test_lead_options_reach_the_extractor_and_the_row_label(tmp_path):
-    from sb3_pmc.evaluate import model_label
+    from sb3_pmc.common.evaluation import model_label
     from sb3_pmc.filters import PMCFilter
 
-    venv = make_vec_env(1, ENV_KWARGS, seed=0)
+    venv = make_parallel_vec_env(1, ENV_KWARGS, seed=0)
     checkpoint = tmp_path / "pmc_heuristic.pt"
     PMCFilter(venv.layout, hidden=4).save(checkpoint)
     fe = {"variant": "filter", "filter_checkpoint": str(checkpoint), "append_last_detection": True,
@@ -582,11 +584,11 @@ def test_lead_options_reach_the_extractor_and_the_row_label(tmp_path):
 
 
 def test_a_prior_action_gets_the_envs_speeds_and_a_residual_label(tmp_path):
-    from sb3_pmc.evaluate import model_label
+    from sb3_pmc.common.evaluation import model_label
     from sb3_pmc.filters import PMCFilter
-    from sb3_pmc.zoo.train import agent_max_speeds
+    from sb3_pmc.zoo.experiment import agent_max_speeds
 
-    venv = make_vec_env(1, ENV_KWARGS, seed=0)
+    venv = make_parallel_vec_env(1, ENV_KWARGS, seed=0)
     checkpoint = tmp_path / "pmc_heuristic.pt"
     PMCFilter(venv.layout, hidden=4).save(checkpoint)
     fe = {"variant": "filter", "filter_checkpoint": str(checkpoint), "prior_action": "top_gaussian"}
@@ -605,7 +607,7 @@ def test_a_prior_action_gets_the_envs_speeds_and_a_residual_label(tmp_path):
 
 
 def test_a_missing_filter_checkpoint_is_named_with_the_command_that_makes_it(tmp_path):
-    venv = make_vec_env(1, ENV_KWARGS, seed=0)
+    venv = make_parallel_vec_env(1, ENV_KWARGS, seed=0)
     fe = {"variant": "filter", "filter_checkpoint": str(tmp_path / "pmc_heuristic.pt")}
     hp = validate_hyperparams({**TINY, "policy_kwargs": {"features_extractor": fe}})
     with pytest.raises(ValueError, match=r"'policy_kwargs\.features_extractor\.filter_checkpoint'.*"

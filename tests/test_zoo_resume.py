@@ -21,7 +21,7 @@ from sb3_pmc.maddpg import MADDPG
 from sb3_pmc.train import ConfigError, build_parser
 from sb3_pmc.train import main as train_main
 from sb3_pmc.zoo.callbacks import read_evaluations, write_evaluations
-from sb3_pmc.zoo.train import FIXED_ON_RESUME, OWN_ON_RESUME, RESTORED_ON_RESUME, given_flags
+from sb3_pmc.zoo.experiment import FIXED_ON_RESUME, OWN_ON_RESUME, RESTORED_ON_RESUME, given_flags
 
 VARIANT = NAME.removeprefix("FugitiveEscape-v0-")
 

@@ -49,7 +49,7 @@
 # noise_decay_fraction: 0.75 (stationary std 2.85 at first: actions mostly +-1 for ~7 steps).
 # SB3's ornstein-uhlenbeck is another process (dt 0.01, no output scale).
 # Classes are dotted paths from an allow-list (torch.nn.ReLU, torch.nn.Tanh, torch.optim.Adam,
-# sb3_pmc.extractor.FilterFeaturesExtractor, stable_baselines3.common.noise.*ActionNoise,
+# sb3_pmc.common.extractors.FilterFeaturesExtractor, stable_baselines3.common.noise.*ActionNoise,
 # sb3_pmc.maddpg.noise.DiscreteOUActionNoise).
 # A bare 1e-3 (a string to PyYAML) is read as the number wherever a number is expected
 # (sb3_pmc.zoo.schema); !!float 1e-3 works too.

@@ -9,14 +9,13 @@ inputs (detection fields, observations, ``detected``, ``t``) and takes the evade
 and velocity of row ``t + steps`` of the same episode; the last ``steps`` rows of each
 episode, which have no such row, are dropped.
 
-``python -m sb3_pmc.data.ahead --data data/heuristic_train --out data/heuristic_train_ahead1``
+``python -m sb3_pmc.shift_dataset --data data/heuristic_train --out data/heuristic_train_ahead1``
 writes the folder (``--steps``, default 1); its metadata says ``target_steps_ahead`` and
 the source dataset's sha256.
 """
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import numpy as np
@@ -69,21 +68,3 @@ def write_shifted(source: str | Path, out: str | Path, steps: int = 1, overwrite
         overwrite=overwrite,
         extra_metadata={"target_steps_ahead": steps, "source_data_sha256": meta["data_sha256"]},
     )
-
-
-def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(prog="python -m sb3_pmc.data.ahead", description=__doc__.split("\n")[0])
-    p.add_argument("--data", required=True, help="the collected dataset folder")
-    p.add_argument("--out", required=True, help="the new dataset folder")
-    p.add_argument("--steps", type=int, default=1, help="steps ahead, >= 1")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
-    args = p.parse_args(argv)
-    try:
-        path = write_shifted(args.data, args.out, args.steps, args.overwrite)
-    except (ValueError, FileExistsError, FileNotFoundError) as err:
-        p.error(str(err))
-    print(f"wrote {path} (targets {args.steps} step(s) ahead)")
-
-
-if __name__ == "__main__":
-    main()

@@ -43,7 +43,7 @@ import numpy as np
 
 import fugitive_escape
 from fugitive_escape.observation import ObservationLayout
-from sb3_pmc.provenance import atomic_write_bytes, provenance, write_json
+from sb3_pmc.common.provenance import atomic_write_bytes, provenance, write_json
 from sb3_pmc.version import __version__
 
 FORMAT_VERSION = "sb3-pmc-dataset-1"

@@ -46,11 +46,11 @@ import torch
 import yaml
 from tqdm import tqdm
 
+from sb3_pmc.common.provenance import provenance
 from sb3_pmc.data.dataset import Dataset, load_dataset
 from sb3_pmc.filters.base import FILTERS, BaseFilter
 from sb3_pmc.filters.metrics import evaluate_mixture
 from sb3_pmc.filters.training_data import FilterData
-from sb3_pmc.provenance import provenance
 from sb3_pmc.zoo import schema
 from sb3_pmc.zoo.schema import Param
 
@@ -588,7 +588,7 @@ def load_filter_config(
     :param path: the YAML file (read with ``yaml.safe_load``).
     :param model: the block, a registered architecture.
     :param overrides: ``{"lr": 5e-4, "hparams.hidden": 24}``, as from
-        :func:`sb3_pmc.cli.parse_kwargs`; dotted keys reach into ``hparams``.
+        :func:`sb3_pmc.common.cli.parse_kwargs`; dotted keys reach into ``hparams``.
     :return: every key of :data:`CONFIG_KEYS`, typed (``hparams`` checked against the
         architecture's constructor).
     :raises FileNotFoundError: no such file.

@@ -2,7 +2,7 @@
 
 SB3's :class:`~stable_baselines3.common.buffers.ReplayBuffer` already stores one row per
 VecEnv step, all rows of the step side by side (``(buffer_size // n_envs, n_envs, ...)``).
-On the agents-as-envs VecEnv of :mod:`sb3_pmc.vec_env`, the rows of env copy ``c`` are
+On the agents-as-envs VecEnv of :mod:`sb3_pmc.common.vec_env`, the rows of env copy ``c`` are
 ``c * n_agents .. c * n_agents + n_agents - 1``. Storage is therefore unchanged; sampling
 picks a (step, copy) pair and returns every agent of that copy at that step, which is what a
 centralised critic needs.

@@ -1,7 +1,7 @@
 """MADDPG (Lowe et al. 2017) as a subclass of SB3's TD3, the way ``ddpg/ddpg.py`` is.
 
 Centralised training, decentralised execution on the agents-as-envs VecEnv of
-:func:`sb3_pmc.vec_env.make_vec_env` (rows copy-major, agent-minor): each agent's actor sees
+:func:`sb3_pmc.common.vec_env.make_parallel_vec_env` (rows copy-major, agent-minor): each agent's actor sees
 its own observation; each agent's critic sees every agent's observation and action of the
 same env copy and step (:class:`~sb3_pmc.maddpg.buffers.JointReplayBuffer`) and is trained
 on that agent's own reward. Time-limit truncations bootstrap, terminations do not.
@@ -157,12 +157,12 @@ class MADDPG(TD3):
         """SB3's ``load`` (arguments as there), refusing the zip of another algorithm by name.
 
         Like every SB3 ``load`` it unpickles fields of the zip, which runs any code a tampered
-        file holds: use it on files you trust, :func:`sb3_pmc.safe_load.load_maddpg` on others.
+        file holds: use it on files you trust, :func:`sb3_pmc.common.safe_load.load_maddpg` on others.
 
         :raises ValueError: the zip has no ``n_agents`` field, e.g. a plain SB3 ``TD3`` model
             (the message names its algorithm and the ``load`` to use).
         """
-        from sb3_pmc.safe_load import read_data, refuse_other_algorithms
+        from sb3_pmc.common.safe_load import read_data, refuse_other_algorithms
 
         # before SB3 builds the model, which without n_agents fails with "MADDPG needs 'n_agents'"
         refuse_other_algorithms(read_data(path), "the model" if isinstance(path, io.IOBase) else str(path))
@@ -209,12 +209,14 @@ class MADDPG(TD3):
 
     def _env_attr(self, name: str):
         if self.env is None:
-            raise ValueError(f"MADDPG needs {name!r}: pass it, or an env from sb3_pmc.vec_env.make_vec_env")
+            raise ValueError(
+                f"MADDPG needs {name!r}: pass it, or an env from sb3_pmc.common.vec_env.make_parallel_vec_env"
+            )
         try:
             return getattr(self.env, name)
         except AttributeError:
             raise ValueError(
-                f"the env has no {name!r}: build it with sb3_pmc.vec_env.make_vec_env (agents as rows)"
+                f"the env has no {name!r}: build it with sb3_pmc.common.vec_env.make_parallel_vec_env (agents as rows)"
             ) from None
 
     @property

@@ -35,7 +35,7 @@ AUTHORS_SCALE = 0.1
 
 def _floats(values: np.ndarray) -> str:
     """``[0.0, 15.0]``: exact values (``str(ndarray)`` rounds to 8 digits), for the repr
-    that :mod:`sb3_pmc.safe_load` reads back."""
+    that :mod:`sb3_pmc.common.safe_load` reads back."""
     return repr(np.asarray(values, dtype=float).tolist())
 
 
@@ -126,7 +126,7 @@ class PerAgentActionNoise(VectorizedActionNoise):
     """One independent copy of ``base_noise`` per VecEnv row, with a multiplier per agent.
 
     Row ``r`` is agent ``r % n_agents`` of env copy ``r // n_agents`` (the layout of
-    :func:`sb3_pmc.vec_env.make_vec_env`); its noise is ``multipliers[agent] * scale`` in
+    :func:`sb3_pmc.common.vec_env.make_parallel_vec_env`); its noise is ``multipliers[agent] * scale`` in
     amplitude: the std of a :class:`~stable_baselines3.common.noise.NormalActionNoise`
     (its ``sigma``), the output scale of a :class:`DiscreteOUActionNoise`. :meth:`set_scale`
     changes ``scale`` on every row (a decay schedule). SB3 resets the rows of finished
@@ -164,7 +164,7 @@ class PerAgentActionNoise(VectorizedActionNoise):
             scale = self._own_scale(base_noise)
         super().__init__(base_noise, n_envs)
         self.n_agents = int(mult.size)
-        # plain floats: SB3's JSON keeps them as numbers, which sb3_pmc.safe_load reads back
+        # plain floats: SB3's JSON keeps them as numbers, which sb3_pmc.common.safe_load reads back
         self.multipliers = [float(m) for m in mult]
         self.scale = float(scale)
         self.set_scale(self.scale)

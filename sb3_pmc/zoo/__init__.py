@@ -8,7 +8,7 @@
 - :mod:`sb3_pmc.zoo.callbacks`: evaluation (``best_model.zip``, ``evaluations.npz``,
   ``eval/*`` scalars), atomic checkpoints, per-episode team reward (``rollout/*`` and
   ``progress_episodes.csv``), exploration-noise decay and the progress bar;
-- :mod:`sb3_pmc.zoo.train`: the training loop behind ``python -m sb3_pmc.train``.
+- :mod:`sb3_pmc.zoo.experiment`: the training loop behind ``python -m sb3_pmc.train``.
 
 **Units.** Every step count a user writes (YAML ``n_timesteps``, ``learning_starts``,
 ``buffer_size``, ``train_freq``; flags ``-n``, ``--eval-freq``, ``--save-freq``) is in *env

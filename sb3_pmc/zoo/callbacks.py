@@ -1,6 +1,6 @@
 """Callbacks of the zoo-style training loop; every frequency is in env steps.
 
-- :class:`EvalCallback`: every ``eval_freq`` env steps, a few fixed evaluation episodes
+- :class:`DetectionEvalCallback`: every ``eval_freq`` env steps, a few fixed evaluation episodes
   (seeds :data:`VALIDATION_SEED` + i, disjoint from training, from the datasets and from
   the Table-3 test seeds of :mod:`sb3_pmc.evaluate`); logs ``eval/team_reward``,
   ``eval/detection_rate``, ``eval/closest_distance`` (and ``eval/filter_ll`` with a filter),
@@ -8,14 +8,14 @@
   mean evaluation *team reward* (the quantity MADDPG maximises). It also evaluates once at
   the end of training unless an evaluation fell at or past the run's target (SB3 ends up
   to one rollout past it; ``eval_at_end``), so every finished run has both files.
-- :class:`CheckpointCallback`: ``rl_model_<env steps>_steps.zip`` every ``save_freq`` env
+- :class:`AtomicCheckpointCallback`: ``rl_model_<env steps>_steps.zip`` every ``save_freq`` env
   steps, written atomically (temp file in the same folder, then ``os.replace``).
 - :class:`EpisodeLogCallback`: one line per finished training episode (copy) in
   ``progress_episodes.csv`` and TensorBoard ``rollout/team_reward`` /
   ``rollout/detection_rate`` with the training-episode number as the step, for the curve
   "team reward vs training episodes".
 - :class:`NoiseDecayCallback`: the ``lin_`` exploration-noise schedule (any of the noises).
-- :class:`ProgressBarCallback`: a tqdm bar over env steps.
+- :class:`EnvStepProgressBarCallback`: a tqdm bar over env steps.
 
 ``evaluations.npz``: one row per evaluation. ``timesteps`` (env steps), ``agent_timesteps``
 (SB3's rows), ``n_episodes`` and ``filter_ll`` (with a filter) are 1-D; the per-episode
@@ -47,9 +47,9 @@ from stable_baselines3.common.logger import Logger, TensorBoardOutputFormat
 from stable_baselines3.common.save_util import save_to_pkl
 from tqdm import tqdm
 
-from sb3_pmc.evaluate import evaluate_policy_episodes
+from sb3_pmc.common.evaluation import evaluate_policy_episodes
+from sb3_pmc.common.provenance import atomic_write, atomic_write_bytes
 from sb3_pmc.maddpg.noise import set_noise_scale
-from sb3_pmc.provenance import atomic_write, atomic_write_bytes
 from sb3_pmc.zoo.config import LinearSchedule
 
 #: First seed of the evaluation episodes run during training (model selection). Disjoint
@@ -127,7 +127,7 @@ class _EveryEnvSteps(BaseCallback):
         raise NotImplementedError
 
 
-class CheckpointCallback(_EveryEnvSteps):
+class AtomicCheckpointCallback(_EveryEnvSteps):
     """Save ``<prefix>_<env steps>_steps.zip`` every ``save_freq`` env steps, atomically.
 
     :param save_freq: env steps between checkpoints.
@@ -166,9 +166,9 @@ class CheckpointCallback(_EveryEnvSteps):
             print(f"Saving model checkpoint to {self.last_path}")
 
 
-class EvalCallback(_EveryEnvSteps):
+class DetectionEvalCallback(_EveryEnvSteps):
     """Evaluate every ``eval_freq`` env steps on fixed episodes; keep the best model (the
-    highest mean team reward, as SB3's ``EvalCallback``; the detection rate is logged too).
+    highest mean team reward, as SB3's ``EvalCallback`` does; the detection rate is logged too).
 
     :param eval_freq: env steps between evaluations.
     :param n_eval_episodes: episodes per evaluation (seeds ``seed .. seed + n - 1``).
@@ -179,7 +179,7 @@ class EvalCallback(_EveryEnvSteps):
     :param eval_at_end: evaluate when training ends, unless the last evaluation was at or
         past the target ``total_timesteps`` (or, for a run stopped early, at its last step);
         ``False``: end without one, as the training loop does on Ctrl-C.
-    :param diagnostics_episodes: also log :func:`sb3_pmc.diagnostics.diagnostics_scalars`
+    :param diagnostics_episodes: also log :func:`sb3_pmc.common.diagnostics.diagnostics_scalars`
         (the parties' swap gap, distance / r100, losses of contact, the critics' action
         alignment) on this many of the same validation episodes, as ``diag/*`` scalars
         (0: off; each costs about two more evaluations of that size).
@@ -270,7 +270,7 @@ class EvalCallback(_EveryEnvSteps):
                 writer.add_scalar(f"eval/{name}", value, steps)
         diagnostics: dict[str, float] = {}
         if self.diagnostics_episodes:
-            from sb3_pmc.diagnostics import diagnostics_scalars  # local: it imports the evaluation
+            from sb3_pmc.common.diagnostics import diagnostics_scalars  # local: it imports the evaluation
 
             diagnostics = diagnostics_scalars(
                 self.model, self.diagnostics_episodes, self.seed, self.env_kwargs
@@ -367,7 +367,7 @@ def read_evaluations(path: str | os.PathLike, max_env_steps: int | None = None) 
 def evaluate_filter_episodes(
     model, filt: th.nn.Module, n_episodes: int, seed: int, env_kwargs: dict[str, Any], batch: int = 10
 ) -> tuple[list[dict[str, Any]], float]:
-    """:func:`sb3_pmc.evaluate.evaluate_policy_episodes` (same seeds, same metrics), plus the
+    """:func:`sb3_pmc.common.evaluation.evaluate_policy_episodes` (same seeds, same metrics), plus the
     filter's mean log-likelihood of the true evader position over every searcher observation
     of the recorded episodes (positions in map units, ``[0, 1]^2``).
 
@@ -505,7 +505,7 @@ class NoiseDecayCallback(BaseCallback):
         return True
 
 
-class ProgressBarCallback(BaseCallback):
+class EnvStepProgressBarCallback(BaseCallback):
     """A tqdm bar over env steps, from where the run starts to ``total_env_steps``.
 
     :param total_env_steps: the run's target (a resumed run starts part-way).

@@ -73,7 +73,8 @@ ALLOWED_CLASSES: dict[str, str] = {
     "torch.optim.AdamW": "optimizer",
     "torch.optim.RMSprop": "optimizer",
     "torch.optim.SGD": "optimizer",
-    "sb3_pmc.extractor.FilterFeaturesExtractor": "features_extractor",
+    "sb3_pmc.common.extractors.FilterFeaturesExtractor": "features_extractor",
+    "sb3_pmc.extractor.FilterFeaturesExtractor": "features_extractor",  # its path before the move
     "stable_baselines3.common.noise.NormalActionNoise": "noise",
     "stable_baselines3.common.noise.OrnsteinUhlenbeckActionNoise": "noise",
     "sb3_pmc.maddpg.noise.DiscreteOUActionNoise": "noise",
@@ -85,7 +86,7 @@ NOISE_TYPES: dict[str, str] = {
     "ornstein-uhlenbeck": "stable_baselines3.common.noise.OrnsteinUhlenbeckActionNoise",
     "ou-discrete": "sb3_pmc.maddpg.noise.DiscreteOUActionNoise",
 }
-DEFAULT_EXTRACTOR = "sb3_pmc.extractor.FilterFeaturesExtractor"
+DEFAULT_EXTRACTOR = "sb3_pmc.common.extractors.FilterFeaturesExtractor"
 #: ``--algo`` presets applied over the YAML block (before ``-params``). MATD3 = MADDPG with
 #: TD3's twin critics, target policy smoothing and delayed actor updates.
 ALGO_PRESETS: dict[str, dict[str, Any]] = {
@@ -244,7 +245,7 @@ def _env_kwargs(value: Any, key: str) -> dict[str, Any]:
 
 
 def _features_extractor(value: Any, key: str) -> dict[str, Any]:
-    from sb3_pmc.extractor import VARIANTS
+    from sb3_pmc.common.extractors import VARIANTS
 
     if not isinstance(value, dict):
         raise fail(
@@ -577,11 +578,11 @@ def resolve(
     :param action_dim: size of one agent's action (for the action noise).
     :param agent_speeds: each agent's top speed, in row order (``possible_agents``), which
         an action of 1 moves it; needed by ``noise_per_agent: speed`` only. The env knows
-        them (:func:`sb3_pmc.zoo.train.agent_max_speeds`); MADDPG itself does not.
+        them (:func:`sb3_pmc.zoo.experiment.agent_max_speeds`); MADDPG itself does not.
     :raises ValueError: a filter checkpoint that is missing, corrupt or for another layout;
         ``noise_per_agent: speed`` without ``agent_speeds``.
     """
-    from sb3_pmc.extractor import observation_variant_kwargs
+    from sb3_pmc.common.extractors import observation_variant_kwargs
     from sb3_pmc.filters import FilterCheckpointError
 
     units = env_steps_to_sb3(hp, n_agents)

@@ -19,7 +19,7 @@ Types:
 - **numbers written as strings.** PyYAML implements YAML 1.1, whose floats need a dot:
   ``1e-3`` loads as the *string* ``"1e-3"`` (YAML 1.2 reads it as 0.001), and so does a
   ``key:value`` override on the command line (``--params lr:5e-4``,
-  :func:`sb3_pmc.cli.parse_kwargs` reads values with ``yaml.safe_load``). The rule: where a
+  :func:`sb3_pmc.common.cli.parse_kwargs` reads values with ``yaml.safe_load``). The rule: where a
   number is expected, a string that is a plain decimal number -- :data:`NUMBER_STRING`,
   YAML 1.2's float syntax without ``.inf`` / ``.nan``: ``1e-3``, ``-2.5E+4``, ``.5``,
   ``3e5`` -- is that number. Nothing else is converted: not ``"nan"``, ``"inf"``,

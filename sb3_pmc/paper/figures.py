@@ -4,7 +4,7 @@
   ``PMC(Heu)+MADDPG``) the team reward of each training episode, smoothed per seed by a
   rolling mean, then averaged over the seeds with a min..max band; a second panel shows the
   detection rate the same way. Read from the ``progress_episodes.csv`` files that
-  :mod:`sb3_pmc.zoo.train` writes, one per training seed.
+  :mod:`sb3_pmc.zoo.experiment` writes, one per training seed.
 - :func:`learning_curves_figure` (the learning ablation): validation detection rate against
   env steps of several training configurations, mean and min..max band over seeds.
 - :func:`dt_split_figure` (Tables 1-2 split by time since the last detection): LL and ADE
@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 from PIL import Image, ImageDraw
 
-from sb3_pmc.provenance import atomic_write_bytes
+from sb3_pmc.common.provenance import atomic_write_bytes
 
 DPI = 150
 #: Pixels between the panels of a replay GIF frame and between the cells of a strip.
@@ -263,7 +263,7 @@ def dt_split_figure(
     one column per dataset, grouped bars, the bins' share of the rows under their labels.
 
     :param rows_by_dataset: dataset -> table rows with ``label`` and ``by_dt`` (bin ->
-        ``{"share", "ll", "ade"}``), as :func:`sb3_pmc.filter_tables.build_tables` returns.
+        ``{"share", "ll", "ade"}``), as :func:`sb3_pmc.paper.filter_tables.build_tables` returns.
     :param path: the PNG to write.
     :param dpi: resolution of the PNG.
     :return: ``path``.
@@ -316,7 +316,7 @@ def metric_bars(rows: list[dict], path: str | Path, paper: dict | None = None, *
         bars of detection rate and closest distance (never negative) stop at zero.
     :param path: the PNG to write.
     :param paper: optional label -> ``{metric: (mean, std)}`` (as
-        :data:`sb3_pmc.paper.TABLE3`); the paper's mean is marked on the bars of the rows it
+        :data:`sb3_pmc.paper.numbers.TABLE3`); the paper's mean is marked on the bars of the rows it
         has.
     :param dpi: resolution of the PNG.
     :return: ``path``.

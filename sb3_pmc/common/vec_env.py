@@ -1,6 +1,6 @@
 """Fugitive Escape as a Stable-Baselines3 ``VecEnv``, built through SuperSuit.
 
-:func:`make_vec_env` stacks ``n_copies`` independent copies of the PettingZoo ParallelEnv.
+:func:`make_parallel_vec_env` stacks ``n_copies`` independent copies of the PettingZoo ParallelEnv.
 Each copy is ``supersuit.pettingzoo_env_to_vec_env_v1(parallel_env)`` (a ``MarkovVectorEnv``,
 one row per agent), and the copies are concatenated the way ``supersuit.concat_vec_envs_v1``
 does it (``MakeCPUAsyncConstructor(num_cpus)``), in this process or in ``num_cpus``
@@ -67,7 +67,7 @@ from supersuit.vector.sb3_vector_wrapper import SB3VecEnvWrapper
 import fugitive_escape
 from fugitive_escape import ObservationLayout
 
-__all__ = ["FugitiveVecEnv", "make_vec_env"]
+__all__ = ["FugitiveVecEnv", "make_parallel_vec_env"]
 
 # Private reset-option key carrying per-copy (seed, options); stripped before the env sees it.
 _CONTROL_KEY = "_sb3_pmc_copy_control"
@@ -114,7 +114,7 @@ def _make_copy(env_id: EnvSource, env_kwargs: dict[str, Any], copy_index: int) -
 
 
 class FugitiveVecEnv(SB3VecEnvWrapper):
-    """SB3 VecEnv over SuperSuit's concatenated copies (build it with :func:`make_vec_env`).
+    """SB3 VecEnv over SuperSuit's concatenated copies (build it with :func:`make_parallel_vec_env`).
 
     :param venv: SuperSuit's ``ConcatVecEnv`` or ``ProcConcatVec`` of ``_CopyWrapper`` copies.
     :param n_agents: agents per copy.
@@ -330,7 +330,7 @@ def _close_venv(venv: ConcatVecEnv | ProcConcatVec) -> None:
     venv.close()  # kills any child still alive, closes the pipes
 
 
-def make_vec_env(
+def make_parallel_vec_env(
     n_copies: int = 1,
     env_kwargs: dict | None = None,
     seed: int | None = None,
@@ -349,7 +349,7 @@ def make_vec_env(
     :param num_cpus: 0 or 1 runs every copy in this process; more runs the copies in
         ``min(num_cpus, n_copies)`` subprocesses.
     :param env_id: a registered env id (:func:`fugitive_escape.make`) or a factory of
-        PettingZoo ParallelEnvs called with ``env_kwargs`` (as SB3's ``make_vec_env`` takes
+        PettingZoo ParallelEnvs called with ``env_kwargs`` (as SB3's ``make_parallel_vec_env`` takes
         an id or a callable; picklable, e.g. a module-level class, for ``num_cpus > 1``).
     :return: the VecEnv.
     :raises TypeError: an argument of the wrong type (``n_copies=True``, ``seed=1.5``...).
@@ -396,3 +396,17 @@ def make_vec_env(
     except BaseException:
         _close_venv(venv)  # don't leave subprocesses behind
         raise
+
+
+def __getattr__(name: str):
+    # the name before the rename (it shadowed SB3's make_vec_env, which builds other VecEnvs)
+    if name == "make_vec_env":
+        import warnings
+
+        warnings.warn(
+            "sb3_pmc.common.vec_env.make_vec_env is now make_parallel_vec_env",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return make_parallel_vec_env
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -3,7 +3,7 @@ last detection (``python -m sb3_pmc.bench filters``).
 
 Datasets (collected if absent, reused if present with the same seeds): training episodes
 seeded ``0 .. n_train - 1``, test episodes ``500 .. 500 + n_test - 1`` (published: 300 and
-100). The fits are :mod:`sb3_pmc.filter_fits`' plan: PMC and both FCs with every fitting
+100). The fits are :mod:`sb3_pmc.paper.filter_fits`' plan: PMC and both FCs with every fitting
 seed, the sequence models with the first ``seq_seeds``, the ablation rows on the ablation
 datasets; each finished fit leaves a committed record, so the command resumes where it
 stopped (``--time-limit`` stops starting fits). Once every fit has its record it writes:
@@ -37,9 +37,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from sb3_pmc.common.provenance import comment_header, provenance, write_json, write_text
 from sb3_pmc.data.dataset import Dataset, DatasetError, load_dataset, save_dataset
-from sb3_pmc.paper import FILTER_LABELS, TABLE1_RANDOM, TABLE2_HEURISTIC
-from sb3_pmc.provenance import comment_header, provenance, write_json, write_text
+from sb3_pmc.paper.numbers import FILTER_LABELS, TABLE1_RANDOM, TABLE2_HEURISTIC
 
 MODELS = ("lstm", "gnn", "vrnn", "vrnn_gnn", "fc", "pmc")
 POLICIES = ("random", "heuristic")
@@ -54,7 +54,7 @@ def ensure_dataset(
     path: Path, policy: str, seeds: list[int], workers: int = 1, progress: bool = True
 ) -> Dataset:
     """Load the dataset at ``path`` if it holds exactly these seeds, else collect it."""
-    from sb3_pmc.collect import collect
+    from sb3_pmc.data.collection import collect
 
     try:
         d = load_dataset(path)
@@ -119,7 +119,7 @@ def build_tables(
     :param progress: show progress bars.
     :param rt_repeats: timed forward passes per RT figure.
     """
-    from sb3_pmc.filter_fits import (
+    from sb3_pmc.paper.filter_fits import (
         checkpoint_path,
         code_fingerprint,
         job_key,
@@ -128,13 +128,13 @@ def build_tables(
         record_path,
         run_jobs,
     )
-    from sb3_pmc.fit_filter import DEFAULT_CONF
+    from sb3_pmc.zoo.config import default_config_path
 
     prov = provenance()  # the revision that runs, not the one at the end of a long run
     data_dir = Path(data_dir)
     ckpt_dir = Path(ckpt_dir) if ckpt_dir else data_dir / "filters"
     records_dir = Path(records_dir) if records_dir else Path(out_dir) / "filter_fits"
-    conf = conf or DEFAULT_CONF
+    conf = conf or default_config_path("filters")
     timings: dict[str, float] = {}
     dirs: dict[str, tuple[str, str]] = {}
     tests: dict[str, Dataset] = {}
@@ -256,8 +256,8 @@ def table_rows(recs: dict[str, list[dict]], models: tuple[str, ...]) -> list[dic
 
 
 def ablation_rows(recs: dict[str, list[dict]]) -> list[dict[str, Any]]:
-    """The ablation rows that have records, in :data:`sb3_pmc.filter_fits.ABLATIONS` order."""
-    from sb3_pmc.filter_fits import ABLATION_LABELS, ABLATIONS
+    """The ablation rows that have records, in :data:`sb3_pmc.paper.filter_fits.ABLATIONS` order."""
+    from sb3_pmc.paper.filter_fits import ABLATION_LABELS, ABLATIONS
 
     rows = []
     for name in ABLATIONS:
@@ -468,7 +468,7 @@ def write_tables(
     prov: dict[str, str] | None = None,
 ) -> list[Path]:
     """Markdown + CSV per table, the dt-split figure, and all numbers as JSON, under ``out_dir``."""
-    from sb3_pmc.figures import dt_split_figure
+    from sb3_pmc.paper.figures import dt_split_figure
 
     out_dir = Path(out_dir)
     prov = prov or provenance()

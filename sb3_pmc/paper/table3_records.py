@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_pmc.provenance import provenance, write_json
+from sb3_pmc.common.provenance import provenance, write_json
 
 #: fields every record holds (a file without one of them is refused)
 RECORD_FIELDS = ("key", "variant", "seed", "env_steps", "episodes", "training_curve", "wall_s", "provenance")
@@ -114,7 +114,7 @@ def read_record(path: Path, key: str) -> dict[str, Any] | None:
 def training_curve(progress_csv: Path) -> dict[str, list[float]]:
     """The training figure's per-episode columns of a run's ``progress_episodes.csv``,
     rounded to :data:`CURVE_DIGITS` significant digits."""
-    from sb3_pmc.figures import read_progress
+    from sb3_pmc.paper.figures import read_progress
 
     data = read_progress(progress_csv)
     return {c: [float(f"{v:.{CURVE_DIGITS}g}") for v in data[c]] for c in data}

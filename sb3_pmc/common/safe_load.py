@@ -87,7 +87,9 @@ _ALLOWED_POLICY_CLASSES: dict[str, dict[str, str]] = {
         "torch.optim.sgd.SGD": "torch.optim.SGD",
     },
     "features_extractor_class": {
-        "sb3_pmc.extractor.FilterFeaturesExtractor": "sb3_pmc.extractor.FilterFeaturesExtractor",
+        "sb3_pmc.common.extractors.FilterFeaturesExtractor": "sb3_pmc.common.extractors.FilterFeaturesExtractor",
+        # zips saved before the module moved into sb3_pmc.common
+        "sb3_pmc.extractor.FilterFeaturesExtractor": "sb3_pmc.common.extractors.FilterFeaturesExtractor",
         "stable_baselines3.common.torch_layers.FlattenExtractor": (
             "stable_baselines3.common.torch_layers.FlattenExtractor"
         ),

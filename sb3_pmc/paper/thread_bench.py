@@ -29,7 +29,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]  # the repository
 FILTER = ROOT / "pretrained" / "pmc_heuristic.pt"
 MODEL = ROOT / "pretrained" / "FugitiveEscape-v0.zip"
 WORKLOADS = ("sac", "maddpg", "predict")
@@ -40,9 +40,9 @@ def _sac() -> None:
     from stable_baselines3 import SAC
 
     from sb3_pmc import FilterFeaturesExtractor
-    from sb3_pmc.extractor import filter_features_kwargs
+    from sb3_pmc.common.extractors import filter_features_kwargs
 
-    single = gymnasium.make("sb3_pmc.single_agent:FugitiveEscapeSingle-v0", agent="party_0")
+    single = gymnasium.make("sb3_pmc.common.single_agent:FugitiveEscapeSingle-v0", agent="party_0")
     kwargs = filter_features_kwargs(FILTER, layout=single.unwrapped.layout)
     policy_kwargs = dict(features_extractor_class=FilterFeaturesExtractor, features_extractor_kwargs=kwargs)
     SAC("MlpPolicy", single, learning_starts=100, seed=0, policy_kwargs=policy_kwargs).learn(300)
@@ -50,10 +50,10 @@ def _sac() -> None:
 
 def _maddpg() -> None:
     from sb3_pmc import MADDPG, FilterFeaturesExtractor
-    from sb3_pmc.extractor import filter_features_kwargs
-    from sb3_pmc.vec_env import make_vec_env
+    from sb3_pmc.common.extractors import filter_features_kwargs
+    from sb3_pmc.common.vec_env import make_parallel_vec_env
 
-    venv = make_vec_env(n_copies=8, seed=0)
+    venv = make_parallel_vec_env(n_copies=8, seed=0)
     policy_kwargs = dict(
         net_arch=[64, 64],
         features_extractor_class=FilterFeaturesExtractor,
@@ -68,8 +68,8 @@ def _maddpg() -> None:
 
 
 def _predict() -> None:
-    from sb3_pmc.evaluate import evaluate_policy_episodes
-    from sb3_pmc.safe_load import load_maddpg
+    from sb3_pmc.common.evaluation import evaluate_policy_episodes
+    from sb3_pmc.common.safe_load import load_maddpg
 
     model = load_maddpg(MODEL, device="cpu")
     evaluate_policy_episodes(model, n_episodes=2, progress=False)
@@ -93,7 +93,7 @@ def _spin(stop) -> None:  # pragma: no cover - runs in a child process
 
 def _time_in_subprocess(workload: str, threads: int) -> float:
     out = subprocess.run(
-        [sys.executable, "-m", "sb3_pmc.thread_bench", workload, str(threads)],
+        [sys.executable, "-m", "sb3_pmc.paper.thread_bench", workload, str(threads)],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -163,6 +163,6 @@ def print_threads(result: dict) -> None:
 
 
 if __name__ == "__main__":
-    # worker mode: python -m sb3_pmc.thread_bench WORKLOAD THREADS
+    # worker mode: python -m sb3_pmc.paper.thread_bench WORKLOAD THREADS
     seconds = run_worker(sys.argv[1], int(sys.argv[2]))
     print(json.dumps({"seconds": seconds}))

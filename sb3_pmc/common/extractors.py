@@ -310,7 +310,7 @@ class FilterFeaturesExtractor(BaseFeaturesExtractor):
                 raise ValueError(
                     "FilterFeaturesExtractor needs the env's observation layout: pass "
                     "layout=env.layout.to_dict(), or build the kwargs with "
-                    "sb3_pmc.extractor.filter_features_kwargs / observation_variant_kwargs"
+                    "sb3_pmc.common.extractors.filter_features_kwargs / observation_variant_kwargs"
                 )
         lay = _as_layout(layout)
         shape = tuple(observation_space.shape or ())
@@ -372,7 +372,7 @@ class FilterFeaturesExtractor(BaseFeaturesExtractor):
             if checkpoint is None:
                 raise ValueError(
                     'the "filter" observation variant needs filter_checkpoint or filter_spec '
-                    "(use sb3_pmc.extractor.filter_features_kwargs(checkpoint))"
+                    "(use sb3_pmc.common.extractors.filter_features_kwargs(checkpoint))"
                 )
             if loaded is not None:
                 return loaded, ""
@@ -380,7 +380,7 @@ class FilterFeaturesExtractor(BaseFeaturesExtractor):
                 raise FileNotFoundError(
                     f"filter checkpoint {checkpoint!r} does not exist, and no filter_spec was given "
                     "to rebuild the filter without it. Build features_extractor_kwargs with "
-                    "sb3_pmc.extractor.filter_features_kwargs(checkpoint) while the file exists: "
+                    "sb3_pmc.common.extractors.filter_features_kwargs(checkpoint) while the file exists: "
                     "the saved model then carries the architecture and loads without the file"
                 )
             return load_filter(checkpoint, expected_layout=layout), ""

@@ -81,19 +81,19 @@ import torch as th
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_pmc.cli import DEFAULT_NUM_THREADS, parse_kwargs
-from sb3_pmc.evaluate import EVAL_SEED
+from sb3_pmc.common.cli import DEFAULT_NUM_THREADS, parse_kwargs
+from sb3_pmc.common.evaluation import EVAL_SEED
+from sb3_pmc.common.provenance import write_text
+from sb3_pmc.common.safe_load import load_maddpg
+from sb3_pmc.common.vec_env import make_parallel_vec_env
 from sb3_pmc.maddpg import MADDPG
-from sb3_pmc.provenance import write_text
-from sb3_pmc.safe_load import load_maddpg
-from sb3_pmc.vec_env import make_vec_env
 from sb3_pmc.zoo.callbacks import (
     VALIDATION_SEED,
-    CheckpointCallback,
+    AtomicCheckpointCallback,
+    DetectionEvalCallback,
+    EnvStepProgressBarCallback,
     EpisodeLogCallback,
-    EvalCallback,
     NoiseDecayCallback,
-    ProgressBarCallback,
     atomic_save_model,
     atomic_save_replay_buffer,
 )
@@ -464,7 +464,9 @@ def main(argv: Sequence[str] | None = None, callbacks: Sequence[BaseCallback] | 
     hp = setup.hp
     n_envs = hp.get("n_envs", 1)
     num_cpus = min(n_envs, os.cpu_count() or 1) if args.vec_env == "subproc" else 0
-    venv = make_vec_env(n_copies=n_envs, env_kwargs=hp.get("env_kwargs"), seed=setup.seed, num_cpus=num_cpus)
+    venv = make_parallel_vec_env(
+        n_copies=n_envs, env_kwargs=hp.get("env_kwargs"), seed=setup.seed, num_cpus=num_cpus
+    )
     try:
         try:
             speeds = agent_max_speeds(hp.get("env_kwargs"), venv.possible_agents)
@@ -612,13 +614,13 @@ def _train(args, argv, setup: _Setup, resolved, venv, extra) -> Path:
     progress = sys.stderr.isatty() if args.progress is None else args.progress
     own: list[BaseCallback] = []
     if progress:
-        own.append(ProgressBarCallback(resolved.n_timesteps))
+        own.append(EnvStepProgressBarCallback(resolved.n_timesteps))
     if resolved.noise_schedule is not None:
         own.append(NoiseDecayCallback(resolved.noise_schedule, resolved.noise_decay_fraction))
     own.append(EpisodeLogCallback(run_dir / EPISODE_CSV, n_agents, start_episode))
     evaluator = None
     if args.eval_freq > 0:
-        evaluator = EvalCallback(
+        evaluator = DetectionEvalCallback(
             args.eval_freq,
             args.eval_episodes,
             resolved.env_kwargs,
@@ -629,7 +631,9 @@ def _train(args, argv, setup: _Setup, resolved, venv, extra) -> Path:
         own.append(evaluator)
     if args.save_freq > 0:
         own.append(
-            CheckpointCallback(args.save_freq, run_dir, "rl_model", args.save_replay_buffer, args.verbose)
+            AtomicCheckpointCallback(
+                args.save_freq, run_dir, "rl_model", args.save_replay_buffer, args.verbose
+            )
         )
     callbacks = own + list(extra or [])
 
@@ -668,7 +672,3 @@ def cli(argv: Sequence[str] | None = None) -> None:
         main(argv)
     except ConfigError as err:
         build_parser().exit(2, f"error: {err}\n")
-
-
-if __name__ == "__main__":
-    cli()

@@ -35,7 +35,7 @@ def _resolved(block_name: str, filter_path: str, overrides: dict[str, Any], venv
         select_block,
         validate_hyperparams,
     )
-    from sb3_pmc.zoo.train import DEFAULT_CONF, agent_max_speeds
+    from sb3_pmc.zoo.experiment import DEFAULT_CONF, agent_max_speeds
 
     block = select_block(load_config_file(DEFAULT_CONF), block_name, DEFAULT_CONF)
     block = apply_overrides(
@@ -75,22 +75,22 @@ def bench_train(
     """
     from stable_baselines3.common.logger import configure
 
+    from sb3_pmc.common.vec_env import make_parallel_vec_env
     from sb3_pmc.filters import PMCFilter
     from sb3_pmc.maddpg import MADDPG
-    from sb3_pmc.vec_env import make_vec_env
 
     old_threads = th.get_num_threads()
     th.set_num_threads(threads)
     try:
         with tempfile.TemporaryDirectory() as tmp:
             path = filter_checkpoint
-            probe = make_vec_env(n_copies=1, seed=seed)
+            probe = make_parallel_vec_env(n_copies=1, seed=seed)
             if path is None:
                 path = str(Path(tmp) / "pmc.pt")
                 PMCFilter(probe.layout).save(path)
             hp, resolved = _resolved(block, path, {}, probe)
             probe.close()
-            venv = make_vec_env(n_copies=resolved.n_envs, env_kwargs=resolved.env_kwargs, seed=seed)
+            venv = make_parallel_vec_env(n_copies=resolved.n_envs, env_kwargs=resolved.env_kwargs, seed=seed)
             model = MADDPG(env=venv, seed=seed, **resolved.model_kwargs)
             model.learn(model.learning_starts + venv.num_envs)  # fill the buffer past learning_starts
             updates0 = model._n_updates

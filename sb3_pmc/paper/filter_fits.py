@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from sb3_pmc.provenance import provenance, write_json
+from sb3_pmc.common.provenance import provenance, write_json
 
 SEQUENCE_MODELS = ("lstm", "gnn", "vrnn", "vrnn_gnn")
 #: bins of time since the last detection, in env steps (inclusive bounds; None: no bound)
@@ -109,7 +109,7 @@ def _strip_docstrings(tree: ast.AST) -> ast.AST:
 
 def code_fingerprint() -> str:
     """sha256 of the filters' code (its syntax tree, without docstrings or comments)."""
-    root = Path(__file__).resolve().parent / "filters"
+    root = Path(__file__).resolve().parents[1] / "filters"
     digest = hashlib.sha256()
     for module in _FINGERPRINT_MODULES:
         tree = _strip_docstrings(ast.parse((root / f"{module}.py").read_text()))

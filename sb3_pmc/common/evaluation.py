@@ -1,0 +1,306 @@
+"""Evaluate search teams: ``python -m sb3_pmc.evaluate --teams heuristic eed random -n 50``.
+
+Runs each team for ``n`` episodes on fixed evaluation seeds (``EVAL_SEED + i``, disjoint from
+the dataset seeds 0-299 / 500-599 and from training seeds), the same seeds for every team,
+through the SB3 VecEnv of :mod:`sb3_pmc.common.vec_env` and the team's SB3 ``predict`` — so a
+scripted team and a learned one are evaluated by the same code. Reports the paper's
+Table 3 columns (detection rate, closest distance, reward: mean +- std over episodes) plus
+episode length and the fraction of episodes in which the evader reached a hideout, as a
+table on the terminal and as JSON / CSV (``--out``). ``--render DIR`` saves a GIF of the
+first evaluation episode of each team.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import re
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from fugitive_escape.config import FugitiveConfig
+from fugitive_escape.metrics import METRIC_NAMES
+from sb3_pmc.common.vec_env import make_parallel_vec_env
+from sb3_pmc.paper.numbers import TABLE3
+from sb3_pmc.teams import TEAM_NAMES, dict_policy, make_team
+
+EVAL_SEED = 100_000
+LABELS = {"heuristic": "Heuristic", "eed": "EED", "random": "Random"}
+
+
+def evaluate_policy_episodes(
+    policy,
+    n_episodes: int,
+    seed: int = EVAL_SEED,
+    env_kwargs: dict[str, Any] | None = None,
+    batch: int = 10,
+    progress: bool = True,
+    desc: str = "evaluate",
+    on_step: Callable[[np.ndarray, list[dict]], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Per-episode metrics of ``policy`` on episodes seeded ``seed .. seed + n - 1``.
+
+    Episodes run ``batch`` at a time as the copies of one VecEnv (copy ``c`` seeded
+    ``seed + start + c``); each copy's first episode is the one recorded.
+
+    :param policy: anything with SB3's ``predict(obs, state, episode_start, deterministic)``.
+    :param n_episodes: number of episodes.
+    :param seed: seed of the first episode.
+    :param env_kwargs: env arguments.
+    :param batch: episodes run side by side.
+    :param progress: show a progress bar.
+    :param desc: progress-bar label.
+    :param on_step: called with the observations ``(R, D)`` and infos of the rows still in
+        their recorded episode, after the reset and after every step (a row that ends gives
+        its terminal observation): how a caller scores something on the visited states
+        (the training callback's filter log-likelihood).
+    """
+    results: list[dict[str, Any]] = []
+    bar = tqdm(total=n_episodes, desc=desc, unit="episode", disable=not progress)
+    for start in range(0, n_episodes, batch):
+        copies = min(batch, n_episodes - start)
+        venv = make_parallel_vec_env(n_copies=copies, env_kwargs=env_kwargs, seed=seed + start)
+        if hasattr(policy, "seed_copies"):  # scripted teams: randomness tied to the episode
+            policy.seed_copies([seed + start + c for c in range(copies)])
+        try:
+            results.extend(_first_episodes(policy, venv, copies, seed + start, bar, on_step))
+        finally:
+            venv.close()
+    bar.close()
+    return results
+
+
+def _first_episodes(policy, venv, copies: int, seed: int, bar, on_step=None) -> list[dict[str, Any]]:
+    n_agents = venv.n_agents
+    obs = venv.reset()
+    if on_step is not None:
+        on_step(obs, list(venv.reset_infos))
+    state = None
+    episode_start = np.ones(venv.num_envs, dtype=bool)
+    done_metrics: list[dict | None] = [None] * copies
+    while any(m is None for m in done_metrics):
+        live = np.repeat([m is None for m in done_metrics], n_agents)
+        actions, state = policy.predict(obs, state=state, episode_start=episode_start, deterministic=True)
+        obs, _, dones, infos = venv.step(actions)
+        episode_start = dones
+        if on_step is not None:
+            rows = np.flatnonzero(live)
+            seen = [infos[i]["terminal_observation"] if dones[i] else obs[i] for i in rows]
+            on_step(np.stack(seen), [infos[i] for i in rows])
+        for c in range(copies):
+            row = c * n_agents
+            if done_metrics[c] is None and dones[row]:
+                done_metrics[c] = dict(infos[row]["episode_metrics"], seed=seed + c)
+                bar.update(1)
+    return done_metrics  # type: ignore[return-value]
+
+
+def summarise(episodes: Sequence[dict[str, Any]]) -> dict[str, float]:
+    """Mean and standard deviation over episodes of every metric."""
+    out: dict[str, float] = {"episodes": len(episodes)}
+    for name in METRIC_NAMES:
+        values = np.array([float(e[name]) for e in episodes])
+        out[f"{name}_mean"] = float(values.mean())
+        out[f"{name}_std"] = float(values.std())
+    return out
+
+
+FILTER_MODES = {"highest-prob": ("highest_prob", "Highest-Prob"), "filter-search": ("search", "Search")}
+POLICY_TAGS = {"heuristic": "Heu", "random": "Random"}
+
+
+def model_label(model) -> str:
+    """The paper's row label of a trained MADDPG model, from its features extractor:
+    ``BaseObs+MADDPG``, ``Detections+MADDPG`` or e.g. ``PMC(Heu)+MADDPG`` (the filter's
+    architecture, and the dataset it was fitted on from its checkpoint's file name,
+    ``{arch}_{policy}.pt`` as ``fit_filter`` writes them); the extractor's lead options
+    add ``+LastDet`` (last detection appended) and ``@<U>c`` (offsets in units of U cells),
+    a prior action ``+Residual(Highest-Prob)`` (residual actors on that rule)."""
+    kwargs = model.policy_kwargs.get("features_extractor_kwargs") or {}
+    variant = kwargs.get("variant", "base")
+    if variant == "base":
+        return "BaseObs+MADDPG"
+    if variant == "detections":
+        return "Detections+MADDPG"
+    arch = str((kwargs.get("filter_spec") or {}).get("arch", "filter"))
+    stem = Path(str(kwargs.get("filter_checkpoint") or "")).stem
+    policy = stem[len(arch) + 1 :] if stem.startswith(f"{arch}_") else ""
+    tag = f"({POLICY_TAGS.get(policy, policy)})" if policy else ""
+    # the lead options (departures) get their own label: "PMC(Heu)+LastDet@50c+MADDPG"
+    if kwargs.get("append_last_detection"):
+        tag += "+LastDet"
+    if kwargs.get("offset_unit") is not None:
+        tag += f"@{float(kwargs['offset_unit']):g}c"
+    if kwargs.get("prior_action") == "top_gaussian":
+        tag += "+Residual(Highest-Prob)"
+    return f"{arch.upper()}{tag}+MADDPG"
+
+
+def resolve_team(spec: str, config: FugitiveConfig, seed: int):
+    """``(label, team)`` from a spec: a scripted team name (``heuristic``, ``eed``,
+    ``random``); ``highest-prob:CKPT`` / ``filter-search:CKPT`` for a filter-guided team
+    (labelled like the paper, e.g. ``PMC(Heu)+Highest-Prob``); or the path of a trained
+    MADDPG / MATD3 model (``.zip``, loaded with ``MADDPG.load``, labelled by
+    :func:`model_label`). ``LABEL=SPEC`` sets the row's label.
+
+    :raises ValueError: an unknown spec, or a model that does not fit the env.
+    :raises FileNotFoundError: a model path that does not exist.
+    """
+    label, eq, rest = spec.partition("=")
+    if eq and label and not Path(spec).exists():  # a path may hold "=" itself
+        return label, resolve_team(rest, config, seed)[1]
+    if spec in TEAM_NAMES:
+        return LABELS.get(spec, spec), make_team(spec, config, seed=seed)
+    if spec.endswith(".zip"):
+        return _load_model_team(spec, config)
+    mode, sep, path = spec.partition(":")
+    if sep and mode in FILTER_MODES:
+        from sb3_pmc.teams import FilterGuidedTeam
+
+        team = FilterGuidedTeam(config, seed, filter_checkpoint=path, mode=FILTER_MODES[mode][0])
+        policy = team.filter.dataset_metadata.get("policy", "")
+        label = f"{team.filter.arch.upper()}({POLICY_TAGS.get(policy, policy)})+{FILTER_MODES[mode][1]}"
+        return label, team
+    raise ValueError(
+        f"unknown team {spec!r}; scripted teams: {', '.join(TEAM_NAMES)}, "
+        f"{' / '.join(m + ':CHECKPOINT' for m in FILTER_MODES)}, or a model PATH.zip"
+    )
+
+
+def _load_model_team(path: str, config: FugitiveConfig):
+    """A saved MADDPG model as a team, checked against the env's observation layout.
+
+    Loaded with :func:`sb3_pmc.common.safe_load.load_maddpg`: no code from the file runs, and a file
+    listed in its folder's ``model_card.json`` must have the sha256 recorded there.
+    """
+    from fugitive_escape.observation import ObservationLayout
+    from sb3_pmc.common.safe_load import load_maddpg
+
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"no model at {path}")
+    model = load_maddpg(path, device="cpu")
+    layout = ObservationLayout.for_config(config)
+    if model.observation_space.shape != (layout.size,):
+        raise ValueError(
+            f"the model {path} observes {model.observation_space.shape[0]} numbers per searcher, "
+            f"this env's layout {layout.version} has {layout.size}: trained on another env configuration"
+        )
+    return model_label(model), model
+
+
+def format_table(rows: list[dict[str, Any]]) -> str:
+    """The terminal table (mean +- std), one line per team, in the order given."""
+    head = f"{'team':<28}{'detect. rate':>16}{'closest dist.':>16}{'reward':>16}{'length':>14}{'hideout':>9}"
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        s = r["summary"]
+        lines.append(
+            f"{r['team']:<28}"
+            f"{s['detection_rate_mean']:>9.3f} ±{s['detection_rate_std']:.3f}"
+            f"{s['closest_distance_mean']:>9.3f} ±{s['closest_distance_std']:.3f}"
+            f"{s['reward_mean']:>9.3f} ±{s['reward_std']:.3f}"
+            f"{s['length_mean']:>8.0f} ±{s['length_std']:<4.0f}"
+            f"{s['reached_hideout_mean']:>8.0%}"
+        )
+    return "\n".join(lines)
+
+
+def to_csv(rows: list[dict[str, Any]]) -> str:
+    """One CSV line per team with every summary column."""
+    buf = io.StringIO()
+    fields = ["team", "episodes"] + [f"{m}_{s}" for m in METRIC_NAMES for s in ("mean", "std")]
+    writer = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
+    writer.writeheader()
+    for r in rows:
+        writer.writerow({"team": r["team"], **{k: r["summary"][k] for k in fields[1:]}})
+    return buf.getvalue()
+
+
+def evaluate_teams(
+    specs: Sequence[str],
+    n_episodes: int = 50,
+    seed: int = EVAL_SEED,
+    env_kwargs: dict[str, Any] | None = None,
+    team_seed: int = 0,
+    batch: int = 10,
+    render_dir: str | Path | None = None,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Evaluate every team on the same seeds; one row each, in the order given.
+
+    :param specs: team names.
+    :param n_episodes: episodes per team.
+    :param seed: first evaluation seed.
+    :param env_kwargs: env arguments.
+    :param team_seed: seed of the teams' own randomness.
+    :param batch: episodes run side by side.
+    :param render_dir: if given, save a GIF of the first episode of each team there.
+    :param progress: show progress bars.
+    """
+    config = FugitiveConfig.from_kwargs(**(env_kwargs or {}))
+    rows = []
+    for spec in specs:
+        label, team = resolve_team(spec, config, team_seed)
+        episodes = evaluate_policy_episodes(team, n_episodes, seed, env_kwargs, batch, progress, label)
+        row = {"team": label, "spec": spec, "summary": summarise(episodes), "episodes": episodes}
+        if render_dir is not None:
+            row["gif"] = str(
+                render_first_episode(spec, config, env_kwargs or {}, seed, team_seed, render_dir)
+            )
+        rows.append(row)
+    return rows
+
+
+def render_first_episode(spec, config, env_kwargs, seed, team_seed, out_dir) -> Path:
+    """A GIF of episode ``seed``: the same episode as the first of the table."""
+    import fugitive_escape
+    from fugitive_escape.render import record_episode
+
+    _, team = resolve_team(spec, config, team_seed)
+    if hasattr(team, "seed_copies"):
+        team.seed_copies([seed])
+    env = fugitive_escape.parallel_env(render_mode="rgb_array", **env_kwargs)
+    safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", spec)  # a spec may hold a checkpoint path
+    path = Path(out_dir) / f"{safe}_seed{seed}.gif"
+    record_episode(env, dict_policy(team, env.possible_agents), path, seed=seed, every=2)
+    return path
+
+
+def to_markdown(rows: list[dict[str, Any]], prov: dict[str, str]) -> str:
+    """A markdown table (mean ± std over episodes) with where it came from, and the paper's
+    Table 3 numbers for the same rows."""
+    lines = [
+        f"Command: `{prov['command']}`  ",
+        f"Git revision: `{prov['git_revision']}`  ",
+        f"Machine: {prov['machine']}  ",
+        f"Date (UTC): {prov['date_utc']}",
+        "",
+        "| team | episodes | detection rate | closest distance | reward | length | reached hideout |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        s = r["summary"]
+        lines.append(
+            f"| {r['team']} | {s['episodes']} "
+            f"| {s['detection_rate_mean']:.3f} ± {s['detection_rate_std']:.3f} "
+            f"| {s['closest_distance_mean']:.3f} ± {s['closest_distance_std']:.3f} "
+            f"| {s['reward_mean']:.3f} ± {s['reward_std']:.3f} "
+            f"| {s['length_mean']:.0f} ± {s['length_std']:.0f} "
+            f"| {s['reached_hideout_mean']:.0%} |"
+        )
+    published = [r["team"] for r in rows if r["team"] in TABLE3]
+    if published:
+        lines += ["", "The paper's Table 3 for the same rows (their domain and code; for reference):", ""]
+        lines += ["| team | detection rate | closest distance | reward |", "|---|---|---|---|"]
+        for team in published:
+            p = TABLE3[team]
+            lines.append(
+                f"| {team} | {p['detection_rate'][0]:.2f} ± {p['detection_rate'][1]:.2f} "
+                f"| {p['closest_distance'][0]:.2f} ± {p['closest_distance'][1]:.2f} "
+                f"| {p['reward'][0]:.2f} ± {p['reward'][1]:.2f} |"
+            )
+    return "\n".join(lines) + "\n"

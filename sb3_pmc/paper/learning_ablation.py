@@ -1,0 +1,411 @@
+"""Which training change helps the learned team: ``python -m sb3_pmc.learning_ablation``.
+
+Trains PMC(Heu)+MADDPG (the YAML's default block, with the refitted filter
+``pretrained/pmc_heuristic.pt``) with each change of :data:`CONFIGS` alone and all together,
+``--seeds`` training seeds each, at one env-step budget (``--steps``), as
+``python -m sb3_pmc.train`` subprocesses (``--jobs`` at a time, one torch thread each).
+Every run evaluates on validation episodes only (the training loop's seeds
+``VALIDATION_SEED + i``, never Table 3's evaluation seeds) ``--evals`` times.
+
+Each finished run leaves a small record, ``<records>/<config>_s<seed>.json``: its validation
+curve (detection rate, team reward, closest distance at every evaluation), wall time,
+throughput, the exact overrides and a key over everything that defines the run (block after
+overrides, budget, seed, evaluation settings). A run whose record matches is not trained
+again; an interrupted run resumes from its last checkpoint (``--resume`` of the training
+CLI); ``--time-limit`` stops starting new runs. Records are what travels between sessions and
+machines (commit them); run folders and replay buffers stay in ``--work``.
+
+When records exist, ``<out>/learning_ablation.{md,csv,json}`` (mean +- std over seeds of the
+final and the best validation detection rate, and of the team reward; the seed count per
+row) and ``<out>/figures/learning_ablation.png`` (validation detection-rate curves, mean and
+spread over seeds) are written from them, each file saying which command, git revision and
+machine produced it.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_pmc.common.cli import run_logged
+from sb3_pmc.common.provenance import comment_header, provenance, write_json, write_text
+from sb3_pmc.paper.table3_records import validation_curve
+
+ENV_ID = "FugitiveEscape-v0"
+BLOCK = "PMC-Heu"
+FILTER = "pretrained/pmc_heuristic.pt"
+_FE = "policy_kwargs.features_extractor"
+#: the authors' exploration (their OUNoise: theta 0.15, sigma 15, dt 1, output x 0.1 -> 0
+#: linearly over 75% of training)
+AUTHORS_NOISE = (
+    "noise_type:ou-discrete",
+    "noise_std:lin_0.1",
+    "noise_decay_fraction:0.75",
+    "noise_theta:0.15",
+    "noise_sigma:15.0",
+)
+LAST_DETECTION = (f"{_FE}.append_last_detection:true",)
+OFFSETS_50 = (f"{_FE}.offset_unit:50.0",)
+SPEED_NOISE = ("noise_per_agent:speed",)
+REWARD_NORM = ("normalize_rewards:true",)
+COMPACT_CRITIC = ("policy_kwargs.critic_input:compact",)
+#: residual actors on the PMC(Heu)+Highest-Prob rule (the extractor appends its action)
+RESIDUAL = (f"{_FE}.prior_action:top_gaussian",)
+#: the critics learn alone for the first 100 k env steps
+BURN_IN = ("actor_learning_starts:100000",)
+#: name -> ``-params`` overrides of the PMC-Heu block (the first is the default)
+CONFIGS: dict[str, tuple[str, ...]] = {
+    "default": (),
+    "last_detection": LAST_DETECTION,
+    "offsets_50c": OFFSETS_50,
+    "lead": LAST_DETECTION + OFFSETS_50,
+    "authors_noise": AUTHORS_NOISE,
+    "speed_noise": SPEED_NOISE,
+    "reward_norm": REWARD_NORM,
+    "compact_critic": COMPACT_CRITIC,
+    # the lead inputs with noise the helicopter can hover in (its diagnostics: it detects on
+    # 2% of airborne steps with the parties' noise in action units, 12.7 cells > its r100)
+    "lead_speed_noise": LAST_DETECTION + OFFSETS_50 + SPEED_NOISE,
+    "lead_residual": LAST_DETECTION + OFFSETS_50 + RESIDUAL,
+    # ... with the critics learning alone for the first 100 k env steps (a burn-in)
+    "lead_residual_burnin": LAST_DETECTION + OFFSETS_50 + RESIDUAL + BURN_IN,
+    # ... and TD3+BC's anchor: the residual leaves 0 only where the critic's gain outweighs it
+    "lead_residual_anchor": LAST_DETECTION + OFFSETS_50 + RESIDUAL + BURN_IN + ("residual_alpha:2.5",),
+    "all": LAST_DETECTION + OFFSETS_50 + AUTHORS_NOISE + SPEED_NOISE + REWARD_NORM + COMPACT_CRITIC,
+}
+DEFAULT_SEEDS = (11, 12, 13)
+#: the residual actors' configs get a figure of their own (with "lead", what they build on)
+RESIDUAL_CONFIGS = ("lead_residual", "lead_residual_burnin", "lead_residual_anchor")
+
+
+@dataclass(frozen=True)
+class Run:
+    """One training run of the ablation.
+
+    :param config: a name of :data:`CONFIGS`.
+    :param seed: training seed.
+    :param steps: env steps.
+    :param evals: validation evaluations over the run (every ``steps // evals`` env steps).
+    :param eval_episodes: validation episodes per evaluation.
+    """
+
+    config: str
+    seed: int
+    steps: int
+    evals: int
+    eval_episodes: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.config}_s{self.seed}"
+
+    @property
+    def params(self) -> list[str]:
+        return [f"{_FE}.filter_checkpoint:{FILTER}", *CONFIGS[self.config]]
+
+
+def run_block(run: Run, conf: Path) -> dict[str, Any]:
+    """The validated YAML block of ``run`` after its overrides (what defines it).
+
+    :raises ValueError: an override the schema refuses.
+    """
+    from sb3_pmc.common.cli import parse_kwargs
+    from sb3_pmc.zoo.config import apply_overrides, load_config_file, select_block, validate_hyperparams
+
+    name = f"{ENV_ID}-{BLOCK}"
+    block = apply_overrides(select_block(load_config_file(conf), name, conf), parse_kwargs(run.params))
+    block["n_timesteps"] = run.steps
+    return validate_hyperparams(block, f"{conf} [{name}] + {run.config}")
+
+
+def run_key(run: Run, conf: Path) -> str:
+    """sha256 over everything that defines ``run``'s result (not the code revision: the
+    record names it; rerun with ``--rerun`` after a change that should count)."""
+    blob = json.dumps(
+        {"block": run_block(run, conf), "seed": run.seed, "evals": run.evals, "episodes": run.eval_episodes},
+        sort_keys=True,
+        default=str,
+    )
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def plan(configs: list[str], seeds: list[int], steps: int, evals: int, eval_episodes: int) -> list[Run]:
+    """Runs seed-major (every config of the first seed, then the next), so a partial
+    ablation already compares every config.
+
+    :raises ValueError: an unknown config name.
+    """
+    unknown = [c for c in configs if c not in CONFIGS]
+    if unknown:
+        raise ValueError(f"unknown config(s) {', '.join(unknown)}; configs: {', '.join(CONFIGS)}")
+    return [Run(c, s, steps, evals, eval_episodes) for s in seeds for c in configs]
+
+
+def train_command(run: Run, work: Path, conf: Path) -> list[str]:
+    """The ``python -m sb3_pmc.train`` command line of ``run``."""
+    interval = max(1, run.steps // run.evals)
+    return [
+        sys.executable, "-m", "sb3_pmc.train", "--algo", "maddpg", "--env", ENV_ID, "--variant", BLOCK,
+        "-conf", str(conf), "--seed", str(run.seed), "-n", str(run.steps), "-f", str(run_folder(work, run)),
+        "-tb", str(work / "tensorboard" / run.name), "--eval-freq", str(interval),
+        "--eval-episodes", str(run.eval_episodes), "--save-freq", str(interval), "--num-threads", "1",
+        "--no-progress", "--verbose", "0", "-params", *run.params,
+    ]  # fmt: skip
+
+
+def run_folder(work: Path, run: Run) -> Path:
+    return work / "logs" / run.name
+
+
+def _run_dir(work: Path, run: Run) -> Path | None:
+    from sb3_pmc.zoo.experiment import get_latest_run_id
+
+    log_path = run_folder(work, run) / "maddpg"
+    name = f"{ENV_ID}-{BLOCK}"
+    run_id = get_latest_run_id(log_path, name)
+    return log_path / f"{name}_{run_id}" if run_id else None
+
+
+def read_record(path: Path, key: str) -> dict[str, Any] | None:
+    """The record at ``path`` if it is for ``key`` (else ``None``: absent, stale or corrupt)."""
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return record if isinstance(record, dict) and record.get("key") == key else None
+
+
+def train_one(run: Run, work: Path, conf: Path, key: str) -> dict[str, Any]:
+    """Train (or resume) ``run`` and return its record."""
+    name = f"{ENV_ID}-{BLOCK}"
+    cmd = train_command(run, work, conf)
+    existing = _run_dir(work, run)
+    finished = existing is not None and (existing / f"{name}.zip").is_file()
+    if finished and _same_run(existing / name, run):
+        # finished, but its record was never written (the command was stopped meanwhile)
+        return _record(run, key, existing, cmd, wall=None)
+    if finished:
+        existing = None  # a finished run of other settings: train a fresh one beside it
+    elif existing is not None and any(existing.glob("rl_model_*_steps.zip")):
+        cmd = [*cmd, "--resume"]
+    wall = run_logged(cmd, work / "logs" / f"{run.name}.log", f"run {run.name}")
+    return _record(run, key, _run_dir(work, run), cmd, wall)
+
+
+def _same_run(config_dir: Path, run: Run) -> bool:
+    """Whether the run whose ``args.yml`` is in ``config_dir`` is ``run`` (seed, steps,
+    overrides and evaluation settings)."""
+    import yaml
+
+    from sb3_pmc.common.cli import parse_kwargs
+
+    try:
+        saved = yaml.safe_load((config_dir / "args.yml").read_text()) or {}
+    except (OSError, yaml.YAMLError):
+        return False
+    return (
+        saved.get("seed") == run.seed
+        and saved.get("n_timesteps") == run.steps
+        and saved.get("eval_freq") == max(1, run.steps // run.evals)
+        and saved.get("eval_episodes") == run.eval_episodes
+        and saved.get("hyperparams") == parse_kwargs(run.params)
+    )
+
+
+def _run_wall_s(run_dir: Path) -> float:
+    """A finished run's wall time from its files: its command line written at the start,
+    its final model at the end."""
+    name = f"{ENV_ID}-{BLOCK}"
+    return (run_dir / f"{name}.zip").stat().st_mtime - (run_dir / name / "command.txt").stat().st_mtime
+
+
+def _record(run: Run, key: str, run_dir: Path, cmd: list[str], wall: float | None) -> dict[str, Any]:
+    curve = validation_curve(run_dir)
+    if wall is None:  # recovered from the run folder: its own timing
+        wall = _run_wall_s(run_dir)
+    return {
+        "key": key,
+        "config": run.config,
+        "seed": run.seed,
+        "params": list(CONFIGS[run.config]),
+        "filter": FILTER,
+        "env_steps": run.steps,
+        "evals": run.evals,
+        "eval_episodes": run.eval_episodes,
+        "wall_s_this_session": wall,
+        "resumed": "--resume" in cmd,
+        "curve": curve,
+        "final_detection_rate": curve["detection_rate"][-1],
+        "best_detection_rate": max(curve["detection_rate"]),
+        "best_at_env_steps": curve["env_steps"][int(np.argmax(curve["detection_rate"]))],
+        "final_team_reward": curve["team_reward"][-1],
+        "provenance": provenance(" ".join(cmd)),
+    }
+
+
+def run_all(
+    runs: list[Run], work: Path, conf: Path, records: Path, jobs: int, time_limit_s: float | None, rerun: bool
+) -> dict[str, list[str]]:
+    """Train every run without a matching record, ``jobs`` at a time.
+
+    :return: ``{"reused", "trained", "left"}`` run names.
+    """
+    from tqdm import tqdm
+
+    todo, reused = [], []
+    for run in runs:
+        key = run_key(run, conf)
+        if not rerun and read_record(records / f"{run.name}.json", key) is not None:
+            reused.append(run.name)
+        else:
+            todo.append((run, key))
+    t0 = time.monotonic()
+    trained: list[str] = []
+    left: list[str] = []
+
+    def job(item: tuple[Run, str]) -> str:
+        run, key = item
+        if time_limit_s is not None and time.monotonic() - t0 > time_limit_s:
+            left.append(run.name)
+            return run.name
+        write_json(records / f"{run.name}.json", train_one(run, work, conf, key))
+        trained.append(run.name)
+        return run.name
+
+    with (
+        ThreadPoolExecutor(max_workers=jobs) as pool,
+        tqdm(total=len(todo), desc="training runs", unit="run") as bar,
+    ):
+        for name in pool.map(job, todo):
+            bar.set_postfix_str(name)
+            bar.update(1)
+    return {"reused": reused, "trained": trained, "left": left}
+
+
+def heuristic_reference(records: Path, eval_episodes: int) -> dict[str, Any]:
+    """The heuristic team's mean detection rate on the same validation episodes (its record
+    ``<records>/heuristic_validation.json``, evaluated once and reused)."""
+    from sb3_pmc.common.evaluation import evaluate_teams
+    from sb3_pmc.zoo.callbacks import VALIDATION_SEED
+
+    key = hashlib.sha256(f"heuristic {VALIDATION_SEED} {eval_episodes}".encode()).hexdigest()
+    path = records / "heuristic_validation.json"
+    record = read_record(path, key)
+    if record is None:
+        row = evaluate_teams(["heuristic"], eval_episodes, VALIDATION_SEED, progress=False)[0]
+        record = {
+            "key": key,
+            "team": row["team"],
+            "seed": VALIDATION_SEED,
+            "episodes": eval_episodes,
+            "detection_rate": row["summary"]["detection_rate_mean"],
+            "team_reward": row["summary"]["reward_mean"],
+            "provenance": provenance(),
+        }
+        write_json(path, record)
+    return record
+
+
+# ---------------------------------------------------------------------------- tables
+def load_records(records: Path, runs: list[Run], conf: Path) -> dict[str, list[dict[str, Any]]]:
+    """Matching records per config, in plan order (configs without any left out)."""
+    out: dict[str, list[dict[str, Any]]] = {}
+    for run in runs:
+        record = read_record(records / f"{run.name}.json", run_key(run, conf))
+        if record is not None:
+            out.setdefault(run.config, []).append(record)
+    return out
+
+
+def _pm(values: list[float]) -> str:
+    return f"{np.mean(values):.3f} +- {np.std(values):.3f}"
+
+
+def summarise(by_config: dict[str, list[dict[str, Any]]], n_seeds: int) -> list[dict[str, Any]]:
+    """One row per config: mean and std over seeds of the final / best validation detection
+    rate and final team reward, and the median wall time per run."""
+    rows = []
+    for config, recs in by_config.items():
+        row: dict[str, Any] = {"config": config, "seeds": len(recs), "of_seeds": n_seeds}
+        for metric in ("final_detection_rate", "best_detection_rate", "final_team_reward"):
+            values = [r[metric] for r in recs]
+            row[f"{metric}_mean"], row[f"{metric}_std"] = float(np.mean(values)), float(np.std(values))
+        row["median_wall_min"] = float(np.median([r["wall_s_this_session"] for r in recs]) / 60)
+        row["changes"] = " ".join(CONFIGS[config]) or "(the YAML default)"
+        rows.append(row)
+    return rows
+
+
+def write_outputs(
+    by_config: dict[str, list[dict[str, Any]]], runs: list[Run], out: Path, heuristic: dict[str, Any]
+) -> list[Path]:
+    """``learning_ablation.{md,csv,json}`` and ``figures/learning_ablation.png``."""
+    from sb3_pmc.paper.figures import learning_curves_figure
+
+    n_seeds = len({r.seed for r in runs})
+    steps = runs[0].steps
+    rows = summarise(by_config, n_seeds)
+    prov = provenance()
+    lines = [
+        f"# Learning ablation: PMC(Heu)+MADDPG at {steps:,} env steps",
+        "",
+        f"Produced by `{prov['command']}` at git {prov['git_revision']} on {prov['machine']} ({prov['date_utc']}).",
+        "",
+        f"Validation detection rate (mean +- std over training seeds; {runs[0].eval_episodes} validation "
+        f"episodes per evaluation, {runs[0].evals} evaluations per run; never Table 3's evaluation seeds). "
+        "'final' is the last evaluation, 'best' the best one of the run. The heuristic team detects "
+        f"{heuristic['detection_rate']:.3f} of the time on the same validation episodes.",
+        "",
+        "| config | seeds | final detection | best detection | final team reward | wall min/run | changes |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        recs = by_config[row["config"]]
+        lines.append(
+            f"| {row['config']} | {row['seeds']} of {n_seeds} | {_pm([r['final_detection_rate'] for r in recs])} | "
+            f"{_pm([r['best_detection_rate'] for r in recs])} | {_pm([r['final_team_reward'] for r in recs])} | "
+            f"{row['median_wall_min']:.1f} | `{row['changes']}` |"
+        )
+    if any(row["seeds"] < n_seeds for row in rows):
+        lines += [
+            "",
+            "Rows with fewer seeds than planned are unfinished; rerun the command to complete them.",
+        ]
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [write_text(out / "learning_ablation.md", "\n".join(lines) + "\n")]
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    paths.append(write_text(out / "learning_ablation.csv", comment_header(prov) + buf.getvalue()))
+    paths.append(
+        write_json(out / "learning_ablation.json", {"provenance": prov, "heuristic": heuristic, "rows": rows})
+    )
+    curves = {c: [r["curve"] for r in recs] for c, recs in by_config.items()}
+    reference = {f"Heuristic ({heuristic['episodes']} validation episodes)": heuristic["detection_rate"]}
+    residual = [c for c in RESIDUAL_CONFIGS if c in curves]
+    groups = {"learning_ablation.png": ("PMC(Heu)+MADDPG", [c for c in curves if c not in RESIDUAL_CONFIGS])}
+    if residual:
+        both = [c for c in ("lead", *residual) if c in curves]
+        groups["learning_ablation_residual.png"] = ("Residual actors", both)
+    for name, (what, configs) in groups.items():
+        if configs:
+            paths.append(
+                learning_curves_figure(
+                    {c: curves[c] for c in configs},
+                    out / "figures" / name,
+                    title=f"{what}: validation detection rate ({steps:,} env steps)",
+                    reference=reference,
+                )
+            )
+    return paths

@@ -1,0 +1,900 @@
+"""The paper's Table 3 from scratch: ``python -m sb3_pmc.reproduce [--budget B]``.
+
+Stages (each one's wall time goes into the results):
+
+1. **filters** — the random and heuristic datasets (collected if absent) and the FC and
+   PMC filters fitted on each (:func:`sb3_pmc.paper.filter_tables.build_tables`, models
+   ``fc, pmc``; their Tables 1/2 go to ``<work>/filter_tables``);
+2. **training** — every learning row of Table 3 (the ``zoo_configs/maddpg.yml`` blocks
+   BaseObs, Detections, FC-Random, FC-Heu, PMC-Random, PMC-Heu, and ours with departures
+   from the paper: PMC-Heu-Lead, -Lead-SpeedNoise, -Residual) for every training seed, as
+   ``python -m sb3_pmc.train`` subprocesses, ``--jobs`` at a time, one torch thread each;
+   runs land in ``<work>/logs/seed_<s>/maddpg/<block>_<n>/``. Each run's model
+   (``best_model.zip``: the best mean team reward on the *validation* seeds during
+   training, never on the test seeds) is evaluated on the ``--episodes`` test episodes as soon as it is trained and
+   a record of it is written (``--records``, :mod:`sb3_pmc.paper.table3_records`): a run with a
+   matching record is neither trained nor evaluated again, a finished run without one is
+   recorded, an interrupted one resumed from its last checkpoint, so the command can be
+   stopped, its records committed, and finished later on another machine;
+3. **evaluation** — the scripted rows with :mod:`sb3_pmc.evaluate` on the same test
+   episodes (seeds 100000 + i): Heuristic, EED, PMC(Heu)+Highest-Prob, PMC(Heu)+Search;
+   a learning row pools its seeds' episodes from their records (mean +- std over all
+   episodes) and also reports the spread of the per-seed means (mean +- std over seeds);
+4. **figures** — training curves, the metric bars, side-by-side replays (Heuristic vs
+   PMC(Heu)+MADDPG, same seed, the PMC Gaussians drawn) as GIF and three-frame strip;
+5. **pretrained** (``--ship DIR`` only) — the PMC(Heu) filter and the PMC(Heu)+MADDPG models
+   (or another row's, ``--ship-variant``) copied into ``DIR`` with a model card that records every shipped file's sha256 (checked by
+   :mod:`sb3_pmc.common.safe_load` before loading; ``--rehash-shipped DIR`` re-records them in an
+   existing folder and rewrites its ``MODEL_CARD.md``, running nothing else).
+
+``--budget`` scales every stage: dataset episodes, filter epochs, training env steps (and
+``learning_starts``, evaluation and checkpoint intervals with them) and evaluation
+episodes; ``--budget 1`` is the published-size datasets, the YAML's training length and 50
+evaluation episodes. Outputs: ``<out>/table3.{md,csv,json}`` and ``<out>/figures/``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_pmc.common.cli import run_logged
+from sb3_pmc.common.evaluation import (
+    EVAL_SEED,
+    evaluate_policy_episodes,
+    evaluate_teams,
+    resolve_team,
+    summarise,
+)
+from sb3_pmc.common.provenance import comment_header, provenance, write_json, write_text
+from sb3_pmc.paper.numbers import TABLE3
+
+ENV_ID = "FugitiveEscape-v0"
+#: learning rows: (maddpg.yml variant, Table 3 label, filter checkpoint stem or None)
+LEARNING_ROWS: tuple[tuple[str, str, str | None], ...] = (
+    ("BaseObs", "BaseObs+MADDPG", None),
+    ("Detections", "Detections+MADDPG", None),
+    ("FC-Random", "FC(Random)+MADDPG", "fc_random"),
+    ("FC-Heu", "FC(Heu)+MADDPG", "fc_heuristic"),
+    ("PMC-Random", "PMC(Random)+MADDPG", "pmc_random"),
+    ("PMC-Heu", "PMC(Heu)+MADDPG", "pmc_heuristic"),
+    # not the paper's: its observation departs (the last detection, 50-cell offsets)
+    ("PMC-Heu-Lead", "PMC(Heu)+LastDet@50c+MADDPG", "pmc_heuristic"),
+    # ... and exploration noise scaled to each agent's speed
+    ("PMC-Heu-Lead-SpeedNoise", "PMC(Heu)+LastDet@50c+SpeedNoise+MADDPG", "pmc_heuristic"),
+    # ... residual actors on the PMC(Heu)+Highest-Prob rule
+    ("PMC-Heu-Residual", "PMC(Heu)+LastDet@50c+Residual(Highest-Prob)+MADDPG", "pmc_heuristic"),
+)
+SCRIPTED_ROWS: tuple[str, ...] = ("heuristic", "eed", "highest-prob:{pmc}", "filter-search:{pmc}")
+DEFAULT_SEEDS = (1000, 2000, 3000)
+METRICS = ("detection_rate", "closest_distance", "reward")
+SHIPPED_NAME = ENV_ID  # pretrained/<env>.zip: what enjoy -f pretrained/ finds
+#: episodes of the model card's quick check (the test suite replays them)
+CARD_CHECK_EPISODES = 5
+
+
+def _scaled(value: float, budget: float, minimum: int) -> int:
+    return max(minimum, round(value * budget))
+
+
+def _block_steps(conf: Path, variant: str) -> tuple[int, int, int]:
+    """``n_timesteps``, ``learning_starts`` and ``actor_learning_starts`` of a maddpg.yml
+    block (env steps; the budget scales all three)."""
+    from sb3_pmc.zoo.config import load_config_file, select_block, validate_hyperparams
+
+    block = validate_hyperparams(select_block(load_config_file(conf), f"{ENV_ID}-{variant}", conf))
+    return (
+        int(block["n_timesteps"]),
+        int(block.get("learning_starts", 100)),
+        int(block.get("actor_learning_starts", 0)),
+    )
+
+
+# ---------------------------------------------------------------------------- stage 1
+def stage_filters(
+    work: Path, budget: float, reuse: bool, progress: bool, variants: list[str] | None = None
+) -> dict[str, Any]:
+    """Fit FC and PMC on both datasets (or reuse ``<work>/filters/*.pt`` with ``reuse``: the
+    checkpoints the rows of ``variants`` read and ``pmc_heuristic.pt``, which the scripted
+    filter-guided rows read; default every row)."""
+    from sb3_pmc.paper.filter_tables import build_tables
+
+    needed = {"pmc_heuristic"} | {
+        stem for variant, _, stem in LEARNING_ROWS if stem and (variants is None or variant in variants)
+    }
+    ckpts = {stem: work / "filters" / f"{stem}.pt" for stem in sorted(needed)}
+    if reuse and all(p.is_file() for p in ckpts.values()):
+        from sb3_pmc.filters import load_filter
+
+        # refuses a corrupt file or another observation layout; a checkpoint of another
+        # architecture than its name says (an old-format PMC now loads as pmc_v1) is refitted
+        if all(load_filter(p).arch == p.stem.split("_")[0] for p in ckpts.values()):
+            return {"reused": sorted(str(p) for p in ckpts.values())}
+    results = build_tables(
+        data_dir=work,
+        ckpt_dir=work / "filters",
+        out_dir=work / "filter_tables",
+        models=("fc", "pmc"),
+        budget=budget,
+        train_episodes=_scaled(300, budget, 4),
+        test_episodes=_scaled(100, budget, 2),
+        seeds=(0,),
+        seq_seeds=0,
+        ablation_policies=(),
+        records_dir=work / "filter_fits",
+        progress=progress,
+    )
+    return {"timings_s": results["timings_s"], "checkpoints": sorted(str(p) for p in ckpts.values())}
+
+
+# ---------------------------------------------------------------------------- stage 2
+def train_command(
+    variant: str,
+    seed: int,
+    work: Path,
+    n_steps: int,
+    learning_starts: int,
+    conf: Path,
+    filt: str | None,
+    actor_learning_starts: int = 0,
+) -> list[str]:
+    """The ``python -m sb3_pmc.train`` command line of one run."""
+    interval = max(1, n_steps // 5)
+    cmd = [
+        sys.executable, "-m", "sb3_pmc.train", "--algo", "maddpg", "--env", ENV_ID, "--variant", variant,
+        "-conf", str(conf), "--seed", str(seed), "-n", str(n_steps), "-f", str(work / "logs" / f"seed_{seed}"),
+        "-tb", str(work / "tensorboard"), "--eval-freq", str(interval), "--save-freq", str(interval),
+        "--num-threads", "1", "--no-progress", "--verbose", "0",
+    ]  # fmt: skip
+    params = [f"learning_starts:{learning_starts}"]
+    if actor_learning_starts:
+        params.append(f"actor_learning_starts:{actor_learning_starts}")
+    if filt:  # the checkpoints of stage 1, wherever --work puts them
+        params.append(f"policy_kwargs.features_extractor.filter_checkpoint:{work / 'filters' / f'{filt}.pt'}")
+    return [*cmd, "-params", *params]
+
+
+def run_dir_of(work: Path, variant: str, seed: int) -> Path | None:
+    """The newest run folder of ``variant`` / ``seed`` (``None`` before the first)."""
+    from sb3_pmc.zoo.experiment import get_latest_run_id
+
+    log_path = work / "logs" / f"seed_{seed}" / "maddpg"
+    name = f"{ENV_ID}-{variant}"
+    run_id = get_latest_run_id(log_path, name)
+    return log_path / f"{name}_{run_id}" if run_id else None
+
+
+def _run_length(run: Path, name: str) -> int | None:
+    """The ``n_timesteps`` (env steps) a run was started for, from its ``config.yml``."""
+    import yaml
+
+    config = run / name / "config.yml"
+    if not config.is_file():
+        return None
+    return int((yaml.safe_load(config.read_text()) or {}).get("n_timesteps", -1))
+
+
+def run_block(
+    conf: Path,
+    variant: str,
+    n_steps: int,
+    learning_starts: int,
+    filt: Path | None,
+    actor_learning_starts: int = 0,
+) -> dict[str, Any]:
+    """The validated ``maddpg.yml`` block of one run after its overrides (what defines it)."""
+    from sb3_pmc.zoo.config import apply_overrides, load_config_file, select_block, validate_hyperparams
+
+    name = f"{ENV_ID}-{variant}"
+    overrides: dict[str, Any] = {"n_timesteps": n_steps, "learning_starts": learning_starts}
+    if actor_learning_starts:
+        overrides["actor_learning_starts"] = actor_learning_starts
+    if filt is not None:
+        overrides["policy_kwargs.features_extractor.filter_checkpoint"] = str(filt)
+    block = apply_overrides(select_block(load_config_file(conf), name, conf), overrides)
+    return validate_hyperparams(block, f"{conf} [{name}]")
+
+
+@dataclass(frozen=True)
+class TrainingJob:
+    """One (variant, seed) of Table 3: its command, log, length and record key."""
+
+    variant: str
+    seed: int
+    cmd: list[str]
+    work: Path
+    log: Path
+    n_steps: int
+    key: str
+
+
+def _evaluate_run(job: TrainingJob, run: Path, n_episodes: int) -> tuple[Path, list[dict[str, Any]], int]:
+    """Table 3's episodes for one run's model (``best_model.zip`` if there is one), and the
+    env steps that model had trained for."""
+    from fugitive_escape.config import FugitiveConfig
+
+    path = model_path(run, job.variant)
+    _, model = resolve_team(str(path), FugitiveConfig.from_kwargs(), 0)
+    episodes = evaluate_policy_episodes(model, n_episodes, EVAL_SEED, progress=False)
+    return path, episodes, int(model.num_timesteps // model.n_agents)
+
+
+def _run_one(job: TrainingJob, records: Path, n_episodes: int) -> dict[str, Any]:
+    """Train (or resume, or reuse) one run, evaluate it on Table 3's episodes and write its
+    record; a matching record means neither happens again."""
+    from sb3_pmc.paper import table3_records
+
+    rec_path = table3_records.record_path(records, job.variant, job.seed)
+    record = table3_records.read_record(rec_path, job.key)
+    if record is not None:
+        return {**record, "from_record": str(rec_path)}
+    run = run_dir_of(job.work, job.variant, job.seed)
+    name = f"{ENV_ID}-{job.variant}"
+    if run is not None and _run_length(run, name) != job.n_steps:
+        run = None  # a run of another budget: start a new one beside it
+    cmd = list(job.cmd)
+    if run is not None and (run / f"{name}.zip").is_file():
+        wall = 0.0  # trained by an earlier command, never recorded
+    else:
+        if run is not None and any(run.glob("rl_model_*_steps.zip")):
+            cmd = [*cmd, "--resume"]  # an interrupted run goes on from its last checkpoint
+        wall = run_logged(cmd, job.log, f"training {name} seed {job.seed}")
+        run = run_dir_of(job.work, job.variant, job.seed)
+    evaluated, episodes, evaluated_steps = _evaluate_run(job, run, n_episodes)
+    record = table3_records.make_record(
+        job.key, job.variant, job.seed, job.n_steps, run, evaluated, evaluated_steps, episodes, wall, cmd
+    )
+    table3_records.write_record(records, record)
+    return {**record, "from_record": None}
+
+
+def stage_training(
+    work: Path,
+    budget: float,
+    seeds: list[int],
+    jobs: int,
+    conf: Path,
+    variants: list[str],
+    progress: bool,
+    records: Path,
+    n_episodes: int,
+) -> list[dict[str, Any]]:
+    """Train and evaluate every (variant, seed), ``jobs`` at a time; return one record per run
+    (see :mod:`sb3_pmc.paper.table3_records`: a run with a matching record in ``records`` is
+    neither trained nor evaluated again)."""
+    from tqdm import tqdm
+
+    from sb3_pmc.paper import table3_records
+
+    todo = []
+    for variant, _, filt in LEARNING_ROWS:
+        if variant not in variants:
+            continue
+        steps, starts, actor_starts = _block_steps(conf, variant)
+        n_steps = _scaled(steps, budget, 400)
+        learning_starts = min(_scaled(starts, budget, 100), n_steps // 2)
+        actor_learning_starts = round(actor_starts * budget)
+        filt_path = work / "filters" / f"{filt}.pt" if filt else None
+        block = table3_records.block_for_key(
+            run_block(conf, variant, n_steps, learning_starts, filt_path, actor_learning_starts)
+        )
+        for seed in seeds:
+            cmd = train_command(
+                variant, seed, work, n_steps, learning_starts, conf, filt, actor_learning_starts
+            )
+            log = work / "logs" / f"seed_{seed}" / f"{variant}.log"
+            key = table3_records.run_key(block, seed, n_episodes, EVAL_SEED)
+            todo.append(TrainingJob(variant, seed, cmd, work, log, n_steps, key))
+    out = []
+    with (
+        ThreadPoolExecutor(max_workers=jobs) as pool,
+        tqdm(total=len(todo), desc="training runs", unit="run", disable=not progress) as bar,
+    ):
+        for record in pool.map(lambda job: _run_one(job, records, n_episodes), todo):
+            out.append(record)
+            bar.update(1)
+    return out
+
+
+def run_summary(record: dict[str, Any]) -> dict[str, Any]:
+    """What ``table3.json`` says of one run (its record without the per-episode data)."""
+    keep = (
+        "variant",
+        "seed",
+        "env_steps",
+        "evaluated_env_steps",
+        "run",
+        "evaluated_model",
+        "wall_s",
+        "from_record",
+    )
+    return {k: record.get(k) for k in keep} | {"git_revision": record["provenance"].get("git_revision")}
+
+
+# ---------------------------------------------------------------------------- stage 3
+def model_path(run: Path, variant: str) -> Path:
+    """The model a row is evaluated with: ``best_model.zip`` (validation seeds), else the final one."""
+    best = run / "best_model.zip"
+    return best if best.is_file() else run / f"{ENV_ID}-{variant}.zip"
+
+
+def pooled_row(label: str, per_seed: dict[int, list[dict[str, Any]]]) -> dict[str, Any]:
+    """A learning row: every seed's episodes pooled, plus mean +- std of the per-seed means."""
+    episodes = [e for eps in per_seed.values() for e in eps]
+    summary = summarise(episodes)
+    seed_means = {s: summarise(eps) for s, eps in per_seed.items()}
+    for m in METRICS:
+        means = np.array([seed_means[s][f"{m}_mean"] for s in per_seed])
+        summary[f"seed_{m}_mean"] = float(means.mean())
+        summary[f"seed_{m}_std"] = float(means.std())
+    summary["seeds"] = len(per_seed)
+    return {
+        "team": label,
+        "summary": summary,
+        "per_seed": {str(s): seed_means[s] for s in per_seed},
+        "episodes": episodes,
+    }
+
+
+def stage_evaluation(
+    work: Path, runs: list[dict[str, Any]], n_episodes: int, progress: bool
+) -> list[dict[str, Any]]:
+    """Every Table 3 row on the same ``n_episodes`` evaluation episodes: the scripted teams
+    evaluated here, the learning rows from their runs' records (evaluated in stage 2)."""
+    pmc = work / "filters" / "pmc_heuristic.pt"
+    rows = evaluate_teams([s.format(pmc=pmc) for s in SCRIPTED_ROWS], n_episodes, progress=progress)
+    for variant, label, _ in LEARNING_ROWS:
+        mine = sorted((r for r in runs if r["variant"] == variant), key=lambda r: r["seed"])
+        if mine:
+            rows.append(pooled_row(label, {r["seed"]: r["episodes"] for r in mine}))
+    return rows
+
+
+# ---------------------------------------------------------------------------- stage 4
+def stage_figures(
+    work: Path, out: Path, runs: list[dict[str, Any]], rows: list[dict[str, Any]]
+) -> dict[str, str]:
+    """Training curves, metric bars and the side-by-side replay; returns the files."""
+    from fugitive_escape.config import FugitiveConfig
+    from sb3_pmc.paper import figures
+    from sb3_pmc.teams import make_team
+
+    fig_dir = out / "figures"
+    curves = {}
+    for variant, label, _ in LEARNING_ROWS:
+        mine = [r["training_curve"] for r in runs if r["variant"] == variant]
+        if mine:
+            curves[label] = mine
+    written = {}
+    if curves:
+        written["training_curves"] = str(figures.training_curves(curves, fig_dir / "training_curves.png"))
+    written["metric_bars"] = str(figures.metric_bars(rows, fig_dir / "table3_bars.png", paper=TABLE3))
+    # the replay needs a model on this machine (a run recorded elsewhere has none here)
+    pmc_runs = [r for r in runs if r["variant"] == "PMC-Heu" and Path(r["evaluated_model"]).is_file()]
+    if pmc_runs:
+        config = FugitiveConfig.from_kwargs()
+        _, model = resolve_team(pmc_runs[0]["evaluated_model"], config, 0)
+        gif, strip = figures.side_by_side_replay(
+            [("Heuristic", make_team("heuristic", config, seed=0)), ("PMC(Heu)+MADDPG", model)],
+            EVAL_SEED,
+            fig_dir / "replay_heuristic_vs_pmc_maddpg.gif",
+            fig_dir / "replay_heuristic_vs_pmc_maddpg_strip.png",
+            filter_checkpoint=work / "filters" / "pmc_heuristic.pt",
+        )
+        written["replay_gif"], written["replay_strip"] = str(gif), str(strip)
+    return written
+
+
+# ---------------------------------------------------------------------------- stage 5
+def stage_pretrained(
+    ship: Path,
+    work: Path,
+    runs: list[dict[str, Any]],
+    rows: list[dict[str, Any]],
+    prov: dict,
+    budget: float,
+    variant: str = "PMC-Heu",
+) -> list[str]:
+    """Copy the PMC(Heu) filter and the models of the ``variant`` row (default
+    PMC(Heu)+MADDPG) into ``ship`` with a model card (which records the sha256 of every
+    shipped file)."""
+    from sb3_pmc.common.safe_load import load_maddpg
+    from sb3_pmc.zoo.callbacks import atomic_save_model
+
+    label = next((lab for v, lab, _ in LEARNING_ROWS if v == variant), None)
+    if label is None:
+        raise ValueError(
+            f"--ship-variant {variant!r} is not a learning row; choose from {[v for v, _, _ in LEARNING_ROWS]}"
+        )
+    pmc_runs = sorted((r for r in runs if r["variant"] == variant), key=lambda r: r["seed"])
+    if not pmc_runs:
+        raise ValueError(f"--ship needs the {variant} variant trained")
+    absent = [r["evaluated_model"] for r in pmc_runs if not Path(r["evaluated_model"]).is_file()]
+    if absent:  # a record from another machine carries no model
+        raise ValueError(f"--ship needs the models on this machine; absent: {', '.join(absent)}")
+    ship.mkdir(parents=True, exist_ok=True)
+    written = []
+
+    def copy(src: Path, dst: Path) -> None:
+        tmp = dst.with_name(f".{dst.name}.tmp")
+        shutil.copyfile(src, tmp)
+        os.replace(tmp, dst)  # atomic: a reader never sees half a model
+        written.append(str(dst))
+
+    copy(work / "filters" / "pmc_heuristic.pt", ship / "pmc_heuristic.pt")
+    seeds = {}
+    row = next(x for x in rows if x["team"] == label)
+    for i, r in enumerate(pmc_runs):
+        src = Path(r["evaluated_model"])
+        # the first seed is <env>.zip, what enjoy -f pretrained/ and the demo load
+        name = f"{SHIPPED_NAME}.zip" if i == 0 else f"{SHIPPED_NAME}_seed{r['seed']}.zip"
+        model = slim_model(src)
+        atomic_save_model(model, ship / name)
+        written.append(str(ship / name))
+        if i == 0:
+            config = Path(r["run"]) / f"{ENV_ID}-{variant}" / "config.yml"
+            if config.is_file():
+                (ship / SHIPPED_NAME).mkdir(exist_ok=True)
+                copy(config, ship / SHIPPED_NAME / "config.yml")
+        # what a user loads, checked as such (the hashes are recorded below, once all are written)
+        model = load_maddpg(ship / name, device="cpu", verify=False)
+        quick = summarise(evaluate_policy_episodes(model, CARD_CHECK_EPISODES, EVAL_SEED, progress=False))
+        seeds[name] = {
+            "training_seed": r["seed"],
+            "env_steps": int(model.num_timesteps // model.n_agents),
+            "source": str(src),
+            "evaluation": row["per_seed"][str(r["seed"])],
+            f"first_{CARD_CHECK_EPISODES}_episodes": quick,
+        }
+    card = {
+        "provenance": prov,
+        "budget": budget,
+        "config_block": f"{ENV_ID}-{variant} (zoo_configs/maddpg.yml)",
+        "variant": variant,
+        "folder": str(ship),
+        "filter": "pmc_heuristic.pt",
+        "default_model": f"{SHIPPED_NAME}.zip",
+        "evaluation_first_seed": EVAL_SEED,
+        "models": seeds,
+        "row": {k: v for k, v in row.items() if k != "episodes"},
+    }
+    return written + write_card(ship, card)
+
+
+def shipped_files(card: dict[str, Any]) -> list[str]:
+    """The files of a shipped folder that its card records a sha256 of: the filter, the
+    filter the agents were trained with when that is another file, and the models."""
+    agents = card.get("agents_filter")
+    return [card["filter"], *([agents] if agents and agents != card["filter"] else []), *card["models"]]
+
+
+#: where ``--ship-filter`` keeps the filter the shipped agents were trained with
+AGENTS_FILTER_NAME = "pmc_heuristic_agents.pt"
+
+
+def ship_filter(checkpoint: str | Path, ship: str | Path) -> list[str]:
+    """Replace the shipped filter of ``ship`` by ``checkpoint`` (``--ship-filter CKPT --ship
+    DIR``), keeping the agents' own filter beside it.
+
+    The shipped agents carry the weights of the filter they were trained with inside their
+    zips; the first time the filter is replaced, that file is kept as
+    :data:`AGENTS_FILTER_NAME` (``card["agents_filter"]``), so the card still names what the
+    agents read. The card records the new filter's fit and the command, and every hash.
+
+    :raises FileNotFoundError: no card in ``ship`` or no checkpoint.
+    :raises ValueError: a checkpoint of an unfinished fit, of another layout or corrupt.
+    """
+    from sb3_pmc.filters import load_filter
+
+    ship, checkpoint = Path(ship), Path(checkpoint)
+    path = ship / "model_card.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"no model card {path} (python -m sb3_pmc.reproduce --ship {ship} makes one)")
+    card = json.loads(path.read_text())
+    old = ship / card["filter"]
+    new = load_filter(checkpoint, expected_layout=load_filter(old).layout)  # refuses an unfinished fit
+    if not card.get("agents_filter"):
+        os.replace(old, ship / AGENTS_FILTER_NAME)
+        card["agents_filter"] = AGENTS_FILTER_NAME
+    tmp = ship / f".{card['filter']}.tmp"
+    shutil.copyfile(checkpoint, tmp)
+    os.replace(tmp, ship / card["filter"])
+    training = new.training_metadata
+    card["filter_refit"] = {
+        "provenance": provenance(),
+        "source": str(checkpoint),
+        "arch": new.arch,
+        "hparams": dict(new.hparams),
+        "epochs_run": training.get("epochs_run"),
+        "best_epoch": training.get("best_epoch"),
+        "best_val_nll": training.get("best_val_nll"),
+        "dataset": {k: new.dataset_metadata.get(k) for k in ("policy", "n_episodes", "data_sha256")},
+    }
+    card["sha256_provenance"] = provenance()
+    return [str(ship / card["filter"]), *write_card(ship, card)]
+
+
+def write_card(ship: Path, card: dict[str, Any]) -> list[str]:
+    """Record the sha256 of every shipped file in ``card`` and write ``model_card.json`` and
+    ``MODEL_CARD.md`` into ``ship`` (atomically); returns their paths."""
+    from sb3_pmc.common.safe_load import record_hashes
+
+    card["sha256"] = record_hashes(ship, shipped_files(card))
+    return [
+        str(write_json(ship / "model_card.json", card)),
+        str(write_text(ship / "MODEL_CARD.md", model_card_markdown(card))),
+    ]
+
+
+def rehash_shipped(ship: str | Path) -> list[str]:
+    """Re-record the sha256 of the files of an existing shipped folder in its
+    ``model_card.json`` and rewrite its ``MODEL_CARD.md`` (``--rehash-shipped DIR``); the
+    rest of the card is kept, and the command that recorded the hashes goes into
+    ``card["sha256_provenance"]``.
+
+    :raises FileNotFoundError: no model card, or a file it lists is absent.
+    :raises ValueError: the card is not a shipped folder's card.
+    """
+    ship = Path(ship)
+    path = ship / "model_card.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"no model card {path} (python -m sb3_pmc.reproduce --ship {ship} makes one)")
+    try:
+        card = json.loads(path.read_text())
+        shipped_files(card)
+    except (ValueError, KeyError, TypeError) as err:
+        raise ValueError(
+            f"{path} is not a shipped folder's model card ({type(err).__name__}: {err})"
+        ) from None
+    card["sha256_provenance"] = provenance()
+    return write_card(ship, card)
+
+
+def slim_model(path: Path):
+    """The model at ``path`` without its optimisers' running averages (half the zip): the
+    shipped models act exactly as trained; training them further restarts Adam's moments.
+    Loaded with :func:`sb3_pmc.common.safe_load.load_maddpg`, so the shipped zip holds only the
+    loader's safe rebuilds of the pickled fields."""
+    from sb3_pmc.common.safe_load import load_maddpg
+
+    model = load_maddpg(path, device="cpu")
+    for opt in (model.actor.optimizer, model.critic.optimizer):
+        opt.state.clear()
+    return model
+
+
+def model_card_markdown(card: dict[str, Any]) -> str:
+    """The human-readable model card."""
+    p = card["provenance"]
+    s = card["row"]["summary"]
+    team = card["row"].get("team", "PMC(Heu)+MADDPG")
+    variant, folder = card.get("variant", "PMC-Heu"), card.get("folder", "pretrained")
+    lines = [
+        f"# Pretrained {team} for FugitiveEscape-v0",
+        "",
+        "MADDPG (`sb3_pmc.MADDPG`, a TD3 subclass with a centralised critic per searcher) whose",
+        "actors and critics read the base observation plus the frozen PMC filter's 8 Gaussians",
+        *(
+            [
+                f"(the filter they were trained with, fitted on the heuristic team's data, is `{card['agents_filter']}`",
+                "and also travels inside every zip). One model per training seed; `"
+                + card["default_model"]
+                + "` is the first.",
+                "",
+                f"`{card['filter']}` is the filter refitted since ({card['filter_refit']['arch']}: the "
+                "authors' layout), for new",
+                "training runs and the filter-guided teams; the agents above do not read it:",
+                f"`{card['filter_refit']['provenance']['command']}` (git revision",
+                f"`{card['filter_refit']['provenance']['git_revision']}`), from `{card['filter_refit']['source']}`,",
+                f"{card['filter_refit']['epochs_run']} epochs (best {card['filter_refit']['best_epoch']}, "
+                f"validation NLL {card['filter_refit']['best_val_nll']:.3f}).",
+                "",
+            ]
+            if card.get("agents_filter") and card.get("filter_refit")
+            else [
+                f"(the filter, fitted on the heuristic team's data, is `{card['filter']}` and also travels",
+                "inside every zip). One model per training seed; `"
+                + card["default_model"]
+                + "` is the first.",
+            ]
+        ),
+        *(
+            [
+                "",
+                f"This row departs from the paper's method ({team}; the block `{card['config_block']}`):",
+                "see docs/design.md for what each part of its name changes, and the README for how",
+                "it compares with its parts alone.",
+                "",
+            ]
+            if variant != "PMC-Heu"
+            else []
+        ),
+        "The zips carry no optimiser moments (half the size): they act exactly as trained, and",
+        "training one further restarts Adam's running averages.",
+        "",
+        f"- Config: `{card['config_block']}`, budget {card['budget']} of the YAML's training length",
+        f"- Produced by: `{p['command']}`",
+        f"- Git revision: `{p['git_revision']}`; machine: {p['machine']}; date (UTC): {p['date_utc']}",
+        f"- Retrain one: `python -m sb3_pmc.train --variant {variant} --seed 1000 -f logs`",
+        "- Load: `from sb3_pmc.common.safe_load import load_maddpg; "
+        f"model = load_maddpg('{folder}/FugitiveEscape-v0.zip')`",
+        f"- Watch: `python -m sb3_pmc.enjoy --algo maddpg --env FugitiveEscape-v0 -f {folder}/`",
+        "",
+        "**Loading safely.** An SB3 zip keeps some fields (policy class and keyword arguments,",
+        "spaces, schedules, noise, ...) as pickles, and `MADDPG.load` / `TD3.load` unpickle them:",
+        "on a zip from someone else that means running whatever code they put in it, as with any",
+        "pickle. `sb3_pmc.common.safe_load.load_maddpg(path, env=None, device='auto')` never unpickles a",
+        "field: it rebuilds each one from the plain JSON beside it, through allow-lists of classes,",
+        "refuses a field it cannot rebuild (naming it), reads the weights with",
+        "`torch.load(weights_only=True)`, and first checks the file against the sha256 below. The",
+        "model it returns predicts exactly as `MADDPG.load`'s and can be trained further.",
+        "`make demo`, `python -m sb3_pmc.enjoy` and `python -m sb3_pmc.evaluate` load models this way.",
+        "",
+    ]
+    if card.get("sha256"):
+        lines += [
+            "sha256 of the shipped files (checked before loading; re-record with",
+            "`python -m sb3_pmc.reproduce --rehash-shipped DIR`):",
+            "",
+            "| file | sha256 |",
+            "|---|---|",
+            *(f"| `{name}` | `{digest}` |" for name, digest in card["sha256"].items()),
+            "",
+        ]
+        if card.get("sha256_provenance"):
+            h = card["sha256_provenance"]
+            lines += [f"Hashes recorded by `{h['command']}` (git revision `{h['git_revision']}`).", ""]
+    lines += [
+        f"Evaluation on Table 3's episodes (seeds {EVAL_SEED}+, deterministic actions; "
+        f"{s['episodes'] // s['seeds']} per seed):",
+        "",
+        "| model | training seed | env steps | detection rate | closest distance | reward |"
+        f" first {CARD_CHECK_EPISODES} episodes: detection rate |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, m in card["models"].items():
+        e, q = m["evaluation"], m[f"first_{CARD_CHECK_EPISODES}_episodes"]
+        lines.append(
+            f"| `{name}` | {m['training_seed']} | {m['env_steps']} "
+            f"| {e['detection_rate_mean']:.3f} ± {e['detection_rate_std']:.3f} "
+            f"| {e['closest_distance_mean']:.3f} ± {e['closest_distance_std']:.3f} "
+            f"| {e['reward_mean']:.2f} ± {e['reward_std']:.2f} "
+            f"| {q['detection_rate_mean']:.3f} ± {q['detection_rate_std']:.3f} |"
+        )
+    lines += [
+        "",
+        f"All seeds: detection rate {s['detection_rate_mean']:.3f} ± {s['detection_rate_std']:.3f} over "
+        f"episodes, {s['seed_detection_rate_mean']:.3f} ± {s['seed_detection_rate_std']:.3f} over seeds "
+        "(the paper: 0.84 ± 0.12). See `results/table3.md` for every row.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------- tables
+def claim_check(rows: list[dict[str, Any]]) -> list[str]:
+    """Sentences on the paper's claims, from the numbers."""
+    by = {r["team"]: r["summary"] for r in rows}
+    out = []
+    pmc = by.get("PMC(Heu)+MADDPG")
+    if pmc is None:
+        return ["PMC(Heu)+MADDPG was not trained: no claim checked."]
+    dr = pmc["detection_rate_mean"]
+    best = max(by, key=lambda t: by[t]["detection_rate_mean"])
+    out.append(
+        f"Best detection rate: {best} ({by[best]['detection_rate_mean']:.3f}); PMC(Heu)+MADDPG "
+        f"{dr:.3f} — the paper's claim that it tracks best {'holds' if best == 'PMC(Heu)+MADDPG' else 'does NOT hold'}."
+    )
+    for other in ("Heuristic", "EED"):
+        if other in by:
+            o = by[other]["detection_rate_mean"]
+            out.append(
+                f"PMC(Heu)+MADDPG vs {other}: {dr:.3f} vs {o:.3f} ({'higher' if dr > o else 'NOT higher'})."
+            )
+    # the paper's claim is about the paper's rows; ours with departures are checked below
+    paper_rows = [t for t in by if t.endswith("+MADDPG") and t in TABLE3]
+    pmc_rows = [t for t in paper_rows if t.startswith("PMC(")]
+    others = [t for t in paper_rows if t not in pmc_rows]
+    if pmc_rows and others:
+        worst_pmc = min(pmc_rows, key=lambda t: by[t]["detection_rate_mean"])
+        best_other = max(others, key=lambda t: by[t]["detection_rate_mean"])
+        holds = by[worst_pmc]["detection_rate_mean"] > by[best_other]["detection_rate_mean"]
+        out.append(
+            f"PMC variants vs FC / Detections / BaseObs: weakest PMC row {worst_pmc} "
+            f"{by[worst_pmc]['detection_rate_mean']:.3f}, strongest other {best_other} "
+            f"{by[best_other]['detection_rate_mean']:.3f} — {'holds' if holds else 'does NOT hold'}."
+        )
+    if "Heuristic" in by:
+        h = by["Heuristic"]["detection_rate_mean"]
+        for t in by:
+            if t.endswith("+MADDPG") and t not in TABLE3:
+                d = by[t]["detection_rate_mean"]
+                out.append(
+                    f"{t} (departures from the paper) vs Heuristic: {d:.3f} vs {h:.3f} "
+                    f"({'higher' if d > h else 'NOT higher'})."
+                )
+    return out
+
+
+def _short_revision(rev: str) -> str:
+    """12 hex digits, keeping a ``-dirty`` mark."""
+    return rev[:12] + ("-dirty" if rev.endswith("-dirty") else "")
+
+
+def table_markdown(result: dict[str, Any]) -> str:
+    """``table3.md``: our rows, the paper's, the claim check and the stage times."""
+    prov = result["provenance"]
+    lines = [
+        "# Table 3: search teams on Fugitive Escape",
+        "",
+        f"Command: `{prov['command']}`  ",
+        f"Git revision: `{prov['git_revision']}`  ",
+        f"Machine: {prov['machine']}  ",
+        f"Date (UTC): {prov['date_utc']}  ",
+        f"Budget: {result['budget']} (training {result['train_env_steps']} env steps per run, "
+        f"seeds {', '.join(map(str, result['seeds']))}; {result['episodes']} evaluation episodes, "
+        f"seeds {EVAL_SEED}..{EVAL_SEED + result['episodes'] - 1}, the same for every row)",
+        "",
+        "Mean ± std over episodes (learning rows: all seeds' episodes pooled; the column "
+        "'over seeds' is mean ± std of the per-seed means). Paper: their Table 3.",
+        "",
+        "| team | detection rate | over seeds | closest distance | reward | paper: detection rate "
+        "| paper: closest distance | paper: reward |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in result["rows"]:
+        s, p = r["summary"], TABLE3.get(r["team"])
+        seeds = (
+            f"{s['seed_detection_rate_mean']:.3f} ± {s['seed_detection_rate_std']:.3f}"
+            if "seeds" in s
+            else "—"
+        )
+        paper = " | ".join(f"{p[m][0]:.2f} ± {p[m][1]:.2f}" for m in METRICS) if p else "— | — | —"
+        lines.append(
+            f"| {r['team']} | {s['detection_rate_mean']:.3f} ± {s['detection_rate_std']:.3f} | {seeds} "
+            f"| {s['closest_distance_mean']:.3f} ± {s['closest_distance_std']:.3f} "
+            f"| {s['reward_mean']:.2f} ± {s['reward_std']:.2f} | {paper} |"
+        )
+    lines += ["", "## The paper's claims", ""] + [f"- {c}" for c in result["claims"]]
+    if result.get("runs"):
+        lines += [
+            "",
+            "## Training runs",
+            "",
+            f"Each run's record is in `{result.get('records', '')}` (reused by a later command with the "
+            "same settings). Wall time: training only, this machine's or the recording machine's "
+            "(0: trained by an earlier command).",
+            "",
+            "| row | seed | env steps | training wall (min) | evaluated model (its env steps) | from record | git |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for r in result["runs"]:
+            lines.append(
+                f"| {r['variant']} | {r['seed']} | {r.get('env_steps')} | {(r.get('wall_s') or 0) / 60:.1f} "
+                f"| `{Path(str(r.get('evaluated_model'))).name}` ({r.get('evaluated_env_steps', '?')}) "
+                f"| {'yes' if r.get('from_record') else 'no'} "
+                f"| `{_short_revision(str(r.get('git_revision')))}` |"
+            )
+    lines += ["", "## Wall time per stage", "", "| stage | seconds |", "|---|---|"]
+    lines += [f"| {k} | {v:.0f} |" for k, v in result["stage_wall_s"].items()]
+    lines += ["", "Reward: the env's summed team reward per step, averaged over the episode (not the"
+              " paper's normalisation; see docs/design.md)."]  # fmt: skip
+    if result.get("figures"):
+        lines += ["", "## Figures", ""] + [f"- `{v}`" for v in result["figures"].values()]
+    return "\n".join(lines) + "\n"
+
+
+def table_csv(result: dict[str, Any]) -> str:
+    """``table3.csv`` with provenance comment lines."""
+    prov = result["provenance"]
+    cols = [f"{m}_{s}" for m in METRICS for s in ("mean", "std")]
+    seed_cols = [f"seed_{m}_{s}" for m in METRICS for s in ("mean", "std")]
+    lines = [
+        comment_header(prov).rstrip("\n"),
+        ",".join(["team", "episodes", "seeds", *cols, *seed_cols, *(f"paper_{m}_{s}" for m in METRICS for s in ("mean", "std"))]),
+    ]  # fmt: skip
+    for r in result["rows"]:
+        s, p = r["summary"], TABLE3.get(r["team"])
+        vals = [r["team"], str(s["episodes"]), str(s.get("seeds", ""))]
+        vals += [f"{s[c]:.6g}" for c in cols] + [f"{s[c]:.6g}" if c in s else "" for c in seed_cols]
+        vals += [f"{p[m][i]:.6g}" if p else "" for m in METRICS for i in (0, 1)]
+        lines.append(",".join(vals))
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------- main
+def reproduce(
+    budget: float = 1.0,
+    seeds: list[int] | None = None,
+    work: str | Path = "data",
+    out: str | Path = "results",
+    jobs: int = 2,
+    conf: str | Path | None = None,
+    variants: list[str] | None = None,
+    reuse_filters: bool = False,
+    ship: str | Path | None = None,
+    progress: bool = True,
+    episodes: int | None = None,
+    records: str | Path | None = None,
+    ship_variant: str = "PMC-Heu",
+) -> dict[str, Any]:
+    """Run every stage; write ``<out>/table3.{md,csv,json}`` and ``<out>/figures/``.
+
+    :param budget: scales every stage (1: the published sizes and the YAML's training length).
+    :param seeds: training seeds (default 1000, 2000, 3000).
+    :param work: datasets, filters, training logs (and TensorBoard logs in ``<work>/tensorboard``).
+    :param out: where the table and figures go.
+    :param jobs: training runs in parallel (one torch thread each).
+    :param conf: the MADDPG YAML (default ``zoo_configs/maddpg.yml``).
+    :param variants: learning rows to train (default all six).
+    :param reuse_filters: keep ``<work>/filters/{fc,pmc}_{random,heuristic}.pt`` if present.
+    :param ship: copy the PMC(Heu) filter and models into this folder with a model card.
+    :param progress: progress bars.
+    :param episodes: evaluation episodes per row (default 50 x budget, at least 2).
+    :param records: the runs' records (default ``<out>/table3_runs``; see
+        :mod:`sb3_pmc.paper.table3_records`): a run with a matching record is reused, a finished
+        one gets its record at once, so the command can stop and go on on another machine.
+    :param ship_variant: the learning row whose models ``ship`` receives.
+    """
+    from sb3_pmc.zoo.experiment import DEFAULT_CONF
+
+    if budget <= 0:
+        raise ValueError(f"--budget must be > 0, got {budget}")
+    if episodes is not None and episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {episodes}")
+    if jobs < 1:
+        raise ValueError(f"--jobs must be >= 1, got {jobs}")
+    seeds = list(seeds or DEFAULT_SEEDS)
+    known = [v for v, _, _ in LEARNING_ROWS]
+    variants = list(variants or known)
+    unknown = sorted(set(variants) - set(known))
+    if unknown:
+        raise ValueError(f"unknown variant(s) {unknown}; choose from {known}")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"--seeds must differ, got {seeds}")
+    work, out, conf = Path(work), Path(out), Path(conf or DEFAULT_CONF)
+    records = Path(records) if records is not None else out / "table3_runs"
+    n_episodes = episodes or _scaled(50, budget, 2)
+    prov = provenance()
+    walls: dict[str, float] = {}
+    t0 = time.perf_counter()
+    filters = stage_filters(work, budget, reuse_filters, progress, variants)
+    walls["filters (datasets + FC/PMC fits)"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    runs = stage_training(work, budget, seeds, jobs, conf, variants, progress, records, n_episodes)
+    walls["training + evaluation of the learning runs"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    rows = stage_evaluation(work, runs, n_episodes, progress)
+    walls["evaluation of the scripted teams"] = time.perf_counter() - t0
+    result: dict[str, Any] = {
+        "provenance": prov,
+        "budget": budget,
+        "seeds": seeds,
+        "episodes": n_episodes,
+        "train_env_steps": _scaled(_block_steps(conf, variants[0])[0], budget, 400),
+        "filters": filters,
+        "runs": [run_summary(r) for r in runs],
+        "records": str(records),
+        "rows": rows,
+        "claims": claim_check(rows),
+        "stage_wall_s": walls,
+    }
+    t0 = time.perf_counter()
+    result["figures"] = stage_figures(work, out, runs, rows)
+    walls["figures"] = time.perf_counter() - t0
+    if ship is not None:
+        t0 = time.perf_counter()
+        result["pretrained"] = stage_pretrained(Path(ship), work, runs, rows, prov, budget, ship_variant)
+        walls["pretrained"] = time.perf_counter() - t0
+    write_json(out / "table3.json", result)
+    write_text(out / "table3.csv", table_csv(result))
+    write_text(out / "table3.md", table_markdown(result))
+    return result
