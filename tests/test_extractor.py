@@ -30,7 +30,9 @@ from fugitive_escape import FugitiveConfig, ObservationLayout
 from sb3_pmc.common import single_agent
 from sb3_pmc.common.extractors import (
     DETECTION_VARIANT_FIELDS,
+    EXTRACTORS,
     GAUSSIAN_FEATURES,
+    BaseObsFeaturesExtractor,
     FilterFeaturesExtractor,
     filter_features_kwargs,
     observation_variant_kwargs,
@@ -274,6 +276,24 @@ def test_why_buffers_sb3_polyak_moves_frozen_parameters_but_not_the_filter(singl
     assert all(
         torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values(), strict=True)
     )
+
+
+def test_each_variant_has_its_own_class_and_the_variant_key_still_builds_it(single_env, layout, checkpoint):
+    space = single_env.observation_space
+    obs = torch.as_tensor(np.stack([single_env.reset(seed=s)[0] for s in range(4)]))
+    for variant, cls in EXTRACTORS.items():
+        kwargs = observation_variant_kwargs(variant, layout, checkpoint)
+        own = cls(space, **kwargs)
+        via_key = FilterFeaturesExtractor(space, **kwargs)  # how zips saved before the split load
+        assert type(own) is type(via_key) is cls and own.variant == variant
+        torch.testing.assert_close(own(obs), via_key(obs), rtol=0, atol=0)
+        assert own.features_dim == len(own.feature_names)
+    with pytest.raises(ValueError, match="is the 'base' variant, not 'detections'"):
+        BaseObsFeaturesExtractor(space, layout=layout.to_dict(), variant="detections")
+    with pytest.raises(ValueError, match="only apply to the 'filter' variant"):
+        FilterFeaturesExtractor(
+            space, layout=layout.to_dict(), variant="detections", append_last_detection=True
+        )
 
 
 # -- arguments and checkpoints -------------------------------------------------------------

@@ -95,6 +95,9 @@ def test_the_wheel_holds_every_package_module_and_config(wheel):
         assert f"sb3_pmc/zoo_configs/{config.name}" in names, config
     assert {"sb3_pmc/zoo_configs/maddpg.yml", "sb3_pmc/zoo_configs/filters.yml"} <= names
     assert not {n for n in names if n.startswith(("tests/", "zoo_configs/", "envs/"))}
+    (entry_points,) = [n for n in names if n.endswith(".dist-info/entry_points.txt")]
+    scripts = zipfile.ZipFile(wheel).read(entry_points).decode()
+    assert "sb3-pmc = sb3_pmc.__main__:main" in scripts  # the console script
 
 
 CHECK = """

@@ -18,7 +18,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from sb3_pmc import enjoy as enjoy_command
-from sb3_pmc.common.extractors import FilterFeaturesExtractor
+from sb3_pmc.common.extractors import DetectionsFeaturesExtractor, FilterFeaturesExtractor
 from sb3_pmc.common.vec_env import make_parallel_vec_env
 from sb3_pmc.maddpg import MADDPG
 from sb3_pmc.train import ConfigError
@@ -516,7 +516,7 @@ def test_resolve_builds_maddpg_arguments_and_matd3_preset():
     kw = resolved.model_kwargs
     assert kw["policy_kwargs"]["n_critics"] == 2 and kw["target_policy_noise"] == 0.2
     assert kw["policy_delay"] == 3  # -params come after the preset
-    assert kw["policy_kwargs"]["features_extractor_class"] is FilterFeaturesExtractor
+    assert kw["policy_kwargs"]["features_extractor_class"] is DetectionsFeaturesExtractor
     assert kw["policy_kwargs"]["features_extractor_kwargs"] == {
         "variant": "detections",
         "layout": venv.layout.to_dict(),

@@ -1,16 +1,16 @@
-"""The searchers' observation variants as an SB3 features extractor, with the frozen filter.
+"""The searchers' observation variants as SB3 features extractors, with the frozen filter.
 
-:class:`FilterFeaturesExtractor` turns a searcher's raw observation ``(B, D)`` (the env's
-:class:`fugitive_escape.ObservationLayout`) into the features of one of the paper's
-observation variants:
+One class per variant (:data:`EXTRACTORS`, on :class:`ObservationFeaturesExtractor`) turns a
+searcher's raw observation ``(B, D)`` (the env's :class:`fugitive_escape.ObservationLayout`)
+into the features of one of the paper's observation variants:
 
-- ``"base"``: the base observation only (``layout.base_slice``; every detection field
-  dropped);
-- ``"detections"``: the base observation, then ``last_detection`` (t, x, y, vx, vy),
+- ``"base"`` (:class:`BaseObsFeaturesExtractor`): the base observation only
+  (``layout.base_slice``; every detection field dropped);
+- ``"detections"`` (:class:`DetectionsFeaturesExtractor`): the base observation, then ``last_detection`` (t, x, y, vx, vy),
   ``previous_detection`` (t, x, y, vx, vy) and ``time_since_detection`` (11 numbers); the
   spec's trailing "t" is the current time, already in the base as ``time``, so it is not
   repeated; ``evader_start`` is not appended;
-- ``"filter"``: the base observation, then for each of the filter's ``K`` Gaussians, sorted
+- ``"filter"`` (:class:`FilterFeaturesExtractor`): the base observation, then for each of the filter's ``K`` Gaussians, sorted
   by weight (largest first), ``(lambda_i, mu_x - own_x, mu_y - own_y, sigma_x, sigma_y)``
   (``5 K`` = 40 numbers for the published 8 Gaussians; positions in [0, 1] map units).
 
@@ -56,6 +56,7 @@ back from the zip::
 
 from __future__ import annotations
 
+import inspect
 import os
 import warnings
 from typing import Any
@@ -252,28 +253,228 @@ def _freeze_as_buffers(module: nn.Module) -> None:
             sub.register_buffer(name, param.detach().requires_grad_(False), persistent=True)
 
 
-class FilterFeaturesExtractor(BaseFeaturesExtractor):
-    """Features of one observation variant, for any SB3 policy (``features_extractor_class``).
+def _resolve_layout(
+    layout: dict | ObservationLayout | None,
+    filter_spec: dict | None,
+    filter_checkpoint: str | None,
+    observation_space: gymnasium.spaces.Box,
+    who: str,
+) -> tuple[ObservationLayout, BaseFilter | None]:
+    """The env's layout (or, without one, the filter's), checked against the observation
+    space; and the checkpoint when it had to be read for its layout."""
+    loaded: BaseFilter | None = None
+    if layout is None:
+        if filter_spec is not None:
+            layout = filter_spec["layout"]
+        elif filter_checkpoint is not None and os.path.exists(filter_checkpoint):
+            loaded = load_filter(filter_checkpoint)
+            layout = loaded.layout
+        else:
+            raise ValueError(
+                f"{who} needs the env's observation layout: pass layout=env.layout.to_dict(), or "
+                "build the kwargs with sb3_pmc.common.extractors.filter_features_kwargs / "
+                "observation_variant_kwargs"
+            )
+    lay = _as_layout(layout)
+    shape = tuple(observation_space.shape or ())
+    if shape != (lay.size,):
+        raise ValueError(
+            f"the observation space has shape {shape} but the observation layout has "
+            f"{lay.size} values per observation ({lay!r}); pass the env's layout"
+        )
+    return lay, loaded
+
+
+class ObservationFeaturesExtractor(BaseFeaturesExtractor):
+    """What every observation variant's extractor shares: the env's layout, the base
+    observation, joint features and the compact critic input's shared fields.
+
+    A subclass per variant (:data:`EXTRACTORS`) sets :attr:`variant` and appends its own
+    features after the base observation.
+
+    :param observation_space: the searcher's flat ``Box`` observation space.
+    :param layout: the env's observation layout (checked against ``observation_space``).
+    :param features_dim: the number of features.
+    """
+
+    #: the observation variant (``features_extractor.variant`` in the YAML)
+    variant: str = ""
+    # options only the filter variant has: the same attributes on every variant, so that
+    # policies can ask any extractor (``filter`` is set per instance: a class attribute
+    # would hide the submodule nn.Module keeps elsewhere)
+    append_last_detection: bool = False
+    offset_unit: float | None = None
+    prior_action: str | None = None
+    agent_speeds: list[float] | None = None
+    _offset_scale: float | None = None
+
+    def __init__(self, observation_space: gymnasium.spaces.Box, layout: ObservationLayout, features_dim: int):
+        super().__init__(observation_space, features_dim)
+        self.layout = layout
+        self._own = layout["own_position"]
+        self.filter: BaseFilter | None = None
+
+    @classmethod
+    def _check_variant(cls, variant: str | None) -> None:
+        if variant is not None and variant != cls.variant:
+            _check_variant(variant)
+            raise ValueError(f"{cls.__name__} is the {cls.variant!r} variant, not {variant!r}")
+
+    def forward_joint(self, observations: torch.Tensor) -> torch.Tensor:
+        """``(B, A, features_dim)`` features of joint observations ``(B, A, D)`` (every agent
+        of one env copy and step): :meth:`forward` of each row."""
+        b, a, d = observations.shape
+        return self(observations.reshape(b * a, d)).view(b, a, -1)
+
+    def _base(self, observations: torch.Tensor) -> torch.Tensor:
+        return observations[:, self.layout.base_slice]
+
+    def critic_input_dim(self, n_agents: int) -> int:
+        """Width of :meth:`critic_input` for ``n_agents`` agents."""
+        lay = self.layout
+        width = lay.fields["time"].size + lay.fields["known_hideouts"].size
+        return width + n_agents * (lay.fields["own_position"].size + lay.fields["detected_now"].size)
+
+    def critic_input(self, observations: torch.Tensor) -> torch.Tensor:
+        """``(B, critic_input_dim)``: what a centralised critic needs of joint observations
+        ``(B, A, D)``, each shared field once (a compact critic input).
+
+        The concatenation of every agent's features repeats the shared fields A times
+        (time, hideouts, the detections, the filter's mixture) and carries the constant
+        identities and every position relative to every searcher; all of that is a linear
+        function of: time, every agent's own position and ``detected_now``, the known
+        hideouts in map coordinates and the variant's shared fields once (the mixture with
+        its means in map coordinates), so a critic whose first layer is linear sees the
+        same information.
+        """
+        lay = self.layout
+        b = observations.shape[0]
+        own = observations[:, :, self._own]  # (B, A, 2)
+        hideouts = observations[:, 0, lay["known_hideouts"]].view(b, -1, 2) + own[:, :1]
+        parts = [
+            observations[:, 0, lay["time"]],
+            own.flatten(1),
+            observations[:, :, lay["detected_now"]].flatten(1),
+            hideouts.flatten(1),
+            *self._critic_parts(observations, own),
+        ]
+        return torch.cat(parts, dim=1)
+
+    def _critic_parts(self, observations: torch.Tensor, own: torch.Tensor) -> list[torch.Tensor]:
+        """The variant's own part of :meth:`critic_input`."""
+        return []
+
+    @property
+    def prior_action_dim(self) -> int:
+        """Width of the prior action at the end of the features (0 without ``prior_action``)."""
+        return 0
+
+    @property
+    def feature_names(self) -> list[str]:
+        """A name for each output feature, in order (``own_position[0]``, ``g0.lambda``...)."""
+        lay = self.layout
+        return [f"{n}[{i}]" for n in BASE_FIELDS for i in range(lay.fields[n].size)]
+
+
+class BaseObsFeaturesExtractor(ObservationFeaturesExtractor):
+    """The ``"base"`` variant: the base observation only (every detection field dropped).
 
     :param observation_space: the searcher's flat ``Box`` observation space.
     :param layout: the env's :meth:`ObservationLayout.to_dict` (or the layout itself);
         ``None`` takes the layout of ``filter_spec`` or of the checkpoint.
-    :param variant: ``"base"``, ``"detections"`` or ``"filter"`` (see the module docstring).
-    :param filter_checkpoint: the filter's ``.pt`` checkpoint (variant ``"filter"``).
+    :param variant: ``"base"`` or ``None`` (the key the YAML and older kwargs carry).
+    :param filter_checkpoint: ignored but for its layout (kwargs of
+        :func:`filter_features_kwargs` with ``variant="base"``).
+    :param filter_spec: likewise.
+    """
+
+    variant = "base"
+
+    def __init__(
+        self,
+        observation_space: gymnasium.spaces.Box,
+        layout: dict | ObservationLayout | None = None,
+        variant: str | None = None,
+        filter_checkpoint: str | os.PathLike | None = None,
+        filter_spec: dict | None = None,
+    ) -> None:
+        self._check_variant(variant)
+        checkpoint = None if filter_checkpoint is None else os.fspath(filter_checkpoint)
+        lay, _ = _resolve_layout(layout, filter_spec, checkpoint, observation_space, type(self).__name__)
+        super().__init__(observation_space, lay, self._features_dim(lay))
+        self.filter_checkpoint = checkpoint
+
+    @staticmethod
+    def _features_dim(lay: ObservationLayout) -> int:
+        return lay.base_size
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        """``(B, features_dim)`` features of ``(B, D)`` observations."""
+        return self._base(observations)
+
+
+class DetectionsFeaturesExtractor(BaseObsFeaturesExtractor):
+    """The ``"detections"`` variant: the base observation, then ``last_detection``,
+    ``previous_detection`` and ``time_since_detection`` (11 numbers).
+
+    Takes the arguments of :class:`BaseObsFeaturesExtractor` (``variant``: ``"detections"``).
+    """
+
+    variant = "detections"
+
+    @staticmethod
+    def _features_dim(lay: ObservationLayout) -> int:
+        return lay.base_size + sum(lay.fields[n].size for n in DETECTION_VARIANT_FIELDS)
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        """``(B, features_dim)`` features of ``(B, D)`` observations."""
+        lay = self.layout
+        return torch.cat(
+            [self._base(observations)] + [observations[:, lay[n]] for n in DETECTION_VARIANT_FIELDS], 1
+        )
+
+    def critic_input_dim(self, n_agents: int) -> int:
+        lay = self.layout
+        return super().critic_input_dim(n_agents) + sum(lay.fields[n].size for n in DETECTION_VARIANT_FIELDS)
+
+    def _critic_parts(self, observations: torch.Tensor, own: torch.Tensor) -> list[torch.Tensor]:
+        return [observations[:, 0, self.layout[n]] for n in DETECTION_VARIANT_FIELDS]
+
+    @property
+    def feature_names(self) -> list[str]:
+        names = super().feature_names
+        for n in DETECTION_VARIANT_FIELDS:
+            size = self.layout.fields[n].size
+            names += [f"{n}.{p}" for p in DETECTION_RECORD] if size == len(DETECTION_RECORD) else [n]
+        return names
+
+
+class FilterFeaturesExtractor(ObservationFeaturesExtractor):
+    """The ``"filter"`` variant, for any SB3 policy (``features_extractor_class``): the base
+    observation, then the frozen filter's Gaussians (see the module docstring).
+
+    Called with another ``variant`` (the kwargs of models saved before each variant had its
+    class) it builds that variant's extractor (:data:`EXTRACTORS`) instead.
+
+    :param observation_space: the searcher's flat ``Box`` observation space.
+    :param layout: the env's :meth:`ObservationLayout.to_dict` (or the layout itself);
+        ``None`` takes the layout of ``filter_spec`` or of the checkpoint.
+    :param variant: ``"filter"`` (or ``None``); another variant builds its own extractor.
+    :param filter_checkpoint: the filter's ``.pt`` checkpoint.
     :param filter_spec: ``{"arch", "hparams", "layout"}`` and optionally ``"state_dict"``:
         what rebuilds the filter without the checkpoint (:func:`filter_features_kwargs`).
         Without weights in it, they come from ``filter_checkpoint`` when that file exists,
         else from a later ``load_state_dict`` (SB3's ``load``); a forward pass before
         either raises ``RuntimeError`` rather than using an untrained filter.
-    :param append_last_detection: ``"filter"`` variant only: append the team's last
-        detection record ``(t, x, y, vx, vy)`` and ``time_since_detection`` after the
-        Gaussians (a departure from the paper: lets the actor lead the evader).
-    :param offset_unit: ``"filter"`` variant only: give the Gaussians' offsets and sigmas
-        (and the appended record's position, relative to the searcher) as
-        ``tanh(cells / offset_unit)`` instead of map units (a departure; ``None``: map units).
-    :param prior_action: ``"filter"`` variant only: ``"top_gaussian"`` appends the
-        PMC(Heu)+Highest-Prob rule's action for the row's searcher (2 numbers, last), which
-        makes :class:`~sb3_pmc.maddpg.policies.MultiAgentActor` residual (a departure).
+    :param append_last_detection: append the team's last detection record
+        ``(t, x, y, vx, vy)`` and ``time_since_detection`` after the Gaussians (a departure
+        from the paper: lets the actor lead the evader).
+    :param offset_unit: give the Gaussians' offsets and sigmas (and the appended record's
+        position, relative to the searcher) as ``tanh(cells / offset_unit)`` instead of map
+        units (a departure; ``None``: map units).
+    :param prior_action: ``"top_gaussian"`` appends the PMC(Heu)+Highest-Prob rule's action
+        for the row's searcher (2 numbers, last), which makes
+        :class:`~sb3_pmc.maddpg.policies.MultiAgentActor` residual (a departure).
     :param agent_speeds: with ``prior_action``: each agent's top speed in cells per step, in
         the order of the observation's identity one-hot.
     :raises ValueError: an unknown variant, no layout, an observation space whose shape
@@ -283,11 +484,27 @@ class FilterFeaturesExtractor(BaseFeaturesExtractor):
     :raises FileNotFoundError: the checkpoint is absent and there is no ``filter_spec``.
     """
 
+    variant = "filter"
+
+    def __new__(cls, *args: Any, **kwargs: Any):
+        if cls is FilterFeaturesExtractor:
+            bound = inspect.signature(cls.__init__).bind(None, *args, **kwargs)
+            bound.apply_defaults()
+            a = bound.arguments
+            if a["variant"] not in (None, "filter"):
+                # the kwargs of a model saved before each variant had its class
+                _check_variant(a["variant"])
+                lead = ("append_last_detection", "offset_unit", "prior_action", "agent_speeds")
+                _lead_options(a["variant"], *(a[k] for k in lead))
+                plain = ("observation_space", "layout", "variant", "filter_checkpoint", "filter_spec")
+                return EXTRACTORS[a["variant"]](**{k: a[k] for k in plain})
+        return super().__new__(cls)
+
     def __init__(
         self,
         observation_space: gymnasium.spaces.Box,
         layout: dict | ObservationLayout | None = None,
-        variant: str = "filter",
+        variant: str | None = "filter",
         filter_checkpoint: str | os.PathLike | None = None,
         filter_spec: dict | None = None,
         append_last_detection: bool = False,
@@ -295,53 +512,26 @@ class FilterFeaturesExtractor(BaseFeaturesExtractor):
         prior_action: str | None = None,
         agent_speeds: list[float] | None = None,
     ) -> None:
-        _check_variant(variant)
-        _lead_options(variant, append_last_detection, offset_unit, prior_action, agent_speeds)
+        self._check_variant(variant)
+        _lead_options(self.variant, append_last_detection, offset_unit, prior_action, agent_speeds)
         if filter_checkpoint is not None:
             filter_checkpoint = os.fspath(filter_checkpoint)
-        loaded: BaseFilter | None = None  # a checkpoint already read for its layout
-        if layout is None:
-            if filter_spec is not None:
-                layout = filter_spec["layout"]
-            elif filter_checkpoint is not None and os.path.exists(filter_checkpoint):
-                loaded = load_filter(filter_checkpoint)
-                layout = loaded.layout
-            else:
+        lay, loaded = _resolve_layout(
+            layout, filter_spec, filter_checkpoint, observation_space, "FilterFeaturesExtractor"
+        )
+        model, missing = self._build_filter(lay, filter_checkpoint, filter_spec, loaded)
+        features_dim = lay.base_size + len(GAUSSIAN_FEATURES) * model.n_gaussians
+        if append_last_detection:
+            features_dim += sum(lay.fields[n].size for n in LAST_DETECTION_FIELDS)
+        if prior_action is not None:
+            if len(agent_speeds) != lay.fields["identity"].size:
                 raise ValueError(
-                    "FilterFeaturesExtractor needs the env's observation layout: pass "
-                    "layout=env.layout.to_dict(), or build the kwargs with "
-                    "sb3_pmc.common.extractors.filter_features_kwargs / observation_variant_kwargs"
+                    f"agent_speeds has {len(agent_speeds)} values for the "
+                    f"{lay.fields['identity'].size} agents of the observation's identity field"
                 )
-        lay = _as_layout(layout)
-        shape = tuple(observation_space.shape or ())
-        if shape != (lay.size,):
-            raise ValueError(
-                f"the observation space has shape {shape} but the observation layout has "
-                f"{lay.size} values per observation ({lay!r}); pass the env's layout"
-            )
-        model: BaseFilter | None = None
-        missing = ""  # why the filter has no weights yet ("" when it has them)
-        if variant == "base":
-            features_dim = lay.base_size
-        elif variant == "detections":
-            features_dim = lay.base_size + sum(lay.fields[n].size for n in DETECTION_VARIANT_FIELDS)
-        else:
-            model, missing = self._build_filter(lay, filter_checkpoint, filter_spec, loaded)
-            features_dim = lay.base_size + len(GAUSSIAN_FEATURES) * model.n_gaussians
-            if append_last_detection:
-                features_dim += sum(lay.fields[n].size for n in LAST_DETECTION_FIELDS)
-            if prior_action is not None:
-                if len(agent_speeds) != lay.fields["identity"].size:
-                    raise ValueError(
-                        f"agent_speeds has {len(agent_speeds)} values for the "
-                        f"{lay.fields['identity'].size} agents of the observation's identity field"
-                    )
-                features_dim += lay.fields["own_position"].size  # one action: as many as a position
-        super().__init__(observation_space, features_dim)
-        self.layout = lay
-        self.variant = variant
+            features_dim += lay.fields["own_position"].size  # one action: as many as a position
+        super().__init__(observation_space, lay, features_dim)
         self.filter_checkpoint = filter_checkpoint
-        self._own = lay["own_position"]
         self.append_last_detection = append_last_detection
         self.offset_unit = None if offset_unit is None else float(offset_unit)
         # map units -> offset units (tanh argument)
@@ -353,10 +543,8 @@ class FilterFeaturesExtractor(BaseFeaturesExtractor):
         self.register_buffer("_agent_speeds", speeds, persistent=False)
         self._filter_weights_loaded = not missing
         self._no_weights_reason = missing
-        self.filter: BaseFilter | None = None
-        if model is not None:
-            _freeze_as_buffers(model)
-            self.filter = model.eval()
+        _freeze_as_buffers(model)
+        self.filter = model.eval()
 
     # -- building ------------------------------------------------------------------------
     @classmethod
@@ -449,8 +637,6 @@ class FilterFeaturesExtractor(BaseFeaturesExtractor):
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
         """``(B, features_dim)`` features of ``(B, D)`` observations (one filter call)."""
-        if self.variant != "filter":
-            return self._plain_features(observations)
         return self._filter_features(observations, self._sorted_mixture(observations))
 
     def forward_joint(self, observations: torch.Tensor) -> torch.Tensor:
@@ -460,72 +646,35 @@ class FilterFeaturesExtractor(BaseFeaturesExtractor):
         agent of a copy (A times fewer filter calls)."""
         b, a, d = observations.shape
         flat = observations.reshape(b * a, d)
-        if self.variant != "filter":
-            return self._plain_features(flat).view(b, a, -1)
         mixture = tuple(t.repeat_interleave(a, dim=0) for t in self._sorted_mixture(observations[:, 0]))
         return self._filter_features(flat, mixture).view(b, a, -1)
 
     def critic_input_dim(self, n_agents: int) -> int:
         """Width of :meth:`critic_input` for ``n_agents`` agents."""
         lay = self.layout
-        k = self.filter.n_gaussians if self.filter is not None else 0
-        width = lay.fields["time"].size + lay.fields["known_hideouts"].size
-        width += n_agents * (lay.fields["own_position"].size + lay.fields["detected_now"].size)
-        if self.variant == "detections":
-            width += sum(lay.fields[n].size for n in DETECTION_VARIANT_FIELDS)
-        elif self.variant == "filter":
-            width += len(GAUSSIAN_FEATURES) * k
-            if self.append_last_detection:
-                width += sum(lay.fields[n].size for n in LAST_DETECTION_FIELDS)
-            if self._offset_scale is not None:
-                width += n_agents * 4  # offsets to the top Gaussian and to the last detection
+        width = super().critic_input_dim(n_agents) + len(GAUSSIAN_FEATURES) * self.filter.n_gaussians
+        if self.append_last_detection:
+            width += sum(lay.fields[n].size for n in LAST_DETECTION_FIELDS)
+        if self._offset_scale is not None:
+            width += n_agents * 4  # offsets to the top Gaussian and to the last detection
         return width
 
-    def critic_input(self, observations: torch.Tensor) -> torch.Tensor:
-        """``(B, critic_input_dim)``: what a centralised critic needs of joint observations
-        ``(B, A, D)``, each shared field once (a compact critic input).
-
-        The concatenation of every agent's features repeats the shared fields A times
-        (time, hideouts, the detections, the filter's mixture) and carries the constant
-        identities and every position relative to every searcher; all of that is a linear
-        function of: time, every agent's own position and ``detected_now``, the known
-        hideouts in map coordinates and the mixture once, with its means in map
-        coordinates, so a critic whose first layer is linear sees the same information.
-        With ``offset_unit`` (nonlinear offsets) each agent's offsets to the top Gaussian and
-        to the last detection in those units are added, which the linear map cannot make.
-        """
-        lay = self.layout
-        b = observations.shape[0]
+    def _critic_parts(self, observations: torch.Tensor, own: torch.Tensor) -> list[torch.Tensor]:
+        """The mixture once (means in map coordinates); with ``offset_unit`` (nonlinear
+        offsets) also each agent's offsets to the top Gaussian and to the last detection in
+        those units, which a linear first layer cannot make."""
         first = observations[:, 0]
-        own = observations[:, :, self._own]  # (B, A, 2)
-        hideouts = first[:, lay["known_hideouts"]].view(b, -1, 2) + own[:, :1]
-        parts = [
-            first[:, lay["time"]],
-            own.flatten(1),
-            observations[:, :, lay["detected_now"]].flatten(1),
-            hideouts.flatten(1),
-        ]
-        if self.variant == "detections":
-            parts += [first[:, lay[n]] for n in DETECTION_VARIANT_FIELDS]
-        elif self.variant == "filter":
-            weights, means, sigmas = self._sorted_mixture(first)
-            parts += [weights, means.flatten(1), sigmas.flatten(1)]
-            record = first[:, lay["last_detection"]]
-            if self.append_last_detection:
-                parts += [record, first[:, lay["time_since_detection"]]]
-            if self._offset_scale is not None:
-                top = torch.tanh((means[:, None, 0] - own) * self._offset_scale)  # (B, A, 2)
-                missing = ~record_exists(record)[:, None, None]
-                last = torch.tanh((record_position(record)[:, None] - own) * self._offset_scale)
-                parts += [top.flatten(1), torch.where(missing, torch.zeros_like(last), last).flatten(1)]
-        return torch.cat(parts, dim=1)
-
-    def _plain_features(self, observations: torch.Tensor) -> torch.Tensor:
-        lay = self.layout
-        base = observations[:, lay.base_slice]
-        if self.variant == "base":
-            return base
-        return torch.cat([base] + [observations[:, lay[n]] for n in DETECTION_VARIANT_FIELDS], dim=1)
+        weights, means, sigmas = self._sorted_mixture(first)
+        parts = [weights, means.flatten(1), sigmas.flatten(1)]
+        record = first[:, self.layout["last_detection"]]
+        if self.append_last_detection:
+            parts += [record, first[:, self.layout["time_since_detection"]]]
+        if self._offset_scale is not None:
+            top = torch.tanh((means[:, None, 0] - own) * self._offset_scale)  # (B, A, 2)
+            missing = ~record_exists(record)[:, None, None]
+            last = torch.tanh((record_position(record)[:, None] - own) * self._offset_scale)
+            parts += [top.flatten(1), torch.where(missing, torch.zeros_like(last), last).flatten(1)]
+        return parts
 
     def _sorted_mixture(self, observations: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The filter's weights ``(N, K)``, means and sigmas ``(N, K, 2)`` (map units),
@@ -589,16 +738,18 @@ class FilterFeaturesExtractor(BaseFeaturesExtractor):
     @property
     def feature_names(self) -> list[str]:
         """A name for each output feature, in order (``own_position[0]``, ``g0.lambda``...)."""
-        lay = self.layout
-        names = [f"{n}[{i}]" for n in BASE_FIELDS for i in range(lay.fields[n].size)]
-        if self.variant == "detections":
-            for n in DETECTION_VARIANT_FIELDS:
-                size = lay.fields[n].size
-                names += [f"{n}.{p}" for p in DETECTION_RECORD] if size == len(DETECTION_RECORD) else [n]
-        elif self.variant == "filter":
-            names += [f"g{k}.{p}" for k in range(self.filter.n_gaussians) for p in GAUSSIAN_FEATURES]
-            if self.append_last_detection:
-                names += [f"last_detection.{p}" for p in DETECTION_RECORD] + ["time_since_detection"]
-            if self.prior_action is not None:
-                names += [f"prior_action[{i}]" for i in range(self.prior_action_dim)]
+        names = super().feature_names
+        names += [f"g{k}.{p}" for k in range(self.filter.n_gaussians) for p in GAUSSIAN_FEATURES]
+        if self.append_last_detection:
+            names += [f"last_detection.{p}" for p in DETECTION_RECORD] + ["time_since_detection"]
+        if self.prior_action is not None:
+            names += [f"prior_action[{i}]" for i in range(self.prior_action_dim)]
         return names
+
+
+#: the extractor of each observation variant (the YAML's ``features_extractor.variant``)
+EXTRACTORS: dict[str, type[ObservationFeaturesExtractor]] = {
+    "base": BaseObsFeaturesExtractor,
+    "detections": DetectionsFeaturesExtractor,
+    "filter": FilterFeaturesExtractor,
+}

@@ -88,6 +88,10 @@ _ALLOWED_POLICY_CLASSES: dict[str, dict[str, str]] = {
     },
     "features_extractor_class": {
         "sb3_pmc.common.extractors.FilterFeaturesExtractor": "sb3_pmc.common.extractors.FilterFeaturesExtractor",
+        "sb3_pmc.common.extractors.BaseObsFeaturesExtractor": "sb3_pmc.common.extractors.BaseObsFeaturesExtractor",
+        "sb3_pmc.common.extractors.DetectionsFeaturesExtractor": (
+            "sb3_pmc.common.extractors.DetectionsFeaturesExtractor"
+        ),
         # zips saved before the module moved into sb3_pmc.common
         "sb3_pmc.extractor.FilterFeaturesExtractor": "sb3_pmc.common.extractors.FilterFeaturesExtractor",
         "stable_baselines3.common.torch_layers.FlattenExtractor": (

@@ -74,6 +74,8 @@ ALLOWED_CLASSES: dict[str, str] = {
     "torch.optim.RMSprop": "optimizer",
     "torch.optim.SGD": "optimizer",
     "sb3_pmc.common.extractors.FilterFeaturesExtractor": "features_extractor",
+    "sb3_pmc.common.extractors.BaseObsFeaturesExtractor": "features_extractor",
+    "sb3_pmc.common.extractors.DetectionsFeaturesExtractor": "features_extractor",
     "sb3_pmc.extractor.FilterFeaturesExtractor": "features_extractor",  # its path before the move
     "stable_baselines3.common.noise.NormalActionNoise": "noise",
     "stable_baselines3.common.noise.OrnsteinUhlenbeckActionNoise": "noise",
@@ -86,7 +88,12 @@ NOISE_TYPES: dict[str, str] = {
     "ornstein-uhlenbeck": "stable_baselines3.common.noise.OrnsteinUhlenbeckActionNoise",
     "ou-discrete": "sb3_pmc.maddpg.noise.DiscreteOUActionNoise",
 }
-DEFAULT_EXTRACTOR = "sb3_pmc.common.extractors.FilterFeaturesExtractor"
+#: the extractor of each observation variant, unless the block names a ``class``
+DEFAULT_EXTRACTORS: dict[str, str] = {
+    "base": "sb3_pmc.common.extractors.BaseObsFeaturesExtractor",
+    "detections": "sb3_pmc.common.extractors.DetectionsFeaturesExtractor",
+    "filter": "sb3_pmc.common.extractors.FilterFeaturesExtractor",
+}
 #: ``--algo`` presets applied over the YAML block (before ``-params``). MATD3 = MADDPG with
 #: TD3's twin critics, target policy smoothing and delayed actor updates.
 ALGO_PRESETS: dict[str, dict[str, Any]] = {
@@ -624,7 +631,7 @@ def resolve(
                 plain_pk[key] = value
             elif key == "features_extractor":
                 where = "policy_kwargs.features_extractor"
-                cls_path = value.get("class", DEFAULT_EXTRACTOR)
+                cls_path = value.get("class", DEFAULT_EXTRACTORS[value["variant"]])
                 checkpoint = value.get("filter_checkpoint")
                 try:
                     options = {k: value[k] for k in LEAD_OPTIONS if k in value}

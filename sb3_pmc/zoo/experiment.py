@@ -63,7 +63,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import dataclasses
 import glob
 import io
 import json
@@ -99,6 +98,7 @@ from sb3_pmc.zoo.callbacks import (
 )
 from sb3_pmc.zoo.config import (
     ALGO_PRESETS,
+    ResolvedConfig,
     apply_overrides,
     default_config_path,
     load_config_file,
@@ -453,81 +453,85 @@ def main(argv: Sequence[str] | None = None, callbacks: Sequence[BaseCallback] | 
     :param callbacks: extra SB3 callbacks, run after the built-in ones.
     :raises ValueError: a bad config (key, type, class path, block), flag or seed, at start-up.
     """
-    argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser().parse_args(argv)
-    try:
-        setup = _setup(args, given_flags(argv))
-    except ValueError as err:
-        raise ConfigError(str(err)) from None
-    if args.num_threads > 0:
-        th.set_num_threads(args.num_threads)
-    hp = setup.hp
-    n_envs = hp.get("n_envs", 1)
-    num_cpus = min(n_envs, os.cpu_count() or 1) if args.vec_env == "subproc" else 0
-    venv = make_parallel_vec_env(
-        n_copies=n_envs, env_kwargs=hp.get("env_kwargs"), seed=setup.seed, num_cpus=num_cpus
-    )
-    try:
-        try:
-            speeds = agent_max_speeds(hp.get("env_kwargs"), venv.possible_agents)
-            resolved = resolve(
-                hp, venv.n_agents, venv.layout, int(np.prod(venv.action_space.shape)), agent_speeds=speeds
-            )
-        except ValueError as err:
-            raise ConfigError(f"{setup.run_dir.name}: {err}") from None
-        return _train(args, argv, setup, resolved, venv, callbacks)
-    finally:
-        venv.close()
+    return ExperimentManager(sys.argv[1:] if argv is None else argv, callbacks).run()
 
 
-@dataclasses.dataclass
-class _Setup:
-    """What :func:`_setup` found: the run and, for ``--resume``, where it goes on from."""
+class ExperimentManager:
+    """One training run as a command line describes it (rl-baselines3-zoo's ExperimentManager).
 
-    name: str  #: the block name
-    run_dir: Path
-    hp: dict[str, Any]  #: validated hyperparameters
-    seed: int
-    resume_from: Path | None = None  #: the model to continue
-    resume_buffer: Path | None = None  #: its replay buffer, if saved
-    overrides: list[str] = dataclasses.field(default_factory=list)  #: resume flags given anew
+    Built from the flags, it checks them and the config and finds the run folder (for
+    ``--resume``: the run and the model it goes on from), before any env or model exists;
+    :meth:`run` then builds the VecEnv and the model (new, from ``--trained-agent``, or
+    resumed), writes the run's files, trains and saves.
 
-
-def _setup(args: argparse.Namespace, given: set[str]) -> _Setup:
-    """Check the flags, read and check the config; no env, no model yet. With ``--resume``,
-    ``args`` gets the run's flags (see :func:`_restore_flags`).
-
-    :param args: the parsed flags.
-    :param given: the destinations of the flags given on the command line.
+    :param argv: the arguments, as on the command line.
+    :param callbacks: extra SB3 callbacks, run after the built-in ones.
+    :raises ConfigError: a bad config, flag or seed (one line, for the command line).
     """
-    if args.resume and args.trained_agent:
-        raise ValueError("--resume and --trained-agent exclude each other")
-    check_flags(args)
-    if args.trained_agent and not os.path.isfile(args.trained_agent):
-        raise ValueError(f"--trained-agent {args.trained_agent!r}: no such file")
-    name = run_name(args.env, args.variant)[2]
-    env_kwargs = _kwargs(args.env_kwargs, "--env-kwargs")
-    overrides = _kwargs(args.hyperparams, "--hyperparams")
 
-    log_path = Path(args.log_folder) / args.algo
-    resume_from, resume_buffer, notes = None, None, []
-    if args.resume:
+    def __init__(self, argv: Sequence[str], callbacks: Sequence[BaseCallback] | None = None) -> None:
+        self.argv = list(argv)
+        self.args = build_parser().parse_args(self.argv)
+        self.extra_callbacks = list(callbacks or [])
+        self.resume_from: Path | None = None  #: the model to continue (``--resume``)
+        self.resume_buffer: Path | None = None  #: its replay buffer, if saved
+        self.notes: list[str] = []  #: resume flags given anew, one line each
+        try:
+            self._setup(given_flags(self.argv))
+        except ValueError as err:
+            raise ConfigError(str(err)) from None
+
+    @property
+    def params_dir(self) -> Path:
+        """``<run>/<name>/``: the run's config, flags and command."""
+        return self.run_dir / self.name
+
+    # -- before any env or model ---------------------------------------------------------
+    def _setup(self, given: set[str]) -> None:
+        """Check the flags, read and check the config: sets ``name``, ``run_dir``, ``hp``
+        (the validated hyperparameters) and ``seed``. With ``--resume``, ``args`` gets the
+        run's flags (see :func:`_restore_flags`).
+
+        :param given: the destinations of the flags given on the command line.
+        """
+        args = self.args
+        if args.resume and args.trained_agent:
+            raise ValueError("--resume and --trained-agent exclude each other")
+        check_flags(args)
+        if args.trained_agent and not os.path.isfile(args.trained_agent):
+            raise ValueError(f"--trained-agent {args.trained_agent!r}: no such file")
+        self.name = run_name(args.env, args.variant)[2]
+        log_path = Path(args.log_folder) / args.algo
+        if args.resume:
+            self._setup_resume(log_path, given)
+        else:
+            self._setup_new(log_path)
+        _check_seed(self.seed, self.hp.get("n_envs", 1), args.eval_episodes)
+
+    def _setup_resume(self, log_path: Path, given: set[str]) -> None:
+        args, name = self.args, self.name
         run_id = get_latest_run_id(log_path, name)
         if run_id == 0:
             raise ValueError(f"--resume: no run of {name} under {log_path}")
-        run_dir = log_path / f"{name}_{run_id}"
+        self.run_dir = run_dir = log_path / f"{name}_{run_id}"
         if not (run_dir / name / "config.yml").is_file() or not (run_dir / name / "args.yml").is_file():
             raise ValueError(f"--resume: {run_dir / name} has no config.yml and args.yml")
         saved = yaml.safe_load((run_dir / name / "config.yml").read_text())
         saved_args = yaml.safe_load((run_dir / name / "args.yml").read_text())
-        notes = _restore_flags(args, given, saved_args, saved, run_dir)
+        self.notes = _restore_flags(args, given, saved_args, saved, run_dir)
         if args.n_timesteps is not None and args.n_timesteps != saved.get("n_timesteps"):
-            notes.append(f"--n-timesteps: {saved.get('n_timesteps')} (saved) -> {args.n_timesteps} (given)")
+            self.notes.append(
+                f"--n-timesteps: {saved.get('n_timesteps')} (saved) -> {args.n_timesteps} (given)"
+            )
             saved["n_timesteps"] = args.n_timesteps
-        hp = validate_hyperparams(saved, f"{run_dir / name / 'config.yml'}")
-        seed = args.seed
-        resume_from, resume_buffer = last_saved_model(run_dir, name)
-    else:
+        self.hp = validate_hyperparams(saved, f"{run_dir / name / 'config.yml'}")
+        self.seed = args.seed
+        self.resume_from, self.resume_buffer = last_saved_model(run_dir, name)
+
+    def _setup_new(self, log_path: Path) -> None:
+        args, name = self.args, self.name
+        env_kwargs = _kwargs(args.env_kwargs, "--env-kwargs")
+        overrides = _kwargs(args.hyperparams, "--hyperparams")
         conf = args.conf_file or str(DEFAULT_CONF)
         block = select_block(load_config_file(conf), name, conf)
         block = apply_overrides(block, ALGO_PRESETS[args.algo])
@@ -538,36 +542,44 @@ def _setup(args: argparse.Namespace, given: set[str]) -> _Setup:
             block["n_envs"] = args.n_envs
         if args.n_timesteps is not None:
             block["n_timesteps"] = args.n_timesteps
-        hp = validate_hyperparams(block, f"{conf} [{name}]")
-        seed = args.seed if args.seed >= 0 else int(np.random.default_rng().integers(1_000, 90_000))
-        run_dir = log_path / f"{name}_{get_latest_run_id(log_path, name) + 1}"
-    _check_seed(seed, hp.get("n_envs", 1), args.eval_episodes)
-    return _Setup(name, run_dir, hp, seed, resume_from, resume_buffer, notes)
+        self.hp = validate_hyperparams(block, f"{conf} [{name}]")
+        self.seed = args.seed if args.seed >= 0 else int(np.random.default_rng().integers(1_000, 90_000))
+        self.run_dir = log_path / f"{name}_{get_latest_run_id(log_path, name) + 1}"
 
+    # -- the run ---------------------------------------------------------------------------
+    def run(self) -> Path:
+        """Build the VecEnv and the model, train, save; return the run folder."""
+        args, hp = self.args, self.hp
+        if args.num_threads > 0:
+            th.set_num_threads(args.num_threads)
+        n_envs = hp.get("n_envs", 1)
+        num_cpus = min(n_envs, os.cpu_count() or 1) if args.vec_env == "subproc" else 0
+        venv = make_parallel_vec_env(
+            n_copies=n_envs, env_kwargs=hp.get("env_kwargs"), seed=self.seed, num_cpus=num_cpus
+        )
+        try:
+            try:
+                speeds = agent_max_speeds(hp.get("env_kwargs"), venv.possible_agents)
+                resolved = resolve(
+                    hp, venv.n_agents, venv.layout, int(np.prod(venv.action_space.shape)), agent_speeds=speeds
+                )
+            except ValueError as err:
+                raise ConfigError(f"{self.run_dir.name}: {err}") from None
+            model, reset = self._model(venv, resolved)
+            return self._learn(model, resolved, reset)
+        finally:
+            venv.close()
 
-def _train(args, argv, setup: _Setup, resolved, venv, extra) -> Path:
-    name, run_dir, hp, seed = setup.name, setup.run_dir, setup.hp, setup.seed
-    resume_from, resume_buffer = setup.resume_from, setup.resume_buffer
-    params_dir = run_dir / name
-    tb = os.path.join(args.tensorboard_log, name) if args.tensorboard_log else None
-    model_kwargs = dict(resolved.model_kwargs)
-    if resume_from is not None:
-        load_kwargs = {"device": args.device, **({"tensorboard_log": tb} if tb else {})}
-        model = load_maddpg(resume_from, env=venv, **load_kwargs)
-        print(f"Resuming {run_dir} from {resume_from} ({model.env_steps} env steps)")
-        for line in setup.overrides:
-            print(line)
-        if resume_buffer is not None:
-            model.load_replay_buffer(resume_buffer)
-        else:
-            # an empty buffer: collect learning_starts env steps again before updating
-            warnings.warn(f"no replay buffer saved with {resume_from.name}: it starts empty", stacklevel=2)
-            model.learning_starts = model.num_timesteps + model_kwargs["learning_starts"]
-        venv.seed(seed + model.env_steps)  # new episodes, not a replay of the first ones
-        with (params_dir / "command.txt").open("a") as f:
-            f.write("\n" + shlex.join(["python", "-m", "sb3_pmc.train", *argv]))
-        reset = False
-    else:
+    def _tensorboard_log(self) -> str | None:
+        return os.path.join(self.args.tensorboard_log, self.name) if self.args.tensorboard_log else None
+
+    def _model(self, venv, resolved: ResolvedConfig) -> tuple[MADDPG, bool]:
+        """The model (resumed, from ``--trained-agent`` or new) and whether its step count
+        starts at 0; a new run's folder gets its config, flags and command."""
+        if self.resume_from is not None:
+            return self._resumed_model(venv, resolved), False
+        args, tb = self.args, self._tensorboard_log()
+        model_kwargs = dict(resolved.model_kwargs)
         if args.trained_agent:
             # the config's hyperparameters, the agent's networks (as the zoo's -i)
             overrides = {k: v for k, v in model_kwargs.items() if k not in ("policy", "policy_kwargs")}
@@ -579,91 +591,126 @@ def _train(args, argv, setup: _Setup, resolved, venv, extra) -> Path:
                 verbose=args.verbose,
                 **overrides,
             )
-            model.set_random_seed(seed)
+            model.set_random_seed(self.seed)
             buffer = Path(args.trained_agent).parent / "replay_buffer.pkl"
             if buffer.is_file():
                 model.load_replay_buffer(buffer)
         else:
             model = MADDPG(
                 env=venv,
-                seed=seed,
+                seed=self.seed,
                 device=args.device,
                 tensorboard_log=tb,
                 verbose=args.verbose,
                 **model_kwargs,
             )
+        self._write_run_files(resolved)
+        return model, True
+
+    def _resumed_model(self, venv, resolved: ResolvedConfig) -> MADDPG:
+        args, tb = self.args, self._tensorboard_log()
+        load_kwargs = {"device": args.device, **({"tensorboard_log": tb} if tb else {})}
+        model = load_maddpg(self.resume_from, env=venv, **load_kwargs)
+        print(f"Resuming {self.run_dir} from {self.resume_from} ({model.env_steps} env steps)")
+        for line in self.notes:
+            print(line)
+        if self.resume_buffer is not None:
+            model.load_replay_buffer(self.resume_buffer)
+        else:
+            # an empty buffer: collect learning_starts env steps again before updating
+            warnings.warn(
+                f"no replay buffer saved with {self.resume_from.name}: it starts empty", stacklevel=2
+            )
+            model.learning_starts = model.num_timesteps + resolved.model_kwargs["learning_starts"]
+        venv.seed(self.seed + model.env_steps)  # new episodes, not a replay of the first ones
+        with (self.params_dir / "command.txt").open("a") as f:
+            f.write("\n" + shlex.join(["python", "-m", "sb3_pmc.train", *self.argv]))
+        return model
+
+    def _write_run_files(self, resolved: ResolvedConfig) -> None:
+        args, params_dir = self.args, self.params_dir
         params_dir.mkdir(parents=True, exist_ok=True)
-        _dump_yaml(params_dir / "config.yml", hp)
+        _dump_yaml(params_dir / "config.yml", self.hp)
         _dump_yaml(params_dir / "sb3_kwargs.yml", resolved.describe())
         _dump_yaml(
             params_dir / "args.yml",
             {
                 **vars(args),
-                "seed": seed,
+                "seed": self.seed,
                 "env_kwargs": parse_kwargs(args.env_kwargs),
                 "hyperparams": parse_kwargs(args.hyperparams),
             },
         )
-        write_text(params_dir / "command.txt", shlex.join(["python", "-m", "sb3_pmc.train", *argv]))
-        reset = True
-    if args.verbose:
-        print(f"Log path: {run_dir}")
+        write_text(params_dir / "command.txt", shlex.join(["python", "-m", "sb3_pmc.train", *self.argv]))
 
-    n_agents = resolved.n_agents
-    start_episode = _truncate_episode_csv(run_dir / EPISODE_CSV, model.env_steps) if not reset else 0
-    progress = sys.stderr.isatty() if args.progress is None else args.progress
-    own: list[BaseCallback] = []
-    if progress:
-        own.append(EnvStepProgressBarCallback(resolved.n_timesteps))
-    if resolved.noise_schedule is not None:
-        own.append(NoiseDecayCallback(resolved.noise_schedule, resolved.noise_decay_fraction))
-    own.append(EpisodeLogCallback(run_dir / EPISODE_CSV, n_agents, start_episode))
-    evaluator = None
-    if args.eval_freq > 0:
-        evaluator = DetectionEvalCallback(
-            args.eval_freq,
-            args.eval_episodes,
-            resolved.env_kwargs,
-            run_dir,
-            verbose=args.verbose,
-            diagnostics_episodes=args.diagnostics_episodes,
-        )
-        own.append(evaluator)
-    if args.save_freq > 0:
-        own.append(
-            AtomicCheckpointCallback(
-                args.save_freq, run_dir, "rl_model", args.save_replay_buffer, args.verbose
+    def _callbacks(
+        self, model: MADDPG, resolved: ResolvedConfig, reset: bool
+    ) -> tuple[list[BaseCallback], DetectionEvalCallback | None]:
+        """The built-in callbacks (progress bar, noise decay, episode log, evaluation,
+        checkpoints) and the evaluator among them."""
+        args, run_dir = self.args, self.run_dir
+        start_episode = _truncate_episode_csv(run_dir / EPISODE_CSV, model.env_steps) if not reset else 0
+        progress = sys.stderr.isatty() if args.progress is None else args.progress
+        own: list[BaseCallback] = []
+        if progress:
+            own.append(EnvStepProgressBarCallback(resolved.n_timesteps))
+        if resolved.noise_schedule is not None:
+            own.append(NoiseDecayCallback(resolved.noise_schedule, resolved.noise_decay_fraction))
+        own.append(EpisodeLogCallback(run_dir / EPISODE_CSV, resolved.n_agents, start_episode))
+        evaluator = None
+        if args.eval_freq > 0:
+            evaluator = DetectionEvalCallback(
+                args.eval_freq,
+                args.eval_episodes,
+                resolved.env_kwargs,
+                run_dir,
+                verbose=args.verbose,
+                diagnostics_episodes=args.diagnostics_episodes,
             )
-        )
-    callbacks = own + list(extra or [])
+            own.append(evaluator)
+        if args.save_freq > 0:
+            own.append(
+                AtomicCheckpointCallback(
+                    args.save_freq, run_dir, "rl_model", args.save_replay_buffer, args.verbose
+                )
+            )
+        return own, evaluator
 
-    total = resolved.total_timesteps
-    remaining = total - model.num_timesteps if not reset else total
-    if remaining <= 0:
-        print(f"{run_dir} already has {model.env_steps} env steps of {resolved.n_timesteps}; nothing to do")
+    def _learn(self, model: MADDPG, resolved: ResolvedConfig, reset: bool) -> Path:
+        """Train to the target; save the model (also on Ctrl-C) and, if asked, the buffer."""
+        args, run_dir = self.args, self.run_dir
+        if args.verbose:
+            print(f"Log path: {run_dir}")
+        own, evaluator = self._callbacks(model, resolved, reset)
+        total = resolved.total_timesteps
+        remaining = total - model.num_timesteps if not reset else total
+        if remaining <= 0:
+            print(
+                f"{run_dir} already has {model.env_steps} env steps of {resolved.n_timesteps}; nothing to do"
+            )
+            return run_dir
+        log_interval = args.log_interval if args.log_interval > 0 else resolved.n_envs
+        try:
+            model.learn(
+                remaining,
+                callback=own + self.extra_callbacks,
+                # SB3 counts a finished episode per agent row
+                log_interval=log_interval * resolved.n_agents,
+                tb_log_name=TB_NAMES[args.algo],
+                reset_num_timesteps=reset,
+            )
+        except KeyboardInterrupt:
+            print(f"\nInterrupted at {model.env_steps} env steps: saving the model")
+            if evaluator is not None:
+                evaluator.eval_at_end = False  # Ctrl-C means stop now: no final evaluation
+            for cb in own:  # SB3 skips on_training_end when learn() raises
+                cb.on_training_end()
+        path = atomic_save_model(model, run_dir / f"{self.name}.zip")
+        if args.save_replay_buffer:
+            atomic_save_replay_buffer(model, run_dir / "replay_buffer.pkl")
+        if args.verbose:
+            print(f"Saved {path} ({model.env_steps} env steps)")
         return run_dir
-    log_interval = args.log_interval if args.log_interval > 0 else resolved.n_envs
-    try:
-        model.learn(
-            remaining,
-            callback=callbacks,
-            # SB3 counts a finished episode per agent row
-            log_interval=log_interval * n_agents,
-            tb_log_name=TB_NAMES[args.algo],
-            reset_num_timesteps=reset,
-        )
-    except KeyboardInterrupt:
-        print(f"\nInterrupted at {model.env_steps} env steps: saving the model")
-        if evaluator is not None:
-            evaluator.eval_at_end = False  # Ctrl-C means stop now: no final evaluation
-        for cb in own:  # SB3 skips on_training_end when learn() raises
-            cb.on_training_end()
-    path = atomic_save_model(model, run_dir / f"{name}.zip")
-    if args.save_replay_buffer:
-        atomic_save_replay_buffer(model, run_dir / "replay_buffer.pkl")
-    if args.verbose:
-        print(f"Saved {path} ({model.env_steps} env steps)")
-    return run_dir
 
 
 def cli(argv: Sequence[str] | None = None) -> None:
