@@ -76,6 +76,9 @@ CONFIGS: dict[str, tuple[str, ...]] = {
     # the lead inputs with noise the helicopter can hover in (its diagnostics: it detects on
     # 2% of airborne steps with the parties' noise in action units, 12.7 cells > its r100)
     "lead_speed_noise": LAST_DETECTION + OFFSETS_50 + SPEED_NOISE,
+    # which of the others lifts "all" above "lead" (neither helps the default alone)
+    "lead_authors_noise": LAST_DETECTION + OFFSETS_50 + AUTHORS_NOISE,
+    "lead_reward_norm": LAST_DETECTION + OFFSETS_50 + REWARD_NORM,
     "lead_residual": LAST_DETECTION + OFFSETS_50 + RESIDUAL,
     # ... with the critics learning alone for the first 100 k env steps (a burn-in)
     "lead_residual_burnin": LAST_DETECTION + OFFSETS_50 + RESIDUAL + BURN_IN,
