@@ -1,6 +1,8 @@
-"""Fugitive Escape as a Stable-Baselines3 ``VecEnv``, built through SuperSuit.
+"""PettingZoo ParallelEnvs (Fugitive Escape by default) as one Stable-Baselines3 ``VecEnv``,
+built through SuperSuit.
 
-:func:`make_parallel_vec_env` stacks ``n_copies`` independent copies of the PettingZoo ParallelEnv.
+:func:`make_parallel_vec_env` stacks ``n_copies`` independent copies of a PettingZoo
+ParallelEnv (a registered id or any factory).
 Each copy is ``supersuit.pettingzoo_env_to_vec_env_v1(parallel_env)`` (a ``MarkovVectorEnv``,
 one row per agent), and the copies are concatenated the way ``supersuit.concat_vec_envs_v1``
 does it (``MakeCPUAsyncConstructor(num_cpus)``), in this process or in ``num_cpus``
