@@ -13,6 +13,7 @@ from fugitive_escape.render import legend_band, legend_height, legend_scale
 from sb3_pmc.paper.figures import (
     GAP,
     caption_height,
+    line_style,
     metric_bars,
     replay_images,
     rolling_mean,
@@ -266,3 +267,12 @@ def test_side_by_side_replay_rejects_bad_arguments(tmp_path):
         side_by_side_replay([], 0, tmp_path / "r.gif", tmp_path / "r.png")
     with pytest.raises(ValueError, match="every"):
         side_by_side_replay(scripted_teams(), 0, tmp_path / "r.gif", tmp_path / "r.png", every=0)
+
+
+def test_learning_curves_lines_stay_distinguishable_past_the_colormap():
+    """Regression: with 12 configs the tab10 colours repeated, so two lines looked alike."""
+    from matplotlib import colormaps
+
+    cmap = colormaps["tab10"]
+    styles = [line_style(k, cmap) for k in range(3 * cmap.N)]
+    assert len({(tuple(c), ls, m) for c, ls, m in styles}) == len(styles)

@@ -207,6 +207,16 @@ def training_curves(
 
 
 # -- validation curves of training configurations ---------------------------------------
+_LINE_STYLES = (("-", "o"), ("--", "s"), (":", "^"))
+
+
+def line_style(k: int, cmap: Any) -> tuple[Any, str, str]:
+    """``(color, line style, marker)`` of line ``k``: the colormap's colours, then the same
+    colours dashed with another marker, so no two of the first ``3 * cmap.N`` lines look alike."""
+    ls, marker = _LINE_STYLES[(k // cmap.N) % len(_LINE_STYLES)]
+    return cmap(k % cmap.N), ls, marker
+
+
 def learning_curves_figure(
     curves: Mapping[str, Sequence[Mapping[str, Sequence[float]]]],
     path: str | Path,
@@ -240,8 +250,8 @@ def learning_curves_figure(
         n = min(len(c["detection_rate"]) for c in seeds)
         x = np.asarray(seeds[0]["env_steps"][:n], dtype=float)
         y = np.stack([np.asarray(c["detection_rate"][:n], dtype=float) for c in seeds])
-        color = cmap(k % cmap.N)
-        ax.plot(x, y.mean(axis=0), color=color, lw=1.6, marker="o", ms=3,
+        color, ls, marker = line_style(k, cmap)
+        ax.plot(x, y.mean(axis=0), color=color, ls=ls, lw=1.6, marker=marker, ms=3,
                 label=f"{label} ({len(seeds)} seed{'s' * (len(seeds) > 1)})")  # fmt: skip
         if len(seeds) > 1:
             ax.fill_between(x, y.min(axis=0), y.max(axis=0), color=color, alpha=0.15, lw=0)
