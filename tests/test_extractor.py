@@ -288,6 +288,9 @@ def test_each_variant_has_its_own_class_and_the_variant_key_still_builds_it(sing
         assert type(own) is type(via_key) is cls and own.variant == variant
         torch.testing.assert_close(own(obs), via_key(obs), rtol=0, atol=0)
         assert own.features_dim == len(own.feature_names)
+    from sb3_pmc.zoo.config import DEFAULT_EXTRACTORS  # the YAML's class paths (no torch import there)
+
+    assert {v: f"{c.__module__}.{c.__qualname__}" for v, c in EXTRACTORS.items()} == DEFAULT_EXTRACTORS
     with pytest.raises(ValueError, match="is the 'base' variant, not 'detections'"):
         BaseObsFeaturesExtractor(space, layout=layout.to_dict(), variant="detections")
     with pytest.raises(ValueError, match="only apply to the 'filter' variant"):

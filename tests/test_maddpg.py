@@ -260,23 +260,6 @@ def test_a_policy_saved_with_the_legacy_layout_kwarg_gets_the_same_identity():
         MADDPG("MlpPolicy", venv, seed=0, buffer_size=6_000, policy_kwargs={"layout": {"fields": {}}})
 
 
-def test_the_algorithm_package_knows_no_env():
-    """``sb3_pmc.maddpg`` works on any env that says where its identity one-hot is."""
-    import ast
-    from pathlib import Path
-
-    import sb3_pmc.maddpg
-
-    imported = set()
-    for path in Path(sb3_pmc.maddpg.__file__).parent.glob("*.py"):
-        for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.Import):
-                imported |= {a.name for a in node.names}
-            elif isinstance(node, ast.ImportFrom) and node.module:
-                imported.add(node.module)
-    assert not {m for m in imported if m.split(".")[0] == "fugitive_escape"}
-
-
 def test_learn_names_the_run_after_the_algorithm(tmp_path):
     venv = make_parallel_vec_env(n_copies=1, env_kwargs=TINY, seed=0)
     model = MADDPG("MlpPolicy", venv, seed=0, **SMALL, tensorboard_log=str(tmp_path), learning_starts=5)

@@ -315,7 +315,7 @@ class ObservationFeaturesExtractor(BaseFeaturesExtractor):
         self.filter: BaseFilter | None = None
 
     @classmethod
-    def _check_variant(cls, variant: str | None) -> None:
+    def _check_own_variant(cls, variant: str | None) -> None:
         if variant is not None and variant != cls.variant:
             _check_variant(variant)
             raise ValueError(f"{cls.__name__} is the {cls.variant!r} variant, not {variant!r}")
@@ -398,7 +398,7 @@ class BaseObsFeaturesExtractor(ObservationFeaturesExtractor):
         filter_checkpoint: str | os.PathLike | None = None,
         filter_spec: dict | None = None,
     ) -> None:
-        self._check_variant(variant)
+        self._check_own_variant(variant)
         checkpoint = None if filter_checkpoint is None else os.fspath(filter_checkpoint)
         lay, _ = _resolve_layout(layout, filter_spec, checkpoint, observation_space, type(self).__name__)
         super().__init__(observation_space, lay, self._features_dim(lay))
@@ -512,7 +512,7 @@ class FilterFeaturesExtractor(ObservationFeaturesExtractor):
         prior_action: str | None = None,
         agent_speeds: list[float] | None = None,
     ) -> None:
-        self._check_variant(variant)
+        self._check_own_variant(variant)
         _lead_options(self.variant, append_last_detection, offset_unit, prior_action, agent_speeds)
         if filter_checkpoint is not None:
             filter_checkpoint = os.fspath(filter_checkpoint)
