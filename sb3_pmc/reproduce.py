@@ -21,12 +21,18 @@ from sb3_pmc.paper.table3 import (
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(prog="python -m sb3_pmc.reproduce", description=__doc__.splitlines()[0])
     p.add_argument("--budget", type=float, default=1.0, help="scales every stage (1: full size)")
+    p.add_argument(
+        "--filter-budget",
+        type=float,
+        default=None,
+        help="scales the filter stage alone (datasets, epochs; default --budget)",
+    )
     p.add_argument("--seeds", type=int, nargs="+", default=list(DEFAULT_SEEDS), help="training seeds")
     p.add_argument("--work", default="data", help="datasets, filters and training logs")
     p.add_argument("--out", default="results", help="table3.{md,csv,json} and figures/")
     p.add_argument("--jobs", type=int, default=2, help="training runs in parallel")
     p.add_argument("-conf", "--conf-file", default=None, help="MADDPG YAML (default zoo_configs/maddpg.yml)")
-    p.add_argument("--variants", nargs="+", default=None, help="learning rows (default all six)")
+    p.add_argument("--variants", nargs="+", default=None, help="learning rows (default all)")
     p.add_argument(
         "--reuse-filters", action="store_true", help="keep fitted FC/PMC checkpoints in <work>/filters"
     )
@@ -87,7 +93,7 @@ def main(argv: list[str] | None = None) -> None:
         result = reproduce(
             args.budget, args.seeds, args.work, args.out, args.jobs, args.conf_file, args.variants,
             args.reuse_filters, args.ship, not args.no_progress, args.episodes, args.records,
-            args.ship_variant,
+            args.ship_variant, args.filter_budget,
         )  # fmt: skip
     except ValueError as err:
         p.error(str(err))

@@ -109,8 +109,29 @@ def test_reused_filters_are_only_those_the_chosen_rows_read(tmp_path, monkeypatc
     )
     got = reproduce.stage_filters(tmp_path, 1.0, True, False, ["PMC-Heu", "PMC-Heu-Lead"])
     assert got == {"reused": [str(tmp_path / "filters" / "pmc_heuristic.pt")]} and not fitted
-    reproduce.stage_filters(tmp_path, 1.0, True, False, ["FC-Heu"])  # fc_heuristic.pt absent: fit
-    assert len(fitted) == 1
+    got = reproduce.stage_filters(tmp_path, 1.0, True, False, ["FC-Heu"])  # fc_heuristic.pt absent: fit
+    assert [(kw["policies"], kw["models"]) for kw in fitted] == [(("heuristic",), ("fc",))]
+    # only the missing ones, grouped by dataset; the present pmc_heuristic.pt is kept (runs'
+    # records are keyed by its sha256), and --filter-budget sizes the fits alone
+    fitted.clear()
+    got = reproduce.stage_filters(tmp_path, 0.2, True, False, ["FC-Heu", "PMC-Random", "FC-Random"], 1.0)
+    assert [(kw["policies"], kw["models"]) for kw in fitted] == [
+        (("heuristic",), ("fc",)),
+        (("random",), ("fc", "pmc")),
+    ]
+    assert [(kw["budget"], kw["train_episodes"], kw["test_episodes"]) for kw in fitted] == [
+        (1.0, 300, 100)
+    ] * 2
+    assert got["reused"] == [str(tmp_path / "filters" / "pmc_heuristic.pt")]
+    assert got["fitted"] == [
+        str(tmp_path / "filters" / f"{s}.pt") for s in ("fc_heuristic", "fc_random", "pmc_random")
+    ]
+    # without reuse: FC and PMC on both datasets in one call, at the main budget
+    fitted.clear()
+    reproduce.stage_filters(tmp_path, 0.2, False, False, ["PMC-Heu"])
+    assert [(kw["policies"], kw["models"], kw["budget"]) for kw in fitted] == [
+        (("random", "heuristic"), ("fc", "pmc"), 0.2)
+    ]
 
 
 def test_ship_takes_the_chosen_rows_models_and_refuses_others(tmp_path):

@@ -538,7 +538,7 @@ def test_the_shipped_config_has_every_paper_row():
     path = default_config_path("maddpg")
     blocks = load_config_file(path)
     rows = ["BaseObs", "Detections", "FC-Random", "FC-Heu", "PMC-Random", "PMC-Heu", "PMC-Heu-Lead"]
-    rows += ["PMC-Heu-Lead-SpeedNoise", "PMC-Heu-Residual"]
+    rows += ["PMC-Heu-Lead-SpeedNoise", "PMC-Heu-Lead-RewardNorm", "PMC-Heu-Residual"]
     assert set(blocks) == {"FugitiveEscape-v0", *(f"FugitiveEscape-v0-{r}" for r in rows)}
     checked = {name: validate_hyperparams(select_block(blocks, name, path), name) for name in blocks}
     assert checked["FugitiveEscape-v0"] == checked["FugitiveEscape-v0-PMC-Heu"]
@@ -552,6 +552,9 @@ def test_the_shipped_config_has_every_paper_row():
     speed = checked["FugitiveEscape-v0-PMC-Heu-Lead-SpeedNoise"]
     assert speed["policy_kwargs"]["features_extractor"] == lead and speed["noise_per_agent"] == "speed"
     assert checked["FugitiveEscape-v0-PMC-Heu-Lead"].get("noise_per_agent", "equal") == "equal"
+    norm = checked["FugitiveEscape-v0-PMC-Heu-Lead-RewardNorm"]
+    assert norm["policy_kwargs"]["features_extractor"] == lead and norm["normalize_rewards"] is True
+    assert not checked["FugitiveEscape-v0-PMC-Heu-Lead"].get("normalize_rewards", False)
     residual = extractors["FugitiveEscape-v0-PMC-Heu-Residual"]
     assert residual == {**lead, "prior_action": "top_gaussian"}
     res_block = checked["FugitiveEscape-v0-PMC-Heu-Residual"]

@@ -157,6 +157,21 @@ FugitiveEscape-v0-PMC-Heu-Lead-SpeedNoise:
       append_last_detection: true
       offset_unit: 50.0
 
+# Lead + each agent's reward z-scored with the replay buffer's mean and std at sampling (the
+# authors' normalisation; the per-agent shaped rewards differ in scale by 10x). The best
+# configuration without a scripted prior in results/learning_ablation.md (0.58 +- 0.04 vs
+# Lead's 0.49 +- 0.05 on the validation episodes at 300 k env steps, 3 seeds).
+FugitiveEscape-v0-PMC-Heu-Lead-RewardNorm:
+  <<: *common
+  normalize_rewards: true
+  policy_kwargs:
+    <<: *nets
+    features_extractor:
+      variant: filter
+      filter_checkpoint: data/filters/pmc_heuristic.pt
+      append_last_detection: true
+      offset_unit: 50.0
+
 # Lead + residual actors: each actor's output is added to the action of the scripted
 # PMC(Heu)+Highest-Prob rule (toward the filter's top Gaussian, landing on it when within
 # reach), which the extractor appends to the features (prior_action; the agents' speeds

@@ -7,7 +7,7 @@ Stages (each one's wall time goes into the results):
    ``fc, pmc``; their Tables 1/2 go to ``<work>/filter_tables``);
 2. **training** — every learning row of Table 3 (the ``zoo_configs/maddpg.yml`` blocks
    BaseObs, Detections, FC-Random, FC-Heu, PMC-Random, PMC-Heu, and ours with departures
-   from the paper: PMC-Heu-Lead, -Lead-SpeedNoise, -Residual) for every training seed, as
+   from the paper: PMC-Heu-Lead, -Lead-RewardNorm, -Residual) for every training seed, as
    ``python -m sb3_pmc.train`` subprocesses, ``--jobs`` at a time, one torch thread each;
    runs land in ``<work>/logs/seed_<s>/maddpg/<block>_<n>/``. Each run's model
    (``best_model.zip``: the best mean team reward on the *validation* seeds during
@@ -69,8 +69,9 @@ LEARNING_ROWS: tuple[tuple[str, str, str | None], ...] = (
     ("PMC-Heu", "PMC(Heu)+MADDPG", "pmc_heuristic"),
     # not the paper's: its observation departs (the last detection, 50-cell offsets)
     ("PMC-Heu-Lead", "PMC(Heu)+LastDet@50c+MADDPG", "pmc_heuristic"),
-    # ... and exploration noise scaled to each agent's speed
-    ("PMC-Heu-Lead-SpeedNoise", "PMC(Heu)+LastDet@50c+SpeedNoise+MADDPG", "pmc_heuristic"),
+    # ... and each agent's reward z-scored at sampling (the authors' normalisation): the best
+    # configuration without a scripted prior in results/learning_ablation.md
+    ("PMC-Heu-Lead-RewardNorm", "PMC(Heu)+LastDet@50c+RewardNorm+MADDPG", "pmc_heuristic"),
     # ... residual actors on the PMC(Heu)+Highest-Prob rule
     ("PMC-Heu-Residual", "PMC(Heu)+LastDet@50c+Residual(Highest-Prob)+MADDPG", "pmc_heuristic"),
 )
@@ -101,39 +102,74 @@ def _block_steps(conf: Path, variant: str) -> tuple[int, int, int]:
 
 # ---------------------------------------------------------------------------- stage 1
 def stage_filters(
-    work: Path, budget: float, reuse: bool, progress: bool, variants: list[str] | None = None
+    work: Path,
+    budget: float,
+    reuse: bool,
+    progress: bool,
+    variants: list[str] | None = None,
+    filter_budget: float | None = None,
 ) -> dict[str, Any]:
-    """Fit FC and PMC on both datasets (or reuse ``<work>/filters/*.pt`` with ``reuse``: the
-    checkpoints the rows of ``variants`` read and ``pmc_heuristic.pt``, which the scripted
-    filter-guided rows read; default every row)."""
+    """Fit FC and PMC on both datasets, or with ``reuse`` keep the checkpoints in
+    ``<work>/filters/*.pt`` and fit only the missing ones (of those the rows of ``variants``
+    read, and ``pmc_heuristic.pt``, which the scripted filter-guided rows read; default every
+    row). Keeping a present checkpoint matters: the learning rows' records are keyed by its
+    sha256, so refitting it would invalidate every finished run that read it.
+
+    :param filter_budget: scales the datasets and the fits' epochs (default ``budget``): the
+        filters can be fitted at the published size while the training runs are short.
+    """
     from sb3_pmc.paper.filter_tables import build_tables
 
+    fb = budget if filter_budget is None else filter_budget
     needed = {"pmc_heuristic"} | {
         stem for variant, _, stem in LEARNING_ROWS if stem and (variants is None or variant in variants)
     }
     ckpts = {stem: work / "filters" / f"{stem}.pt" for stem in sorted(needed)}
-    if reuse and all(p.is_file() for p in ckpts.values()):
+    missing = sorted(ckpts)
+    if reuse:
         from sb3_pmc.filters import load_filter
 
         # refuses a corrupt file or another observation layout; a checkpoint of another
         # architecture than its name says (an old-format PMC now loads as pmc_v1) is refitted
-        if all(load_filter(p).arch == p.stem.split("_")[0] for p in ckpts.values()):
+        missing = [
+            stem
+            for stem, p in ckpts.items()
+            if not (p.is_file() and load_filter(p).arch == stem.split("_")[0])
+        ]
+        if not missing:
             return {"reused": sorted(str(p) for p in ckpts.values())}
-    results = build_tables(
-        data_dir=work,
-        ckpt_dir=work / "filters",
-        out_dir=work / "filter_tables",
-        models=("fc", "pmc"),
-        budget=budget,
-        train_episodes=_scaled(300, budget, 4),
-        test_episodes=_scaled(100, budget, 2),
-        seeds=(0,),
-        seq_seeds=0,
-        ablation_policies=(),
-        records_dir=work / "filter_fits",
-        progress=progress,
-    )
-    return {"timings_s": results["timings_s"], "checkpoints": sorted(str(p) for p in ckpts.values())}
+    # without reuse: FC and PMC on both datasets in one call (its Tables 1/2 and dt split cover
+    # both); with it: only the missing checkpoints, one call per dataset
+    fits: dict[tuple[str, ...], set[str]] = {("random", "heuristic"): {"fc", "pmc"}}
+    if reuse:
+        fits = {}
+        for stem in missing:
+            arch, dataset = stem.split("_", 1)
+            fits.setdefault((dataset,), set()).add(arch)
+    timings: dict[str, float] = {}
+    for datasets in sorted(fits):
+        results = build_tables(
+            data_dir=work,
+            ckpt_dir=work / "filters",
+            out_dir=work / "filter_tables",
+            policies=datasets,
+            models=tuple(sorted(fits[datasets])),
+            budget=fb,
+            train_episodes=_scaled(300, fb, 4),
+            test_episodes=_scaled(100, fb, 2),
+            seeds=(0,),
+            seq_seeds=0,
+            ablation_policies=(),
+            records_dir=work / "filter_fits",
+            progress=progress,
+        )
+        for k, v in results["timings_s"].items():  # fits_s summed over the calls
+            timings[k] = timings.get(k, 0.0) + v
+    out: dict[str, Any] = {"timings_s": timings, "checkpoints": sorted(str(p) for p in ckpts.values())}
+    if reuse:
+        out["reused"] = sorted(str(ckpts[s]) for s in ckpts if s not in missing)
+        out["fitted"] = sorted(str(ckpts[s]) for s in missing)
+    return out
 
 
 # ---------------------------------------------------------------------------- stage 2
@@ -825,6 +861,7 @@ def reproduce(
     episodes: int | None = None,
     records: str | Path | None = None,
     ship_variant: str = "PMC-Heu",
+    filter_budget: float | None = None,
 ) -> dict[str, Any]:
     """Run every stage; write ``<out>/table3.{md,csv,json}`` and ``<out>/figures/``.
 
@@ -843,11 +880,14 @@ def reproduce(
         :mod:`sb3_pmc.paper.table3_records`): a run with a matching record is reused, a finished
         one gets its record at once, so the command can stop and go on on another machine.
     :param ship_variant: the learning row whose models ``ship`` receives.
+    :param filter_budget: scales the filter stage alone (default ``budget``).
     """
     from sb3_pmc.zoo.experiment import DEFAULT_CONF
 
     if budget <= 0:
         raise ValueError(f"--budget must be > 0, got {budget}")
+    if filter_budget is not None and filter_budget <= 0:
+        raise ValueError(f"--filter-budget must be > 0, got {filter_budget}")
     if episodes is not None and episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {episodes}")
     if jobs < 1:
@@ -866,7 +906,7 @@ def reproduce(
     prov = provenance()
     walls: dict[str, float] = {}
     t0 = time.perf_counter()
-    filters = stage_filters(work, budget, reuse_filters, progress, variants)
+    filters = stage_filters(work, budget, reuse_filters, progress, variants, filter_budget)
     walls["filters (datasets + FC/PMC fits)"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     runs = stage_training(work, budget, seeds, jobs, conf, variants, progress, records, n_episodes)
@@ -877,6 +917,7 @@ def reproduce(
     result: dict[str, Any] = {
         "provenance": prov,
         "budget": budget,
+        "filter_budget": budget if filter_budget is None else filter_budget,
         "seeds": seeds,
         "episodes": n_episodes,
         "train_env_steps": _scaled(_block_steps(conf, variants[0])[0], budget, 400),
