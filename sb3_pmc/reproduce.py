@@ -54,6 +54,20 @@ def main(argv: list[str] | None = None) -> None:
         metavar="DIR",
         help="finished runs' records, reused when their settings match (default <out>/table3_runs)",
     )
+    p.add_argument(
+        "--storage",
+        default=None,
+        metavar="URL",
+        help="an Optuna storage: the runs become a queue that any number of workers drain "
+        "(run this same command on each; sb3_pmc.paper.table3_queue)",
+    )
+    p.add_argument("--study-name", default="table3", help="the queue's study (with --storage)")
+    p.add_argument(
+        "--heartbeat-interval",
+        type=int,
+        default=60,
+        help="seconds between a queued run's heartbeats; silent for two, it is run again elsewhere",
+    )
     p.add_argument("--no-progress", action="store_true")
     p.add_argument(
         "--rehash-shipped",
@@ -93,7 +107,8 @@ def main(argv: list[str] | None = None) -> None:
         result = reproduce(
             args.budget, args.seeds, args.work, args.out, args.jobs, args.conf_file, args.variants,
             args.reuse_filters, args.ship, not args.no_progress, args.episodes, args.records,
-            args.ship_variant, args.filter_budget,
+            args.ship_variant, args.filter_budget, args.storage, args.study_name,
+            args.heartbeat_interval,
         )  # fmt: skip
     except ValueError as err:
         p.error(str(err))

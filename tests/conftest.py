@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 import torch
+from postgres_server import find_bin_dir, postgres_server
 
 import fugitive_escape
 
@@ -23,3 +26,30 @@ def env():
 def random_actions(env, rng: np.random.Generator) -> dict[str, np.ndarray]:
     """Uniform random actions for every live agent."""
     return {a: rng.uniform(-1, 1, size=2).astype(np.float32) for a in env.agents}
+
+
+#: CI sets this (.ci/run): there the PostgreSQL tests must run, never skip
+REQUIRE_POSTGRES = os.environ.get("SB3_PMC_REQUIRE_POSTGRES") == "1"
+
+
+@pytest.fixture(scope="session")
+def postgres_url():
+    """A real PostgreSQL server for the session (started here, stopped after): its URL."""
+    bin_dir = find_bin_dir()
+    if bin_dir is None:
+        if REQUIRE_POSTGRES:
+            pytest.fail(
+                "SB3_PMC_REQUIRE_POSTGRES=1 but no PostgreSQL server binaries (apt-get install postgresql)"
+            )
+        pytest.skip("no PostgreSQL server binaries (apt-get install postgresql)")
+    with postgres_server(bin_dir) as url:
+        yield url
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def storage_url(request, tmp_path):
+    """An Optuna storage URL: a SQLite file in ``tmp_path``, or the PostgreSQL server (each
+    test uses its own study names)."""
+    if request.param == "sqlite":
+        return f"sqlite:///{tmp_path / 'optuna.db'}"
+    return request.getfixturevalue("postgres_url")

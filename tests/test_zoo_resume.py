@@ -160,8 +160,10 @@ def test_run_defining_flags_that_differ_are_refused_on_resume(tmp_path, flags, m
 
 
 def test_every_flag_has_a_resume_rule():
+    from sb3_pmc.zoo.optimize import OPTIMIZE_DESTS  # a search's flags: refused with --resume
+
     dests = {a.dest for a in build_parser()._actions} - {"help"}
-    rules = [*RESTORED_ON_RESUME, *FIXED_ON_RESUME, *OWN_ON_RESUME]
+    rules = [*RESTORED_ON_RESUME, *FIXED_ON_RESUME, *OWN_ON_RESUME, *OPTIMIZE_DESTS]
     assert sorted(rules) == sorted(dests)  # each flag in exactly one list
 
 

@@ -293,22 +293,15 @@ def _run_one(job: TrainingJob, records: Path, n_episodes: int) -> dict[str, Any]
     return {**record, "from_record": None}
 
 
-def stage_training(
+def plan_training(
     work: Path,
     budget: float,
     seeds: list[int],
-    jobs: int,
     conf: Path,
     variants: list[str],
-    progress: bool,
-    records: Path,
     n_episodes: int,
-) -> list[dict[str, Any]]:
-    """Train and evaluate every (variant, seed), ``jobs`` at a time; return one record per run
-    (see :mod:`sb3_pmc.paper.table3_records`: a run with a matching record in ``records`` is
-    neither trained nor evaluated again)."""
-    from tqdm import tqdm
-
+) -> list[TrainingJob]:
+    """Every (variant, seed) run of Table 3 at ``budget``: its command, log and record key."""
     from sb3_pmc.paper import table3_records
 
     todo = []
@@ -330,6 +323,26 @@ def stage_training(
             log = work / "logs" / f"seed_{seed}" / f"{variant}.log"
             key = table3_records.run_key(block, seed, n_episodes, EVAL_SEED)
             todo.append(TrainingJob(variant, seed, cmd, work, log, n_steps, key))
+    return todo
+
+
+def stage_training(
+    work: Path,
+    budget: float,
+    seeds: list[int],
+    jobs: int,
+    conf: Path,
+    variants: list[str],
+    progress: bool,
+    records: Path,
+    n_episodes: int,
+) -> list[dict[str, Any]]:
+    """Train and evaluate every (variant, seed), ``jobs`` at a time; return one record per run
+    (see :mod:`sb3_pmc.paper.table3_records`: a run with a matching record in ``records`` is
+    neither trained nor evaluated again)."""
+    from tqdm import tqdm
+
+    todo = plan_training(work, budget, seeds, conf, variants, n_episodes)
     out = []
     with (
         ThreadPoolExecutor(max_workers=jobs) as pool,
@@ -862,6 +875,9 @@ def reproduce(
     records: str | Path | None = None,
     ship_variant: str = "PMC-Heu",
     filter_budget: float | None = None,
+    storage: str | None = None,
+    study_name: str = "table3",
+    heartbeat_interval: int = 60,
 ) -> dict[str, Any]:
     """Run every stage; write ``<out>/table3.{md,csv,json}`` and ``<out>/figures/``.
 
@@ -881,6 +897,12 @@ def reproduce(
         one gets its record at once, so the command can stop and go on on another machine.
     :param ship_variant: the learning row whose models ``ship`` receives.
     :param filter_budget: scales the filter stage alone (default ``budget``).
+    :param storage: an Optuna storage URL: the runs become a queue of trials of study
+        ``study_name`` that any number of workers drain (:mod:`sb3_pmc.paper.table3_queue`);
+        ``None``: trained here, ``jobs`` at a time.
+    :param study_name: the queue's study.
+    :param heartbeat_interval: seconds between a queued run's heartbeats (a run whose worker
+        is silent for two of them is run again by another worker).
     """
     from sb3_pmc.zoo.experiment import DEFAULT_CONF
 
@@ -892,6 +914,8 @@ def reproduce(
         raise ValueError(f"--episodes must be >= 1, got {episodes}")
     if jobs < 1:
         raise ValueError(f"--jobs must be >= 1, got {jobs}")
+    if heartbeat_interval < 1:
+        raise ValueError(f"--heartbeat-interval must be >= 1 s, got {heartbeat_interval}")
     seeds = list(seeds or DEFAULT_SEEDS)
     known = [v for v, _, _ in LEARNING_ROWS]
     variants = list(variants or known)
@@ -908,6 +932,14 @@ def reproduce(
     t0 = time.perf_counter()
     filters = stage_filters(work, budget, reuse_filters, progress, variants, filter_budget)
     walls["filters (datasets + FC/PMC fits)"] = time.perf_counter() - t0
+    queue = None
+    if storage is not None:
+        from sb3_pmc.paper.table3_queue import run_queue
+
+        t0 = time.perf_counter()
+        planned = plan_training(work, budget, seeds, conf, variants, n_episodes)
+        queue = run_queue(planned, records, n_episodes, storage, study_name, heartbeat_interval)
+        walls["queue (this worker's runs, waiting for the others')"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     runs = stage_training(work, budget, seeds, jobs, conf, variants, progress, records, n_episodes)
     walls["training + evaluation of the learning runs"] = time.perf_counter() - t0
@@ -924,6 +956,7 @@ def reproduce(
         "filters": filters,
         "runs": [run_summary(r) for r in runs],
         "records": str(records),
+        "queue": queue,
         "rows": rows,
         "claims": claim_check(rows),
         "stage_wall_s": walls,

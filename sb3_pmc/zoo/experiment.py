@@ -225,6 +225,9 @@ def build_parser(prog: str = "python -m sb3_pmc.train") -> argparse.ArgumentPars
         default=None,
         help="progress bar (default: on a TTY)",
     )
+    from sb3_pmc.zoo.optimize import add_optimize_arguments  # local: optuna is imported lazily
+
+    add_optimize_arguments(p)
     return p
 
 
@@ -447,13 +450,19 @@ def agent_max_speeds(
 
 
 def main(argv: Sequence[str] | None = None, callbacks: Sequence[BaseCallback] | None = None) -> Path:
-    """Train as the command line says; return the run folder.
+    """Train as the command line says; return the run folder (with ``--optimize``: the
+    study's report folder, see :mod:`sb3_pmc.zoo.optimize`).
 
     :param argv: the arguments (default ``sys.argv[1:]``).
     :param callbacks: extra SB3 callbacks, run after the built-in ones.
     :raises ValueError: a bad config (key, type, class path, block), flag or seed, at start-up.
     """
-    return ExperimentManager(sys.argv[1:] if argv is None else argv, callbacks).run()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if build_parser().parse_args(argv).optimize:
+        from sb3_pmc.zoo.optimize import optimize
+
+        return optimize(argv, callbacks)
+    return ExperimentManager(argv, callbacks).run()
 
 
 class ExperimentManager:
@@ -466,12 +475,36 @@ class ExperimentManager:
 
     :param argv: the arguments, as on the command line.
     :param callbacks: extra SB3 callbacks, run after the built-in ones.
+    :param overrides: config overrides applied after ``-params`` (dotted keys, as ``-params``
+        takes them): an Optuna trial's sampled values.
+    :param flags: flag values set after parsing (destinations, e.g. ``{"seed": 3}``).
+    :param run_dir: the run folder (default ``<log folder>/<algo>/<name>_<n+1>``).
+    :param evaluator_class: the evaluation callback (a :class:`DetectionEvalCallback`;
+        Optuna's trials use one that reports to the trial).
     :raises ConfigError: a bad config, flag or seed (one line, for the command line).
     """
 
-    def __init__(self, argv: Sequence[str], callbacks: Sequence[BaseCallback] | None = None) -> None:
+    def __init__(
+        self,
+        argv: Sequence[str],
+        callbacks: Sequence[BaseCallback] | None = None,
+        *,
+        overrides: dict[str, Any] | None = None,
+        flags: dict[str, Any] | None = None,
+        run_dir: str | os.PathLike | None = None,
+        evaluator_class: type[DetectionEvalCallback] = DetectionEvalCallback,
+    ) -> None:
         self.argv = list(argv)
         self.args = build_parser().parse_args(self.argv)
+        for dest, value in (flags or {}).items():
+            if not hasattr(self.args, dest):
+                raise KeyError(f"no flag has the destination {dest!r}")
+            setattr(self.args, dest, value)
+        self.overrides = dict(overrides or {})
+        self.forced_run_dir = Path(run_dir) if run_dir is not None else None
+        self.evaluator_class = evaluator_class
+        #: the evaluation callback of the last :meth:`run` (``None`` with ``--eval-freq -1``)
+        self.evaluator: DetectionEvalCallback | None = None
         self.extra_callbacks = list(callbacks or [])
         self.resume_from: Path | None = None  #: the model to continue (``--resume``)
         self.resume_buffer: Path | None = None  #: its replay buffer, if saved
@@ -497,6 +530,8 @@ class ExperimentManager:
         args = self.args
         if args.resume and args.trained_agent:
             raise ValueError("--resume and --trained-agent exclude each other")
+        if args.resume and (self.overrides or self.forced_run_dir is not None):
+            raise ValueError("--resume continues a run as it was: no overrides, no other run folder")
         check_flags(args)
         if args.trained_agent and not os.path.isfile(args.trained_agent):
             raise ValueError(f"--trained-agent {args.trained_agent!r}: no such file")
@@ -536,6 +571,7 @@ class ExperimentManager:
         block = select_block(load_config_file(conf), name, conf)
         block = apply_overrides(block, ALGO_PRESETS[args.algo])
         block = apply_overrides(block, overrides)
+        block = apply_overrides(block, self.overrides)
         if env_kwargs:  # merged into the config's (the zoo replaces them whole)
             block["env_kwargs"] = {**(block.get("env_kwargs") or {}), **env_kwargs}
         if args.n_envs is not None:
@@ -544,7 +580,7 @@ class ExperimentManager:
             block["n_timesteps"] = args.n_timesteps
         self.hp = validate_hyperparams(block, f"{conf} [{name}]")
         self.seed = args.seed if args.seed >= 0 else int(np.random.default_rng().integers(1_000, 90_000))
-        self.run_dir = log_path / f"{name}_{get_latest_run_id(log_path, name) + 1}"
+        self.run_dir = self.forced_run_dir or log_path / f"{name}_{get_latest_run_id(log_path, name) + 1}"
 
     # -- the run ---------------------------------------------------------------------------
     def run(self) -> Path:
@@ -659,7 +695,7 @@ class ExperimentManager:
         own.append(EpisodeLogCallback(run_dir / EPISODE_CSV, resolved.n_agents, start_episode))
         evaluator = None
         if args.eval_freq > 0:
-            evaluator = DetectionEvalCallback(
+            evaluator = self.evaluator_class(
                 args.eval_freq,
                 args.eval_episodes,
                 resolved.env_kwargs,
@@ -682,6 +718,7 @@ class ExperimentManager:
         if args.verbose:
             print(f"Log path: {run_dir}")
         own, evaluator = self._callbacks(model, resolved, reset)
+        self.evaluator = evaluator
         total = resolved.total_timesteps
         remaining = total - model.num_timesteps if not reset else total
         if remaining <= 0:

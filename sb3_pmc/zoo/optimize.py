@@ -1,0 +1,734 @@
+"""Hyperparameter search with Optuna: ``python -m sb3_pmc.train --optimize`` (rl-baselines3-zoo's
+``-optimize``, same flag names and meanings).
+
+::
+
+    # one machine, two workers sharing a SQLite file (the default storage)
+    python -m sb3_pmc.train --algo maddpg --env FugitiveEscape-v0 --optimize \\
+        -n 100000 --max-total-trials 20 --study-name pmc-heu &
+    python -m sb3_pmc.train --algo maddpg --env FugitiveEscape-v0 --optimize \\
+        -n 100000 --max-total-trials 20 --study-name pmc-heu
+    # several machines: the same command, one PostgreSQL database
+    python -m sb3_pmc.train ... --optimize --storage postgresql://user:pw@host/db --study-name pmc-heu
+
+Each trial trains the block (``--env`` / ``--variant``, ``-conf``, ``-params``) with the values
+the sampler draws from the algorithm's space (:mod:`sb3_pmc.zoo.hyperparams_opt`; sampled
+values override ``-params``, as in the zoo) for ``-n`` env steps (default the block's),
+evaluating ``--n-evaluations`` times on the *validation* episodes (never
+:mod:`sb3_pmc.evaluate`'s test seeds). Each evaluation's detection rate is reported to the
+trial, so the pruner can stop a bad trial early; the last one is the trial's value
+(maximised). TensorBoard and checkpoints are off in trials, as in the zoo.
+
+Flags (the zoo's): ``--n-trials`` (per worker; ignored with ``--max-total-trials``, which
+counts the study's finished, pruned and running trials across every worker),
+``--n-jobs`` (Optuna's threads in this process: the env steps in Python, so start one
+process per core instead), ``--sampler {random,tpe}``, ``--pruner {median,halving,none}``,
+``--n-startup-trials`` (random trials before TPE / before the median pruner prunes),
+``--n-evaluations`` (default one per 100 k env steps, at least 1), ``--storage URL``
+(default ``sqlite:///<log folder>/optuna.db``; any SQLAlchemy URL, PostgreSQL for several
+machines), ``--study-name`` (default ``<block>-<algo>``; an existing study is joined),
+``--optimization-log-path DIR`` (each trial's run folder ``DIR/trial_<n>``: evaluations,
+best model, config; default: a temporary folder removed after the trial),
+``--no-optim-plots``. Ours: ``--heartbeat-interval`` / ``--grace-period`` (seconds; a
+trial whose worker stopped beating for the grace period, e.g. killed with SIGKILL, is
+marked failed by the next worker that looks and retried once more as a new trial, up to
+``--max-retry`` times; a finished trial is never run again) and ``--sampler-seed`` (default
+unseeded, so that workers never draw the same sequence; the zoo seeds with ``--seed``).
+``--seed`` is each trial's training seed (``-1``: a new one per trial, in its user attributes).
+
+A worker with ``--max-total-trials`` also drains: while the study is full but a trial of
+another worker still runs, it waits (one heartbeat at a time) and retries that trial if its
+worker has died, so that the study completes when any one worker survives.
+
+When the worker ends it writes, under ``<log folder>/<algo>/`` (or the optimisation log path),
+``report_<study>.csv`` (every trial: number, state, value, params, user attributes,
+intermediate values), ``best_<study>.yml`` (the best trial's block: the base block with its
+values, ``n_timesteps`` the block's own, not the sweep's; ``python -m sb3_pmc.train --env
+<block> -conf best_<study>.yml`` takes it as it is) and, unless ``--no-optim-plots``, the
+study's optimisation history, parameter importances and intermediate values as PNGs
+(``optuna.visualization.matplotlib``). ``optuna-dashboard <storage URL>`` watches a running
+study in a browser.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import csv
+import io
+import math
+import os
+import socket
+import tempfile
+import threading
+import time
+import warnings
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from sb3_pmc.common.provenance import comment_header, provenance, write_text
+from sb3_pmc.zoo.callbacks import DetectionEvalCallback
+
+SAMPLERS = ("random", "tpe")
+PRUNERS = ("median", "halving", "none")
+#: the flags that start a search (the zoo's spellings)
+OPTIMIZE_FLAGS = ("--optimize", "-optimize", "--optimize-hyperparameters")
+#: env steps per intermediate evaluation when ``--n-evaluations`` is not given (the zoo's)
+STEPS_PER_EVALUATION = 100_000
+
+
+#: the destinations of the flags :func:`add_optimize_arguments` adds (a search trains new
+#: runs: none of them goes with ``--resume``)
+OPTIMIZE_DESTS = (
+    "optimize",
+    "n_trials",
+    "max_total_trials",
+    "n_jobs",
+    "sampler",
+    "pruner",
+    "n_startup_trials",
+    "n_evaluations",
+    "storage",
+    "study_name",
+    "optimization_log_path",
+    "no_optim_plots",
+    "heartbeat_interval",
+    "grace_period",
+    "max_retry",
+    "sampler_seed",
+)
+
+
+class StorageError(ValueError):
+    """A storage URL that is not one, or a database that cannot be reached (one line)."""
+
+
+def add_optimize_arguments(p: argparse.ArgumentParser) -> None:
+    """Add the zoo's optimisation flags (and ours: heartbeat, retries, sampler seed) to ``p``."""
+    g = p.add_argument_group("hyperparameter search (Optuna; see sb3_pmc.zoo.optimize)")
+    g.add_argument(*OPTIMIZE_FLAGS, dest="optimize", action="store_true", help="run an Optuna study")
+    g.add_argument("--n-trials", type=int, default=500, help="trials of this worker, >= 1")
+    g.add_argument(
+        "--max-total-trials",
+        type=int,
+        default=None,
+        help="trials of the study over every worker (finished, pruned or running); replaces --n-trials",
+    )
+    g.add_argument("--n-jobs", type=int, default=1, help="Optuna threads in this process, >= 1")
+    g.add_argument("--sampler", default="tpe", choices=SAMPLERS, help="Optuna sampler")
+    g.add_argument("--pruner", default="median", choices=PRUNERS, help="Optuna pruner")
+    g.add_argument(
+        "--n-startup-trials", type=int, default=10, help="random trials before TPE and the median pruner"
+    )
+    g.add_argument(
+        "--n-evaluations",
+        type=int,
+        default=None,
+        help="evaluations per trial, reported for pruning (default: one per 100k env steps)",
+    )
+    g.add_argument("--storage", default=None, help="database URL (default sqlite:///<log folder>/optuna.db)")
+    g.add_argument("--study-name", default=None, help="study to create or join (default <block>-<algo>)")
+    g.add_argument(
+        "--optimization-log-path",
+        default=None,
+        help="keep each trial's run folder here (trial_<n>); default: temporary",
+    )
+    g.add_argument("--no-optim-plots", action="store_true", help="no PNGs of the study")
+    g.add_argument(
+        "--heartbeat-interval", type=int, default=60, help="seconds between a running trial's heartbeats"
+    )
+    g.add_argument(
+        "--grace-period",
+        type=int,
+        default=None,
+        help="seconds without a heartbeat before a trial counts as dead (default 2 heartbeats)",
+    )
+    g.add_argument("--max-retry", type=int, default=3, help="retries of a trial whose worker died")
+    g.add_argument("--sampler-seed", type=int, default=None, help="sampler seed (default: unseeded)")
+
+
+def check_optimize_flags(args: argparse.Namespace) -> None:
+    """Refuse optimisation flags outside their range (one line each).
+
+    :raises ValueError: the first bad flag, with its rule.
+    """
+    rules = (
+        ("--n-trials", args.n_trials, args.n_trials >= 1, ">= 1"),
+        (
+            "--max-total-trials",
+            args.max_total_trials,
+            args.max_total_trials is None or args.max_total_trials >= 1,
+            ">= 1",
+        ),
+        ("--n-jobs", args.n_jobs, args.n_jobs >= 1, ">= 1"),
+        ("--n-startup-trials", args.n_startup_trials, args.n_startup_trials >= 0, ">= 0"),
+        (
+            "--n-evaluations",
+            args.n_evaluations,
+            args.n_evaluations is None or args.n_evaluations >= 1,
+            ">= 1",
+        ),
+        ("--heartbeat-interval", args.heartbeat_interval, args.heartbeat_interval >= 1, ">= 1 s"),
+        (
+            "--grace-period",
+            args.grace_period,
+            args.grace_period is None or args.grace_period > args.heartbeat_interval,
+            "> --heartbeat-interval",
+        ),
+        ("--max-retry", args.max_retry, args.max_retry >= 0, ">= 0"),
+    )
+    for flag, value, ok, rule in rules:
+        if not ok:
+            raise ValueError(f"{flag} {value}: must be {rule}")
+    if args.resume or args.trained_agent:
+        raise ValueError("--optimize trains new runs: no --resume, no --trained-agent")
+
+
+def _redacted(url: str) -> str:
+    """``url`` without its password (for messages)."""
+    try:
+        from sqlalchemy.engine import make_url
+
+        return make_url(url).render_as_string(hide_password=True)
+    except Exception:
+        return url
+
+
+def make_storage(url: str, heartbeat_interval: int = 60, grace_period: int | None = None, max_retry: int = 3):
+    """An Optuna ``RDBStorage`` on ``url`` with heartbeats and retries of dead trials.
+
+    :param url: any SQLAlchemy URL (``sqlite:///path.db``, ``postgresql://user:pw@host/db``).
+    :param heartbeat_interval: seconds between a running trial's heartbeats.
+    :param grace_period: seconds without one before the trial is failed (default 2 x interval).
+    :param max_retry: how often a trial whose worker died is retried (Optuna's
+        ``RetryHeartbeatStaleTrialCallback``, formerly ``RetryFailedTrialCallback``).
+    :raises StorageError: not a database URL, a missing driver, or no connection (one line).
+    """
+    import optuna
+    import sqlalchemy.exc
+    from sqlalchemy.engine import make_url
+
+    try:
+        parsed = make_url(url)
+    except sqlalchemy.exc.ArgumentError:
+        raise StorageError(
+            f"--storage {url!r}: not a database URL (e.g. sqlite:///logs/optuna.db, "
+            "postgresql://user:password@host:5432/db)"
+        ) from None
+    engine_kwargs: dict[str, Any] = {}
+    if parsed.get_backend_name() == "sqlite":
+        if parsed.database and parsed.database != ":memory:":
+            Path(parsed.database).expanduser().parent.mkdir(parents=True, exist_ok=True)
+        # workers share one file: wait for its lock instead of failing at once
+        engine_kwargs["connect_args"] = {"timeout": 60}
+    elif parsed.get_backend_name() == "postgresql":
+        engine_kwargs["connect_args"] = {"connect_timeout": 10}
+        engine_kwargs["pool_pre_ping"] = True
+    for attempt in range(5):
+        try:
+            with warnings.catch_warnings():  # heartbeats and their retry callback are "experimental"
+                warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+                return optuna.storages.RDBStorage(
+                    url,
+                    engine_kwargs=engine_kwargs,
+                    heartbeat_interval=heartbeat_interval,
+                    grace_period=grace_period,
+                    # RetryFailedTrialCallback's successor (deprecated in Optuna 4.9)
+                    heartbeat_stale_trial_callback=optuna.storages.RetryHeartbeatStaleTrialCallback(
+                        max_retry=max_retry
+                    ),
+                )
+        except ImportError as err:  # the driver (psycopg for postgresql://) is not installed
+            raise StorageError(
+                f"--storage {_redacted(url)}: its database driver is not installed ({err})"
+            ) from None
+        except (sqlalchemy.exc.SQLAlchemyError, ValueError) as err:
+            message = str(getattr(err, "orig", None) or err)
+            # two workers that start together on a new database both create its tables: the
+            # second one's CREATE fails; the tables exist then, so open it again
+            racing = ("already exists", "duplicate key", "unique constraint")
+            if attempt < 4 and any(r in message.lower() for r in racing):
+                time.sleep(0.5 * (attempt + 1))
+                continue
+            first = message.strip().splitlines()
+            raise StorageError(
+                f"--storage {_redacted(url)}: cannot open the database "
+                f"({first[0] if first else type(err).__name__})"
+            ) from None
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+def make_sampler(name: str, n_startup_trials: int, seed: int | None = None):
+    """The zoo's samplers: ``random``, or ``tpe`` (multivariate, ``n_startup_trials`` random first)."""
+    import optuna
+
+    if name == "random":
+        return optuna.samplers.RandomSampler(seed=seed)
+    if name == "tpe":
+        with warnings.catch_warnings():  # multivariate TPE is "experimental" in Optuna
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            return optuna.samplers.TPESampler(n_startup_trials=n_startup_trials, seed=seed, multivariate=True)
+    raise ValueError(f"--sampler {name!r}: choose from {', '.join(SAMPLERS)}")
+
+
+def make_pruner(name: str, n_startup_trials: int, n_evaluations: int):
+    """The zoo's pruners: ``halving`` (successive halving), ``median`` (after
+    ``n_startup_trials`` trials and a third of the evaluations), ``none``."""
+    import optuna
+
+    if name == "halving":
+        return optuna.pruners.SuccessiveHalvingPruner(
+            min_resource=1, reduction_factor=4, min_early_stopping_rate=0
+        )
+    if name == "median":
+        return optuna.pruners.MedianPruner(
+            n_startup_trials=n_startup_trials, n_warmup_steps=n_evaluations // 3
+        )
+    if name == "none":
+        return optuna.pruners.NopPruner()
+    raise ValueError(f"--pruner {name!r}: choose from {', '.join(PRUNERS)}")
+
+
+def trial_evaluator(trial: Any) -> type[DetectionEvalCallback]:
+    """A :class:`DetectionEvalCallback` class that reports each scheduled evaluation's
+    detection rate to ``trial`` (step: the evaluation's index, 1, 2, ...) and stops training
+    when the pruner says so."""
+
+    class TrialEvalCallback(DetectionEvalCallback):
+        def __init__(self, *args: Any, **kwargs: Any) -> None:
+            super().__init__(*args, **kwargs)
+            self.eval_idx = 0
+            self.is_pruned = False
+            self.last_detection_rate = math.nan
+
+        def evaluate(self) -> dict[str, float]:
+            means = super().evaluate()
+            self.last_detection_rate = means["detection_rate"]
+            return means
+
+        def _trigger(self, env_steps: int) -> None:
+            self.evaluate()
+            self.eval_idx += 1
+            trial.report(self.last_detection_rate, self.eval_idx)
+            if trial.should_prune():
+                self.is_pruned = True
+                self.eval_at_end = False
+
+        def _on_step(self) -> bool:
+            super()._on_step()
+            return not self.is_pruned
+
+    return TrialEvalCallback
+
+
+def n_evaluations_for(n_timesteps: int, n_evaluations: int | None) -> int:
+    """``--n-evaluations``, or the zoo's default: one per 100 k env steps, at least 1."""
+    return n_evaluations if n_evaluations is not None else max(1, n_timesteps // STEPS_PER_EVALUATION)
+
+
+class Objective:
+    """One trial: sample, train, evaluate on validation episodes, return the detection rate.
+
+    :param argv: the command line (its optimisation flags are ignored by the training).
+    :param sampler: the search space (:data:`sb3_pmc.zoo.hyperparams_opt.HYPERPARAMS_SAMPLER`).
+    :param n_timesteps: env steps per trial.
+    :param n_evaluations: evaluations per trial.
+    :param log_path: keep each trial's run folder at ``log_path/trial_<n>`` (``None``: temporary).
+    :param callbacks: extra SB3 callbacks for every trial.
+    """
+
+    def __init__(
+        self,
+        argv: Sequence[str],
+        sampler: Callable[[Any], dict[str, Any]],
+        n_timesteps: int,
+        n_evaluations: int,
+        log_path: str | os.PathLike | None = None,
+        callbacks: Sequence[Any] | None = None,
+    ) -> None:
+        self.argv = list(argv)
+        self.sampler = sampler
+        self.n_timesteps = n_timesteps
+        self.n_evaluations = n_evaluations
+        self.log_path = Path(log_path) if log_path is not None else None
+        self.callbacks = list(callbacks or [])
+
+    def flags(self, seed: int) -> dict[str, Any]:
+        """The flags a trial's training gets on top of the command line's."""
+        return {
+            "seed": seed,
+            "n_timesteps": self.n_timesteps,
+            "eval_freq": max(1, self.n_timesteps // self.n_evaluations),
+            "save_freq": -1,
+            "tensorboard_log": "",  # off in trials, as in the zoo
+            "progress": False,
+        }
+
+    def __call__(self, trial: Any) -> float:
+        import numpy as np
+        import optuna
+
+        from sb3_pmc.zoo.experiment import ExperimentManager, build_parser
+
+        overrides = self.sampler(trial)
+        given_seed = build_parser().parse_args(self.argv).seed
+        seed = given_seed if given_seed >= 0 else int(np.random.default_rng().integers(1_000, 90_000))
+        trial.set_user_attr("seed", seed)
+        trial.set_user_attr("n_timesteps", self.n_timesteps)
+        trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
+        with tempfile.TemporaryDirectory(prefix="sb3_pmc_trial_") as tmp:
+            root = self.log_path if self.log_path is not None else Path(tmp)
+            run_dir = root / f"trial_{trial.number}"
+            if self.log_path is not None:
+                trial.set_user_attr("run_dir", str(run_dir))
+            manager = ExperimentManager(
+                self.argv,
+                self.callbacks,
+                overrides=overrides,
+                flags=self.flags(seed),
+                run_dir=run_dir,
+                evaluator_class=trial_evaluator(trial),
+            )
+            manager.run()
+            evaluator = manager.evaluator
+        if evaluator is None or math.isnan(evaluator.last_detection_rate):
+            raise RuntimeError(f"trial {trial.number} ended without an evaluation")
+        if evaluator.is_pruned:
+            raise optuna.TrialPruned(f"pruned after evaluation {evaluator.eval_idx}")
+        return evaluator.last_detection_rate
+
+
+def run_worker(
+    study: Any,
+    storage: Any,
+    objective: Callable[[Any], float],
+    n_trials: int,
+    max_total_trials: int | None = None,
+    n_jobs: int = 1,
+    poll_s: float | None = None,
+    catch: tuple[type[BaseException], ...] = (),
+) -> None:
+    """Run trials of ``study`` in this process: ``n_trials`` of them, or, with
+    ``max_total_trials``, until the study holds that many finished (complete or pruned)
+    trials, waiting for other workers' running trials and retrying those whose worker
+    died (see the module docstring).
+
+    :param storage: the study's storage (:func:`make_storage`).
+    :param poll_s: seconds between looks at a full study (default the storage's heartbeat).
+    :param catch: exceptions a trial may raise without stopping the worker (the trial fails).
+    """
+    import optuna
+    from optuna.trial import TrialState
+
+    if max_total_trials is None:
+        study.optimize(objective, n_trials=n_trials, n_jobs=n_jobs, gc_after_trial=True, catch=catch)
+        return
+    heartbeat = _heartbeat_interval(storage) is not None
+    poll_s = poll_s if poll_s is not None else float(_heartbeat_interval(storage) or 1)
+    lock = threading.Lock()
+
+    def one_thread() -> None:
+        while True:
+            with lock, quiet_heartbeats():  # look and start as one step within this process
+                if heartbeat:
+                    optuna.storages.fail_stale_trials(study)
+                states = [t.state for t in study.get_trials(deepcopy=False)]
+                done = sum(s in (TrialState.COMPLETE, TrialState.PRUNED) for s in states)
+                running = states.count(TrialState.RUNNING)
+                waiting = states.count(TrialState.WAITING)
+                if done >= max_total_trials:
+                    return
+                full = done + running >= max_total_trials and not waiting
+                if full and not (heartbeat and running):
+                    return
+                if not full:
+                    trial = study.ask()
+            if full:  # another worker's trial runs: wait for it, or for its heartbeat to stop
+                time.sleep(poll_s)
+                continue
+            _run_told(study, storage, trial, objective, catch)
+
+    if n_jobs == 1:
+        one_thread()
+        return
+    threads = [threading.Thread(target=one_thread, daemon=True) for _ in range(n_jobs)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+
+
+@contextlib.contextmanager
+def quiet_heartbeats() -> Iterator[None]:
+    """Silence Optuna's warnings about what the workers here do on purpose: heartbeats and
+    stale-trial checks ("experimental"), and ``ask`` on a storage with heartbeats (whose
+    heartbeat thread :func:`_run_told` runs itself)."""
+    import optuna
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed to be used")
+        yield
+
+
+def _heartbeat_interval(storage: Any) -> int | None:
+    """The storage's heartbeat interval (``None``: no heartbeats, e.g. in-memory)."""
+    get = getattr(storage, "get_heartbeat_interval", None)
+    return get() if get is not None else None
+
+
+def _run_told(study: Any, storage: Any, trial: Any, objective: Callable[[Any], float], catch: tuple) -> None:
+    """Run ``trial`` (asked of ``study``) with heartbeats, and tell the study its result."""
+    import optuna
+    from optuna.trial import TrialState
+
+    stop = threading.Event()
+    beat = None
+    interval = _heartbeat_interval(storage)
+    if interval is not None:
+
+        def beats() -> None:
+            while not stop.is_set():
+                storage.record_heartbeat(trial._trial_id)
+                stop.wait(interval)
+
+        beat = threading.Thread(target=beats, daemon=True)
+        beat.start()
+    try:
+        value = objective(trial)
+    except optuna.TrialPruned:
+        study.tell(trial, state=TrialState.PRUNED)
+    except catch as err:
+        trial.set_user_attr("fail_reason", f"{type(err).__name__}: {err}")
+        study.tell(trial, state=TrialState.FAIL)
+    except BaseException:
+        study.tell(trial, state=TrialState.FAIL)
+        raise
+    else:
+        study.tell(trial, value)
+    finally:
+        stop.set()
+        if beat is not None:
+            beat.join()
+
+
+def trials_csv(study: Any) -> str:
+    """Every trial of ``study`` as CSV: number, state, value, params, user attributes, and
+    the intermediate values (``step:value`` pairs)."""
+    trials = study.get_trials(deepcopy=False)
+    params = sorted({k for t in trials for k in t.params})
+    attrs = sorted({k for t in trials for k in t.user_attrs})
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(
+        [
+            "number",
+            "state",
+            "value",
+            "duration_s",
+            *params,
+            *(f"user_attrs_{a}" for a in attrs),
+            "intermediate",
+        ]
+    )
+    for t in trials:
+        duration = (
+            (t.datetime_complete - t.datetime_start).total_seconds()
+            if t.datetime_complete and t.datetime_start
+            else ""
+        )
+        w.writerow(
+            [
+                t.number,
+                t.state.name,
+                "" if t.value is None else t.value,
+                duration,
+                *(t.params.get(k, "") for k in params),
+                *(t.user_attrs.get(a, "") for a in attrs),
+                " ".join(f"{s}:{v:.6g}" for s, v in sorted(t.intermediate_values.items())),
+            ]
+        )
+    return buf.getvalue()
+
+
+def best_block(study: Any, argv: Sequence[str], sampler: Callable[[Any], dict[str, Any]]) -> tuple[str, dict]:
+    """The best trial's config block: ``(block name, validated hyperparameters)``, the base
+    block (``-conf``, ``--algo`` preset, ``-params``) with the trial's values."""
+    import optuna
+
+    from sb3_pmc.zoo.experiment import ExperimentManager
+
+    best = study.best_trial
+    overrides = sampler(optuna.trial.FixedTrial(best.params))
+    manager = ExperimentManager(argv, overrides=overrides, flags={"n_timesteps": None})
+    return manager.name, manager.hp
+
+
+def write_study_outputs(
+    study: Any,
+    out_dir: str | os.PathLike,
+    argv: Sequence[str],
+    sampler: Callable[[Any], dict[str, Any]],
+    plots: bool = True,
+) -> list[Path]:
+    """``report_<study>.csv``, ``best_<study>.yml`` and the PNGs (see the module docstring).
+
+    :return: the files written.
+    """
+    from optuna.trial import TrialState
+
+    out_dir = Path(out_dir)
+    name = study.study_name
+    written = [write_text(out_dir / f"report_{name}.csv", trials_csv(study))]
+    complete = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+    if complete:
+        block_name, hp = best_block(study, argv, sampler)
+        best = study.best_trial
+        header = comment_header(provenance()) + (
+            f"# the best trial of study {name!r}: trial {best.number}, validation detection rate "
+            f"{best.value:.4f} at {best.user_attrs.get('n_timesteps', '?')} env steps\n"
+            f"# train it: python -m sb3_pmc.train --env {block_name} -conf best_{name}.yml\n"
+        )
+        text = header + yaml.safe_dump({block_name: hp}, sort_keys=True, default_flow_style=None)
+        written.append(write_text(out_dir / f"best_{name}.yml", text))
+    if plots and len(complete) >= 1:
+        written += study_plots(study, out_dir)
+    return written
+
+
+def study_plots(study: Any, out_dir: str | os.PathLike) -> list[Path]:
+    """The optimisation history, parameter importances (2+ complete trials) and
+    intermediate values of ``study`` as PNGs (``<plot>_<study>.png``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import optuna
+    from optuna.trial import TrialState
+    from optuna.visualization import matplotlib as ovm
+
+    from sb3_pmc.common.provenance import atomic_write_bytes
+
+    plots = {
+        "optimization_history": ovm.plot_optimization_history,
+        "intermediate_values": ovm.plot_intermediate_values,
+    }
+    if len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))) >= 2:
+        # PED-ANOVA: Optuna's own importance evaluator (the default fANOVA needs scikit-learn)
+        def importances(s: Any) -> Any:
+            return ovm.plot_param_importances(s, evaluator=optuna.importance.PedAnovaImportanceEvaluator())
+
+        plots["param_importances"] = importances
+    written = []
+    for plot, fn in plots.items():
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            try:
+                ax = fn(study)
+            except (ValueError, RuntimeError) as err:  # e.g. importances of a constant value
+                warnings.warn(f"{plot}: not drawn ({err})", stacklevel=2)
+                continue
+        fig = ax.figure if hasattr(ax, "figure") else ax.flat[0].figure
+        fig.set_size_inches(8, 5)
+        fig.tight_layout()
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=110)
+        plt.close(fig)
+        written.append(atomic_write_bytes(Path(out_dir) / f"{plot}_{study.study_name}.png", buf.getvalue()))
+    return written
+
+
+def optimize(argv: Sequence[str], callbacks: Sequence[Any] | None = None) -> Path:
+    """Run a worker of the study the command line describes; return the report folder.
+
+    :param argv: the command line (with ``--optimize``).
+    :param callbacks: extra SB3 callbacks for every trial.
+    :raises ConfigError: a bad flag, config or storage (one line).
+    """
+    import optuna
+
+    from sb3_pmc.zoo.experiment import ConfigError, ExperimentManager, build_parser
+    from sb3_pmc.zoo.hyperparams_opt import HYPERPARAMS_SAMPLER
+
+    argv = list(argv)
+    try:
+        check_optimize_flags(build_parser().parse_args(argv))
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    base = ExperimentManager(argv)  # checks the flags and the block before any study exists
+    args = base.args
+    try:
+        if args.eval_freq == -1:
+            raise ValueError("--optimize needs evaluations: --eval-freq -1 is refused (use --n-evaluations)")
+        sampler = HYPERPARAMS_SAMPLER[args.algo]
+        ExperimentManager(argv, overrides=sampler(optuna.trial.FixedTrial(_first_choices(sampler))))
+        n_timesteps = int(args.n_timesteps or base.hp["n_timesteps"])
+        n_evals = n_evaluations_for(n_timesteps, args.n_evaluations)
+        url = args.storage or f"sqlite:///{Path(args.log_folder) / 'optuna.db'}"
+        storage = make_storage(url, args.heartbeat_interval, args.grace_period, args.max_retry)
+        study_name = args.study_name or f"{base.name}-{args.algo}"
+        study = optuna.create_study(
+            storage=storage,
+            sampler=make_sampler(args.sampler, args.n_startup_trials, args.sampler_seed),
+            pruner=make_pruner(args.pruner, args.n_startup_trials, n_evals),
+            study_name=study_name,
+            direction="maximize",
+            load_if_exists=True,
+        )
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    if study.direction != optuna.study.StudyDirection.MAXIMIZE:
+        raise ConfigError(
+            f"study {study_name!r} in {_redacted(url)} minimises: it is not a detection-rate study"
+        )
+    if args.verbose:
+        print(
+            f"Study {study_name!r} in {_redacted(url)}: sampler {args.sampler}, pruner {args.pruner}, "
+            f"{n_timesteps} env steps and {n_evals} evaluations per trial"
+        )
+    objective = Objective(argv, sampler, n_timesteps, n_evals, args.optimization_log_path, callbacks)
+    optuna.logging.set_verbosity(optuna.logging.INFO if args.verbose else optuna.logging.WARNING)
+    try:
+        run_worker(study, storage, objective, args.n_trials, args.max_total_trials, args.n_jobs)
+    except KeyboardInterrupt:
+        print("\nInterrupted: the running trial is marked failed; the study keeps the others")
+    out_dir = Path(args.optimization_log_path or Path(args.log_folder) / args.algo)
+    written = write_study_outputs(study, out_dir, argv, sampler, plots=not args.no_optim_plots)
+    if args.verbose:
+        states = [t.state.name for t in study.get_trials(deepcopy=False)]
+        print(
+            f"Study {study_name!r}: {len(states)} trials ({', '.join(f'{s} {states.count(s)}' for s in sorted(set(states)))})"
+        )
+        if study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,)):
+            print(f"Best trial {study.best_trial.number}: {study.best_value:.4f} with {study.best_params}")
+        for path in written:
+            print(f"Wrote {path}")
+    return out_dir
+
+
+def _first_choices(sampler: Callable[[Any], dict[str, Any]]) -> dict[str, Any]:
+    """A parameter set of ``sampler``'s space (each categorical's first value, each range's
+    low end): checks the space's overrides against the block before any trial runs."""
+
+    class First:
+        def __init__(self) -> None:
+            self.params: dict[str, Any] = {}
+
+        def suggest_categorical(self, name: str, choices: Sequence[Any]) -> Any:
+            self.params[name] = choices[0]
+            return choices[0]
+
+        def suggest_float(self, name: str, low: float, high: float, **_: Any) -> float:
+            self.params[name] = low
+            return low
+
+        def suggest_int(self, name: str, low: int, high: int, **_: Any) -> int:
+            self.params[name] = low
+            return low
+
+    first = First()
+    sampler(first)
+    return first.params
