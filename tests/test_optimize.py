@@ -161,6 +161,8 @@ def test_the_best_block_trains_as_it_is_and_reports_every_trial(tmp_path):
     }
     assert hp["n_timesteps"] == 240 and hp["policy_kwargs"]["features_extractor"] == {"variant": "detections"}
     report = (out / "report_best.csv").read_text().splitlines()
+    assert [r.split(":")[0] for r in report[:3]] == ["# command", "# git", "# machine"]
+    report = report[3:]
     assert report[0].startswith("number,state,value,") and [r.split(",")[:2] for r in report[1:]] == [
         ["0", "COMPLETE"],
         ["1", "COMPLETE"],
@@ -176,9 +178,12 @@ def test_the_study_pictures_are_written(tmp_path):
     storage = f"sqlite:///{tmp_path / 'optuna.db'}"
     args = [a for a in optimize_args(tmp_path, storage, "pics", "--n-trials", "2") if a != "--no-optim-plots"]
     out = train_main(args)
+    page = (out / "study_pics.md").read_text()
+    assert "Trials: 2 complete." in page and "Git revision:" in page
     for plot in ("optimization_history", "intermediate_values", "param_importances"):
         png = out / f"{plot}_pics.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert f"]({plot}_pics.png)" in page
 
 
 # -- bad input ------------------------------------------------------------------------------

@@ -582,21 +582,66 @@ def write_study_outputs(
 
     out_dir = Path(out_dir)
     name = study.study_name
-    written = [write_text(out_dir / f"report_{name}.csv", trials_csv(study))]
+    prov = provenance()
+    written = [write_text(out_dir / f"report_{name}.csv", comment_header(prov) + trials_csv(study))]
     complete = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
     if complete:
         block_name, hp = best_block(study, argv, sampler)
         best = study.best_trial
-        header = comment_header(provenance()) + (
+        header = comment_header(prov) + (
             f"# the best trial of study {name!r}: trial {best.number}, validation detection rate "
             f"{best.value:.4f} at {best.user_attrs.get('n_timesteps', '?')} env steps\n"
             f"# train it: python -m sb3_pmc.train --env {block_name} -conf best_{name}.yml\n"
         )
         text = header + yaml.safe_dump({block_name: hp}, sort_keys=True, default_flow_style=None)
         written.append(write_text(out_dir / f"best_{name}.yml", text))
-    if plots and len(complete) >= 1:
-        written += study_plots(study, out_dir)
+    pictures = study_plots(study, out_dir) if plots and complete else []
+    written += pictures
+    written.append(write_text(out_dir / f"study_{name}.md", study_markdown(study, prov, pictures)))
     return written
+
+
+def study_markdown(study: Any, prov: dict[str, str], pictures: Sequence[Path] = ()) -> str:
+    """A page on ``study``: provenance, trial counts, the ten best trials, the pictures."""
+    from optuna.trial import TrialState
+
+    trials = study.get_trials(deepcopy=False)
+    counts = {
+        s.name: sum(t.state == s for t in trials) for s in TrialState if any(t.state == s for t in trials)
+    }
+    lines = [
+        f"# Optuna study `{study.study_name}`",
+        "",
+        f"Command: `{prov['command']}`  ",
+        f"Git revision: `{prov['git_revision']}`  ",
+        f"Machine: {prov['machine']}  ",
+        f"Written (UTC): {prov['date_utc']}",
+        "",
+        "Objective: the detection rate on the validation episodes at the trial's last evaluation "
+        "(maximised; never Table 3's evaluation seeds).",
+        "",
+        "Trials: " + ", ".join(f"{n} {k.lower()}" for k, n in counts.items()) + ".",
+        "",
+    ]
+    done = sorted((t for t in trials if t.state == TrialState.COMPLETE), key=lambda t: t.value, reverse=True)
+    if done:
+        params = sorted({k for t in done for k in t.params})
+        lines += [
+            "The ten best trials:",
+            "",
+            "| trial | value | " + " | ".join(params) + " |",
+            "|---|---|" + "---|" * len(params),
+        ]
+        for t in done[:10]:
+            cells = [_fmt_param(t.params.get(k, "")) for k in params]
+            lines.append(f"| {t.number} | {t.value:.4f} | " + " | ".join(cells) + " |")
+        lines += ["", f"The best trial's block: `best_{study.study_name}.yml`.", ""]
+    lines += [f"![{p.stem}]({p.name})" for p in pictures]
+    return "\n".join(lines) + "\n"
+
+
+def _fmt_param(value: Any) -> str:
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
 
 
 def study_plots(study: Any, out_dir: str | os.PathLike) -> list[Path]:
@@ -612,14 +657,17 @@ def study_plots(study: Any, out_dir: str | os.PathLike) -> list[Path]:
 
     from sb3_pmc.common.provenance import atomic_write_bytes
 
+    target = "validation detection rate"
     plots = {
-        "optimization_history": ovm.plot_optimization_history,
+        "optimization_history": lambda s: ovm.plot_optimization_history(s, target_name=target),
         "intermediate_values": ovm.plot_intermediate_values,
     }
     if len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))) >= 2:
         # PED-ANOVA: Optuna's own importance evaluator (the default fANOVA needs scikit-learn)
         def importances(s: Any) -> Any:
-            return ovm.plot_param_importances(s, evaluator=optuna.importance.PedAnovaImportanceEvaluator())
+            return ovm.plot_param_importances(
+                s, evaluator=optuna.importance.PedAnovaImportanceEvaluator(), target_name=target
+            )
 
         plots["param_importances"] = importances
     written = []
