@@ -59,6 +59,7 @@ from __future__ import annotations
 import inspect
 import os
 import warnings
+from copy import deepcopy
 from typing import Any
 
 import gymnasium
@@ -83,6 +84,9 @@ DETECTION_VARIANT_FIELDS: tuple[str, ...] = ("last_detection", "previous_detecti
 GAUSSIAN_FEATURES: tuple[str, ...] = ("lambda", "dmu_x", "dmu_y", "sigma_x", "sigma_y")
 # What append_last_detection adds after the Gaussians, in this order
 LAST_DETECTION_FIELDS: tuple[str, ...] = ("last_detection", "time_since_detection")
+#: where the filter's weights come from: its checkpoint (or spec), or random (the
+#: architecture only: no warm-start data, for online fitting)
+FILTER_INITS: tuple[str, ...] = ("checkpoint", "random")
 #: scripted actions an extractor can append for a residual actor (``prior_action``)
 PRIOR_ACTIONS: tuple[str, ...] = ("top_gaussian",)
 
@@ -124,6 +128,7 @@ def filter_features_kwargs(
     offset_unit: float | None = None,
     prior_action: str | None = None,
     agent_speeds: list[float] | None = None,
+    filter_init: str = "checkpoint",
 ) -> dict[str, Any]:
     """The ``features_extractor_kwargs`` for a filter checkpoint, loadable without the file.
 
@@ -142,6 +147,8 @@ def filter_features_kwargs(
     :param offset_unit: see :class:`FilterFeaturesExtractor` (a departure).
     :param prior_action: see :class:`FilterFeaturesExtractor` (a departure).
     :param agent_speeds: with ``prior_action``: each agent's top speed, identity order.
+    :param filter_init: ``"random"``: the checkpoint's architecture with random weights (see
+        :class:`FilterFeaturesExtractor`).
     :raises FileNotFoundError: no such checkpoint.
     :raises FilterCheckpointError: corrupt file, or a layout other than ``layout``.
     :raises ValueError: an option outside the ``"filter"`` variant, or a bad ``offset_unit``.
@@ -149,6 +156,10 @@ def filter_features_kwargs(
     _check_variant(variant)
     options = _lead_options(variant, append_last_detection, offset_unit, prior_action, agent_speeds)
     expected = None if layout is None else _as_layout(layout)
+    if filter_init not in FILTER_INITS:
+        raise ValueError(f"filter_init must be one of {', '.join(FILTER_INITS)}, got {filter_init!r}")
+    if filter_init != "checkpoint" and variant != "filter":
+        raise ValueError(f"filter_init is an option of the 'filter' variant, not {variant!r}")
     model = load_filter(checkpoint_path, expected_layout=expected)
     spec = filter_spec_of(model)
     return {
@@ -157,6 +168,7 @@ def filter_features_kwargs(
         "filter_checkpoint": os.fspath(checkpoint_path),
         "filter_spec": spec,
         **options,
+        **({"filter_init": filter_init} if filter_init != "checkpoint" else {}),
     }
 
 
@@ -209,6 +221,7 @@ def observation_variant_kwargs(
     offset_unit: float | None = None,
     prior_action: str | None = None,
     agent_speeds: list[float] | None = None,
+    filter_init: str = "checkpoint",
 ) -> dict[str, Any]:
     """``features_extractor_kwargs`` for any variant (what training configs call).
 
@@ -219,6 +232,7 @@ def observation_variant_kwargs(
     :param offset_unit: ``"filter"`` only, see :class:`FilterFeaturesExtractor`.
     :param prior_action: ``"filter"`` only, see :class:`FilterFeaturesExtractor`.
     :param agent_speeds: with ``prior_action``: each agent's top speed, identity order.
+    :param filter_init: ``"filter"`` only, see :class:`FilterFeaturesExtractor`.
     :raises ValueError: an unknown variant, ``"filter"`` without a checkpoint, or an option
         of another variant.
     """
@@ -234,23 +248,43 @@ def observation_variant_kwargs(
             offset_unit=offset_unit,
             prior_action=prior_action,
             agent_speeds=agent_speeds,
+            filter_init=filter_init,
         )
     _lead_options(variant, append_last_detection, offset_unit, prior_action, agent_speeds)
+    if filter_init != "checkpoint":
+        raise ValueError(f"filter_init is an option of the 'filter' variant, not {variant!r}")
     return {"variant": variant, "layout": _as_layout(layout).to_dict()}
 
 
-def _freeze_as_buffers(module: nn.Module) -> None:
+def _freeze_as_buffers(module: nn.Module) -> list[str]:
     """Turn every parameter of ``module`` into a persistent buffer of the same name.
 
     Same ``state_dict`` keys and values, same forward; but no longer in ``.parameters()``,
     so no optimiser and no Polyak update of SB3 can touch them.
+
+    :return: the dotted names of the former parameters.
     """
-    for sub in module.modules():
+    names = []
+    for prefix, sub in module.named_modules():
         for name, param in list(sub._parameters.items()):
             if param is None:
                 continue
             del sub._parameters[name]
             sub.register_buffer(name, param.detach().requires_grad_(False), persistent=True)
+            names.append(f"{prefix}.{name}" if prefix else name)
+    return names
+
+
+def _thaw(module: nn.Module, names: list[str]) -> nn.Module:
+    """A copy of ``module`` whose buffers ``names`` (:func:`_freeze_as_buffers`'s) are
+    parameters again (trainable; the original is untouched)."""
+    copy = deepcopy(module)
+    for dotted in names:
+        prefix, _, name = dotted.rpartition(".")
+        sub = copy.get_submodule(prefix) if prefix else copy
+        value = sub._buffers.pop(name)
+        sub.register_parameter(name, nn.Parameter(value.detach().clone()))
+    return copy
 
 
 def _resolve_layout(
@@ -477,6 +511,10 @@ class FilterFeaturesExtractor(ObservationFeaturesExtractor):
         :class:`~sb3_pmc.maddpg.policies.MultiAgentActor` residual (a departure).
     :param agent_speeds: with ``prior_action``: each agent's top speed in cells per step, in
         the order of the observation's identity one-hot.
+    :param filter_init: ``"checkpoint"``: the filter's weights are the checkpoint's (or the
+        spec's); ``"random"``: its architecture only, randomly initialised (no warm-start
+        data; for :class:`sb3_pmc.maddpg.online_filter.OnlineFilterLearner`, which fits it
+        during training and keeps every copy of the extractor in step).
     :raises ValueError: an unknown variant, no layout, an observation space whose shape
         is not the layout's, or an option of another variant.
     :raises FilterCheckpointError: a checkpoint or spec for another observation layout, or
@@ -511,8 +549,11 @@ class FilterFeaturesExtractor(ObservationFeaturesExtractor):
         offset_unit: float | None = None,
         prior_action: str | None = None,
         agent_speeds: list[float] | None = None,
+        filter_init: str = "checkpoint",
     ) -> None:
         self._check_own_variant(variant)
+        if filter_init not in FILTER_INITS:
+            raise ValueError(f"filter_init must be one of {', '.join(FILTER_INITS)}, got {filter_init!r}")
         _lead_options(self.variant, append_last_detection, offset_unit, prior_action, agent_speeds)
         if filter_checkpoint is not None:
             filter_checkpoint = os.fspath(filter_checkpoint)
@@ -520,6 +561,8 @@ class FilterFeaturesExtractor(ObservationFeaturesExtractor):
             layout, filter_spec, filter_checkpoint, observation_space, "FilterFeaturesExtractor"
         )
         model, missing = self._build_filter(lay, filter_checkpoint, filter_spec, loaded)
+        if filter_init == "random" and (filter_spec is None or "state_dict" not in filter_spec):
+            model = self._filter_from_spec(filter_spec_of(model), lay)  # fresh weights
         features_dim = lay.base_size + len(GAUSSIAN_FEATURES) * model.n_gaussians
         if append_last_detection:
             features_dim += sum(lay.fields[n].size for n in LAST_DETECTION_FIELDS)
@@ -541,10 +584,34 @@ class FilterFeaturesExtractor(ObservationFeaturesExtractor):
         # not in the state dict: rebuilt from the kwargs, so older zips load unchanged
         speeds = torch.tensor(self.agent_speeds or [], dtype=torch.float32)
         self.register_buffer("_agent_speeds", speeds, persistent=False)
+        if filter_init == "random":
+            # no warm-start data: the architecture only (for online fitting, which keeps
+            # every copy of the extractor in step with the filter it fits)
+            missing = ""
+        self.filter_init = filter_init
         self._filter_weights_loaded = not missing
         self._no_weights_reason = missing
-        _freeze_as_buffers(model)
+        self._filter_param_names = _freeze_as_buffers(model)
         self.filter = model.eval()
+
+    # -- online fitting (sb3_pmc.maddpg.online_filter) -------------------------------------
+    def trainable_filter(self) -> BaseFilter:
+        """A copy of the filter with trainable parameters (this extractor's stays frozen)."""
+        return _thaw(self.filter, self._filter_param_names).train()
+
+    def load_filter_weights(self, source: nn.Module) -> None:
+        """Copy ``source``'s weights (a :meth:`trainable_filter`) into this extractor's frozen
+        filter, in place (no gradient, no new tensors: the optimisers never see them)."""
+        with torch.no_grad():
+            mine = self.filter.state_dict(keep_vars=True)
+            for name, value in source.state_dict().items():
+                mine[name].copy_(value)
+        self._filter_weights_loaded = True
+
+    @property
+    def map_size(self) -> float:
+        """Cells per map side (the filter's targets are positions / map size)."""
+        return float(self.layout.map_size)
 
     # -- building ------------------------------------------------------------------------
     @classmethod

@@ -12,6 +12,11 @@ authors' buffer: minus the mean of that agent's rewards over the filled part of 
 divided by their std. The mean and std come from float64 running sums per agent kept by
 ``add`` (minus the rows a full buffer overwrites, and recomputed exactly at each
 wrap-around so rounding does not build up), not from a pass over the buffer per sample.
+
+With ``store_evader_position=True`` it also keeps, per transition, the true evader position
+of the step's infos (``info["evader_position"]``, cells: the evader's position when the
+next observation was made), for :class:`sb3_pmc.maddpg.online_filter.OnlineFilterLearner`;
+it is never part of any observation and never in :meth:`sample`'s batches.
 """
 
 from __future__ import annotations
@@ -55,12 +60,15 @@ class JointReplayBuffer(ReplayBuffer):
         transitions stored now (that agent's rewards, every copy); divided by 1 instead
         where the std is 0 or only one transition is stored. The stored rewards are not
         changed.
+    :param store_evader_position: also keep each transition's true evader position (see the
+        module docstring; :meth:`sample_filter_batch`).
     """
 
     # class-level defaults: a buffer pickled before the option existed loads as "off"
     normalize_rewards: bool = False
     _reward_sum: np.ndarray | None = None
     _reward_sq_sum: np.ndarray | None = None
+    evader_positions: np.ndarray | None = None
 
     def __init__(
         self,
@@ -73,6 +81,7 @@ class JointReplayBuffer(ReplayBuffer):
         handle_timeout_termination: bool = True,
         n_agents: int = 1,
         normalize_rewards: bool = False,
+        store_evader_position: bool = False,
     ):
         if optimize_memory_usage:
             raise ValueError("JointReplayBuffer does not support optimize_memory_usage=True")
@@ -91,6 +100,8 @@ class JointReplayBuffer(ReplayBuffer):
         self.n_copies = n_envs // n_agents
         self.normalize_rewards = bool(normalize_rewards)
         self._reset_reward_sums()
+        if store_evader_position:
+            self.evader_positions = np.zeros((self.buffer_size, self.n_envs, 2), dtype=np.float32)
 
     def _agent_sums(self, rewards: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per-agent sums of ``rewards`` (``(..., n_envs)``) and of their squares, float64."""
@@ -118,6 +129,14 @@ class JointReplayBuffer(ReplayBuffer):
         done: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
+        if self.evader_positions is not None:
+            try:
+                self.evader_positions[self.pos] = np.stack([info["evader_position"] for info in infos])
+            except KeyError:
+                raise ValueError(
+                    "store_evader_position needs the env's infos to carry 'evader_position' "
+                    "(the Fugitive Escape env's do)"
+                ) from None
         if not self.normalize_rewards:
             super().add(obs, next_obs, action, reward, done, infos)
             return
@@ -171,3 +190,20 @@ class JointReplayBuffer(ReplayBuffer):
         rewards = self._normalize_reward(rewards, env)
         data = (obs, self.actions[steps, rows], next_obs, done.reshape(-1, 1), rewards)
         return JointReplayBufferSamples(*tuple(map(self.to_torch, data)))
+
+    def sample_filter_batch(self, batch_size: int) -> tuple[th.Tensor, th.Tensor]:
+        """``(observations (B, D), evader positions (B, 2) in cells)``: the next observation
+        of one agent row of a random (step, copy), and the evader's true position then (the
+        detection fields a filter reads are the same for every agent of a copy).
+
+        :raises ValueError: the buffer was built without ``store_evader_position``, or is empty.
+        """
+        if self.evader_positions is None:
+            raise ValueError("sample_filter_batch needs a JointReplayBuffer(store_evader_position=True)")
+        upper = self.buffer_size if self.full else self.pos
+        if upper == 0:
+            raise ValueError("sample_filter_batch: the buffer is empty")
+        steps = np.random.randint(0, upper, size=batch_size)
+        rows = np.random.randint(0, self.n_copies, size=batch_size) * self.n_agents
+        obs = self._normalize_obs(self.next_observations[steps, rows], None)
+        return self.to_torch(obs), self.to_torch(self.evader_positions[steps, rows])

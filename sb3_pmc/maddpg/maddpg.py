@@ -42,6 +42,8 @@ from stable_baselines3.td3.td3 import TD3
 from torch.nn import functional as F
 
 from sb3_pmc.maddpg.buffers import JointReplayBuffer
+from sb3_pmc.maddpg.online_filter import OnlineFilterLearner, filter_extractors
+from sb3_pmc.maddpg.online_filter import check_options as check_online_filter
 from sb3_pmc.maddpg.policies import MADDPGPolicy, MlpPolicy, joint_features
 
 SelfMADDPG = TypeVar("SelfMADDPG", bound="MADDPG")
@@ -63,6 +65,12 @@ class MADDPG(TD3):
         TD3+BC's form (Fujimoto & Gu 2021) with the prior's action as the behaviour action:
         a residual moves off 0 only as far as the critic's gain outweighs it. ``None``: the
         plain MADDPG loss ``-Q_i``.
+    :param online_filter: ``None`` (the design card's frozen filter) or options of
+        :class:`sb3_pmc.maddpg.online_filter.OnlineFilterLearner` (``learning_rate``,
+        ``batch_size``, ``gradient_steps``, ``weight_decay``, ``max_grad_norm``; ``{}`` takes
+        the defaults): the filter of the features extractor is fitted at every ``train()``
+        on the replay buffer's true evader positions, with its own optimiser; RL gradients
+        never reach it (a departure from the design card, the authors' own practice).
     :param n_agents: agents per env copy; read from the env's ``n_agents`` when ``None``.
     """
 
@@ -91,6 +99,7 @@ class MADDPG(TD3):
         max_grad_norm: float | None = 0.5,
         actor_learning_starts: int = 0,
         residual_alpha: float | None = None,
+        online_filter: dict[str, Any] | None = None,
         n_agents: int | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -139,6 +148,8 @@ class MADDPG(TD3):
         ):
             raise ValueError(f"residual_alpha must be a number > 0 or None, got {residual_alpha!r}")
         self.residual_alpha = None if residual_alpha is None else float(residual_alpha)
+        self.online_filter = check_online_filter(online_filter)
+        self._filter_learner: OnlineFilterLearner | None = None
         self.n_agents = n_agents
         if _init_setup_model:
             self._setup_model()
@@ -200,12 +211,30 @@ class MADDPG(TD3):
             self.replay_buffer_class = JointReplayBuffer
         if issubclass(self.replay_buffer_class, JointReplayBuffer):
             self.replay_buffer_kwargs = {**self.replay_buffer_kwargs, "n_agents": self.n_agents}
+            if self.online_filter is not None:
+                self.replay_buffer_kwargs["store_evader_position"] = True
+        elif self.online_filter is not None:
+            raise ValueError("online_filter needs the JointReplayBuffer (it keeps the true evader positions)")
         super()._setup_model()
+        if self.online_filter is not None:
+            # one filter for every extractor copy (a random start differs between them)
+            self._filter_learner = OnlineFilterLearner(
+                filter_extractors(self.policy), self.online_filter, self.device
+            )
         if self.residual_alpha is not None and not self.actor.residual:
             raise ValueError(
                 "residual_alpha anchors residual actors to their prior action; these actors have "
                 "none (give the features extractor prior_action, or leave residual_alpha None)"
             )
+
+    def set_parameters(self, *args: Any, **kwargs: Any) -> None:
+        """SB3's ``set_parameters``; an online filter's learner then restarts from the loaded
+        weights (at the next ``train()``)."""
+        super().set_parameters(*args, **kwargs)
+        self._filter_learner = None
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_filter_learner"]
 
     def _env_attr(self, name: str):
         if self.env is None:
@@ -275,6 +304,12 @@ class MADDPG(TD3):
                 polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
                 polyak_update(self.actor_batch_norm_stats, self.actor_batch_norm_stats_target, 1.0)
 
+        if self.online_filter is not None:
+            if self._filter_learner is None:  # after set_parameters: start from the loaded weights
+                self._filter_learner = OnlineFilterLearner(
+                    filter_extractors(self.policy), self.online_filter, self.device
+                )
+            self.logger.record("train/filter_nll", self._filter_learner.step(self.replay_buffer))
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if actor_losses:
             self.logger.record("train/actor_loss", np.mean(actor_losses))

@@ -258,12 +258,12 @@ def _features_extractor(value: Any, key: str) -> dict[str, Any]:
         raise fail(
             key, f"expected a mapping like {{variant: filter, filter_checkpoint: PATH}}, got {value!r}"
         )
-    check_keys(value, {"variant", "filter_checkpoint", "class", *LEAD_OPTIONS}, key)
+    check_keys(value, {"variant", "filter_checkpoint", "class", *FILTER_OPTIONS}, key)
     out = dict(value)
     if "variant" not in out:
         raise fail(key, f"needs a variant: one of {', '.join(VARIANTS)}")
     out["variant"] = choice(*VARIANTS)(out["variant"], f"{key}.variant")
-    for name, check in LEAD_OPTIONS.items():
+    for name, check in FILTER_OPTIONS.items():
         if name in out:
             out[name] = check(out[name], f"{key}.{name}")
             if out["variant"] != "filter":
@@ -289,6 +289,13 @@ LEAD_OPTIONS: dict[str, Callable[[Any, str], Any]] = {
     "prior_action": optional(choice("top_gaussian")),
 }
 
+#: Every option of the filter variant: the lead options, and where the filter's weights
+#: come from (``random``: no warm-start data, for ``online_filter``)
+FILTER_OPTIONS: dict[str, Callable[[Any, str], Any]] = {
+    **LEAD_OPTIONS,
+    "filter_init": choice("checkpoint", "random"),
+}
+
 POLICY_KWARGS: dict[str, Callable[[Any, str], Any]] = {
     "net_arch": _net_arch,
     "activation_fn": _allowed_class("activation"),
@@ -300,6 +307,31 @@ POLICY_KWARGS: dict[str, Callable[[Any, str], Any]] = {
     "features_extractor": _features_extractor,
     "critic_input": choice("concat", "compact"),
 }
+
+
+def _online_filter(value: Any, key: str) -> dict[str, Any] | None:
+    """``online_filter``: null, or a mapping of :mod:`sb3_pmc.maddpg.online_filter` options
+    (numbers written as strings count as numbers, as everywhere in the config)."""
+    from sb3_pmc.maddpg.online_filter import DEFAULTS, check_options
+
+    if value is None:
+        return None
+    if not isinstance(value, dict):
+        raise fail(key, f"expected a mapping of options or null, got {value!r}")
+    check_keys(value, set(DEFAULTS), key)
+    out = {}
+    for name, v in value.items():
+        if name in ("batch_size", "gradient_steps"):
+            out[name] = integer(1)(v, f"{key}.{name}")
+        elif name == "max_grad_norm":
+            out[name] = optional(real(0.0, lo_open=True))(v, f"{key}.{name}")
+        else:
+            out[name] = real(0.0, lo_open=name == "learning_rate")(v, f"{key}.{name}")
+    try:
+        check_options(out)
+    except ValueError as err:
+        raise fail(key, str(err)) from None
+    return out
 
 
 def _policy_kwargs(value: Any, key: str) -> dict[str, Any]:
@@ -362,6 +394,13 @@ HYPERPARAMS: dict[str, Param] = {
     ),
     "normalize_rewards": Param(
         boolean, False, "sample each agent's reward z-normalised over the stored transitions"
+    ),
+    "online_filter": Param(
+        _online_filter,
+        None,
+        "fit the extractor's filter during training on the true evader positions: a mapping "
+        "of options ({} for the defaults: learning_rate, batch_size, gradient_steps, "
+        "weight_decay, max_grad_norm) or null (frozen)",
     ),
 }
 #: the noise keys that only ``noise_type: ou-discrete`` takes
@@ -634,7 +673,7 @@ def resolve(
                 cls_path = value.get("class", DEFAULT_EXTRACTORS[value["variant"]])
                 checkpoint = value.get("filter_checkpoint")
                 try:
-                    options = {k: value[k] for k in LEAD_OPTIONS if k in value}
+                    options = {k: value[k] for k in FILTER_OPTIONS if k in value}
                     if options.get("prior_action") is not None:
                         if agent_speeds is None:
                             raise ValueError(
@@ -656,7 +695,7 @@ def resolve(
                 plain_pk["features_extractor_kwargs"] = {
                     k: v
                     for k, v in fe_kwargs.items()
-                    if k in ("variant", "filter_checkpoint", "agent_speeds", *LEAD_OPTIONS)
+                    if k in ("variant", "filter_checkpoint", "agent_speeds", *FILTER_OPTIONS)
                 }
             else:
                 policy_kwargs[key] = plain_pk[key] = copy.deepcopy(value)
@@ -679,6 +718,9 @@ def resolve(
         # only when on: a block without the key builds exactly the buffer it did before
         kwargs["replay_buffer_kwargs"] = {"normalize_rewards": True}
         plain["replay_buffer_kwargs"] = {"normalize_rewards": True}
+    if hp.get("online_filter") is not None:
+        kwargs["online_filter"] = dict(hp["online_filter"])
+        plain["online_filter"] = dict(hp["online_filter"])
 
     return ResolvedConfig(
         n_envs=hp.get("n_envs", 1),

@@ -1,0 +1,136 @@
+"""Fitting the observation filter during MADDPG training (``MADDPG(online_filter=...)``).
+
+The authors refine their filter during MARL on the true evader positions; the design card
+asks for a frozen pretrained filter, which stays the default. With ``online_filter`` set,
+:class:`OnlineFilterLearner` keeps a trainable copy of the filter of the policy's features
+extractors and, at every ``train()`` call of MADDPG, takes ``gradient_steps`` steps of the
+filter's own loss (its mixture NLL, :meth:`sb3_pmc.filters.base.BaseFilter.training_loss`)
+on pairs from the replay buffer: an agent's next observation (its detection fields) and
+the true evader position then, divided by the map size (the replay buffer keeps it with
+``store_evader_position``; it is never part of an observation). It has its own Adam
+optimiser. After its steps it copies the weights into the frozen filter of every extractor
+(actor, critic and their targets), in place, so:
+
+- actors and critics read its output as before, and no RL gradient reaches it (the
+  extractors run the filter under ``torch.no_grad()`` on buffers, not parameters);
+- the weights travel in the policy's state dict, so ``save`` / ``load`` (and the safe
+  loader) bring the fitted filter back. The learner's Adam moments are not saved: training
+  a loaded model further restarts them, as for the actor and critic of a shipped zip.
+
+Two starts: the pretrained checkpoint (``filter_init: checkpoint``, the extractor's default),
+or random weights of the same architecture (``filter_init: random``: no warm-start data at
+all). The learner imports no filter or env module: it works on any extractor with
+``trainable_filter()``, ``load_filter_weights()`` and ``map_size``
+(:class:`sb3_pmc.common.extractors.FilterFeaturesExtractor`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import torch as th
+from torch import nn
+
+#: the options of ``online_filter`` and their defaults (the filter fits' own: zoo_configs/filters.yml)
+DEFAULTS: dict[str, Any] = {
+    "learning_rate": 1e-3,
+    "batch_size": 128,
+    "gradient_steps": 1,
+    "weight_decay": 1e-4,
+    "max_grad_norm": 1.0,
+}
+
+
+def check_options(options: dict[str, Any] | None) -> dict[str, Any] | None:
+    """``options`` completed with :data:`DEFAULTS` (``None`` stays ``None``: frozen filter).
+
+    :raises ValueError: an unknown key or a value out of range, named.
+    """
+    if options is None:
+        return None
+    if not isinstance(options, dict):
+        raise ValueError(f"online_filter must be a mapping of options or None, got {options!r}")
+    unknown = sorted(set(options) - set(DEFAULTS))
+    if unknown:
+        raise ValueError(f"online_filter: unknown option(s) {unknown}; known: {sorted(DEFAULTS)}")
+    out = {**DEFAULTS, **options}
+    for key in ("batch_size", "gradient_steps"):
+        if isinstance(out[key], bool) or not isinstance(out[key], int) or out[key] < 1:
+            raise ValueError(f"online_filter.{key} must be an int >= 1, got {out[key]!r}")
+    for key, low_open in (("learning_rate", True), ("weight_decay", False)):
+        v = out[key]
+        if (
+            isinstance(v, bool)
+            or not isinstance(v, int | float)
+            or not math.isfinite(v)
+            or v < 0
+            or (low_open and v == 0)
+        ):
+            raise ValueError(f"online_filter.{key} must be a number {'>' if low_open else '>='} 0, got {v!r}")
+    v = out["max_grad_norm"]
+    if v is not None and (isinstance(v, bool) or not isinstance(v, int | float) or not v > 0):
+        raise ValueError(f"online_filter.max_grad_norm must be a number > 0 or None, got {v!r}")
+    return out
+
+
+def filter_extractors(policy: nn.Module) -> list[nn.Module]:
+    """The features extractors of ``policy`` that hold a filter (each module once)."""
+    found, seen = [], set()
+    for module in policy.modules():
+        if (
+            hasattr(module, "trainable_filter")
+            and hasattr(module, "load_filter_weights")
+            and id(module) not in seen
+        ):
+            seen.add(id(module))
+            found.append(module)
+    return found
+
+
+class OnlineFilterLearner:
+    """A trainable copy of the extractors' filter, fitted on the replay buffer.
+
+    :param extractors: the extractors whose filter it fits (the first one's weights start it).
+    :param options: :func:`check_options`'s output.
+    :param device: the policy's device.
+    """
+
+    def __init__(self, extractors: Sequence[nn.Module], options: dict[str, Any], device: th.device) -> None:
+        if not extractors:
+            raise ValueError(
+                "online_filter fits the filter of the features extractor, and this policy has none "
+                "(use the 'filter' variant)"
+            )
+        self.extractors = list(extractors)
+        self.options = dict(options)
+        self.map_size = float(self.extractors[0].map_size)
+        self.model = self.extractors[0].trainable_filter().to(device)
+        self.optimizer = th.optim.Adam(
+            self.model.parameters(),
+            lr=self.options["learning_rate"],
+            weight_decay=self.options["weight_decay"],
+        )
+        self.sync()
+
+    def sync(self) -> None:
+        """Copy the fitted weights into every extractor's frozen filter."""
+        for extractor in self.extractors:
+            extractor.load_filter_weights(self.model)
+
+    def step(self, replay_buffer: Any) -> float:
+        """``gradient_steps`` steps on batches of ``replay_buffer``; return the mean NLL."""
+        nlls = []
+        self.model.train()
+        for _ in range(self.options["gradient_steps"]):
+            obs, evader = replay_buffer.sample_filter_batch(self.options["batch_size"])
+            loss, nll = self.model.training_loss(obs, evader / self.map_size)
+            self.optimizer.zero_grad()
+            loss.backward()
+            if self.options["max_grad_norm"] is not None:
+                th.nn.utils.clip_grad_norm_(self.model.parameters(), self.options["max_grad_norm"])
+            self.optimizer.step()
+            nlls.append(float(nll.detach()))
+        self.sync()
+        return sum(nlls) / len(nlls)
