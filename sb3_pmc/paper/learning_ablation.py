@@ -63,6 +63,10 @@ COMPACT_CRITIC = ("policy_kwargs.critic_input:compact",)
 RESIDUAL = (f"{_FE}.prior_action:top_gaussian",)
 #: the critics learn alone for the first 100 k env steps
 BURN_IN = ("actor_learning_starts:100000",)
+#: the filter fitted during training on the true evader positions (the authors' practice)
+ONLINE_FILTER = ("online_filter:{}",)
+#: ... from random weights: no warm-start data at all
+SCRATCH_FILTER = (f"{_FE}.filter_init:random",)
 #: name -> ``-params`` overrides of the PMC-Heu block (the first is the default)
 CONFIGS: dict[str, tuple[str, ...]] = {
     "default": (),
@@ -85,6 +89,10 @@ CONFIGS: dict[str, tuple[str, ...]] = {
     # ... and TD3+BC's anchor: the residual leaves 0 only where the critic's gain outweighs it
     "lead_residual_anchor": LAST_DETECTION + OFFSETS_50 + RESIDUAL + BURN_IN + ("residual_alpha:2.5",),
     "all": LAST_DETECTION + OFFSETS_50 + AUTHORS_NOISE + SPEED_NOISE + REWARD_NORM + COMPACT_CRITIC,
+    # beyond the paper: the filter refined online from the pretrained PMC(Heu), or learned
+    # online from scratch (no heuristic data); the paper's observation otherwise
+    "online_refine": ONLINE_FILTER,
+    "online_scratch": ONLINE_FILTER + SCRATCH_FILTER,
 }
 DEFAULT_SEEDS = (11, 12, 13)
 #: the residual actors' configs get a figure of their own (with "lead", what they build on)

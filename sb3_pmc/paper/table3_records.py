@@ -122,8 +122,9 @@ def training_curve(progress_csv: Path) -> dict[str, list[float]]:
 
 def validation_curve(run_dir: Path) -> dict[str, list[float]]:
     """The run's evaluations on validation episodes: env steps, and the detection rate, team
-    reward and closest distance of each evaluation (mean over its episodes); ``{}`` for a run
-    without ``evaluations.npz``. The learning ablation's records use it too."""
+    reward and closest distance of each evaluation (mean over its episodes), and for a filter
+    variant the filter's log-likelihood of the true evader positions on those episodes;
+    ``{}`` for a run without ``evaluations.npz``. The learning ablation's records use it too."""
     from sb3_pmc.zoo.callbacks import read_evaluations
 
     path = run_dir / "evaluations.npz"
@@ -137,6 +138,8 @@ def validation_curve(run_dir: Path) -> dict[str, list[float]]:
         ("closest_distance", "closest_distance"),
     ):
         out[name] = [float(np.nanmean(np.asarray(row, dtype=float))) for row in history[field]]
+    if "filter_ll" in history:  # the filter's LL on the team's own validation episodes
+        out["filter_ll"] = [float(v) for v in np.asarray(history["filter_ll"], dtype=float).ravel()]
     return out
 
 
