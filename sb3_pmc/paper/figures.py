@@ -73,6 +73,41 @@ def _save_figure(fig: Any, path: str | Path, dpi: int) -> Path:
     return atomic_write_bytes(path, buf.getvalue())
 
 
+# -- heat maps -------------------------------------------------------------------------------
+def heat_map(
+    values: np.ndarray,
+    rows: Sequence[str],
+    columns: Sequence[str],
+    path: str | Path,
+    title: str = "",
+    *,
+    dpi: int = DPI,
+) -> Path:
+    """A ``(rows, columns)`` matrix of rates in [0, 1] as an annotated heat map (PNG).
+
+    :param values: the matrix (NaN: an empty cell, drawn blank).
+    :param rows: a label per row.
+    :param columns: a label per column.
+    """
+    values = np.asarray(values, dtype=float)
+    if values.shape != (len(rows), len(columns)):
+        raise ValueError(f"values have shape {values.shape}, not ({len(rows)}, {len(columns)})")
+    fig = _figure((1.2 + 0.95 * len(columns), 1.3 + 0.55 * len(rows)))
+    ax = fig.add_subplot()
+    im = ax.imshow(np.ma.masked_invalid(values), cmap="viridis", vmin=0.0, vmax=1.0, aspect="auto")
+    ax.set_xticks(range(len(columns)), labels=list(columns), rotation=35, ha="right")
+    ax.set_yticks(range(len(rows)), labels=list(rows))
+    for i in range(len(rows)):
+        for j in range(len(columns)):
+            if np.isfinite(values[i, j]):
+                ink = "black" if values[i, j] > 0.6 else "white"
+                ax.text(j, i, f"{values[i, j]:.2f}", ha="center", va="center", color=ink, fontsize=8)
+    fig.colorbar(im, ax=ax, fraction=0.04, pad=0.02)
+    if title:
+        ax.set_title(title, fontsize=10)
+    return _save_figure(fig, path, dpi)
+
+
 # -- training curves -----------------------------------------------------------------------
 _READ_COLUMNS = ("team_reward", "detection_rate", "length")
 _CURVE_COLUMNS = ("total_reward", "detection_rate")  # the two panels

@@ -1,0 +1,49 @@
+"""Teams on maps and conditions they were not trained on: ``python -m sb3_pmc.generalisation
+--teams heuristic eed highest-prob:pretrained/pmc_heuristic.pt pretrained/FugitiveEscape-v0.zip``.
+
+The command line only; the conditions and outputs are documented in
+:mod:`sb3_pmc.paper.generalisation`.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from sb3_pmc.common.cli import add_num_threads_argument, parse_kwargs, set_num_threads
+from sb3_pmc.common.evaluation import EVAL_SEED
+from sb3_pmc.paper.generalisation import CONDITIONS, DEFAULT_TEAMS, run_grid, write_grid
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(prog="python -m sb3_pmc.generalisation", description=__doc__.splitlines()[0])
+    p.add_argument(
+        "--teams",
+        nargs="+",
+        default=[*DEFAULT_TEAMS, "pretrained/FugitiveEscape-v0.zip"],
+        help="team specs, as python -m sb3_pmc.evaluate takes them (default: the scripted "
+        "teams, PMC(Heu)+Highest-Prob and the shipped learned team)",
+    )
+    p.add_argument("--conditions", nargs="+", default=list(CONDITIONS), help=f"of: {', '.join(CONDITIONS)}")
+    p.add_argument("-n", "--episodes", type=int, default=20, help="episodes per team and condition")
+    p.add_argument("--seed", type=int, default=EVAL_SEED, help="first episode seed")
+    p.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY:VALUE", help="under every condition")
+    p.add_argument("--out", default="results/generalisation", help="writes OUT.{md,csv,json,png}")
+    p.add_argument("--no-progress", action="store_true")
+    add_num_threads_argument(p)
+    args = p.parse_args(argv)
+    if args.episodes < 1:
+        p.error(f"--episodes must be >= 1, got {args.episodes}")
+    try:
+        set_num_threads(args.num_threads)
+        grid = run_grid(
+            args.teams, args.conditions, args.episodes, parse_kwargs(args.env_kwargs), args.seed,
+            progress=not args.no_progress,
+        )  # fmt: skip
+    except (ValueError, FileNotFoundError, argparse.ArgumentTypeError) as err:
+        p.error(str(err))
+    for path in write_grid(grid, args.out):
+        print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

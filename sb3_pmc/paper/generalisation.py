@@ -1,0 +1,193 @@
+"""Teams on conditions they were not trained on (``python -m sb3_pmc.generalisation``).
+
+Every team is evaluated with :func:`sb3_pmc.common.evaluation.evaluate_teams` on the same
+episodes (seeds ``EVAL_SEED + i``) under each condition of :data:`CONDITIONS`, a set of env
+arguments applied to the default domain:
+
+- ``trained``: the default domain (map seed 0), what every team was built for;
+- ``map 1`` .. ``map 5``: terrains generated from other map seeds (hideouts, cameras and the
+  evader's start rules unchanged);
+- ``detection x0.5`` / ``x2``: the detection factor halved (2) or doubled (8) for every
+  detector (the paper's low and high settings are 3 and 7);
+- ``other hideouts``: the known and the unknown hideout candidates swapped, so the episodes'
+  hideouts lie where no team has seen one;
+- ``faster evader``: the evader a third faster (cruise and top speed 20, evasive 13.3 cells
+  per step). Its observation layout then normalises velocities by 20, not 15: a learned
+  team's filter decodes them with the scale it was fitted on, part of what this condition
+  tests.
+
+Outputs: ``<out>.md`` (detection rate mean +- std per team and condition, with provenance),
+``<out>.csv``, ``<out>.json`` (every episode) and ``<out>.png`` (a heat map of the detection
+rates, each cell annotated).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_pmc.common.evaluation import EVAL_SEED, evaluate_teams
+from sb3_pmc.common.provenance import comment_header, provenance, write_json, write_text
+
+#: condition name -> env arguments (over the defaults)
+CONDITIONS: dict[str, dict[str, Any]] = {
+    "trained": {},
+    **{f"map {k}": {"map_seed": k} for k in range(1, 6)},
+    "detection x0.5": {"detection_factor": 2.0},
+    "detection x2": {"detection_factor": 8.0},
+    "other hideouts": {"swap_hideouts": True},
+    "faster evader": {
+        "evader_max_speed": 20.0,
+        "evader_cruise_speed": 20.0,
+        "evader_evasive_speed": 40.0 / 3,
+    },
+}
+#: the rows: the scripted teams and the filter-guided one (the shipped learned team is added)
+DEFAULT_TEAMS = ("heuristic", "eed", "highest-prob:pretrained/pmc_heuristic.pt")
+
+
+def condition_kwargs(name: str, base: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The env arguments of condition ``name`` on top of ``base``.
+
+    :raises ValueError: an unknown condition.
+    """
+    from fugitive_escape.config import FugitiveConfig
+
+    if name not in CONDITIONS:
+        raise ValueError(f"unknown condition {name!r}; conditions: {', '.join(CONDITIONS)}")
+    kwargs = {**(base or {}), **CONDITIONS[name]}
+    if kwargs.pop("swap_hideouts", False):
+        defaults = FugitiveConfig.from_kwargs(**{k: v for k, v in kwargs.items()})
+        kwargs["known_hideout_candidates"] = tuple(defaults.unknown_hideout_candidates)
+        kwargs["unknown_hideout_candidates"] = tuple(defaults.known_hideout_candidates)
+    return kwargs
+
+
+def run_grid(
+    teams: Sequence[str],
+    conditions: Sequence[str],
+    n_episodes: int,
+    base_env_kwargs: dict[str, Any] | None = None,
+    seed: int = EVAL_SEED,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Evaluate every team under every condition; return the grid (per-episode data kept).
+
+    :param teams: team specs (:func:`sb3_pmc.common.evaluation.resolve_team`).
+    :param conditions: names of :data:`CONDITIONS`.
+    :param n_episodes: episodes per team and condition.
+    :param base_env_kwargs: env arguments under every condition (e.g. a shorter episode).
+    :param seed: first episode seed.
+    """
+    from tqdm import tqdm
+
+    unknown = [c for c in conditions if c not in CONDITIONS]
+    if unknown:
+        raise ValueError(f"unknown condition(s) {unknown}; conditions: {', '.join(CONDITIONS)}")
+    cells: dict[str, dict[str, Any]] = {}
+    labels: list[str] = []
+    with tqdm(total=len(conditions), desc="conditions", unit="condition", disable=not progress) as bar:
+        for cond in conditions:
+            rows = evaluate_teams(
+                teams, n_episodes, seed, condition_kwargs(cond, base_env_kwargs), progress=False
+            )
+            labels = [r["team"] for r in rows]
+            cells[cond] = {r["team"]: {"summary": r["summary"], "episodes": r["episodes"]} for r in rows}
+            bar.update(1)
+    return {
+        "teams": labels,
+        "specs": list(teams),
+        "conditions": list(conditions),
+        "env_kwargs": {c: condition_kwargs(c, base_env_kwargs) for c in conditions},
+        "episodes": n_episodes,
+        "seed": seed,
+        "cells": cells,
+    }
+
+
+def detection_matrix(grid: dict[str, Any]) -> np.ndarray:
+    """``(teams, conditions)`` mean detection rates of ``grid``."""
+    return np.array(
+        [
+            [grid["cells"][c][t]["summary"]["detection_rate_mean"] for c in grid["conditions"]]
+            for t in grid["teams"]
+        ]
+    )
+
+
+def grid_markdown(grid: dict[str, Any], prov: dict[str, str]) -> str:
+    """The detection-rate table (mean +- std over episodes) with its provenance."""
+    conds = grid["conditions"]
+    lines = [
+        "# Generalisation: detection rate on conditions the teams were not trained on",
+        "",
+        f"Command: `{prov['command']}`  ",
+        f"Git revision: `{prov['git_revision']}`  ",
+        f"Machine: {prov['machine']}  ",
+        f"Date (UTC): {prov['date_utc']}",
+        "",
+        f"{grid['episodes']} episodes per cell (seeds {grid['seed']}..{grid['seed'] + grid['episodes'] - 1}, "
+        "the same in every cell); mean ± std over episodes. Conditions: see "
+        "`sb3_pmc/paper/generalisation.py`.",
+        "",
+        "| team | " + " | ".join(conds) + " |",
+        "|---|" + "---|" * len(conds),
+    ]
+    for team in grid["teams"]:
+        cells = []
+        for c in conds:
+            s = grid["cells"][c][team]["summary"]
+            cells.append(f"{s['detection_rate_mean']:.2f} ± {s['detection_rate_std']:.2f}")
+        lines.append(f"| {team} | " + " | ".join(cells) + " |")
+    m = detection_matrix(grid)
+    if "trained" in conds and len(conds) > 1:
+        k = conds.index("trained")
+        others = [i for i in range(len(conds)) if i != k]
+        lines += ["", "Mean over the unseen conditions, and its ratio to the trained condition:", ""]
+        for i, team in enumerate(grid["teams"]):
+            mean = float(m[i, others].mean())
+            ratio = mean / m[i, k] if m[i, k] > 0 else float("nan")
+            lines.append(f"- {team}: {mean:.3f} ({ratio:.2f} x {m[i, k]:.3f})")
+    return "\n".join(lines) + "\n"
+
+
+def grid_csv(grid: dict[str, Any], prov: dict[str, str]) -> str:
+    """One line per (team, condition): mean and std of every metric."""
+    lines = [comment_header(prov).rstrip("\n"), "team,condition,episodes,detection_rate_mean,detection_rate_std,"
+             "closest_distance_mean,closest_distance_std,reward_mean,reward_std"]  # fmt: skip
+    for team in grid["teams"]:
+        for c in grid["conditions"]:
+            s = grid["cells"][c][team]["summary"]
+            vals = [
+                s[f"{m}_{x}"]
+                for m in ("detection_rate", "closest_distance", "reward")
+                for x in ("mean", "std")
+            ]
+            lines.append(f'"{team}","{c}",{s["episodes"]},' + ",".join(f"{v:.6g}" for v in vals))
+    return "\n".join(lines) + "\n"
+
+
+def write_grid(grid: dict[str, Any], out: str | Path, prov: dict[str, str] | None = None) -> list[Path]:
+    """``<out>.md``, ``.csv``, ``.json`` and the heat map ``<out>.png``."""
+    from sb3_pmc.paper.figures import heat_map
+
+    out = Path(out)
+    prov = prov or provenance()
+    written = [
+        write_text(out.with_suffix(".md"), grid_markdown(grid, prov)),
+        write_text(out.with_suffix(".csv"), grid_csv(grid, prov)),
+        write_json(out.with_suffix(".json"), {"provenance": prov, **grid}),
+    ]
+    written.append(
+        heat_map(
+            detection_matrix(grid),
+            grid["teams"],
+            grid["conditions"],
+            out.with_suffix(".png"),
+            title="detection rate on conditions the teams were not trained on",
+        )
+    )
+    return written

@@ -1,0 +1,66 @@
+"""``python -m sb3_pmc.generalisation``: the grid of teams x unseen conditions, its tables
+and heat map, and the conditions' env arguments."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from fugitive_escape.config import FugitiveConfig
+from sb3_pmc.paper.generalisation import CONDITIONS, condition_kwargs, detection_matrix, run_grid
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_each_condition_is_a_valid_env_configuration_that_differs_from_the_default():
+    default = FugitiveConfig.from_kwargs()
+    for name in CONDITIONS:
+        config = FugitiveConfig.from_kwargs(**condition_kwargs(name))
+        assert (config == default) == (name == "trained"), name
+    swapped = FugitiveConfig.from_kwargs(**condition_kwargs("other hideouts"))
+    assert swapped.known_hideout_candidates == default.unknown_hideout_candidates
+    assert swapped.unknown_hideout_candidates == default.known_hideout_candidates
+    assert condition_kwargs("detection x2", {"max_timesteps": 30}) == {
+        "max_timesteps": 30,
+        "detection_factor": 8.0,
+    }
+    with pytest.raises(ValueError, match="unknown condition 'moon'"):
+        condition_kwargs("moon")
+
+
+def test_the_grid_evaluates_every_team_on_the_same_episodes_of_each_condition():
+    conds = ["trained", "detection x2", "other hideouts"]
+    grid = run_grid(["heuristic", "eed"], conds, 2, {"max_timesteps": 30}, progress=False)
+    assert grid["teams"] == ["Heuristic", "EED"] and grid["conditions"] == conds
+    m = detection_matrix(grid)
+    assert m.shape == (2, 3) and ((0 <= m) & (m <= 1)).all()
+    again = run_grid(["heuristic"], ["detection x2"], 2, {"max_timesteps": 30}, progress=False)
+    np.testing.assert_array_equal(detection_matrix(again)[0], m[0, 1:2])  # fixed seeds: the same cell
+
+
+def test_the_command_writes_the_table_the_csv_and_the_heat_map(tmp_path):
+    out = tmp_path / "gen"
+    proc = subprocess.run(
+        [sys.executable, "-m", "sb3_pmc.generalisation", "--teams", "heuristic", "--conditions", "trained",
+         "detection x0.5", "-n", "1", "--env-kwargs", "max_timesteps:20", "--out", str(out), "--no-progress"],
+        cwd=ROOT, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    md = out.with_suffix(".md").read_text()
+    assert "| team | trained | detection x0.5 |" in md and "Git revision" in md
+    assert out.with_suffix(".csv").read_text().startswith("# command: ")
+    data = json.loads(out.with_suffix(".json").read_text())
+    assert data["env_kwargs"]["detection x0.5"] == {"max_timesteps": 20, "detection_factor": 2.0}
+    with Image.open(out.with_suffix(".png")) as im:
+        assert im.size[0] > 200
+    bad = subprocess.run(
+        [sys.executable, "-m", "sb3_pmc.generalisation", "--conditions", "moon", "--out", str(out)],
+        cwd=ROOT, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert bad.returncode == 2 and "unknown condition(s) ['moon']" in bad.stderr
