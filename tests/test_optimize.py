@@ -225,3 +225,12 @@ def test_the_cli_gives_one_line_and_status_2_for_a_bad_storage_or_flag(tmp_path)
         assert proc.returncode == 2, proc.stderr
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], proc.stderr
+
+
+def test_the_storage_password_never_reaches_a_file():
+    from sb3_pmc.zoo.optimize import redact_argv
+
+    argv = ["--optimize", "--storage", "postgresql://u:secret@db:5432/o", "--study-name", "s"]
+    assert redact_argv(argv) == ["--optimize", "--storage", "postgresql://u:***@db:5432/o", "--study-name", "s"]
+    assert redact_argv(["--storage=postgresql://u:secret@db/o"]) == ["--storage=postgresql://u:***@db/o"]
+    assert redact_argv(["--storage", "sqlite:///x.db"]) == ["--storage", "sqlite:///x.db"]

@@ -58,6 +58,7 @@ import csv
 import io
 import math
 import os
+import shlex
 import socket
 import tempfile
 import threading
@@ -195,6 +196,17 @@ def _redacted(url: str) -> str:
         return make_url(url).render_as_string(hide_password=True)
     except Exception:
         return url
+
+
+def redact_argv(argv: Sequence[str]) -> list[str]:
+    """``argv`` with the password of a ``--storage`` URL hidden (for files and messages)."""
+    out = list(argv)
+    for i, arg in enumerate(out):
+        if arg == "--storage" and i + 1 < len(out):
+            out[i + 1] = _redacted(out[i + 1])
+        elif arg.startswith("--storage="):
+            out[i] = "--storage=" + _redacted(arg.split("=", 1)[1])
+    return out
 
 
 def make_storage(url: str, heartbeat_interval: int = 60, grace_period: int | None = None, max_retry: int = 3):
@@ -583,6 +595,7 @@ def write_study_outputs(
     out_dir = Path(out_dir)
     name = study.study_name
     prov = provenance()
+    prov["command"] = shlex.join(redact_argv(shlex.split(prov["command"])))
     written = [write_text(out_dir / f"report_{name}.csv", comment_header(prov) + trials_csv(study))]
     complete = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
     if complete:
@@ -737,7 +750,10 @@ def optimize(argv: Sequence[str], callbacks: Sequence[Any] | None = None) -> Pat
             f"Study {study_name!r} in {_redacted(url)}: sampler {args.sampler}, pruner {args.pruner}, "
             f"{n_timesteps} env steps and {n_evals} evaluations per trial"
         )
-    objective = Objective(argv, sampler, n_timesteps, n_evals, args.optimization_log_path, callbacks)
+    # the trials never read the storage: their run files get the command without its password
+    objective = Objective(
+        redact_argv(argv), sampler, n_timesteps, n_evals, args.optimization_log_path, callbacks
+    )
     optuna.logging.set_verbosity(optuna.logging.INFO if args.verbose else optuna.logging.WARNING)
     try:
         run_worker(study, storage, objective, args.n_trials, args.max_total_trials, args.n_jobs)
