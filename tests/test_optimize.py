@@ -231,6 +231,12 @@ def test_the_storage_password_never_reaches_a_file():
     from sb3_pmc.zoo.optimize import redact_argv
 
     argv = ["--optimize", "--storage", "postgresql://u:secret@db:5432/o", "--study-name", "s"]
-    assert redact_argv(argv) == ["--optimize", "--storage", "postgresql://u:***@db:5432/o", "--study-name", "s"]
+    assert redact_argv(argv) == [
+        "--optimize",
+        "--storage",
+        "postgresql://u:***@db:5432/o",
+        "--study-name",
+        "s",
+    ]
     assert redact_argv(["--storage=postgresql://u:secret@db/o"]) == ["--storage=postgresql://u:***@db/o"]
     assert redact_argv(["--storage", "sqlite:///x.db"]) == ["--storage", "sqlite:///x.db"]

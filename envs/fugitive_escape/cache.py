@@ -30,6 +30,10 @@ class KeyedCache(Generic[T]):
             self._items.popitem(last=False)
         return value
 
+    def ensure_capacity(self, n: int) -> None:
+        """Keep at least ``n`` keys from now on (an env that plays on ``n`` maps in turn)."""
+        self.maxsize = max(self.maxsize, int(n))
+
     def clear(self) -> None:
         """Forget every cached object."""
         self._items.clear()

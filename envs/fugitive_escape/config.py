@@ -32,6 +32,10 @@ class FugitiveConfig:
     :param map_size: side of the square map in cells.
     :param map_seed: seed (an int >= 0) of the generated terrain and of nothing else; fixed
         by default so the default map is the same everywhere.
+    :param map_seeds: a pool of map seeds (ints >= 0) to train on a distribution of maps:
+        each ``reset`` draws one from the episode's generator and plays on that terrain
+        (each map is built once per process and cached); empty (the default): always
+        ``map_seed``.
     :param terrain_feature_scale: feature size of the fractal noise, in cells.
     :param terrain_octaves: number of noise octaves (each halves the scale).
     :param terrain_low: lower end of the min-max scaled visibility coefficient.
@@ -87,6 +91,7 @@ class FugitiveConfig:
 
     map_size: int = 2428
     map_seed: int = 0
+    map_seeds: tuple[int, ...] = ()
     terrain_feature_scale: float = 250.0
     terrain_octaves: int = 4
     terrain_low: float = 0.2
@@ -142,7 +147,9 @@ class FugitiveConfig:
     def __post_init__(self) -> None:
         for f in fields(self):
             _check_type(f.name, getattr(self, f.name), f.type)
-            if f.type.startswith("tuple"):  # lists from YAML become hashable tuples
+            if f.type == "tuple[int, ...]":  # lists from YAML become hashable tuples
+                object.__setattr__(self, f.name, tuple(getattr(self, f.name)))
+            elif f.type.startswith("tuple"):
                 object.__setattr__(self, f.name, tuple(tuple(p) for p in getattr(self, f.name)))
         positive = [
             "map_size",
@@ -272,6 +279,11 @@ def _check_type(name: str, value, annotation: str) -> None:
     elif annotation == "bool":
         if not isinstance(value, bool):
             raise ValueError(f"{name} must be a bool, got {value!r}")
+    elif annotation == "tuple[int, ...]":
+        if not isinstance(value, tuple | list) or not all(
+            isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in value
+        ):
+            raise ValueError(f"{name} must be a sequence of ints >= 0, got {value!r}")
     elif annotation.startswith("tuple"):
         if not isinstance(value, tuple | list):
             raise ValueError(f"{name} must be a sequence of (x, y) points, got {value!r}")

@@ -54,6 +54,11 @@ class FugitiveEscapeEnv(ParallelEnv):
             )
         self.render_mode = render_mode
         self.config = FugitiveConfig.from_kwargs(**kwargs)
+        if self.config.map_seeds:
+            from fugitive_escape import planner, terrain
+
+            for cache in (terrain._CACHE, planner._CACHE):  # every map of the pool stays built
+                cache.ensure_capacity(len(set(self.config.map_seeds)) + 1)
         self.world = World(self.config)
         self.layout = self.world.layout
         c = self.config
@@ -108,6 +113,10 @@ class FugitiveEscapeEnv(ParallelEnv):
         accepted for API compatibility and unused."""
         if seed is not None:
             self._np_random, self._np_random_seed = seeding.np_random(seed)
+        if self.config.map_seeds:  # a distribution of maps: this episode's, from its generator
+            map_seed = int(self.np_random.choice(self.config.map_seeds))
+            if map_seed != self.world.config.map_seed:
+                self.world = World(self.config.replace(map_seed=map_seed))
         self.world.reset(self.np_random)
         self.agents = list(self.possible_agents)
         self._started = True

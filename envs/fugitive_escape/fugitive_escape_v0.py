@@ -87,7 +87,9 @@ searcher, `possible_agents` order), `camera_detected`, `evader_mode`
 fugitive_escape_v0.parallel_env(render_mode=None, **config)
 ```
 `config` is any field of `fugitive_escape.config.FugitiveConfig`, with the spec's value as
-default: `map_seed=0`, `detection_factor=4.0` (3.0 low, 7.0 high), `max_timesteps=4320`,
+default: `map_seed=0`, `map_seeds=()` (a pool of map seeds: each `reset` draws the episode's
+map from it, for training on a distribution of maps), `detection_factor=4.0` (3.0 low, 7.0
+high), `max_timesteps=4320`,
 `n_search_parties=5`, `search_party_speed=20`, `n_helicopters=1`, `helicopter_speed=127`,
 `helicopter_flight_steps=200`, `helicopter_recharge_steps=40`, `evader_max_speed=15`,
 `n_known_hideouts=1`, `n_unknown_hideouts=2`, `n_random_cameras=33`, ... Invalid values
@@ -104,6 +106,8 @@ searchers with their detection ranges, the evader and recent trails;
   `EpisodeOverError` for any actions (`{}` used to fail inside numpy); a negative
   `map_seed` raises a `ValueError` naming it.
 * v0, later (API only): `identity_field` property, the identity one-hot's `(start, stop)`.
+* v0, later (a new argument; the default episodes unchanged): `map_seeds`, a pool of maps
+  drawn per episode.
 """
 
 from pettingzoo.utils.conversions import parallel_to_aec
