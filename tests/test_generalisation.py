@@ -39,7 +39,7 @@ def test_the_grid_evaluates_every_team_on_the_same_episodes_of_each_condition():
     grid = run_grid(["heuristic", "eed"], conds, 2, {"max_timesteps": 30}, progress=False)
     assert grid["teams"] == ["Heuristic", "EED"] and grid["conditions"] == conds
     m = detection_matrix(grid)
-    assert m.shape == (2, 3) and ((0 <= m) & (m <= 1)).all()
+    assert m.shape == (2, 3) and ((m >= 0) & (m <= 1)).all()
     again = run_grid(["heuristic"], ["detection x2"], 2, {"max_timesteps": 30}, progress=False)
     np.testing.assert_array_equal(detection_matrix(again)[0], m[0, 1:2])  # fixed seeds: the same cell
 
