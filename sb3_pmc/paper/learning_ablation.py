@@ -67,6 +67,9 @@ BURN_IN = ("actor_learning_starts:100000",)
 ONLINE_FILTER = ("online_filter:{}",)
 #: ... from random weights: no warm-start data at all
 SCRATCH_FILTER = (f"{_FE}.filter_init:random",)
+#: a distribution of maps: each training episode on one of ten maps (seeds 10-19; the
+#: generalisation grid's unseen maps are 1-5, so none of them is trained on)
+MAP_POOL = ("env_kwargs.map_seeds:[10, 11, 12, 13, 14, 15, 16, 17, 18, 19]",)
 #: name -> ``-params`` overrides of the PMC-Heu block (the first is the default)
 CONFIGS: dict[str, tuple[str, ...]] = {
     "default": (),
@@ -93,6 +96,15 @@ CONFIGS: dict[str, tuple[str, ...]] = {
     # online from scratch (no heuristic data); the paper's observation otherwise
     "online_refine": ONLINE_FILTER,
     "online_scratch": ONLINE_FILTER + SCRATCH_FILTER,
+    # ... and teams trained on a distribution of maps (python -m sb3_pmc.generalisation
+    # compares them with the same configs trained on the one map)
+    "lead_reward_norm_map_pool": LAST_DETECTION + OFFSETS_50 + REWARD_NORM + MAP_POOL,
+    "lead_residual_anchor_map_pool": LAST_DETECTION
+    + OFFSETS_50
+    + RESIDUAL
+    + BURN_IN
+    + ("residual_alpha:2.5",)
+    + MAP_POOL,
 }
 DEFAULT_SEEDS = (11, 12, 13)
 #: the residual actors' configs get a figure of their own (with "lead", what they build on)
