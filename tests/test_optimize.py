@@ -20,7 +20,8 @@ from optuna.trial import TrialState
 
 from sb3_pmc.train import main as train_main
 from sb3_pmc.zoo.hyperparams_opt import HYPERPARAMS_SAMPLER, NET_ARCHS
-from sb3_pmc.zoo.optimize import Objective, StorageError, make_storage, run_worker
+from sb3_pmc.zoo.optimize import Objective, run_worker
+from sb3_pmc.zoo.storage import StorageError, make_storage
 
 ROOT = Path(__file__).resolve().parent.parent
 NAME = "FugitiveEscape-v0-Detections"
@@ -228,7 +229,7 @@ def test_the_cli_gives_one_line_and_status_2_for_a_bad_storage_or_flag(tmp_path)
 
 
 def test_the_storage_password_never_reaches_a_file():
-    from sb3_pmc.zoo.optimize import redact_argv
+    from sb3_pmc.zoo.storage import redact_argv
 
     argv = ["--optimize", "--storage", "postgresql://u:secret@db:5432/o", "--study-name", "s"]
     assert redact_argv(argv) == [

@@ -17,7 +17,7 @@ from optuna.trial import TrialState
 from sb3_pmc.paper import table3, table3_records
 from sb3_pmc.paper.table3 import TrainingJob
 from sb3_pmc.paper.table3_queue import KEY_ATTR, QueueObjective, enqueue_runs, run_queue
-from sb3_pmc.zoo.optimize import make_storage
+from sb3_pmc.zoo.storage import make_storage
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -129,10 +129,11 @@ def drain(study: Any, storage: Any, objective: QueueObjective, poll_s: float | N
     import optuna
     from optuna.trial import TrialState
 
-    from sb3_pmc.zoo.optimize import _heartbeat_interval, _run_told, quiet_heartbeats
+    from sb3_pmc.zoo.optimize import run_trial
+    from sb3_pmc.zoo.storage import heartbeat_seconds, quiet_heartbeats
 
     keys = set(objective.jobs)
-    interval = _heartbeat_interval(storage)
+    interval = heartbeat_seconds(storage)
     poll_s = poll_s if poll_s is not None else float(interval or 1)
     while True:
         if interval is not None:
@@ -164,7 +165,7 @@ def drain(study: Any, storage: Any, objective: QueueObjective, poll_s: float | N
             return  # nothing waits, runs or failed: the other keys are not in this study's queue
         with quiet_heartbeats():
             trial = study.ask()
-        _run_told(study, storage, trial, objective, (QueueEmpty,))
+        run_trial(study, storage, trial, objective, (QueueEmpty,))
 
 
 def gather(study: Any, jobs: Sequence[Any], records: Path) -> int:
@@ -204,7 +205,7 @@ def run_queue(
     """
     import optuna
 
-    from sb3_pmc.zoo.optimize import make_storage
+    from sb3_pmc.zoo.storage import make_storage
 
     storage = make_storage(storage_url, heartbeat_interval, grace_period, max_retry)
     study = optuna.create_study(

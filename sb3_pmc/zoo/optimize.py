@@ -40,38 +40,41 @@ A worker with ``--max-total-trials`` also drains: while the study is full but a 
 another worker still runs, it waits (one heartbeat at a time) and retries that trial if its
 worker has died, so that the study completes when any one worker survives.
 
-When the worker ends it writes, under ``<log folder>/<algo>/`` (or the optimisation log path),
-``report_<study>.csv`` (every trial: number, state, value, params, user attributes,
-intermediate values), ``best_<study>.yml`` (the best trial's block: the base block with its
+When the worker ends it writes (:mod:`sb3_pmc.zoo.study_report`), under
+``<log folder>/<algo>/`` (or the optimisation log path), ``report_<study>.csv`` (every trial:
+number, state, value, params, user attributes, intermediate values), ``study_<study>.md`` (its
+provenance, the ten best trials, the pictures), ``best_<study>.yml`` (the best trial's block: the base block with its
 values, ``n_timesteps`` the block's own, not the sweep's; ``python -m sb3_pmc.train --env
 <block> -conf best_<study>.yml`` takes it as it is) and, unless ``--no-optim-plots``, the
 study's optimisation history, parameter importances and intermediate values as PNGs
 (``optuna.visualization.matplotlib``). ``optuna-dashboard <storage URL>`` watches a running
-study in a browser.
+study in a browser. Storages (URL checks, heartbeats, retries, passwords kept out of files)
+are :mod:`sb3_pmc.zoo.storage`.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
-import csv
-import io
 import math
 import os
-import shlex
 import socket
 import tempfile
 import threading
 import time
 import warnings
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from sb3_pmc.common.provenance import comment_header, provenance, write_text
 from sb3_pmc.zoo.callbacks import DetectionEvalCallback
+from sb3_pmc.zoo.storage import (
+    heartbeat_seconds,
+    make_storage,
+    quiet_heartbeats,
+    redact_argv,
+    redacted_url,
+)
+from sb3_pmc.zoo.study_report import write_study_outputs
 
 SAMPLERS = ("random", "tpe")
 PRUNERS = ("median", "halving", "none")
@@ -101,10 +104,6 @@ OPTIMIZE_DESTS = (
     "max_retry",
     "sampler_seed",
 )
-
-
-class StorageError(ValueError):
-    """A storage URL that is not one, or a database that cannot be reached (one line)."""
 
 
 def add_optimize_arguments(p: argparse.ArgumentParser) -> None:
@@ -186,91 +185,6 @@ def check_optimize_flags(args: argparse.Namespace) -> None:
             raise ValueError(f"{flag} {value}: must be {rule}")
     if args.resume or args.trained_agent:
         raise ValueError("--optimize trains new runs: no --resume, no --trained-agent")
-
-
-def _redacted(url: str) -> str:
-    """``url`` without its password (for messages)."""
-    try:
-        from sqlalchemy.engine import make_url
-
-        return make_url(url).render_as_string(hide_password=True)
-    except Exception:
-        return url
-
-
-def redact_argv(argv: Sequence[str]) -> list[str]:
-    """``argv`` with the password of a ``--storage`` URL hidden (for files and messages)."""
-    out = list(argv)
-    for i, arg in enumerate(out):
-        if arg == "--storage" and i + 1 < len(out):
-            out[i + 1] = _redacted(out[i + 1])
-        elif arg.startswith("--storage="):
-            out[i] = "--storage=" + _redacted(arg.split("=", 1)[1])
-    return out
-
-
-def make_storage(url: str, heartbeat_interval: int = 60, grace_period: int | None = None, max_retry: int = 3):
-    """An Optuna ``RDBStorage`` on ``url`` with heartbeats and retries of dead trials.
-
-    :param url: any SQLAlchemy URL (``sqlite:///path.db``, ``postgresql://user:pw@host/db``).
-    :param heartbeat_interval: seconds between a running trial's heartbeats.
-    :param grace_period: seconds without one before the trial is failed (default 2 x interval).
-    :param max_retry: how often a trial whose worker died is retried (Optuna's
-        ``RetryHeartbeatStaleTrialCallback``, formerly ``RetryFailedTrialCallback``).
-    :raises StorageError: not a database URL, a missing driver, or no connection (one line).
-    """
-    import optuna
-    import sqlalchemy.exc
-    from sqlalchemy.engine import make_url
-
-    try:
-        parsed = make_url(url)
-    except sqlalchemy.exc.ArgumentError:
-        raise StorageError(
-            f"--storage {url!r}: not a database URL (e.g. sqlite:///logs/optuna.db, "
-            "postgresql://user:password@host:5432/db)"
-        ) from None
-    engine_kwargs: dict[str, Any] = {}
-    if parsed.get_backend_name() == "sqlite":
-        if parsed.database and parsed.database != ":memory:":
-            Path(parsed.database).expanduser().parent.mkdir(parents=True, exist_ok=True)
-        # workers share one file: wait for its lock instead of failing at once
-        engine_kwargs["connect_args"] = {"timeout": 60}
-    elif parsed.get_backend_name() == "postgresql":
-        engine_kwargs["connect_args"] = {"connect_timeout": 10}
-        engine_kwargs["pool_pre_ping"] = True
-    for attempt in range(5):
-        try:
-            with warnings.catch_warnings():  # heartbeats and their retry callback are "experimental"
-                warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-                return optuna.storages.RDBStorage(
-                    url,
-                    engine_kwargs=engine_kwargs,
-                    heartbeat_interval=heartbeat_interval,
-                    grace_period=grace_period,
-                    # RetryFailedTrialCallback's successor (deprecated in Optuna 4.9)
-                    heartbeat_stale_trial_callback=optuna.storages.RetryHeartbeatStaleTrialCallback(
-                        max_retry=max_retry
-                    ),
-                )
-        except ImportError as err:  # the driver (psycopg for postgresql://) is not installed
-            raise StorageError(
-                f"--storage {_redacted(url)}: its database driver is not installed ({err})"
-            ) from None
-        except (sqlalchemy.exc.SQLAlchemyError, ValueError) as err:
-            message = str(getattr(err, "orig", None) or err)
-            # two workers that start together on a new database both create its tables: the
-            # second one's CREATE fails; the tables exist then, so open it again
-            racing = ("already exists", "duplicate key", "unique constraint")
-            if attempt < 4 and any(r in message.lower() for r in racing):
-                time.sleep(0.5 * (attempt + 1))
-                continue
-            first = message.strip().splitlines()
-            raise StorageError(
-                f"--storage {_redacted(url)}: cannot open the database "
-                f"({first[0] if first else type(err).__name__})"
-            ) from None
-    raise AssertionError("unreachable")  # pragma: no cover
 
 
 def make_sampler(name: str, n_startup_trials: int, seed: int | None = None):
@@ -438,8 +352,8 @@ def run_worker(
     if max_total_trials is None:
         study.optimize(objective, n_trials=n_trials, n_jobs=n_jobs, gc_after_trial=True, catch=catch)
         return
-    heartbeat = _heartbeat_interval(storage) is not None
-    poll_s = poll_s if poll_s is not None else float(_heartbeat_interval(storage) or 1)
+    heartbeat = heartbeat_seconds(storage) is not None
+    poll_s = poll_s if poll_s is not None else float(heartbeat_seconds(storage) or 1)
     lock = threading.Lock()
 
     def one_thread() -> None:
@@ -461,7 +375,7 @@ def run_worker(
             if full:  # another worker's trial runs: wait for it, or for its heartbeat to stop
                 time.sleep(poll_s)
                 continue
-            _run_told(study, storage, trial, objective, catch)
+            run_trial(study, storage, trial, objective, catch)
 
     if n_jobs == 1:
         one_thread()
@@ -473,33 +387,14 @@ def run_worker(
         t.join()
 
 
-@contextlib.contextmanager
-def quiet_heartbeats() -> Iterator[None]:
-    """Silence Optuna's warnings about what the workers here do on purpose: heartbeats and
-    stale-trial checks ("experimental"), and ``ask`` on a storage with heartbeats (whose
-    heartbeat thread :func:`_run_told` runs itself)."""
-    import optuna
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed to be used")
-        yield
-
-
-def _heartbeat_interval(storage: Any) -> int | None:
-    """The storage's heartbeat interval (``None``: no heartbeats, e.g. in-memory)."""
-    get = getattr(storage, "get_heartbeat_interval", None)
-    return get() if get is not None else None
-
-
-def _run_told(study: Any, storage: Any, trial: Any, objective: Callable[[Any], float], catch: tuple) -> None:
+def run_trial(study: Any, storage: Any, trial: Any, objective: Callable[[Any], float], catch: tuple) -> None:
     """Run ``trial`` (asked of ``study``) with heartbeats, and tell the study its result."""
     import optuna
     from optuna.trial import TrialState
 
     stop = threading.Event()
     beat = None
-    interval = _heartbeat_interval(storage)
+    interval = heartbeat_seconds(storage)
     if interval is not None:
 
         def beats() -> None:
@@ -525,181 +420,6 @@ def _run_told(study: Any, storage: Any, trial: Any, objective: Callable[[Any], f
         stop.set()
         if beat is not None:
             beat.join()
-
-
-def trials_csv(study: Any) -> str:
-    """Every trial of ``study`` as CSV: number, state, value, params, user attributes, and
-    the intermediate values (``step:value`` pairs)."""
-    trials = study.get_trials(deepcopy=False)
-    params = sorted({k for t in trials for k in t.params})
-    attrs = sorted({k for t in trials for k in t.user_attrs})
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(
-        [
-            "number",
-            "state",
-            "value",
-            "duration_s",
-            *params,
-            *(f"user_attrs_{a}" for a in attrs),
-            "intermediate",
-        ]
-    )
-    for t in trials:
-        duration = (
-            (t.datetime_complete - t.datetime_start).total_seconds()
-            if t.datetime_complete and t.datetime_start
-            else ""
-        )
-        w.writerow(
-            [
-                t.number,
-                t.state.name,
-                "" if t.value is None else t.value,
-                duration,
-                *(t.params.get(k, "") for k in params),
-                *(t.user_attrs.get(a, "") for a in attrs),
-                " ".join(f"{s}:{v:.6g}" for s, v in sorted(t.intermediate_values.items())),
-            ]
-        )
-    return buf.getvalue()
-
-
-def best_block(study: Any, argv: Sequence[str], sampler: Callable[[Any], dict[str, Any]]) -> tuple[str, dict]:
-    """The best trial's config block: ``(block name, validated hyperparameters)``, the base
-    block (``-conf``, ``--algo`` preset, ``-params``) with the trial's values."""
-    import optuna
-
-    from sb3_pmc.zoo.experiment import ExperimentManager
-
-    best = study.best_trial
-    overrides = sampler(optuna.trial.FixedTrial(best.params))
-    manager = ExperimentManager(argv, overrides=overrides, flags={"n_timesteps": None})
-    return manager.name, manager.hp
-
-
-def write_study_outputs(
-    study: Any,
-    out_dir: str | os.PathLike,
-    argv: Sequence[str],
-    sampler: Callable[[Any], dict[str, Any]],
-    plots: bool = True,
-) -> list[Path]:
-    """``report_<study>.csv``, ``best_<study>.yml`` and the PNGs (see the module docstring).
-
-    :return: the files written.
-    """
-    from optuna.trial import TrialState
-
-    out_dir = Path(out_dir)
-    name = study.study_name
-    prov = provenance()
-    prov["command"] = shlex.join(redact_argv(shlex.split(prov["command"])))
-    written = [write_text(out_dir / f"report_{name}.csv", comment_header(prov) + trials_csv(study))]
-    complete = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
-    if complete:
-        block_name, hp = best_block(study, argv, sampler)
-        best = study.best_trial
-        header = comment_header(prov) + (
-            f"# the best trial of study {name!r}: trial {best.number}, validation detection rate "
-            f"{best.value:.4f} at {best.user_attrs.get('n_timesteps', '?')} env steps\n"
-            f"# train it: python -m sb3_pmc.train --env {block_name} -conf best_{name}.yml\n"
-        )
-        text = header + yaml.safe_dump({block_name: hp}, sort_keys=True, default_flow_style=None)
-        written.append(write_text(out_dir / f"best_{name}.yml", text))
-    pictures = study_plots(study, out_dir) if plots and complete else []
-    written += pictures
-    written.append(write_text(out_dir / f"study_{name}.md", study_markdown(study, prov, pictures)))
-    return written
-
-
-def study_markdown(study: Any, prov: dict[str, str], pictures: Sequence[Path] = ()) -> str:
-    """A page on ``study``: provenance, trial counts, the ten best trials, the pictures."""
-    from optuna.trial import TrialState
-
-    trials = study.get_trials(deepcopy=False)
-    counts = {
-        s.name: sum(t.state == s for t in trials) for s in TrialState if any(t.state == s for t in trials)
-    }
-    lines = [
-        f"# Optuna study `{study.study_name}`",
-        "",
-        f"Command: `{prov['command']}`  ",
-        f"Git revision: `{prov['git_revision']}`  ",
-        f"Machine: {prov['machine']}  ",
-        f"Written (UTC): {prov['date_utc']}",
-        "",
-        "Objective: the detection rate on the validation episodes at the trial's last evaluation "
-        "(maximised; never Table 3's evaluation seeds).",
-        "",
-        "Trials: " + ", ".join(f"{n} {k.lower()}" for k, n in counts.items()) + ".",
-        "",
-    ]
-    done = sorted((t for t in trials if t.state == TrialState.COMPLETE), key=lambda t: t.value, reverse=True)
-    if done:
-        params = sorted({k for t in done for k in t.params})
-        lines += [
-            "The ten best trials:",
-            "",
-            "| trial | value | " + " | ".join(params) + " |",
-            "|---|---|" + "---|" * len(params),
-        ]
-        for t in done[:10]:
-            cells = [_fmt_param(t.params.get(k, "")) for k in params]
-            lines.append(f"| {t.number} | {t.value:.4f} | " + " | ".join(cells) + " |")
-        lines += ["", f"The best trial's block: `best_{study.study_name}.yml`.", ""]
-    lines += [f"![{p.stem}]({p.name})" for p in pictures]
-    return "\n".join(lines) + "\n"
-
-
-def _fmt_param(value: Any) -> str:
-    return f"{value:.4g}" if isinstance(value, float) else str(value)
-
-
-def study_plots(study: Any, out_dir: str | os.PathLike) -> list[Path]:
-    """The optimisation history, parameter importances (2+ complete trials) and
-    intermediate values of ``study`` as PNGs (``<plot>_<study>.png``)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import optuna
-    from optuna.trial import TrialState
-    from optuna.visualization import matplotlib as ovm
-
-    from sb3_pmc.common.provenance import atomic_write_bytes
-
-    target = "validation detection rate"
-    plots = {
-        "optimization_history": lambda s: ovm.plot_optimization_history(s, target_name=target),
-        "intermediate_values": ovm.plot_intermediate_values,
-    }
-    if len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))) >= 2:
-        # PED-ANOVA: Optuna's own importance evaluator (the default fANOVA needs scikit-learn)
-        def importances(s: Any) -> Any:
-            return ovm.plot_param_importances(
-                s, evaluator=optuna.importance.PedAnovaImportanceEvaluator(), target_name=target
-            )
-
-        plots["param_importances"] = importances
-    written = []
-    for plot, fn in plots.items():
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-            try:
-                ax = fn(study)
-            except (ValueError, RuntimeError) as err:  # e.g. importances of a constant value
-                warnings.warn(f"{plot}: not drawn ({err})", stacklevel=2)
-                continue
-        fig = ax.figure if hasattr(ax, "figure") else ax.flat[0].figure
-        fig.set_size_inches(8, 5)
-        fig.tight_layout()
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=110)
-        plt.close(fig)
-        written.append(atomic_write_bytes(Path(out_dir) / f"{plot}_{study.study_name}.png", buf.getvalue()))
-    return written
 
 
 def optimize(argv: Sequence[str], callbacks: Sequence[Any] | None = None) -> Path:
@@ -743,11 +463,11 @@ def optimize(argv: Sequence[str], callbacks: Sequence[Any] | None = None) -> Pat
         raise ConfigError(str(err)) from None
     if study.direction != optuna.study.StudyDirection.MAXIMIZE:
         raise ConfigError(
-            f"study {study_name!r} in {_redacted(url)} minimises: it is not a detection-rate study"
+            f"study {study_name!r} in {redacted_url(url)} minimises: it is not a detection-rate study"
         )
     if args.verbose:
         print(
-            f"Study {study_name!r} in {_redacted(url)}: sampler {args.sampler}, pruner {args.pruner}, "
+            f"Study {study_name!r} in {redacted_url(url)}: sampler {args.sampler}, pruner {args.pruner}, "
             f"{n_timesteps} env steps and {n_evals} evaluations per trial"
         )
     # the trials never read the storage: their run files get the command without its password
