@@ -26,7 +26,8 @@ def test_every_config_is_a_valid_block_with_the_refit_filter():
     for name in la.CONFIGS:
         block = la.run_block(la.Run(name, 1, 1000, 4, 5), CONF)
         fe = block["policy_kwargs"]["features_extractor"]
-        assert fe["filter_checkpoint"] == la.FILTER and block["n_timesteps"] == 1000
+        want = "data/filters/pmc_heuristic_ahead1.pt" if name.endswith("_ahead") else la.FILTER
+        assert fe["filter_checkpoint"] == want and block["n_timesteps"] == 1000
     lead = la.run_block(la.Run("all", 1, 1000, 4, 5), CONF)
     assert lead["policy_kwargs"]["features_extractor"]["append_last_detection"] is True
     assert lead["normalize_rewards"] is True and lead["noise_type"] == "ou-discrete"

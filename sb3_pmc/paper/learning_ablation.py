@@ -67,6 +67,9 @@ BURN_IN = ("actor_learning_starts:100000",)
 ONLINE_FILTER = ("online_filter:{}",)
 #: ... from random weights: no warm-start data at all
 SCRATCH_FILTER = (f"{_FE}.filter_init:random",)
+#: the filter fitted one step ahead, where detection is checked (python -m sb3_pmc.filter_ahead
+#: writes it; a departure: the paper's filters estimate the current position)
+AHEAD_FILTER = (f"{_FE}.filter_checkpoint:data/filters/pmc_heuristic_ahead1.pt",)
 #: a distribution of maps: each training episode on one of ten maps (seeds 10-19; the
 #: generalisation grid's unseen maps are 1-5, so none of them is trained on)
 MAP_POOL = ("env_kwargs.map_seeds:[10, 11, 12, 13, 14, 15, 16, 17, 18, 19]",)
@@ -96,6 +99,8 @@ CONFIGS: dict[str, tuple[str, ...]] = {
     # online from scratch (no heuristic data); the paper's observation otherwise
     "online_refine": ONLINE_FILTER,
     "online_scratch": ONLINE_FILTER + SCRATCH_FILTER,
+    # the best configuration without a prior, on the one-step-ahead filter (item 1b)
+    "lead_reward_norm_ahead": LAST_DETECTION + OFFSETS_50 + REWARD_NORM + AHEAD_FILTER,
     # ... and teams trained on a distribution of maps (python -m sb3_pmc.generalisation
     # compares them with the same configs trained on the one map)
     "lead_reward_norm_map_pool": LAST_DETECTION + OFFSETS_50 + REWARD_NORM + MAP_POOL,
@@ -261,7 +266,7 @@ def _record(run: Run, key: str, run_dir: Path, cmd: list[str], wall: float | Non
         "config": run.config,
         "seed": run.seed,
         "params": list(CONFIGS[run.config]),
-        "filter": FILTER,
+        "filter": dict(p.split(":", 1) for p in run.params)[f"{_FE}.filter_checkpoint"],
         "env_steps": run.steps,
         "evals": run.evals,
         "eval_episodes": run.eval_episodes,
