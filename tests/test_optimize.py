@@ -241,3 +241,20 @@ def test_the_storage_password_never_reaches_a_file():
     ]
     assert redact_argv(["--storage=postgresql://u:secret@db/o"]) == ["--storage=postgresql://u:***@db/o"]
     assert redact_argv(["--storage", "sqlite:///x.db"]) == ["--storage", "sqlite:///x.db"]
+
+
+def test_sigterm_ends_the_worker_its_trial_failed_and_the_outputs_written(tmp_path):
+    storage = f"sqlite:///{tmp_path / 'optuna.db'}"
+    args = optimize_args(
+        tmp_path, storage, "term", "--max-total-trials", "5", conf_path=conf(tmp_path, n_timesteps=3000)
+    )
+    proc = worker(args)
+    deadline = time.monotonic() + 120
+    while not (tmp_path / "trials" / "trial_0" / NAME / "config.yml").is_file():
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[0][-3000:]
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 0, out[-3000:]
+    assert states(storage, "term") == [(0, "FAIL")]  # not a short run told complete
+    assert (tmp_path / "trials" / "report_term.csv").is_file()

@@ -505,6 +505,8 @@ class ExperimentManager:
         self.evaluator_class = evaluator_class
         #: the evaluation callback of the last :meth:`run` (``None`` with ``--eval-freq -1``)
         self.evaluator: DetectionEvalCallback | None = None
+        #: whether the last :meth:`run` was stopped by Ctrl-C (it saved and returned)
+        self.interrupted = False
         self.extra_callbacks = list(callbacks or [])
         self.resume_from: Path | None = None  #: the model to continue (``--resume``)
         self.resume_buffer: Path | None = None  #: its replay buffer, if saved
@@ -737,6 +739,7 @@ class ExperimentManager:
                 reset_num_timesteps=reset,
             )
         except KeyboardInterrupt:
+            self.interrupted = True
             print(f"\nInterrupted at {model.env_steps} env steps: saving the model")
             if evaluator is not None:
                 evaluator.eval_at_end = False  # Ctrl-C means stop now: no final evaluation

@@ -57,6 +57,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import signal
 import socket
 import tempfile
 import threading
@@ -319,6 +320,8 @@ class Objective:
                 evaluator_class=trial_evaluator(trial),
             )
             manager.run()
+            if manager.interrupted:  # Ctrl-C stops the search, not only this trial's training
+                raise KeyboardInterrupt
             evaluator = manager.evaluator
         if evaluator is None or math.isnan(evaluator.last_detection_rate):
             raise RuntimeError(f"trial {trial.number} ended without an evaluation")
@@ -475,10 +478,16 @@ def optimize(argv: Sequence[str], callbacks: Sequence[Any] | None = None) -> Pat
         redact_argv(argv), sampler, n_timesteps, n_evals, args.optimization_log_path, callbacks
     )
     optuna.logging.set_verbosity(optuna.logging.INFO if args.verbose else optuna.logging.WARNING)
+    # SIGTERM (a scheduler's stop, `kill`) ends the worker as Ctrl-C does: its running trial
+    # is told failed (and retried by another worker), the study's outputs are written
+    previous = _sigterm_as_interrupt()
     try:
         run_worker(study, storage, objective, args.n_trials, args.max_total_trials, args.n_jobs)
     except KeyboardInterrupt:
         print("\nInterrupted: the running trial is marked failed; the study keeps the others")
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     out_dir = Path(args.optimization_log_path or Path(args.log_folder) / args.algo)
     written = write_study_outputs(study, out_dir, argv, sampler, plots=not args.no_optim_plots)
     if args.verbose:
@@ -491,6 +500,17 @@ def optimize(argv: Sequence[str], callbacks: Sequence[Any] | None = None) -> Pat
         for path in written:
             print(f"Wrote {path}")
     return out_dir
+
+
+def _sigterm_as_interrupt() -> Any:
+    """Raise ``KeyboardInterrupt`` on SIGTERM (main thread only); return the old handler."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    return signal.signal(signal.SIGTERM, interrupt)
 
 
 def _first_choices(sampler: Callable[[Any], dict[str, Any]]) -> dict[str, Any]:
