@@ -99,6 +99,9 @@ CONFIGS: dict[str, tuple[str, ...]] = {
     # online from scratch (no heuristic data); the paper's observation otherwise
     "online_refine": ONLINE_FILTER,
     "online_scratch": ONLINE_FILTER + SCRATCH_FILTER,
+    # ... with updates from 2 000 env steps, as Table 3 at budget 0.2 scales learning_starts
+    # (its runs of this block reach 0.26 on Table 3's episodes, this ablation 0.58)
+    "lead_reward_norm_ls2000": LAST_DETECTION + OFFSETS_50 + REWARD_NORM + ("learning_starts:2000",),
     # the best configuration without a prior, on the one-step-ahead filter (item 1b)
     "lead_reward_norm_ahead": LAST_DETECTION + OFFSETS_50 + REWARD_NORM + AHEAD_FILTER,
     # ... and teams trained on a distribution of maps (python -m sb3_pmc.generalisation
