@@ -15,10 +15,14 @@ from sb3_pmc.paper.demo import DEFAULT_FILTER, DEFAULT_MODEL, run_demo
 
 
 def test_demo_compares_the_pretrained_team_with_heuristic_and_eed(tmp_path):
+    import json
+
     r = run_demo(tmp_path, episodes=2, replay_steps=20, progress=False)
-    assert [row["team"] for row in r["rows"]] == ["PMC(Heu)+MADDPG", "Heuristic", "EED"]
+    shipped = json.loads((DEFAULT_MODEL.parent / "model_card.json").read_text())["row"]["team"]  # Table 3 label
+    assert [row["team"] for row in r["rows"]] == [shipped, "Heuristic", "EED"]
     assert all(row["summary"]["episodes"] == 2 for row in r["rows"])
-    assert "PMC(Heu)+MADDPG" in r["table"].read_text() and "0.84 ± 0.12" in r["table"].read_text()
+    table = r["table"].read_text()
+    assert shipped in table and "0.52 ± 0.28" in table  # the paper's Heuristic row beside ours
     with Image.open(r["bars"]) as bars:
         assert bars.size[0] > 300
     with Image.open(r["gif"]) as gif:

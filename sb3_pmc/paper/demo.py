@@ -1,6 +1,8 @@
-"""The README's main job: the shipped PMC(Heu)+MADDPG team against Heuristic and EED.
+"""The README's main job: the shipped learned team against Heuristic and EED.
 
-``python -m sb3_pmc.demo`` (``make demo``) loads the pretrained agent from ``pretrained/``
+``python -m sb3_pmc.demo`` (``make demo``) loads the pretrained agent from ``pretrained/`` (the
+best row of Table 3, PMC(Heu)+LastDet@50c+Residual(Highest-Prob)+MADDPG; the paper's
+PMC(Heu)+MADDPG is ``pretrained/paper/``, ``--model pretrained/paper/FugitiveEscape-v0.zip``)
 with :func:`sb3_pmc.common.safe_load.load_maddpg` (no code from the zip runs; the zip and the filter
 must have the sha256 that ``pretrained/model_card.json`` records), evaluates it and the scripted Heuristic and EED teams on the same
 ``-n`` evaluation episodes (the first of Table 3's seeds, 100000 +), prints the table and
