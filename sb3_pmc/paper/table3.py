@@ -30,7 +30,10 @@ Stages (each one's wall time goes into the results):
 ``--budget`` scales every stage: dataset episodes, filter epochs, training env steps (and
 ``learning_starts``, evaluation and checkpoint intervals with them) and evaluation
 episodes; ``--budget 1`` is the published-size datasets, the YAML's training length and 50
-evaluation episodes. Outputs: ``<out>/table3.{md,csv,json}`` and ``<out>/figures/``.
+evaluation episodes. ``--filter-budget`` scales the filter stage alone (the committed table:
+filters at 1, training at 0.2). With ``--storage URL`` the runs of stage 2 are a queue of
+Optuna trials that any number of workers, on any machines, drain with the same command
+(:mod:`sb3_pmc.paper.table3_queue`). Outputs: ``<out>/table3.{md,csv,json}`` and ``<out>/figures/``.
 """
 
 from __future__ import annotations
