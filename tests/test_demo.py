@@ -18,7 +18,9 @@ def test_demo_compares_the_pretrained_team_with_heuristic_and_eed(tmp_path):
     import json
 
     r = run_demo(tmp_path, episodes=2, replay_steps=20, progress=False)
-    shipped = json.loads((DEFAULT_MODEL.parent / "model_card.json").read_text())["row"]["team"]  # Table 3 label
+    shipped = json.loads((DEFAULT_MODEL.parent / "model_card.json").read_text())["row"][
+        "team"
+    ]  # Table 3 label
     assert [row["team"] for row in r["rows"]] == [shipped, "Heuristic", "EED"]
     assert all(row["summary"]["episodes"] == 2 for row in r["rows"])
     table = r["table"].read_text()

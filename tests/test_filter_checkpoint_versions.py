@@ -20,7 +20,9 @@ from sb3_pmc.filters import FCFilter, FilterCheckpointError, PMCFilter, PMCv1Fil
 from sb3_pmc.filters.base import CHECKPOINT_FORMAT, REFIT_COMMAND, upgrade_spec
 
 LAYOUT = ObservationLayout.for_config(fugitive_escape.FugitiveConfig())
-PRETRAINED = Path(__file__).resolve().parent.parent / "pretrained"
+#: the team shipped before filter format 2 (kept here when pretrained/ moved on): its zip and
+#: its agents' format-1 filter must load and act exactly as they did
+PRETRAINED = Path(__file__).resolve().parent / "data" / "legacy_pretrained"
 _CARD = json.loads((PRETRAINED / "model_card.json").read_text())
 #: the filter the shipped agents were trained with (format 1; after a refit it sits beside the new one)
 AGENTS_FILTER = PRETRAINED / _CARD.get("agents_filter", _CARD["filter"])

@@ -183,7 +183,7 @@ def test_legacy_checkpoints_without_the_marker_still_load(tiny, tmp_path):
     torch.manual_seed(0)
     PMCFilter(tiny.layout).save(tmp_path / "old.pt", training={"epochs": 400, "best_epoch": 102})
     assert "fit_complete" not in load_filter(tmp_path / "old.pt").training_metadata
-    pretrained = Path(fit_cli.__file__).resolve().parents[1] / "pretrained"
+    pretrained = Path(__file__).resolve().parent / "data" / "legacy_pretrained"  # a format-1 filter
     card = json.loads((pretrained / "model_card.json").read_text())
     shipped = load_filter(pretrained / card.get("agents_filter", card["filter"]))  # the agents' one
     # checkpoint format 1: its "pmc" is the first version (tests/test_filter_checkpoint_versions.py)

@@ -89,9 +89,10 @@ def test_a_tampered_zip_runs_no_code_through_demo_evaluate_and_enjoy(tampered, t
 
     path, markers = tampered
     r = run_demo(tmp_path / "demo", 1, path, ("heuristic",), None, replay_steps=2, progress=False)
-    assert r["rows"][0]["team"] == "PMC(Heu)+MADDPG"
+    shipped = json.loads((PRETRAINED / "model_card.json").read_text())["row"]["team"]  # its row's label
+    assert r["rows"][0]["team"] == shipped
     label, model = resolve_team(str(path), FugitiveConfig.from_kwargs(), 0)  # evaluate's loader
-    assert label == "PMC(Heu)+MADDPG" and model.n_agents == 6
+    assert label == shipped and model.n_agents == 6
     assert enjoy_command.main(["-f", str(path.parent), "--no-render", "-n", "3"]) == [None]
     assert not any(m.exists() for m in markers)
     # the test can fail: SB3's own load runs both payloads, and the model still works
@@ -138,7 +139,7 @@ def test_a_safely_loaded_shipped_model_acts_exactly_as_maddpg_load():
     assert a.keys() == b.keys() and all(th.equal(a[k], b[k]) for k in a)
     assert safe.observation_space == plain.observation_space and safe.action_space == plain.action_space
     assert safe.train_freq == plain.train_freq and safe.lr_schedule(0.3) == plain.lr_schedule(0.3)
-    assert repr(safe.action_noise) == repr(plain.action_noise.base_noise)
+    assert repr(safe.action_noise) == repr(getattr(plain.action_noise, "base_noise", plain.action_noise))
     assert safe.policy_class is plain.policy_class and safe.replay_buffer_class is plain.replay_buffer_class
 
 
