@@ -107,6 +107,20 @@ def test_a_dead_workers_run_is_run_again_by_the_next(tmp_path, storage_url, fake
     assert sorted(c[:2] for c in fake_runs) == [(j.variant, j.seed) for j in planned]
 
 
+def test_two_running_duplicates_leave_the_run_to_the_first(tmp_path, fake_runs):
+    """Regression: both duplicates used to step aside for each other, and nobody ran it."""
+    planned = jobs(tmp_path)[:1]
+    storage = f"sqlite:///{tmp_path / 'q.db'}"
+    study = optuna.create_study(storage=storage, study_name="race", direction="maximize")
+    for _ in range(2):
+        study.enqueue_trial({"variant": "BaseObs", "seed": 1}, user_attrs={KEY_ATTR: planned[0].key})
+    first, second = study.ask(), study.ask()  # two workers took one each, at the same time
+    objective = QueueObjective(planned, tmp_path / "records", 50)
+    with pytest.raises(optuna.TrialPruned):
+        objective(second)
+    assert objective(first) == pytest.approx(0.25) and len(fake_runs) == 1
+
+
 def test_a_duplicate_queue_entry_is_not_run_twice(tmp_path, fake_runs):
     planned = jobs(tmp_path)[:1]
     storage = f"sqlite:///{tmp_path / 'q.db'}"

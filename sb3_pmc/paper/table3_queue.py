@@ -27,8 +27,9 @@ models on the machine that writes the tables (a shared ``--work`` folder, or cop
 folders named by the trials' ``run`` attributes to the same paths).
 
 Two workers that enqueue at the same instant may both add a key; a trial whose key already
-has a complete or running trial is then told pruned (user attribute ``duplicate``) without
-training, so no run is trained twice.
+has a complete or running trial of a lower number is then told pruned (user attribute
+``duplicate``) without training, so no run is trained twice, and a run that no live trial
+holds any more is queued again.
 """
 
 from __future__ import annotations
@@ -102,10 +103,12 @@ class QueueObjective:
         # one value space for every trial of a study (Optuna refuses a changing one)
         trial.suggest_categorical("variant", [v for v, _, _ in table3.LEARNING_ROWS])
         trial.suggest_int("seed", 0, SEED_HIGH)
+        # the lowest-numbered live trial of a key runs it; a later duplicate steps aside (two
+        # duplicates that both stepped aside for each other would leave the run undone)
         others = [
             t
             for t in trial.study.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.RUNNING))
-            if t.user_attrs.get(KEY_ATTR) == key and t.number != trial.number
+            if t.user_attrs.get(KEY_ATTR) == key and t.number < trial.number
         ]
         if others:
             trial.set_user_attr("duplicate", others[0].number)
@@ -155,6 +158,15 @@ def drain(study: Any, storage: Any, objective: QueueObjective, poll_s: float | N
                 (t for t in trials if t.state == TrialState.FAIL and t.user_attrs[KEY_ATTR] not in complete),
                 key=lambda t: t.number,
             )
+            lost = (
+                keys
+                - complete
+                - by_state.get(TrialState.RUNNING, set())
+                - {t.user_attrs[KEY_ATTR] for t in failed}
+            )
+            if lost:  # no live trial holds these runs (e.g. a duplicate pruned): queue them again
+                enqueue_runs(study, [objective.jobs[k] for k in sorted(lost)])
+                continue
             if failed:
                 t = failed[-1]
                 raise RuntimeError(
