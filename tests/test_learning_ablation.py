@@ -26,6 +26,9 @@ def test_every_config_is_a_valid_block_with_the_refit_filter():
     for name in la.CONFIGS:
         block = la.run_block(la.Run(name, 1, 1000, 4, 5), CONF)
         fe = block["policy_kwargs"]["features_extractor"]
+        if name == "baseobs":  # the paper's BaseObs: no filter named, nothing else changed
+            assert fe == {"variant": "base"} and la.Run(name, 1, 1000, 4, 5).params == list(la.BASE_OBS)
+            continue
         want = "data/filters/pmc_heuristic_ahead1.pt" if name.endswith("_ahead") else la.FILTER
         assert fe["filter_checkpoint"] == want and block["n_timesteps"] == 1000
     lead = la.run_block(la.Run("all", 1, 1000, 4, 5), CONF)

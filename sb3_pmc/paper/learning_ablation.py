@@ -73,6 +73,8 @@ AHEAD_FILTER = (f"{_FE}.filter_checkpoint:data/filters/pmc_heuristic_ahead1.pt",
 #: a distribution of maps: each training episode on one of ten maps (seeds 10-19; the
 #: generalisation grid's unseen maps are 1-5, so none of them is trained on)
 MAP_POOL = ("env_kwargs.map_seeds:[10, 11, 12, 13, 14, 15, 16, 17, 18, 19]",)
+#: the paper's BaseObs observation: no filter (so the block's filter checkpoint is not named)
+BASE_OBS = (f"{_FE}:{{variant: base}}",)
 #: name -> ``-params`` overrides of the PMC-Heu block (the first is the default)
 CONFIGS: dict[str, tuple[str, ...]] = {
     "default": (),
@@ -98,6 +100,8 @@ CONFIGS: dict[str, tuple[str, ...]] = {
     # beyond the paper: the filter refined online from the pretrained PMC(Heu), or learned
     # online from scratch (no heuristic data); the paper's observation otherwise
     "online_refine": ONLINE_FILTER,
+    # ... and no filter at all (the paper's BaseObs row), the floor both online starts rise from
+    "baseobs": BASE_OBS,
     "online_scratch": ONLINE_FILTER + SCRATCH_FILTER,
     # ... with updates from 2 000 env steps, as Table 3 at budget 0.2 scales learning_starts
     # (its runs of this block reach 0.26 on Table 3's episodes, this ablation 0.58)
@@ -142,7 +146,10 @@ class Run:
 
     @property
     def params(self) -> list[str]:
-        return [f"{_FE}.filter_checkpoint:{FILTER}", *CONFIGS[self.config]]
+        overrides = list(CONFIGS[self.config])
+        if BASE_OBS[0] in overrides:
+            return overrides  # another observation variant: no filter to name
+        return [f"{_FE}.filter_checkpoint:{FILTER}", *overrides]
 
 
 def run_block(run: Run, conf: Path) -> dict[str, Any]:
@@ -269,7 +276,7 @@ def _record(run: Run, key: str, run_dir: Path, cmd: list[str], wall: float | Non
         "config": run.config,
         "seed": run.seed,
         "params": list(CONFIGS[run.config]),
-        "filter": dict(p.split(":", 1) for p in run.params)[f"{_FE}.filter_checkpoint"],
+        "filter": dict(p.split(":", 1) for p in run.params).get(f"{_FE}.filter_checkpoint"),  # None: BaseObs
         "env_steps": run.steps,
         "evals": run.evals,
         "eval_episodes": run.eval_episodes,
