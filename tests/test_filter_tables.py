@@ -164,3 +164,4 @@ def test_bench_train_reports_throughput(tmp_path, capsys):
     data = json.loads((tmp_path / "t.json").read_text())
     assert data["train"]["learn_env_steps_per_s"] > 0 and data["provenance"]["command"]
     assert data["train"]["compact_critic_update_ms"] > 0 and "compact critic" in out
+    assert data["train"]["shared_trunk_update_ms"] > 0 and "shared critic trunk" in out

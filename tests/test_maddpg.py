@@ -600,3 +600,62 @@ def test_the_residual_anchor_pulls_residuals_toward_the_prior(tmp_path):
     for _ in range(20):
         model._actor_step(data)
     assert residual_size() < 0.8 * before
+
+
+def test_a_shared_trunk_critic_is_one_trunk_then_a_head_per_agent_on_the_joint_action():
+    from sb3_pmc.maddpg.policies import SharedTrunkQ
+
+    th.manual_seed(0)
+    q = SharedTrunkQ(3, 10, 4, [8, 6], th.nn.ReLU)
+    f, a = th.randn(5, 10), th.randn(5, 4)
+    trunk = q.trunk(f)
+    want = th.stack(
+        [q.heads[2].weight[g].T @ th.relu(q.heads[0].weight[g].T @ th.cat([trunk, a], 1).T + q.heads[0].bias[g].T)
+         + q.heads[2].bias[g].T for g in range(3)]
+    ).transpose(1, 2)  # fmt: skip
+    th.testing.assert_close(q.forward_shared(th.cat([f, a], 1)), want)
+    # the actor update's variants: head g on its own joint action, the trunk shared
+    own = th.randn(3, 5, 4)
+    split = q.forward_split(f, own)
+    for g in range(3):
+        th.testing.assert_close(split[g], q.forward_shared(th.cat([f, own[g]], 1))[g])
+    with pytest.raises(ValueError, match="at least two critic layers"):
+        SharedTrunkQ(3, 10, 4, [8], th.nn.ReLU)
+
+
+def test_a_shared_trunk_critic_learns_saves_and_loads_and_clips_each_head(tmp_path):
+    venv = make_parallel_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
+    model = MADDPG(
+        "MlpPolicy", venv, seed=0, buffer_size=600, learning_starts=60, batch_size=16,
+        policy_kwargs={"net_arch": {"pi": [16], "qf": [16, 16]}, "critic_trunk": "shared"},
+    )  # fmt: skip
+    q = model.critic.q_networks[0]
+    assert q.trunk[0].weight.shape == (16, 6 * venv.observation_space.shape[0])  # observations only
+    assert q.heads[0].weight.shape == (6, 16 + 6 * 2, 16)  # trunk, then every agent's action
+    before = [p.detach().clone() for p in q.parameters()]
+    model.learn(12 * 20)
+    assert model._n_updates > 0 and all((b != p).any() for b, p in zip(before, q.parameters(), strict=True))
+    model.save(tmp_path / "m.zip")
+    loaded = MADDPG.load(tmp_path / "m.zip", env=venv)
+    assert loaded.critic.critic_trunk == "shared"
+    np.random.seed(0)
+    data = model.replay_buffer.sample(8)
+    th.testing.assert_close(
+        loaded.critic(data.observations, data.actions)[0], model.critic(data.observations, data.actions)[0]
+    )
+    # clipping: every head to the norm on its own, the trunk on its own
+    for p in q.parameters():
+        p.grad = th.full_like(p, 10.0)
+    q.clip_grad_norm_(0.5)
+    heads = [p.grad for p in q.heads.parameters()]
+    per_head = sum(g.pow(2).flatten(1).sum(1) for g in heads).sqrt()
+    th.testing.assert_close(per_head, th.full((6,), 0.5), atol=1e-4, rtol=0)
+    trunk = th.cat([p.grad.flatten() for p in q.trunk.parameters()]).norm()
+    assert trunk == pytest.approx(0.5, abs=1e-4)
+    with pytest.raises(ValueError, match="does not combine with share_parameters"):
+        MADDPG("MlpPolicy", venv, seed=0, buffer_size=600,
+               policy_kwargs={**SMALL_NETS, "critic_trunk": "shared", "share_parameters": True})  # fmt: skip
+    with pytest.raises(ValueError, match="critic_trunk must be None or 'shared'"):
+        MADDPG(
+            "MlpPolicy", venv, seed=0, buffer_size=600, policy_kwargs={**SMALL_NETS, "critic_trunk": "wide"}
+        )

@@ -126,6 +126,53 @@ class GroupedMLP(nn.Sequential):
             g.mul_(scale.view(-1, *([1] * (g.dim() - 1))))
 
 
+class SharedTrunkQ(nn.Module):
+    """Every agent's Q on one observation trunk: ``Q_i(s, a) = head_i([trunk(s), a])``.
+
+    A departure from the paper's critics (``critic_trunk="shared"``): the first layer reads
+    only the observations' features and is one network for every agent, so it runs once per
+    sample instead of once per agent, and the joint action enters at the second layer, as in
+    DDPG's critic (Lillicrap et al. 2015). Each agent keeps its own head (the remaining
+    layers). The first layer is the widest matmul of an update (it reads every agent's
+    features); with the action after it, the actor update's ``A`` action variants share one
+    trunk pass too. It has :class:`GroupedMLP`'s ``forward_shared`` / ``forward_split`` /
+    ``clip_grad_norm_`` interface.
+
+    :param groups: agents (heads).
+    :param obs_dim: width of the observation part of the critic input.
+    :param act_dim: width of the joint action.
+    :param net_arch: hidden sizes, at least two: the trunk's, then the heads'.
+    :param activation_fn: hidden activation.
+    """
+
+    def __init__(
+        self, groups: int, obs_dim: int, act_dim: int, net_arch: list[int], activation_fn: type[nn.Module]
+    ) -> None:
+        if len(net_arch) < 2:
+            raise ValueError(f"critic_trunk='shared' needs at least two critic layers (qf), got {net_arch}")
+        super().__init__()
+        self.obs_dim, self.groups = obs_dim, groups
+        self.trunk = nn.Sequential(nn.Linear(obs_dim, net_arch[0]), activation_fn())
+        self.heads = GroupedMLP(groups, net_arch[0] + act_dim, 1, net_arch[1:], activation_fn, squash=False)
+
+    def forward_shared(self, x: th.Tensor) -> th.Tensor:
+        """``(G, B, 1)`` of ``x = [observation features, joint action] (B, obs + act)``."""
+        trunk = self.trunk(x[:, : self.obs_dim])
+        return self.heads.forward_shared(th.cat([trunk, x[:, self.obs_dim :]], dim=1))
+
+    def forward_split(self, shared: th.Tensor, own: th.Tensor) -> th.Tensor:
+        """``(G, B, 1)``: head ``g`` on the trunk of ``shared (B, obs)`` and its own joint
+        action ``own[g] (B, act)``; the trunk runs once for every group."""
+        return self.heads.forward_split(self.trunk(shared), own)
+
+    def clip_grad_norm_(self, max_norm: float) -> None:
+        """Clip each agent's head to ``max_norm`` separately, and the shared trunk on its own."""
+        self.heads.clip_grad_norm_(max_norm)
+        trunk = [q for q in self.trunk.parameters() if q.grad is not None]
+        if trunk:
+            th.nn.utils.clip_grad_norm_(trunk, max_norm)
+
+
 class MultiAgentActor(BasePolicy):
     """Decentralised deterministic actors.
 
@@ -245,6 +292,9 @@ def joint_features(extractor: BaseFeaturesExtractor, obs: th.Tensor) -> th.Tenso
 #: what a centralised critic reads: every agent's features side by side (the paper's), or
 #: the extractor's compact joint input (each shared field once; ``critic_input``)
 CRITIC_INPUTS = ("concat", "compact")
+#: how each agent's Q-network is built: its own MLP on the whole input (the paper's), or
+#: heads on one observation trunk shared by every agent (:class:`SharedTrunkQ`)
+CRITIC_TRUNKS = (None, "shared")
 
 
 class CentralCritic(BaseModel):
@@ -264,7 +314,12 @@ class CentralCritic(BaseModel):
     :param critic_input: ``"concat"``: every agent's features side by side (``A * F``, the
         paper's); ``"compact"``: the extractor's ``critic_input`` (each shared field once,
         far narrower: see :meth:`sb3_pmc.common.extractors.FilterFeaturesExtractor.critic_input`).
-    :raises ValueError: ``"compact"`` with an extractor that has no ``critic_input``.
+    :param critic_trunk: ``None``: each agent's Q-network an MLP of its own on the whole input
+        (the paper's); ``"shared"``: the first layer one trunk on the observations for every
+        agent, the joint action and a head per agent after it (:class:`SharedTrunkQ`, a
+        departure that makes an update cheaper).
+    :raises ValueError: ``"compact"`` with an extractor that has no ``critic_input``; a
+        ``critic_trunk`` with ``share_parameters``.
     """
 
     def __init__(
@@ -281,6 +336,7 @@ class CentralCritic(BaseModel):
         normalize_images: bool = True,
         share_features_extractor: bool = False,
         critic_input: str = "concat",
+        critic_trunk: str | None = None,
     ):
         super().__init__(
             observation_space,
@@ -288,6 +344,13 @@ class CentralCritic(BaseModel):
             features_extractor=features_extractor,
             normalize_images=normalize_images,
         )
+        if critic_trunk not in CRITIC_TRUNKS:
+            raise ValueError(f"critic_trunk must be None or 'shared', got {critic_trunk!r}")
+        if critic_trunk is not None and share_parameters:
+            raise ValueError(
+                "critic_trunk='shared' gives every agent its own head; it does not combine with share_parameters"
+            )
+        self.critic_trunk = critic_trunk
         if critic_input not in CRITIC_INPUTS:
             raise ValueError(f"critic_input must be one of {', '.join(CRITIC_INPUTS)}, got {critic_input!r}")
         if critic_input == "compact" and not hasattr(features_extractor, "critic_input"):
@@ -306,9 +369,15 @@ class CentralCritic(BaseModel):
         )
         in_dim = obs_dim + n_agents * self.action_dim + (n_agents if share_parameters else 0)
         groups = 1 if share_parameters else n_agents
-        self.q_networks = nn.ModuleList(
-            GroupedMLP(groups, in_dim, 1, net_arch, activation_fn, squash=False) for _ in range(n_critics)
-        )
+        if critic_trunk == "shared":
+            self.q_networks = nn.ModuleList(
+                SharedTrunkQ(groups, obs_dim, n_agents * self.action_dim, net_arch, activation_fn)
+                for _ in range(n_critics)
+            )
+        else:
+            self.q_networks = nn.ModuleList(
+                GroupedMLP(groups, in_dim, 1, net_arch, activation_fn, squash=False) for _ in range(n_critics)
+            )
         self.register_buffer("_agent_onehot", th.eye(n_agents), persistent=False)
 
     def features(self, obs: th.Tensor) -> th.Tensor:
@@ -394,6 +463,8 @@ class MADDPGPolicy(TD3Policy):
         by :class:`MADDPG` from the env's ``identity_field``).
     :param critic_input: ``"concat"`` (every agent's features, the paper's critic input) or
         ``"compact"`` (each shared field once; see :class:`CentralCritic`).
+    :param critic_trunk: ``None`` (the paper's per-agent critics) or ``"shared"`` (one
+        observation trunk, a head per agent; see :class:`SharedTrunkQ`).
     """
 
     def __init__(
@@ -415,10 +486,13 @@ class MADDPGPolicy(TD3Policy):
         share_parameters: bool = False,
         identity: tuple[int, int] | None = None,
         critic_input: str = "concat",
+        critic_trunk: str | None = None,
     ):
         if critic_input not in CRITIC_INPUTS:
             raise ValueError(f"critic_input must be one of {', '.join(CRITIC_INPUTS)}, got {critic_input!r}")
-        self.critic_input = critic_input
+        if critic_trunk not in CRITIC_TRUNKS:
+            raise ValueError(f"critic_trunk must be None or 'shared', got {critic_trunk!r}")
+        self.critic_input, self.critic_trunk = critic_input, critic_trunk
         if n_agents is None or (layout is None and identity is None):
             raise ValueError("MADDPGPolicy needs n_agents and identity (MADDPG sets them from the env)")
         self.n_agents, self.share_parameters = n_agents, share_parameters
@@ -451,6 +525,7 @@ class MADDPGPolicy(TD3Policy):
             share_parameters=self.share_parameters,
             identity=self.identity,
             critic_input=self.critic_input,
+            critic_trunk=self.critic_trunk,
         )
         return data
 
@@ -466,6 +541,7 @@ class MADDPGPolicy(TD3Policy):
             n_agents=self.n_agents,
             share_parameters=self.share_parameters,
             critic_input=self.critic_input,
+            critic_trunk=self.critic_trunk,
             **kwargs,
         ).to(self.device)
 

@@ -258,16 +258,21 @@ def learning_curves_figure(
     title: str = "validation detection rate",
     reference: Mapping[str, float] | None = None,
     *,
+    panels: Sequence[tuple[str, str]] = (("detection_rate", "detection rate on validation episodes"),),
     dpi: int = DPI,
 ) -> Path:
-    """Validation detection rate against env steps, one line per configuration: the mean
-    over its seeds with a min..max band, seeds cut to the evaluations all of them reached.
+    """Validation curves against env steps, one line per configuration: the mean over its
+    seeds with a min..max band, seeds cut to the evaluations all of them reached; one panel
+    per entry of ``panels``.
 
-    :param curves: config -> one ``{"env_steps": [...], "detection_rate": [...]}`` per seed.
+    :param curves: config -> one ``{"env_steps": [...], "detection_rate": [...]}`` per seed
+        (and every other key ``panels`` names).
     :param path: the PNG to write.
     :param title: the figure's title.
-    :param reference: label -> a constant drawn as a dashed line (e.g. the heuristic's rate
-        on the same validation episodes).
+    :param reference: label -> a constant drawn as a dashed line on the first panel (e.g. the
+        heuristic's rate on the same validation episodes).
+    :param panels: ``(curve key, y label)`` per panel, side by side; a config without the key
+        (e.g. no filter, so no ``filter_ll``) is left out of that panel.
     :param dpi: resolution of the PNG.
     :return: ``path``.
     :raises ValueError: no configuration with any evaluation.
@@ -279,24 +284,32 @@ def learning_curves_figure(
     if not series:
         raise ValueError("learning_curves_figure: no configuration has an evaluation")
     cmap = colormaps["tab10"]
-    fig = _figure((9.0, 5.0))
-    ax = fig.subplots()
-    for k, (label, seeds) in enumerate(series.items()):
-        n = min(len(c["detection_rate"]) for c in seeds)
-        x = np.asarray(seeds[0]["env_steps"][:n], dtype=float)
-        y = np.stack([np.asarray(c["detection_rate"][:n], dtype=float) for c in seeds])
-        color, ls, marker = line_style(k, cmap)
-        ax.plot(x, y.mean(axis=0), color=color, ls=ls, lw=1.6, marker=marker, ms=3,
-                label=f"{label} ({len(seeds)} seed{'s' * (len(seeds) > 1)})")  # fmt: skip
-        if len(seeds) > 1:
-            ax.fill_between(x, y.min(axis=0), y.max(axis=0), color=color, alpha=0.15, lw=0)
-    for name, value in (reference or {}).items():
-        ax.axhline(value, color="black", ls="--", lw=1.0, label=name)
-    ax.set_xlabel("env steps")
-    ax.set_ylabel("detection rate on validation episodes")
-    ax.set_title(f"{title} (mean, min..max over seeds)")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize="small")
+    fig = _figure((9.0 if len(panels) == 1 else 6.5 * len(panels), 5.0))
+    axes = np.atleast_1d(fig.subplots(1, len(panels)))
+    for ax, (key, ylabel) in zip(axes, panels, strict=True):
+        for k, (label, seeds) in enumerate(series.items()):
+            if not all(len(c.get(key, ())) for c in seeds):
+                continue
+            n = min(len(c["env_steps"]) for c in seeds)
+            n = min(n, *(len(c[key]) for c in seeds))
+            x = np.asarray(seeds[0]["env_steps"][:n], dtype=float)
+            y = np.stack([np.asarray(c[key][:n], dtype=float) for c in seeds])
+            color, ls, marker = line_style(k, cmap)  # the same style per config in every panel
+            ax.plot(x, y.mean(axis=0), color=color, ls=ls, lw=1.6, marker=marker, ms=3,
+                    label=f"{label} ({len(seeds)} seed{'s' * (len(seeds) > 1)})")  # fmt: skip
+            if len(seeds) > 1:
+                ax.fill_between(x, y.min(axis=0), y.max(axis=0), color=color, alpha=0.15, lw=0)
+        if ax is axes[0]:
+            for name, value in (reference or {}).items():
+                ax.axhline(value, color="black", ls="--", lw=1.0, label=name)
+        ax.set_xlabel("env steps")
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize="small")
+    if len(panels) == 1:
+        axes[0].set_title(f"{title} (mean, min..max over seeds)")
+    else:
+        fig.suptitle(f"{title} (mean, min..max over seeds)")
     return _save_figure(fig, path, dpi)
 
 

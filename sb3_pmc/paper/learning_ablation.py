@@ -59,6 +59,9 @@ OFFSETS_50 = (f"{_FE}.offset_unit:50.0",)
 SPEED_NOISE = ("noise_per_agent:speed",)
 REWARD_NORM = ("normalize_rewards:true",)
 COMPACT_CRITIC = ("policy_kwargs.critic_input:compact",)
+#: heads on one observation trunk shared by the agents, actions at the second layer (a
+#: cheaper update, item 4 of the learning issue; SharedTrunkQ)
+SHARED_TRUNK = ("policy_kwargs.critic_trunk:shared",)
 #: residual actors on the PMC(Heu)+Highest-Prob rule (the extractor appends its action)
 RESIDUAL = (f"{_FE}.prior_action:top_gaussian",)
 #: the critics learn alone for the first 100 k env steps
@@ -111,6 +114,15 @@ CONFIGS: dict[str, tuple[str, ...]] = {
     # ... and teams trained on a distribution of maps (python -m sb3_pmc.generalisation
     # compares them with the same configs trained on the one map)
     "lead_reward_norm_map_pool": LAST_DETECTION + OFFSETS_50 + REWARD_NORM + MAP_POOL,
+    # a cheaper update: does the shared critic trunk learn as well (the paper's observation,
+    # and the shipped residual configuration)?
+    "shared_trunk": SHARED_TRUNK,
+    "lead_residual_anchor_trunk": LAST_DETECTION
+    + OFFSETS_50
+    + RESIDUAL
+    + BURN_IN
+    + ("residual_alpha:2.5",)
+    + SHARED_TRUNK,
     "lead_residual_anchor_map_pool": LAST_DETECTION
     + OFFSETS_50
     + RESIDUAL

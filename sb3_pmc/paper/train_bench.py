@@ -9,8 +9,10 @@ Measures, in one process on this CPU, for the default block of ``zoo_configs/mad
   over repeats;
 - env steps per second of acting alone (VecEnv + policy, no updates), for reference.
 
-The authors' setup (256-unit networks, batch 256, an update every env step) is also timed
-per update, so the ratio between the two configurations is measured in the same run.
+The authors' setup (256-unit networks, batch 256, an update every env step), the compact
+critic input and the shared critic trunk (``critic_trunk: shared``) are also timed per
+update on the same buffer, so the ratios between the configurations are measured in the
+same run.
 """
 
 from __future__ import annotations
@@ -115,6 +117,7 @@ def bench_train(
             authors = MADDPG(env=venv, seed=seed, **authors_cfg.model_kwargs)
             authors.replay_buffer = model.replay_buffer
             authors.set_logger(configure(None, []))  # train() logs; learn() was never called
+            authors.num_timesteps = model.num_timesteps  # past actor_learning_starts, as the model
             authors_update_s = _update_time(authors, max(update_repeats // 3, 5))
 
             # the compact critic input (each shared field once), same buffer, same run
@@ -122,7 +125,16 @@ def bench_train(
             compact = MADDPG(env=venv, seed=seed, **compact_cfg.model_kwargs)
             compact.replay_buffer = model.replay_buffer
             compact.set_logger(configure(None, []))
+            compact.num_timesteps = model.num_timesteps  # past actor_learning_starts, as the model
             compact_update_s = _update_time(compact, update_repeats)
+
+            # heads on one observation trunk shared by the agents (critic_trunk: shared)
+            _, trunk_cfg = _resolved(block, path, {"policy_kwargs.critic_trunk": "shared"}, venv)
+            trunk = MADDPG(env=venv, seed=seed, **trunk_cfg.model_kwargs)
+            trunk.replay_buffer = model.replay_buffer
+            trunk.set_logger(configure(None, []))
+            trunk.num_timesteps = model.num_timesteps  # past actor_learning_starts, as the model
+            trunk_update_s = _update_time(trunk, update_repeats)
             update_s = _update_time(model, update_repeats)  # again, interleaved: the ratio is fair
         venv.close()
     finally:
@@ -139,6 +151,8 @@ def bench_train(
         "act_only_env_steps_per_s": act_sps,
         "compact_critic_update_ms": compact_update_s * 1e3,
         "compact_critic_speedup": update_s / compact_update_s,
+        "shared_trunk_update_ms": trunk_update_s * 1e3,
+        "shared_trunk_speedup": update_s / trunk_update_s,
         "authors_update_ms": authors_update_s * 1e3,
         # their schedule: one update per env step, so env steps/s <= 1 / update time
         "authors_env_steps_per_s_bound": 1.0 / authors_update_s,
@@ -161,6 +175,11 @@ def print_train(r: dict[str, Any]) -> None:
         f"  with the compact critic: {r['compact_critic_update_ms']:.1f} ms "
         f"({r['compact_critic_speedup']:.2f}x faster, same buffer)"
     )
+    if "shared_trunk_update_ms" in r:
+        print(
+            f"  with a shared critic trunk: {r['shared_trunk_update_ms']:.1f} ms "
+            f"({r['shared_trunk_speedup']:.2f}x faster, same buffer)"
+        )
     print(f"  acting only            : {r['act_only_env_steps_per_s']:,.0f} env steps/s")
     print(
         f"  authors' nets (256, batch 256), one update per env step: {r['authors_update_ms']:.1f} ms per update "

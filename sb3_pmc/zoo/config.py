@@ -306,6 +306,8 @@ POLICY_KWARGS: dict[str, Callable[[Any, str], Any]] = {
     "optimizer_kwargs": _plain_mapping,
     "features_extractor": _features_extractor,
     "critic_input": choice("concat", "compact"),
+    # heads on one observation trunk shared by the agents (a departure; SharedTrunkQ)
+    "critic_trunk": choice(None, "shared"),
 }
 
 
