@@ -69,14 +69,21 @@ def test_measures_are_recorded_reused_by_key_and_tabled(tmp_path, monkeypatch):
     _fake_run(work, "online_refine", 1)
     abl = tmp_path / "abl"
     abl.mkdir()
-    curve = {"env_steps": [500, 1000], "detection_rate": [0.1, 0.2], "filter_ll": [1.0, 2.0]}
-    (abl / "default_s1.json").write_text(json.dumps({"curve": curve, "wall_s_this_session": 60.0}))
+    (abl / "default_s1.json").write_text(json.dumps({"wall_s_this_session": 60.0}))
+    from sb3_pmc.zoo.callbacks import write_evaluations
+
+    history = {"timesteps": [500, 1000], "n_episodes": [1, 1], "results": [[1.0], [2.0]], "detection_rate": [[0.1], [0.2]],
+               "closest_distance": [[0.3], [0.2]], "filter_ll": [1.0, 2.0]}  # fmt: skip
+    write_evaluations(work / "logs/default_s1/maddpg/FugitiveEscape-v0-PMC-Heu_1/evaluations.npz", history)
+    curve = {"env_steps": [500, 1000], "detection_rate": [0.1, 0.2], "team_reward": [1.0, 2.0],
+             "closest_distance": [0.3, 0.2], "filter_ll": [1.0, 2.0]}  # fmt: skip
     by_config = oc.measure_all(work, records, abl, [1], CONF, REFERENCE, 1, 100_000, None, progress=False)
     assert list(by_config) == ["default", "online_refine", "heuristic"]
     default = by_config["default"][0]
     # the paper team's filter is the frozen pretrained one: the two LLs are one measurement
     assert default["own_filter_ll"] == pytest.approx(default["frozen_filter_ll"], rel=1e-6)
     assert default["validation_curve"] == curve and by_config["online_refine"][0]["validation_curve"] == {}
+    assert default["train_wall_s"] == 60.0 and by_config["online_refine"][0]["train_wall_s"] is None
     heuristic = by_config["heuristic"][0]
     assert heuristic["own_filter_ll"] is None and np.isfinite(heuristic["frozen_filter_ll"])
     assert sorted(p.name for p in records.iterdir()) == [

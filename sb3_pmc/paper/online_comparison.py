@@ -188,10 +188,13 @@ def measure_all(
 ) -> dict[str, list[dict[str, Any]]]:
     """Measure (or reuse) every finished run of :data:`ROWS` x ``seeds``; config -> records.
 
-    A run's record also carries its validation curve from the ablation's record (when that
-    record is there), for the figure.
+    A run's record also carries its validation curve (from its run folder's
+    ``evaluations.npz``: detection rate and the filter's LL on the validation episodes at
+    every evaluation), for the figure, and its training wall time from the ablation's record.
     """
     from tqdm.auto import tqdm
+
+    from sb3_pmc.paper.table3_records import validation_curve
 
     jobs = [(c, s) for c in ROWS for s in seeds]
     out: dict[str, list[dict[str, Any]]] = {c: [] for c in ROWS}
@@ -217,8 +220,9 @@ def measure_all(
                 **measure_run(model, reference, n_episodes, seed, heuristic_test),
                 "provenance": provenance(),
             }
+            # the run's own evaluations (with the filter's LL on its validation episodes)
+            record["validation_curve"] = validation_curve(model.parent)
             ablation = _ablation_record(ablation_records, config, s)
-            record["validation_curve"] = ablation.get("curve", {}) if ablation else {}
             record["train_wall_s"] = ablation.get("wall_s_this_session") if ablation else None
             write_json(path, record)
         out[config].append(record)
