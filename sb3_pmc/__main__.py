@@ -22,7 +22,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "reproduce": ("sb3_pmc.reproduce", "the paper's Table 3 from scratch"),
     "learning-ablation": ("sb3_pmc.learning_ablation", "which training change helps the learned team"),
     "filter-ahead": ("sb3_pmc.filter_ahead", "filters fitted one step ahead, with Tables 1-2's metrics"),
-    "online-comparison": ("sb3_pmc.online_comparison", "the filter frozen, refined online, from scratch, none"),
+    "online-comparison": (
+        "sb3_pmc.online_comparison",
+        "the filter frozen, refined online, from scratch, none",
+    ),
     "generalisation": ("sb3_pmc.generalisation", "teams on maps and conditions they were not trained on"),
     "bench": ("sb3_pmc.bench", "benchmarks: env, filters, train, threads"),
     "demo": ("sb3_pmc.demo", "the pretrained team beside the heuristic, as a GIF"),

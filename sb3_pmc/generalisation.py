@@ -28,16 +28,21 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--seed", type=int, default=EVAL_SEED, help="first episode seed")
     p.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY:VALUE", help="under every condition")
     p.add_argument("--out", default="results/generalisation", help="writes OUT.{md,csv,json,png}")
+    p.add_argument(
+        "--jobs", type=int, default=1, help="conditions at a time (processes, one torch thread each)"
+    )
     p.add_argument("--no-progress", action="store_true")
     add_num_threads_argument(p)
     args = p.parse_args(argv)
     if args.episodes < 1:
         p.error(f"--episodes must be >= 1, got {args.episodes}")
+    if args.jobs < 1:
+        p.error(f"--jobs must be >= 1, got {args.jobs}")
     try:
         set_num_threads(args.num_threads)
         grid = run_grid(
             args.teams, args.conditions, args.episodes, parse_kwargs(args.env_kwargs), args.seed,
-            progress=not args.no_progress,
+            progress=not args.no_progress, jobs=args.jobs,
         )  # fmt: skip
     except (ValueError, FileNotFoundError, argparse.ArgumentTypeError) as err:
         p.error(str(err))

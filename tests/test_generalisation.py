@@ -42,6 +42,11 @@ def test_the_grid_evaluates_every_team_on_the_same_episodes_of_each_condition():
     assert m.shape == (2, 3) and ((m >= 0) & (m <= 1)).all()
     again = run_grid(["heuristic"], ["detection x2"], 2, {"max_timesteps": 30}, progress=False)
     np.testing.assert_array_equal(detection_matrix(again)[0], m[0, 1:2])  # fixed seeds: the same cell
+    # conditions in worker processes: the same cells, every episode, in the same order
+    parallel = run_grid(["heuristic", "eed"], conds, 2, {"max_timesteps": 30}, progress=False, jobs=2)
+    assert parallel["conditions"] == conds and parallel["cells"] == grid["cells"]
+    with pytest.raises(ValueError, match="jobs must be >= 1"):
+        run_grid(["heuristic"], conds, 1, jobs=0)
 
 
 def test_the_command_writes_the_table_the_csv_and_the_heat_map(tmp_path):

@@ -66,6 +66,15 @@ def condition_kwargs(name: str, base: dict[str, Any] | None = None) -> dict[str,
     return kwargs
 
 
+def _condition_rows(job: tuple[Sequence[str], int, int, dict[str, Any], int]) -> list[dict[str, Any]]:
+    """Every team on one condition's episodes (a worker process's job)."""
+    import torch as th
+
+    teams, n_episodes, seed, env_kwargs, threads = job
+    th.set_num_threads(threads)
+    return evaluate_teams(teams, n_episodes, seed, env_kwargs, progress=False)
+
+
 def run_grid(
     teams: Sequence[str],
     conditions: Sequence[str],
@@ -73,6 +82,7 @@ def run_grid(
     base_env_kwargs: dict[str, Any] | None = None,
     seed: int = EVAL_SEED,
     progress: bool = True,
+    jobs: int = 1,
 ) -> dict[str, Any]:
     """Evaluate every team under every condition; return the grid (per-episode data kept).
 
@@ -81,22 +91,42 @@ def run_grid(
     :param n_episodes: episodes per team and condition.
     :param base_env_kwargs: env arguments under every condition (e.g. a shorter episode).
     :param seed: first episode seed.
+    :param progress: show a progress bar (one step per condition).
+    :param jobs: conditions evaluated at a time, each in its own process with one torch
+        thread (the cells do not depend on it: every condition's episodes are seeded).
     """
+    import multiprocessing as mp
+
+    import torch as th
     from tqdm import tqdm
 
     unknown = [c for c in conditions if c not in CONDITIONS]
     if unknown:
         raise ValueError(f"unknown condition(s) {unknown}; conditions: {', '.join(CONDITIONS)}")
+    if jobs < 1:
+        raise ValueError(f"jobs must be >= 1, got {jobs}")
+    threads = 1 if jobs > 1 else th.get_num_threads()
+    work = [
+        (list(teams), n_episodes, seed, condition_kwargs(c, base_env_kwargs), threads) for c in conditions
+    ]
     cells: dict[str, dict[str, Any]] = {}
     labels: list[str] = []
     with tqdm(total=len(conditions), desc="conditions", unit="condition", disable=not progress) as bar:
-        for cond in conditions:
-            rows = evaluate_teams(
-                teams, n_episodes, seed, condition_kwargs(cond, base_env_kwargs), progress=False
-            )
-            labels = [r["team"] for r in rows]
-            cells[cond] = {r["team"]: {"summary": r["summary"], "episodes": r["episodes"]} for r in rows}
-            bar.update(1)
+        if jobs == 1:
+            results = map(_condition_rows, work)
+            pool = None
+        else:
+            pool = mp.get_context("fork").Pool(min(jobs, len(work)))
+            results = pool.imap(_condition_rows, work)  # in order, computed jobs at a time
+        try:
+            for cond, rows in zip(conditions, results, strict=True):
+                labels = [r["team"] for r in rows]
+                cells[cond] = {r["team"]: {"summary": r["summary"], "episodes": r["episodes"]} for r in rows}
+                bar.update(1)
+        finally:
+            if pool is not None:
+                pool.close()
+                pool.join()
     return {
         "teams": labels,
         "specs": list(teams),
