@@ -13,7 +13,16 @@ import pytest
 from PIL import Image
 
 from fugitive_escape.config import FugitiveConfig
-from sb3_pmc.paper.generalisation import CONDITIONS, condition_kwargs, detection_matrix, run_grid
+from sb3_pmc.common.provenance import provenance
+from sb3_pmc.paper.generalisation import (
+    CONDITIONS,
+    condition_kwargs,
+    detection_matrix,
+    grid_csv,
+    grid_markdown,
+    refusals,
+    run_grid,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -47,6 +56,26 @@ def test_the_grid_evaluates_every_team_on_the_same_episodes_of_each_condition():
     assert parallel["conditions"] == conds and parallel["cells"] == grid["cells"]
     with pytest.raises(ValueError, match="jobs must be >= 1"):
         run_grid(["heuristic"], conds, 1, jobs=0)
+
+
+def test_a_team_that_refuses_a_condition_gets_a_refused_cell_and_the_grid_goes_on():
+    # the filter checkpoint names velocity scale 15; the faster evader's layout has 20
+    conds = ["trained", "faster evader"]
+    # (the default episode length: max_timesteps is part of the layout too)
+    grid = run_grid(["highest-prob:pretrained/pmc_heuristic.pt", "heuristic"], conds, 1, progress=False)
+    team = "PMC(Heu)+Highest-Prob"
+    assert grid["teams"] == [team, "Heuristic"]
+    assert "velocity_scale" in grid["cells"]["faster evader"][team]["refused"]
+    assert (
+        "summary" in grid["cells"]["trained"][team]
+        and "summary" in grid["cells"]["faster evader"]["Heuristic"]
+    )
+    m = detection_matrix(grid)
+    assert np.isnan(m[0, 1]) and np.isfinite(m[0, 0]) and np.isfinite(m[1]).all()
+    assert [(t, c) for t, c, _ in refusals(grid)] == [(team, "faster evader")]
+    md = grid_markdown(grid, provenance())
+    assert f"| {team} | " in md and "| refused |" in md and "Refused cells" in md
+    assert f'"{team}","faster evader",0,nan' in grid_csv(grid, provenance())
 
 
 def test_the_command_writes_the_table_the_csv_and_the_heat_map(tmp_path):

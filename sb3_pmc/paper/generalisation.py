@@ -18,7 +18,11 @@ arguments applied to the default domain:
 
 Outputs: ``<out>.md`` (detection rate mean +- std per team and condition, with provenance),
 ``<out>.csv``, ``<out>.json`` (every episode) and ``<out>.png`` (a heat map of the detection
-rates, each cell annotated).
+rates, each cell annotated). A team that refuses a condition's env (a filter checkpoint
+refuses an observation layout other than its own: the faster evader's velocities are
+normalised by 20, not 15) gets a ``refused`` cell with the reason instead of stopping the
+grid; a learned model's embedded filter is not checked that way and runs with the scale
+it was fitted on.
 """
 
 from __future__ import annotations
@@ -67,12 +71,20 @@ def condition_kwargs(name: str, base: dict[str, Any] | None = None) -> dict[str,
 
 
 def _condition_rows(job: tuple[Sequence[str], int, int, dict[str, Any], int]) -> list[dict[str, Any]]:
-    """Every team on one condition's episodes (a worker process's job)."""
+    """Every team on one condition's episodes (a worker process's job); a team that refuses
+    the condition's env (e.g. a filter checkpoint of another observation layout) gives
+    ``{"refused": reason}`` instead of its episodes."""
     import torch as th
 
     teams, n_episodes, seed, env_kwargs, threads = job
     th.set_num_threads(threads)
-    return evaluate_teams(teams, n_episodes, seed, env_kwargs, progress=False)
+    rows = []
+    for spec in teams:
+        try:
+            rows.append(evaluate_teams([spec], n_episodes, seed, env_kwargs, progress=False)[0])
+        except ValueError as err:
+            rows.append({"spec": spec, "refused": str(err)})
+    return rows
 
 
 def run_grid(
@@ -105,12 +117,17 @@ def run_grid(
         raise ValueError(f"unknown condition(s) {unknown}; conditions: {', '.join(CONDITIONS)}")
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs}")
+    from fugitive_escape.config import FugitiveConfig
+    from sb3_pmc.common.evaluation import resolve_team
+
     threads = 1 if jobs > 1 else th.get_num_threads()
     work = [
         (list(teams), n_episodes, seed, condition_kwargs(c, base_env_kwargs), threads) for c in conditions
     ]
+    # the rows' labels, from the teams as built for the base domain (a bad spec fails here)
+    base = FugitiveConfig.from_kwargs(**(base_env_kwargs or {}))
+    labels = [resolve_team(spec, base, 0)[0] for spec in teams]
     cells: dict[str, dict[str, Any]] = {}
-    labels: list[str] = []
     with tqdm(total=len(conditions), desc="conditions", unit="condition", disable=not progress) as bar:
         if jobs == 1:
             results = map(_condition_rows, work)
@@ -120,8 +137,11 @@ def run_grid(
             results = pool.imap(_condition_rows, work)  # in order, computed jobs at a time
         try:
             for cond, rows in zip(conditions, results, strict=True):
-                labels = [r["team"] for r in rows]
-                cells[cond] = {r["team"]: {"summary": r["summary"], "episodes": r["episodes"]} for r in rows}
+                cells[cond] = {
+                    label: {"refused": r["refused"]} if "refused" in r else
+                    {"summary": r["summary"], "episodes": r["episodes"]}
+                    for label, r in zip(labels, rows, strict=True)
+                }  # fmt: skip
                 bar.update(1)
         finally:
             if pool is not None:
@@ -139,13 +159,25 @@ def run_grid(
 
 
 def detection_matrix(grid: dict[str, Any]) -> np.ndarray:
-    """``(teams, conditions)`` mean detection rates of ``grid``."""
+    """``(teams, conditions)`` mean detection rates of ``grid`` (NaN: a refused cell)."""
+    cells = grid["cells"]
     return np.array(
         [
-            [grid["cells"][c][t]["summary"]["detection_rate_mean"] for c in grid["conditions"]]
+            [cells[c][t]["summary"]["detection_rate_mean"] if "summary" in cells[c][t] else np.nan
+             for c in grid["conditions"]]
             for t in grid["teams"]
         ]
-    )
+    )  # fmt: skip
+
+
+def refusals(grid: dict[str, Any]) -> list[tuple[str, str, str]]:
+    """``(team, condition, reason)`` of every cell whose team refused the condition's env."""
+    return [
+        (t, c, grid["cells"][c][t]["refused"])
+        for t in grid["teams"]
+        for c in grid["conditions"]
+        if "refused" in grid["cells"][c][t]
+    ]
 
 
 def grid_markdown(grid: dict[str, Any], prov: dict[str, str]) -> str:
@@ -169,27 +201,47 @@ def grid_markdown(grid: dict[str, Any], prov: dict[str, str]) -> str:
     for team in grid["teams"]:
         cells = []
         for c in conds:
-            s = grid["cells"][c][team]["summary"]
+            cell = grid["cells"][c][team]
+            if "refused" in cell:
+                cells.append("refused")
+                continue
+            s = cell["summary"]
             cells.append(f"{s['detection_rate_mean']:.2f} ± {s['detection_rate_std']:.2f}")
         lines.append(f"| {team} | " + " | ".join(cells) + " |")
     m = detection_matrix(grid)
     if "trained" in conds and len(conds) > 1:
         k = conds.index("trained")
         others = [i for i in range(len(conds)) if i != k]
-        lines += ["", "Mean over the unseen conditions, and its ratio to the trained condition:", ""]
+        lines += [
+            "",
+            "Mean over the unseen conditions it ran on, and its ratio to the trained condition:",
+            "",
+        ]
         for i, team in enumerate(grid["teams"]):
-            mean = float(m[i, others].mean())
+            ran = [j for j in others if np.isfinite(m[i, j])]
+            if not ran or not np.isfinite(m[i, k]):
+                continue
+            mean = float(m[i, ran].mean())
             ratio = mean / m[i, k] if m[i, k] > 0 else float("nan")
-            lines.append(f"- {team}: {mean:.3f} ({ratio:.2f} x {m[i, k]:.3f})")
+            of = "" if len(ran) == len(others) else f"; {len(ran)} of {len(others)} conditions"
+            lines.append(f"- {team}: {mean:.3f} ({ratio:.2f} x {m[i, k]:.3f}{of})")
+    refused = refusals(grid)
+    if refused:
+        lines += ["", "Refused cells (the team cannot run on that condition's env as it is):", ""]
+        lines += [f"- {t}, {c}: {why}" for t, c, why in refused]
     return "\n".join(lines) + "\n"
 
 
 def grid_csv(grid: dict[str, Any], prov: dict[str, str]) -> str:
-    """One line per (team, condition): mean and std of every metric."""
+    """One line per (team, condition): mean and std of every metric (``nan`` and 0 episodes:
+    a refused cell)."""
     lines = [comment_header(prov).rstrip("\n"), "team,condition,episodes,detection_rate_mean,detection_rate_std,"
              "closest_distance_mean,closest_distance_std,reward_mean,reward_std"]  # fmt: skip
     for team in grid["teams"]:
         for c in grid["conditions"]:
+            if "refused" in grid["cells"][c][team]:
+                lines.append(f'"{team}","{c}",0' + ",nan" * 6)
+                continue
             s = grid["cells"][c][team]["summary"]
             vals = [
                 s[f"{m}_{x}"]
