@@ -111,6 +111,24 @@ def test_the_residual_configs_get_a_figure_of_their_own(tmp_path):
     paths = la.write_outputs(by_config, runs, tmp_path, {"detection_rate": 0.6, "episodes": 5})
     figures = tmp_path / "figures"
     assert figures / "learning_ablation.png" in paths and figures / "learning_ablation_residual.png" in paths
+    assert figures / "learning_ablation_beyond.png" not in paths
+
+
+def test_the_configs_beyond_the_paper_get_a_figure_with_their_baselines(tmp_path, monkeypatch):
+    drawn = {}
+
+    def fake_figure(curves, path, **kwargs):
+        drawn[Path(path).name] = list(curves)
+        return Path(path)
+
+    monkeypatch.setattr("sb3_pmc.paper.figures.learning_curves_figure", fake_figure)
+    runs = la.plan(["default", "lead", "online_refine", "baseobs"], [1], 1000, 2, 5)
+    by_config = {r.config: [_record(r, [0.4, 0.5])] for r in runs}
+    la.write_outputs(by_config, runs, tmp_path, {"detection_rate": 0.6, "episodes": 5})
+    assert drawn == {
+        "learning_ablation.png": ["default", "lead"],
+        "learning_ablation_beyond.png": ["default", "online_refine", "baseobs"],
+    }
 
 
 def test_the_cli_refuses_bad_flags_before_training(capsys, monkeypatch):

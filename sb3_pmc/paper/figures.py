@@ -284,7 +284,8 @@ def learning_curves_figure(
     if not series:
         raise ValueError("learning_curves_figure: no configuration has an evaluation")
     cmap = colormaps["tab10"]
-    fig = _figure((9.0 if len(panels) == 1 else 6.5 * len(panels), 5.0))
+    wide = len(series) > 8 and len(panels) == 1
+    fig = _figure((12.0 if wide else 9.0 if len(panels) == 1 else 6.5 * len(panels), 5.0))
     axes = np.atleast_1d(fig.subplots(1, len(panels)))
     for ax, (key, ylabel) in zip(axes, panels, strict=True):
         for k, (label, seeds) in enumerate(series.items()):
@@ -305,7 +306,10 @@ def learning_curves_figure(
         ax.set_xlabel("env steps")
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize="small")
+        if len(series) > 8 and len(panels) == 1:  # many lines: the legend beside, not on them
+            ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
+        else:
+            ax.legend(loc="best", fontsize="small")
     if len(panels) == 1:
         axes[0].set_title(f"{title} (mean, min..max over seeds)")
     else:

@@ -132,7 +132,16 @@ CONFIGS: dict[str, tuple[str, ...]] = {
 }
 DEFAULT_SEEDS = (11, 12, 13)
 #: the residual actors' configs get a figure of their own (with "lead", what they build on)
-RESIDUAL_CONFIGS = ("lead_residual", "lead_residual_burnin", "lead_residual_anchor")
+RESIDUAL_CONFIGS = (
+    "lead_residual",
+    "lead_residual_burnin",
+    "lead_residual_anchor",
+    "lead_residual_anchor_map_pool",
+)
+#: beyond the paper (online filters, no filter, a distribution of maps) get a third figure,
+#: with the baselines they are read against
+BEYOND_CONFIGS = ("online_refine", "online_scratch", "baseobs", "lead_reward_norm_map_pool")
+BEYOND_BASELINES = ("default", "lead_reward_norm")
 
 
 @dataclass(frozen=True)
@@ -444,10 +453,19 @@ def write_outputs(
     curves = {c: [r["curve"] for r in recs] for c, recs in by_config.items()}
     reference = {f"Heuristic ({heuristic['episodes']} validation episodes)": heuristic["detection_rate"]}
     residual = [c for c in RESIDUAL_CONFIGS if c in curves]
-    groups = {"learning_ablation.png": ("PMC(Heu)+MADDPG", [c for c in curves if c not in RESIDUAL_CONFIGS])}
+    beyond = [c for c in BEYOND_CONFIGS if c in curves]
+    groups = {
+        "learning_ablation.png": (
+            "PMC(Heu)+MADDPG",
+            [c for c in curves if c not in RESIDUAL_CONFIGS and c not in BEYOND_CONFIGS],
+        )
+    }
     if residual:
         both = [c for c in ("lead", *residual) if c in curves]
         groups["learning_ablation_residual.png"] = ("Residual actors", both)
+    if beyond:
+        with_base = [c for c in (*BEYOND_BASELINES, *beyond) if c in curves]
+        groups["learning_ablation_beyond.png"] = ("Online filters, no filter, ten maps", with_base)
     for name, (what, configs) in groups.items():
         if configs:
             paths.append(
