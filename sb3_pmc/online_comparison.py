@@ -19,8 +19,6 @@ from sb3_pmc.paper.online_comparison import ROWS, measure_all, write_outputs
 
 
 def main(argv: list[str] | None = None) -> None:
-    from sb3_pmc.zoo.experiment import DEFAULT_CONF
-
     p = argparse.ArgumentParser(
         prog="python -m sb3_pmc.online_comparison", description=__doc__.splitlines()[0]
     )
@@ -44,7 +42,6 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--reference", type=Path, default=Path(FILTER), help="the frozen pretrained filter")
     p.add_argument("--heuristic-test", type=Path, default=None, help="a heuristic dataset folder (optional)")
     p.add_argument("--out", type=Path, default=Path("results"), help="tables and figure")
-    p.add_argument("-conf", type=Path, default=Path(DEFAULT_CONF), help="YAML config")
     p.add_argument("--no-progress", action="store_true")
     add_num_threads_argument(p)
     args = p.parse_args(argv)
@@ -56,7 +53,7 @@ def main(argv: list[str] | None = None) -> None:
         p.error(f"--heuristic-test: {args.heuristic_test} is not a dataset folder (no metadata.json)")
     set_num_threads(args.num_threads)
     by_config = measure_all(
-        args.work, args.records, args.ablation_records, args.seeds, args.conf, args.reference,
+        args.work, args.records, args.ablation_records, args.seeds, args.reference,
         args.episodes, args.seed, args.heuristic_test, progress=not args.no_progress,
     )  # fmt: skip
     if not by_config:

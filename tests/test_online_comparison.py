@@ -15,11 +15,9 @@ import torch as th
 from sb3_pmc import online_comparison as cli
 from sb3_pmc.filters import load_filter, log_likelihood
 from sb3_pmc.paper import online_comparison as oc
-from sb3_pmc.zoo.experiment import DEFAULT_CONF
 
 PAPER_TEAM = Path("pretrained/paper/FugitiveEscape-v0.zip")
 REFERENCE = Path("pretrained/pmc_heuristic.pt")
-CONF = Path(DEFAULT_CONF)
 
 
 def _fake_run(work: Path, config: str, seed: int, model: Path = PAPER_TEAM, best: bool = True) -> Path:
@@ -34,14 +32,14 @@ def _fake_run(work: Path, config: str, seed: int, model: Path = PAPER_TEAM, best
 
 def test_a_run_is_measured_with_its_best_model_and_an_unfinished_one_is_skipped(tmp_path):
     run = _fake_run(tmp_path, "default", 1)
-    assert oc.run_model(tmp_path, "default", 1, CONF) == run / "best_model.zip"
+    assert oc.run_model(tmp_path, "default", 1) == run / "best_model.zip"
     (run / "best_model.zip").unlink()
-    assert oc.run_model(tmp_path, "default", 1, CONF) == run / "FugitiveEscape-v0-PMC-Heu.zip"
-    assert oc.run_model(tmp_path, "online_refine", 1, CONF) is None
+    assert oc.run_model(tmp_path, "default", 1) == run / "FugitiveEscape-v0-PMC-Heu.zip"
+    assert oc.run_model(tmp_path, "online_refine", 1) is None
     unfinished = tmp_path / "logs" / "baseobs_s1" / "maddpg" / "FugitiveEscape-v0-PMC-Heu_1"
     unfinished.mkdir(parents=True)
     (unfinished / "rl_model_1000_steps.zip").write_bytes(b"")
-    assert oc.run_model(tmp_path, "baseobs", 1, CONF) is None
+    assert oc.run_model(tmp_path, "baseobs", 1) is None
 
 
 def test_the_scorer_sums_each_filters_log_likelihood_of_the_true_position(env):
@@ -77,7 +75,7 @@ def test_measures_are_recorded_reused_by_key_and_tabled(tmp_path, monkeypatch):
     write_evaluations(work / "logs/default_s1/maddpg/FugitiveEscape-v0-PMC-Heu_1/evaluations.npz", history)
     curve = {"env_steps": [500, 1000], "detection_rate": [0.1, 0.2], "team_reward": [1.0, 2.0],
              "closest_distance": [0.3, 0.2], "filter_ll": [1.0, 2.0]}  # fmt: skip
-    by_config = oc.measure_all(work, records, abl, [1], CONF, REFERENCE, 1, 100_000, None, progress=False)
+    by_config = oc.measure_all(work, records, abl, [1], REFERENCE, 1, 100_000, None, progress=False)
     assert list(by_config) == ["default", "online_refine", "heuristic"]
     default = by_config["default"][0]
     # the paper team's filter is the frozen pretrained one: the two LLs are one measurement
@@ -94,7 +92,7 @@ def test_measures_are_recorded_reused_by_key_and_tabled(tmp_path, monkeypatch):
 
     # a second call measures nothing: every record's key matches
     monkeypatch.setattr(oc, "measure_run", lambda *a, **k: pytest.fail("measured again"))
-    again = oc.measure_all(work, records, abl, [1], CONF, REFERENCE, 1, 100_000, None, progress=False)
+    again = oc.measure_all(work, records, abl, [1], REFERENCE, 1, 100_000, None, progress=False)
     assert again == by_config
     # another model in a run folder is measured again, the others are not
     calls = []
@@ -104,7 +102,7 @@ def test_measures_are_recorded_reused_by_key_and_tabled(tmp_path, monkeypatch):
         "pretrained/FugitiveEscape-v0.zip",
         work / "logs/online_refine_s1/maddpg/FugitiveEscape-v0-PMC-Heu_1/best_model.zip",
     )
-    oc.measure_all(work, records, abl, [1], CONF, REFERENCE, 1, 100_000, None, progress=False)
+    oc.measure_all(work, records, abl, [1], REFERENCE, 1, 100_000, None, progress=False)
     assert [Path(c).parts[-4] for c in calls] == ["online_refine_s1"]
 
     paths = oc.write_outputs(by_config, out, 3, None, {"Heuristic (20 validation episodes)": 0.67})

@@ -66,7 +66,7 @@ def _sha256(path: Path) -> str:
     return sha256_of(path)
 
 
-def run_model(work: Path, config: str, seed: int, conf: Path) -> Path | None:
+def run_model(work: Path, config: str, seed: int) -> Path | None:
     """The model the comparison measures for one ablation run (``best_model.zip``, else the
     final one), or ``None`` when the run has not finished."""
     from sb3_pmc.paper import learning_ablation as la
@@ -179,7 +179,6 @@ def measure_all(
     records: Path,
     ablation_records: Path,
     seeds: Sequence[int],
-    conf: Path,
     reference: Path,
     n_episodes: int,
     seed: int,
@@ -200,7 +199,7 @@ def measure_all(
     out: dict[str, list[dict[str, Any]]] = {c: [] for c in ROWS}
     bar = tqdm(jobs, desc="online-filter comparison", unit="run", disable=not progress)
     for config, s in bar:
-        model = run_model(work, config, s, conf)
+        model = run_model(work, config, s)
         if model is None:
             continue
         key = record_key(model, n_episodes, seed, reference, heuristic_test)
