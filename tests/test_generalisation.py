@@ -78,6 +78,22 @@ def test_a_team_that_refuses_a_condition_gets_a_refused_cell_and_the_grid_goes_o
     assert f'"{team}","faster evader",0,nan' in grid_csv(grid, provenance())
 
 
+def test_the_heat_map_labels_an_empty_cell(tmp_path, monkeypatch):
+    from matplotlib.axes import Axes
+
+    from sb3_pmc.paper.figures import heat_map
+
+    written = []
+    real = Axes.text
+    monkeypatch.setattr(
+        Axes, "text", lambda ax, x, y, s, *a, **k: written.append((x, y, s)) or real(ax, x, y, s, *a, **k)
+    )
+    values = np.array([[0.5, np.nan], [0.25, 1.0]])
+    heat_map(values, ["a", "b"], ["c1", "c2"], tmp_path / "h.png", blank_label="refused")
+    assert sorted(written) == [(0, 0, "0.50"), (0, 1, "0.25"), (1, 0, "refused"), (1, 1, "1.00")]
+    assert (tmp_path / "h.png").stat().st_size > 0
+
+
 def test_the_command_writes_the_table_the_csv_and_the_heat_map(tmp_path):
     out = tmp_path / "gen"
     proc = subprocess.run(

@@ -81,6 +81,7 @@ def heat_map(
     path: str | Path,
     title: str = "",
     *,
+    blank_label: str = "",
     dpi: int = DPI,
 ) -> Path:
     """A ``(rows, columns)`` matrix of rates in [0, 1] as an annotated heat map (PNG).
@@ -88,6 +89,7 @@ def heat_map(
     :param values: the matrix (NaN: an empty cell, drawn blank).
     :param rows: a label per row.
     :param columns: a label per column.
+    :param blank_label: written in every empty cell (e.g. ``"refused"``).
     """
     values = np.asarray(values, dtype=float)
     if values.shape != (len(rows), len(columns)):
@@ -102,6 +104,8 @@ def heat_map(
             if np.isfinite(values[i, j]):
                 ink = "black" if values[i, j] > 0.6 else "white"
                 ax.text(j, i, f"{values[i, j]:.2f}", ha="center", va="center", color=ink, fontsize=8)
+            elif blank_label:
+                ax.text(j, i, blank_label, ha="center", va="center", color="0.35", fontsize=7, style="italic")
     fig.colorbar(im, ax=ax, fraction=0.04, pad=0.02)
     if title:
         ax.set_title(title, fontsize=10)

@@ -270,6 +270,7 @@ def write_grid(grid: dict[str, Any], out: str | Path, prov: dict[str, str] | Non
             grid["conditions"],
             out.with_suffix(".png"),
             title="detection rate on conditions the teams were not trained on",
+            blank_label="refused",
         )
     )
     return written
