@@ -123,6 +123,36 @@ def write_json(path: str | Path, data: Any) -> Path:
     return write_text(path, json.dumps(data, indent=2, default=_to_builtin) + "\n")
 
 
+def write_table_files(
+    out: str | Path, stem: str, markdown: str, rows: list[dict[str, Any]], payload: dict[str, Any],
+    prov: dict[str, str],
+) -> list[Path]:  # fmt: skip
+    """``<out>/<stem>.md`` (``markdown``), ``.csv`` (``rows``, a provenance header first) and
+    ``.json`` (``{"provenance": prov, **payload}``), each written atomically.
+
+    :param out: the folder (made if missing).
+    :param stem: the files' name without suffix.
+    :param markdown: the table's markdown.
+    :param rows: one dict per CSV line, the first one's keys as the header.
+    :param payload: the JSON's fields beside ``provenance``.
+    :param prov: :func:`provenance` of the command.
+    """
+    import csv
+    import io
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    return [
+        write_text(out / f"{stem}.md", markdown),
+        write_text(out / f"{stem}.csv", comment_header(prov) + buf.getvalue()),
+        write_json(out / f"{stem}.json", {"provenance": prov, **payload}),
+    ]
+
+
 def _to_builtin(obj: Any) -> Any:
     if hasattr(obj, "tolist"):
         return obj.tolist()

@@ -24,9 +24,7 @@ machine produced it.
 
 from __future__ import annotations
 
-import csv
 import hashlib
-import io
 import json
 import sys
 import time
@@ -38,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from sb3_pmc.common.cli import run_logged
-from sb3_pmc.common.provenance import comment_header, provenance, write_json, write_text
+from sb3_pmc.common.provenance import provenance, write_json, write_table_files
 from sb3_pmc.paper.table3_records import validation_curve
 
 ENV_ID = "FugitiveEscape-v0"
@@ -440,15 +438,8 @@ def write_outputs(
             "",
             "Rows with fewer seeds than planned are unfinished; rerun the command to complete them.",
         ]
-    out.mkdir(parents=True, exist_ok=True)
-    paths = [write_text(out / "learning_ablation.md", "\n".join(lines) + "\n")]
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(rows)
-    paths.append(write_text(out / "learning_ablation.csv", comment_header(prov) + buf.getvalue()))
-    paths.append(
-        write_json(out / "learning_ablation.json", {"provenance": prov, "heuristic": heuristic, "rows": rows})
+    paths = write_table_files(
+        out, "learning_ablation", "\n".join(lines) + "\n", rows, {"heuristic": heuristic, "rows": rows}, prov
     )
     curves = {c: [r["curve"] for r in recs] for c, recs in by_config.items()}
     reference = {f"Heuristic ({heuristic['episodes']} validation episodes)": heuristic["detection_rate"]}

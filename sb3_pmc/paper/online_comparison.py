@@ -31,9 +31,7 @@ saying which command, git revision and machine produced it.
 
 from __future__ import annotations
 
-import csv
 import hashlib
-import io
 import json
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -41,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_pmc.common.provenance import comment_header, provenance, write_json, write_text
+from sb3_pmc.common.provenance import provenance, write_json, write_table_files
 
 #: ablation config -> row label, in table order
 ROWS: dict[str, str] = {
@@ -342,15 +340,8 @@ def write_outputs(
         lines.append(f"- {LABELS[config]}: {per}")
     if any(0 < row["seeds"] < n_seeds for row in rows) or len(rows) < len(LABELS):
         lines += ["", "Rows with fewer seeds than planned (or missing rows) are unfinished runs."]
-    out.mkdir(parents=True, exist_ok=True)
-    paths = [write_text(out / "online_filter.md", "\n".join(lines) + "\n")]
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(rows)
-    paths.append(write_text(out / "online_filter.csv", comment_header(prov) + buf.getvalue()))
-    paths.append(
-        write_json(out / "online_filter.json", {"provenance": prov, "rows": rows, "runs": by_config})
+    paths = write_table_files(
+        out, "online_filter", "\n".join(lines) + "\n", rows, {"rows": rows, "runs": by_config}, prov
     )
     curves = {
         LABELS[c]: [r["validation_curve"] for r in recs if r["validation_curve"]]

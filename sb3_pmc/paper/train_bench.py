@@ -110,31 +110,23 @@ def bench_train(
                 obs, *_ = venv.step(actions)
             act_sps = steps * resolved.n_envs / (time.perf_counter() - t0)
 
+            def variant_update_s(overrides: dict[str, Any], repeats: int) -> float:
+                """One update of the block with ``overrides``, on the model's buffer."""
+                _, cfg = _resolved(block, path, overrides, venv)
+                other = MADDPG(env=venv, seed=seed, **cfg.model_kwargs)
+                other.replay_buffer = model.replay_buffer
+                other.set_logger(configure(None, []))  # train() logs; learn() was never called
+                other.num_timesteps = model.num_timesteps  # past actor_learning_starts, as the model
+                return _update_time(other, repeats)
+
             # the authors' networks and batch, timed per update on the same buffer contents
-            _, authors_cfg = _resolved(
-                block, path, {"policy_kwargs.net_arch": AUTHORS_NETS, "batch_size": 256}, venv
+            authors_update_s = variant_update_s(
+                {"policy_kwargs.net_arch": AUTHORS_NETS, "batch_size": 256}, max(update_repeats // 3, 5)
             )
-            authors = MADDPG(env=venv, seed=seed, **authors_cfg.model_kwargs)
-            authors.replay_buffer = model.replay_buffer
-            authors.set_logger(configure(None, []))  # train() logs; learn() was never called
-            authors.num_timesteps = model.num_timesteps  # past actor_learning_starts, as the model
-            authors_update_s = _update_time(authors, max(update_repeats // 3, 5))
-
-            # the compact critic input (each shared field once), same buffer, same run
-            _, compact_cfg = _resolved(block, path, {"policy_kwargs.critic_input": "compact"}, venv)
-            compact = MADDPG(env=venv, seed=seed, **compact_cfg.model_kwargs)
-            compact.replay_buffer = model.replay_buffer
-            compact.set_logger(configure(None, []))
-            compact.num_timesteps = model.num_timesteps  # past actor_learning_starts, as the model
-            compact_update_s = _update_time(compact, update_repeats)
-
+            # the compact critic input (each shared field once)
+            compact_update_s = variant_update_s({"policy_kwargs.critic_input": "compact"}, update_repeats)
             # heads on one observation trunk shared by the agents (critic_trunk: shared)
-            _, trunk_cfg = _resolved(block, path, {"policy_kwargs.critic_trunk": "shared"}, venv)
-            trunk = MADDPG(env=venv, seed=seed, **trunk_cfg.model_kwargs)
-            trunk.replay_buffer = model.replay_buffer
-            trunk.set_logger(configure(None, []))
-            trunk.num_timesteps = model.num_timesteps  # past actor_learning_starts, as the model
-            trunk_update_s = _update_time(trunk, update_repeats)
+            trunk_update_s = variant_update_s({"policy_kwargs.critic_trunk": "shared"}, update_repeats)
             update_s = _update_time(model, update_repeats)  # again, interleaved: the ratio is fair
         venv.close()
     finally:
