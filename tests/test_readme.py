@@ -84,3 +84,63 @@ def test_readme_names_the_two_setup_commands():
     assert "make demo" in text and "make test" in text
     ci = (README.parent / ".ci" / "run").read_text()
     assert "make test" in ci
+
+
+def test_every_snippet_that_runs_a_network_sets_one_torch_thread():
+    """The README says the snippets call ``torch.set_num_threads(1)``: journey 3 without it
+    took 21 s instead of 7 s here."""
+    for snippet in python_snippets(README.read_text()):
+        if any(name in snippet for name in ("MADDPG", "SAC(", "FilterFeaturesExtractor")):
+            assert "torch.set_num_threads(1)" in snippet, snippet[:300]
+
+
+def _table_rows(text: str, heading: str) -> list[list[str]]:
+    """The cells of the first markdown table after the paragraph that starts with ``heading``."""
+    lines = text[text.index(heading) :].splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("|"))
+    rows = []
+    for line in lines[start + 2 :]:  # past the header and its rule
+        if not line.startswith("|"):
+            break
+        rows.append([c.strip().replace("**", "") for c in line.strip().strip("|").split("|")])
+    return rows
+
+
+def _pm(mean: float, std: float, digits: int) -> str:
+    return f"{mean:.{digits}f} ± {std:.{digits}f}"
+
+
+def test_readme_table3_rounds_the_committed_numbers():
+    """Each Table 3 row of the README reads ``results/table3.json`` rounded once (the README
+    used to print FC(Random)'s 0.1150 as 0.12, a rounding of the rounded 0.115)."""
+    import json
+
+    table = json.loads((ROOT / "results" / "table3.json").read_text())
+    summaries = {row["team"]: row["summary"] for row in table["rows"]}
+    rows = _table_rows(README.read_text(), "**Table 3**")
+    assert len(rows) == len(summaries)
+    for cells in rows:
+        team = cells[0].split(" (")[0]
+        s = summaries[team]
+        assert cells[1] == _pm(s["detection_rate_mean"], s["detection_rate_std"], 2), team
+        seeds = "–" if "seeds" not in s else _pm(s["seed_detection_rate_mean"], s["seed_detection_rate_std"], 3)
+        assert cells[2] == seeds, team
+        assert cells[3] == _pm(s["closest_distance_mean"], s["closest_distance_std"], 3), team
+
+
+def test_readme_learning_ablation_rounds_the_committed_numbers():
+    """Each row of the README's learning-ablation table names its config and reads
+    ``results/learning_ablation.json`` rounded once (``lead_residual``'s final 0.6547 used
+    to be printed 0.66)."""
+    import json
+
+    ablation = json.loads((ROOT / "results" / "learning_ablation.json").read_text())
+    records = {row["config"]: row for row in ablation["rows"]}
+    rows = _table_rows(README.read_text(), "**Learning: what makes the learned team track**")
+    assert rows
+    for cells in rows:
+        config = cells[1].strip("`")
+        r = records[config]
+        assert cells[2] == str(r["seeds"]), config
+        assert cells[3] == _pm(r["final_detection_rate_mean"], r["final_detection_rate_std"], 2), config
+        assert cells[4] == _pm(r["best_detection_rate_mean"], r["best_detection_rate_std"], 2), config
