@@ -5,15 +5,20 @@
   the Table-3 test seeds of :mod:`sb3_pmc.evaluate`); logs ``eval/team_reward``,
   ``eval/detection_rate``, ``eval/closest_distance`` (and ``eval/filter_ll`` with a filter),
   appends to ``evaluations.npz`` and keeps ``best_model.zip`` — the model with the highest
-  mean evaluation *team reward* (the quantity MADDPG maximises). It also evaluates once at
+  mean evaluation *team reward* (the quantity MADDPG maximises), compared like for like
+  (:func:`beats_best`: when ``--resume --eval-episodes`` changed the episode count, on the
+  episodes both evaluations share, the same seeds). It also evaluates once at
   the end of training unless an evaluation fell at or past the run's target (SB3 ends up
   to one rollout past it; ``eval_at_end``), so every finished run has both files.
 - :class:`AtomicCheckpointCallback`: ``rl_model_<env steps>_steps.zip`` every ``save_freq`` env
   steps, written atomically (temp file in the same folder, then ``os.replace``).
 - :class:`EpisodeLogCallback`: one line per finished training episode (copy) in
-  ``progress_episodes.csv`` and TensorBoard ``rollout/team_reward`` /
-  ``rollout/detection_rate`` with the training-episode number as the step, for the curve
-  "team reward vs training episodes".
+  ``progress_episodes.csv`` (episode number and env steps: the curve "team reward vs
+  training episodes") and TensorBoard ``rollout/team_reward`` / ``rollout/detection_rate``
+  (the mean of the episodes that ended at that env step).
+- :class:`TensorBoardStepsCallback`: puts SB3's own scalars on the env-step axis and, on
+  resume, drops the points the killed session wrote past the resumed model
+  (:func:`drop_tensorboard_events_after`).
 - :class:`NoiseDecayCallback`: the ``lin_`` exploration-noise schedule (any of the noises).
 - :class:`EnvStepProgressBarCallback`: a tqdm bar over env steps.
 
@@ -25,9 +30,14 @@ episodes)``. When the episode count changed along the run (``--resume --eval-epi
 the shorter rows are padded at the end with NaN (those arrays are then float: use
 ``np.nanmean``, or the first ``n_episodes[i]`` entries of row ``i``).
 
-TensorBoard steps: SB3's own scalars (``train/*``, ``time/*``) use SB3's ``num_timesteps``
-(agent rows); ``eval/*`` use env steps; ``rollout/team_reward`` and ``rollout/detection_rate``
-use the training-episode number.
+TensorBoard steps: **every scalar's step is the env-step count** (the unit of the YAML and
+the flags), one x-axis for all groups: ``eval/*`` and ``diag/*`` at each evaluation,
+``rollout/*`` at each step where training episodes ended, SB3's own ``train/*`` (the
+online filter's ``train/filter_nll`` included) and ``time/*`` at each log dump (SB3 writes
+its ``num_timesteps``, in agent rows; :class:`EnvStepsTensorBoardFormat` divides it by the
+agents per copy). A resumed run writes to the same TensorBoard folder and goes on from the
+resumed model's env steps: the points a killed session wrote past them are removed first,
+so every tag's steps increase, with no point twice.
 """
 
 from __future__ import annotations
@@ -75,6 +85,21 @@ PER_EPISODE_KEYS: dict[str, type] = {
 }
 
 
+def beats_best(rewards: list[float], best: list[float]) -> bool:
+    """Whether an evaluation's episode team rewards beat the best evaluation's, like for like.
+
+    Evaluation episode ``i`` always has seed :data:`VALIDATION_SEED` + ``i``, so two
+    evaluations of different episode counts (``--resume --eval-episodes``) share their first
+    ``min(len(rewards), len(best))`` episodes: the means compared are over those, never a
+    mean of 2 episodes against one of 4.
+
+    :param rewards: the new evaluation's team rewards, episode by episode.
+    :param best: the best evaluation's.
+    """
+    k = min(len(rewards), len(best))
+    return float(np.mean(rewards[:k])) > float(np.mean(best[:k]))
+
+
 def env_steps_of(model: BaseAlgorithm) -> int:
     """Env steps done by ``model`` (SB3's ``num_timesteps`` counts one row per agent)."""
     return model.num_timesteps // getattr(model, "n_agents", 1)
@@ -100,6 +125,88 @@ def tensorboard_writer(logger: Logger):
         if isinstance(fmt, TensorBoardOutputFormat):
             return fmt.writer
     return None
+
+
+class EnvStepsTensorBoardFormat(TensorBoardOutputFormat):
+    """SB3's TensorBoard output with the step in env steps: SB3's logger dumps at its
+    ``num_timesteps`` (agent rows), which this divides by the agents per env copy.
+
+    :param inner: SB3's TensorBoard output; its ``SummaryWriter`` is reused (no new file).
+    :param n_agents: agents per env copy.
+    """
+
+    def __init__(self, inner: TensorBoardOutputFormat, n_agents: int) -> None:
+        # no super().__init__(): it would open a second SummaryWriter in the same folder
+        self.writer = inner.writer
+        self._is_closed = False
+        self.n_agents = int(n_agents)
+
+    def write(self, key_values: dict[str, Any], key_excluded: dict[str, Any], step: int = 0) -> None:
+        super().write(key_values, key_excluded, step // self.n_agents)
+
+
+def drop_tensorboard_events_after(folder: str | os.PathLike, max_step: int) -> int:
+    """Remove the summaries past ``max_step`` from the event files under ``folder`` (each
+    rewritten atomically; files with none are left as they are): a resumed run then goes on
+    from ``max_step`` without a second point at any step, in any TensorBoard reader.
+
+    :param folder: a TensorBoard run folder (``<tb>/<name>/MADDPG_<n>``).
+    :param max_step: the last step kept.
+    :return: the number of summaries removed.
+    """
+    # local: only a resume reads event files
+    from tensorboard.backend.event_processing.event_file_loader import RawEventFileLoader
+    from tensorboard.compat.proto.event_pb2 import Event
+    from tensorboard.summary.writer.record_writer import RecordWriter
+
+    removed = 0
+    for path in sorted(Path(folder).rglob("events.out.tfevents.*")):
+        # the records as written (the parsing loader would convert them); a file cut by a
+        # kill ends in a partial record, which the loader stops before
+        records = list(RawEventFileLoader(str(path)).Load())
+        events = [Event.FromString(r) for r in records]
+        kept = [
+            r
+            for r, e in zip(records, events, strict=True)
+            if not (e.HasField("summary") and e.step > max_step)
+        ]
+        if len(kept) == len(records):
+            continue
+        removed += len(records) - len(kept)
+
+        def write(f, kept=kept) -> None:
+            writer = RecordWriter(f)
+            for record in kept:
+                writer.write(record)
+
+        atomic_write(path, write)
+    return removed
+
+
+class TensorBoardStepsCallback(BaseCallback):
+    """Every scalar on one x-axis, env steps: SB3's TensorBoard output is replaced by an
+    :class:`EnvStepsTensorBoardFormat` at the start of training; with ``resumed_at``, the
+    points past it (written by a killed session after its last save) are removed first.
+
+    :param resumed_at: the resumed model's env steps (``None``: a new run, nothing removed).
+    """
+
+    def __init__(self, resumed_at: int | None = None) -> None:
+        super().__init__()
+        self.resumed_at = resumed_at
+        #: the summaries removed from the TensorBoard folder at the start
+        self.removed = 0
+
+    def _init_callback(self) -> None:
+        formats = self.model.logger.output_formats
+        for i, fmt in enumerate(formats):
+            if isinstance(fmt, TensorBoardOutputFormat) and not isinstance(fmt, EnvStepsTensorBoardFormat):
+                formats[i] = EnvStepsTensorBoardFormat(fmt, getattr(self.model, "n_agents", 1))
+                if self.resumed_at is not None:
+                    self.removed += drop_tensorboard_events_after(fmt.writer.log_dir, self.resumed_at)
+
+    def _on_step(self) -> bool:
+        return True
 
 
 class _EveryEnvSteps(BaseCallback):
@@ -209,6 +316,9 @@ class DetectionEvalCallback(_EveryEnvSteps):
         self.eval_at_end = eval_at_end
         self.history: dict[str, list] = {}
         self.best_mean_reward = -np.inf
+        #: the team rewards, episode by episode, and the env steps of the best evaluation
+        self.best_rewards: list[float] | None = None
+        self.best_steps: int | None = None
         #: env steps of the newest evaluation (``None`` before the first)
         self.last_eval_steps: int | None = None
 
@@ -218,10 +328,30 @@ class DetectionEvalCallback(_EveryEnvSteps):
         path = self.save_path / "evaluations.npz"
         if path.exists() and not self.history:
             self.history = read_evaluations(path, max_env_steps=env_steps_of(self.model))
-            if self.history.get("results"):
-                self.best_mean_reward = float(np.max([np.mean(r) for r in self.history["results"]]))
+            # the best as the run chose it, evaluation after evaluation (:func:`beats_best`)
+            for steps, rewards in zip(
+                self.history.get("timesteps", []), self.history.get("results", []), strict=True
+            ):
+                if self.best_rewards is None or beats_best(rewards, self.best_rewards):
+                    self._set_best(rewards, int(steps))
             if self.history.get("timesteps"):
                 self.last_eval_steps = int(self.history["timesteps"][-1])
+            if (
+                self.verbose
+                and self.best_rewards is not None
+                and len(self.best_rewards) != self.n_eval_episodes
+            ):
+                k = min(len(self.best_rewards), self.n_eval_episodes)
+                print(
+                    f"best_model.zip: the evaluation at {self.best_steps} env steps had "
+                    f"{len(self.best_rewards)} episodes, these have {self.n_eval_episodes}: compared "
+                    f"on the {k} they share (seeds {self.seed}..{self.seed + k - 1})"
+                )
+
+    def _set_best(self, rewards: list[float], steps: int) -> None:
+        self.best_rewards = [float(r) for r in rewards]
+        self.best_steps = steps
+        self.best_mean_reward = float(np.mean(rewards))
 
     def _on_training_end(self) -> None:
         if not self.eval_at_end:
@@ -299,9 +429,13 @@ class DetectionEvalCallback(_EveryEnvSteps):
         self.last_eval_steps = steps
         write_evaluations(self.save_path / "evaluations.npz", self.history)
 
-        new_best = means["team_reward"] > self.best_mean_reward
+        new_best = self.best_rewards is None or beats_best(rewards, self.best_rewards)
+        compared = ""
+        if self.best_rewards is not None and len(self.best_rewards) != len(rewards):
+            k = min(len(self.best_rewards), len(rewards))
+            compared = f" (compared with the best, at {self.best_steps} env steps, on the first {k} episodes)"
         if new_best:
-            self.best_mean_reward = means["team_reward"]
+            self._set_best(rewards, steps)
             atomic_save_model(self.model, self.save_path / "best_model.zip")
         if self.verbose:
             extra = f", filter LL {filter_ll:.3f}" if filter_ll is not None else ""
@@ -310,6 +444,7 @@ class DetectionEvalCallback(_EveryEnvSteps):
                 f"team reward {means['team_reward']:.3f}, detection rate {means['detection_rate']:.3f}, "
                 f"closest distance {means['closest_distance']:.3f}{extra}"
                 + (" - new best" if new_best else "")
+                + compared
             )
         return means
 
@@ -400,8 +535,9 @@ def evaluate_filter_episodes(
 
 
 class EpisodeLogCallback(BaseCallback):
-    """Per finished training episode: ``rollout/team_reward`` and ``rollout/detection_rate``
-    (TensorBoard step = episode number) and a line in ``progress_episodes.csv``.
+    """Per finished training episode a line in ``progress_episodes.csv``; in TensorBoard,
+    ``rollout/team_reward`` and ``rollout/detection_rate`` at the env step where episodes
+    ended (the mean of the copies' episodes that ended at that step: one point per step).
 
     The team reward is the env's ``episode_metrics["reward"]``: the mean over the episode's
     steps of the team's summed reward.
@@ -430,19 +566,24 @@ class EpisodeLogCallback(BaseCallback):
 
     def _on_step(self) -> bool:
         dones, infos = self.locals["dones"], self.locals["infos"]
-        for row in range(0, len(dones), self.n_agents):
-            if dones[row] and "episode_metrics" in infos[row]:
-                self._log(infos[row]["episode_metrics"])
+        ended = [
+            self._log(infos[row]["episode_metrics"])
+            for row in range(0, len(dones), self.n_agents)
+            if dones[row] and "episode_metrics" in infos[row]
+        ]
+        if ended and self._writer is not None:
+            steps = env_steps_of(self.model)
+            self._writer.add_scalar("rollout/team_reward", float(np.mean([r for r, _ in ended])), steps)
+            self._writer.add_scalar("rollout/detection_rate", float(np.mean([d for _, d in ended])), steps)
         return True
 
-    def _log(self, m: dict[str, Any]) -> None:
+    def _log(self, m: dict[str, Any]) -> tuple[float, float]:
+        """One finished episode: the CSV line and the stdout means; returns its team reward
+        and detection rate."""
         self.episode += 1
         reward, detection = float(m["reward"]), float(m["detection_rate"])
         self.logger.record_mean("rollout/team_reward", reward, exclude=("tensorboard",))
         self.logger.record_mean("rollout/detection_rate", detection, exclude=("tensorboard",))
-        if self._writer is not None:
-            self._writer.add_scalar("rollout/team_reward", reward, self.episode)
-            self._writer.add_scalar("rollout/detection_rate", detection, self.episode)
         self._csv.writerow(
             [
                 self.episode,
@@ -455,6 +596,7 @@ class EpisodeLogCallback(BaseCallback):
             ]
         )
         self._file.flush()
+        return reward, detection
 
     def _on_training_end(self) -> None:
         if self._writer is not None:

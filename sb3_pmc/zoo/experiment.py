@@ -93,6 +93,7 @@ from sb3_pmc.zoo.callbacks import (
     EnvStepProgressBarCallback,
     EpisodeLogCallback,
     NoiseDecayCallback,
+    TensorBoardStepsCallback,
     atomic_save_model,
     atomic_save_replay_buffer,
 )
@@ -689,7 +690,8 @@ class ExperimentManager:
         args, run_dir = self.args, self.run_dir
         start_episode = _truncate_episode_csv(run_dir / EPISODE_CSV, model.env_steps) if not reset else 0
         progress = sys.stderr.isatty() if args.progress is None else args.progress
-        own: list[BaseCallback] = []
+        # one x-axis (env steps); a resumed run first drops what a killed session wrote past it
+        own: list[BaseCallback] = [TensorBoardStepsCallback(None if reset else model.env_steps)]
         if progress:
             own.append(EnvStepProgressBarCallback(resolved.n_timesteps))
         if resolved.noise_schedule is not None:
@@ -724,10 +726,18 @@ class ExperimentManager:
         total = resolved.total_timesteps
         remaining = total - model.num_timesteps if not reset else total
         if remaining <= 0:
+            if not self._unfinished(model, resolved):
+                print(
+                    f"{run_dir} already has {model.env_steps} env steps of {resolved.n_timesteps}; nothing to do"
+                )
+                return run_dir
+            # killed after its last checkpoint (or in its final evaluation): no training left,
+            # but the final evaluation and save a finished run has (learn(0) runs the callbacks' ends)
             print(
-                f"{run_dir} already has {model.env_steps} env steps of {resolved.n_timesteps}; nothing to do"
+                f"{run_dir} has {model.env_steps} env steps of {resolved.n_timesteps} in "
+                f"{self.resume_from.name} but was not finished: finishing it"
             )
-            return run_dir
+            remaining = 0
         log_interval = args.log_interval if args.log_interval > 0 else resolved.n_envs
         try:
             model.learn(
@@ -751,6 +761,22 @@ class ExperimentManager:
         if args.verbose:
             print(f"Saved {path} ({model.env_steps} env steps)")
         return run_dir
+
+    def _unfinished(self, model: MADDPG, resolved: ResolvedConfig) -> bool:
+        """``--resume`` with no training left: whether the run lacks its final save
+        (resumed from a checkpoint, not ``<name>.zip``) or its final evaluation."""
+        if self.resume_from is None:
+            return False
+        if self.resume_from.name != f"{self.name}.zip":
+            return True
+        if self.args.eval_freq <= 0:
+            return False
+        path = self.run_dir / "evaluations.npz"
+        if not path.is_file():
+            return True
+        with np.load(path) as data:
+            steps = data["timesteps"]
+        return len(steps) == 0 or int(steps.max()) < min(resolved.n_timesteps, model.env_steps)
 
 
 def cli(argv: Sequence[str] | None = None) -> None:
