@@ -115,9 +115,35 @@ def test_tensorboard_has_eval_and_per_episode_tags(trained, work):
     assert {"eval/detection_rate", "eval/closest_distance", "eval/team_reward"} <= tags
     assert {"rollout/team_reward", "rollout/detection_rate", "train/critic_loss"} <= tags
     assert "eval/filter_ll" not in tags  # no filter in this variant
-    assert [e.step for e in acc.Scalars("eval/team_reward")] == [120, 240]  # env steps
-    # one point per training episode: 240 env steps / 30 steps per episode
-    assert [e.step for e in acc.Scalars("rollout/team_reward")] == list(range(1, 9))
+    # one x-axis, env steps: evaluations every 120; SB3's dumps and the episodes' ends every
+    # 60 (the 2 copies' 30-step episodes end together)
+    every_60 = [60, 120, 180, 240]
+    assert tensorboard_steps(runs[0]) == {
+        **{
+            f"eval/{k}": [120, 240]
+            for k in ("closest_distance", "detection_rate", "length", "reached_hideout", "team_reward")
+        },
+        **{f"rollout/{k}": every_60 for k in ("detection_rate", "team_reward")},
+        **{f"train/{k}": every_60 for k in ("actor_loss", "critic_loss", "learning_rate")},
+        "time/fps": every_60,
+    }
+    # rollout/*: the mean of the episodes that ended at that step (progress_episodes.csv)
+    with (trained / "progress_episodes.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    for tag, column in (("rollout/team_reward", "team_reward"), ("rollout/detection_rate", "detection_rate")):
+        means = [np.mean([float(r[column]) for r in rows if int(r["env_steps"]) == s]) for s in every_60]
+        np.testing.assert_allclose([e.value for e in acc.Scalars(tag)], means, rtol=1e-5)
+    with np.load(trained / "evaluations.npz") as d:
+        np.testing.assert_allclose(
+            [e.value for e in acc.Scalars("eval/team_reward")], d["results"].mean(axis=1), rtol=1e-6
+        )
+
+
+def tensorboard_steps(folder: Path) -> dict[str, list[int]]:
+    """Each scalar tag of a TensorBoard run folder and its steps, in the order read."""
+    acc = EventAccumulator(str(folder))
+    acc.Reload()
+    return {tag: [e.step for e in acc.Scalars(tag)] for tag in sorted(acc.Tags()["scalars"])}
 
 
 def test_episode_csv_and_evaluations(trained):
@@ -305,6 +331,7 @@ def test_filter_variant_trains_and_logs_the_filter_likelihood(work):
             "net_arch": [8],
             "features_extractor": {"variant": "filter", "filter_checkpoint": str(checkpoint)},
         },
+        "online_filter": {"batch_size": 16},  # train/filter_nll, on the same x-axis
     }
     conf = write_conf(work / "filter.yml", {NAME: block})
     run = train_main(
@@ -323,6 +350,10 @@ def test_filter_variant_trains_and_logs_the_filter_likelihood(work):
     assert {"diag/swap_gap", "diag/median_distance_r100", "diag/losses_per_episode"} <= set(
         acc.Tags()["scalars"]
     )
+    # every scalar, the filter's included, at the env step of the run's one evaluation and dump
+    steps = tensorboard_steps(work / "tb_logs_filter" / NAME / "MADDPG_1")
+    assert {"eval/filter_ll", "train/filter_nll", "train/critic_loss", "rollout/team_reward"} <= set(steps)
+    assert steps == {tag: [60] for tag in steps}
 
 
 # -- the schema ---------------------------------------------------------------------------

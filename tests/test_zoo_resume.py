@@ -14,8 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from stable_baselines3.common.callbacks import BaseCallback
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-from test_zoo import NAME, TINY, train_args, write_conf
+from test_zoo import NAME, TINY, tensorboard_steps, train_args, write_conf
 
 from sb3_pmc.maddpg import MADDPG
 from sb3_pmc.train import ConfigError, build_parser
@@ -212,3 +213,155 @@ def test_evaluations_round_trip_ragged_and_old_files(tmp_path):
     write_evaluations(tmp_path / "again.npz", old)
     with np.load(tmp_path / "again.npz") as d:
         assert d["ep_lengths"].dtype.kind == "i" and d["results"].dtype.kind == "f"
+
+
+# -- what a resume continues: TensorBoard, the final save, the best model ------------------
+class Killed(Exception):
+    """A crash in the middle of training (the process dies: no final save, no evaluation)."""
+
+
+class KillAt(BaseCallback):
+    """Raise :class:`Killed` once the run reaches ``env_steps``, after the built-in callbacks
+    (a checkpoint due at that step is written first)."""
+
+    def __init__(self, env_steps: int) -> None:
+        super().__init__()
+        self.env_steps = env_steps
+
+    def _on_step(self) -> bool:
+        if self.model.env_steps >= self.env_steps:
+            raise Killed
+        return True
+
+
+def kill_at(env_steps: int, args: list[str]) -> None:
+    with pytest.raises(Killed):
+        train_main(args, callbacks=[KillAt(env_steps)])
+
+
+@pytest.mark.filterwarnings("ignore:no replay buffer saved")
+def test_a_resumed_run_goes_on_in_tensorboard_without_a_second_point_at_any_step(tmp_path):
+    """Killed at 200 env steps, its last checkpoint at 120: the killed session's points past
+    120 (evaluation, episodes and SB3's dump at 180) are replaced by the resumed session's,
+    on one x-axis (env steps), each step once."""
+    write_conf(tmp_path / "tiny.yml", {NAME: {**TINY, "n_timesteps": 240}})
+    args = train_args(tmp_path, "--eval-freq", "60", "--save-freq", "120", "--eval-episodes", "1")
+    kill_at(200, args)
+    run, tb = tmp_path / "logs" / "maddpg" / f"{NAME}_1", tmp_path / "tb_logs" / NAME / "MADDPG_1"
+    assert steps_of(run) == [120] and not (run / f"{NAME}.zip").exists()
+    assert tensorboard_steps(tb)["eval/team_reward"] == [60, 120, 180]
+    checkpoint_updates = MADDPG.load(run / "rl_model_120_steps.zip")._n_updates
+
+    train_main(["--resume", "-f", str(tmp_path / "logs"), "--env", NAME])
+    assert [p.name for p in (tb.parent).iterdir()] == ["MADDPG_1"]  # the run's folder, reused
+    steps = tensorboard_steps(tb)
+    assert steps["eval/team_reward"] == [60, 120, 180, 240]  # 180 once: the resumed session's
+    assert {"rollout/team_reward", "train/critic_loss", "time/fps"} <= set(steps)
+    assert steps == {tag: [60, 120, 180, 240] for tag in steps}
+    # the points at 180 and 240 are the resumed session's: its evaluations, its losses
+    acc = EventAccumulator(str(tb))
+    acc.Reload()
+    with np.load(run / "evaluations.npz") as d:
+        np.testing.assert_array_equal(d["timesteps"], [60, 120, 180, 240])
+        np.testing.assert_allclose(
+            [e.value for e in acc.Scalars("eval/team_reward")], d["results"][:, 0], rtol=1e-6
+        )
+    # SB3's update counter goes on from the checkpoint's: with no buffer saved, updates
+    # start learning_starts (30) env steps after 120; then one per rollout of 8 env steps,
+    # the 12 ending at 152, 160, ..., 240
+    assert MADDPG.load(run / f"{NAME}.zip")._n_updates == checkpoint_updates + 12
+
+
+@pytest.mark.parametrize(
+    ("eval_freq", "evaluations"),
+    [
+        ("100", [100, 200, 240]),  # the final evaluation was due: done by the resume
+        ("120", [120, 240]),  # one at the end already: not repeated
+    ],
+)
+def test_resume_finishes_a_run_killed_after_its_last_checkpoint(tmp_path, capsys, eval_freq, evaluations):
+    """Killed right after the checkpoint at the run's last step, before the final
+    evaluation and save: ``--resume`` has no step to train but writes ``<env>.zip`` (and the
+    final evaluation a finished run has), then has nothing left to do."""
+    write_conf(tmp_path / "tiny.yml", {NAME: {**TINY, "n_timesteps": 240}})
+    args = train_args(tmp_path, "--eval-freq", eval_freq, "--save-freq", "120", "--eval-episodes", "1")
+    kill_at(240, [*args, "--save-replay-buffer"])
+    run = tmp_path / "logs" / "maddpg" / f"{NAME}_1"
+    assert steps_of(run) == [120, 240] and not (run / f"{NAME}.zip").exists()
+    capsys.readouterr()
+
+    resume = ["--resume", "-f", str(tmp_path / "logs"), "--env", NAME]
+    train_main(resume)
+    assert capsys.readouterr().out.splitlines() == [
+        f"Resuming {run} from {run / 'rl_model_240_steps.zip'} (240 env steps)",
+        f"{run} has 240 env steps of 240 in rl_model_240_steps.zip but was not finished: finishing it",
+    ]
+    final = MADDPG.load(run / f"{NAME}.zip")
+    assert final.env_steps == 240
+    assert final._n_updates == MADDPG.load(run / "rl_model_240_steps.zip")._n_updates  # nothing trained
+    assert (run / "replay_buffer.pkl").is_file()  # --save-replay-buffer restored
+    with np.load(run / "evaluations.npz") as d:
+        np.testing.assert_array_equal(d["timesteps"], evaluations)
+    best = MADDPG.load(run / "best_model.zip").env_steps
+    assert best in evaluations
+    steps = tensorboard_steps(tmp_path / "tb_logs" / NAME / "MADDPG_1")
+    assert steps["eval/team_reward"] == evaluations
+
+    train_main(resume)  # finished now
+    assert (
+        capsys.readouterr().out.splitlines()[-1] == f"{run} already has 240 env steps of 240; nothing to do"
+    )
+    with np.load(run / "evaluations.npz") as d:
+        np.testing.assert_array_equal(d["timesteps"], evaluations)
+
+
+#: the fake evaluation's team rewards by env steps, episode by episode (seed 200 000 + i)
+FAKE_REWARDS = {
+    60: [1.0],
+    120: [0.5],
+    180: [1.2, -3.0, -3.0],  # beats 60's on its episode; its mean (-1.6) is below 60's 1.0
+    240: [1.1, -2.0, -2.0],  # beats 180 on the same 3 episodes (-0.97 > -1.6)
+    300: [1.05],  # above 60's 1.0, below 240's 1.1 on the same episode
+}
+
+
+@pytest.mark.filterwarnings("ignore:no replay buffer saved")
+def test_best_model_compares_evaluations_like_for_like_across_eval_episodes(tmp_path, capsys, monkeypatch):
+    """``--resume --eval-episodes 3`` after a run of 1, then back to 1: a new evaluation is
+    the best when it beats the best on the episodes both have (the same seeds), never a
+    mean of 3 episodes against one of 1."""
+    import sb3_pmc.zoo.callbacks as callbacks
+
+    def fake_episodes(model, n_episodes, seed, env_kwargs, **kwargs):
+        rewards = FAKE_REWARDS[model.env_steps]
+        assert seed == callbacks.VALIDATION_SEED and n_episodes == len(rewards)
+        metrics = {"detection_rate": 0.0, "closest_distance": 0.5, "length": 30, "reached_hideout": False}
+        return [{"reward": r, **metrics} for r in rewards]
+
+    monkeypatch.setattr(callbacks, "evaluate_policy_episodes", fake_episodes)
+    write_conf(tmp_path / "tiny.yml", {NAME: {**TINY, "n_timesteps": 120}})
+    run = train_main(train_args(tmp_path, "--eval-freq", "60", "--save-freq", "60", "--eval-episodes", "1"))
+    resume = ["--resume", "-f", str(tmp_path / "logs"), "--env", NAME, "--verbose", "1"]
+
+    def best() -> int:
+        return MADDPG.load(run / "best_model.zip").env_steps
+
+    assert best() == 60
+    capsys.readouterr()
+    train_main([*resume, "-n", "240", "--eval-episodes", "3"])
+    assert best() == 240
+    out = capsys.readouterr().out.splitlines()
+    assert (
+        "best_model.zip: the evaluation at 60 env steps had 1 episodes, these have 3: compared "
+        "on the 1 they share (seeds 200000..200000)"
+    ) in out
+    assert [line.partition(": ")[2] for line in out if line.startswith("Eval at")] == [
+        "team reward -1.600, detection rate 0.000, closest distance 0.500 - new best (compared with "
+        "the best, at 60 env steps, on the first 1 episodes)",
+        "team reward -0.967, detection rate 0.000, closest distance 0.500 - new best",
+    ]
+    train_main([*resume, "-n", "300"])  # --eval-episodes 1 again (args.yml)
+    assert best() == 240  # 1.05 < 1.1 on the episode both have
+    with np.load(run / "evaluations.npz") as d:
+        np.testing.assert_array_equal(d["timesteps"], [60, 120, 180, 240, 300])
+        np.testing.assert_array_equal(d["n_episodes"], [1, 1, 3, 3, 1])
