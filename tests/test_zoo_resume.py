@@ -365,3 +365,43 @@ def test_best_model_compares_evaluations_like_for_like_across_eval_episodes(tmp_
     with np.load(run / "evaluations.npz") as d:
         np.testing.assert_array_equal(d["timesteps"], [60, 120, 180, 240, 300])
         np.testing.assert_array_equal(d["n_episodes"], [1, 1, 3, 3, 1])
+
+
+def test_dropping_tensorboard_points_spares_older_files_and_reads_a_cut_file(tmp_path):
+    """The points past the step go from the files opened since the run started; another
+    run's older file in the same folder is left byte for byte; a file cut mid-record by a
+    kill loses the partial record only."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    from sb3_pmc.zoo.callbacks import drop_tensorboard_events_after
+
+    older = SummaryWriter(str(tmp_path))
+    for step in (10, 20, 30):
+        older.add_scalar("eval/team_reward", step / 10, step)
+    older.close()
+    (older_file,) = tmp_path.iterdir()
+    older_bytes = older_file.read_bytes()
+    time.sleep(0.01)
+    since = time.time()
+    time.sleep(0.01)
+    mine = SummaryWriter(str(tmp_path), filename_suffix=".mine")
+    for step in (10, 20, 30, 40):
+        mine.add_scalar("eval/team_reward", -step / 10, step)
+        mine.add_scalar("train/critic_loss", step, step)
+    mine.close()
+    (mine_file,) = tmp_path.glob("*.mine")
+    data = mine_file.read_bytes()
+    mine_file.write_bytes(data[:-5])  # the last record (critic_loss at 40) cut by a kill
+
+    assert drop_tensorboard_events_after(tmp_path, 20, since=since) == 3  # 30, 30, 40
+    assert older_file.read_bytes() == older_bytes
+    acc = EventAccumulator(str(mine_file))
+    acc.Reload()
+    assert [(e.step, e.value) for e in acc.Scalars("eval/team_reward")] == [(10, -1.0), (20, -2.0)]
+    assert [(e.step, e.value) for e in acc.Scalars("train/critic_loss")] == [(10, 10.0), (20, 20.0)]
+    assert drop_tensorboard_events_after(tmp_path, 20, since=since) == 0  # nothing left past 20
+    # without since: every file (older's 20 and 30, mine's two points at 20)
+    assert drop_tensorboard_events_after(tmp_path, 10) == 4
+    acc = EventAccumulator(str(older_file))
+    acc.Reload()
+    assert [(e.step, e.value) for e in acc.Scalars("eval/team_reward")] == [(10, 1.0)]

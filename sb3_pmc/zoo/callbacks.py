@@ -145,13 +145,18 @@ class EnvStepsTensorBoardFormat(TensorBoardOutputFormat):
         super().write(key_values, key_excluded, step // self.n_agents)
 
 
-def drop_tensorboard_events_after(folder: str | os.PathLike, max_step: int) -> int:
+def drop_tensorboard_events_after(
+    folder: str | os.PathLike, max_step: int, since: float | None = None
+) -> int:
     """Remove the summaries past ``max_step`` from the event files under ``folder`` (each
     rewritten atomically; files with none are left as they are): a resumed run then goes on
     from ``max_step`` without a second point at any step, in any TensorBoard reader.
 
     :param folder: a TensorBoard run folder (``<tb>/<name>/MADDPG_<n>``).
     :param max_step: the last step kept.
+    :param since: only files opened at or after this time (``time.time()``; their first
+        record's wall time): SB3 picks the newest ``MADDPG_<n>`` folder, which is another
+        run's when the resumed one had none there, and that run's points are left alone.
     :return: the number of summaries removed.
     """
     # local: only a resume reads event files
@@ -165,6 +170,8 @@ def drop_tensorboard_events_after(folder: str | os.PathLike, max_step: int) -> i
         # kill ends in a partial record, which the loader stops before
         records = list(RawEventFileLoader(str(path)).Load())
         events = [Event.FromString(r) for r in records]
+        if since is not None and (not events or events[0].wall_time < since):
+            continue
         kept = [
             r
             for r, e in zip(records, events, strict=True)
@@ -189,11 +196,14 @@ class TensorBoardStepsCallback(BaseCallback):
     points past it (written by a killed session after its last save) are removed first.
 
     :param resumed_at: the resumed model's env steps (``None``: a new run, nothing removed).
+    :param since: the run's start (``time.time()``): event files opened before it belong to
+        another run and are left as they are (see :func:`drop_tensorboard_events_after`).
     """
 
-    def __init__(self, resumed_at: int | None = None) -> None:
+    def __init__(self, resumed_at: int | None = None, since: float | None = None) -> None:
         super().__init__()
         self.resumed_at = resumed_at
+        self.since = since
         #: the summaries removed from the TensorBoard folder at the start
         self.removed = 0
 
@@ -203,7 +213,9 @@ class TensorBoardStepsCallback(BaseCallback):
             if isinstance(fmt, TensorBoardOutputFormat) and not isinstance(fmt, EnvStepsTensorBoardFormat):
                 formats[i] = EnvStepsTensorBoardFormat(fmt, getattr(self.model, "n_agents", 1))
                 if self.resumed_at is not None:
-                    self.removed += drop_tensorboard_events_after(fmt.writer.log_dir, self.resumed_at)
+                    self.removed += drop_tensorboard_events_after(
+                        fmt.writer.log_dir, self.resumed_at, self.since
+                    )
 
     def _on_step(self) -> bool:
         return True

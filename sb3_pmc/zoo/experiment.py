@@ -53,6 +53,15 @@ model, with the run's own flags:
 - ``-n`` sets a new target (env steps in all) for this session: a longer run goes on past
   the original one (``config.yml`` keeps the original target); not given, the target of
   ``config.yml``.
+- a run killed after its last checkpoint but before its final save (or in its final
+  evaluation) has no step left to train: ``--resume`` finishes it (the final evaluation
+  if one is due, ``<name>.zip``, the replay buffer with ``--save-replay-buffer``); only a
+  finished run gets "nothing to do".
+- TensorBoard: the same ``MADDPG_<n>`` folder, every scalar on env steps; the points a
+  killed session wrote past the resumed model are removed first, so each tag goes on from
+  there with no step twice (:class:`sb3_pmc.zoo.callbacks.TensorBoardStepsCallback`).
+  ``best_model.zip`` stays the best like for like across a change of ``--eval-episodes``
+  (:func:`sb3_pmc.zoo.callbacks.beats_best`).
 
 Numeric flags given with values outside their range (``-n 0``, ``--eval-freq 0``,
 ``--n-envs 0``, ...) stop the run at start-up with the rule named; ``-1`` means "never" for
@@ -690,8 +699,10 @@ class ExperimentManager:
         args, run_dir = self.args, self.run_dir
         start_episode = _truncate_episode_csv(run_dir / EPISODE_CSV, model.env_steps) if not reset else 0
         progress = sys.stderr.isatty() if args.progress is None else args.progress
-        # one x-axis (env steps); a resumed run first drops what a killed session wrote past it
-        own: list[BaseCallback] = [TensorBoardStepsCallback(None if reset else model.env_steps)]
+        # one x-axis (env steps); a resumed run first drops what a killed session wrote past
+        # it, in the event files written since the run started (its config.yml)
+        started = (self.params_dir / "config.yml").stat().st_mtime if not reset else None
+        own: list[BaseCallback] = [TensorBoardStepsCallback(None if reset else model.env_steps, started)]
         if progress:
             own.append(EnvStepProgressBarCallback(resolved.n_timesteps))
         if resolved.noise_schedule is not None:
