@@ -86,6 +86,11 @@ def test_a_killed_run_resumes_with_its_own_flags(tmp_path):
     acc = EventAccumulator(str(tb / NAME / "MADDPG_1"))
     acc.Reload()
     assert [e.step for e in acc.Scalars("eval/team_reward")][-1] == 960
+    # whatever the killed process wrote past its checkpoint is gone: every tag's env steps
+    # increase, each once; the evaluations' are those of evaluations.npz
+    steps = tensorboard_steps(tb / NAME / "MADDPG_1")
+    assert steps["eval/team_reward"] == list(range(120, 961, 120))
+    assert {tag: sorted(set(s)) for tag, s in steps.items()} == steps
 
 
 @pytest.mark.filterwarnings("ignore:no replay buffer saved")
