@@ -35,7 +35,7 @@ the flags), one x-axis for all groups: ``eval/*`` and ``diag/*`` at each evaluat
 ``rollout/*`` at each step where training episodes ended, SB3's own ``train/*`` (the
 online filter's ``train/filter_nll`` included) and ``time/*`` at each log dump (SB3 writes
 its ``num_timesteps``, in agent rows; :class:`EnvStepsTensorBoardFormat` divides it by the
-agents per copy). A resumed run writes to the same TensorBoard folder and goes on from the
+agents per copy; the value of ``time/fps`` stays SB3's, agent rows per second). A resumed run writes to the same TensorBoard folder and goes on from the
 resumed model's env steps: the points a killed session wrote past them are removed first,
 so every tag's steps increase, with no point twice.
 """
