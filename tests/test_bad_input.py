@@ -141,7 +141,7 @@ def test_invalid_arguments_fail_at_construction_naming_the_argument(kwargs, name
 
 def test_invalid_render_mode():
     with pytest.raises(ValueError, match="render_mode"):
-        fugitive_escape.parallel_env(render_mode="human")
+        fugitive_escape.parallel_env(render_mode="ansi")  # "human" is offered (a window)
 
 
 # -- configs: the training and the filter-fitting YAML follow one schema (sb3_pmc.zoo.schema) --

@@ -137,3 +137,40 @@ def test_info_arrays_shared_between_agents_are_read_only(env):
     with pytest.raises(ValueError, match="read-only"):
         infos["party_0"]["evader_position"][0] = -1.0
     np.testing.assert_array_equal(infos["party_1"]["evader_position"], env.world.evader.position)
+
+
+def test_pettingzoo_render_test_passes_with_human_and_rgb_array():
+    import matplotlib
+    import matplotlib.pyplot as plt
+    from pettingzoo.test import render_test
+
+    matplotlib.use("Agg")  # the window is drawn off screen (no display needed)
+    before = set(plt.get_fignums())
+    assert fugitive_escape_v0.FugitiveEscapeEnv.metadata["render_modes"] == ["human", "rgb_array"]
+    render_test(lambda render_mode=None: fugitive_escape_v0.env(render_mode=render_mode))
+    assert set(plt.get_fignums()) == before  # render_test's close() closed the window
+
+
+def test_human_window_shows_the_rgb_array_frame_at_every_step():
+    import matplotlib
+    import matplotlib.pyplot as plt
+
+    matplotlib.use("Agg")
+    before = set(plt.get_fignums())
+    human = fugitive_escape.parallel_env(render_mode="human", max_timesteps=5)
+    rgb = fugitive_escape.parallel_env(render_mode="rgb_array", max_timesteps=5)
+    human.reset(seed=3)
+    rgb.reset(seed=3)
+    np.testing.assert_array_equal(human.window.frame, rgb.render())  # reset drew the window
+    assert human.window.figure.canvas.get_width_height() == (512, 512)  # pixel for pixel
+    rng = np.random.default_rng(0)
+    while human.agents:
+        actions = random_actions(human, rng)
+        human.step(actions)
+        rgb.step(actions)
+        np.testing.assert_array_equal(human.window.frame, rgb.render())  # step drew it
+    assert human.render() is None
+    clone = pickle.loads(pickle.dumps(human))  # the window is not copied
+    assert clone.window is None
+    human.close()
+    assert human.window is None and set(plt.get_fignums()) == before

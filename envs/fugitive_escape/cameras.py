@@ -15,12 +15,16 @@ from fugitive_escape.config import FugitiveConfig
 
 
 def camera_net(config: FugitiveConfig) -> np.ndarray:
-    """``(m, 2)`` cells of the L-shaped camera net (corner camera once)."""
+    """``(m, 2)`` cells of the L-shaped camera net (corner camera once).
+
+    Every coordinate is inside the map: :class:`FugitiveConfig` refuses a net outside it
+    (it used to be clipped onto the edge here, silently).
+    """
     along = np.arange(config.camera_net_start, config.camera_net_end + 1, config.camera_net_spacing)
     leg_ns = np.stack([np.full_like(along, config.camera_net_x), along], axis=1)
     leg_ew = np.stack([along, np.full_like(along, config.camera_net_y)], axis=1)
     cams = np.unique(np.concatenate([leg_ns, leg_ew]), axis=0)
-    return np.clip(cams, 0, config.map_size - 1).astype(np.float64)
+    return cams.astype(np.float64)
 
 
 def place_cameras(

@@ -4,14 +4,19 @@ The defaults are the figures of ``shared/spec/fugitive_escape.md`` (the publishe
 defaults, or the project's documented choices where that code was buggy or silent). Every
 field is a constructor argument of the environment, so ``parallel_env(detection_factor=7.0)``
 reproduces the paper's "high" detection setting. Invalid values fail at construction with a
-``ValueError`` that names the argument.
+``ValueError`` that names the argument (a camera-net coordinate outside the map too, with
+the map's size). Numpy scalars are accepted where a Python number is (``np.int64(3)`` for an
+int field) and stored as the Python type.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from dataclasses import dataclass, fields
+
+import numpy as np
 
 Point = tuple[int, int]
 
@@ -146,11 +151,9 @@ class FugitiveConfig:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            _check_type(f.name, getattr(self, f.name), f.type)
-            if f.type == "tuple[int, ...]":  # lists from YAML become hashable tuples
-                object.__setattr__(self, f.name, tuple(getattr(self, f.name)))
-            elif f.type.startswith("tuple"):
-                object.__setattr__(self, f.name, tuple(tuple(p) for p in getattr(self, f.name)))
+            # numpy scalars (np.int64(3), np.float32(4.0), np.bool_) are stored as the Python
+            # type, so configs compare, hash and serialise the same whatever built them
+            object.__setattr__(self, f.name, _check_type(f.name, getattr(self, f.name), f.type))
         positive = [
             "map_size",
             "terrain_feature_scale",
@@ -233,6 +236,13 @@ class FugitiveConfig:
             raise ValueError("evasion_min_tracked must be <= evasion_window")
         if self.give_up_min_tracked > self.give_up_window:
             raise ValueError("give_up_min_tracked must be <= give_up_window")
+        for name in ("camera_net_x", "camera_net_y", "camera_net_start", "camera_net_end"):
+            # refused rather than clipped: a clipped net is not the net that was asked for
+            if not 0 <= getattr(self, name) < self.map_size:
+                raise ValueError(
+                    f"{name}={getattr(self, name)} is outside the {self.map_size}-cell map "
+                    f"(camera coordinates must be in [0, {self.map_size - 1}])"
+                )
         if self.camera_net_end < self.camera_net_start:
             raise ValueError("camera_net_end must be >= camera_net_start")
 
@@ -268,27 +278,45 @@ class FugitiveConfig:
         return cls(**kwargs)
 
 
-def _check_type(name: str, value, annotation: str) -> None:
-    """Reject values of the wrong kind with a message naming the argument."""
+def _is_int(value) -> bool:
+    """A Python or numpy integer, not a bool."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool | np.bool_)
+
+
+def _check_type(name: str, value, annotation: str):
+    """``value`` as the field's Python type, or a ValueError naming the argument.
+
+    Ints take any integral number (``int``, ``np.int64``, ...), floats any finite real one
+    (``np.float32`` too; a Python int is kept as it is), bools ``bool`` or ``np.bool_``; sequences from YAML or numpy
+    become tuples of Python ints.
+    """
     if annotation == "int":
-        if isinstance(value, bool) or not isinstance(value, int):
+        if not _is_int(value):
             raise ValueError(f"{name} must be an int, got {value!r}")
-    elif annotation == "float":
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-            raise ValueError(f"{name} must be a finite number, got {value!r}")
-    elif annotation == "bool":
-        if not isinstance(value, bool):
-            raise ValueError(f"{name} must be a bool, got {value!r}")
-    elif annotation == "tuple[int, ...]":
-        if not isinstance(value, tuple | list) or not all(
-            isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in value
+        return int(value)
+    if annotation == "float":
+        if (
+            isinstance(value, bool | np.bool_)
+            or not isinstance(value, numbers.Real)
+            or not math.isfinite(value)
         ):
+            raise ValueError(f"{name} must be a finite number, got {value!r}")
+        # a Python int stays as given (configs written to JSON keep their text); numpy's
+        # scalars become float
+        return float(value) if isinstance(value, np.generic) else value
+    if annotation == "bool":
+        if not isinstance(value, bool | np.bool_):
+            raise ValueError(f"{name} must be a bool, got {value!r}")
+        return bool(value)
+    if annotation == "tuple[int, ...]":
+        if not isinstance(value, tuple | list | np.ndarray) or not all(_is_int(v) and v >= 0 for v in value):
             raise ValueError(f"{name} must be a sequence of ints >= 0, got {value!r}")
-    elif annotation.startswith("tuple"):
-        if not isinstance(value, tuple | list):
+        return tuple(int(v) for v in value)
+    if annotation.startswith("tuple"):
+        if not isinstance(value, tuple | list | np.ndarray):
             raise ValueError(f"{name} must be a sequence of (x, y) points, got {value!r}")
         for p in value:
-            if not isinstance(p, tuple | list) or not all(
-                isinstance(c, int) and not isinstance(c, bool) for c in p
-            ):
+            if not isinstance(p, tuple | list | np.ndarray) or not all(_is_int(c) for c in p):
                 raise ValueError(f"{name} must hold integer (x, y) points, got {p!r}")
+        return tuple(tuple(int(c) for c in p) for p in value)
+    return value

@@ -36,13 +36,15 @@ class FugitiveEscapeEnv(ParallelEnv):
     """A search team (search parties, helicopters; cameras are static) tracks a scripted
     evader on a 2428 x 2428 map with sparse detections.
 
-    :param render_mode: ``None`` or ``"rgb_array"``.
+    :param render_mode: ``None``, ``"rgb_array"`` (:meth:`render` returns the frame) or
+        ``"human"`` (every ``reset`` and ``step`` draws the same frame in a matplotlib window,
+        :class:`fugitive_escape.render.Window`; :meth:`render` redraws it and returns ``None``).
     :param kwargs: any field of :class:`fugitive_escape.config.FugitiveConfig`.
     """
 
     metadata = {
         "name": "fugitive_escape_v0",
-        "render_modes": ["rgb_array"],
+        "render_modes": ["human", "rgb_array"],
         "render_fps": 10,
         "is_parallelizable": True,
     }
@@ -71,6 +73,12 @@ class FugitiveEscapeEnv(ParallelEnv):
         self._np_random_seed: int | None = None
         self._started = False
         self.trail: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=TRAIL_LENGTH)
+        self.window: Any = None  # render_mode="human": the Window, opened by the first frame
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["window"] = None  # a copy opens its own window
+        return state
 
     # -- spaces --------------------------------------------------------------------------
     @functools.cache  # noqa: B019 (PettingZoo's documented pattern)
@@ -124,6 +132,8 @@ class FugitiveEscapeEnv(ParallelEnv):
         self._record_trail()
         obs = self.world.observations()
         infos = self._infos(final=False)
+        if self.render_mode == "human":
+            self.render()
         return {a: obs[i] for i, a in enumerate(self.agents)}, infos
 
     def step(self, actions: Mapping[str, Any]):
@@ -157,6 +167,8 @@ class FugitiveEscapeEnv(ParallelEnv):
         infos = self._infos(final=done)
         if done:
             self.agents = []
+        if self.render_mode == "human":
+            self.render()
         return observations, rewards, terminations, truncations, infos
 
     def _action_array(self, actions: Mapping[str, Any]) -> np.ndarray:
@@ -205,18 +217,28 @@ class FugitiveEscapeEnv(ParallelEnv):
             self.trail.append((self.world.evader.position.copy(), self.world.positions.copy()))
 
     def render(self) -> np.ndarray | None:
-        """An RGB frame of the map (``render_mode="rgb_array"``), else ``None`` with a warning."""
+        """An RGB frame of the map (``render_mode="rgb_array"``); with ``"human"`` the same
+        frame drawn in the window and ``None``; without a render mode ``None`` and a warning."""
         if self.render_mode is None:
             gymnasium.logger.warn("render() called without render_mode; pass render_mode='rgb_array'")
             return None
         if not self._started:
             raise RuntimeError("call reset() before render()")
-        from fugitive_escape.render import draw_frame
+        from fugitive_escape import render
 
-        return draw_frame(self.world, list(self.trail))
+        frame = render.draw_frame(self.world, list(self.trail))
+        if self.render_mode != "human":
+            return frame
+        if self.window is None:
+            self.window = render.Window(self.metadata["name"], self.metadata["render_fps"])
+        self.window.show(frame)
+        return None
 
     def close(self) -> None:
-        """Nothing to release (no window, no files)."""
+        """Close the window of ``render_mode="human"`` (nothing else to release)."""
+        if self.window is not None:
+            self.window.close()
+            self.window = None
 
     def state(self) -> np.ndarray:
         """Global state for centralised critics: every searcher's observation, concatenated

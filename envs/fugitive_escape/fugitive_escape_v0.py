@@ -93,11 +93,17 @@ high), `max_timesteps=4320`,
 `n_search_parties=5`, `search_party_speed=20`, `n_helicopters=1`, `helicopter_speed=127`,
 `helicopter_flight_steps=200`, `helicopter_recharge_steps=40`, `evader_max_speed=15`,
 `n_known_hideouts=1`, `n_unknown_hideouts=2`, `n_random_cameras=33`, ... Invalid values
-(`map_seed=-1`, `n_search_parties=2.5`, ...) raise `ValueError` naming the argument.
+(`map_seed=-1`, `n_search_parties=2.5`, `camera_net_x=3000`, ...) raise `ValueError` naming
+the argument; numpy scalars (`np.int64(3)`, `np.float32(4.0)`) are accepted as numbers.
 
 `render_mode="rgb_array"` draws terrain, mountain, hideouts (known / unknown), cameras,
 searchers with their detection ranges, the evader and recent trails;
 `fugitive_escape.render.save_gif` writes an episode as an animated GIF.
+`render_mode="human"` draws the same frame in a matplotlib window at every `reset` and
+`step` (at most `metadata["render_fps"]` frames a second; `render()` redraws it and returns
+`None`, `close()` closes it); with `MPLBACKEND=Agg` (matplotlib's choice without a display)
+the window is drawn off screen, so PettingZoo's `render_test` runs headless.
+`metadata["render_modes"]` is `["human", "rgb_array"]`.
 
 ### Version History
 * v0: initial release (observation layout `fugitive-escape-obs-1`).
@@ -108,6 +114,11 @@ searchers with their detection ranges, the evader and recent trails;
 * v0, later (API only): `identity_field` property, the identity one-hot's `(start, stop)`.
 * v0, later (a new argument; the default episodes unchanged): `map_seeds`, a pool of maps
   drawn per episode.
+* v0, later (rendering and argument checks; dynamics, spaces and observations unchanged):
+  `render_mode="human"` (a matplotlib window of the `rgb_array` frame); numpy scalars are
+  accepted for number arguments (`n_search_parties=np.int64(3)`); a camera-net coordinate
+  (`camera_net_x`, `camera_net_y`, `camera_net_start`, `camera_net_end`) outside the map
+  raises a `ValueError` naming it and the map size (it used to be clipped onto the edge).
 """
 
 from pettingzoo.utils.conversions import parallel_to_aec

@@ -747,3 +747,52 @@ def _default_file_mode() -> int:
     umask = os.umask(0)
     os.umask(umask)
     return 0o666 & ~umask
+
+
+class Window:
+    """The window of ``render_mode="human"``: a matplotlib figure showing :func:`draw_frame`'s
+    frame, pixel for pixel (no axes), refreshed at most ``fps`` times a second.
+
+    With a GUI backend (TkAgg, QtAgg, ...) the figure is a window on the screen; with a
+    non-interactive one (``MPLBACKEND=Agg``, what matplotlib picks on a machine without a
+    display) it is drawn off screen, which is how the tests run it headless. Matplotlib is
+    imported only when the first window opens.
+
+    :param title: the window's title.
+    :param fps: the most frames a second a GUI window is paced to.
+    """
+
+    def __init__(self, title: str, fps: float) -> None:
+        import matplotlib.pyplot as plt
+
+        self._plt = plt
+        self.fps = fps
+        self.figure = plt.figure(title, frameon=False)
+        self.axes = self.figure.add_axes((0, 0, 1, 1))
+        self.axes.set_axis_off()
+        self.image: Any = None  # the AxesImage once a frame was shown
+        # a GUI canvas names its toolkit; Agg and the file backends have none
+        self.interactive = self.figure.canvas.required_interactive_framework is not None
+
+    @property
+    def frame(self) -> np.ndarray | None:
+        """The frame the window shows now (``None`` before the first)."""
+        return None if self.image is None else np.asarray(self.image.get_array())
+
+    def show(self, frame: np.ndarray) -> None:
+        """Draw ``frame`` (an ``(h, w, 3)`` uint8 image) in the window."""
+        if self.image is None:
+            h, w = frame.shape[:2]
+            dpi = self.figure.get_dpi()
+            self.figure.set_size_inches(w / dpi, h / dpi)
+            self.image = self.axes.imshow(frame, interpolation="nearest")
+        else:
+            self.image.set_data(frame)
+        if self.interactive:
+            self._plt.pause(1.0 / self.fps)  # shows the window, runs its events, paces frames
+        else:
+            self.figure.canvas.draw()  # off screen: render into the canvas' buffer
+
+    def close(self) -> None:
+        """Close the figure (safe to call twice)."""
+        self._plt.close(self.figure)
