@@ -23,15 +23,22 @@ def test_probability_one_inside_r100_linear_then_zero_beyond_3_r100():
     np.testing.assert_array_equal(detection_probability(np.array([100.0, 1e6]), np.full(2, 10.0)), [0, 0])
 
 
-def test_detect_draws_are_certain_inside_and_impossible_outside():
+def test_detect_draws_are_certain_inside_impossible_outside_and_linear_between():
+    # r100 = 10: p = 1 within 10 cells, 1 - (d - 10) / 20 up to 30, 0 beyond
+    distances = np.array([0.0, 5.0, 15.0, 20.0, 25.0, 29.0, 31.0])
+    p = np.array([1.0, 1.0, 0.75, 0.5, 0.25, 0.05, 0.0])
+    n = 20_000  # draws per distance: the 5-sigma band at p = 0.05 is +-0.0077
     rng = np.random.default_rng(0)
-    xy = np.array([[0.0, 0.0], [5.0, 0.0], [29.0, 0.0], [31.0, 0.0]])
-    hits = np.zeros(4)
-    for _ in range(2000):
-        hits += detect(xy, np.array([0.0, 0.0]), np.full(4, 10.0), rng)
-    freq = hits / 2000
-    np.testing.assert_array_equal(freq[[0, 1, 3]], [1.0, 1.0, 0.0])
-    assert 0.0 < freq[2] < 0.15  # p = 0.05 at 29 cells
+    xy = np.stack([np.repeat(distances, n // 4), np.zeros(len(distances) * (n // 4))], axis=1)
+    hits = np.zeros(len(distances))
+    for _ in range(4):  # one call draws n / 4 per distance
+        hits += (
+            detect(xy, np.array([0.0, 0.0]), np.full(len(xy), 10.0), rng).reshape(len(distances), -1).sum(1)
+        )
+    freq = hits / n
+    np.testing.assert_array_equal(freq[[0, 1, 6]], [1.0, 1.0, 0.0])  # certain / impossible: exactly
+    bound = 5 * np.sqrt(p * (1 - p) / n)  # binomial standard error, 5 sigma
+    assert np.all(np.abs(freq - p) <= bound), (freq, p, bound)
 
 
 def test_detect_inactive_detector_never_sees():

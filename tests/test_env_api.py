@@ -105,18 +105,32 @@ def test_registered_id_builds_the_env():
 
 
 def test_observations_never_hold_the_true_evader_position(env):
+    """No field of the layout holds the evader's true position, absolute or relative to the
+    searcher, but for a detection record of this very step."""
     rng = np.random.default_rng(1)
-    obs, infos = env.reset(seed=0)
-    for _ in range(60):
+    layout, size = env.layout, env.config.map_size
+    env.reset(seed=0)
+    checked = set()
+    for _ in range(150):
+        if not env.agents:
+            env.reset()
         obs, _, _, _, infos = env.step(random_actions(env, rng))
-        truth = next(iter(infos.values()))["evader_position"] / env.config.map_size
+        truth = next(iter(infos.values()))["evader_position"] / size
+        seen_now = env.world.last_detection is not None and env.world.last_detection[0] == env.world.t
         for o in obs.values():
-            # the only place an evader position may appear is a detection record
-            if not o[env.layout["detected_now"]].any():
-                last = env.layout.get(o, "last_detection")
-                if env.world.last_detection is not None and env.world.last_detection[0] == env.world.t:
-                    continue  # a camera saw it this step: the record is legitimately current
-                assert not np.allclose(last[1:3], truth, atol=1e-6)
+            own = layout.get(o, "own_position")
+            for name, f in layout.fields.items():
+                if name == "last_detection" and seen_now:
+                    continue  # a searcher or camera saw it this step: legitimately current
+                values = o[f.slice].astype(np.float64)
+                if len(values) < 2:
+                    continue
+                pairs = np.lib.stride_tricks.sliding_window_view(values, 2)  # every (x, y) window
+                for target in (truth, truth - own):  # absolute, and relative to the searcher
+                    hit = np.all(np.abs(pairs - target) < 1e-5, axis=1)
+                    assert not hit.any(), f"field {name!r} holds the true evader position at t={env.world.t}"
+                checked.add(name)
+    assert checked == {n for n, f in layout.fields.items() if f.size >= 2}  # every field looked at
 
 
 def test_episode_end_infos_carry_metrics(env):
