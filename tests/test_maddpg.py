@@ -136,19 +136,25 @@ def test_reward_normalisation_is_off_by_default_and_bit_identical_to_before():
     venv = make_parallel_vec_env(n_copies=1, env_kwargs=TINY, seed=0)
     model = MADDPG("MlpPolicy", venv, seed=0, **SMALL, learning_starts=10, batch_size=8)
     assert not model.replay_buffer.normalize_rewards and model.replay_buffer_kwargs == {"n_agents": 6}
-    model.learn(6 * 20)
-    buf = model.replay_buffer
-    np.random.seed(0)
-    inds = np.random.randint(0, buf.size(), size=16)
-    np.random.seed(1)
-    data = buf._get_samples(inds)
-    np.random.seed(1)  # the copies the sampler draws (one here)
-    copies = np.random.randint(0, buf.n_copies, size=16)
-    rows = copies[:, None] * 6 + np.arange(6)
-    assert th.equal(data.rewards, th.as_tensor(buf.rewards[inds[:, None], rows]))
     on = MADDPG("MlpPolicy", venv, seed=0, **SMALL, replay_buffer_kwargs={"normalize_rewards": True})
     assert on.replay_buffer.normalize_rewards and on.replay_buffer.n_agents == 6
     venv.close()
+    # the default sampler's draws, stored: 3 copies of 2 agents, 30 steps into a 20-step
+    # buffer (wrapped); each value is step * 100 + row, and the rewards are the raw ones
+    rows = 6
+    buf = JointReplayBuffer(
+        20 * rows, spaces.Box(-1e6, 1e6, (1,)), spaces.Box(-1, 1, (2,)), n_envs=rows, n_agents=2
+    )
+    for step in range(30):
+        code = (step * 100 + np.arange(rows)).astype(np.float32)
+        buf.add(code[:, None], code[:, None] + 0.5, np.zeros((rows, 2)), code, np.zeros(rows), [{}] * rows)
+    np.random.seed(0)
+    s = buf.sample(8)
+    expected = [[1202, 1203], [1504, 1505], [2000, 2001], [2304, 2305], [2300, 2301], [2700, 2701], [2900, 2901],
+                [1904, 1905]]  # fmt: skip
+    np.testing.assert_array_equal(s.observations[:, :, 0].numpy(), expected)
+    np.testing.assert_array_equal(s.next_observations[:, :, 0].numpy(), np.add(expected, 0.5))
+    np.testing.assert_array_equal(s.rewards.numpy(), np.array(expected, np.float32))
 
 
 def test_joint_buffer_refuses_rows_that_are_not_whole_copies():
@@ -190,6 +196,14 @@ def test_actor_acts_on_the_batch_on_shuffled_rows_and_on_one_agent_alone():
     assert model.actor.mu.groups == 6  # one actor per agent by default
 
 
+def _params(module: th.nn.Module) -> list[th.Tensor]:
+    return [p.detach().clone() for p in module.parameters()]
+
+
+def _same(a: list[th.Tensor], b: list[th.Tensor]) -> bool:
+    return all(th.equal(x, y) for x, y in zip(a, b, strict=True))
+
+
 def test_defaults_are_maddpg_and_matd3_is_an_option():
     venv = make_parallel_vec_env(n_copies=1, env_kwargs=TINY, seed=0)
     m = MADDPG("MlpPolicy", venv, seed=0, **SMALL)
@@ -200,6 +214,30 @@ def test_defaults_are_maddpg_and_matd3_is_an_option():
     )  # fmt: skip
     matd3.learn(6 * 40)
     assert matd3.critic.n_critics == 2 and matd3._n_updates > 0
+    # a delayed actor: every gradient step moves the critic, every second one the actor and
+    # the targets (TD3's policy_delay)
+    for step in range(4):
+        actor, target, critic = _params(matd3.actor), _params(matd3.actor_target), _params(matd3.critic)
+        matd3.train(gradient_steps=1, batch_size=8)
+        assert not _same(critic, _params(matd3.critic)), step
+        delayed = matd3._n_updates % 2 == 1
+        assert _same(actor, _params(matd3.actor)) == delayed, step
+        assert _same(target, _params(matd3.actor_target)) == delayed, step
+    # noisy target actions: a fresh draw each call, N(0, 0.2) clipped to +-0.5, then to [-1, 1]
+    data = matd3.replay_buffer.sample(8)
+    noisy = [matd3.critic_targets(data) for _ in range(2)]
+    assert not th.equal(noisy[0], noisy[1])
+    matd3.target_noise_clip = 0.0  # noise clipped to nothing: the noise-free targets
+    clipped = matd3.critic_targets(data)
+    matd3.target_policy_noise = 0.0
+    plain = matd3.critic_targets(data)
+    th.testing.assert_close(clipped, plain, rtol=0, atol=0)
+    assert th.equal(plain, matd3.critic_targets(data))  # deterministic without noise
+    assert not th.equal(noisy[0], plain)
+    with th.no_grad():  # the noise-free target: r + gamma * (1 - d) * min of the two target critics
+        next_obs = data.next_observations
+        q1, q2 = matd3.critic_target(next_obs, matd3.actor_target.forward_joint(next_obs))
+    th.testing.assert_close(plain, data.rewards + matd3.gamma * (1 - data.dones) * th.minimum(q1, q2))
     shared = MADDPG("MlpPolicy", venv, seed=0, policy_kwargs={**SMALL_NETS, "share_parameters": True}, buffer_size=6_000,
                     learning_starts=10, batch_size=8)  # fmt: skip
     shared.learn(6 * 30)
