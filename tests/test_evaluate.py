@@ -14,10 +14,35 @@ from sb3_pmc.common import evaluation as evaluate
 SMALL = {"max_timesteps": 40}
 
 
-def test_evaluation_of_a_fixed_policy_is_reproducible_to_the_digit():
-    a = evaluate.evaluate_teams(["heuristic", "random"], 4, env_kwargs=SMALL, batch=3, progress=False)
-    b = evaluate.evaluate_teams(["heuristic", "random"], 4, env_kwargs=SMALL, batch=3, progress=False)
-    assert a == b
+# (detection_rate, closest_distance, reward) of the first 4 evaluation episodes (seeds
+# 100000-100003, max_timesteps 40), as this revision computes them; every episode runs all 40
+# steps without reaching a hideout
+PINNED = {
+    "Heuristic": [
+        (0.575, 0.11054154605922524, -0.18210333375962143),
+        (0.325, 0.15144652829617017, -0.2314568362548516),
+        (0.45, 0.0739545554050119, 0.26884683956788175),
+        (0.875, 0.007541723346226263, 1.377729648762944),
+    ],
+    "Random": [
+        (0.0, 0.5777072219903429, -2.416187311459827),
+        (0.0, 0.345853167537508, -1.6068099218920477),
+        (0.0, 0.2613598740925454, -1.6907556913170587),
+        (0.0, 0.20808767723442304, -1.4931918986694392),
+    ],
+}
+
+
+def test_evaluation_of_a_fixed_policy_reproduces_the_pinned_episodes():
+    rows = evaluate.evaluate_teams(["heuristic", "random"], 4, env_kwargs=SMALL, batch=3, progress=False)
+    assert [r["team"] for r in rows] == list(PINNED)
+    for row in rows:
+        eps = row["episodes"]
+        assert [e["seed"] for e in eps] == [evaluate.EVAL_SEED + i for i in range(4)]
+        assert [(e["length"], e["reached_hideout"]) for e in eps] == [(40, False)] * 4
+        got = [(e["detection_rate"], e["closest_distance"], e["reward"]) for e in eps]
+        np.testing.assert_allclose(got, PINNED[row["team"]], rtol=1e-9, atol=0, err_msg=row["team"])
+        assert row["summary"]["detection_rate_mean"] == pytest.approx(np.mean([g[0] for g in got]), abs=1e-15)
 
 
 def test_rows_share_seeds_and_keep_the_order_given():
@@ -27,11 +52,16 @@ def test_rows_share_seeds_and_keep_the_order_given():
     assert seeds[0] == seeds[1] == seeds[2] == [evaluate.EVAL_SEED + i for i in range(3)]
 
 
-def test_batching_does_not_change_the_episodes():
-    one = evaluate.evaluate_teams(["random"], 4, env_kwargs=SMALL, batch=1, progress=False)
-    four = evaluate.evaluate_teams(["random"], 4, env_kwargs=SMALL, batch=4, progress=False)
-    # random teams draw per copy, so the same seed gives the same episode in any batch
-    assert one[0]["episodes"] == four[0]["episodes"]
+@pytest.mark.parametrize("team", ["heuristic", "eed", "random"])
+def test_batching_does_not_change_the_episodes(team):
+    # the heuristic and EED keep a memory per copy (mode, spiral, detections seen) and draw
+    # per copy; an episode must not depend on the episodes batched beside it
+    one = evaluate.evaluate_teams([team], 5, env_kwargs=SMALL, batch=1, progress=False)
+    three = evaluate.evaluate_teams([team], 5, env_kwargs=SMALL, batch=3, progress=False)
+    five = evaluate.evaluate_teams([team], 5, env_kwargs=SMALL, batch=5, progress=False)
+    assert one[0]["episodes"] == three[0]["episodes"] == five[0]["episodes"]
+    if team != "random":
+        assert len({e["detection_rate"] for e in one[0]["episodes"]}) > 1  # episodes that differ
 
 
 def test_episode_metrics_on_a_hand_made_episode():
