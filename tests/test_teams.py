@@ -390,4 +390,21 @@ def test_scripted_teams_detect_far_more_than_random(env):
             rates[name].append(infos[env.possible_agents[0]]["episode_metrics"]["detection_rate"])
     means = {k: float(np.mean(v)) for k, v in rates.items()}
     assert means["random"] < 0.05, means
-    assert means["heuristic"] > 0.3 and means["eed"] > 0.3, means
+    assert means["heuristic"] > 0.3 and means["eed"] > 0.3, means  # pinned below: the heuristic
+
+
+def test_heuristic_reproduces_the_committed_table3_episodes_bit_for_bit():
+    """The committed Table 3's heuristic row (0.552 over 50 episodes): its first 5 episodes,
+    rerun, are the same to the last bit (the whole row would take a minute)."""
+    import json
+    import pathlib
+
+    from sb3_pmc.common.evaluation import EVAL_SEED, evaluate_teams
+
+    table = json.loads((pathlib.Path(__file__).parents[1] / "results" / "table3.json").read_text())
+    row = next(r for r in table["rows"] if r.get("spec") == "heuristic")
+    assert row["summary"]["detection_rate_mean"] == pytest.approx(0.5523511502304487, abs=1e-15)
+    committed = row["episodes"][:5]
+    assert [e["seed"] for e in committed] == [EVAL_SEED + i for i in range(5)]
+    (rerun,) = evaluate_teams(["heuristic"], 5, progress=False)
+    assert rerun["episodes"] == committed
