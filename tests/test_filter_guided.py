@@ -60,6 +60,35 @@ def test_filter_guided_rows_on_the_evaluation_table(checkpoint):
     )
     assert [r["team"] for r in rows] == ["PMC(Heu)+Highest-Prob", "PMC(Heu)+Search"]
     assert all(r["summary"]["episodes"] == 2 for r in rows)
+    # the episodes of this (untrained, seeded) filter, stored: (detection rate, closest
+    # distance, reward, length); both episodes end at a hideout
+    stored = {
+        "PMC(Heu)+Highest-Prob": [(0.0, 0.8585482740173127, -2.756630766959137, 146),
+                                  (0.0, 0.6171455402932193, -2.416936140949353, 118)],
+        "PMC(Heu)+Search": [(0.0, 0.4758069648140162, -1.9872743431118656, 146),
+                            (0.0, 0.3114719191121421, -1.4835101550441903, 118)],
+    }  # fmt: skip
+    for r in rows:
+        eps = r["episodes"]
+        assert [(e["length"], e["reached_hideout"]) for e in eps] == [(s[3], True) for s in stored[r["team"]]]
+        got = [(e["detection_rate"], e["closest_distance"], e["reward"]) for e in eps]
+        np.testing.assert_allclose(
+            got, [s[:3] for s in stored[r["team"]]], rtol=1e-9, atol=0, err_msg=r["team"]
+        )
+
+
+def test_shipped_filter_reproduces_the_committed_table3_rows():
+    """The committed Table 3's PMC(Heu)+Highest-Prob and +Search rows used the shipped
+    filter (same sha256): their first 2 episodes rerun bit for bit (~4 s)."""
+    import json
+    import pathlib
+
+    root = pathlib.Path(__file__).parents[1]
+    table = {r["team"]: r for r in json.loads((root / "results" / "table3.json").read_text())["rows"]}
+    shipped = root / "pretrained" / "pmc_heuristic.pt"
+    rows = evaluate.evaluate_teams([f"highest-prob:{shipped}", f"filter-search:{shipped}"], 2, progress=False)
+    for r in rows:
+        assert r["episodes"] == table[r["team"]]["episodes"][:2], r["team"]
 
 
 def test_bad_filter_team_specs():
