@@ -256,13 +256,44 @@ def test_contact_profile_with_a_filter_splits_by_confidence(tiny):
     profile = dg.contact_profile(model, 1, seed=3, env_kwargs=TINY)
     bins = profile["detection_by_confidence"]
     assert sum(b["steps"] for b in bins) == profile["steps"]
+    # the untrained filter (hidden=4, torch seed 0) spreads its weight over the Gaussians: its
+    # heaviest weighs under 0.25 at each of the 30 steps, and the team detects nothing
+    assert profile["steps"] == 30 and profile["detection_rate"] == 0.0
+    assert [(b["low"], b["high"], b["steps"]) for b in bins] == [
+        (0.0, 0.25, 30), (0.25, 0.5, 0), (0.5, 0.75, 0), (0.75, 0.9, 0), (0.9, 1.0, 0)
+    ]  # fmt: skip
+    assert [b["detection_rate"] for b in bins] == [0.0, None, None, None, None]
+
+
+# critic_action_alignment of the tiny model on 24 states (seed 0), as this revision computes
+# them: from one validation episode, and from the replay buffer after 30 random env steps
+ALIGNMENT = {
+    "episodes": {
+        "n_cosines": 120, "cosine_mean": -0.5678492257531869, "cosine_median": -0.5740636193987213,
+        "cosine_positive_share": 0.1, "actor_cosine_mean": -0.1613275326001155,
+        "share_actor_preferred": 0.9583333333333334, "q_actor_minus_top_mean": 0.00011802232378007223,
+    },
+    "buffer": {
+        "n_cosines": 120, "cosine_mean": -0.2825858088528097, "cosine_median": -0.5660761015483611,
+        "cosine_positive_share": 0.35, "actor_cosine_mean": -0.1529705610503886,
+        "share_actor_preferred": 0.7083333333333334, "q_actor_minus_top_mean": 9.035619586938992e-05,
+    },
+}  # fmt: skip
+PER_PARTY_COSINE = [-0.4293697109853336, -0.6273334428795004, -0.9372705907496915, 0.15251483020890755,
+                    -0.9977872143603156]  # fmt: skip
+
+
+def _filled(model, venv):
+    if model.replay_buffer.size() == 0:
+        model.learn(venv.num_envs * 15)  # fills the buffer; no update before learning_starts
+    return model
 
 
 @pytest.mark.parametrize("source", ["episodes", "buffer"])
 def test_critic_alignment_returns_finite_cosines(tiny, source):
     model, venv, _ = tiny
-    if source == "buffer" and model.replay_buffer.size() == 0:
-        model.learn(venv.num_envs * 15)  # fills the buffer; no update before learning_starts
+    if source == "buffer":
+        _filled(model, venv)
     out = dg.critic_action_alignment(model, 24, seed=0, env_kwargs=TINY, source=source, n_episodes=1)
     assert out["source"] == ("replay_buffer" if source == "buffer" else "episodes")
     assert out["n_states"] == 24 and out["n_cosines"] > 0
@@ -272,10 +303,18 @@ def test_critic_alignment_returns_finite_cosines(tiny, source):
         assert np.isfinite(value) and -1.0 <= value <= 1.0
     assert 0.0 <= out["share_actor_preferred"] <= 1.0 and np.isfinite(out["q_actor_minus_top_mean"])
     assert list(out["per_party"]) == [f"party_{i}" for i in range(5)]
+    expected = ALIGNMENT[source]
+    assert out["n_cosines"] == expected["n_cosines"]
+    got = {k: out[k] for k in expected if k != "n_cosines"}
+    assert got == pytest.approx({k: v for k, v in expected.items() if k != "n_cosines"}, rel=1e-6, abs=1e-9)
+    if source == "episodes":
+        per_party = [p["cosine_mean"] for p in out["per_party"].values()]
+        np.testing.assert_allclose(per_party, PER_PARTY_COSINE, rtol=1e-6)
 
 
 def test_diagnostics_scalars_are_finite_floats(tiny):
-    model, _, _ = tiny
+    model, venv, _ = tiny
+    _filled(model, venv)  # the critic alignment reads the buffer once it holds transitions
     scalars = dg.diagnostics_scalars(model, 2, seed=5, env_kwargs=TINY, n_states=16)
     assert {
         "detection_rate",
@@ -285,6 +324,13 @@ def test_diagnostics_scalars_are_finite_floats(tiny):
         "critic_cosine",
     } <= set(scalars)
     assert all(isinstance(v, float) and np.isfinite(v) for v in scalars.values())
+    # the untrained team detects nothing in the 2 episodes: no contact lost, no swap gap
+    assert scalars == pytest.approx(
+        {"detection_rate": 0.0, "median_distance_r100": 74.84675185187396, "inside_r100_share": 0.0,
+         "losses_per_episode": 0.0, "helicopter_rate_airborne": 0.0, "swap_gap": 0.0,
+         "critic_cosine": -0.2671541009431765, "critic_prefers_actor": 0.675},
+        rel=1e-6, abs=1e-9,
+    )  # fmt: skip
 
 
 def test_command_line_writes_its_json(tiny, tmp_path, capsys):
