@@ -247,6 +247,16 @@ def test_sequence_filters_fit_and_evaluate_through_the_same_path(tiny, tmp_path,
     assert result.path is not None and result.model.hparams["hidden"] == 4
     metrics = evaluate_filter(load_filter(result.path), tiny, batch=9)
     assert math.isfinite(metrics["ll"]) and metrics["n_rows"] == len(tiny)
+    # this seeded 2-epoch fit's numbers, stored (fit seed 0, torch's CPU kernels): the
+    # windows stop at each episode's first row, whatever the batch
+    assert metrics == pytest.approx({"ll": -0.4234650800140893, "ade": 0.33240040773298685, "ctp": 0.0,
+                                     "n_rows": 123}, rel=1e-6, abs=1e-9)  # fmt: skip
+    assert evaluate_filter(result.model, tiny, batch=123) == pytest.approx(metrics, rel=1e-6, abs=1e-9)
+    last = result.history[-1]
+    assert last["epoch"] == 2
+    assert (last["train_nll"], last["val_nll"], last["val_ade"]) == pytest.approx(
+        (0.878859528681127, 0.46336404652130314, 0.35120711457438586), rel=1e-6
+    )
 
 
 # -- configuration ------------------------------------------------------------------------
