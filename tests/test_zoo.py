@@ -130,9 +130,35 @@ def test_episode_csv_and_evaluations(trained):
     with np.load(trained / "evaluations.npz") as d:
         np.testing.assert_array_equal(d["timesteps"], [120, 240])
         assert d["results"].shape == d["detection_rate"].shape == d["ep_lengths"].shape == (2, 2)
+        np.testing.assert_array_equal(d["ep_lengths"], [[30, 30], [30, 30]])  # max_timesteps
         best = int(np.argmax(d["results"].mean(axis=1)))
+        recorded = {k: d[k].copy() for k in ("results", "detection_rate", "closest_distance")}
+    # this seeded run's numbers, stored (the untrained-then-240-step team detects nothing)
+    np.testing.assert_allclose(
+        recorded["results"],
+        [[-2.192118468910701, -2.05061288983614], [-2.2033243679090253, -2.064240571902429]],
+        rtol=1e-9,
+    )
+    np.testing.assert_array_equal(recorded["detection_rate"], [[0.0, 0.0], [0.0, 0.0]])
+    np.testing.assert_allclose(
+        recorded["closest_distance"],
+        [[0.35960122716389115, 0.1797528511953938], [0.35960122716389115, 0.19113530070449442]],
+        rtol=1e-9,
+    )
     best_model = MADDPG.load(trained / "best_model.zip")
     assert best_model.num_timesteps == [120, 240][best] * N_AGENTS
+    # the recorded numbers are those of the saved models on the validation episodes
+    from sb3_pmc.common.evaluation import evaluate_policy_episodes
+    from sb3_pmc.zoo.callbacks import VALIDATION_SEED
+
+    final = MADDPG.load(trained / f"{NAME}.zip")
+    for row, model in ((best, best_model), (1, final)):
+        episodes = evaluate_policy_episodes(model, 2, VALIDATION_SEED, ENV_KWARGS, progress=False)
+        for key, metric in (("results", "reward"), ("detection_rate", "detection_rate"),
+                            ("closest_distance", "closest_distance")):  # fmt: skip
+            np.testing.assert_allclose(
+                recorded[key][row], [e[metric] for e in episodes], rtol=1e-12, err_msg=key
+            )
 
 
 def test_the_model_uses_sb3_units(trained):
@@ -316,6 +342,28 @@ def test_filter_variant_trains_and_logs_the_filter_likelihood(work):
     assert model.policy_kwargs["features_extractor_kwargs"]["filter_spec"]["arch"] == "pmc"
     with np.load(run / "evaluations.npz") as d:
         assert d["filter_ll"].shape == (1,) and np.isfinite(d["filter_ll"]).all()
+        recorded_ll = float(d["filter_ll"][0])
+    # the recorded value: the checkpoint filter's mean log-likelihood of the true position
+    # (map units) over every searcher observation of the 2 validation episodes of the model
+    import torch
+
+    from sb3_pmc.common.evaluation import evaluate_policy_episodes
+    from sb3_pmc.filters import load_filter, log_likelihood
+    from sb3_pmc.zoo.callbacks import VALIDATION_SEED
+
+    filt, lls = load_filter(checkpoint), []
+
+    def score(obs, infos):
+        truth = np.stack([i["evader_position"] for i in infos]) / 2428.0
+        with torch.no_grad():
+            lls.append(
+                log_likelihood(filt(torch.as_tensor(obs)), torch.as_tensor(truth, dtype=torch.float32))
+            )
+
+    evaluate_policy_episodes(model, 2, VALIDATION_SEED, ENV_KWARGS, progress=False, on_step=score)
+    assert sum(len(x) for x in lls) == 2 * 31 * N_AGENTS  # the reset and 30 steps, every searcher
+    assert recorded_ll == pytest.approx(float(torch.cat(lls).double().mean()), rel=1e-5)
+    assert recorded_ll == pytest.approx(-2.510434248114145, rel=1e-6)  # this seeded run's, stored
     acc = EventAccumulator(str(work / "tb_logs_filter" / NAME / "MADDPG_1"))
     acc.Reload()
     assert "eval/filter_ll" in acc.Tags()["scalars"]
