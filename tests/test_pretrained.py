@@ -9,7 +9,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from sb3_pmc import enjoy as enjoy_command
@@ -61,13 +60,10 @@ def test_a_pretrained_agent_loads_in_a_fresh_process_and_matches_its_model_card(
     ).stdout  # fmt: skip
     got = json.loads(out.splitlines()[-1])
     card = CARDS[folder]["models"][name]
-    quick = card["first_5_episodes"]
-    for m in ("detection_rate", "closest_distance"):
-        # the same 5 episodes: equal up to float noise across platforms
-        assert abs(got[f"{m}_mean"] - quick[f"{m}_mean"]) <= 0.02, m
-        # and within noise of the card's full evaluation
-        full = card["evaluation"]
-        assert abs(got[f"{m}_mean"] - full[f"{m}_mean"]) <= 3 * full[f"{m}_std"] / np.sqrt(n) + 1e-9, m
+    # the same 5 episodes the card recorded: they reproduce bit for bit here, so every number
+    # (means and stds of every metric) must agree to 1e-9 (float noise across platforms only)
+    assert got == pytest.approx(card["first_5_episodes"], rel=1e-9, abs=1e-12)
+    assert got["episodes"] == card["first_5_episodes"]["episodes"] == n
 
 
 def test_enjoy_plays_the_pretrained_folder(tmp_path, capsys):
