@@ -284,8 +284,19 @@ PER_PARTY_COSINE = [-0.4293697109853336, -0.6273334428795004, -0.937270590749691
 
 
 def _filled(model, venv):
+    """The tiny model with 30 random env steps in its buffer (no update before
+    learning_starts), the same whatever ran before on the module's model and env."""
     if model.replay_buffer.size() == 0:
-        model.learn(venv.num_envs * 15)  # fills the buffer; no update before learning_starts
+        from sb3_pmc.common.vec_env import make_parallel_vec_env
+
+        # on an env of its own (the module's env keeps its state for the other tests), seeded
+        fresh = make_parallel_vec_env(n_copies=2, env_kwargs=TINY, seed=0)
+        model.set_env(fresh)
+        model.set_random_seed(0)  # the random actions
+        model.learn(venv.num_envs * 15)
+        model.set_env(venv)
+        fresh.close()
+    np.random.seed(0)  # the buffer sampler draws from numpy's global generator
     return model
 
 
