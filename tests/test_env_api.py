@@ -184,6 +184,11 @@ def test_human_window_shows_the_rgb_array_frame_at_every_step():
         rgb.step(actions)
         np.testing.assert_array_equal(human.window.frame, rgb.render())  # step drew it
     assert human.render() is None
+    other = fugitive_escape.parallel_env(render_mode="human", max_timesteps=5)
+    other.reset(seed=4)
+    assert other.window.figure is not human.window.figure  # one window per env
+    other.close()
+    np.testing.assert_array_equal(human.window.frame, rgb.render())  # untouched by the other
     clone = pickle.loads(pickle.dumps(human))  # the window is not copied
     assert clone.window is None
     human.close()

@@ -767,7 +767,9 @@ class Window:
 
         self._plt = plt
         self.fps = fps
-        self.figure = plt.figure(title, frameon=False)
+        self.figure = plt.figure(frameon=False)  # a new figure: two envs, two windows
+        if self.figure.canvas.manager is not None:
+            self.figure.canvas.manager.set_window_title(title)
         self.axes = self.figure.add_axes((0, 0, 1, 1))
         self.axes.set_axis_off()
         self.image: Any = None  # the AxesImage once a frame was shown
