@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
@@ -347,6 +348,7 @@ def test_filter_variant_trains_and_logs_the_filter_likelihood(work):
     from sb3_pmc.filters import PMCFilter
 
     checkpoint = work / "pmc.pt"
+    torch.manual_seed(0)  # the filter's initial weights: the pinned numbers below depend on them
     PMCFilter(fugitive_escape.make("FugitiveEscape-v0", **ENV_KWARGS).unwrapped.layout, hidden=4).save(
         checkpoint
     )
@@ -357,7 +359,6 @@ def test_filter_variant_trains_and_logs_the_filter_likelihood(work):
             "net_arch": [8],
             "features_extractor": {"variant": "filter", "filter_checkpoint": str(checkpoint)},
         },
-        "online_filter": {"batch_size": 16},  # train/filter_nll, on the same x-axis
     }
     conf = write_conf(work / "filter.yml", {NAME: block})
     run = train_main(
@@ -372,8 +373,6 @@ def test_filter_variant_trains_and_logs_the_filter_likelihood(work):
         recorded_ll = float(d["filter_ll"][0])
     # the recorded value: the checkpoint filter's mean log-likelihood of the true position
     # (map units) over every searcher observation of the 2 validation episodes of the model
-    import torch
-
     from sb3_pmc.common.evaluation import evaluate_policy_episodes
     from sb3_pmc.filters import load_filter, log_likelihood
     from sb3_pmc.zoo.callbacks import VALIDATION_SEED
@@ -390,7 +389,7 @@ def test_filter_variant_trains_and_logs_the_filter_likelihood(work):
     evaluate_policy_episodes(model, 2, VALIDATION_SEED, ENV_KWARGS, progress=False, on_step=score)
     assert sum(len(x) for x in lls) == 2 * 31 * N_AGENTS  # the reset and 30 steps, every searcher
     assert recorded_ll == pytest.approx(float(torch.cat(lls).double().mean()), rel=1e-5)
-    assert recorded_ll == pytest.approx(-2.510434248114145, rel=1e-6)  # this seeded run's, stored
+    assert recorded_ll == pytest.approx(-2.2408957481384277, rel=1e-6)  # this seeded run's, stored
     acc = EventAccumulator(str(work / "tb_logs_filter" / NAME / "MADDPG_1"))
     acc.Reload()
     assert "eval/filter_ll" in acc.Tags()["scalars"]
@@ -398,8 +397,36 @@ def test_filter_variant_trains_and_logs_the_filter_likelihood(work):
     assert {"diag/swap_gap", "diag/median_distance_r100", "diag/losses_per_episode"} <= set(
         acc.Tags()["scalars"]
     )
-    # every scalar, the filter's included, at the env step of the run's one evaluation and dump
     steps = tensorboard_steps(work / "tb_logs_filter" / NAME / "MADDPG_1")
+    assert {"eval/filter_ll", "train/critic_loss", "rollout/team_reward"} <= set(steps)
+    assert steps == {tag: [60] for tag in steps}
+
+
+def test_an_online_filter_logs_its_loss_on_the_env_step_axis(work):
+    """``train/filter_nll`` (the filter fitted during the run) on the same x-axis as every
+    other scalar: the env step of the run's one evaluation and dump."""
+    import fugitive_escape
+    from sb3_pmc.filters import PMCFilter
+
+    checkpoint = work / "pmc_online.pt"
+    torch.manual_seed(0)
+    PMCFilter(fugitive_escape.make("FugitiveEscape-v0", **ENV_KWARGS).unwrapped.layout, hidden=4).save(
+        checkpoint
+    )
+    block = {
+        **TINY,
+        "n_timesteps": 60,
+        "policy_kwargs": {
+            "net_arch": [8],
+            "features_extractor": {"variant": "filter", "filter_checkpoint": str(checkpoint)},
+        },
+        "online_filter": {"batch_size": 16},
+    }
+    conf = write_conf(work / "filter_online.yml", {NAME: block})
+    train_main(
+        train_args(work, "--eval-freq", "60", "--diagnostics-episodes", "1", conf=conf, logs="logs_online")
+    )
+    steps = tensorboard_steps(work / "tb_logs_online" / NAME / "MADDPG_1")
     assert {"eval/filter_ll", "train/filter_nll", "train/critic_loss", "rollout/team_reward"} <= set(steps)
     assert steps == {tag: [60] for tag in steps}
 
