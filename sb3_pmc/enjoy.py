@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from sb3_pmc.common.cli import add_num_threads_argument, parse_kwargs, set_num_threads
+from sb3_pmc.common.env_match import ALLOW_FLAG
 from sb3_pmc.evaluate import EVAL_SEED
 from sb3_pmc.zoo.config import ALGO_PRESETS, run_name
 from sb3_pmc.zoo.playback import (
@@ -19,6 +20,7 @@ from sb3_pmc.zoo.playback import (
     find_run,
     format_metrics,
     gif_path,
+    load_model,
     model_file,
     play_episode,
     saved_env_kwargs,
@@ -53,6 +55,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--no-render", action="store_true", help="no GIF")
     p.add_argument("--device", default="auto", help="torch device")
+    p.add_argument(
+        ALLOW_FLAG,
+        action="store_true",
+        help="play a model under env kwargs it was not trained with that change what its observations "
+        "mean (max_timesteps, team size, map size, known hideouts, evader top speed)",
+    )
     add_num_threads_argument(p)
     return p
 
@@ -62,11 +70,11 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
 
     :raises FileNotFoundError: no such run or model.
     :raises ValueError: bad flags; a model whose hash is not its model card's, or with a field
-        that could only be had by unpickling (:mod:`sb3_pmc.common.safe_load`).
+        that could only be had by unpickling (:mod:`sb3_pmc.common.safe_load`), or trained under
+        env kwargs that give its observations another meaning (:mod:`sb3_pmc.common.env_match`).
     """
     import fugitive_escape
     from fugitive_escape.render import save_gif
-    from sb3_pmc.common.safe_load import load_maddpg
 
     args = build_parser().parse_args(argv)
     if args.episodes < 1:
@@ -79,7 +87,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
         env_kwargs = {**saved_env_kwargs(run, name), **parse_kwargs(args.env_kwargs)}
     except argparse.ArgumentTypeError as err:
         raise ValueError(f"--env-kwargs: {err}") from None
-    model = load_maddpg(path, device=args.device)
+    model = load_model(path, env_kwargs, args.device, args.allow_env_mismatch)
     print(f"Loaded {path} ({model.num_timesteps // model.n_agents} env steps of training)")
 
     gif = None if args.no_render else gif_path(args.gif, args.output_folder, run, path, args.seed)

@@ -9,6 +9,7 @@ import argparse
 
 from fugitive_escape.config import FugitiveConfig
 from sb3_pmc.common.cli import add_num_threads_argument, parse_kwargs, set_num_threads
+from sb3_pmc.common.env_match import ALLOW_FLAG
 from sb3_pmc.common.evaluation import (
     EVAL_SEED,
     evaluate_teams,
@@ -31,6 +32,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY:VALUE")
     parser.add_argument("--out", help="write OUT.json and OUT.csv (e.g. results/table3_nonlearning)")
     parser.add_argument("--render", metavar="DIR", help="save a GIF of each team's first episode")
+    parser.add_argument(
+        ALLOW_FLAG,
+        action="store_true",
+        help="evaluate a model zip under env kwargs it was not trained with that change what its "
+        "observations mean (max_timesteps, team size, map size, known hideouts, evader top speed)",
+    )
     add_num_threads_argument(parser)
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.batch < 1:
@@ -39,11 +46,20 @@ def main(argv: list[str] | None = None) -> None:
         set_num_threads(args.num_threads)
         env_kwargs = parse_kwargs(args.env_kwargs)
         for spec in args.teams:
-            resolve_team(spec, FugitiveConfig.from_kwargs(**env_kwargs), 0)
+            resolve_team(
+                spec, FugitiveConfig.from_kwargs(**env_kwargs), 0, allow_env_mismatch=args.allow_env_mismatch
+            )
     except (argparse.ArgumentTypeError, ValueError) as err:
         parser.error(str(err))
     rows = evaluate_teams(
-        args.teams, args.episodes, args.seed, env_kwargs, args.team_seed, args.batch, args.render
+        args.teams,
+        args.episodes,
+        args.seed,
+        env_kwargs,
+        args.team_seed,
+        args.batch,
+        args.render,
+        allow_env_mismatch=args.allow_env_mismatch,
     )
     print()
     print(format_table(rows))

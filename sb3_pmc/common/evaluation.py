@@ -140,24 +140,36 @@ def model_label(model) -> str:
     return f"{arch.upper()}{tag}+MADDPG"
 
 
-def resolve_team(spec: str, config: FugitiveConfig, seed: int):
+def resolve_team(spec: str, config: FugitiveConfig, seed: int, *, allow_env_mismatch: bool = False):
     """``(label, team)`` from a spec: a scripted team name (``heuristic``, ``eed``,
     ``random``); ``highest-prob:CKPT`` / ``filter-search:CKPT`` for a filter-guided team
     (labelled like the paper, e.g. ``PMC(Heu)+Highest-Prob``); or the path of a trained
     MADDPG / MATD3 model (``.zip``, loaded with ``MADDPG.load``, labelled by
     :func:`model_label`). ``LABEL=SPEC`` sets the row's label.
 
-    :raises ValueError: an unknown spec, or a model that does not fit the env.
+    A model trained under other values of the env kwargs that define what its observations
+    mean (:data:`sb3_pmc.common.env_match.LAYOUT_KWARGS`) is refused, unless
+    ``allow_env_mismatch``.
+
+    :param allow_env_mismatch: evaluate a model under such other values anyway
+        (``--allow-env-mismatch``).
+    :raises ValueError: an unknown spec, or a model that does not fit the env
+        (:class:`~sb3_pmc.common.env_match.EnvMismatchError`: trained under other env kwargs).
     :raises FileNotFoundError: a model path that does not exist.
     """
     label, eq, rest = spec.partition("=")
     if eq and label and not Path(spec).exists():  # a path may hold "=" itself
-        return label, resolve_team(rest, config, seed)[1]
+        return label, resolve_team(rest, config, seed, allow_env_mismatch=allow_env_mismatch)[1]
     if spec in TEAM_NAMES:
         return LABELS.get(spec, spec), make_team(spec, config, seed=seed)
-    if spec.endswith(".zip"):
-        return _load_model_team(spec, config)
     mode, sep, path = spec.partition(":")
+    if sep and mode in FILTER_MODES and path.endswith(".zip"):
+        raise ValueError(
+            f"{spec!r}: {mode}: takes a filter checkpoint (.pt, e.g. {mode}:pretrained/pmc_heuristic.pt), "
+            f"not the model zip {path}; a model zip is a team spec of its own: --teams {path}"
+        )
+    if spec.endswith(".zip"):
+        return _load_model_team(spec, config, allow_env_mismatch)
     if sep and mode in FILTER_MODES:
         from sb3_pmc.teams import FilterGuidedTeam
 
@@ -171,18 +183,24 @@ def resolve_team(spec: str, config: FugitiveConfig, seed: int):
     )
 
 
-def _load_model_team(path: str, config: FugitiveConfig):
-    """A saved MADDPG model as a team, checked against the env's observation layout.
+def _load_model_team(path: str, config: FugitiveConfig, allow_env_mismatch: bool = False):
+    """A saved MADDPG model as a team, checked against the env's kwargs and observation layout.
 
     Loaded with :func:`sb3_pmc.common.safe_load.load_maddpg`: no code from the file runs, and a file
-    listed in its folder's ``model_card.json`` must have the sha256 recorded there.
+    listed in its folder's ``model_card.json`` must have the sha256 recorded there. A model
+    trained under other env kwargs that define what an observation means is refused
+    (:func:`sb3_pmc.common.env_match.check_env_kwargs`) unless ``allow_env_mismatch``.
     """
     from fugitive_escape.observation import ObservationLayout
+    from sb3_pmc.common.env_match import check_env_kwargs, plain_env_kwargs, trained_env_kwargs
     from sb3_pmc.common.safe_load import load_maddpg
 
     if not Path(path).is_file():
         raise FileNotFoundError(f"no model at {path}")
     model = load_maddpg(path, device="cpu")
+    check_env_kwargs(
+        trained_env_kwargs(model), plain_env_kwargs(config), path, allow_env_mismatch=allow_env_mismatch
+    )
     layout = ObservationLayout.for_config(config)
     if model.observation_space.shape != (layout.size,):
         raise ValueError(
@@ -229,6 +247,8 @@ def evaluate_teams(
     batch: int = 10,
     render_dir: str | Path | None = None,
     progress: bool = True,
+    *,
+    allow_env_mismatch: bool = False,
 ) -> list[dict[str, Any]]:
     """Evaluate every team on the same seeds; one row each, in the order given.
 
@@ -240,27 +260,33 @@ def evaluate_teams(
     :param batch: episodes run side by side.
     :param render_dir: if given, save a GIF of the first episode of each team there.
     :param progress: show progress bars.
+    :param allow_env_mismatch: evaluate a model trained under other values of the kwargs
+        that define what an observation means (:func:`resolve_team`).
     """
     config = FugitiveConfig.from_kwargs(**(env_kwargs or {}))
     rows = []
     for spec in specs:
-        label, team = resolve_team(spec, config, team_seed)
+        label, team = resolve_team(spec, config, team_seed, allow_env_mismatch=allow_env_mismatch)
         episodes = evaluate_policy_episodes(team, n_episodes, seed, env_kwargs, batch, progress, label)
         row = {"team": label, "spec": spec, "summary": summarise(episodes), "episodes": episodes}
         if render_dir is not None:
             row["gif"] = str(
-                render_first_episode(spec, config, env_kwargs or {}, seed, team_seed, render_dir)
+                render_first_episode(
+                    spec, config, env_kwargs or {}, seed, team_seed, render_dir, allow_env_mismatch
+                )
             )
         rows.append(row)
     return rows
 
 
-def render_first_episode(spec, config, env_kwargs, seed, team_seed, out_dir) -> Path:
+def render_first_episode(
+    spec, config, env_kwargs, seed, team_seed, out_dir, allow_env_mismatch: bool = False
+) -> Path:
     """A GIF of episode ``seed``: the same episode as the first of the table."""
     import fugitive_escape
     from fugitive_escape.render import record_episode
 
-    _, team = resolve_team(spec, config, team_seed)
+    _, team = resolve_team(spec, config, team_seed, allow_env_mismatch=allow_env_mismatch)
     if hasattr(team, "seed_copies"):
         team.seed_copies([seed])
     env = fugitive_escape.parallel_env(render_mode="rgb_array", **env_kwargs)

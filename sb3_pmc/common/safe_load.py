@@ -31,18 +31,19 @@ anyway). sb3_pmc's own noises (:mod:`sb3_pmc.maddpg.noise`: the discrete OU nois
 per-agent noise with its multipliers and current scale) are rebuilt from their JSON values
 and exact reprs, like SB3's; any other noise class is refused.
 
-**Shipped files.** :func:`verify_shipped` checks a file against the sha256 recorded in the
-``model_card.json`` of its folder (``python -m sb3_pmc.reproduce --ship`` writes them;
-``--rehash-shipped DIR`` re-records them); :func:`load_maddpg` does it before loading. It
+**Shipped files.** :func:`~sb3_pmc.common.model_card.verify_shipped` checks a file against
+the sha256 recorded in the ``model_card.json`` of its folder (``python -m sb3_pmc.reproduce
+--ship`` writes them; ``--rehash-shipped DIR`` re-records them); :func:`load_maddpg` does it
+before loading (as :func:`sb3_pmc.filters.load_filter` does for filter checkpoints). It
 catches a damaged or swapped file; it is no defence against someone who can also rewrite the
-card — the safe loader is.
+card — the safe loader is. The hash helpers live in :mod:`sb3_pmc.common.model_card` and are
+importable from here as before.
 """
 
 from __future__ import annotations
 
 import base64
 import binascii
-import hashlib
 import io
 import json
 import os
@@ -57,14 +58,22 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from sb3_pmc.common.env_match import check_env_kwargs, env_kwargs_of, trained_env_kwargs
+from sb3_pmc.common.model_card import (  # noqa: F401  (importable from here, as before)
+    CARD_NAME,
+    ShippedFileMismatch,
+    record_hashes,
+    recorded_hash,
+    sha256_of,
+    verify_shipped,
+)
+
 if TYPE_CHECKING:
     import torch as th
     from stable_baselines3.common.type_aliases import GymEnv
 
     from sb3_pmc.maddpg import MADDPG
 
-#: the model card in a shipped folder; its ``"sha256"`` maps file names to hashes
-CARD_NAME = "model_card.json"
 #: largest pickle whose opcodes are read (the ones read are ~100 bytes)
 _MAX_PICKLE_BYTES = 1 << 16
 
@@ -125,75 +134,6 @@ _NUMBER = r"[-+]?(?:inf|nan|(?:\d+\.?\d*|\.\d+)(?:e[-+]?\d+)?)"
 
 class UnsafeModelError(ValueError):
     """A model zip the safe loader will not load: a field it could only get by unpickling."""
-
-
-class ShippedFileMismatch(ValueError):
-    """A shipped file whose sha256 is not the one its folder's model card records."""
-
-
-# ---------------------------------------------------------------------------- hashes
-def sha256_of(path: str | os.PathLike) -> str:
-    """The hex sha256 of a file."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
-def record_hashes(folder: str | os.PathLike, names: list[str]) -> dict[str, str]:
-    """``{name: sha256}`` of the files ``names`` of ``folder`` (what a model card records).
-
-    :raises FileNotFoundError: one of them is not there.
-    """
-    folder = Path(folder)
-    return {name: sha256_of(folder / name) for name in sorted(names)}
-
-
-def recorded_hash(path: str | os.PathLike) -> str | None:
-    """The sha256 that the ``model_card.json`` beside ``path`` records for it (``None``: no
-    card, or the card does not list the file).
-
-    :raises ShippedFileMismatch: the card is not readable JSON with a ``sha256`` mapping.
-    """
-    path = Path(path)
-    card = path.parent / CARD_NAME
-    if not card.is_file():
-        return None
-    try:
-        hashes = json.loads(card.read_text()).get("sha256") or {}
-        if not isinstance(hashes, dict):
-            raise TypeError(f'"sha256" is a {type(hashes).__name__}, not a mapping')
-    except (ValueError, TypeError, AttributeError) as err:
-        raise ShippedFileMismatch(f"the model card {card} is not readable ({err}); restore it") from None
-    expected = hashes.get(path.name)
-    return None if expected is None else str(expected)
-
-
-def verify_shipped(path: str | os.PathLike, content: bytes | None = None) -> str | None:
-    """Check ``path`` against the sha256 its folder's ``model_card.json`` records.
-
-    :param path: a shipped file (e.g. ``pretrained/FugitiveEscape-v0.zip``).
-    :param content: the file's bytes, when already read (so the bytes checked are the bytes
-        used).
-    :return: the hash checked, or ``None`` when no card in the folder lists the file.
-    :raises ShippedFileMismatch: the hash differs (the message names the file, both hashes
-        and what to do).
-    """
-    expected = recorded_hash(path)
-    if expected is None:
-        return None
-    actual = hashlib.sha256(content).hexdigest() if content is not None else sha256_of(path)
-    if actual != expected:
-        folder = Path(path).parent
-        raise ShippedFileMismatch(
-            f"{path} is not the file its model card {folder / CARD_NAME} lists: sha256 expected "
-            f"{expected}, got {actual}. It was changed or damaged after it was shipped: restore it "
-            f"(e.g. git checkout -- {path}) or ship again (python -m sb3_pmc.reproduce --ship {folder}); "
-            f"if you changed it on purpose, re-record the hashes: "
-            f"python -m sb3_pmc.reproduce --rehash-shipped {folder}"
-        )
-    return actual
 
 
 # ---------------------------------------------------------------------------- the zip's JSON
@@ -737,6 +677,7 @@ def load_maddpg(
     *,
     verify: bool = True,
     custom_objects: dict[str, Any] | None = None,
+    allow_env_mismatch: bool = False,
     **kwargs: Any,
 ) -> MADDPG:
     """``MADDPG.load`` that runs no code from the file (see the module docstring).
@@ -748,12 +689,16 @@ def load_maddpg(
         first, when the card lists it.
     :param custom_objects: values of your own for fields of the zip (used as given, and the
         zip's pickle of that field is ignored).
+    :param allow_env_mismatch: load it on an ``env`` whose observations mean something else
+        than the one it was trained on (see :meth:`sb3_pmc.maddpg.MADDPG.load`), with a warning.
     :param kwargs: attributes set on the model after loading (as ``MADDPG.load``'s).
     :return: the model.
     :raises FileNotFoundError: no such file.
     :raises ShippedFileMismatch: its hash is not the one its model card records.
     :raises UnsafeModelError: a field that could only be had by unpickling, or weights that
         are not plain tensors.
+    :raises sb3_pmc.common.env_match.EnvMismatchError: ``env`` has another value of a kwarg
+        that defines what an observation means than the model was trained with.
     :raises ValueError: not a zip, or not a MADDPG model (e.g. a TD3 one).
     """
     from sb3_pmc.maddpg import MADDPG
@@ -764,9 +709,23 @@ def load_maddpg(
         verify_shipped(file, content)
     data = read_data(content)
     refuse_other_algorithms(data, name)
+    # checked here, where the file has a name (MADDPG.load gets the bytes); warned once
+    mismatch = env is not None and check_env_kwargs(
+        trained_env_kwargs(data), env_kwargs_of(env), name, allow_env_mismatch=allow_env_mismatch
+    )
     # a value the caller gives (kwargs are set after loading, as in SB3) is not rebuilt
     objects = safe_custom_objects(data, name, env, supplied={**kwargs, **(custom_objects or {})})
     try:
-        return MADDPG.load(io.BytesIO(content), env=env, device=device, custom_objects=objects, **kwargs)
+        with warnings.catch_warnings():
+            if mismatch:
+                warnings.simplefilter("ignore", UserWarning)
+            return MADDPG.load(
+                io.BytesIO(content),
+                env=env,
+                device=device,
+                custom_objects=objects,
+                allow_env_mismatch=bool(mismatch),
+                **kwargs,
+            )
     except pickle.UnpicklingError as err:  # torch.load(weights_only=True) met a non-tensor
         raise UnsafeModelError(f"{name}: a weights file (*.pth) holds more than tensors: {err}") from err

@@ -49,6 +49,7 @@ Fixes over SuperSuit 3.11 + SB3 2.9
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 import secrets
 import weakref
@@ -68,6 +69,7 @@ from supersuit.vector.sb3_vector_wrapper import SB3VecEnvWrapper
 
 import fugitive_escape
 from fugitive_escape import ObservationLayout
+from sb3_pmc.common.env_match import plain_env_kwargs
 
 __all__ = ["FugitiveVecEnv", "make_parallel_vec_env"]
 
@@ -127,6 +129,9 @@ class FugitiveVecEnv(SB3VecEnvWrapper):
         the env's ``identity_field`` says (``None`` for envs without one).
     :param render_mode: the env's render mode.
     :param seed: base seed of the first ``reset()``; ``None`` draws one at random.
+    :param env_kwargs: every field of the env's config as JSON values (what a model built
+        on this VecEnv records, :mod:`sb3_pmc.common.env_match`); ``None`` for envs without
+        a config dataclass.
     """
 
     def __init__(
@@ -139,6 +144,7 @@ class FugitiveVecEnv(SB3VecEnvWrapper):
         render_mode: str | None,
         seed: int | None = None,
         identity_field: tuple[int, int] | None = None,
+        env_kwargs: dict[str, Any] | None = None,
     ) -> None:
         if venv.num_envs != n_agents * n_copies:
             raise ValueError(f"venv has {venv.num_envs} rows, expected {n_copies} x {n_agents}")
@@ -148,6 +154,7 @@ class FugitiveVecEnv(SB3VecEnvWrapper):
         self.possible_agents = list(possible_agents)
         self.layout = layout
         self.identity_field = identity_field
+        self.env_kwargs = env_kwargs
         self._render_mode = render_mode
         self._failure: str | None = None  # an error that left the subprocesses unusable
         # Subprocesses are not daemons: without a close() before exit, multiprocessing would
@@ -376,6 +383,8 @@ def make_parallel_vec_env(
     act_space: spaces.Space = probe.action_space(possible_agents[0])
     layout = getattr(probe.unwrapped, "layout", None)
     identity_field = getattr(probe.unwrapped, "identity_field", None)
+    config = getattr(probe.unwrapped, "config", None)
+    recorded = plain_env_kwargs(config) if dataclasses.is_dataclass(config) else None
     render_mode = probe.unwrapped.render_mode
     probe.close()
 
@@ -394,6 +403,7 @@ def make_parallel_vec_env(
             identity_field=None
             if identity_field is None
             else (int(identity_field[0]), int(identity_field[1])),
+            env_kwargs=recorded,
         )
     except BaseException:
         _close_venv(venv)  # don't leave subprocesses behind

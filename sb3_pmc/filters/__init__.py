@@ -7,7 +7,14 @@ old checkpoints load as), ``fc``, ``lstm``, ``gnn``, ``vrnn``, ``vrnn_gnn``; loa
 checkpoint with :func:`load_filter`.
 """
 
-from sb3_pmc.filters.base import FILTERS, BaseFilter, FilterCheckpointError, UnfinishedFitError, load_filter
+from sb3_pmc.filters.base import (
+    FILTERS,
+    BaseFilter,
+    FilterCheckpointError,
+    ShippedFilterMismatch,
+    UnfinishedFitError,
+    load_filter,
+)
 from sb3_pmc.filters.graph import GNNFilter, GraphEncoder, VRNNGNNFilter
 from sb3_pmc.filters.mixture import Mixture, MixtureDecoder, log_likelihood, mixture_nll
 from sb3_pmc.filters.pmc import FCFilter, PMCFilter, PMCv1Filter
@@ -25,6 +32,7 @@ __all__ = [
     "MixtureDecoder",
     "PMCFilter",
     "PMCv1Filter",
+    "ShippedFilterMismatch",
     "UnfinishedFitError",
     "VRNNFilter",
     "VRNNGNNFilter",

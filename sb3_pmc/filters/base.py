@@ -33,7 +33,10 @@ was killed leaves a file :func:`load_filter` refuses (:class:`UnfinishedFitError
 from __future__ import annotations
 
 import io
+import os
 import warnings
+import zipfile
+from pathlib import Path
 from typing import Any, ClassVar
 
 import torch
@@ -47,6 +50,7 @@ from fugitive_escape.observation import (
     record_time,
     record_velocity,
 )
+from sb3_pmc.common.model_card import ShippedFileMismatch, verify_shipped
 from sb3_pmc.common.provenance import atomic_write_bytes
 from sb3_pmc.filters.mixture import N_GAUSSIANS, Mixture, mixture_nll
 from sb3_pmc.version import __version__
@@ -70,6 +74,12 @@ class FilterCheckpointError(ValueError):
 
 class UnfinishedFitError(FilterCheckpointError):
     """A checkpoint kept while a fit ran, by a fit that never finished (killed, crashed)."""
+
+
+class ShippedFilterMismatch(FilterCheckpointError, ShippedFileMismatch):
+    """A shipped filter checkpoint whose sha256 is not the one its folder's model card records
+    (both a :class:`FilterCheckpointError` and a
+    :class:`~sb3_pmc.common.model_card.ShippedFileMismatch`)."""
 
 
 def upgrade_spec(arch: Any, hparams: dict[str, Any] | None, fmt: str | None) -> tuple[Any, dict[str, Any]]:
@@ -309,22 +319,44 @@ def load_filter(
     default; with ``allow_unfinished=True`` it loads with a warning. Legacy checkpoints,
     without the ``fit_complete`` marker, load without one.
 
-    :param path: the checkpoint file.
+    A file listed in its folder's ``model_card.json`` (``pretrained/pmc_heuristic.pt``) must
+    have the sha256 recorded there (:mod:`sb3_pmc.common.model_card`).
+
+    :param path: the checkpoint file (or a binary file object, not checked against a card).
     :param expected_layout: refuse a checkpoint trained on another observation layout.
     :param allow_unfinished: load the checkpoint of an unfinished fit (with a
         ``UserWarning``) instead of refusing it.
-    :raises FilterCheckpointError: corrupt file, other format, other layout, bad weights.
+    :raises FilterCheckpointError: corrupt or truncated file, other format, other layout, bad
+        weights.
+    :raises ShippedFilterMismatch: its sha256 is not the one its folder's model card records.
     :raises UnfinishedFitError: the checkpoint of an unfinished fit, unless
         ``allow_unfinished``.
     """
     import sb3_pmc.filters  # noqa: F401  (registers every architecture)
 
+    if isinstance(path, (str, os.PathLike)):
+        content = Path(path).read_bytes()  # FileNotFoundError as it is
+        # a file listed in its folder's model_card.json must be the one shipped (the bytes
+        # checked are the bytes loaded)
+        verify_shipped(path, content, error=ShippedFilterMismatch)
+    else:  # a binary file object
+        content = path.read()
+    if not zipfile.is_zipfile(io.BytesIO(content)):
+        # torch.save writes a zip archive; torch's own error for anything else is unhelpful
+        # ("[Errno 22] Invalid argument" for a truncated one)
+        what = "it is empty" if not content else f"{len(content)} bytes that are not a complete torch archive"
+        raise FilterCheckpointError(
+            f"{path} is not a filter checkpoint ({what}): truncated or damaged, or another kind of "
+            f"file; copy it again or refit it: {REFIT_COMMAND}"
+        )
     try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise
-    except Exception as err:  # torch raises many types for a truncated or foreign file
-        raise FilterCheckpointError(f"{path} is not a readable filter checkpoint: {err}") from None
+        data = torch.load(io.BytesIO(content), map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises many types for a damaged or foreign file
+        reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise FilterCheckpointError(
+            f"{path} is not a readable filter checkpoint (damaged, or not written by BaseFilter.save: "
+            f"{reason}); copy it again or refit it: {REFIT_COMMAND}"
+        ) from None
     model = filter_from_checkpoint(data, expected_layout)
     why = unfinished_fit(model.training_metadata)
     if why is not None:

@@ -22,6 +22,13 @@ z-normalised rewards, as the authors' buffer does.
 ``train_freq`` counts VecEnv steps (each = ``n_copies`` env steps). ``env_steps`` gives the
 count in env steps. The zoo layer (:mod:`sb3_pmc.zoo`) takes env steps in its YAML and
 converts.
+
+**The env it was trained on.** ``env_kwargs`` records the kwargs of the env the model was
+built on, as the VecEnv says them (every config field, JSON values; ``None`` for an env that
+says nothing), and is saved in the zip as plain JSON. ``load`` and ``set_env`` refuse an env
+whose observations mean something else (another ``max_timesteps``, team size, map size,
+number of known hideouts or evader top speed: :mod:`sb3_pmc.common.env_match`) unless
+``allow_env_mismatch=True``; neither changes the record.
 """
 
 from __future__ import annotations
@@ -41,6 +48,7 @@ from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.td3.td3 import TD3
 from torch.nn import functional as F
 
+from sb3_pmc.common.env_match import check_env_kwargs, env_kwargs_of, trained_env_kwargs
 from sb3_pmc.maddpg.buffers import JointReplayBuffer
 from sb3_pmc.maddpg.online_filter import OnlineFilterLearner, filter_extractors
 from sb3_pmc.maddpg.online_filter import check_options as check_online_filter
@@ -72,6 +80,8 @@ class MADDPG(TD3):
         on the replay buffer's true evader positions, with its own optimiser; RL gradients
         never reach it (a departure from the design card, the authors' own practice).
     :param n_agents: agents per env copy; read from the env's ``n_agents`` when ``None``.
+
+    The model's ``env_kwargs`` attribute is set from the env (see the module docstring).
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
@@ -151,6 +161,8 @@ class MADDPG(TD3):
         self.online_filter = check_online_filter(online_filter)
         self._filter_learner: OnlineFilterLearner | None = None
         self.n_agents = n_agents
+        #: the kwargs of the env the model was built on (JSON values; ``None``: unknown)
+        self.env_kwargs: dict[str, Any] | None = env_kwargs_of(self.env)
         if _init_setup_model:
             self._setup_model()
 
@@ -163,21 +175,32 @@ class MADDPG(TD3):
         custom_objects: dict[str, Any] | None = None,
         print_system_info: bool = False,
         force_reset: bool = True,
+        allow_env_mismatch: bool = False,
         **kwargs,
     ) -> SelfMADDPG:
-        """SB3's ``load`` (arguments as there), refusing the zip of another algorithm by name.
+        """SB3's ``load`` (arguments as there), refusing the zip of another algorithm by name,
+        and an ``env`` whose observations mean something else than the one it was trained on.
 
         Like every SB3 ``load`` it unpickles fields of the zip, which runs any code a tampered
         file holds: use it on files you trust, :func:`sb3_pmc.common.safe_load.load_maddpg` on others.
 
+        :param allow_env_mismatch: load it on such an ``env`` anyway (with a warning).
         :raises ValueError: the zip has no ``n_agents`` field, e.g. a plain SB3 ``TD3`` model
             (the message names its algorithm and the ``load`` to use).
+        :raises sb3_pmc.common.env_match.EnvMismatchError: ``env`` has another value of a kwarg
+            that defines what an observation means (the message names both values).
         """
         from sb3_pmc.common.safe_load import read_data, refuse_other_algorithms
 
+        name = "the model" if isinstance(path, io.IOBase) else str(path)
+        data = read_data(path)
         # before SB3 builds the model, which without n_agents fails with "MADDPG needs 'n_agents'"
-        refuse_other_algorithms(read_data(path), "the model" if isinstance(path, io.IOBase) else str(path))
-        return super().load(
+        refuse_other_algorithms(data, name)
+        if env is not None:  # before SB3 compares the spaces (a traceback for another team size)
+            check_env_kwargs(
+                trained_env_kwargs(data), env_kwargs_of(env), name, allow_env_mismatch=allow_env_mismatch
+            )
+        model = super().load(
             path,
             env=env,
             device=device,
@@ -186,6 +209,20 @@ class MADDPG(TD3):
             force_reset=force_reset,
             **kwargs,
         )
+        if "env_kwargs" not in data:  # saved before the record: not the env given here
+            model.env_kwargs = None
+        return model
+
+    def set_env(self, env: GymEnv, force_reset: bool = True, allow_env_mismatch: bool = False) -> None:
+        """SB3's ``set_env``, refusing an env whose observations mean something else than the
+        one the model was trained on (unless ``allow_env_mismatch``; the record is kept).
+
+        :raises sb3_pmc.common.env_match.EnvMismatchError: see :meth:`load`.
+        """
+        check_env_kwargs(
+            trained_env_kwargs(self), env_kwargs_of(env), "the model", allow_env_mismatch=allow_env_mismatch
+        )
+        super().set_env(env, force_reset=force_reset)
 
     def _setup_model(self) -> None:
         if self.n_agents is None:

@@ -81,9 +81,10 @@ import yaml
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_pmc.common.cli import DEFAULT_NUM_THREADS, parse_kwargs
+from sb3_pmc.common.env_match import ALLOW_FLAG, check_env_kwargs, plain_env_kwargs, trained_env_kwargs
 from sb3_pmc.common.evaluation import EVAL_SEED
 from sb3_pmc.common.provenance import write_text
-from sb3_pmc.common.safe_load import load_maddpg
+from sb3_pmc.common.safe_load import load_maddpg, read_data, refuse_other_algorithms, verify_shipped
 from sb3_pmc.common.vec_env import make_parallel_vec_env
 from sb3_pmc.maddpg import MADDPG
 from sb3_pmc.zoo.callbacks import (
@@ -133,7 +134,16 @@ RESTORED_ON_RESUME = (
 #: --resume: flags that define the run; refused when given with another value than the run's
 FIXED_ON_RESUME = ("seed", "conf_file", "hyperparams", "env_kwargs", "n_envs")
 #: --resume: flags that find the run (or extend it, -n), or exclude --resume (-i)
-OWN_ON_RESUME = ("algo", "env", "variant", "log_folder", "n_timesteps", "resume", "trained_agent")
+OWN_ON_RESUME = (
+    "algo",
+    "env",
+    "variant",
+    "log_folder",
+    "n_timesteps",
+    "resume",
+    "trained_agent",
+    "allow_env_mismatch",
+)
 RESUME_HELP = """\
 --resume continues the newest run of the block (give -f, --algo, --env and --variant
 as for the original run) with the flags it was started with (its args.yml):
@@ -199,6 +209,12 @@ def build_parser(prog: str = "python -m sb3_pmc.train") -> argparse.ArgumentPars
         "-params", "--hyperparams", nargs="+", default=[], metavar="KEY:VALUE", help="config overrides"
     )
     p.add_argument("-i", "--trained-agent", default="", help="start from this model .zip (a new run)")
+    p.add_argument(
+        ALLOW_FLAG,
+        action="store_true",
+        help="-i: start from a model trained under env kwargs that give its observations another "
+        "meaning (max_timesteps, team size, map size, known hideouts, evader top speed)",
+    )
     p.add_argument(
         "--resume", action="store_true", help="continue the newest run from its last save, with its flags"
     )
@@ -543,6 +559,8 @@ class ExperimentManager:
             self._setup_resume(log_path, given)
         else:
             self._setup_new(log_path)
+            if args.trained_agent:
+                self._check_trained_agent()
         _check_seed(self.seed, self.hp.get("n_envs", 1), args.eval_episodes)
 
     def _setup_resume(self, log_path: Path, given: set[str]) -> None:
@@ -583,6 +601,34 @@ class ExperimentManager:
         self.hp = validate_hyperparams(block, f"{conf} [{name}]")
         self.seed = args.seed if args.seed >= 0 else int(np.random.default_rng().integers(1_000, 90_000))
         self.run_dir = self.forced_run_dir or log_path / f"{name}_{get_latest_run_id(log_path, name) + 1}"
+
+    def _check_trained_agent(self) -> None:
+        """``-i``: the model zip is its model card's (when one lists it) and was trained under
+        the values this run's env has of the kwargs that define what an observation means
+        (the same refusal as ``evaluate``'s; ``--allow-env-mismatch`` lets it through)."""
+        path = self.args.trained_agent
+        verify_shipped(path)
+        data = read_data(path)
+        refuse_other_algorithms(data, path)
+        from fugitive_escape.config import FugitiveConfig
+        from fugitive_escape.observation import ObservationLayout
+
+        config = FugitiveConfig.from_kwargs(**(self.hp.get("env_kwargs") or {}))
+        check_env_kwargs(
+            trained_env_kwargs(data),
+            plain_env_kwargs(config),
+            f"--trained-agent {path}",
+            allow_env_mismatch=self.args.allow_env_mismatch,
+        )
+        # what --allow-env-mismatch cannot let through: observations of another size
+        shape = (data.get("observation_space") or {}).get("_shape")
+        size = ObservationLayout.for_config(config).size
+        if isinstance(shape, list) and shape != [size]:
+            observed = shape[0] if len(shape) == 1 else shape
+            raise ValueError(
+                f"--trained-agent {path} observes {observed} numbers per searcher, this run's env {size}: "
+                "it cannot run on this env at all (another team size or number of known hideouts)"
+            )
 
     # -- the run ---------------------------------------------------------------------------
     def run(self) -> Path:
@@ -625,6 +671,7 @@ class ExperimentManager:
                 args.trained_agent,
                 env=venv,
                 device=args.device,
+                allow_env_mismatch=args.allow_env_mismatch,
                 tensorboard_log=tb,
                 verbose=args.verbose,
                 **overrides,

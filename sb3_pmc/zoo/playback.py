@@ -4,7 +4,9 @@ Finds the run folder the way rl-baselines3-zoo does (``<folder>/<algo>/<name>_<e
 the newest run without ``--exp-id``; or a folder that holds ``<name>.zip`` directly, such as
 ``pretrained/``), loads the model with :func:`sb3_pmc.common.safe_load.load_maddpg` (no code from
 the zip runs; a zip listed in its folder's ``model_card.json`` must have the sha256 recorded
-there), with the env arguments of the run's ``<name>/config.yml``, then ``--env-kwargs``;
+there), with the env arguments of the run's ``<name>/config.yml``, then ``--env-kwargs`` (a
+model trained under other values of the kwargs that define what an observation means is
+refused unless ``--allow-env-mismatch``: :func:`load_model`);
 plays ``--episodes`` episodes seeded ``--seed + k`` (by default sb3_pmc.evaluate's first test
 seeds) with deterministic actions, prints each episode's metrics and writes a GIF of the
 first one: ``--gif PATH``, by default ``<output folder>/<run folder name>/<model>_seed<seed>.gif``
@@ -98,6 +100,33 @@ def saved_env_kwargs(run: Path, name: str) -> dict[str, Any]:
     if not config.is_file():
         return {}
     return dict((yaml.safe_load(config.read_text()) or {}).get("env_kwargs") or {})
+
+
+def load_model(
+    path: str | Path, env_kwargs: dict[str, Any], device: str = "auto", allow_env_mismatch: bool = False
+):
+    """The model at ``path``, loaded with :func:`sb3_pmc.common.safe_load.load_maddpg`, for
+    the env of ``env_kwargs``: refused when it was trained under other values of the kwargs
+    that define what an observation means (:mod:`sb3_pmc.common.env_match`), unless
+    ``allow_env_mismatch``.
+
+    :param path: the model zip.
+    :param env_kwargs: the arguments of the env it will play.
+    :param device: torch device.
+    :param allow_env_mismatch: play it under such other values anyway (with a warning).
+    :raises sb3_pmc.common.env_match.EnvMismatchError: such a mismatch (both values named).
+    :raises ValueError: bad env kwargs; a file the safe loader refuses.
+    """
+    from fugitive_escape.config import FugitiveConfig
+    from sb3_pmc.common.env_match import check_env_kwargs, plain_env_kwargs, trained_env_kwargs
+    from sb3_pmc.common.safe_load import load_maddpg
+
+    config = FugitiveConfig.from_kwargs(**env_kwargs)
+    model = load_maddpg(path, device=device)
+    check_env_kwargs(
+        trained_env_kwargs(model), plain_env_kwargs(config), str(path), allow_env_mismatch=allow_env_mismatch
+    )
+    return model
 
 
 def play_episode(
