@@ -208,7 +208,30 @@ def test_a_model_for_another_env_layout_or_a_missing_file_is_refused(tmp_path):
     from fugitive_escape.config import FugitiveConfig
 
     path = _saved_model(tmp_path, "base", env_kwargs={"max_timesteps": 40, "n_search_parties": 3})
-    with pytest.raises(ValueError, match=r"observes \d+ numbers per searcher"):
+    with pytest.raises(
+        ValueError, match="trained with n_search_parties=3, but the env has n_search_parties=5"
+    ):
         evaluate.resolve_team(str(path), FugitiveConfig.from_kwargs(**SMALL), 0)
+    # observations of another size: no override runs it
+    with pytest.raises(ValueError, match="observes 29 numbers per searcher"), pytest.warns(UserWarning):
+        evaluate.resolve_team(str(path), FugitiveConfig.from_kwargs(**SMALL), 0, allow_env_mismatch=True)
     with pytest.raises(FileNotFoundError, match="no model at"):
         evaluate.resolve_team(str(tmp_path / "absent.zip"), FugitiveConfig.from_kwargs(**SMALL), 0)
+
+
+def test_a_filter_team_given_a_model_zip_says_the_zip_is_a_team_spec_of_its_own(tmp_path, capsys):
+    from fugitive_escape.config import FugitiveConfig
+
+    path = _saved_model(tmp_path, "base")
+    for mode in ("highest-prob", "filter-search"):
+        # today: "FileNotFoundError: no model at highest-prob:..." (a traceback)
+        with pytest.raises(ValueError) as err:
+            evaluate.resolve_team(f"{mode}:{path}", FugitiveConfig.from_kwargs(**SMALL), 0)
+        assert str(err.value) == (
+            f"'{mode}:{path}': {mode}: takes a filter checkpoint (.pt, e.g. {mode}:pretrained/pmc_heuristic.pt), "
+            f"not the model zip {path}; a model zip is a team spec of its own: --teams {path}"
+        )
+    with pytest.raises(SystemExit) as exit_:
+        evaluate_command.main(["--teams", f"highest-prob:{path}", "-n", "1"])
+    assert exit_.value.code == 2
+    assert "a model zip is a team spec of its own" in capsys.readouterr().err.splitlines()[-1]

@@ -131,6 +131,33 @@ def test_unreadable_formats_are_refused_with_the_version_and_the_refit_command(t
     assert CHECKPOINT_FORMAT in str(err.value) and REFIT_COMMAND in str(err.value)
 
 
+def test_a_truncated_empty_or_foreign_checkpoint_is_one_line_naming_the_file(tmp_path):
+    good = tmp_path / "good.pt"
+    PMCFilter(LAYOUT).save(good)
+    cases = {
+        "truncated.pt": good.read_bytes()[: good.stat().st_size // 2],
+        "empty.pt": b"",
+        "text.pt": b"not a checkpoint at all",
+    }
+    for name, content in cases.items():
+        (tmp_path / name).write_bytes(content)
+        with pytest.raises(FilterCheckpointError) as err:
+            load_filter(tmp_path / name)
+        message = str(err.value)
+        # today: "... is not a readable filter checkpoint: [Errno 22] Invalid argument"
+        assert message.startswith(f"{tmp_path / name} is not a filter checkpoint ("), message
+        assert "truncated or damaged, or another kind of file" in message and "\n" not in message
+        assert REFIT_COMMAND in message
+    with pytest.raises(FilterCheckpointError, match=r"\(it is empty\)"):
+        load_filter(tmp_path / "empty.pt")
+    # a torch file holding more than plain values (a pickled module): one line, not torch's page
+    torch.save(PMCFilter(LAYOUT), tmp_path / "module.pt")
+    with pytest.raises(FilterCheckpointError) as err:
+        load_filter(tmp_path / "module.pt")
+    assert str(err.value).startswith(f"{tmp_path / 'module.pt'} is not a readable filter checkpoint (")
+    assert "\n" not in str(err.value)
+
+
 def test_a_filter_spec_without_format_is_the_first_version():
     space = __import__("gymnasium").spaces.Box(-np.inf, np.inf, (LAYOUT.size,), np.float32)
     old = PMCv1Filter(LAYOUT)

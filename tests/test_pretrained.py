@@ -91,3 +91,75 @@ def test_enjoy_writes_its_gif_under_the_working_directory_never_into_the_model_f
     enjoy_command.main([*flags, "-o", str(tmp_path / "out"), "--seed", "7"])
     assert (tmp_path / "out" / "models" / "FugitiveEscape-v0_seed7.gif").is_file()
     assert [p.name for p in models.iterdir()] == ["FugitiveEscape-v0.zip"]  # nothing written beside the model
+
+
+def _flip_a_weight_byte(path: Path) -> None:
+    """Change one byte inside a tensor of the torch archive ``path`` (it still loads)."""
+    import struct
+    import zipfile
+
+    content = bytearray(path.read_bytes())
+    with zipfile.ZipFile(path) as archive:
+        info = next(i for i in archive.infolist() if i.filename.endswith("/data/2"))
+    start = info.header_offset
+    name_len, extra_len = struct.unpack("<HH", content[start + 26 : start + 30])
+    content[start + 30 + name_len + extra_len + 3] ^= 0x01
+    path.write_bytes(bytes(content))
+
+
+@pytest.fixture
+def changed_filter(tmp_path) -> Path:
+    """A copy of pretrained/ whose pmc_heuristic.pt has one byte changed (in its weights)."""
+    folder = tmp_path / "pretrained"
+    shutil.copytree(PRETRAINED, folder, ignore=shutil.ignore_patterns("paper"))
+    _flip_a_weight_byte(folder / "pmc_heuristic.pt")
+    return folder / "pmc_heuristic.pt"
+
+
+def test_a_changed_byte_of_the_shipped_filter_is_refused_by_load_filter_with_both_hashes(changed_filter):
+    import torch
+
+    from sb3_pmc.common.safe_load import ShippedFileMismatch, sha256_of
+    from sb3_pmc.filters import FilterCheckpointError, ShippedFilterMismatch, load_filter
+
+    torch.load(changed_filter, weights_only=True)  # still a readable checkpoint: only the card tells
+    with pytest.raises(ShippedFilterMismatch) as err:
+        load_filter(changed_filter)
+    assert isinstance(err.value, FilterCheckpointError) and isinstance(err.value, ShippedFileMismatch)
+    message = str(err.value)
+    want = f"sha256 expected {CARD['sha256']['pmc_heuristic.pt']}, got {sha256_of(changed_filter)}"
+    assert message.startswith(
+        f"{changed_filter} is not the file its model card {changed_filter.parent / 'model_card.json'}"
+    )
+    assert want in message and "\n" not in message
+    # the file as shipped, copied anywhere beside its card, loads
+    shutil.copy(PRETRAINED / "pmc_heuristic.pt", changed_filter)
+    assert load_filter(changed_filter).arch == load_filter(PRETRAINED / "pmc_heuristic.pt").arch
+
+
+def test_evaluate_and_training_refuse_a_changed_shipped_filter_in_one_line(changed_filter, tmp_path, capsys):
+    import yaml
+
+    from sb3_pmc import evaluate as evaluate_command
+    from sb3_pmc.train import cli as train_cli
+
+    with pytest.raises(SystemExit) as exit_:
+        evaluate_command.main(["--teams", f"highest-prob:{changed_filter}", "-n", "1"])
+    assert exit_.value.code == 2
+    assert f"{changed_filter} is not the file its model card" in capsys.readouterr().err.splitlines()[-1]
+    # training's filter_checkpoint
+    block = {
+        "n_timesteps": 16, "n_envs": 1, "learning_starts": 8, "buffer_size": 100, "batch_size": 8,
+        "policy_kwargs": {"net_arch": [8], "features_extractor": {"variant": "filter",
+                                                                  "filter_checkpoint": str(changed_filter)}},
+    }  # fmt: skip
+    conf = tmp_path / "conf.yml"
+    conf.write_text(yaml.safe_dump({"FugitiveEscape-v0-PMC-Heu": block}))
+    args = ["--env", "FugitiveEscape-v0-PMC-Heu", "-conf", str(conf), "-f", str(tmp_path / "logs"), "--seed", "0",
+            "--eval-freq", "-1", "--save-freq", "-1", "--verbose", "0", "--no-progress"]  # fmt: skip
+    with pytest.raises(SystemExit) as exit_:
+        train_cli(args)
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"{changed_filter} is not the file its model card" in err
+    assert "filter_checkpoint" in err
