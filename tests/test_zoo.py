@@ -183,12 +183,16 @@ def test_enjoy_plays_the_run_and_writes_a_gif(trained, work, tmp_path, capsys):
     assert len(results) == 2 and all(r["length"] == 30 for r in results)
     assert gif.stat().st_size > 0 and gif.read_bytes()[:6] == b"GIF89a"
     assert "episode 1 (seed 100001): detection rate" in capsys.readouterr().out
-    # a folder that holds <name>.zip directly (pretrained/); the run's env kwargs are not there
+    # a folder that holds <name>.zip directly (pretrained/); the run's env kwargs are not there,
+    # and the model was trained with max_timesteps 30: refused under the default 4320
     pretrained = tmp_path / "pretrained"
     pretrained.mkdir()
     shutil.copy(trained / f"{NAME}.zip", pretrained)
-    assert enjoy_command.main(["--env", "FugitiveEscape-v0", "--variant", "Detections", "-f", str(pretrained),
-                       "--no-render", "-n", "10"]) == [None]  # fmt: skip
+    flags = ["--env", "FugitiveEscape-v0", "--variant", "Detections", "-f", str(pretrained), "--no-render",
+             "-n", "10"]  # fmt: skip
+    with pytest.raises(ValueError, match="trained with max_timesteps=30, but the env has max_timesteps=4320"):
+        enjoy_command.main(flags)
+    assert enjoy_command.main([*flags, "--env-kwargs", "max_timesteps:30"]) == [None]
     with pytest.raises(FileNotFoundError, match=r"best_model\.zip"):
         enjoy_command.main(["--env", NAME, "-f", str(pretrained), "--load-best", "--no-render"])
 
