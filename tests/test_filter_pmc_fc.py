@@ -142,7 +142,7 @@ def test_corrupt_or_foreign_checkpoint_is_refused(tmp_path):
     PMCFilter(LAYOUT).save(tmp_path / "f.pt")
     raw = (tmp_path / "f.pt").read_bytes()
     (tmp_path / "cut.pt").write_bytes(raw[: len(raw) // 2])
-    with pytest.raises(FilterCheckpointError, match="not a readable"):
+    with pytest.raises(FilterCheckpointError, match=r"cut\.pt is not a filter checkpoint .*truncated"):
         load_filter(tmp_path / "cut.pt")
     torch.save({"weights": torch.zeros(2)}, tmp_path / "foreign.pt")
     with pytest.raises(FilterCheckpointError, match="not a filter checkpoint"):
