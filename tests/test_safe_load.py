@@ -30,6 +30,7 @@ from sb3_pmc.common.vec_env import make_parallel_vec_env
 from sb3_pmc.maddpg import MADDPG
 from sb3_pmc.paper import table3 as reproduce
 from sb3_pmc.paper.demo import run_demo
+from sb3_pmc.train import cli as train_cli
 
 PRETRAINED = Path(__file__).resolve().parent.parent / "pretrained"
 SHIPPED = PRETRAINED / "FugitiveEscape-v0.zip"
@@ -252,6 +253,13 @@ def test_a_swapped_shipped_model_is_refused_until_its_hash_is_re_recorded(shippe
         resolve_team(str(model), FugitiveConfig.from_kwargs(), 0)
     with pytest.raises(ShippedFileMismatch, match=message):
         enjoy_command.main(["-f", str(shipped_copy), "--no-render", "-n", "1"])
+    for path in (model, shipped_copy / "FugitiveEscape-v0"):  # SB3's load too ("x" is "x.zip")
+        with pytest.raises(ShippedFileMismatch, match=message):
+            MADDPG.load(path)
+    # -i: one line, before any env is built
+    with pytest.raises(SystemExit) as exit_:
+        train_cli(["--env", "FugitiveEscape-v0-BaseObs", "-i", str(model), "-f", str(shipped_copy / "logs")])
+    assert exit_.value.code == 2
     written = reproduce.rehash_shipped(shipped_copy)
     assert sorted(Path(w).name for w in written) == ["MODEL_CARD.md", "model_card.json"]
     card = json.loads((shipped_copy / "model_card.json").read_text())

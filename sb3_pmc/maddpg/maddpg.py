@@ -49,6 +49,7 @@ from stable_baselines3.td3.td3 import TD3
 from torch.nn import functional as F
 
 from sb3_pmc.common.env_match import check_env_kwargs, env_kwargs_of, trained_env_kwargs
+from sb3_pmc.common.model_card import verify_shipped
 from sb3_pmc.maddpg.buffers import JointReplayBuffer
 from sb3_pmc.maddpg.online_filter import OnlineFilterLearner, filter_extractors
 from sb3_pmc.maddpg.online_filter import check_options as check_online_filter
@@ -184,7 +185,11 @@ class MADDPG(TD3):
         Like every SB3 ``load`` it unpickles fields of the zip, which runs any code a tampered
         file holds: use it on files you trust, :func:`sb3_pmc.common.safe_load.load_maddpg` on others.
 
+        A file listed in its folder's ``model_card.json`` must have the sha256 recorded there
+        (as with :func:`~sb3_pmc.common.safe_load.load_maddpg`).
+
         :param allow_env_mismatch: load it on such an ``env`` anyway (with a warning).
+        :raises sb3_pmc.common.model_card.ShippedFileMismatch: its hash is not its card's.
         :raises ValueError: the zip has no ``n_agents`` field, e.g. a plain SB3 ``TD3`` model
             (the message names its algorithm and the ``load`` to use).
         :raises sb3_pmc.common.env_match.EnvMismatchError: ``env`` has another value of a kwarg
@@ -193,6 +198,9 @@ class MADDPG(TD3):
         from sb3_pmc.common.safe_load import read_data, refuse_other_algorithms
 
         name = "the model" if isinstance(path, io.IOBase) else str(path)
+        if not isinstance(path, io.IOBase):  # "x" is "x.zip", as SB3 reads it
+            file = pathlib.Path(path)
+            verify_shipped(file if file.is_file() or file.suffix == ".zip" else f"{file}.zip")
         data = read_data(path)
         # before SB3 builds the model, which without n_agents fails with "MADDPG needs 'n_agents'"
         refuse_other_algorithms(data, name)
