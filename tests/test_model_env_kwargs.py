@@ -208,6 +208,11 @@ def test_train_i_of_another_layout_is_one_line_and_the_override_trains(small_zip
         run = train_main([*args, "--allow-env-mismatch"])
     model = load_maddpg(run / f"{BLOCK}.zip")
     assert model.env_steps == 64 and model.env_kwargs["max_timesteps"] == 40
+    # ... and --resume of that run goes on (its models record the -i model's env)
+    resume = ["--env", BLOCK, "-conf", str(conf), "-f", str(tmp_path / "logs"), "--resume", "-n", "96"]
+    with pytest.warns(UserWarning, match="max_timesteps=41"):
+        assert train_main(resume) == run
+    assert load_maddpg(run / f"{BLOCK}.zip").env_steps == 96
     # the same layout needs no flag
     run = train_main(_train_args(tmp_path, conf, small_zip))
     assert load_maddpg(run / f"{BLOCK}.zip").env_kwargs == plain_env_kwargs(FugitiveConfig(**SMALL))

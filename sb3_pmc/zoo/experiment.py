@@ -574,6 +574,8 @@ class ExperimentManager:
         saved = yaml.safe_load((run_dir / name / "config.yml").read_text())
         saved_args = yaml.safe_load((run_dir / name / "args.yml").read_text())
         self.notes = _restore_flags(args, given, saved_args, saved, run_dir)
+        # a run started with -i --allow-env-mismatch goes on from models that record the -i model's env
+        args.allow_env_mismatch = args.allow_env_mismatch or bool(saved_args.get("allow_env_mismatch"))
         if args.n_timesteps is not None and args.n_timesteps != saved.get("n_timesteps"):
             self.notes.append(
                 f"--n-timesteps: {saved.get('n_timesteps')} (saved) -> {args.n_timesteps} (given)"
@@ -695,7 +697,9 @@ class ExperimentManager:
     def _resumed_model(self, venv, resolved: ResolvedConfig) -> MADDPG:
         args, tb = self.args, self._tensorboard_log()
         load_kwargs = {"device": args.device, **({"tensorboard_log": tb} if tb else {})}
-        model = load_maddpg(self.resume_from, env=venv, **load_kwargs)
+        model = load_maddpg(
+            self.resume_from, env=venv, allow_env_mismatch=args.allow_env_mismatch, **load_kwargs
+        )
         print(f"Resuming {self.run_dir} from {self.resume_from} ({model.env_steps} env steps)")
         for line in self.notes:
             print(line)
