@@ -19,10 +19,10 @@ arguments applied to the default domain:
 Outputs: ``<out>.md`` (detection rate mean +- std per team and condition, with provenance),
 ``<out>.csv``, ``<out>.json`` (every episode) and ``<out>.png`` (a heat map of the detection
 rates, each cell annotated). A team that refuses a condition's env (a filter checkpoint
-refuses an observation layout other than its own: the faster evader's velocities are
-normalised by 20, not 15) gets a ``refused`` cell with the reason instead of stopping the
-grid; a learned model's embedded filter is not checked that way and runs with the scale
-it was fitted on.
+refuses an observation layout other than its own, and a model zip the env kwargs that give
+its observations another meaning, :mod:`sb3_pmc.common.env_match`: the faster evader's
+velocities are normalised by 20, not 15) gets a ``refused`` cell with the reason instead of
+stopping the grid.
 """
 
 from __future__ import annotations
