@@ -78,6 +78,37 @@ def test_a_team_that_refuses_a_condition_gets_a_refused_cell_and_the_grid_goes_o
     assert f'"{team}","faster evader",0,nan' in grid_csv(grid, provenance())
 
 
+def test_a_model_zip_runs_under_the_faster_evader_on_purpose_and_another_team_size_is_refused(tmp_path):
+    from sb3_pmc.common.env_match import EnvMismatchError
+    from sb3_pmc.common.evaluation import evaluate_teams
+    from sb3_pmc.common.extractors import FilterFeaturesExtractor, observation_variant_kwargs
+    from sb3_pmc.common.vec_env import make_parallel_vec_env
+    from sb3_pmc.maddpg import MADDPG
+
+    small = {"max_timesteps": 30}
+    venv = make_parallel_vec_env(n_copies=1, env_kwargs=small, seed=0)
+    MADDPG(
+        "MlpPolicy", venv, seed=0, learning_starts=10, buffer_size=600,
+        policy_kwargs={"net_arch": [8], "features_extractor_class": FilterFeaturesExtractor,
+                       "features_extractor_kwargs": observation_variant_kwargs("base", venv.layout)},
+    ).save(tmp_path / "m.zip")  # fmt: skip
+    venv.close()
+    faster = condition_kwargs("faster evader", small)
+    with pytest.raises(
+        EnvMismatchError, match=r"evader_max_speed=15\.0, but the env has evader_max_speed=20\.0"
+    ):
+        evaluate_teams([str(tmp_path / "m.zip")], 1, env_kwargs=faster, progress=False)  # elsewhere: refused
+    grid = run_grid([f"m={tmp_path / 'm.zip'}"], ["trained", "faster evader"], 1, small, progress=False)
+    assert "summary" in grid["cells"]["faster evader"]["m"] and refusals(grid) == []
+    # on a base domain of another max_timesteps too; observations of another size: refused at once
+    grid = run_grid([f"m={tmp_path / 'm.zip'}"], ["detection x2"], 1, {"max_timesteps": 31}, progress=False)
+    assert "summary" in grid["cells"]["detection x2"]["m"]
+    with pytest.raises(ValueError, match="observes 35 numbers per searcher"):
+        run_grid(
+            [f"m={tmp_path / 'm.zip'}"], ["trained"], 1, {**small, "n_search_parties": 4}, progress=False
+        )
+
+
 def test_the_heat_map_labels_an_empty_cell(tmp_path, monkeypatch):
     from matplotlib.axes import Axes
 

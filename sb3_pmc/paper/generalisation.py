@@ -19,14 +19,17 @@ arguments applied to the default domain:
 Outputs: ``<out>.md`` (detection rate mean +- std per team and condition, with provenance),
 ``<out>.csv``, ``<out>.json`` (every episode) and ``<out>.png`` (a heat map of the detection
 rates, each cell annotated). A team that refuses a condition's env (a filter checkpoint
-refuses an observation layout other than its own, and a model zip the env kwargs that give
-its observations another meaning, :mod:`sb3_pmc.common.env_match`: the faster evader's
-velocities are normalised by 20, not 15) gets a ``refused`` cell with the reason instead of
-stopping the grid.
+refuses an observation layout other than its own: the faster evader's velocities are
+normalised by 20, not 15) gets a ``refused`` cell with the reason instead of stopping the
+grid. A learned model is run under such a condition on purpose (``allow_env_mismatch``,
+what ``evaluate --allow-env-mismatch`` does; :mod:`sb3_pmc.common.env_match` refuses it
+elsewhere): its embedded filter reads the velocities with the scale it was fitted on, part
+of what this condition tests. Observations of another size stay refused.
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -81,7 +84,13 @@ def _condition_rows(job: tuple[Sequence[str], int, int, dict[str, Any], int]) ->
     rows = []
     for spec in teams:
         try:
-            rows.append(evaluate_teams([spec], n_episodes, seed, env_kwargs, progress=False)[0])
+            # a model under unseen conditions is the point here (see the module docstring)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)
+                row = evaluate_teams(
+                    [spec], n_episodes, seed, env_kwargs, progress=False, allow_env_mismatch=True
+                )
+            rows.append(row[0])
         except ValueError as err:
             rows.append({"spec": spec, "refused": str(err)})
     return rows
@@ -126,7 +135,9 @@ def run_grid(
     ]
     # the rows' labels, from the teams as built for the base domain (a bad spec fails here)
     base = FugitiveConfig.from_kwargs(**(base_env_kwargs or {}))
-    labels = [resolve_team(spec, base, 0)[0] for spec in teams]
+    with warnings.catch_warnings():  # as the cells: a model on purpose under other env kwargs
+        warnings.simplefilter("ignore", UserWarning)
+        labels = [resolve_team(spec, base, 0, allow_env_mismatch=True)[0] for spec in teams]
     cells: dict[str, dict[str, Any]] = {}
     with tqdm(total=len(conditions), desc="conditions", unit="condition", disable=not progress) as bar:
         if jobs == 1:
