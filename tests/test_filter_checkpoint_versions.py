@@ -150,6 +150,8 @@ def test_a_truncated_empty_or_foreign_checkpoint_is_one_line_naming_the_file(tmp
         assert REFIT_COMMAND in message
     with pytest.raises(FilterCheckpointError, match=r"\(it is empty\)"):
         load_filter(tmp_path / "empty.pt")
+    with pytest.raises(FilterCheckpointError, match="cannot read it as a filter checkpoint"):
+        load_filter(tmp_path)  # a folder
     # a torch file holding more than plain values (a pickled module): one line, not torch's page
     torch.save(PMCFilter(LAYOUT), tmp_path / "module.pt")
     with pytest.raises(FilterCheckpointError) as err:

@@ -335,7 +335,14 @@ def load_filter(
     import sb3_pmc.filters  # noqa: F401  (registers every architecture)
 
     if isinstance(path, (str, os.PathLike)):
-        content = Path(path).read_bytes()  # FileNotFoundError as it is
+        try:
+            content = Path(path).read_bytes()
+        except FileNotFoundError:
+            raise
+        except OSError as err:  # a folder, no permission...
+            raise FilterCheckpointError(
+                f"{path}: cannot read it as a filter checkpoint ({err.strerror})"
+            ) from None
         # a file listed in its folder's model_card.json must be the one shipped (the bytes
         # checked are the bytes loaded)
         verify_shipped(path, content, error=ShippedFilterMismatch)
