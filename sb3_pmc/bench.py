@@ -54,7 +54,9 @@ def main(argv: list[str] | None = None) -> None:
     p_t.add_argument("--env-steps", type=int, default=20_000, help="env steps of the timed learn()")
     p_t.add_argument("--threads", type=int, default=2, help="torch threads (2: this 2-core CPU, idle)")
     p_t.add_argument("--block", default="FugitiveEscape-v0", help="zoo_configs/maddpg.yml block")
-    p_t.add_argument("--filter", default=None, help="PMC checkpoint (default: an untrained PMC)")
+    p_t.add_argument(
+        "--filter", default=None, help="PMC checkpoint of a filter block (default: an untrained PMC)"
+    )
     p_t.add_argument("--seed", type=int, default=0)
     p_t.add_argument("--out", help="also write the numbers as JSON here")
     p_th = sub.add_parser("threads", help="small workloads at 1 vs 2 torch threads, idle and busy")
@@ -92,10 +94,18 @@ def main(argv: list[str] | None = None) -> None:
         print(f"wrote {args.out_dir}/filters_rt.md")
 
     if args.what == "train":
-        from sb3_pmc.paper.train_bench import bench_train, print_train
+        from sb3_pmc.paper.train_bench import bench_train, block_takes_filter, print_train
 
         if args.env_steps < 1 or args.threads < 1:
             parser.error("--env-steps and --threads must be >= 1")
+        try:
+            takes_filter = block_takes_filter(args.block)
+        except ValueError as err:  # no such block
+            parser.error(str(err))
+        if args.filter is not None and not takes_filter:
+            parser.error(
+                f"--filter {args.filter}: block {args.block} has no filter (its variant is not filter)"
+            )
         result = bench_train(args.env_steps, args.threads, args.seed, args.filter, args.block)
         print_train(result)
         if args.out:

@@ -10,9 +10,11 @@
 #   FugitiveEscape-v0-FC-Heu        + an FC filter trained on the heuristic team's data
 #   FugitiveEscape-v0-PMC-Random    + a PMC filter trained on the random team's data
 #   FugitiveEscape-v0-PMC-Heu       + a PMC filter trained on the heuristic team's data
-#   FugitiveEscape-v0-PMC-Heu-Lead  PMC-Heu + the last detection and 50-cell offsets (departures)
-#   FugitiveEscape-v0-PMC-Heu-Lead-SpeedNoise  Lead + noise scaled to each agent's speed (departures)
-#   FugitiveEscape-v0-PMC-Heu-Residual  Lead + residual actors on the Highest-Prob rule (departures)
+# and the departures (docs/design.md, results/learning_ablation.md):
+#   FugitiveEscape-v0-PMC-Heu-Lead  PMC-Heu + the last detection and 50-cell offsets
+#   FugitiveEscape-v0-PMC-Heu-Lead-SpeedNoise  Lead + noise scaled to each agent's speed
+#   FugitiveEscape-v0-PMC-Heu-Lead-RewardNorm  Lead + each agent's reward z-normalised
+#   FugitiveEscape-v0-PMC-Heu-Residual  Lead + residual actors on the Highest-Prob rule
 #   FugitiveEscape-v0               the default: the same as PMC-Heu
 # Pick one with --variant (python -m sb3_pmc.train --variant BaseObs) or by its full name
 # (--env FugitiveEscape-v0-BaseObs). The block name is also the run's name in the logs
@@ -21,29 +23,44 @@
 # critics (policy_kwargs.n_critics 2), policy_delay 2 and target_policy_noise 0.2 on top.
 #
 # UNITS: every step count here is in ENV STEPS (one step of one env copy, all 6 agents
-# together): n_timesteps, learning_starts, buffer_size, train_freq. The loader converts
-# them for SB3, which counts one row per agent:
+# together): n_timesteps, learning_starts, actor_learning_starts, buffer_size, train_freq.
+# The loader converts them for SB3, which counts one row per agent:
 #   total_timesteps = n_timesteps x n_agents, learning_starts x n_agents,
 #   buffer_size x n_agents (rows), train_freq -> VecEnv steps = max(1, round(train_freq / n_envs)).
 # (<env>/sb3_kwargs.yml in each run folder shows the converted values.)
+# No update happens before learning_starts env steps (uniform random actions until then),
+# no actor update before actor_learning_starts: a run with -n at or below them says so in
+# a warning line, and --optimize refuses such a trial length unless --allow-no-updates.
 #
-# Keys: n_timesteps, policy (MlpPolicy), policy_kwargs (a YAML mapping, never a string:
-# net_arch, activation_fn, n_critics, share_parameters, share_features_extractor,
-# optimizer_class, optimizer_kwargs, features_extractor: {variant: base | detections |
-# filter, filter_checkpoint: PATH, and for filter: append_last_detection: true|false,
-# offset_unit: CELLS or null, prior_action: top_gaussian or null (residual actors)}, critic_input: concat (the paper's) | compact (each shared
-# field once)), n_envs (env copies), env_kwargs, learning_rate
-# (a number or lin_<number>: linear to 0 over training), buffer_size, learning_starts,
-# batch_size, train_freq (env steps, or [k, episode]), gradient_steps, gamma, tau,
-# policy_delay, target_policy_noise, target_noise_clip, max_grad_norm (or null),
-# noise_type (normal, ornstein-uhlenbeck, ou-discrete or null), noise_std (the noise's
-# amplitude: normal's std, ou-discrete's output scale; a number or lin_<number>: decays
-# linearly to 0), noise_decay_fraction (lin_ noise reaches 0 after this share of training;
-# default 1), noise_theta and noise_sigma (ou-discrete only; defaults 0.15 and 15),
-# noise_per_agent (equal, the default, or speed: agent i's noise x min_speed / max_speed_i,
-# the same in cells per step: 1 for the parties, 20/127 for the helicopter; normal or
-# ou-discrete), normalize_rewards (true: each agent's sampled reward z-normalised over the
-# stored transitions; default false).
+# Keys of a block (sb3_pmc.zoo.config.HYPERPARAMS; any other key is refused):
+#   n_timesteps, policy (MlpPolicy), n_envs (env copies), env_kwargs (the env's arguments),
+#   learning_rate (a number or lin_<number>: linear to 0 over training), buffer_size,
+#   learning_starts, actor_learning_starts (env steps before the first actor update: the
+#   critics learn alone until then; default 0), batch_size, train_freq (env steps, or
+#   [k, episode]), gradient_steps, gamma, tau, policy_delay, target_policy_noise,
+#   target_noise_clip, max_grad_norm (or null), residual_alpha (residual actors: TD3+BC's
+#   weight of Q against the residual's size, or null),
+#   noise_type (normal, ornstein-uhlenbeck, ou-discrete or null), noise_std (the noise's
+#   amplitude: normal's std, ou-discrete's output scale; a number or lin_<number>: decays
+#   linearly to 0), noise_decay_fraction (lin_ noise reaches 0 after this share of training;
+#   default 1), noise_theta and noise_sigma (ou-discrete only; defaults 0.15 and 15),
+#   noise_per_agent (equal, the default, or speed: agent i's noise x min_speed / max_speed_i,
+#   the same in cells per step: 1 for the parties, 20/127 for the helicopter; normal or
+#   ou-discrete), normalize_rewards (true: each agent's sampled reward z-normalised over the
+#   stored transitions; default false), online_filter (null: the filter stays frozen; a
+#   mapping: it is fitted during training on the true evader positions, options
+#   learning_rate, batch_size, gradient_steps, weight_decay, max_grad_norm; {} for their
+#   defaults), policy_kwargs (below).
+# policy_kwargs (a YAML mapping, never a string): net_arch, activation_fn, n_critics,
+#   share_parameters, share_features_extractor, optimizer_class, optimizer_kwargs (the
+#   optimiser's arguments, checked against its constructor: eps: 1e-5 is the number; not
+#   lr, which is learning_rate), critic_input (concat, the paper's, or compact: each shared
+#   field once), critic_trunk (null, or shared: heads on one observation trunk),
+#   features_extractor: {variant: base | detections | filter, class (an allowed extractor
+#   class, default the variant's), filter_checkpoint: PATH, and for filter only:
+#   append_last_detection: true|false, offset_unit: CELLS or null, prior_action:
+#   top_gaussian or null (residual actors), filter_init: checkpoint (default) | random
+#   (the checkpoint's architecture with random weights)}.
 # ou-discrete is the authors' OU noise: x += theta (0 - x) + sigma N(0, 1) per env step, x = 0
 # at each episode start, action noise = noise_std x; theirs was noise_std: lin_0.1,
 # noise_decay_fraction: 0.75 (stationary std 2.85 at first: actions mostly +-1 for ~7 steps).
@@ -52,12 +69,18 @@
 # sb3_pmc.common.extractors.FilterFeaturesExtractor, stable_baselines3.common.noise.*ActionNoise,
 # sb3_pmc.maddpg.noise.DiscreteOUActionNoise).
 # A bare 1e-3 (a string to PyYAML) is read as the number wherever a number is expected
-# (sb3_pmc.zoo.schema); !!float 1e-3 works too.
+# (sb3_pmc.zoo.schema), optimizer_kwargs included; !!float 1e-3 works too.
 # Override from the command line: -params batch_size:256 policy_kwargs.net_arch:[32,32]
 #
 # Filter checkpoints (paths relative to the working directory) are what
-# python -m sb3_pmc.fit_filter writes as data/filters/{arch}_{policy}.pt, e.g.
+# python -m sb3_pmc.fit_filter writes as data/filters/{arch}_{policy}.pt, from a dataset
+# of python -m sb3_pmc.collect, e.g.
+#   python -m sb3_pmc.collect --policy heuristic --episodes 300 --seed 0 --out data/heuristic_train
 #   python -m sb3_pmc.fit_filter --model pmc --data data/heuristic_train --out data/filters/pmc_heuristic.pt
+# A missing data/filters/pmc_heuristic.pt is replaced by the repository's shipped
+# pretrained/pmc_heuristic.pt (a log line says so; the run's config.yml records the file
+# used), so the PMC-Heu blocks and the default train in a fresh clone; the other filters
+# (fc_random, fc_heuristic, pmc_random) must be made first (the error gives the commands).
 # The saved model carries the filter's weights, so it loads without the .pt file.
 #
 # CPU budget: these settings aim at <= 1 hour per run on 2 cores (--num-threads 2 on an idle

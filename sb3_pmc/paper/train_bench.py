@@ -29,7 +29,21 @@ AUTHORS_NETS = {"pi": [256, 256], "qf": [256, 256, 256]}
 DEFAULT_BLOCK = "FugitiveEscape-v0"  # the YAML's default: PMC(Heu)
 
 
-def _resolved(block_name: str, filter_path: str, overrides: dict[str, Any], venv):
+def block_takes_filter(block_name: str) -> bool:
+    """Whether a ``zoo_configs/maddpg.yml`` block's extractor is the ``filter`` variant (the
+    only blocks the bench gives a filter checkpoint).
+
+    :raises ValueError: no such block.
+    """
+    from sb3_pmc.zoo.config import load_config_file, select_block
+    from sb3_pmc.zoo.experiment import DEFAULT_CONF
+
+    block = select_block(load_config_file(DEFAULT_CONF), block_name, DEFAULT_CONF)
+    extractor = (block.get("policy_kwargs") or {}).get("features_extractor") or {}
+    return isinstance(extractor, dict) and extractor.get("variant") == "filter"
+
+
+def _resolved(block_name: str, filter_path: str | None, overrides: dict[str, Any], venv):
     from sb3_pmc.zoo.config import (
         apply_overrides,
         load_config_file,
@@ -40,9 +54,9 @@ def _resolved(block_name: str, filter_path: str, overrides: dict[str, Any], venv
     from sb3_pmc.zoo.experiment import DEFAULT_CONF, agent_max_speeds
 
     block = select_block(load_config_file(DEFAULT_CONF), block_name, DEFAULT_CONF)
-    block = apply_overrides(
-        block, {"policy_kwargs.features_extractor.filter_checkpoint": filter_path, **overrides}
-    )
+    if filter_path is not None:  # only blocks of the filter variant take one
+        overrides = {"policy_kwargs.features_extractor.filter_checkpoint": filter_path, **overrides}
+    block = apply_overrides(block, overrides)
     hp = validate_hyperparams(block, f"{DEFAULT_CONF} [{block_name}]")
     speeds = agent_max_speeds(hp.get("env_kwargs"))
     return hp, resolve(hp, venv.n_agents, venv.layout, 2, agent_speeds=speeds)
@@ -70,10 +84,12 @@ def bench_train(
     :param env_steps: env steps of the timed ``learn()`` (after the warm-up).
     :param threads: torch threads (1 is fastest for these networks on 2 cores).
     :param seed: seed of the env and the model.
-    :param filter_checkpoint: a PMC checkpoint (default: an untrained PMC; the cost does not
-        depend on the weights).
-    :param block: the ``zoo_configs/maddpg.yml`` block to time.
+    :param filter_checkpoint: a PMC checkpoint for a block of the filter variant (default:
+        an untrained PMC; the cost does not depend on the weights).
+    :param block: the ``zoo_configs/maddpg.yml`` block to time (any variant: a block without
+        a filter gets none).
     :param update_repeats: timed single updates per configuration.
+    :raises ValueError: no such block, or ``filter_checkpoint`` for a block without a filter.
     """
     from stable_baselines3.common.logger import configure
 
@@ -81,13 +97,18 @@ def bench_train(
     from sb3_pmc.filters import PMCFilter
     from sb3_pmc.maddpg import MADDPG
 
+    takes_filter = block_takes_filter(block)
+    if filter_checkpoint is not None and not takes_filter:
+        raise ValueError(
+            f"--filter {filter_checkpoint}: block {block} has no filter (its variant is not filter)"
+        )
     old_threads = th.get_num_threads()
     th.set_num_threads(threads)
     try:
         with tempfile.TemporaryDirectory() as tmp:
             path = filter_checkpoint
             probe = make_parallel_vec_env(n_copies=1, seed=seed)
-            if path is None:
+            if path is None and takes_filter:
                 path = str(Path(tmp) / "pmc.pt")
                 PMCFilter(probe.layout).save(path)
             hp, resolved = _resolved(block, path, {}, probe)
@@ -133,6 +154,7 @@ def bench_train(
         th.set_num_threads(old_threads)
     return {
         "block": block,
+        "variant": hp.get("policy_kwargs", {}).get("features_extractor", {}).get("variant"),
         "config": {k: hp[k] for k in ("n_envs", "batch_size", "train_freq", "gradient_steps") if k in hp}
         | {"net_arch": hp.get("policy_kwargs", {}).get("net_arch")},
         "threads": threads,
@@ -155,8 +177,13 @@ def bench_train(
 def print_train(r: dict[str, Any]) -> None:
     """Human-readable summary of :func:`bench_train`."""
     c = r["config"]
+    what = (
+        "MADDPG + PMC filter"
+        if r.get("variant", "filter") == "filter"
+        else f"MADDPG, {r['variant']} observations"
+    )
     print(
-        f"MADDPG + PMC filter ({r['block']}), {c['n_envs']} env copies, nets {c['net_arch']}, batch {c['batch_size']}, "
+        f"{what} ({r['block']}), {c['n_envs']} env copies, nets {c['net_arch']}, batch {c['batch_size']}, "
         f"{c['gradient_steps']} updates every {c['train_freq']} env steps, {r['threads']} torch thread(s)"
     )
     print(

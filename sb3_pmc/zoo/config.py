@@ -36,6 +36,7 @@ import copy
 import difflib
 import importlib
 import importlib.resources
+import json
 import os
 import re
 from collections.abc import Callable, Mapping, Sequence
@@ -345,7 +346,57 @@ def _policy_kwargs(value: Any, key: str) -> dict[str, Any]:
     if not isinstance(value, dict):
         raise fail(key, f"expected a mapping, got {type_name(value)} {value!r}")
     check_keys(value, set(POLICY_KWARGS), key)
-    return {k: POLICY_KWARGS[k](v, f"{key}.{k}") for k, v in value.items()}
+    out = {k: POLICY_KWARGS[k](v, f"{key}.{k}") for k, v in value.items()}
+    if "optimizer_kwargs" in out:
+        optimizer = out.get("optimizer_class", DEFAULT_OPTIMIZER)
+        out["optimizer_kwargs"] = _optimizer_kwargs(
+            out["optimizer_kwargs"], optimizer, f"{key}.optimizer_kwargs"
+        )
+    return out
+
+
+#: SB3's optimiser when ``policy_kwargs`` names no ``optimizer_class``
+DEFAULT_OPTIMIZER = "torch.optim.Adam"
+
+
+def _optimizer_kwargs(value: dict[str, Any], optimizer: str, key: str) -> dict[str, Any]:
+    """``optimizer_kwargs`` checked against the arguments of the optimiser's constructor.
+
+    Each argument takes what its default's type says (:mod:`sb3_pmc.zoo.schema`'s rules, so
+    ``eps: 1e-5``, a string to PyYAML, is the number 1e-05): a number default a number (a
+    float: ``weight_decay``'s default 0 does not make it an integer), a boolean default
+    ``true``/``false``, a tuple default (``betas``) a list of as many numbers, a ``None``
+    default (``foreach``, ``fused``) ``true``/``false``/``null``. ``lr`` is
+    ``learning_rate``'s, ``params`` SB3's: both refused.
+
+    :raises ValueError: an unknown argument (with the closest one), ``lr``, or a bad value.
+    """
+    import inspect
+
+    params = {
+        name: p.default
+        for name, p in inspect.signature(
+            resolve_class(optimizer, "policy_kwargs.optimizer_class")
+        ).parameters.items()
+        if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and name != "params"
+    }
+    if "lr" in value:
+        raise fail(f"{key}.lr", "the learning rate is the block's learning_rate, not an optimizer argument")
+    check_keys(value, set(params) - {"lr"}, key)
+    out = {}
+    for name, v in value.items():
+        default, where = params[name], f"{key}.{name}"
+        if isinstance(default, bool) or default is None:
+            out[name] = (boolean if isinstance(default, bool) else optional(boolean))(v, where)
+        elif isinstance(default, int | float):
+            out[name] = number(v, where)
+        elif isinstance(default, tuple):
+            if not isinstance(v, list) or len(v) != len(default):
+                raise fail(where, f"expected a list of {len(default)} numbers, got {type_name(v)} {v!r}")
+            out[name] = [number(x, f"{where}[{i}]") for i, x in enumerate(v)]
+        else:  # no rule for this argument's type: as given
+            out[name] = v
+    return out
 
 
 #: Every key a block may hold. Step counts are env steps.
@@ -684,11 +735,7 @@ def resolve(
                         options["agent_speeds"] = list(agent_speeds)
                     fe_kwargs = observation_variant_kwargs(value["variant"], layout, checkpoint, **options)
                 except FileNotFoundError:
-                    raise fail(
-                        f"{where}.filter_checkpoint",
-                        f"no filter checkpoint at {checkpoint!r} (relative paths are from "
-                        f"{os.getcwd()}); train one with {_fit_command(checkpoint)}",
-                    ) from None
+                    raise fail(f"{where}.filter_checkpoint", missing_filter_message(checkpoint)) from None
                 except FilterCheckpointError as err:
                     raise fail(f"{where}.filter_checkpoint", str(err)) from None
                 policy_kwargs["features_extractor_class"] = resolve_class(cls_path, f"{where}.class")
@@ -795,11 +842,153 @@ def _action_noise(
     return noise, text
 
 
-def _fit_command(checkpoint: str) -> str:
-    """The fit_filter command that writes ``checkpoint`` (``data/filters/{arch}_{policy}.pt``)."""
-    m = re.fullmatch(r"(?P<arch>[a-z_]+?)_(?P<policy>heuristic|random)\.pt", Path(checkpoint).name)
-    arch, data = (m["arch"], f"data/{m['policy']}_train") if m else ("ARCH", "DATASET")
-    return f"python -m sb3_pmc.fit_filter --model {arch} --data {data} --out {checkpoint}"
+#: The dataset ``python -m sb3_pmc.collect`` makes for a filter (the paper's training split:
+#: 300 episodes seeded 0..299, as :mod:`sb3_pmc.paper.filter_tables` collects it).
+TRAIN_EPISODES = 300
+
+
+def make_filter_command(checkpoint: str) -> str:
+    """The commands that make a missing filter checkpoint in a clone, on one line: ``collect``
+    of its training dataset (left out when that folder exists), then ``fit_filter``.
+
+    A checkpoint named ``{arch}_{policy}.pt`` (what every filter block names,
+    ``data/filters/pmc_heuristic.pt``...) gets its architecture and the dataset
+    ``data/{policy}_train``; any other name gets ``ARCH`` and ``heuristic`` placeholders.
+
+    :param checkpoint: the checkpoint path the config names.
+    """
+    m = re.fullmatch(r"(?P<arch>[a-z0-9_]+?)_(?P<policy>heuristic|random)\.pt", Path(checkpoint).name)
+    arch, policy = (m["arch"], m["policy"]) if m else ("ARCH", "heuristic")
+    data = f"data/{policy}_train"
+    fit = f"python -m sb3_pmc.fit_filter --model {arch} --data {data} --out {checkpoint}"
+    if Path(data).is_dir():
+        return fit
+    collect = f"python -m sb3_pmc.collect --policy {policy} --episodes {TRAIN_EPISODES} --seed 0 --out {data}"
+    return f"{collect} && {fit}"
+
+
+# -- the shipped filter -----------------------------------------------------------------------
+#: Where ``fit_filter`` writes the filters the YAML blocks name (relative to the working folder).
+FILTER_DIR = Path("data/filters")
+
+
+def shipped_filter() -> Path | None:
+    """The filter checkpoint the repository ships: ``pretrained/<filter>`` where ``<filter>``
+    is the ``filter`` of ``pretrained/model_card.json`` (``pmc_heuristic.pt``), in the
+    repository of this ``sb3_pmc`` package (a source checkout or an editable install; a wheel
+    has no ``pretrained/``: ``None``).
+    """
+    folder = Path(__file__).resolve().parents[2] / "pretrained"
+    try:
+        name = json.loads((folder / "model_card.json").read_text()).get("filter")
+    except (OSError, ValueError, AttributeError):
+        return None
+    if not isinstance(name, str) or Path(name).name != name or not (folder / name).is_file():
+        return None
+    return folder / name
+
+
+def shipped_fallback(checkpoint: str) -> Path | None:
+    """The rule of :func:`locate_filter_checkpoint`: the shipped filter stands in for a
+    missing ``checkpoint`` that is its default fitting path, ``data/filters/<its name>``
+    (``data/filters/pmc_heuristic.pt``, relative to the working folder).
+
+    :param checkpoint: the path the config names.
+    :return: the shipped file, or ``None`` (``checkpoint`` exists, is another path, or no
+        filter is shipped).
+    """
+    shipped = shipped_filter()
+    path = Path(checkpoint)
+    if shipped is None or path.exists() or path.is_absolute():
+        return None
+    return shipped if Path(os.path.normpath(path)) == FILTER_DIR / shipped.name else None
+
+
+def locate_filter_checkpoint(hp: Mapping[str, Any]) -> tuple[dict[str, Any], str | None]:
+    """Check that the filter checkpoint of a validated block exists, before any env is built.
+
+    The rule for a clone without ``data/``: a missing ``data/filters/pmc_heuristic.pt`` (the
+    path every filter block of ``zoo_configs/maddpg.yml`` names) is replaced by the
+    repository's shipped ``pretrained/pmc_heuristic.pt`` (:func:`shipped_fallback`), and the
+    returned block names the file actually used (absolute), so the run's ``config.yml``
+    records it and ``--resume`` reloads exactly that file.
+
+    :param hp: a block checked by :func:`validate_hyperparams`.
+    :return: the block (a copy, changed only by the fallback) and a log line saying which
+        file stands in (``None``: no change).
+    :raises ValueError: a missing checkpoint without a shipped stand-in, naming the
+        commands that make it (:func:`make_filter_command`).
+    """
+    fe = (hp.get("policy_kwargs") or {}).get("features_extractor") or {}
+    checkpoint = fe.get("filter_checkpoint")
+    if fe.get("variant") != "filter" or not isinstance(checkpoint, str) or Path(checkpoint).is_file():
+        return dict(hp), None
+    key = "policy_kwargs.features_extractor.filter_checkpoint"
+    shipped = shipped_fallback(checkpoint)
+    if shipped is None:
+        raise fail(key, missing_filter_message(checkpoint))
+    out = copy.deepcopy(dict(hp))
+    out["policy_kwargs"]["features_extractor"]["filter_checkpoint"] = str(shipped)
+    note = (
+        f"filter_checkpoint {checkpoint} not found (relative to {os.getcwd()}): using the shipped "
+        f"{shipped} (recorded in config.yml; fit your own with {make_filter_command(checkpoint)})"
+    )
+    return out, note
+
+
+def missing_filter_message(checkpoint: str) -> str:
+    """The problem of a missing filter checkpoint, with the commands that make it."""
+    return (
+        f"no filter checkpoint at {checkpoint!r} (relative paths are from {os.getcwd()}); "
+        f"make it with: {make_filter_command(checkpoint)}"
+    )
+
+
+# -- runs that take no update -----------------------------------------------------------------
+def update_warnings(hp: Mapping[str, Any]) -> list[str]:
+    """What a validated block will not train: its run ends before updates start
+    (``n_timesteps <= learning_starts``) or before the actors' start
+    (``n_timesteps <= actor_learning_starts``). All in env steps.
+
+    SB3 collects ``train_freq`` env steps per rollout, the last one past ``n_timesteps``,
+    and updates after each rollout that ends past ``learning_starts``; the actors update
+    from ``actor_learning_starts`` on. So such a run takes no update at all, or only those
+    after its last rollout; the line says which.
+
+    :param hp: a block checked by :func:`validate_hyperparams`.
+    :return: one line per problem (empty: the run updates critics and actors).
+    """
+    n = hp["n_timesteps"]
+    starts = hp.get("learning_starts", HYPERPARAMS["learning_starts"].default)
+    actor_starts = hp.get("actor_learning_starts", 0)
+    n_envs = hp.get("n_envs", HYPERPARAMS["n_envs"].default)
+    train_freq = hp.get("train_freq", HYPERPARAMS["train_freq"].default)
+    if isinstance(train_freq, list):  # [k, episode]: rollouts end with episodes
+        last = n
+    else:  # rollouts of train_freq VecEnv steps: the last one ends at a multiple of it
+        rollout = max(1, round(train_freq / n_envs)) * n_envs
+        last = -(-n // rollout) * rollout
+
+    def taken(updates: bool, what: str) -> str:
+        return (
+            f"{what} steps only after its last rollout (at {last} env steps)"
+            if updates
+            else f"no {what} step"
+        )
+
+    if n <= starts:
+        return [
+            f"n_timesteps {n} <= learning_starts {starts} (env steps): the run ends before updates "
+            f"start, so it takes {taken(last > starts, 'gradient')} (its actions are uniform random "
+            f"until {starts} env steps); give -n > {starts} or a smaller learning_starts"
+        ]
+    if n <= actor_starts:
+        return [
+            f"n_timesteps {n} <= actor_learning_starts {actor_starts} (env steps): only the critics "
+            f"learn, the actors take {taken(last >= actor_starts, 'actor')}; give -n > {actor_starts} "
+            "or a smaller actor_learning_starts"
+        ]
+    return []
 
 
 # -- env names ------------------------------------------------------------------------------

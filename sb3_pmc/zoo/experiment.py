@@ -62,6 +62,7 @@ Numeric flags given with values outside their range (``-n 0``, ``--eval-freq 0``
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import glob
 import io
@@ -69,6 +70,7 @@ import json
 import os
 import shlex
 import sys
+import tempfile
 import warnings
 import zipfile
 from collections.abc import Sequence
@@ -102,9 +104,11 @@ from sb3_pmc.zoo.config import (
     apply_overrides,
     default_config_path,
     load_config_file,
+    locate_filter_checkpoint,
     resolve,
     run_name,
     select_block,
+    update_warnings,
     validate_hyperparams,
 )
 
@@ -284,6 +288,49 @@ def check_flags(args: argparse.Namespace) -> None:
         value = getattr(args, dest)
         if not ok(value):
             raise ValueError(f"{_option(dest)} {value}: must be {rule}")
+    check_device(args.device)
+
+
+def check_device(device: str) -> None:
+    """Refuse a ``--device`` torch cannot parse (``auto``, ``cpu``, ``cuda``, ``cuda:1``... pass;
+    a CUDA device on a machine without one falls back to the CPU, as in SB3).
+
+    :raises ValueError: ``--device bogus: not a torch device (...)``.
+    """
+    if device == "auto":
+        return
+    try:
+        th.device(device)
+    except (RuntimeError, TypeError, ValueError):
+        raise ValueError(
+            f"--device {device!r}: not a torch device (auto, cpu, cuda, cuda:<index>, mps, ...)"
+        ) from None
+
+
+def check_writable_dir(path: str | os.PathLike, what: str) -> None:
+    """Check, before any work, that a folder can be created (if missing) and written to; the
+    folders made for the check are removed again, so nothing is left behind.
+
+    :param path: the folder.
+    :param what: how the message names it (e.g. ``"-f/--log-folder /proc/x"``).
+    :raises ValueError: one line naming ``what``, the folder and the reason.
+    """
+    path = Path(path)
+    made = []
+    try:
+        for folder in reversed([path, *path.parents]):
+            if not folder.is_dir():
+                folder.mkdir()
+                made.append(folder)
+        probe, name = tempfile.mkstemp(dir=path, prefix=".write_check_")
+        os.close(probe)
+        os.unlink(name)
+    except OSError as err:
+        raise ValueError(f"{what}: cannot write {path} ({err.strerror or err})") from None
+    finally:
+        for folder in reversed(made):
+            with contextlib.suppress(OSError):
+                folder.rmdir()
 
 
 def _conf_path(conf: str | None) -> Path:
@@ -511,6 +558,9 @@ class ExperimentManager:
         self.resume_from: Path | None = None  #: the model to continue (``--resume``)
         self.resume_buffer: Path | None = None  #: its replay buffer, if saved
         self.notes: list[str] = []  #: resume flags given anew, one line each
+        #: the shipped filter standing in for a missing one (a log line), see
+        #: :func:`sb3_pmc.zoo.config.locate_filter_checkpoint`
+        self.filter_note: str | None = None
         try:
             self._setup(given_flags(self.argv))
         except ValueError as err:
@@ -544,6 +594,11 @@ class ExperimentManager:
         else:
             self._setup_new(log_path)
         _check_seed(self.seed, self.hp.get("n_envs", 1), args.eval_episodes)
+        if not args.resume:  # last: a bad config or seed leaves no folder behind
+            if self.forced_run_dir is None:
+                check_writable_dir(self.run_dir.parent, f"-f/--log-folder {args.log_folder}")
+            else:
+                check_writable_dir(self.run_dir.parent, f"the run folder {self.run_dir}")
 
     def _setup_resume(self, log_path: Path, given: set[str]) -> None:
         args, name = self.args, self.name
@@ -581,6 +636,10 @@ class ExperimentManager:
         if args.n_timesteps is not None:
             block["n_timesteps"] = args.n_timesteps
         self.hp = validate_hyperparams(block, f"{conf} [{name}]")
+        try:
+            self.hp, self.filter_note = locate_filter_checkpoint(self.hp)
+        except ValueError as err:
+            raise ValueError(f"{conf} [{name}]: {err}") from None
         self.seed = args.seed if args.seed >= 0 else int(np.random.default_rng().integers(1_000, 90_000))
         self.run_dir = self.forced_run_dir or log_path / f"{name}_{get_latest_run_id(log_path, name) + 1}"
 
@@ -590,6 +649,11 @@ class ExperimentManager:
         args, hp = self.args, self.hp
         if args.num_threads > 0:
             th.set_num_threads(args.num_threads)
+        if self.resume_from is None:
+            if self.filter_note and args.verbose:
+                print(self.filter_note)
+            for line in update_warnings(hp):  # shown at any --verbose
+                print(f"warning: {line}", file=sys.stderr)
         n_envs = hp.get("n_envs", 1)
         num_cpus = min(n_envs, os.cpu_count() or 1) if args.vec_env == "subproc" else 0
         venv = make_parallel_vec_env(

@@ -104,6 +104,7 @@ OPTIMIZE_DESTS = (
     "grace_period",
     "max_retry",
     "sampler_seed",
+    "allow_no_updates",
 )
 
 
@@ -149,6 +150,12 @@ def add_optimize_arguments(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--max-retry", type=int, default=3, help="retries of a trial whose worker died")
     g.add_argument("--sampler-seed", type=int, default=None, help="sampler seed (default: unseeded)")
+    g.add_argument(
+        "--allow-no-updates",
+        action="store_true",
+        help="run trials whose -n is at or below learning_starts (or actor_learning_starts): "
+        "refused by default, such a trial trains nothing",
+    )
 
 
 def check_optimize_flags(args: argparse.Namespace) -> None:
@@ -434,7 +441,8 @@ def optimize(argv: Sequence[str], callbacks: Sequence[Any] | None = None) -> Pat
     """
     import optuna
 
-    from sb3_pmc.zoo.experiment import ConfigError, ExperimentManager, build_parser
+    from sb3_pmc.zoo.config import update_warnings
+    from sb3_pmc.zoo.experiment import ConfigError, ExperimentManager, build_parser, check_writable_dir
     from sb3_pmc.zoo.hyperparams_opt import HYPERPARAMS_SAMPLER
 
     argv = list(argv)
@@ -448,8 +456,17 @@ def optimize(argv: Sequence[str], callbacks: Sequence[Any] | None = None) -> Pat
         if args.eval_freq == -1:
             raise ValueError("--optimize needs evaluations: --eval-freq -1 is refused (use --n-evaluations)")
         sampler = HYPERPARAMS_SAMPLER[args.algo]
-        ExperimentManager(argv, overrides=sampler(optuna.trial.FixedTrial(_first_choices(sampler))))
+        first = ExperimentManager(argv, overrides=sampler(optuna.trial.FixedTrial(_first_choices(sampler))))
         n_timesteps = int(args.n_timesteps or base.hp["n_timesteps"])
+        if not args.allow_no_updates:
+            for hp in (base.hp, first.hp):  # the block after -params, and with sampled values
+                problems = update_warnings({**hp, "n_timesteps": n_timesteps})
+                if problems:
+                    raise ValueError(f"--optimize: {problems[0]} (--allow-no-updates runs such trials)")
+        if args.optimization_log_path:
+            check_writable_dir(
+                args.optimization_log_path, f"--optimization-log-path {args.optimization_log_path}"
+            )
         n_evals = n_evaluations_for(n_timesteps, args.n_evaluations)
         url = args.storage or f"sqlite:///{Path(args.log_folder) / 'optuna.db'}"
         storage = make_storage(url, args.heartbeat_interval, args.grace_period, args.max_retry)

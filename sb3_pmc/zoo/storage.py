@@ -65,7 +65,14 @@ def make_storage(url: str, heartbeat_interval: int = 60, grace_period: int | Non
     engine_kwargs: dict[str, Any] = {}
     if parsed.get_backend_name() == "sqlite":
         if parsed.database and parsed.database != ":memory:":
-            Path(parsed.database).expanduser().parent.mkdir(parents=True, exist_ok=True)
+            folder = Path(parsed.database).expanduser().parent
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+            except OSError as err:  # e.g. sqlite:////proc/x/o.db
+                raise StorageError(
+                    f"--storage {redacted_url(url)}: cannot create the database's folder {folder} "
+                    f"({err.strerror or err})"
+                ) from None
         # workers share one file: wait for its lock instead of failing at once
         engine_kwargs["connect_args"] = {"timeout": 60}
     elif parsed.get_backend_name() == "postgresql":
