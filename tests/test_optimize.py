@@ -211,6 +211,7 @@ def test_the_cli_gives_one_line_and_status_2_for_a_bad_storage_or_flag(tmp_path)
         (["--n-trials", "0"], "--n-trials 0: must be >= 1"),
         (["--grace-period", "1"], "--grace-period 1: must be > --heartbeat-interval"),
         (["--resume"], "--optimize trains new runs: no --resume, no --trained-agent"),
+        (["--storage", "sqlite:////proc/x/o.db"], "cannot create the database's folder /proc/x"),
     ):
         args = optimize_args(tmp_path, f"sqlite:///{tmp_path / 'x.db'}", "bad")
         args = args[: args.index("--storage")] + args[args.index("--study-name") :] + extra
@@ -258,3 +259,49 @@ def test_sigterm_ends_the_worker_its_trial_failed_and_the_outputs_written(tmp_pa
     assert proc.returncode == 0, out[-3000:]
     assert states(storage, "term") == [(0, "FAIL")]  # not a short run told complete
     assert (tmp_path / "trials" / "report_term.csv").is_file()
+
+
+# -- trials that would train nothing --------------------------------------------------------
+@pytest.mark.parametrize(
+    ("n", "changes", "message"),
+    [
+        ("30", {}, "n_timesteps 30 <= learning_starts 30 (env steps): the run ends before updates start"),
+        ("24", {}, "n_timesteps 24 <= learning_starts 30 (env steps)"),
+        ("240", {"actor_learning_starts": 240}, "n_timesteps 240 <= actor_learning_starts 240 (env steps)"),
+    ],
+)
+def test_a_trial_length_at_or_below_learning_starts_is_refused_before_the_study(
+    tmp_path, n, changes, message
+):
+    from sb3_pmc.train import ConfigError
+
+    storage = f"sqlite:///{tmp_path / 'optuna.db'}"
+    args = optimize_args(
+        tmp_path, storage, "short", "-n", n, "--n-trials", "1", conf_path=conf(tmp_path, **changes)
+    )
+    with pytest.raises(ConfigError) as err:
+        train_main(args)
+    line = str(err.value)
+    assert line.startswith(f"--optimize: {message}") and line.endswith(
+        "(--allow-no-updates runs such trials)"
+    )
+    assert "\n" not in line and not (tmp_path / "optuna.db").exists()  # no study, no FAIL trial
+
+
+def test_allow_no_updates_runs_such_a_trial(tmp_path, capsys):
+    storage = f"sqlite:///{tmp_path / 'optuna.db'}"
+    train_main(optimize_args(tmp_path, storage, "short", "-n", "24", "--n-trials", "1", "--allow-no-updates"))
+    assert states(storage, "short") == [(0, "COMPLETE")]
+    assert "warning: n_timesteps 24 <= learning_starts 30 (env steps)" in capsys.readouterr().err
+
+
+def test_an_uncreatable_sqlite_folder_is_one_line(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    for url, folder, why in (
+        ("sqlite:////proc/x/o.db", "/proc/x", "No such file or directory"),
+        (f"sqlite:///{blocker}/sub/o.db", f"{blocker}/sub", "Not a directory"),
+    ):
+        with pytest.raises(StorageError) as err:
+            make_storage(url)
+        assert str(err.value) == f"--storage {url}: cannot create the database's folder {folder} ({why})"

@@ -441,6 +441,42 @@ def test_the_cli_refuses_a_negative_n_with_exit_status_2(work, capsys):
     assert not (work / "logs_bad").exists()
 
 
+def test_an_unwritable_log_folder_or_a_bad_device_is_one_line_before_anything_is_built(
+    work, tmp_path, capsys
+):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    for flags, message in (
+        (
+            ["-f", "/proc/x"],
+            "-f/--log-folder /proc/x: cannot write /proc/x/maddpg (No such file or directory)",
+        ),
+        (
+            ["-f", str(blocker / "logs")],
+            f"-f/--log-folder {blocker}/logs: cannot write {blocker}/logs/maddpg ({blocker} is a file, not a folder)",
+        ),
+        (
+            ["--device", "bogus"],
+            "--device 'bogus': not a torch device (auto, cpu, cuda, cuda:<index>, mps, ...)",
+        ),
+    ):
+        args = [*train_args(work, logs="logs_bad"), *flags]
+        with pytest.raises(SystemExit) as exit_info:
+            train_cli(args)
+        assert exit_info.value.code == 2
+        assert capsys.readouterr().err == f"error: {message}\n"
+    assert not (work / "logs_bad").exists() and blocker.read_text() == ""
+    # the check leaves no folder behind: a refused seed after it finds nothing made
+    new = tmp_path / "new" / "logs"
+    with pytest.raises(ConfigError, match="overlap"):
+        train_main([*train_args(work), "-f", str(new), "--seed", "100000"])
+    assert not (tmp_path / "new").exists()
+    from sb3_pmc.zoo.experiment import ExperimentManager
+
+    ExperimentManager([*train_args(work), "-f", str(new)])  # checked, then removed again
+    assert not (tmp_path / "new").exists()
+
+
 def test_lin_schedule_values_and_pickling():
     schedule = parse_schedule("lin_5e-4")
     assert isinstance(schedule, LinearSchedule)
@@ -476,6 +512,45 @@ def test_numbers_written_as_strings_are_numbers(tmp_path):
     }
     assert type(hp["n_timesteps"]) is int and type(hp["learning_rate"]) is float
     assert yaml.safe_load(yaml.safe_dump(hp)) == hp  # config.yml saves the numbers
+
+
+def test_optimizer_kwargs_follow_the_optimizers_arguments(tmp_path):
+    path = tmp_path / "c.yml"
+    path.write_text(
+        "X: {n_timesteps: 100, policy_kwargs: {net_arch: [8], optimizer_kwargs: {eps: 1e-5, weight_decay: 1e-4,\n"
+        "    betas: [9e-1, 0.999], amsgrad: true}}}\n"
+    )
+    raw = load_config_file(path)["X"]
+    assert raw["policy_kwargs"]["optimizer_kwargs"]["eps"] == "1e-5"  # what PyYAML gives
+    hp = validate_hyperparams(raw, "c.yml [X]")
+    assert hp["policy_kwargs"]["optimizer_kwargs"] == {
+        "eps": 1e-05, "weight_decay": 0.0001, "betas": [0.9, 0.999], "amsgrad": True
+    }  # fmt: skip
+    venv = make_parallel_vec_env(1, ENV_KWARGS, seed=0)
+    model = MADDPG(env=venv, **resolve(hp, venv.n_agents, venv.layout, 2).model_kwargs)
+    group = model.policy.actor.optimizer.param_groups[0]
+    assert (group["eps"], group["weight_decay"], tuple(group["betas"]), group["amsgrad"]) == (
+        1e-05, 0.0001, (0.9, 0.999), True
+    )  # fmt: skip
+    venv.close()
+    sgd = validate_hyperparams(
+        {"n_timesteps": 1, "policy_kwargs": {"optimizer_class": "torch.optim.SGD",
+                                             "optimizer_kwargs": {"momentum": "9e-1", "nesterov": True}}}
+    )  # fmt: skip
+    assert sgd["policy_kwargs"]["optimizer_kwargs"] == {"momentum": 0.9, "nesterov": True}
+    for kwargs, message in (
+        ({"epss": 1}, r"unknown key 'policy_kwargs\.optimizer_kwargs\.epss' \(did you mean 'eps'\?\)"),
+        ({"eps": "tiny"}, r"'policy_kwargs\.optimizer_kwargs\.eps': expected a number, got str 'tiny'"),
+        ({"betas": [0.9]}, r"'policy_kwargs\.optimizer_kwargs\.betas': expected a list of 2 numbers"),
+        ({"amsgrad": "yes"}, r"'policy_kwargs\.optimizer_kwargs\.amsgrad': expected true or false"),
+        (
+            {"lr": 1e-3},
+            r"'policy_kwargs\.optimizer_kwargs\.lr': the learning rate is the block's learning_rate",
+        ),
+        ({"nesterov": True}, r"unknown key 'policy_kwargs\.optimizer_kwargs\.nesterov'"),  # Adam's, not SGD's
+    ):
+        with pytest.raises(ValueError, match=message):
+            validate_hyperparams({"n_timesteps": 1, "policy_kwargs": {"optimizer_kwargs": kwargs}})
 
 
 def test_the_default_configs_are_found_through_the_package():
@@ -561,6 +636,24 @@ def test_the_shipped_config_has_every_paper_row():
     assert (res_block["actor_learning_starts"], res_block["residual_alpha"]) == (500_000, 2.5)
     base = checked["FugitiveEscape-v0-BaseObs"]
     assert env_steps_to_sb3(base, 6)["train_freq"] == round(base["train_freq"] / base["n_envs"])
+
+
+def test_the_shipped_configs_header_names_every_block_and_key():
+    import re
+
+    from sb3_pmc.maddpg.online_filter import DEFAULTS as ONLINE_FILTER_OPTIONS
+    from sb3_pmc.zoo.config import FILTER_OPTIONS, HYPERPARAMS, POLICY_KWARGS, default_config_path
+
+    path = default_config_path("maddpg")
+    text = path.read_text()
+    header = text[: text.index("\n_common:")]
+    assert all(line.startswith("#") or not line.strip() for line in header.splitlines())
+    words = set(re.findall(r"[A-Za-z0-9_.-]+", header))
+    blocks = set(load_config_file(path))
+    fe_keys = {"variant", "filter_checkpoint", "class", *FILTER_OPTIONS}
+    keys = {*HYPERPARAMS, *POLICY_KWARGS, *fe_keys, *ONLINE_FILTER_OPTIONS}
+    assert not blocks - words, f"blocks missing from the header: {sorted(blocks - words)}"
+    assert not keys - words, f"keys missing from the header: {sorted(keys - words)}"
 
 
 def test_lead_options_reach_the_extractor_and_the_row_label(tmp_path):

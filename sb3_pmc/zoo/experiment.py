@@ -319,6 +319,8 @@ def check_writable_dir(path: str | os.PathLike, what: str) -> None:
     made = []
     try:
         for folder in reversed([path, *path.parents]):
+            if folder.exists() and not folder.is_dir():
+                raise ValueError(f"{what}: cannot write {path} ({folder} is a file, not a folder)")
             if not folder.is_dir():
                 folder.mkdir()
                 made.append(folder)
