@@ -165,3 +165,28 @@ def test_bench_train_reports_throughput(tmp_path, capsys):
     assert data["train"]["learn_env_steps_per_s"] > 0 and data["provenance"]["command"]
     assert data["train"]["compact_critic_update_ms"] > 0 and "compact critic" in out
     assert data["train"]["shared_trunk_update_ms"] > 0 and "shared critic trunk" in out
+
+
+def test_bench_train_times_a_block_without_a_filter(tmp_path, capsys):
+    from sb3_pmc.paper.train_bench import bench_train, print_train
+
+    result = bench_train(env_steps=64, threads=1, block="FugitiveEscape-v0-BaseObs", update_repeats=1)
+    # one rollout of 64 env steps (8 copies x 8 VecEnv steps), 2 gradient steps after it
+    assert (result["block"], result["variant"], result["updates_during_learn"]) == (
+        "FugitiveEscape-v0-BaseObs",
+        "base",
+        2,
+    )
+    print_train(result)
+    assert capsys.readouterr().out.startswith(
+        "MADDPG, base observations (FugitiveEscape-v0-BaseObs), 8 env copies"
+    )
+    with pytest.raises(SystemExit) as exit_info:
+        bench_command.main(
+            ["train", "--block", "FugitiveEscape-v0-BaseObs", "--filter", str(tmp_path / "p.pt")]
+        )
+    assert exit_info.value.code == 2
+    assert capsys.readouterr().err.splitlines()[-1] == (
+        f"python -m sb3_pmc.bench: error: --filter {tmp_path / 'p.pt'}: block FugitiveEscape-v0-BaseObs "
+        "has no filter (its variant is not filter)"
+    )
