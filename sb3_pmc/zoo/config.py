@@ -28,6 +28,13 @@ decays it to 0 over ``noise_decay_fraction`` of training; ``noise_per_agent: spe
 agent ``i`` the amplitude times ``min_speed / max_speed_i``. ``normalize_rewards: true``
 samples each agent's reward z-normalised over the stored transitions
 (:class:`~sb3_pmc.maddpg.buffers.JointReplayBuffer`).
+
+Filter checkpoints: a missing ``data/filters/pmc_heuristic.pt`` (relative to the working
+folder; the default fitting path of the shipped filter) is replaced by the repository's
+``pretrained/pmc_heuristic.pt`` (:func:`locate_filter_checkpoint`); any other missing
+checkpoint is refused with the ``collect`` and ``fit_filter`` commands that make it
+(:func:`make_filter_command`). ``policy_kwargs.optimizer_kwargs`` are checked against the
+optimiser's constructor (a number default takes a number, ``eps: 1e-5`` included).
 """
 
 from __future__ import annotations

@@ -56,7 +56,17 @@ model, with the run's own flags:
 
 Numeric flags given with values outside their range (``-n 0``, ``--eval-freq 0``,
 ``--n-envs 0``, ...) stop the run at start-up with the rule named; ``-1`` means "never" for
-``--eval-freq`` and ``--save-freq``, as ``--help`` says.
+``--eval-freq`` and ``--save-freq``, as ``--help`` says. So do, before any env is built, a
+``--device`` torch cannot parse, a log folder that cannot be created or written (``-f
+/proc/x``; the check leaves no folder behind) and a missing filter checkpoint (with the
+``collect`` and ``fit_filter`` commands that make it).
+
+A fresh clone trains as it is: a missing ``data/filters/pmc_heuristic.pt`` (what every filter
+block names) is replaced by the repository's shipped ``pretrained/pmc_heuristic.pt``
+(:func:`sb3_pmc.zoo.config.locate_filter_checkpoint`), with a log line, and the run's
+``config.yml`` names the file used. A new run that ends at or before ``learning_starts`` (no
+gradient step) or ``actor_learning_starts`` (no actor step) prints a ``warning:`` line to
+stderr before it starts (:func:`sb3_pmc.zoo.config.update_warnings`).
 """
 
 from __future__ import annotations

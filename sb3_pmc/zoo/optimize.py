@@ -35,6 +35,10 @@ marked failed by the next worker that looks and retried once more as a new trial
 ``--max-retry`` times; a finished trial is never run again) and ``--sampler-seed`` (default
 unseeded, so that workers never draw the same sequence; the zoo seeds with ``--seed``).
 ``--seed`` is each trial's training seed (``-1``: a new one per trial, in its user attributes).
+A trial length (``-n``) at or below the block's ``learning_starts`` or ``actor_learning_starts``
+(after ``-params`` and the sampled values) is refused before any study exists, since such a
+trial trains nothing (:func:`sb3_pmc.zoo.config.update_warnings`); ``--allow-no-updates``
+runs it anyway.
 
 A worker with ``--max-total-trials`` also drains: while the study is full but a trial of
 another worker still runs, it waits (one heartbeat at a time) and retries that trial if its
