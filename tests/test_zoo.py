@@ -466,15 +466,15 @@ def test_an_unwritable_log_folder_or_a_bad_device_is_one_line_before_anything_is
         assert exit_info.value.code == 2
         assert capsys.readouterr().err == f"error: {message}\n"
     assert not (work / "logs_bad").exists() and blocker.read_text() == ""
-    # the check leaves no folder behind: a refused seed after it finds nothing made
+    # a config or seed refused creates no folder; a good one creates the log folder at once
     new = tmp_path / "new" / "logs"
     with pytest.raises(ConfigError, match="overlap"):
         train_main([*train_args(work), "-f", str(new), "--seed", "100000"])
     assert not (tmp_path / "new").exists()
     from sb3_pmc.zoo.experiment import ExperimentManager
 
-    ExperimentManager([*train_args(work), "-f", str(new)])  # checked, then removed again
-    assert not (tmp_path / "new").exists()
+    ExperimentManager([*train_args(work), "-f", str(new)])
+    assert [p.name for p in new.iterdir()] == ["maddpg"] and not any((new / "maddpg").iterdir())
 
 
 def test_lin_schedule_values_and_pickling():

@@ -58,7 +58,7 @@ Numeric flags given with values outside their range (``-n 0``, ``--eval-freq 0``
 ``--n-envs 0``, ...) stop the run at start-up with the rule named; ``-1`` means "never" for
 ``--eval-freq`` and ``--save-freq``, as ``--help`` says. So do, before any env is built, a
 ``--device`` torch cannot parse, a log folder that cannot be created or written (``-f
-/proc/x``; the check leaves no folder behind) and a missing filter checkpoint (with the
+/proc/x``) and a missing filter checkpoint (with the
 ``collect`` and ``fit_filter`` commands that make it).
 
 A fresh clone trains as it is: a missing ``data/filters/pmc_heuristic.pt`` (what every filter
@@ -72,7 +72,6 @@ stderr before it starts (:func:`sb3_pmc.zoo.config.update_warnings`).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import csv
 import glob
 import io
@@ -318,31 +317,26 @@ def check_device(device: str) -> None:
 
 
 def check_writable_dir(path: str | os.PathLike, what: str) -> None:
-    """Check, before any work, that a folder can be created (if missing) and written to; the
-    folders made for the check are removed again, so nothing is left behind.
+    """Check, before any work, that a folder can be created (if missing) and written to.
+
+    The folder is created (as the run would create it): removing it again could pull it away
+    from another worker that starts at the same moment (the README's two sweep workers).
 
     :param path: the folder.
     :param what: how the message names it (e.g. ``"-f/--log-folder /proc/x"``).
     :raises ValueError: one line naming ``what``, the folder and the reason.
     """
     path = Path(path)
-    made = []
+    for folder in (path, *path.parents):
+        if folder.exists() and not folder.is_dir():
+            raise ValueError(f"{what}: cannot write {path} ({folder} is a file, not a folder)")
     try:
-        for folder in reversed([path, *path.parents]):
-            if folder.exists() and not folder.is_dir():
-                raise ValueError(f"{what}: cannot write {path} ({folder} is a file, not a folder)")
-            if not folder.is_dir():
-                folder.mkdir()
-                made.append(folder)
+        path.mkdir(parents=True, exist_ok=True)
         probe, name = tempfile.mkstemp(dir=path, prefix=".write_check_")
         os.close(probe)
         os.unlink(name)
     except OSError as err:
         raise ValueError(f"{what}: cannot write {path} ({err.strerror or err})") from None
-    finally:
-        for folder in reversed(made):
-            with contextlib.suppress(OSError):
-                folder.rmdir()
 
 
 def _conf_path(conf: str | None) -> Path:
@@ -606,7 +600,7 @@ class ExperimentManager:
         else:
             self._setup_new(log_path)
         _check_seed(self.seed, self.hp.get("n_envs", 1), args.eval_episodes)
-        if not args.resume:  # last: a bad config or seed leaves no folder behind
+        if not args.resume:  # last: a bad config or seed creates no folder
             if self.forced_run_dir is None:
                 check_writable_dir(self.run_dir.parent, f"-f/--log-folder {args.log_folder}")
             else:
