@@ -92,6 +92,8 @@ def test_the_warning_is_computed_from_the_block_alone():
         "take no actor step; give -n > 500000 or a smaller actor_learning_starts"
     ]
     # [k, episode] rollouts: judged by n_timesteps alone
-    assert update_warnings({**block, "train_freq": [1, "episode"], "n_timesteps": 9000})[0].endswith(
-        "smaller learning_starts"
-    )
+    assert update_warnings({**block, "train_freq": [1, "episode"], "n_timesteps": 9000}) == [
+        "n_timesteps 9000 <= learning_starts 10000 (env steps): the run ends before updates start, so it takes "
+        "no gradient step before its last rollout (its actions are uniform random until 10000 env steps); "
+        "give -n > 10000 or a smaller learning_starts"
+    ]

@@ -938,7 +938,7 @@ def locate_filter_checkpoint(hp: Mapping[str, Any]) -> tuple[dict[str, Any], str
     out["policy_kwargs"]["features_extractor"]["filter_checkpoint"] = str(shipped)
     note = (
         f"filter_checkpoint {checkpoint} not found (relative to {os.getcwd()}): using the shipped "
-        f"{shipped} (recorded in config.yml; fit your own with {make_filter_command(checkpoint)})"
+        f"{shipped} (recorded in config.yml; make your own with {make_filter_command(checkpoint)})"
     )
     return out, note
 
@@ -970,13 +970,14 @@ def update_warnings(hp: Mapping[str, Any]) -> list[str]:
     actor_starts = hp.get("actor_learning_starts", 0)
     n_envs = hp.get("n_envs", HYPERPARAMS["n_envs"].default)
     train_freq = hp.get("train_freq", HYPERPARAMS["train_freq"].default)
-    if isinstance(train_freq, list):  # [k, episode]: rollouts end with episodes
-        last = n
-    else:  # rollouts of train_freq VecEnv steps: the last one ends at a multiple of it
+    last: int | None = None  # where the last rollout ends ([k, episode]: with an episode)
+    if not isinstance(train_freq, list):  # rollouts of train_freq VecEnv steps
         rollout = max(1, round(train_freq / n_envs)) * n_envs
         last = -(-n // rollout) * rollout
 
     def taken(updates: bool, what: str) -> str:
+        if last is None:
+            return f"no {what} step before its last rollout"
         return (
             f"{what} steps only after its last rollout (at {last} env steps)"
             if updates
@@ -986,13 +987,13 @@ def update_warnings(hp: Mapping[str, Any]) -> list[str]:
     if n <= starts:
         return [
             f"n_timesteps {n} <= learning_starts {starts} (env steps): the run ends before updates "
-            f"start, so it takes {taken(last > starts, 'gradient')} (its actions are uniform random "
+            f"start, so it takes {taken(last is not None and last > starts, 'gradient')} (its actions are uniform random "
             f"until {starts} env steps); give -n > {starts} or a smaller learning_starts"
         ]
     if n <= actor_starts:
         return [
             f"n_timesteps {n} <= actor_learning_starts {actor_starts} (env steps): only the critics "
-            f"learn, the actors take {taken(last >= actor_starts, 'actor')}; give -n > {actor_starts} "
+            f"learn, the actors take {taken(last is not None and last >= actor_starts, 'actor')}; give -n > {actor_starts} "
             "or a smaller actor_learning_starts"
         ]
     return []
