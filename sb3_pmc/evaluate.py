@@ -8,28 +8,50 @@ from __future__ import annotations
 import argparse
 
 from fugitive_escape.config import FugitiveConfig
-from sb3_pmc.common.cli import add_num_threads_argument, parse_kwargs, set_num_threads
+from sb3_pmc.common.cli import (
+    add_num_threads_argument,
+    check_output_file,
+    check_output_folder,
+    exit_interrupted,
+    parse_kwargs,
+    set_num_threads,
+    sigint_ignored,
+    write_errors_exit,
+)
 from sb3_pmc.common.evaluation import (
     EVAL_SEED,
+    EvaluationInterrupted,
     evaluate_teams,
     format_table,
-    resolve_team,
+    team_labels,
     to_csv,
     to_markdown,
 )
 from sb3_pmc.common.provenance import comment_header, provenance, write_json, write_text
 from sb3_pmc.teams import TEAM_NAMES
 
+PROG = "python -m sb3_pmc.evaluate"
+TEAMS_HELP = (
+    f"team specs, one row each: a scripted team ({', '.join(TEAM_NAMES)}); "
+    "highest-prob:CKPT or filter-search:CKPT (a filter-guided team on the filter checkpoint "
+    "CKPT, e.g. pretrained/pmc_heuristic.pt); MODEL.zip (a trained MADDPG / MATD3 model, e.g. "
+    "pretrained/FugitiveEscape-v0.zip); LABEL=SPEC names the row LABEL (labels must differ)"
+)
+
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m sb3_pmc.evaluate", description=__doc__.splitlines()[0])
-    parser.add_argument("--teams", nargs="+", required=True, help=f"scripted: {', '.join(TEAM_NAMES)}")
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    parser.add_argument("--teams", nargs="+", required=True, metavar="SPEC", help=TEAMS_HELP)
     parser.add_argument("-n", "--episodes", type=int, default=50)
     parser.add_argument("--seed", type=int, default=EVAL_SEED, help="first evaluation seed")
     parser.add_argument("--team-seed", type=int, default=0)
     parser.add_argument("--batch", type=int, default=10, help="episodes run side by side")
     parser.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY:VALUE")
-    parser.add_argument("--out", help="write OUT.json and OUT.csv (e.g. results/table3_nonlearning)")
+    parser.add_argument(
+        "--out",
+        help="write OUT.json (every episode), OUT.csv and OUT.md (the table with its provenance), "
+        "e.g. results/table3_nonlearning; Ctrl-C writes the teams finished so far, marked partial",
+    )
     parser.add_argument("--render", metavar="DIR", help="save a GIF of each team's first episode")
     add_num_threads_argument(parser)
     args = parser.parse_args(argv)
@@ -38,30 +60,54 @@ def main(argv: list[str] | None = None) -> None:
     try:
         set_num_threads(args.num_threads)
         env_kwargs = parse_kwargs(args.env_kwargs)
-        for spec in args.teams:
-            resolve_team(spec, FugitiveConfig.from_kwargs(**env_kwargs), 0)
-    except (argparse.ArgumentTypeError, ValueError) as err:
+        team_labels(args.teams, FugitiveConfig.from_kwargs(**env_kwargs), 0)
+        if args.out:  # before the work, not after it
+            for suffix in (".json", ".csv", ".md"):
+                check_output_file(f"{args.out}{suffix}")
+        if args.render:
+            check_output_folder(args.render, "--render")
+    except (argparse.ArgumentTypeError, ValueError, OSError) as err:
         parser.error(str(err))
-    rows = evaluate_teams(
-        args.teams, args.episodes, args.seed, env_kwargs, args.team_seed, args.batch, args.render
-    )
-    print()
-    print(format_table(rows))
-    if args.out:
-        prov = provenance()
-        write_json(
-            f"{args.out}.json",
-            {
-                "provenance": prov,
-                "episodes": args.episodes,
-                "first_seed": args.seed,
-                "env_kwargs": env_kwargs,
-                "rows": rows,
-            },
+    except KeyboardInterrupt:
+        exit_interrupted("before any episode ran; nothing written")
+    partial = None
+    try:
+        rows = evaluate_teams(
+            args.teams, args.episodes, args.seed, env_kwargs, args.team_seed, args.batch, args.render
         )
-        write_text(f"{args.out}.csv", comment_header(prov) + to_csv(rows))
-        write_text(f"{args.out}.md", to_markdown(rows, prov))
-        print(f"\nwrote {args.out}.json, {args.out}.csv and {args.out}.md")
+    except EvaluationInterrupted as stop:
+        rows = stop.rows
+        partial = f"Partial: interrupted (Ctrl-C) after {len(rows)} of {len(args.teams)} teams"
+    if rows:
+        print()
+        print(format_table(rows))
+    written = ""
+    if args.out and rows:
+        with sigint_ignored(), write_errors_exit(PROG):
+            prov = provenance()
+            write_json(
+                f"{args.out}.json",
+                {
+                    "provenance": prov,
+                    "episodes": args.episodes,
+                    "first_seed": args.seed,
+                    "env_kwargs": env_kwargs,
+                    **({"partial": partial, "teams_requested": args.teams} if partial else {}),
+                    "rows": rows,
+                },
+            )
+            head = comment_header(prov) + (f"# {partial}\n" if partial else "")
+            write_text(f"{args.out}.csv", head + to_csv(rows))
+            write_text(f"{args.out}.md", to_markdown(rows, prov, note=partial))
+        written = f"{args.out}.json, {args.out}.csv and {args.out}.md"
+    if partial:
+        kept = f"wrote the {len(rows)} finished team(s) to {written} (marked partial)" if written else (
+            f"{len(rows)} team(s) had finished (table above); nothing written" if rows
+            else "no team had finished; nothing written"
+        )  # fmt: skip
+        exit_interrupted(kept)
+    if written:
+        print(f"\nwrote {written}")
     for r in rows:
         if "gif" in r:
             print(f"GIF of {r['team']}'s first episode: {r['gif']}")

@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+import signal
 import subprocess
+import sys
+import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import yaml
 
@@ -84,3 +89,93 @@ def run_logged(cmd: list[str], log: Path, what: str) -> float:
         tail = "".join(log.read_text().splitlines(keepends=True)[-15:])
         raise RuntimeError(f"{what} failed (exit {proc.returncode}); {log}:\n{tail}")
     return time.perf_counter() - t0
+
+
+#: the exit status of a command ended by Ctrl-C (128 + SIGINT), as shells report it
+INTERRUPTED_EXIT = 130
+
+
+def check_output_folder(folder: str | Path, what: str = "--out") -> None:
+    """Check, before any work starts, that files can be written in ``folder``: its missing
+    folders can be made and a probe file written there and removed (the folders this check
+    made are removed again, so a refused or failed run leaves nothing behind).
+
+    :param folder: the folder the command will write in.
+    :param what: the option that named it, for the message.
+    :raises ValueError: one line naming ``what``, the folder and the reason (not a folder,
+        permission denied, no space left...).
+    """
+    folder = Path(folder)
+    made: list[Path] = []
+    try:
+        missing = [p for p in (folder, *folder.parents) if not p.exists()]
+        for p in reversed(missing):
+            p.mkdir()
+            made.append(p)
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=".sb3_pmc_probe_")
+        try:
+            os.write(fd, b"x")
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+            os.unlink(probe)
+    except OSError as err:
+        reason = "not a folder" if folder.exists() and not folder.is_dir() else err.strerror or str(err)
+        raise ValueError(f"{what}: cannot write in {folder}: {reason}") from None
+    finally:
+        for p in reversed(made):
+            with contextlib.suppress(OSError):
+                p.rmdir()
+
+
+def check_output_file(path: str | Path, what: str = "--out") -> None:
+    """:func:`check_output_folder` on ``path``'s folder, and ``path`` is not a folder.
+
+    :param path: a file the command will write.
+    :param what: the option that named it, for the message.
+    :raises ValueError: one line naming ``what``, the path and the reason.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{what}: {path} is a folder, not a file")
+    check_output_folder(path.parent, what)
+
+
+@contextlib.contextmanager
+def write_errors_exit(prog: str) -> Iterator[None]:
+    """Turn an ``OSError`` of the writes inside (a full disk, a folder made read-only meanwhile)
+    into a one-line exit naming the file; the writes are atomic, so no file is half-written.
+
+    :param prog: the command's name, the message's prefix.
+    """
+    try:
+        yield
+    except OSError as err:
+        where = f" {err.filename}" if err.filename else ""
+        raise SystemExit(f"{prog}: error: cannot write{where}: {err.strerror or err}") from None
+
+
+def exit_interrupted(message: str) -> NoReturn:
+    """End a command stopped by Ctrl-C with one line on stderr and exit status 130.
+
+    :param message: what was kept (e.g. ``"wrote the 3 finished teams to ..."``).
+    """
+    print(f"interrupted: {message}", file=sys.stderr, flush=True)
+    raise SystemExit(INTERRUPTED_EXIT)
+
+
+def ignore_sigint() -> None:
+    """A worker process's initializer: Ctrl-C reaches the whole process group, and only the
+    parent acts on it (it ends the workers), so the workers print no traceback."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+@contextlib.contextmanager
+def sigint_ignored() -> Iterator[None]:
+    """Ctrl-C is ignored inside (e.g. while the finished work of an interrupted command is
+    written), and handled as before after."""
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)

@@ -242,17 +242,50 @@ def evaluate_teams(
     :param progress: show progress bars.
     """
     config = FugitiveConfig.from_kwargs(**(env_kwargs or {}))
-    rows = []
-    for spec in specs:
-        label, team = resolve_team(spec, config, team_seed)
-        episodes = evaluate_policy_episodes(team, n_episodes, seed, env_kwargs, batch, progress, label)
-        row = {"team": label, "spec": spec, "summary": summarise(episodes), "episodes": episodes}
-        if render_dir is not None:
-            row["gif"] = str(
-                render_first_episode(spec, config, env_kwargs or {}, seed, team_seed, render_dir)
-            )
-        rows.append(row)
+    rows: list[dict[str, Any]] = []
+    try:
+        for spec in specs:
+            label, team = resolve_team(spec, config, team_seed)
+            episodes = evaluate_policy_episodes(team, n_episodes, seed, env_kwargs, batch, progress, label)
+            row = {"team": label, "spec": spec, "summary": summarise(episodes), "episodes": episodes}
+            if render_dir is not None:
+                row["gif"] = str(
+                    render_first_episode(spec, config, env_kwargs or {}, seed, team_seed, render_dir)
+                )
+            rows.append(row)
+    except KeyboardInterrupt:
+        raise EvaluationInterrupted(rows) from None
     return rows
+
+
+class EvaluationInterrupted(KeyboardInterrupt):
+    """Ctrl-C during :func:`evaluate_teams`; ``rows`` holds the teams finished before it."""
+
+    def __init__(self, rows: list[dict[str, Any]]) -> None:
+        super().__init__(f"interrupted after {len(rows)} finished team(s)")
+        self.rows = rows
+
+
+def team_labels(specs: Sequence[str], config: FugitiveConfig, seed: int = 0) -> list[str]:
+    """The row label of every spec (each team built once, so a bad spec fails here, before
+    any episode runs).
+
+    :param specs: team specs (:func:`resolve_team`).
+    :param config: the env configuration the teams are built for.
+    :param seed: the teams' seed.
+    :raises ValueError: a spec :func:`resolve_team` refuses, or two specs with the same label
+        (their rows could not be told apart).
+    """
+    labels: dict[str, str] = {}
+    for spec in specs:
+        label = resolve_team(spec, config, seed)[0]
+        if label in labels:
+            raise ValueError(
+                f"the teams {labels[label]!r} and {spec!r} are both labelled {label!r}; "
+                "name one with LABEL=SPEC"
+            )
+        labels[label] = spec
+    return list(labels)
 
 
 def render_first_episode(spec, config, env_kwargs, seed, team_seed, out_dir) -> Path:
@@ -270,15 +303,21 @@ def render_first_episode(spec, config, env_kwargs, seed, team_seed, out_dir) -> 
     return path
 
 
-def to_markdown(rows: list[dict[str, Any]], prov: dict[str, str]) -> str:
+def to_markdown(rows: list[dict[str, Any]], prov: dict[str, str], note: str | None = None) -> str:
     """A markdown table (mean ± std over episodes) with where it came from, and the paper's
-    Table 3 numbers for the same rows."""
+    Table 3 numbers for the same rows.
+
+    :param rows: :func:`evaluate_teams`'s rows.
+    :param prov: the provenance of the run.
+    :param note: a line under the provenance (e.g. that the run was interrupted).
+    """
     lines = [
         f"Command: `{prov['command']}`  ",
         f"Git revision: `{prov['git_revision']}`  ",
         f"Machine: {prov['machine']}  ",
         f"Date (UTC): {prov['date_utc']}",
         "",
+        *([f"**{note}**", ""] if note else []),
         "| team | episodes | detection rate | closest distance | reward | length | reached hideout |",
         "|---|---|---|---|---|---|---|",
     ]

@@ -25,9 +25,15 @@ array                  shape, dtype      meaning
 ``metadata.json`` holds ``format`` (:data:`FORMAT_VERSION`), ``env_kwargs``, ``layout``
 (:meth:`ObservationLayout.to_dict`), ``possible_agents``, ``policy``, ``seeds``,
 ``n_episodes``, ``n_rows``, ``package_version``, ``data_sha256`` and the provenance of the
-run. Writes are atomic and the metadata is written last, so an interrupted collection
-leaves nothing that loads; loading verifies the hash, the layout, that every array is there
-with the same number of rows, and that this number is the metadata's ``n_rows``.
+run. Writes are atomic and the metadata is written last, so a collection killed while it
+writes leaves nothing that loads; loading verifies the hash, the layout, that every array is
+there with the same number of rows, and that this number is the metadata's ``n_rows``.
+
+A collection stopped by Ctrl-C writes the episodes it finished as a *partial* dataset: its
+``seeds`` are the finished ones and ``partial`` (:data:`PARTIAL_FIELD`) holds the planned
+``seeds``, the ``max_steps`` and the ``resume`` command that completes it
+(``python -m sb3_pmc.collect ... --resume``). :func:`load_dataset` refuses it unless asked
+(``allow_partial``), naming that command.
 """
 
 from __future__ import annotations
@@ -63,6 +69,10 @@ ARRAYS = (
     "episode",
     "t",
 )
+
+
+#: the metadata field of a partial dataset (absent from a complete one)
+PARTIAL_FIELD = "partial"
 
 
 class DatasetError(ValueError):
@@ -128,13 +138,10 @@ def save_dataset(
         raise ValueError(f"extra_metadata may not replace the standard fields {clash}")
     if out.exists() and any(out.iterdir()) and not overwrite:
         raise FileExistsError(f"{out} exists and is not empty; pass --overwrite to replace it")
-    out.mkdir(parents=True, exist_ok=True)
-    (out / METADATA_FILE).unlink(missing_ok=True)  # invalidate first, so a crash loads nothing
+    env = fugitive_escape.parallel_env(**env_kwargs)
     buf = io.BytesIO()
     np.savez_compressed(buf, **{name: arrays[name] for name in ARRAYS})
     data = buf.getvalue()
-    atomic_write_bytes(out / DATA_FILE, data)
-    env = fugitive_escape.parallel_env(**env_kwargs)
     metadata = {
         "format": FORMAT_VERSION,
         "env_kwargs": env_kwargs,
@@ -149,19 +156,37 @@ def save_dataset(
         "provenance": provenance(command),
     }
     metadata.update(extra_metadata or {})
-    write_json(out / METADATA_FILE, metadata)
+    made = [p for p in (out, *out.parents) if not p.exists()]
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        (out / METADATA_FILE).unlink(missing_ok=True)  # invalidate first, so a crash loads nothing
+        atomic_write_bytes(out / DATA_FILE, data)
+        write_json(out / METADATA_FILE, metadata)
+    except BaseException:
+        if made:  # the folders made here go again: a full disk leaves no empty dataset folder
+            (out / DATA_FILE).unlink(missing_ok=True)
+            for p in made:
+                try:
+                    p.rmdir()
+                except OSError:
+                    break
+        raise
     return out
 
 
-def load_dataset(path: str | Path, expected_layout: ObservationLayout | None = None) -> Dataset:
+def load_dataset(
+    path: str | Path, expected_layout: ObservationLayout | None = None, allow_partial: bool = False
+) -> Dataset:
     """Load and check a dataset folder.
 
     :param path: the dataset folder.
     :param expected_layout: refuse the dataset unless it was recorded with this layout
         (default: the layout the current env gives for the dataset's own env arguments).
+    :param allow_partial: load a partial dataset (an interrupted collection's finished
+        episodes) too, e.g. to complete it.
     :raises DatasetError: missing or corrupt files, another format, a layout mismatch,
-        metadata that is not a JSON object, or arrays that disagree with each other or with
-        the metadata's ``n_rows``.
+        metadata that is not a JSON object, arrays that disagree with each other or with
+        the metadata's ``n_rows``, or a partial dataset (unless ``allow_partial``).
     """
     path = Path(path)
     meta_path, data_path = path / METADATA_FILE, path / DATA_FILE
@@ -178,6 +203,15 @@ def load_dataset(path: str | Path, expected_layout: ObservationLayout | None = N
         )
     if metadata.get("format") != FORMAT_VERSION:
         raise DatasetError(f"{path}: dataset format {metadata.get('format')!r}, expected {FORMAT_VERSION!r}")
+    partial = metadata.get(PARTIAL_FIELD)
+    if partial is not None and not allow_partial:
+        planned = partial.get("seeds", []) if isinstance(partial, dict) else []
+        resume = partial.get("resume") if isinstance(partial, dict) else None
+        raise DatasetError(
+            f"{path} is a partial dataset ({len(metadata.get('seeds') or [])} of {len(planned)} "
+            "episodes: its collection was interrupted); complete it with "
+            + (resume or "python -m sb3_pmc.collect ... --resume (the same arguments)")
+        )
     if not data_path.is_file():
         raise DatasetError(f"{path}: {DATA_FILE} is missing")
     data = data_path.read_bytes()
@@ -222,3 +256,12 @@ def _json_type(value: Any) -> str:
     """The JSON name of a value's type, for messages."""
     names = {list: "array", str: "string", bool: "boolean", int: "number", float: "number"}
     return "null" if value is None else names.get(type(value), type(value).__name__)
+
+
+def split_episodes(arrays: dict[str, np.ndarray]) -> dict[int, dict[str, np.ndarray]]:
+    """A dataset's rows, episode by episode: episode id -> that episode's rows (in order).
+
+    :param arrays: the arrays of :data:`ARRAYS` (``Dataset.arrays``).
+    """
+    episode = arrays["episode"]
+    return {int(e): {name: a[episode == e] for name, a in arrays.items()} for e in np.unique(episode)}
