@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from sb3_pmc.common.cli import check_output_folder, exit_interrupted, write_errors_exit
 from sb3_pmc.paper.learning_ablation import (
     CONFIGS,
     DEFAULT_SEEDS,
@@ -20,13 +21,15 @@ from sb3_pmc.paper.learning_ablation import (
     write_outputs,
 )
 
+PROG = "python -m sb3_pmc.learning_ablation"
+#: outside results/, so a trial run never replaces the committed tables
+DEFAULT_OUT = Path("runs/tables")
+
 
 def main(argv: list[str] | None = None) -> None:
     from sb3_pmc.zoo.experiment import DEFAULT_CONF
 
-    p = argparse.ArgumentParser(
-        prog="python -m sb3_pmc.learning_ablation", description=__doc__.split("\n")[0]
-    )
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
     p.add_argument("--configs", nargs="+", default=list(CONFIGS), help=f"from {', '.join(CONFIGS)}")
     p.add_argument("--seeds", nargs="+", type=int, default=list(DEFAULT_SEEDS), help="training seeds")
     p.add_argument("--steps", type=int, default=300_000, help="env steps per run")
@@ -36,7 +39,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--time-limit", type=float, default=None, help="minutes: start no new run after this")
     p.add_argument("--work", type=Path, default=Path("runs/learning_ablation"), help="run folders")
     p.add_argument("--records", type=Path, default=Path("results/learning_ablation"), help="run records")
-    p.add_argument("--out", type=Path, default=Path("results"), help="tables and figure")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=DEFAULT_OUT,
+        help="the folder of the tables and figures (default: %(default)s; the committed ones: --out results)",
+    )
     p.add_argument("-conf", type=Path, default=Path(DEFAULT_CONF), help="YAML config")
     p.add_argument("--rerun", action="store_true", help="train again even where a record matches")
     p.add_argument(
@@ -53,17 +61,36 @@ def main(argv: list[str] | None = None) -> None:
         runs = plan(args.configs, args.seeds, args.steps, args.evals, args.eval_episodes)
         for run in {r.config: r for r in runs}.values():
             run_key(run, args.conf)  # every override is checked before any run starts
+        # every folder it writes in, before the work, not after it
+        check_output_folder(args.out)
+        check_output_folder(args.out / "figures", "--out")
+        check_output_folder(args.records, "--records")
+        if not args.tables_only:
+            check_output_folder(args.work, "--work")
     except ValueError as err:
         p.error(str(err))
-    if not args.tables_only:
-        limit = None if args.time_limit is None else args.time_limit * 60
-        done = run_all(runs, args.work, args.conf, args.records, args.jobs, limit, args.rerun)
-        print(f"runs: {len(done['reused'])} reused, {len(done['trained'])} trained, {len(done['left'])} left")
-    by_config = load_records(args.records, runs, args.conf)
-    if by_config:
-        heuristic = heuristic_reference(args.records, args.eval_episodes)
-        for path in write_outputs(by_config, runs, args.out, heuristic):
-            print(f"wrote {path}")
+    try:
+        if not args.tables_only:
+            limit = None if args.time_limit is None else args.time_limit * 60
+            done = run_all(runs, args.work, args.conf, args.records, args.jobs, limit, args.rerun)
+            print(
+                f"runs: {len(done['reused'])} reused, {len(done['trained'])} trained, {len(done['left'])} left"
+            )
+        by_config = load_records(args.records, runs, args.conf)
+        if not by_config:
+            what = f"no record in {args.records} matches these runs ({len(runs)} planned)"
+            if args.tables_only:
+                p.error(
+                    f"--tables-only: {what}; train them without --tables-only (or name the folder with --records)"
+                )
+            print(f"{what}: no table written")
+            return
+        with write_errors_exit(PROG):
+            heuristic = heuristic_reference(args.records, args.eval_episodes)
+            for path in write_outputs(by_config, runs, args.out, heuristic):
+                print(f"wrote {path}")
+    except KeyboardInterrupt:
+        exit_interrupted(f"the finished runs' records are kept in {args.records}; the same command resumes")
 
 
 if __name__ == "__main__":

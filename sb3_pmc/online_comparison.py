@@ -12,16 +12,24 @@ import argparse
 import json
 from pathlib import Path
 
-from sb3_pmc.common.cli import add_num_threads_argument, set_num_threads
+from sb3_pmc.common.cli import (
+    add_num_threads_argument,
+    check_output_folder,
+    exit_interrupted,
+    set_num_threads,
+    write_errors_exit,
+)
 from sb3_pmc.common.evaluation import EVAL_SEED
 from sb3_pmc.paper.learning_ablation import DEFAULT_SEEDS, FILTER
 from sb3_pmc.paper.online_comparison import ROWS, measure_all, write_outputs
 
+PROG = "python -m sb3_pmc.online_comparison"
+#: outside results/, so a trial run never replaces the committed tables
+DEFAULT_OUT = Path("runs/tables")
+
 
 def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(
-        prog="python -m sb3_pmc.online_comparison", description=__doc__.splitlines()[0]
-    )
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     p.add_argument("--seeds", nargs="+", type=int, default=list(DEFAULT_SEEDS), help="training seeds")
     p.add_argument(
         "-n", "--episodes", type=int, default=50, help="evaluation episodes per run (Table 3's 50)"
@@ -41,7 +49,12 @@ def main(argv: list[str] | None = None) -> None:
     )
     p.add_argument("--reference", type=Path, default=Path(FILTER), help="the frozen pretrained filter")
     p.add_argument("--heuristic-test", type=Path, default=None, help="a heuristic dataset folder (optional)")
-    p.add_argument("--out", type=Path, default=Path("results"), help="tables and figure")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=DEFAULT_OUT,
+        help="the folder of the table and figure (default: %(default)s; the committed ones: --out results)",
+    )
     p.add_argument("--no-progress", action="store_true")
     add_num_threads_argument(p)
     args = p.parse_args(argv)
@@ -51,11 +64,21 @@ def main(argv: list[str] | None = None) -> None:
         p.error(f"--reference: no filter checkpoint at {args.reference}")
     if args.heuristic_test is not None and not (args.heuristic_test / "metadata.json").is_file():
         p.error(f"--heuristic-test: {args.heuristic_test} is not a dataset folder (no metadata.json)")
-    set_num_threads(args.num_threads)
-    by_config = measure_all(
-        args.work, args.records, args.ablation_records, args.seeds, args.reference,
-        args.episodes, args.seed, args.heuristic_test, progress=not args.no_progress,
-    )  # fmt: skip
+    try:
+        set_num_threads(args.num_threads)
+        # every folder it writes in, before the work, not after it
+        check_output_folder(args.out)
+        check_output_folder(args.out / "figures", "--out")
+        check_output_folder(args.records, "--records")
+    except ValueError as err:
+        p.error(str(err))
+    try:
+        by_config = measure_all(
+            args.work, args.records, args.ablation_records, args.seeds, args.reference,
+            args.episodes, args.seed, args.heuristic_test, progress=not args.no_progress,
+        )  # fmt: skip
+    except KeyboardInterrupt:
+        exit_interrupted(f"the measured runs' records are kept in {args.records}; the same command resumes")
     if not by_config:
         p.error(f"no finished run of {', '.join(ROWS)} in {args.work}; train them with python -m "
                 "sb3_pmc.learning_ablation --configs " + " ".join(ROWS))  # fmt: skip
@@ -65,8 +88,9 @@ def main(argv: list[str] | None = None) -> None:
         reference = {f"Heuristic ({ref['episodes']} validation episodes)": float(ref["detection_rate"])}
     except (OSError, ValueError, KeyError):
         pass
-    for path in write_outputs(by_config, args.out, len(args.seeds), args.heuristic_test, reference):
-        print(f"wrote {path}")
+    with write_errors_exit(PROG):
+        for path in write_outputs(by_config, args.out, len(args.seeds), args.heuristic_test, reference):
+            print(f"wrote {path}")
 
 
 if __name__ == "__main__":

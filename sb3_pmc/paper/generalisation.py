@@ -118,7 +118,8 @@ def run_grid(
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs}")
     from fugitive_escape.config import FugitiveConfig
-    from sb3_pmc.common.evaluation import resolve_team
+    from sb3_pmc.common.cli import ignore_sigint
+    from sb3_pmc.common.evaluation import team_labels
 
     threads = 1 if jobs > 1 else th.get_num_threads()
     work = [
@@ -126,14 +127,15 @@ def run_grid(
     ]
     # the rows' labels, from the teams as built for the base domain (a bad spec fails here)
     base = FugitiveConfig.from_kwargs(**(base_env_kwargs or {}))
-    labels = [resolve_team(spec, base, 0)[0] for spec in teams]
+    labels = team_labels(teams, base, 0)  # two rows of one label would share a cell
     cells: dict[str, dict[str, Any]] = {}
     with tqdm(total=len(conditions), desc="conditions", unit="condition", disable=not progress) as bar:
         if jobs == 1:
             results = map(_condition_rows, work)
             pool = None
         else:
-            pool = mp.get_context("fork").Pool(min(jobs, len(work)))
+            # Ctrl-C: the workers ignore it (no traceback from each), this process ends them
+            pool = mp.get_context("fork").Pool(min(jobs, len(work)), initializer=ignore_sigint)
             results = pool.imap(_condition_rows, work)  # in order, computed jobs at a time
         try:
             for cond, rows in zip(conditions, results, strict=True):
@@ -143,6 +145,10 @@ def run_grid(
                     for label, r in zip(labels, rows, strict=True)
                 }  # fmt: skip
                 bar.update(1)
+        except BaseException:
+            if pool is not None:
+                pool.terminate()  # don't wait for the conditions still running
+            raise
         finally:
             if pool is not None:
                 pool.close()
