@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import re
+import shlex
 
 import numpy as np
 import pytest
@@ -156,15 +158,110 @@ def test_interrupted_write_leaves_nothing_that_loads(rows, tmp_path, monkeypatch
     assert not list((tmp_path / "d").glob("*.tmp"))
 
 
+def _collect(argv: list[str]) -> None:
+    """``python -m sb3_pmc.collect`` in this process; a Ctrl-C that escapes it fails the test
+    (instead of stopping the session)."""
+    try:
+        collect_command.main(argv)
+    except KeyboardInterrupt:
+        pytest.fail("Ctrl-C escaped the command as a KeyboardInterrupt traceback")
+
+
 def test_interrupted_collection_writes_nothing(tmp_path, monkeypatch):
     def crash(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(collect_command, "collect", crash)
-    with pytest.raises(KeyboardInterrupt):
-        collect_command.main(["--policy", "random", "--episodes", "1", "--out", str(tmp_path / "d")])
+    monkeypatch.setattr(collect_cli, "_worker", crash)  # before any episode finished
+    with pytest.raises(SystemExit) as stop:
+        _collect(["--policy", "random", "--episodes", "1", "--out", str(tmp_path / "d")])
+    assert stop.value.code == 130
     with pytest.raises(DatasetError):
         load_dataset(tmp_path / "d")
+    assert list(tmp_path.iterdir()) == []
+
+
+WORKER = collect_cli._worker
+
+
+def _interrupt_at(monkeypatch, seed: int) -> None:
+    """Ctrl-C when the in-process collection reaches episode ``seed``."""
+
+    def interrupted(job):
+        if job[1] == seed:
+            raise KeyboardInterrupt
+        return WORKER(job)
+
+    monkeypatch.setattr(collect_cli, "_worker", interrupted)
+
+
+COLLECT = ["--policy", "heuristic", "--episodes", "6", "--seed", "3", "--env-kwargs", "max_timesteps:12"]
+
+
+def test_a_resumed_collection_is_the_same_dataset_as_one_uninterrupted_run(tmp_path, monkeypatch, capsys):
+    _collect([*COLLECT, "--out", str(tmp_path / "whole")])
+    partial = str(tmp_path / "partial")
+    for stop_at in (5, 7):  # interrupted twice: seeds 3-4 kept, then 5-6 added
+        _interrupt_at(monkeypatch, stop_at)
+        with pytest.raises(SystemExit) as stop:
+            _collect([*COLLECT, "--out", partial, *(["--resume"] if stop_at == 7 else [])])
+        assert stop.value.code == 130
+        resume = shlex.join(["python", "-m", "sb3_pmc.collect", *COLLECT, "--out", partial, "--resume"])
+        assert capsys.readouterr().err.strip().splitlines()[-1] == (
+            f"interrupted: wrote the {stop_at - 3} finished episodes of 6 to {partial} as a partial dataset "
+            f"(loaders refuse it); complete it with {resume}"
+        )
+        with pytest.raises(DatasetError, match=re.escape(f"({stop_at - 3} of 6 episodes: its collection was "
+                                                         f"interrupted); complete it with {resume}")):  # fmt: skip
+            load_dataset(partial)
+        assert load_dataset(partial, allow_partial=True).metadata["seeds"] == list(range(3, stop_at))
+    monkeypatch.undo()
+    _collect([*COLLECT, "--out", partial, "--resume"])
+    whole, resumed = load_dataset(tmp_path / "whole"), load_dataset(partial)
+    for name in ds.ARRAYS:
+        np.testing.assert_array_equal(resumed[name], whole[name])
+    assert resumed.metadata["data_sha256"] == whole.metadata["data_sha256"]
+    assert {k: v for k, v in resumed.metadata.items() if k != "provenance"} == {
+        k: v for k, v in whole.metadata.items() if k != "provenance"
+    }
+
+
+def test_a_partial_dataset_is_refused_until_completed(tmp_path, monkeypatch, capsys):
+    out = str(tmp_path / "d")
+    _interrupt_at(monkeypatch, 5)
+    with pytest.raises(SystemExit):
+        _collect([*COLLECT, "--out", out])
+    monkeypatch.undo()
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as stop:  # without --resume: said what it holds
+        _collect([*COLLECT, "--out", out])
+    assert stop.value.code == 2
+    assert re.search(rf"{re.escape(out)} holds a partial dataset; complete it with .* --resume, or pass --overwrite$",
+                     capsys.readouterr().err.strip())  # fmt: skip
+    for other, what in ((["--max-steps", "4"], "max_steps None"), (["--seed", "4"], "seeds 3..8")):
+        argv = [*COLLECT, "--out", out, "--resume", *other]
+        with pytest.raises(SystemExit):
+            _collect(argv)
+        assert f"the partial dataset in {out} was collected with {what}" in capsys.readouterr().err
+    from sb3_pmc import fit_filter
+
+    with pytest.raises(SystemExit):
+        fit_filter.main(["--model", "pmc", "--data", out, "--out", str(tmp_path / "f.pt")])
+    assert "--data: " in (err := capsys.readouterr().err) and "is a partial dataset" in err
+
+
+@pytest.mark.parametrize("steps", ["0", "-3"])
+def test_a_step_cap_below_one_is_refused(tmp_path, steps, capsys):
+    with pytest.raises(SystemExit) as stop:
+        _collect(
+            ["--policy", "random", "--episodes", "1", "--max-steps", steps, "--out", str(tmp_path / "d")]
+        )
+    assert stop.value.code == 2
+    assert (
+        f"--max-steps must be >= 1 (leave it out for whole episodes), got {steps}" in capsys.readouterr().err
+    )
+    assert not (tmp_path / "d").exists()
+    with pytest.raises(ValueError, match="max_steps must be >= 1"):
+        collect_cli.collect("random", [0], max_steps=int(steps), progress=False)
 
 
 def test_existing_output_is_refused_without_overwrite(rows, tmp_path, capsys):
