@@ -31,17 +31,27 @@ from sb3_pmc.common.provenance import comment_header, provenance, write_json, wr
 from sb3_pmc.teams import TEAM_NAMES
 
 PROG = "python -m sb3_pmc.evaluate"
-TEAMS_HELP = (
-    f"team specs, one row each: a scripted team ({', '.join(TEAM_NAMES)}); "
-    "highest-prob:CKPT or filter-search:CKPT (a filter-guided team on the filter checkpoint "
-    "CKPT, e.g. pretrained/pmc_heuristic.pt); MODEL.zip (a trained MADDPG / MATD3 model, e.g. "
-    "pretrained/FugitiveEscape-v0.zip); LABEL=SPEC names the row LABEL (labels must differ)"
-)
+TEAM_SPECS = f"""team specs (--teams), one table row each:
+  {", ".join(TEAM_NAMES):<24} a scripted team
+  highest-prob:CKPT        a team guided by the filter checkpoint CKPT (e.g.
+                           pretrained/pmc_heuristic.pt): every searcher drives to the
+                           mean of the filter's most probable Gaussian
+  filter-search:CKPT       the same filter: the searchers split among its Gaussians,
+                           each circling its Gaussian's mean
+  MODEL.zip                a trained MADDPG / MATD3 model
+                           (e.g. pretrained/FugitiveEscape-v0.zip)
+  LABEL=SPEC               any of these, its row named LABEL (labels must differ)
+"""
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
-    parser.add_argument("--teams", nargs="+", required=True, metavar="SPEC", help=TEAMS_HELP)
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description=__doc__.splitlines()[0],
+        epilog=TEAM_SPECS,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--teams", nargs="+", required=True, metavar="SPEC", help="team specs (see below)")
     parser.add_argument("-n", "--episodes", type=int, default=50)
     parser.add_argument("--seed", type=int, default=EVAL_SEED, help="first evaluation seed")
     parser.add_argument("--team-seed", type=int, default=0)

@@ -95,6 +95,88 @@ def test_unknown_team_is_a_clear_error(capsys):
     assert "unknown team 'genius'" in capsys.readouterr().err
 
 
+def _evaluate(argv: list[str]) -> None:
+    """``python -m sb3_pmc.evaluate`` in this process; a Ctrl-C escaping it fails the test."""
+    try:
+        evaluate_command.main(argv)
+    except KeyboardInterrupt:
+        pytest.fail("Ctrl-C escaped the command as a KeyboardInterrupt traceback")
+
+
+@pytest.mark.parametrize(
+    ("teams", "message"),
+    [
+        (["a=heuristic", "a=eed"], "the teams 'a=heuristic' and 'a=eed' are both labelled 'a'"),
+        (["random", "random"], "the teams 'random' and 'random' are both labelled 'Random'"),
+        (["Heuristic=random", "heuristic"], "the teams 'Heuristic=random' and 'heuristic' are both labelled 'Heuristic'"),
+    ],
+)  # fmt: skip
+def test_two_teams_of_one_label_are_refused_in_one_line(teams, message, capsys, monkeypatch):
+    monkeypatch.setattr(evaluate_command, "evaluate_teams", None)  # never reached
+    with pytest.raises(SystemExit) as stop:
+        _evaluate(["--teams", *teams, "-n", "1"])
+    assert stop.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        f"python -m sb3_pmc.evaluate: error: {message}; name one with LABEL=SPEC"
+    )
+
+
+def test_a_missing_model_is_a_one_line_error(tmp_path, capsys):
+    with pytest.raises(SystemExit) as stop:
+        _evaluate(["--teams", "heuristic", str(tmp_path / "absent.zip"), "-n", "1"])
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert (
+        err.strip().splitlines()[-1]
+        == f"python -m sb3_pmc.evaluate: error: no model at {tmp_path / 'absent.zip'}"
+    )
+    assert "Traceback" not in err
+
+
+def test_help_lists_every_team_spec_and_the_three_files(capsys):
+    with pytest.raises(SystemExit):
+        evaluate_command.main(["--help"])
+    text = " ".join(capsys.readouterr().out.split())  # argparse wraps lines
+    for form in (
+        "random, heuristic, eed",
+        "highest-prob:CKPT",
+        "filter-search:CKPT",
+        "MODEL.zip",
+        "LABEL=SPEC",
+    ):
+        assert form in text, form
+    assert "write OUT.json (every episode), OUT.csv and OUT.md" in text
+
+
+def test_ctrl_c_keeps_the_finished_teams_marked_partial(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "table"
+    whole = evaluate.evaluate_teams(["random", "eed"], 2, env_kwargs=SMALL, progress=False)
+    episodes = evaluate.evaluate_policy_episodes
+
+    def interrupted(team, n, seed, env_kwargs, batch, progress, desc):
+        if desc == "Heuristic":
+            raise KeyboardInterrupt
+        return episodes(team, n, seed, env_kwargs, batch, progress, desc)
+
+    monkeypatch.setattr(evaluate, "evaluate_policy_episodes", interrupted)
+    with pytest.raises(SystemExit) as stop:
+        _evaluate(["--teams", "random", "eed", "heuristic", "-n", "2", "--env-kwargs", "max_timesteps:40",
+                   "--out", str(out)])  # fmt: skip
+    assert stop.value.code == 130
+    captured = capsys.readouterr()
+    assert captured.err.strip().splitlines()[-1] == (
+        f"interrupted: wrote the 2 finished team(s) to {out}.json, {out}.csv and {out}.md (marked partial)"
+    )
+    assert "EED" in captured.out  # the finished teams' table is printed too
+    data = json.loads(out.with_suffix(".json").read_text())
+    assert data["partial"] == "Partial: interrupted (Ctrl-C) after 2 of 3 teams"
+    assert data["teams_requested"] == ["random", "eed", "heuristic"]
+    assert data["rows"] == json.loads(json.dumps(whole))
+    md = out.with_suffix(".md").read_text()
+    assert "**Partial: interrupted (Ctrl-C) after 2 of 3 teams**" in md
+    assert "| EED | 2 |" in md and "| Heuristic |" not in md.split("The paper's")[0]
+
+
 def test_render_writes_a_gif_of_the_first_episode(tmp_path):
     rows = evaluate.evaluate_teams(
         ["random"], 1, env_kwargs={"max_timesteps": 6}, render_dir=tmp_path, progress=False
