@@ -305,6 +305,32 @@ def test_command_line_writes_its_json(tiny, tmp_path, capsys):
     assert {"lead_override", "contact"} <= set(res["against"])
 
 
+@pytest.mark.parametrize(
+    ("argv", "model"),
+    [(["heuristic"], "heuristic"), (["eed", "--against", "mine=eed"], "eed"), (["Heuristic=heuristic"], "Heuristic=heuristic")],
+)  # fmt: skip
+def test_a_team_is_not_diagnosed_against_itself(argv, model, capsys, monkeypatch):
+    monkeypatch.setattr(diagnose_command, "diagnose", None)  # never reached
+    with pytest.raises(SystemExit) as stop:
+        diagnose_command.main(argv)
+    assert stop.value.code == 2
+    against = argv[-1] if "--against" in argv else "heuristic"
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        f"python -m sb3_pmc.diagnose: error: {model} would be diagnosed against itself (--against {against}); "
+        "compare it with another team, e.g. --against eed"
+    )
+
+
+def test_the_same_model_file_by_two_paths_is_itself(tiny, capsys, monkeypatch):
+    _, _, folder = tiny
+    monkeypatch.setattr(diagnose_command, "diagnose", None)
+    with pytest.raises(SystemExit):
+        diagnose_command.main(
+            [str(folder / "model.zip"), "--against", str(folder / ".." / folder.name / "model.zip")]
+        )
+    assert "would be diagnosed against itself" in capsys.readouterr().err
+
+
 def test_own_action_gradients_are_each_critics_gradient_in_its_own_action(tiny):
     model, venv, _ = tiny
     states = _varied_obs(venv).reshape(2, CONFIG.n_searchers, -1)

@@ -114,3 +114,17 @@ def test_the_command_writes_the_table_the_csv_and_the_heat_map(tmp_path):
         cwd=ROOT, capture_output=True, text=True, timeout=600,
     )  # fmt: skip
     assert bad.returncode == 2 and "unknown condition(s) ['moon']" in bad.stderr
+
+
+def test_the_default_out_is_not_the_committed_results_and_labels_must_differ(monkeypatch, capsys):
+    from sb3_pmc import generalisation as cli
+
+    monkeypatch.chdir(ROOT)
+    written = []
+    monkeypatch.setattr(cli, "run_grid", lambda *a, **k: {"grid": 1})
+    monkeypatch.setattr(cli, "write_grid", lambda grid, out: written.append(out) or [])
+    cli.main(["--teams", "random"])
+    assert written == ["runs/tables/generalisation"]
+    monkeypatch.undo()
+    with pytest.raises(ValueError, match="the teams 'x=random' and 'x=eed' are both labelled 'x'"):
+        run_grid(["x=random", "x=eed"], ["trained"], 1, {"max_timesteps": 5}, progress=False)

@@ -142,6 +142,37 @@ def test_the_cli_refuses_bad_flags_before_training(capsys, monkeypatch):
         assert exit_info.value.code == 2 and message in capsys.readouterr().err
 
 
+def test_tables_only_without_a_matching_record_fails_naming_the_folder(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(Path(__file__).resolve().parents[1])
+    records = tmp_path / "records"
+    records.mkdir()
+    with pytest.raises(SystemExit) as exit_info:
+        learning_ablation_command.main(
+            ["--tables-only", "--records", str(records), "--out", str(tmp_path / "out")]
+        )
+    assert exit_info.value.code == 2
+    n_runs = len(la.plan(list(la.CONFIGS), list(la.DEFAULT_SEEDS), 300_000, 6, 20))
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        f"python -m sb3_pmc.learning_ablation: error: --tables-only: no record in {records} matches these runs "
+        f"({n_runs} planned); train them without --tables-only (or name the folder with --records)"
+    )
+    assert not (tmp_path / "out").exists()
+
+
+def test_the_default_out_is_not_the_committed_results(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(Path(__file__).resolve().parents[1])
+    written = []
+    monkeypatch.setattr(learning_ablation_command, "load_records", lambda *a: {"default": [{}]})
+    monkeypatch.setattr(learning_ablation_command, "heuristic_reference", lambda *a: {})
+    monkeypatch.setattr(
+        learning_ablation_command, "write_outputs", lambda b, r, out, h: written.append(out) or []
+    )
+    learning_ablation_command.main(["--tables-only"])
+    assert written == [Path("runs/tables")]
+    learning_ablation_command.main(["--tables-only", "--out", str(tmp_path)])  # the committed: --out results
+    assert written[1] == tmp_path
+
+
 def test_a_finished_run_without_its_record_is_recovered_not_trained_again(tmp_path, monkeypatch):
     import yaml
 

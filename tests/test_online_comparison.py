@@ -117,6 +117,15 @@ def test_measures_are_recorded_reused_by_key_and_tabled(tmp_path, monkeypatch):
     assert "not measured: no --heuristic-test" in md and "unfinished runs" in md
 
 
+def test_the_default_out_is_not_the_committed_results(tmp_path, monkeypatch):
+    monkeypatch.chdir(Path(__file__).resolve().parents[1])
+    written = []
+    monkeypatch.setattr(cli, "measure_all", lambda *a, **k: {"default": [{}]})
+    monkeypatch.setattr(cli, "write_outputs", lambda by, out, *a: written.append(out) or [])
+    cli.main(["--records", str(tmp_path / "r"), "--no-progress"])
+    assert written == [Path("runs/tables")]
+
+
 def test_the_cli_refuses_bad_input_before_measuring(tmp_path, capsys):
     for argv, why in (
         (["-n", "0"], "--episodes must be >= 1"),
