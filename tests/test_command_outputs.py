@@ -257,3 +257,57 @@ def test_ctrl_c_in_collect_keeps_the_finished_episodes_as_a_refused_partial_data
     expected = collect_episodes("random", seeds, {"max_timesteps": 20})
     for name in ds.ARRAYS:
         np.testing.assert_array_equal(partial[name], expected[name])
+
+
+def test_ctrl_c_in_generalisation_ends_its_worker_processes_with_one_line(tmp_path):
+    out = tmp_path / "grid"
+    start = time.monotonic()
+    code, output = _interrupt_when(
+        [sys.executable, "-m", "sb3_pmc.generalisation", "--jobs", "2", "--teams", "heuristic", "--conditions",
+         "trained", "map 1", "map 2", "-n", "200", "--env-kwargs", "max_timesteps:60", "--out", str(out)],
+        lambda text: "conditions:" in text,
+        tmp_path,
+    )  # fmt: skip
+    assert code == 130, output
+    assert "Traceback" not in output and "KeyboardInterrupt" not in output  # nor from the workers
+    assert output.strip().splitlines()[-1] == "interrupted: the grid had not finished; nothing written"
+    assert time.monotonic() - start < 60  # the workers were ended, not waited for
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    ("module", "work", "argv", "line"),
+    [
+        (diagnose_command, "diagnose", ["heuristic", "--against", "eed"], "the diagnosis had not finished; nothing written"),
+        (learning_ablation_command, "load_records", ["--tables-only"],
+         "the finished runs' records are kept in results/learning_ablation; the same command resumes"),
+        (online_comparison_command, "measure_all", [],
+         "the measured runs' records are kept in results/online_filter; the same command resumes"),
+    ],
+)  # fmt: skip
+def test_ctrl_c_ends_the_other_commands_with_one_line(module, work, argv, line, monkeypatch, capsys):
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.chdir(ROOT)
+    monkeypatch.setattr(module, work, interrupted)
+    try:
+        with pytest.raises(SystemExit) as stop:
+            module.main(argv)
+    except KeyboardInterrupt:
+        pytest.fail("Ctrl-C escaped the command as a KeyboardInterrupt traceback")
+    assert stop.value.code == 130
+    assert capsys.readouterr().err.strip().splitlines()[-1] == f"interrupted: {line}"
+
+
+def test_a_ctrl_c_inside_sigint_deferred_is_raised_when_the_block_is_left():
+    from sb3_pmc.common.cli import sigint_deferred
+
+    reached = []
+    with pytest.raises(KeyboardInterrupt):
+        with sigint_deferred():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)  # the signal is handled here: recorded, not raised
+            reached.append(True)
+    assert reached == [True]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

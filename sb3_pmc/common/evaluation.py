@@ -60,17 +60,17 @@ def evaluate_policy_episodes(
         (the training callback's filter log-likelihood).
     """
     results: list[dict[str, Any]] = []
-    bar = tqdm(total=n_episodes, desc=desc, unit="episode", disable=not progress)
-    for start in range(0, n_episodes, batch):
-        copies = min(batch, n_episodes - start)
-        venv = make_parallel_vec_env(n_copies=copies, env_kwargs=env_kwargs, seed=seed + start)
-        if hasattr(policy, "seed_copies"):  # scripted teams: randomness tied to the episode
-            policy.seed_copies([seed + start + c for c in range(copies)])
-        try:
-            results.extend(_first_episodes(policy, venv, copies, seed + start, bar, on_step))
-        finally:
-            venv.close()
-    bar.close()
+    # closed on the way out of an interrupt too, before the command's last line
+    with tqdm(total=n_episodes, desc=desc, unit="episode", disable=not progress) as bar:
+        for start in range(0, n_episodes, batch):
+            copies = min(batch, n_episodes - start)
+            venv = make_parallel_vec_env(n_copies=copies, env_kwargs=env_kwargs, seed=seed + start)
+            if hasattr(policy, "seed_copies"):  # scripted teams: randomness tied to the episode
+                policy.seed_copies([seed + start + c for c in range(copies)])
+            try:
+                results.extend(_first_episodes(policy, venv, copies, seed + start, bar, on_step))
+            finally:
+                venv.close()
     return results
 
 

@@ -15,7 +15,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from sb3_pmc.common.cli import ignore_sigint
+from sb3_pmc.common.cli import ignore_sigint, sigint_deferred
 from sb3_pmc.data.rollout import collect_episodes, concatenate
 
 POLICIES = ("random", "heuristic", "eed")
@@ -61,6 +61,7 @@ def collect_by_seed(
     jobs = [(policy, s, env_kwargs, max_steps) for s in seeds]
     results: dict[int, dict] = {}
     bar = tqdm(total=len(seeds), desc=f"collect {policy}", unit="episode", disable=not progress)
+    pool = None
     try:
         if workers <= 1:
             for job in jobs:
@@ -69,13 +70,17 @@ def collect_by_seed(
                 bar.update(1)
         else:
             ctx = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
-            with ctx.Pool(workers, initializer=ignore_sigint) as pool:  # leaving it terminates them
-                for seed, rows in pool.imap_unordered(_worker, jobs):
-                    results[seed] = rows
-                    bar.update(1)
+            with sigint_deferred():  # the workers ignore Ctrl-C; this process ends them
+                pool = ctx.Pool(workers, initializer=ignore_sigint)
+            for seed, rows in pool.imap_unordered(_worker, jobs):
+                results[seed] = rows
+                bar.update(1)
     except KeyboardInterrupt:
         raise CollectionInterrupted(results) from None
     finally:
+        if pool is not None:
+            pool.terminate()
+            pool.join()
         bar.close()
     return results
 

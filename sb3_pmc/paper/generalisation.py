@@ -118,7 +118,7 @@ def run_grid(
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs}")
     from fugitive_escape.config import FugitiveConfig
-    from sb3_pmc.common.cli import ignore_sigint
+    from sb3_pmc.common.cli import ignore_sigint, sigint_deferred
     from sb3_pmc.common.evaluation import team_labels
 
     threads = 1 if jobs > 1 else th.get_num_threads()
@@ -130,14 +130,15 @@ def run_grid(
     labels = team_labels(teams, base, 0)  # two rows of one label would share a cell
     cells: dict[str, dict[str, Any]] = {}
     with tqdm(total=len(conditions), desc="conditions", unit="condition", disable=not progress) as bar:
-        if jobs == 1:
-            results = map(_condition_rows, work)
-            pool = None
-        else:
-            # Ctrl-C: the workers ignore it (no traceback from each), this process ends them
-            pool = mp.get_context("fork").Pool(min(jobs, len(work)), initializer=ignore_sigint)
-            results = pool.imap(_condition_rows, work)  # in order, computed jobs at a time
+        pool = None
         try:
+            if jobs == 1:
+                results = map(_condition_rows, work)
+            else:
+                # Ctrl-C: the workers ignore it (no traceback from each), this process ends them
+                with sigint_deferred():
+                    pool = mp.get_context("fork").Pool(min(jobs, len(work)), initializer=ignore_sigint)
+                results = pool.imap(_condition_rows, work)  # in order, computed jobs at a time
             for cond, rows in zip(conditions, results, strict=True):
                 cells[cond] = {
                     label: {"refused": r["refused"]} if "refused" in r else
