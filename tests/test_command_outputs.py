@@ -304,10 +304,9 @@ def test_a_ctrl_c_inside_sigint_deferred_is_raised_when_the_block_is_left():
     from sb3_pmc.common.cli import sigint_deferred
 
     reached = []
-    with pytest.raises(KeyboardInterrupt):
-        with sigint_deferred():
-            os.kill(os.getpid(), signal.SIGINT)
-            time.sleep(0.05)  # the signal is handled here: recorded, not raised
-            reached.append(True)
+    with pytest.raises(KeyboardInterrupt), sigint_deferred():
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.05)  # the signal is handled here: recorded, not raised
+        reached.append(True)
     assert reached == [True]
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
