@@ -7,7 +7,12 @@ from __future__ import annotations
 
 import argparse
 
-from sb3_pmc.common.cli import add_num_threads_argument, set_num_threads
+from sb3_pmc.common.cli import (
+    add_num_threads_argument,
+    check_output_folder,
+    exit_interrupted,
+    set_num_threads,
+)
 from sb3_pmc.evaluate import EVAL_SEED, format_table
 from sb3_pmc.paper.demo import (
     DEFAULT_MODEL,
@@ -27,9 +32,12 @@ def main(argv: list[str] | None = None) -> None:
         parser.error("--episodes must be >= 1")
     try:
         set_num_threads(args.num_threads)
+        check_output_folder(args.out)  # before the work, not after it
         r = run_demo(args.out, args.episodes, args.model, tuple(args.teams))
     except (FileNotFoundError, ValueError) as err:
         parser.error(str(err))
+    except KeyboardInterrupt:
+        exit_interrupted("the demo had not finished")
     print()
     print(format_table(r["rows"]))
     print(

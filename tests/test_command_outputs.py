@@ -20,11 +20,13 @@ import pytest
 import fugitive_escape
 import sb3_pmc
 from sb3_pmc import collect as collect_command
+from sb3_pmc import demo as demo_command
 from sb3_pmc import diagnose as diagnose_command
 from sb3_pmc import evaluate as evaluate_command
 from sb3_pmc import generalisation as generalisation_command
 from sb3_pmc import learning_ablation as learning_ablation_command
 from sb3_pmc import online_comparison as online_comparison_command
+from sb3_pmc import shift_dataset as shift_dataset_command
 from sb3_pmc.common import evaluation
 from sb3_pmc.common import provenance as prov_module
 from sb3_pmc.data import dataset as ds
@@ -57,6 +59,8 @@ CASES = {
     "learning_ablation --records": (learning_ablation_command, "load_records", lambda b: ["--tables-only", "--records", b]),
     "online_comparison --out": (online_comparison_command, "measure_all", lambda b: ["--out", b]),
     "online_comparison --records": (online_comparison_command, "measure_all", lambda b: ["--records", b]),
+    "shift_dataset --out": (shift_dataset_command, "write_shifted", lambda b: ["--data", "data/heuristic_train", "--out", b]),
+    "demo --out": (demo_command, "run_demo", lambda b: ["--out", b]),
 }  # fmt: skip
 
 

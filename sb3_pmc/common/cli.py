@@ -152,6 +152,8 @@ def write_errors_exit(prog: str) -> Iterator[None]:
     try:
         yield
     except OSError as err:
+        if err.errno is None:  # e.g. FileNotFoundError("no model at ..."): not a write error
+            raise
         where = f" {err.filename}" if err.filename else ""
         raise SystemExit(f"{prog}: error: cannot write{where}: {err.strerror or err}") from None
 
