@@ -6,6 +6,7 @@ The command line only; the library behind it is :mod:`sb3_pmc.common.evaluation`
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from fugitive_escape.config import FugitiveConfig
 from sb3_pmc.common.cli import (
@@ -27,7 +28,7 @@ from sb3_pmc.common.evaluation import (
     to_csv,
     to_markdown,
 )
-from sb3_pmc.common.provenance import comment_header, provenance, write_json, write_text
+from sb3_pmc.common.provenance import atomic_write_all, comment_header, json_bytes, provenance
 from sb3_pmc.teams import TEAM_NAMES
 
 PROG = "python -m sb3_pmc.evaluate"
@@ -95,20 +96,22 @@ def main(argv: list[str] | None = None) -> None:
     if args.out and rows:
         with sigint_ignored(), write_errors_exit(PROG):
             prov = provenance()
-            write_json(
-                f"{args.out}.json",
-                {
-                    "provenance": prov,
-                    "episodes": args.episodes,
-                    "first_seed": args.seed,
-                    "env_kwargs": env_kwargs,
-                    **({"partial": partial, "teams_requested": args.teams} if partial else {}),
-                    "rows": rows,
-                },
-            )
+            payload = {
+                "provenance": prov,
+                "episodes": args.episodes,
+                "first_seed": args.seed,
+                "env_kwargs": env_kwargs,
+                **({"partial": partial, "teams_requested": args.teams} if partial else {}),
+                "rows": rows,
+            }
             head = comment_header(prov) + (f"# {partial}\n" if partial else "")
-            write_text(f"{args.out}.csv", head + to_csv(rows))
-            write_text(f"{args.out}.md", to_markdown(rows, prov, note=partial))
+            atomic_write_all(  # the three or none: a full disk leaves the old ones as they were
+                {
+                    Path(f"{args.out}.json"): json_bytes(payload),
+                    Path(f"{args.out}.csv"): (head + to_csv(rows)).encode(),
+                    Path(f"{args.out}.md"): to_markdown(rows, prov, note=partial).encode(),
+                }
+            )
         written = f"{args.out}.json, {args.out}.csv and {args.out}.md"
     if partial:
         kept = f"wrote the {len(rows)} finished team(s) to {written} (marked partial)" if written else (

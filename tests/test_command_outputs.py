@@ -135,6 +135,30 @@ def test_evaluate_on_a_full_disk_ends_with_one_line_naming_the_file(tmp_path, fu
     assert list(tmp_path.iterdir()) == []
 
 
+def test_a_disk_filling_at_evaluates_second_file_leaves_all_three_as_they_were(tmp_path, monkeypatch):
+    out = tmp_path / "table"
+    argv = ["--teams", "random", "-n", "1", "--env-kwargs", "max_timesteps:5", "--out", str(out)]
+    evaluate_command.main(argv)
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    assert sorted(before) == ["table.csv", "table.json", "table.md"]
+
+    class FillsUp(_FullDisk):
+        opened = 0
+
+        def fdopen(self, fd, mode):
+            FillsUp.opened += 1
+            return os.fdopen(fd, mode) if FillsUp.opened == 1 else _FullDisk.fdopen(fd, mode)
+
+    monkeypatch.setattr(prov_module, "os", FillsUp())
+    with pytest.raises(SystemExit) as stop:
+        evaluate_command.main([*argv, "--seed", "7"])
+    assert (
+        stop.value.code
+        == f"python -m sb3_pmc.evaluate: error: cannot write {out}.csv: No space left on device"
+    )
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before  # no temp file either
+
+
 def test_diagnose_on_a_full_disk_ends_with_one_line_naming_the_file(tmp_path, full_disk):
     out = tmp_path / "d.json"
     with pytest.raises(SystemExit) as stop:

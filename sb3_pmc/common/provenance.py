@@ -109,6 +109,37 @@ def atomic_write(path: str | Path, write: Callable[[BinaryIO], object]) -> Path:
     return path
 
 
+def atomic_write_all(files: dict[Path, bytes]) -> list[Path]:
+    """Write several files as one: every content goes to a temp file beside its path first,
+    and only when all are written are they renamed into place. A failed write (a full disk)
+    leaves every path as it was, not a new table beside an old CSV.
+
+    :param files: path -> content, written in this order.
+    :raises OSError: a write failed; its ``filename`` is the path it was for.
+    """
+    staged: list[tuple[str, Path]] = []
+    try:
+        for path, data in files.items():
+            path = Path(path)
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+                staged.append((tmp, path))
+                with os.fdopen(fd, "wb") as f:
+                    f.write(data)
+                    f.flush()
+                    os.fsync(f.fileno())
+                os.chmod(tmp, _default_file_mode())
+            except OSError as err:
+                raise OSError(err.errno, err.strerror, str(path)) from err
+        for tmp, path in staged:
+            os.replace(tmp, path)
+    finally:
+        for tmp, _ in staged:
+            Path(tmp).unlink(missing_ok=True)  # renamed ones are gone already
+    return [path for _, path in staged]
+
+
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     """Write ``data`` to ``path`` via a temp file in the same folder and a rename."""
     return atomic_write(path, lambda f: f.write(data))
@@ -125,9 +156,14 @@ def write_text(path: str | Path, text: str) -> Path:
     return atomic_write_bytes(path, text.encode())
 
 
+def json_bytes(data: Any) -> bytes:
+    """``data`` as the indented JSON :func:`write_json` writes."""
+    return (json.dumps(data, indent=2, default=_to_builtin) + "\n").encode()
+
+
 def write_json(path: str | Path, data: Any) -> Path:
     """Atomically write ``data`` as indented JSON."""
-    return write_text(path, json.dumps(data, indent=2, default=_to_builtin) + "\n")
+    return atomic_write_bytes(path, json_bytes(data))
 
 
 def write_table_files(
@@ -153,11 +189,13 @@ def write_table_files(
     writer = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
     writer.writeheader()
     writer.writerows(rows)
-    return [
-        write_text(out / f"{stem}.md", markdown),
-        write_text(out / f"{stem}.csv", comment_header(prov) + buf.getvalue()),
-        write_json(out / f"{stem}.json", {"provenance": prov, **payload}),
-    ]
+    return atomic_write_all(
+        {
+            out / f"{stem}.md": markdown.encode(),
+            out / f"{stem}.csv": (comment_header(prov) + buf.getvalue()).encode(),
+            out / f"{stem}.json": json_bytes({"provenance": prov, **payload}),
+        }
+    )
 
 
 def _to_builtin(obj: Any) -> Any:

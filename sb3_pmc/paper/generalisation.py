@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from sb3_pmc.common.evaluation import EVAL_SEED, evaluate_teams
-from sb3_pmc.common.provenance import comment_header, provenance, write_json, write_text
+from sb3_pmc.common.provenance import atomic_write_all, comment_header, json_bytes, provenance
 
 #: condition name -> env arguments (over the defaults)
 CONDITIONS: dict[str, dict[str, Any]] = {
@@ -265,11 +265,13 @@ def write_grid(grid: dict[str, Any], out: str | Path, prov: dict[str, str] | Non
 
     out = Path(out)
     prov = prov or provenance()
-    written = [
-        write_text(out.with_suffix(".md"), grid_markdown(grid, prov)),
-        write_text(out.with_suffix(".csv"), grid_csv(grid, prov)),
-        write_json(out.with_suffix(".json"), {"provenance": prov, **grid}),
-    ]
+    written = atomic_write_all(  # the three or none (a full disk)
+        {
+            out.with_suffix(".md"): grid_markdown(grid, prov).encode(),
+            out.with_suffix(".csv"): grid_csv(grid, prov).encode(),
+            out.with_suffix(".json"): json_bytes({"provenance": prov, **grid}),
+        }
+    )
     written.append(
         heat_map(
             detection_matrix(grid),
