@@ -123,7 +123,9 @@ def test_readme_table3_rounds_the_committed_numbers():
         team = cells[0].split(" (")[0]
         s = summaries[team]
         assert cells[1] == _pm(s["detection_rate_mean"], s["detection_rate_std"], 2), team
-        seeds = "–" if "seeds" not in s else _pm(s["seed_detection_rate_mean"], s["seed_detection_rate_std"], 3)
+        seeds = (
+            "–" if "seeds" not in s else _pm(s["seed_detection_rate_mean"], s["seed_detection_rate_std"], 3)
+        )
         assert cells[2] == seeds, team
         assert cells[3] == _pm(s["closest_distance_mean"], s["closest_distance_std"], 3), team
 

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from sb3_pmc.common.evaluation import EVAL_SEED, evaluate_teams
-from sb3_pmc.common.provenance import comment_header, provenance, write_json, write_text
+from sb3_pmc.common.provenance import atomic_write_all, comment_header, json_bytes, provenance
 
 #: condition name -> env arguments (over the defaults)
 CONDITIONS: dict[str, dict[str, Any]] = {
@@ -127,7 +127,8 @@ def run_grid(
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs}")
     from fugitive_escape.config import FugitiveConfig
-    from sb3_pmc.common.evaluation import resolve_team
+    from sb3_pmc.common.cli import ignore_sigint, sigint_deferred
+    from sb3_pmc.common.evaluation import team_labels
 
     threads = 1 if jobs > 1 else th.get_num_threads()
     work = [
@@ -137,16 +138,18 @@ def run_grid(
     base = FugitiveConfig.from_kwargs(**(base_env_kwargs or {}))
     with warnings.catch_warnings():  # as the cells: a model on purpose under other env kwargs
         warnings.simplefilter("ignore", UserWarning)
-        labels = [resolve_team(spec, base, 0, allow_env_mismatch=True)[0] for spec in teams]
+        labels = team_labels(teams, base, 0, allow_env_mismatch=True)  # one label per row
     cells: dict[str, dict[str, Any]] = {}
     with tqdm(total=len(conditions), desc="conditions", unit="condition", disable=not progress) as bar:
-        if jobs == 1:
-            results = map(_condition_rows, work)
-            pool = None
-        else:
-            pool = mp.get_context("fork").Pool(min(jobs, len(work)))
-            results = pool.imap(_condition_rows, work)  # in order, computed jobs at a time
+        pool = None
         try:
+            if jobs == 1:
+                results = map(_condition_rows, work)
+            else:
+                # Ctrl-C: the workers ignore it (no traceback from each), this process ends them
+                with sigint_deferred():
+                    pool = mp.get_context("fork").Pool(min(jobs, len(work)), initializer=ignore_sigint)
+                results = pool.imap(_condition_rows, work)  # in order, computed jobs at a time
             for cond, rows in zip(conditions, results, strict=True):
                 cells[cond] = {
                     label: {"refused": r["refused"]} if "refused" in r else
@@ -154,6 +157,10 @@ def run_grid(
                     for label, r in zip(labels, rows, strict=True)
                 }  # fmt: skip
                 bar.update(1)
+        except BaseException:
+            if pool is not None:
+                pool.terminate()  # don't wait for the conditions still running
+            raise
         finally:
             if pool is not None:
                 pool.close()
@@ -269,11 +276,13 @@ def write_grid(grid: dict[str, Any], out: str | Path, prov: dict[str, str] | Non
 
     out = Path(out)
     prov = prov or provenance()
-    written = [
-        write_text(out.with_suffix(".md"), grid_markdown(grid, prov)),
-        write_text(out.with_suffix(".csv"), grid_csv(grid, prov)),
-        write_json(out.with_suffix(".json"), {"provenance": prov, **grid}),
-    ]
+    written = atomic_write_all(  # the three or none (a full disk)
+        {
+            out.with_suffix(".md"): grid_markdown(grid, prov).encode(),
+            out.with_suffix(".csv"): grid_csv(grid, prov).encode(),
+            out.with_suffix(".json"): json_bytes({"provenance": prov, **grid}),
+        }
+    )
     written.append(
         heat_map(
             detection_matrix(grid),
