@@ -28,7 +28,8 @@
 #   total_timesteps = n_timesteps x n_agents, learning_starts x n_agents,
 #   buffer_size x n_agents (rows), train_freq -> VecEnv steps = max(1, round(train_freq / n_envs)).
 # (<env>/sb3_kwargs.yml in each run folder shows the converted values.)
-# No update happens before learning_starts env steps (uniform random actions until then),
+# No update happens before learning_starts env steps (uniform random actions until then,
+# unless warmup says otherwise),
 # no actor update before actor_learning_starts: a run with -n at or below them says so in
 # a warning line, and --optimize refuses such a trial length unless --allow-no-updates.
 #
@@ -40,6 +41,14 @@
 #   [k, episode]), gradient_steps, gamma, tau, policy_delay, target_policy_noise,
 #   target_noise_clip, max_grad_norm (or null), residual_alpha (residual actors: TD3+BC's
 #   weight of Q against the residual's size, or null),
+#   warmup (how to act before learning_starts: null, the default, SB3's uniform random
+#   actions; policy: the policy, i.e. a residual actor's Highest-Prob rule plus its untrained
+#   residual; or a scripted team: heuristic, eed, random, highest-prob:CHECKPOINT,
+#   filter-search:CHECKPOINT; the exploration noise is added to each, as SB3 adds it to its
+#   random actions; a team is rebuilt from env_kwargs and the seed on --resume),
+#   action_rule (null, the default: the critics learn on the clip of policy + noise, as SB3
+#   stores it; unit_disc: on the action the env executes, a vector longer than 1 scaled to
+#   norm 1, in the buffer, the TD3 target actions and the actor update alike),
 #   noise_type (normal, ornstein-uhlenbeck, ou-discrete or null), noise_std (the noise's
 #   amplitude: normal's std, ou-discrete's output scale; a number or lin_<number>: decays
 #   linearly to 0), noise_decay_fraction (lin_ noise reaches 0 after this share of training;

@@ -16,6 +16,19 @@ noise per row; :class:`~sb3_pmc.maddpg.noise.PerAgentActionNoise` (with the auth
 one. ``replay_buffer_kwargs=dict(normalize_rewards=True)`` trains the critics on per-agent
 z-normalised rewards, as the authors' buffer does.
 
+**The executed action** (``action_rule``, off by default): SB3 stores the per-component clip
+of policy + noise, while an env may execute something else (Fugitive Escape scales every
+vector longer than 1 to norm 1). With ``action_rule="unit_disc"`` the critics see only
+executed actions: the buffer stores them, the TD3 target actions and the actor update's
+fresh actions go through the same rule (differentiably,
+:func:`sb3_pmc.common.actions.executed_actions_torch`). What the env receives is unchanged.
+
+**The warm-up** (``warmup``, off by default): before ``learning_starts`` SB3 acts uniformly at
+random; ``warmup="policy"`` acts with the policy instead (for a residual actor: its scripted
+prior plus the untrained residual), a team label with ``warmup_team`` (any object with SB3's
+``predict`` on the VecEnv's rows, e.g. a scripted team the zoo layer builds) with that
+team. Each adds the action noise as SB3 adds it to its uniform warm-up.
+
 **Units.** MADDPG counts the way SB3 does: one VecEnv step advances ``num_timesteps`` by
 ``num_envs`` = copies x agents, so ``total_timesteps``, ``learning_starts`` and
 ``buffer_size`` are in *agent steps* (rows; one joint transition = ``n_agents`` rows), and
@@ -48,6 +61,7 @@ from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.td3.td3 import TD3
 from torch.nn import functional as F
 
+from sb3_pmc.common.actions import check_action_rule, executed_actions, executed_actions_torch
 from sb3_pmc.common.env_match import check_env_kwargs, env_kwargs_of, trained_env_kwargs
 from sb3_pmc.common.model_card import verify_shipped
 from sb3_pmc.maddpg.buffers import JointReplayBuffer
@@ -80,6 +94,21 @@ class MADDPG(TD3):
         the defaults): the filter of the features extractor is fitted at every ``train()``
         on the replay buffer's true evader positions, with its own optimiser; RL gradients
         never reach it (a departure from the design card, the authors' own practice).
+    :param action_rule: ``None`` (SB3's: the critics learn on the clipped policy + noise) or
+        ``"unit_disc"``: the critics learn on the action the env executes, each component
+        clipped to [-1, 1] and a vector longer than 1 scaled to norm 1 (Fugitive Escape's
+        rule, :mod:`sb3_pmc.common.actions`): the buffer stores it, and the TD3 target
+        actions and the actor update's fresh actions pass the same rule, differentiably.
+        The env receives what it would without the rule (it applies the rule itself).
+    :param warmup: how to act before ``learning_starts``: ``None`` (SB3's uniform random
+        actions), ``"policy"`` (the policy, as after it: a residual actor's prior plus its
+        untrained residual), or the label of ``warmup_team`` (e.g. ``"heuristic"``). Each
+        adds ``action_noise`` and clips, as SB3 does to its random actions; what is stored
+        follows ``action_rule``.
+    :param warmup_team: with a team ``warmup``: the team, any object with SB3's
+        ``predict(observation, state, episode_start, deterministic)`` on the VecEnv's
+        ``(n_copies * n_agents, obs)`` rows. Not saved with the model: set
+        ``model.warmup_team`` again after ``load`` to warm up with it once more.
     :param n_agents: agents per env copy; read from the env's ``n_agents`` when ``None``.
 
     The model's ``env_kwargs`` attribute is set from the env (see the module docstring).
@@ -111,6 +140,9 @@ class MADDPG(TD3):
         actor_learning_starts: int = 0,
         residual_alpha: float | None = None,
         online_filter: dict[str, Any] | None = None,
+        action_rule: str | None = None,
+        warmup: str | None = None,
+        warmup_team: Any | None = None,
         n_agents: int | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -161,6 +193,19 @@ class MADDPG(TD3):
         self.residual_alpha = None if residual_alpha is None else float(residual_alpha)
         self.online_filter = check_online_filter(online_filter)
         self._filter_learner: OnlineFilterLearner | None = None
+        self.action_rule = check_action_rule(action_rule)
+        if warmup is not None and (not isinstance(warmup, str) or not warmup):
+            raise ValueError(f"warmup must be None, 'policy' or a team's label, got {warmup!r}")
+        if warmup not in (None, "policy") and not callable(getattr(warmup_team, "predict", None)):
+            raise ValueError(
+                f"warmup {warmup!r} names a team: pass it as warmup_team (an object with SB3's predict)"
+            )
+        if warmup_team is not None and warmup in (None, "policy"):
+            raise ValueError(f"warmup_team is given but warmup is {warmup!r}: give warmup the team's label")
+        self.warmup = warmup
+        #: the team a team ``warmup`` acts with (not saved: see ``warmup_team``)
+        self.warmup_team = warmup_team
+        self._warmup_starts: np.ndarray | None = None
         self.n_agents = n_agents
         #: the kwargs of the env the model was built on (JSON values; ``None``: unknown)
         self.env_kwargs: dict[str, Any] | None = env_kwargs_of(self.env)
@@ -279,7 +324,7 @@ class MADDPG(TD3):
         self._filter_learner = None
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_filter_learner"]
+        return [*super()._excluded_save_params(), "_filter_learner", "warmup_team", "_warmup_starts"]
 
     def _env_attr(self, name: str):
         if self.env is None:
@@ -384,6 +429,8 @@ class MADDPG(TD3):
             next_actions = (
                 next_actions + noise.clamp(-self.target_noise_clip, self.target_noise_clip)
             ).clamp(-1, 1)
+        # the next action as the env would execute it: what the critics learn on
+        next_actions = executed_actions_torch(next_actions, self.action_rule)
         next_q = (
             th.stack(
                 [
@@ -412,7 +459,7 @@ class MADDPG(TD3):
             with th.no_grad():
                 features = self.critic.features(obs)
         outputs = self.actor.outputs_from_features(actor_features)  # (B, A, d)
-        fresh = self.actor.with_prior(outputs, actor_features)
+        fresh = executed_actions_torch(self.actor.with_prior(outputs, actor_features), self.action_rule)
         # variant i (first axis) replaces slot i only: (A, B, A, d)
         eye = th.eye(n, device=fresh.device).view(n, 1, n, 1)
         joint = eye * fresh.unsqueeze(0) + (1 - eye) * actions.unsqueeze(0)
@@ -468,7 +515,44 @@ class MADDPG(TD3):
                 f"action_noise has {noise.n_envs} rows, the env {self.env.num_envs}: build the noise "
                 "for this env (one row per copy and agent)"
             )
-        return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        resets = reset_num_timesteps or self._last_obs is None  # SB3 resets the env then
+        out = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        if self.env is not None:
+            # a warm-up team's episodes start with the env's (SB3's off-policy loop keeps no mask)
+            self._warmup_starts = np.full(self.env.num_envs, resets, dtype=bool)
+        return out
+
+    def _sample_action(
+        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """SB3's ``(action for the env, action for the buffer)``, with the ``warmup`` before
+        ``learning_starts`` and the buffer's action as the env executes it (``action_rule``).
+
+        :raises ValueError: a team ``warmup`` before ``learning_starts`` without its
+            ``warmup_team`` (as after ``load``).
+        """
+        if self.warmup is None or self.num_timesteps >= learning_starts:
+            action, buffer_action = super()._sample_action(learning_starts, action_noise, n_envs)
+        elif self.warmup == "policy":  # SB3's own path after learning_starts: predict + noise
+            action, buffer_action = super()._sample_action(0, action_noise, n_envs)
+        else:
+            if self.warmup_team is None:
+                raise ValueError(
+                    f"warmup {self.warmup!r} acts with a team before learning_starts, and none is set "
+                    "(it is not saved with the model): set model.warmup_team, or model.warmup = None"
+                )
+            team_action, _ = self.warmup_team.predict(
+                self._last_obs, episode_start=self._warmup_starts, deterministic=True
+            )
+            scaled = self.policy.scale_action(np.asarray(team_action).reshape(n_envs, -1))
+            if action_noise is not None:  # as SB3 adds it to its uniform warm-up
+                scaled = np.clip(scaled + action_noise(), -1, 1)
+            buffer_action, action = scaled, self.policy.unscale_action(scaled)
+        return action, executed_actions(buffer_action, self.action_rule)
+
+    def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos) -> None:
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+        self._warmup_starts = np.asarray(dones, dtype=bool).copy()
 
     def learn(
         self: SelfMADDPG,

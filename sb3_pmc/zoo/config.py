@@ -217,6 +217,24 @@ def _noise_type(value: Any, key: str) -> str | None:
     raise fail(key, f"unknown noise type {value!r}{hint}; choose from {', '.join(choices)} or null")
 
 
+def _warmup(value: Any, key: str) -> str | None:
+    """``warmup``: null (SB3's uniform random actions), ``policy``, a scripted team's name, or
+    a filter-guided team ``highest-prob:CHECKPOINT`` / ``filter-search:CHECKPOINT``."""
+    from sb3_pmc.common.evaluation import FILTER_MODES
+    from sb3_pmc.teams import TEAM_NAMES
+
+    if value is None or value == "policy" or value in TEAM_NAMES:
+        return value
+    if isinstance(value, str):
+        mode, sep, path = value.partition(":")
+        if sep and mode in FILTER_MODES and path and not path.endswith(".zip"):
+            return value
+    choices = ["policy", *TEAM_NAMES, *(f"{m}:CHECKPOINT" for m in FILTER_MODES)]
+    close = difflib.get_close_matches(str(value), choices, n=1, cutoff=0.5)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    raise fail(key, f"unknown warm-up team {value!r}{hint}; choose null, {', '.join(choices)}")
+
+
 def _train_freq(value: Any, key: str) -> int | list:
     if isinstance(value, list | tuple):
         if len(value) != 2 or value[1] not in ("step", "episode"):
@@ -415,7 +433,9 @@ HYPERPARAMS: dict[str, Param] = {
     "env_kwargs": Param(_env_kwargs, None, "arguments of the env"),
     "learning_rate": Param(_schedule(positive=True), None, "a number or lin_<number>"),
     "buffer_size": Param(integer(1), 200_000, "replay capacity in env steps (x n_agents rows)"),
-    "learning_starts": Param(integer(0), 1_000, "env steps of uniform random actions before updates"),
+    "learning_starts": Param(
+        integer(0), 1_000, "env steps before updates (of uniform random actions, or warmup's)"
+    ),
     "actor_learning_starts": Param(
         integer(0), 0, "env steps before the first actor update (the critic learns alone until then)"
     ),
@@ -423,6 +443,17 @@ HYPERPARAMS: dict[str, Param] = {
         optional(real(0.0, lo_open=True)),
         None,
         "residual actors: TD3+BC-style weight of Q against the residual's size, or null",
+    ),
+    "warmup": Param(
+        _warmup,
+        None,
+        "how to act before learning_starts: null (uniform random), policy, or a scripted team "
+        "(heuristic, eed, random, highest-prob:CHECKPOINT, filter-search:CHECKPOINT); noise added",
+    ),
+    "action_rule": Param(
+        choice(None, "unit_disc"),
+        None,
+        "null, or unit_disc: the critics learn on the action the env executes (norm > 1 scaled to 1)",
     ),
     "batch_size": Param(integer(1), None, "joint transitions per update"),
     "train_freq": Param(_train_freq, 1, "env steps between updates, or [k, episode]"),
@@ -704,6 +735,9 @@ def resolve(
     plain: dict[str, Any] = {"total_timesteps": units["total_timesteps"], "n_agents": n_agents, **kwargs}
     if isinstance(units["train_freq"], tuple):
         plain["train_freq"] = list(units["train_freq"])
+    for key in ("warmup", "action_rule"):
+        if hp.get(key) is not None:  # only when on: a block without it builds the model it did
+            kwargs[key] = plain[key] = hp[key]
     for key in (
         "residual_alpha",
         "batch_size",
@@ -790,6 +824,40 @@ def resolve(
         filter_checkpoint=checkpoint,
         _plain=plain,
     )
+
+
+def check_warmup_checkpoint(hp: Mapping[str, Any]) -> None:
+    """Check, before any env is built, that a filter-guided ``warmup``'s checkpoint exists.
+
+    :param hp: a block checked by :func:`validate_hyperparams`.
+    :raises ValueError: a missing checkpoint, naming the commands that make it.
+    """
+    warmup = hp.get("warmup")
+    if warmup is None or warmup == "policy" or ":" not in warmup:
+        return
+    checkpoint = warmup.partition(":")[2]
+    if not Path(checkpoint).is_file():
+        raise fail("warmup", missing_filter_message(checkpoint))
+
+
+def build_warmup_team(warmup: str | None, env_kwargs: Mapping[str, Any] | None, seed: int | None) -> Any:
+    """The team a validated ``warmup`` names, built for the env of ``env_kwargs`` (MADDPG's
+    ``warmup_team``; MADDPG knows no team), or ``None`` for ``null`` / ``policy``.
+
+    :param warmup: the block's ``warmup``.
+    :param env_kwargs: the block's ``env_kwargs``.
+    :param seed: the team's seed (the run's).
+    :raises ValueError: a filter-guided team whose checkpoint is missing or unreadable.
+    """
+    if warmup is None or warmup == "policy":
+        return None
+    from fugitive_escape.config import FugitiveConfig
+    from sb3_pmc.common.evaluation import resolve_team
+
+    try:
+        return resolve_team(warmup, FugitiveConfig.from_kwargs(**(env_kwargs or {})), seed)[1]
+    except (OSError, ValueError) as err:  # a missing or bad filter checkpoint
+        raise fail("warmup", str(err)) from None
 
 
 def _action_noise(
@@ -984,10 +1052,18 @@ def update_warnings(hp: Mapping[str, Any]) -> list[str]:
             else f"no {what} step"
         )
 
+    warmup = hp.get("warmup")
+    acting = (
+        "its actions are uniform random"
+        if warmup is None
+        else "it acts with its policy"
+        if warmup == "policy"
+        else f"it acts as the {warmup} team"
+    )
     if n <= starts:
         return [
             f"n_timesteps {n} <= learning_starts {starts} (env steps): the run ends before updates "
-            f"start, so it takes {taken(last is not None and last > starts, 'gradient')} (its actions are uniform random "
+            f"start, so it takes {taken(last is not None and last > starts, 'gradient')} ({acting} "
             f"until {starts} env steps); give -n > {starts} or a smaller learning_starts"
         ]
     if n <= actor_starts:

@@ -122,6 +122,8 @@ from sb3_pmc.zoo.config import (
     ALGO_PRESETS,
     ResolvedConfig,
     apply_overrides,
+    build_warmup_team,
+    check_warmup_checkpoint,
     default_config_path,
     load_config_file,
     locate_filter_checkpoint,
@@ -674,6 +676,7 @@ class ExperimentManager:
         self.hp = validate_hyperparams(block, f"{conf} [{name}]")
         try:
             self.hp, self.filter_note = locate_filter_checkpoint(self.hp)
+            check_warmup_checkpoint(self.hp)
         except ValueError as err:
             raise ValueError(f"{conf} [{name}]: {err}") from None
         self.seed = args.seed if args.seed >= 0 else int(np.random.default_rng().integers(1_000, 90_000))
@@ -729,9 +732,10 @@ class ExperimentManager:
                 resolved = resolve(
                     hp, venv.n_agents, venv.layout, int(np.prod(venv.action_space.shape)), agent_speeds=speeds
                 )
+                team = build_warmup_team(hp.get("warmup"), hp.get("env_kwargs"), self.seed)
             except ValueError as err:
                 raise ConfigError(f"{self.run_dir.name}: {err}") from None
-            model, reset = self._model(venv, resolved)
+            model, reset = self._model(venv, resolved, team)
             return self._learn(model, resolved, reset)
         finally:
             venv.close()
@@ -739,13 +743,21 @@ class ExperimentManager:
     def _tensorboard_log(self) -> str | None:
         return os.path.join(self.args.tensorboard_log, self.name) if self.args.tensorboard_log else None
 
-    def _model(self, venv, resolved: ResolvedConfig) -> tuple[MADDPG, bool]:
+    def _model(self, venv, resolved: ResolvedConfig, warmup_team: Any = None) -> tuple[MADDPG, bool]:
         """The model (resumed, from ``--trained-agent`` or new) and whether its step count
-        starts at 0; a new run's folder gets its config, flags and command."""
+        starts at 0; a new run's folder gets its config, flags and command.
+
+        :param warmup_team: the team of a team ``warmup`` (:func:`build_warmup_team`).
+        """
         if self.resume_from is not None:
-            return self._resumed_model(venv, resolved), False
+            model = self._resumed_model(venv, resolved)
+            if model.warmup not in (None, "policy"):  # not saved with the model
+                model.warmup_team = warmup_team
+            return model, False
         args, tb = self.args, self._tensorboard_log()
         model_kwargs = dict(resolved.model_kwargs)
+        if warmup_team is not None:
+            model_kwargs["warmup_team"] = warmup_team
         if args.trained_agent:
             # the config's hyperparameters, the agent's networks (as the zoo's -i)
             overrides = {k: v for k, v in model_kwargs.items() if k not in ("policy", "policy_kwargs")}
