@@ -162,3 +162,21 @@ def test_train_refuses_a_missing_warmup_checkpoint_in_one_line(tmp_path, capsys)
         f"paths are from {Path.cwd()}); make it with: {make_filter_command('no_such.pt')}\n"
     )
     assert not (tmp_path / "logs").exists()  # refused before any run folder or env
+
+
+def test_resume_warms_up_again_with_the_team_it_rebuilds(tmp_path, monkeypatch):
+    calls = []
+    predict = HeuristicTeam.predict
+
+    def counting(self, *args, **kwargs):
+        calls.append(self)
+        return predict(self, *args, **kwargs)
+
+    monkeypatch.setattr(HeuristicTeam, "predict", counting)
+    _train(tmp_path, "heuristic")  # 24 env steps, all before learning_starts 30
+    calls.clear()
+    # no replay buffer saved: the resumed run collects learning_starts env steps again, as the team
+    with pytest.warns(UserWarning, match="it starts empty"):
+        run_dir = train_main(["--resume", "-f", str(tmp_path / "logs"), "--env", NAME, "-n", "48"])
+    assert len(calls) == 12 and calls[0].seed == 0
+    assert MADDPG.load(run_dir / f"{NAME}.zip").env_steps == 48
