@@ -180,3 +180,33 @@ def test_resume_warms_up_again_with_the_team_it_rebuilds(tmp_path, monkeypatch):
         run_dir = train_main(["--resume", "-f", str(tmp_path / "logs"), "--env", NAME, "-n", "48"])
     assert len(calls) == 12 and calls[0].seed == 0
     assert MADDPG.load(run_dir / f"{NAME}.zip").env_steps == 48
+
+
+def test_policy_warmup_of_residual_actors_acts_as_the_highest_prob_rule(tmp_path):
+    import torch as th
+
+    from sb3_pmc.common.extractors import FilterFeaturesExtractor, observation_variant_kwargs
+    from sb3_pmc.filters import PMCFilter
+    from sb3_pmc.zoo.experiment import agent_max_speeds
+
+    venv = make_parallel_vec_env(2, TINY, seed=0)
+    checkpoint = tmp_path / "pmc.pt"
+    th.manual_seed(0)
+    PMCFilter(venv.layout, hidden=8).save(checkpoint)
+    fx_kwargs = observation_variant_kwargs("filter", venv.layout, str(checkpoint), offset_unit=50.0,
+                                           prior_action="top_gaussian",
+                                           agent_speeds=agent_max_speeds(TINY, venv.possible_agents))  # fmt: skip
+    policy_kwargs = {"net_arch": [8], "features_extractor_class": FilterFeaturesExtractor,
+                     "features_extractor_kwargs": fx_kwargs}  # fmt: skip
+    for warmup, near in (("policy", True), (None, False)):
+        model = MADDPG("MlpPolicy", venv, learning_starts=10_000, buffer_size=600, seed=0, warmup=warmup,
+                       policy_kwargs=policy_kwargs)  # fmt: skip
+        model.learn(15 * venv.num_envs)
+        obs, stored = model.replay_buffer.observations[:15], model.replay_buffer.actions[:15]
+        fx = model.actor.features_extractor
+        with th.no_grad():
+            prior = fx.prior_actions(fx(th.as_tensor(obs.reshape(-1, obs.shape[-1])))).numpy()
+        gap = np.abs(stored.reshape(-1, 2) - prior).max()
+        # the extractor's Highest-Prob rule plus an untrained residual, or uniform random
+        assert (gap < 0.02) == near, (warmup, gap)
+    venv.close()

@@ -12,5 +12,7 @@
 - :mod:`~sb3_pmc.common.safe_load`: loading model zips without unpickling;
 - :mod:`~sb3_pmc.common.single_agent`: one searcher as a Gymnasium env for single-agent SB3;
 - :mod:`~sb3_pmc.common.provenance`: where a result came from, and atomic writes;
-- :mod:`~sb3_pmc.common.cli`: helpers the command lines share.
+- :mod:`~sb3_pmc.common.cli`: helpers the command lines share;
+- :mod:`~sb3_pmc.common.actions`: what the env makes of an action (the unit-disc rule), for
+  MADDPG's ``action_rule``.
 """

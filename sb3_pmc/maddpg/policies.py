@@ -190,7 +190,9 @@ class MultiAgentActor(BasePolicy):
     An extractor that appends a scripted prior action to its features (a
     :class:`~sb3_pmc.common.extractors.FilterFeaturesExtractor` with ``prior_action``) makes the
     actors residual: action = clip(prior + network output, -1, 1). The output layer starts
-    near 0, so an untrained team acts as the prior's scripted team.
+    near 0, so an untrained team acts as the prior's scripted team. The actors' output is
+    the policy's action as SB3 takes it; with MADDPG's ``action_rule`` the critics see it as
+    the env executes it (:mod:`sb3_pmc.common.actions`).
     """
 
     def __init__(
