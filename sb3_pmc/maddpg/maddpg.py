@@ -541,8 +541,10 @@ class MADDPG(TD3):
                     f"warmup {self.warmup!r} acts with a team before learning_starts, and none is set "
                     "(it is not saved with the model): set model.warmup_team, or model.warmup = None"
                 )
+            # a team reads the env's own observations (not VecNormalize's)
+            obs = self._last_obs if self._vec_normalize_env is None else self._last_original_obs
             team_action, _ = self.warmup_team.predict(
-                self._last_obs, episode_start=self._warmup_starts, deterministic=True
+                obs, episode_start=self._warmup_starts, deterministic=True
             )
             scaled = self.policy.scale_action(np.asarray(team_action).reshape(n_envs, -1))
             if action_noise is not None:  # as SB3 adds it to its uniform warm-up
