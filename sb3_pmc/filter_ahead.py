@@ -12,6 +12,10 @@ from sb3_pmc.paper.filter_ahead import (
     run,
 )
 
+#: where the tables go unless --out says otherwise: never the committed results/
+#: (``--out results`` replaces ``results/filter_ahead<k>.{md,json}``)
+DEFAULT_OUT = Path("runs/tables")
+
 
 def main(argv: list[str] | None = None) -> None:
     from sb3_pmc.fit_filter import DEFAULT_CONF
@@ -23,7 +27,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--data", type=Path, default=Path("data"), help="folder of heuristic_{train,test}")
     p.add_argument("--records", type=Path, default=Path("results/filter_fits"), help="fit records")
     p.add_argument("--checkpoints", type=Path, default=Path("data/filters"), help="checkpoints")
-    p.add_argument("--out", type=Path, default=Path("results"), help="tables")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=DEFAULT_OUT,
+        help=f"tables (default {DEFAULT_OUT}; the committed ones: --out results)",
+    )
     p.add_argument(
         "--reference", type=Path, default=Path("pretrained/pmc_heuristic.pt"), help="current-position PMC"
     )

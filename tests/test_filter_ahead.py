@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import torch
 
@@ -48,3 +49,16 @@ def test_filter_ahead_fits_scores_and_reuses_its_records(tmp_path, capsys):
     assert after == before
     rows = json.loads((tmp_path / "out" / "filter_ahead1.json").read_text())["rows"]
     assert [r["seeds"] for r in rows] == [1, 1, 1, 1]
+
+
+def test_the_default_out_is_not_the_committed_results(tmp_path, monkeypatch):
+    """Without --out the tables go to runs/tables (they used to replace results/filter_ahead1.*)."""
+    for split in ("train", "test"):  # the command checks the datasets exist before the work
+        (tmp_path / "data" / f"heuristic_{split}").mkdir(parents=True)
+        (tmp_path / "data" / f"heuristic_{split}" / "metadata.json").write_text("{}")
+    monkeypatch.chdir(tmp_path)
+    outs = []
+    monkeypatch.setattr(filter_ahead_command, "run", lambda *args: outs.append(args[6]) or [])
+    filter_ahead_command.main([])
+    filter_ahead_command.main(["--out", "results"])
+    assert outs == [Path("runs/tables"), Path("results")]
