@@ -63,7 +63,12 @@ def test_demo_command_line_default(tmp_path):
         text=True,
         check=True,
     ).stdout
-    assert "PMC(Heu)+MADDPG" in out and "replay GIF" in out and "bar chart" in out
+    import json
+
+    shipped_row = json.loads((DEFAULT_MODEL.parent / "model_card.json").read_text())["row"]["team"]
+    # the shipped team under its Table 3 row's name (it used to look for the paper's row,
+    # shipped before the residual team)
+    assert f"\n{shipped_row}  " in out and "replay GIF" in out and "bar chart" in out
     for name in ("table.md", "bars.png", "replay.gif", "replay_strip.png"):
         assert (tmp_path / name).is_file(), name
     assert DEFAULT_MODEL.is_file()

@@ -347,3 +347,17 @@ def test_a_filter_team_given_a_model_zip_says_the_zip_is_a_team_spec_of_its_own(
         evaluate_command.main(["--teams", f"highest-prob:{path}", "-n", "1"])
     assert exit_.value.code == 2
     assert "a model zip is a team spec of its own" in capsys.readouterr().err.splitlines()[-1]
+
+
+def test_the_terminal_table_keeps_its_columns_for_a_long_team_label():
+    """The shipped team's 50-character label used to push its numbers past the header's."""
+    summary = {f"{m}_{s}": 0.5 for m in evaluate.METRIC_NAMES for s in ("mean", "std")}
+    long_label = "PMC(Heu)+LastDet@50c+Residual(Highest-Prob)+MADDPG"
+    table = evaluate.format_table(
+        [{"team": long_label, "summary": summary}, {"team": "EED", "summary": summary}]
+    )
+    head, rule, first, second = table.splitlines()
+    assert first.startswith(long_label + "  ") and second.startswith("EED ")
+    end = head.index("detect. rate") + len("detect. rate")  # each value ends under its header
+    assert first[end - len("0.500 ±0.500") : end] == second[end - len("0.500 ±0.500") : end] == "0.500 ±0.500"
+    assert len(rule) == len(head)

@@ -211,13 +211,15 @@ def _load_model_team(path: str, config: FugitiveConfig, allow_env_mismatch: bool
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:
-    """The terminal table (mean +- std), one line per team, in the order given."""
-    head = f"{'team':<28}{'detect. rate':>16}{'closest dist.':>16}{'reward':>16}{'length':>14}{'hideout':>9}"
+    """The terminal table (mean +- std), one line per team, in the order given; the team
+    column is as wide as the longest label (at least 28 characters)."""
+    width = max([28, *(len(r["team"]) + 2 for r in rows)])
+    head = f"{'team':<{width}}{'detect. rate':>16}{'closest dist.':>16}{'reward':>16}{'length':>14}{'hideout':>9}"
     lines = [head, "-" * len(head)]
     for r in rows:
         s = r["summary"]
         lines.append(
-            f"{r['team']:<28}"
+            f"{r['team']:<{width}}"
             f"{s['detection_rate_mean']:>9.3f} ±{s['detection_rate_std']:.3f}"
             f"{s['closest_distance_mean']:>9.3f} ±{s['closest_distance_std']:.3f}"
             f"{s['reward_mean']:>9.3f} ±{s['reward_std']:.3f}"
