@@ -36,6 +36,17 @@ def test_every_config_is_a_valid_block_with_the_refit_filter():
     assert lead["normalize_rewards"] is True and lead["noise_type"] == "ou-discrete"
 
 
+def test_the_learning_issues_configs_change_one_thing_each():
+    """``lead_reward_norm_executed`` is ``lead_reward_norm`` with the executed actions stored,
+    ``lead_residual_warmup`` is ``lead_residual`` with the policy's warm-up: nothing else."""
+    for config, base, change in (
+        ("lead_reward_norm_executed", "lead_reward_norm", {"action_rule": "unit_disc"}),
+        ("lead_residual_warmup", "lead_residual", {"warmup": "policy"}),
+    ):
+        block = la.run_block(la.Run(config, 1, 1000, 4, 5), CONF)
+        assert block == {**la.run_block(la.Run(base, 1, 1000, 4, 5), CONF), **change}
+
+
 def test_run_keys_change_with_what_defines_a_run_and_only_with_it():
     base = la.Run("default", 1, 1000, 4, 5)
     key = la.run_key(base, CONF)

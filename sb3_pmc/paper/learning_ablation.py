@@ -76,6 +76,10 @@ AHEAD_FILTER = (f"{_FE}.filter_checkpoint:data/filters/pmc_heuristic_ahead1.pt",
 MAP_POOL = ("env_kwargs.map_seeds:[10, 11, 12, 13, 14, 15, 16, 17, 18, 19]",)
 #: the paper's BaseObs observation: no filter (so the block's filter checkpoint is not named)
 BASE_OBS = (f"{_FE}:{{variant: base}}",)
+#: the critics learn on the action the env executes (the unit-disc rule; the learning issue's item 3)
+EXECUTED_ACTIONS = ("action_rule:unit_disc",)
+#: before learning_starts the team acts with its policy plus noise, not uniformly (item 4)
+POLICY_WARMUP = ("warmup:policy",)
 #: name -> ``-params`` overrides of the PMC-Heu block (the first is the default)
 CONFIGS: dict[str, tuple[str, ...]] = {
     "default": (),
@@ -127,6 +131,10 @@ CONFIGS: dict[str, tuple[str, ...]] = {
     + BURN_IN
     + ("residual_alpha:2.5",)
     + MAP_POOL,
+    # the best configuration without a prior, its critics on the executed actions
+    "lead_reward_norm_executed": LAST_DETECTION + OFFSETS_50 + REWARD_NORM + EXECUTED_ACTIONS,
+    # residual actors whose warm-up is their rule (+ noise), not uniform random actions
+    "lead_residual_warmup": LAST_DETECTION + OFFSETS_50 + RESIDUAL + POLICY_WARMUP,
 }
 DEFAULT_SEEDS = (11, 12, 13)
 #: the residual actors' configs get a figure of their own (with "lead", what they build on)
@@ -135,10 +143,17 @@ RESIDUAL_CONFIGS = (
     "lead_residual_burnin",
     "lead_residual_anchor",
     "lead_residual_anchor_map_pool",
+    "lead_residual_warmup",
 )
 #: beyond the paper (online filters, no filter, a distribution of maps) get a third figure,
 #: with the baselines they are read against
-BEYOND_CONFIGS = ("online_refine", "online_scratch", "baseobs", "lead_reward_norm_map_pool")
+BEYOND_CONFIGS = (
+    "online_refine",
+    "online_scratch",
+    "baseobs",
+    "lead_reward_norm_map_pool",
+    "lead_reward_norm_executed",
+)
 BEYOND_BASELINES = ("default", "lead_reward_norm")
 
 
