@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import time
 
+from sb3_pmc.common.cli import check_output_file, check_output_folder
 from sb3_pmc.common.provenance import provenance, write_json
 from sb3_pmc.paper.bench_env import (
     _print_env,
@@ -68,6 +69,13 @@ def main(argv: list[str] | None = None) -> None:
     )
     p_th.add_argument("--out", help="also write the numbers as JSON here")
     args = parser.parse_args(argv)
+    try:  # before the work, not after it
+        if getattr(args, "out", None):
+            check_output_file(args.out)
+        if getattr(args, "out_dir", None):
+            check_output_folder(args.out_dir, "--out-dir")
+    except ValueError as err:
+        parser.error(str(err))
 
     if args.what == "threads":
         from sb3_pmc.paper.thread_bench import WORKLOADS, bench_threads, print_threads

@@ -11,7 +11,7 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-from sb3_pmc.common.cli import add_num_threads_argument, parse_kwargs, set_num_threads
+from sb3_pmc.common.cli import add_num_threads_argument, check_output_file, parse_kwargs, set_num_threads
 from sb3_pmc.common.env_match import ALLOW_FLAG
 from sb3_pmc.evaluate import EVAL_SEED
 from sb3_pmc.zoo.config import ALGO_PRESETS, run_name
@@ -91,6 +91,8 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     print(f"Loaded {path} ({model.num_timesteps // model.n_agents} env steps of training)")
 
     gif = None if args.no_render else gif_path(args.gif, args.output_folder, run, path, args.seed)
+    if gif is not None:  # before the episodes, not after them
+        check_output_file(gif, "--gif" if args.gif else "--output-folder")
     budget = args.n_timesteps if args.n_timesteps > 0 else None
     results: list[dict[str, Any] | None] = []
     for k in range(args.episodes):

@@ -19,7 +19,7 @@ import logging
 import sys
 from pathlib import Path
 
-from sb3_pmc.common.cli import parse_kwargs
+from sb3_pmc.common.cli import check_output_file, check_output_folder, parse_kwargs
 from sb3_pmc.zoo.config import default_config_path
 
 #: the shipped filter config (package data: found from a wheel as from the repository)
@@ -106,6 +106,12 @@ def main(argv: list[str] | None = None):
         parser.error(f"--out {out} is a folder; give the checkpoint file (.pt)")
     if out.exists() and not args.overwrite:
         parser.error(f"--out {out} exists; pass --overwrite to replace it")
+    try:  # before the fit, not after it
+        check_output_file(out)
+        if args.tensorboard_log:
+            check_output_folder(args.tensorboard_log, "--tensorboard-log")
+    except ValueError as err:
+        parser.error(str(err))
     try:
         dataset = load_dataset(args.data)
     except (DatasetError, FileNotFoundError) as err:

@@ -9,7 +9,7 @@ import argparse
 import json
 from pathlib import Path
 
-from sb3_pmc.common.cli import add_num_threads_argument, set_num_threads
+from sb3_pmc.common.cli import add_num_threads_argument, check_output_folder, set_num_threads
 from sb3_pmc.paper.table3 import (
     DEFAULT_SEEDS,
     rehash_shipped,
@@ -103,6 +103,13 @@ def main(argv: list[str] | None = None) -> None:
             p.error(str(err))
         print("\n".join(f"wrote {w}" for w in written))
         return
+    try:  # before hours of work, not after them
+        check_output_folder(args.out)
+        check_output_folder(args.work, "--work")
+        if args.records:
+            check_output_folder(args.records, "--records")
+    except ValueError as err:
+        p.error(str(err))
     try:
         result = reproduce(
             args.budget, args.seeds, args.work, args.out, args.jobs, args.conf_file, args.variants,

@@ -19,13 +19,17 @@ import pytest
 
 import fugitive_escape
 import sb3_pmc
+from sb3_pmc import bench as bench_command
 from sb3_pmc import collect as collect_command
 from sb3_pmc import demo as demo_command
 from sb3_pmc import diagnose as diagnose_command
+from sb3_pmc import enjoy as enjoy_command
 from sb3_pmc import evaluate as evaluate_command
+from sb3_pmc import fit_filter as fit_filter_command
 from sb3_pmc import generalisation as generalisation_command
 from sb3_pmc import learning_ablation as learning_ablation_command
 from sb3_pmc import online_comparison as online_comparison_command
+from sb3_pmc import reproduce as reproduce_command
 from sb3_pmc import shift_dataset as shift_dataset_command
 from sb3_pmc.common import evaluation
 from sb3_pmc.common import provenance as prov_module
@@ -61,6 +65,10 @@ CASES = {
     "online_comparison --records": (online_comparison_command, "measure_all", lambda b: ["--records", b]),
     "shift_dataset --out": (shift_dataset_command, "write_shifted", lambda b: ["--data", "data/heuristic_train", "--out", b]),
     "demo --out": (demo_command, "run_demo", lambda b: ["--out", b]),
+    "fit_filter --out": (fit_filter_command, "load_dataset", lambda b: ["--model", "pmc", "--data", "data/heuristic_train", "--out", f"{b}.pt"]),
+    "bench --out": (bench_command, "bench_env", lambda b: ["env", "--out", f"{b}.json"]),
+    "reproduce --out": (reproduce_command, "reproduce", lambda b: ["--out", b]),
+    "reproduce --work": (reproduce_command, "reproduce", lambda b: ["--work", b]),
 }  # fmt: skip
 
 
@@ -338,3 +346,15 @@ def test_a_ctrl_c_inside_sigint_deferred_is_raised_when_the_block_is_left():
         reached.append(True)
     assert reached == [True]
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_enjoy_refuses_an_unwritable_gif_before_it_plays(blocked, monkeypatch, capsys):
+    monkeypatch.chdir(ROOT)
+    monkeypatch.setattr(enjoy_command, "play_episode", _no_work)
+    with pytest.raises(SystemExit) as stop:
+        enjoy_command.cli(
+            ["--algo", "maddpg", "--env", "FugitiveEscape-v0", "-f", "pretrained/", "--gif", f"{blocked}.gif"]
+        )
+    assert stop.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert re.fullmatch(rf"error: --gif: cannot write in {blocked.parent}\S*: .+", err), err
