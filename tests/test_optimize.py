@@ -118,6 +118,10 @@ def test_a_worker_killed_mid_trial_has_its_trial_retried(tmp_path, storage_url):
     os.kill(first.pid, signal.SIGKILL)
     first.communicate(timeout=30)
     assert states(storage_url, "killed") == [(0, "RUNNING")]
+    # past the grace period (2 s) since its last beat: trial 0 is stale when the next worker
+    # asks for its first trial (a worker that starts sooner runs a new trial first and the
+    # retry after it, which made this test depend on how fast Python starts)
+    time.sleep(3)
     finish(worker(args))
     study = optuna.load_study(study_name="killed", storage=storage_url)
     trials = study.get_trials(deepcopy=False)
