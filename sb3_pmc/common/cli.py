@@ -96,15 +96,16 @@ def run_logged(cmd: list[str], log: Path, what: str) -> float:
 INTERRUPTED_EXIT = 130
 
 
-def check_output_folder(folder: str | Path, what: str = "--out") -> None:
-    """Check, before any work starts, that files can be written in ``folder``: its missing
-    folders can be made and a probe file written there and removed (the folders this check
-    made are removed again, so a refused or failed run leaves nothing behind).
+def make_writable_folder(folder: str | Path, keep_made: bool = False) -> None:
+    """Make ``folder``'s missing folders and write (and remove) a probe file there: whether
+    the command's files can be written, checked before its work.
 
     :param folder: the folder the command will write in.
-    :param what: the option that named it, for the message.
-    :raises ValueError: one line naming ``what``, the folder and the reason (not a folder,
-        permission denied, no space left...).
+    :param keep_made: keep the folders made here (training: removing its log folder again
+        could pull it from a second sweep worker starting at the same moment); otherwise
+        they are removed again, so a refused run leaves nothing behind.
+    :raises OSError: a folder cannot be made or written in (permission, a file in the way,
+        no space left...).
     """
     folder = Path(folder)
     made: list[Path] = []
@@ -120,13 +121,26 @@ def check_output_folder(folder: str | Path, what: str = "--out") -> None:
         finally:
             os.close(fd)
             os.unlink(probe)
+    finally:
+        for p in [] if keep_made else reversed(made):
+            with contextlib.suppress(OSError):
+                p.rmdir()
+
+
+def check_output_folder(folder: str | Path, what: str = "--out") -> None:
+    """:func:`make_writable_folder` (the folders it made removed again) as a one-line error.
+
+    :param folder: the folder the command will write in.
+    :param what: the option that named it, for the message.
+    :raises ValueError: one line naming ``what``, the folder and the reason (not a folder,
+        permission denied, no space left...).
+    """
+    folder = Path(folder)
+    try:
+        make_writable_folder(folder)
     except OSError as err:
         reason = "not a folder" if folder.exists() and not folder.is_dir() else err.strerror or str(err)
         raise ValueError(f"{what}: cannot write in {folder}: {reason}") from None
-    finally:
-        for p in reversed(made):
-            with contextlib.suppress(OSError):
-                p.rmdir()
 
 
 def check_output_file(path: str | Path, what: str = "--out") -> None:

@@ -15,7 +15,7 @@ import shlex
 import subprocess
 import sys
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -79,16 +79,13 @@ def comment_header(prov: dict[str, str]) -> str:
     return f"# command: {prov['command']}\n# git: {prov['git_revision']}\n# machine: {prov['machine']}\n"
 
 
-def atomic_write(path: str | Path, write: Callable[[BinaryIO], object]) -> Path:
-    """Call ``write(file)`` on a temp file in ``path``'s folder, then rename it to ``path``:
-    a reader sees the old file or the whole new one, never half of it.
+def _staged(path: Path, write: Callable[[BinaryIO], object]) -> str:
+    """``write(file)`` on a new temp file in ``path``'s folder, flushed to disk: its name (the
+    caller renames it into place). Nothing is left behind if it fails.
 
-    :param path: destination.
-    :param write: writes the content to the binary file it is given.
-    :raises OSError: the write failed (e.g. no space left); its ``filename`` is ``path`` (a
-        failed ``write()`` names no file), and ``path`` is as it was.
+    :raises OSError: the write failed; its ``filename`` is ``path`` (a failed ``write()``
+        names no file).
     """
-    path = Path(path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -100,40 +97,46 @@ def atomic_write(path: str | Path, write: Callable[[BinaryIO], object]) -> Path:
             f.flush()
             os.fsync(f.fileno())
         os.chmod(tmp, _default_file_mode())  # mkstemp makes 0600 files
-        os.replace(tmp, path)
     except BaseException as err:
         Path(tmp).unlink(missing_ok=True)
         if isinstance(err, OSError) and err.errno is not None:
             raise OSError(err.errno, err.strerror, str(path)) from err
         raise
-    return path
+    return tmp
 
 
-def atomic_write_all(files: dict[Path, bytes]) -> list[Path]:
+def atomic_write(path: str | Path, write: Callable[[BinaryIO], object]) -> Path:
+    """Call ``write(file)`` on a temp file in ``path``'s folder, then rename it to ``path``:
+    a reader sees the old file or the whole new one, never half of it.
+
+    :param path: destination.
+    :param write: writes the content to the binary file it is given.
+    :raises OSError: the write failed (e.g. no space left); its ``filename`` is ``path`` (a
+        failed ``write()`` names no file), and ``path`` is as it was.
+    """
+    return atomic_write_all({Path(path): write})[0]
+
+
+def atomic_write_all(files: Mapping[Path, bytes | Callable[[BinaryIO], object]]) -> list[Path]:
     """Write several files as one: every content goes to a temp file beside its path first,
     and only when all are written are they renamed into place. A failed write (a full disk)
     leaves every path as it was, not a new table beside an old CSV.
 
-    :param files: path -> content, written in this order.
+    :param files: path -> content (bytes, or a function writing it to the binary file it is
+        given), written in this order.
     :raises OSError: a write failed; its ``filename`` is the path it was for.
     """
     staged: list[tuple[str, Path]] = []
     try:
         for path, data in files.items():
             path = Path(path)
+            write = data if callable(data) else (lambda f, data=data: f.write(data))
+            staged.append((_staged(path, write), path))
+        for tmp, path in staged:
             try:
-                path.parent.mkdir(parents=True, exist_ok=True)
-                fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-                staged.append((tmp, path))
-                with os.fdopen(fd, "wb") as f:
-                    f.write(data)
-                    f.flush()
-                    os.fsync(f.fileno())
-                os.chmod(tmp, _default_file_mode())
+                os.replace(tmp, path)
             except OSError as err:
                 raise OSError(err.errno, err.strerror, str(path)) from err
-        for tmp, path in staged:
-            os.replace(tmp, path)
     finally:
         for tmp, _ in staged:
             Path(tmp).unlink(missing_ok=True)  # renamed ones are gone already

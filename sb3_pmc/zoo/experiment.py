@@ -88,7 +88,6 @@ import json
 import os
 import shlex
 import sys
-import tempfile
 import warnings
 import zipfile
 from collections.abc import Sequence
@@ -100,7 +99,7 @@ import torch as th
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_pmc.common.cli import DEFAULT_NUM_THREADS, parse_kwargs
+from sb3_pmc.common.cli import DEFAULT_NUM_THREADS, make_writable_folder, parse_kwargs
 from sb3_pmc.common.env_match import ALLOW_FLAG, check_env_kwargs, plain_env_kwargs, trained_env_kwargs
 from sb3_pmc.common.evaluation import EVAL_SEED
 from sb3_pmc.common.provenance import write_text
@@ -359,10 +358,7 @@ def check_writable_dir(path: str | os.PathLike, what: str) -> None:
         if folder.exists() and not folder.is_dir():
             raise ValueError(f"{what}: cannot write {path} ({folder} is a file, not a folder)")
     try:
-        path.mkdir(parents=True, exist_ok=True)
-        probe, name = tempfile.mkstemp(dir=path, prefix=".write_check_")
-        os.close(probe)
-        os.unlink(name)
+        make_writable_folder(path, keep_made=True)
     except OSError as err:
         raise ValueError(f"{what}: cannot write {path} ({err.strerror or err})") from None
 
