@@ -2,6 +2,11 @@
 heartbeats and retries of dead workers' trials (:func:`make_storage`), and a URL's password
 kept out of messages and files (:func:`redacted_url`, :func:`redact_argv`).
 
+On SQLite every transaction starts with ``BEGIN IMMEDIATE`` (:func:`serialise_sqlite`):
+pysqlite opens a transaction only at the first write, so two workers' ``study.ask()`` both
+read a waiting trial as waiting and both take it (the row lock Optuna asks for,
+``SELECT ... FOR UPDATE``, does not exist in SQLite). PostgreSQL locks the row itself.
+
 Used by ``python -m sb3_pmc.train --optimize`` (:mod:`sb3_pmc.zoo.optimize`) and
 ``python -m sb3_pmc.reproduce --storage`` (:mod:`sb3_pmc.paper.table3_queue`).
 """
@@ -82,7 +87,7 @@ def make_storage(url: str, heartbeat_interval: int = 60, grace_period: int | Non
         try:
             with warnings.catch_warnings():  # heartbeats and their retry callback are "experimental"
                 warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-                return optuna.storages.RDBStorage(
+                storage = optuna.storages.RDBStorage(
                     url,
                     engine_kwargs=engine_kwargs,
                     heartbeat_interval=heartbeat_interval,
@@ -92,6 +97,9 @@ def make_storage(url: str, heartbeat_interval: int = 60, grace_period: int | Non
                         max_retry=max_retry
                     ),
                 )
+            if parsed.get_backend_name() == "sqlite":
+                serialise_sqlite(storage.engine)
+            return storage
         except ImportError as err:  # the driver (psycopg for postgresql://) is not installed
             raise StorageError(
                 f"--storage {redacted_url(url)}: its database driver is not installed ({err})"
@@ -110,6 +118,27 @@ def make_storage(url: str, heartbeat_interval: int = 60, grace_period: int | Non
                 f"({first[0] if first else type(err).__name__})"
             ) from None
     raise AssertionError("unreachable")  # pragma: no cover
+
+
+def serialise_sqlite(engine: Any) -> None:
+    """Make every transaction on the SQLite ``engine`` take the database's write lock at its
+    start (``BEGIN IMMEDIATE``), so a read-then-write such as taking a waiting trial is atomic
+    across workers (SQLAlchemy's recipe for pysqlite's deferred transactions).
+
+    :param engine: a SQLAlchemy engine on a ``sqlite://`` URL (its pooled connections are
+        closed, so every later one is opened with the rule).
+    """
+    from sqlalchemy import event
+
+    @event.listens_for(engine, "connect")
+    def _no_driver_transactions(dbapi_connection: Any, _record: Any) -> None:
+        dbapi_connection.isolation_level = None  # SQLAlchemy's "begin" below opens them
+
+    @event.listens_for(engine, "begin")
+    def _begin_immediate(connection: Any) -> None:
+        connection.exec_driver_sql("BEGIN IMMEDIATE")
+
+    engine.dispose()
 
 
 @contextlib.contextmanager
