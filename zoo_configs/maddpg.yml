@@ -40,7 +40,10 @@
 #   critics learn alone until then; default 0), batch_size, train_freq (env steps, or
 #   [k, episode]), gradient_steps, gamma, tau, policy_delay, target_policy_noise,
 #   target_noise_clip, max_grad_norm (or null), residual_alpha (residual actors: TD3+BC's
-#   weight of Q against the residual's size, or null),
+#   weight of Q against the residual's size, or null), bc_alpha (plain actors: TD3+BC's
+#   weight of Q against the distance to the buffer's actions, or null), bc_steps
+#   (behaviour-cloning actor steps on the buffer, once, when updates start: with a scripted
+#   warmup the actors start as a network copy of that team; default 0),
 #   warmup (how to act before learning_starts: null, the default, SB3's uniform random
 #   actions; policy: the policy, i.e. a residual actor's Highest-Prob rule plus its untrained
 #   residual; or a scripted team: heuristic, eed, random, highest-prob:CHECKPOINT,

@@ -29,6 +29,14 @@ prior plus the untrained residual), a team label with ``warmup_team`` (any objec
 ``predict`` on the VecEnv's rows, e.g. a scripted team the zoo layer builds) with that
 team. Each adds the action noise as SB3 adds it to its uniform warm-up.
 
+**Behaviour cloning** (``bc_steps``, ``bc_alpha``; off by default): with a scripted team's
+``warmup`` the buffer holds that team's actions (plus noise) when updates start.
+``bc_steps`` supervised actor steps on them, once, before the first TD update, make the
+actors a network copy of the team (the target actors are synced); ``bc_alpha`` keeps them
+near the buffer's actions afterwards with TD3+BC's loss (Fujimoto & Gu 2021), so a critic
+that is still wrong cannot pull them far. The actors are plain networks throughout: nothing
+scripted is added at act time (unlike a residual actor's prior).
+
 **Units.** MADDPG counts the way SB3 does: one VecEnv step advances ``num_timesteps`` by
 ``num_envs`` = copies x agents, so ``total_timesteps``, ``learning_starts`` and
 ``buffer_size`` are in *agent steps* (rows; one joint transition = ``n_agents`` rows), and
@@ -88,6 +96,13 @@ class MADDPG(TD3):
         TD3+BC's form (Fujimoto & Gu 2021) with the prior's action as the behaviour action:
         a residual moves off 0 only as far as the critic's gain outweighs it. ``None``: the
         plain MADDPG loss ``-Q_i``.
+    :param bc_alpha: plain (non-residual) actors only: agent i's actor loss becomes
+        ``-bc_alpha * Q_i / mean|Q_i| + mean ||mu_i(o_i) - a_i||^2`` with ``a_i`` the buffer's
+        action (TD3+BC, Fujimoto & Gu 2021; their 2.5). ``None``: the plain MADDPG loss.
+    :param bc_steps: supervised actor steps (mean squared error to the buffer's actions, one
+        batch each) done once, when updates start, before the first TD update; the target
+        actors are then synced. Meant for a scripted team's ``warmup``: the actors start as
+        a copy of it. 0: none. Counted in the saved model, so a resumed run does not repeat them.
     :param online_filter: ``None`` (the design card's frozen filter) or options of
         :class:`sb3_pmc.maddpg.online_filter.OnlineFilterLearner` (``learning_rate``,
         ``batch_size``, ``gradient_steps``, ``weight_decay``, ``max_grad_norm``; ``{}`` takes
@@ -139,6 +154,8 @@ class MADDPG(TD3):
         max_grad_norm: float | None = 0.5,
         actor_learning_starts: int = 0,
         residual_alpha: float | None = None,
+        bc_alpha: float | None = None,
+        bc_steps: int = 0,
         online_filter: dict[str, Any] | None = None,
         action_rule: str | None = None,
         warmup: str | None = None,
@@ -191,6 +208,16 @@ class MADDPG(TD3):
         ):
             raise ValueError(f"residual_alpha must be a number > 0 or None, got {residual_alpha!r}")
         self.residual_alpha = None if residual_alpha is None else float(residual_alpha)
+        if bc_alpha is not None and (
+            isinstance(bc_alpha, bool) or not isinstance(bc_alpha, int | float) or bc_alpha <= 0
+        ):
+            raise ValueError(f"bc_alpha must be a number > 0 or None, got {bc_alpha!r}")
+        self.bc_alpha = None if bc_alpha is None else float(bc_alpha)
+        if isinstance(bc_steps, bool) or not isinstance(bc_steps, int) or bc_steps < 0:
+            raise ValueError(f"bc_steps must be an int >= 0, got {bc_steps!r}")
+        self.bc_steps = bc_steps
+        #: behaviour-cloning steps done so far (saved: a resumed run does not repeat them)
+        self.bc_updates = 0
         self.online_filter = check_online_filter(online_filter)
         self._filter_learner: OnlineFilterLearner | None = None
         self.action_rule = check_action_rule(action_rule)
@@ -316,6 +343,11 @@ class MADDPG(TD3):
                 "residual_alpha anchors residual actors to their prior action; these actors have "
                 "none (give the features extractor prior_action, or leave residual_alpha None)"
             )
+        if self.actor.residual and (self.bc_alpha is not None or self.bc_steps):
+            raise ValueError(
+                "bc_alpha and bc_steps train plain actors toward the buffer's actions; these actors "
+                "are residual (their prior is the scripted action): use residual_alpha"
+            )
 
     def set_parameters(self, *args: Any, **kwargs: Any) -> None:
         """SB3's ``set_parameters``; an online filter's learner then restarts from the loaded
@@ -359,6 +391,10 @@ class MADDPG(TD3):
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
         actor_losses, critic_losses = [], []
         cache = self._frozen_shared_features()
+        if self.bc_updates < self.bc_steps:
+            self.logger.record(
+                "train/bc_loss", self.behaviour_cloning(self.bc_steps - self.bc_updates, batch_size)
+            )
         for _ in range(gradient_steps):
             self._n_updates += 1
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
@@ -404,6 +440,29 @@ class MADDPG(TD3):
         if actor_losses:
             self.logger.record("train/actor_loss", np.mean(actor_losses))
         self.logger.record("train/critic_loss", np.mean(critic_losses))
+
+    def behaviour_cloning(self, steps: int, batch_size: int) -> float:
+        """``steps`` supervised actor steps toward the buffer's actions (each agent's mean
+        squared error, as the env executes them under ``action_rule``); then the target
+        actors are synced. Counted in :attr:`bc_updates`.
+
+        :return: the last step's loss per agent.
+        """
+        loss_value = float("nan")
+        for _ in range(steps):
+            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            features = joint_features(self.actor.features_extractor, data.observations)
+            fresh = executed_actions_torch(self.actor.actions_from_features(features), self.action_rule)
+            loss = (fresh - data.actions).pow(2).sum(dim=2).mean(dim=0).sum()
+            self.actor.optimizer.zero_grad()
+            loss.backward()
+            self._clip(self.actor)
+            self.actor.optimizer.step()
+            self.bc_updates += 1
+            loss_value = loss.item() / data.actions.shape[1]
+        polyak_update(self.actor.parameters(), self.actor_target.parameters(), 1.0)
+        polyak_update(self.actor_batch_norm_stats, self.actor_batch_norm_stats_target, 1.0)
+        return loss_value
 
     @th.no_grad()
     def critic_targets(
@@ -470,9 +529,12 @@ class MADDPG(TD3):
             p.requires_grad_(False)
         try:
             own_q = self.critic.q_own(features, joint, 0)  # (B, A): Q_i of variant i
-            if self.residual_alpha is not None:
-                scale = self.residual_alpha / own_q.detach().abs().mean(dim=0).clamp(min=1e-6)
-                penalty = outputs.pow(2).sum(dim=2).mean(dim=0)  # (A,): each agent's residual size
+            anchor = self.residual_alpha if self.residual_alpha is not None else self.bc_alpha
+            if anchor is not None:
+                scale = anchor / own_q.detach().abs().mean(dim=0).clamp(min=1e-6)
+                # (A,): each agent's residual size, or its distance to the buffer's actions
+                off = outputs if self.residual_alpha is not None else fresh - actions
+                penalty = off.pow(2).sum(dim=2).mean(dim=0)
                 actor_loss = (-scale * own_q.mean(dim=0) + penalty).sum()
             else:
                 actor_loss = -own_q.mean(dim=0).sum()

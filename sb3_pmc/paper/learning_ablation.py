@@ -80,6 +80,13 @@ BASE_OBS = (f"{_FE}:{{variant: base}}",)
 EXECUTED_ACTIONS = ("action_rule:unit_disc",)
 #: before learning_starts the team acts with its policy plus noise, not uniformly (item 4)
 POLICY_WARMUP = ("warmup:policy",)
+#: the warm-up is the PMC(Heu)+Highest-Prob rule's team (+ noise): the buffer holds its actions
+RULE_WARMUP = (f"warmup:highest-prob:{FILTER}",)
+#: plain actors cloned from the rule's warm-up (3 000 supervised steps when updates start),
+#: then the critics learn alone for 100 k env steps; no rule at act time
+BEHAVIOUR_CLONING = (*RULE_WARMUP, "bc_steps:3000", *BURN_IN)
+#: ... kept near the buffer's actions by TD3+BC's loss (Fujimoto & Gu 2021)
+BC_ANCHOR = ("bc_alpha:2.5",)
 #: name -> ``-params`` overrides of the PMC-Heu block (the first is the default)
 CONFIGS: dict[str, tuple[str, ...]] = {
     "default": (),
@@ -135,6 +142,10 @@ CONFIGS: dict[str, tuple[str, ...]] = {
     "lead_reward_norm_executed": LAST_DETECTION + OFFSETS_50 + REWARD_NORM + EXECUTED_ACTIONS,
     # residual actors whose warm-up is their rule (+ noise), not uniform random actions
     "lead_residual_warmup": LAST_DETECTION + OFFSETS_50 + RESIDUAL + POLICY_WARMUP,
+    # plain actors that start as a network copy of the rule (behaviour cloning on its warm-up),
+    # then MADDPG with TD3+BC's anchor, or without it
+    "lead_bc_anchor": LAST_DETECTION + OFFSETS_50 + REWARD_NORM + BEHAVIOUR_CLONING + BC_ANCHOR,
+    "lead_bc": LAST_DETECTION + OFFSETS_50 + REWARD_NORM + BEHAVIOUR_CLONING,
 }
 DEFAULT_SEEDS = (11, 12, 13)
 #: the residual actors' configs get a figure of their own (with "lead", what they build on)
@@ -147,6 +158,9 @@ RESIDUAL_CONFIGS = (
 )
 #: beyond the paper (online filters, no filter, a distribution of maps) get a third figure,
 #: with the baselines they are read against
+#: plain actors cloned from the rule get a figure of their own (with what they compare with)
+CLONED_CONFIGS = ("lead_bc_anchor", "lead_bc")
+CLONED_BASELINES = ("lead_reward_norm", "lead_residual_anchor")
 BEYOND_CONFIGS = (
     "online_refine",
     "online_scratch",
@@ -463,9 +477,13 @@ def write_outputs(
     groups = {
         "learning_ablation.png": (
             "PMC(Heu)+MADDPG",
-            [c for c in curves if c not in RESIDUAL_CONFIGS and c not in BEYOND_CONFIGS],
+            [c for c in curves if c not in (*RESIDUAL_CONFIGS, *BEYOND_CONFIGS, *CLONED_CONFIGS)],
         )
     }
+    cloned = [c for c in CLONED_CONFIGS if c in curves]
+    if cloned:
+        with_base = [c for c in (*CLONED_BASELINES, *cloned) if c in curves]
+        groups["learning_ablation_cloned.png"] = ("Plain actors cloned from the rule", with_base)
     if residual:
         both = [c for c in ("lead", *residual) if c in curves]
         groups["learning_ablation_residual.png"] = ("Residual actors", both)

@@ -444,6 +444,16 @@ HYPERPARAMS: dict[str, Param] = {
         None,
         "residual actors: TD3+BC-style weight of Q against the residual's size, or null",
     ),
+    "bc_alpha": Param(
+        optional(real(0.0, lo_open=True)),
+        None,
+        "plain actors: TD3+BC's weight of Q against the distance to the buffer's actions, or null",
+    ),
+    "bc_steps": Param(
+        integer(0),
+        0,
+        "behaviour-cloning actor steps on the buffer (a scripted warmup's actions) before the first update",
+    ),
     "warmup": Param(
         _warmup,
         None,
@@ -738,8 +748,11 @@ def resolve(
     for key in ("warmup", "action_rule"):
         if hp.get(key) is not None:  # only when on: a block without it builds the model it did
             kwargs[key] = plain[key] = hp[key]
+    if hp.get("bc_steps"):  # only when set: a block without the key builds the model it did
+        kwargs["bc_steps"] = plain["bc_steps"] = hp["bc_steps"]
     for key in (
         "residual_alpha",
+        "bc_alpha",
         "batch_size",
         "gradient_steps",
         "gamma",
