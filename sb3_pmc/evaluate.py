@@ -40,6 +40,8 @@ TEAM_SPECS = f"""team specs (--teams), one table row each:
                            mean of the filter's most probable Gaussian
   filter-search:CKPT       the same filter: the searchers split among its Gaussians,
                            each circling its Gaussian's mean
+  oracle                   a reference, NOT observation-only: every searcher is told
+                           the evader's true position and drives there at full speed
   MODEL.zip                a trained MADDPG / MATD3 model
                            (e.g. pretrained/FugitiveEscape-v0.zip)
   LABEL=SPEC               any of these, its row named LABEL (labels must differ)

@@ -1,5 +1,6 @@
 """Teams on maps and conditions they were not trained on: ``python -m sb3_pmc.generalisation
---teams heuristic eed highest-prob:pretrained/pmc_heuristic.pt pretrained/FugitiveEscape-v0.zip``.
+--teams heuristic eed highest-prob:pretrained/pmc_heuristic.pt pretrained/FugitiveEscape-v0.zip oracle``
+(``oracle``: the reference row told the evader's true position, not observation-only).
 
 The command line only; the conditions and outputs are documented in
 :mod:`sb3_pmc.paper.generalisation`.
@@ -18,7 +19,7 @@ from sb3_pmc.common.cli import (
     write_errors_exit,
 )
 from sb3_pmc.common.evaluation import EVAL_SEED
-from sb3_pmc.paper.generalisation import CONDITIONS, DEFAULT_TEAMS, run_grid, write_grid
+from sb3_pmc.paper.generalisation import CONDITIONS, DEFAULT_TEAMS, REFERENCE_TEAMS, run_grid, write_grid
 
 PROG = "python -m sb3_pmc.generalisation"
 #: outside results/, so a trial run never replaces the committed grid
@@ -30,9 +31,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument(
         "--teams",
         nargs="+",
-        default=[*DEFAULT_TEAMS, "pretrained/FugitiveEscape-v0.zip"],
+        default=[*DEFAULT_TEAMS, "pretrained/FugitiveEscape-v0.zip", *REFERENCE_TEAMS],
         help="team specs, as python -m sb3_pmc.evaluate takes them (default: the scripted "
-        "teams, PMC(Heu)+Highest-Prob and the shipped learned team)",
+        "teams, PMC(Heu)+Highest-Prob, the shipped learned team and the reference oracle, "
+        "told the evader's true position)",
     )
     p.add_argument("--conditions", nargs="+", default=list(CONDITIONS), help=f"of: {', '.join(CONDITIONS)}")
     p.add_argument("-n", "--episodes", type=int, default=20, help="episodes per team and condition")

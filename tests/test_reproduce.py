@@ -157,6 +157,7 @@ def test_reproduce_at_the_smallest_budget_writes_every_row_and_figure(tmp_path):
     assert teams == [
         "Heuristic", "EED", "PMC(Heu)+Highest-Prob", "PMC(Heu)+Search",
         *(label for _, label, _ in reproduce.LEARNING_ROWS),
+        "Oracle (true evader position; not observation-only)",  # the reference row, last
     ]  # fmt: skip
     assert set(teams) >= set(TABLE3)  # every row of the paper's table (and ours beside them)
     for r in result["rows"]:

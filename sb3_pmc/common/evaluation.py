@@ -8,6 +8,14 @@ Table 3 columns (detection rate, closest distance, reward: mean +- std over epis
 episode length and the fraction of episodes in which the evader reached a hideout, as a
 table on the terminal and as JSON / CSV (``--out``). ``--render DIR`` saves a GIF of the
 first evaluation episode of each team.
+
+Teams see observations only. The one exception is a team that declares
+``needs_true_state = True`` (the reference team ``oracle``,
+:class:`sb3_pmc.teams.OracleTeam`): before each of its ``predict`` calls the harness calls
+its ``observe_true_state`` with every copy's true evader position (``info["evader_position"]``
+of the step that produced the observations), and its row carries ``"reference"`` (why it is
+not a search team's row). Nothing else changes for any other team: it is called exactly as
+before.
 """
 
 from __future__ import annotations
@@ -26,10 +34,35 @@ from fugitive_escape.config import FugitiveConfig
 from fugitive_escape.metrics import METRIC_NAMES
 from sb3_pmc.common.vec_env import make_parallel_vec_env
 from sb3_pmc.paper.numbers import TABLE3
-from sb3_pmc.teams import TEAM_NAMES, dict_policy, make_team
+from sb3_pmc.teams import ORACLE_LABEL, TEAM_NAMES, OracleTeam, dict_policy, make_team
 
 EVAL_SEED = 100_000
 LABELS = {"heuristic": "Heuristic", "eed": "EED", "random": "Random"}
+#: the spec of the reference team told the evader's true position (not observation-only)
+ORACLE_SPEC = "oracle"
+#: what a reference row's ``"reference"`` says (tables print it under the rows)
+REFERENCE_NOTE = (
+    "not observation-only: its searchers are told the evader's true position (the env's "
+    "infos) and drive there at full speed, routed as PMC(Heu)+Highest-Prob; a reference for "
+    "the headroom, not a search team"
+)
+
+
+def needs_true_state(policy) -> bool:
+    """Whether ``policy`` asks for the evader's true position (``needs_true_state = True``,
+    e.g. the oracle): the harness then calls its ``observe_true_state`` before every
+    ``predict``. False for every observation-only team and every SB3 model.
+
+    :param policy: a team or model.
+    """
+    return getattr(policy, "needs_true_state", False) is True
+
+
+def _true_positions(infos: Sequence[dict], n_agents: int) -> np.ndarray:
+    """``(n_copies, 2)`` true evader positions from one info dict per row (each copy's first)."""
+    return np.stack(
+        [np.asarray(infos[r]["evader_position"], dtype=np.float64) for r in range(0, len(infos), n_agents)]
+    )
 
 
 def evaluate_policy_episodes(
@@ -79,14 +112,22 @@ def _first_episodes(policy, venv, copies: int, seed: int, bar, on_step=None) -> 
     obs = venv.reset()
     if on_step is not None:
         on_step(obs, list(venv.reset_infos))
+    truth = needs_true_state(policy)  # only a team that asks sees the hidden state
+    if truth:
+        true_positions = _true_positions(venv.reset_infos, n_agents)
     state = None
     episode_start = np.ones(venv.num_envs, dtype=bool)
     done_metrics: list[dict | None] = [None] * copies
     while any(m is None for m in done_metrics):
         live = np.repeat([m is None for m in done_metrics], n_agents)
+        if truth:
+            policy.observe_true_state(true_positions)
         actions, state = policy.predict(obs, state=state, episode_start=episode_start, deterministic=True)
         obs, _, dones, infos = venv.step(actions)
         episode_start = dones
+        if truth:  # a copy that ended observes its next episode's start (its reset infos)
+            now = [venv.reset_infos[i] if dones[i] else infos[i] for i in range(len(infos))]
+            true_positions = _true_positions(now, n_agents)
         if on_step is not None:
             rows = np.flatnonzero(live)
             seen = [infos[i]["terminal_observation"] if dones[i] else obs[i] for i in rows]
@@ -143,7 +184,9 @@ def model_label(model) -> str:
 def resolve_team(spec: str, config: FugitiveConfig, seed: int, *, allow_env_mismatch: bool = False):
     """``(label, team)`` from a spec: a scripted team name (``heuristic``, ``eed``,
     ``random``); ``highest-prob:CKPT`` / ``filter-search:CKPT`` for a filter-guided team
-    (labelled like the paper, e.g. ``PMC(Heu)+Highest-Prob``); or the path of a trained
+    (labelled like the paper, e.g. ``PMC(Heu)+Highest-Prob``); ``oracle`` for the reference
+    team told the evader's true position (:class:`sb3_pmc.teams.OracleTeam`, labelled
+    :data:`sb3_pmc.teams.ORACLE_LABEL`: not observation-only); or the path of a trained
     MADDPG / MATD3 model (``.zip``, loaded with ``MADDPG.load``, labelled by
     :func:`model_label`). ``LABEL=SPEC`` sets the row's label.
 
@@ -162,6 +205,8 @@ def resolve_team(spec: str, config: FugitiveConfig, seed: int, *, allow_env_mism
         return label, resolve_team(rest, config, seed, allow_env_mismatch=allow_env_mismatch)[1]
     if spec in TEAM_NAMES:
         return LABELS.get(spec, spec), make_team(spec, config, seed=seed)
+    if spec == ORACLE_SPEC:
+        return ORACLE_LABEL, OracleTeam(config, seed=seed)
     mode, sep, path = spec.partition(":")
     if sep and mode in FILTER_MODES and path.endswith(".zip"):
         raise ValueError(
@@ -179,7 +224,8 @@ def resolve_team(spec: str, config: FugitiveConfig, seed: int, *, allow_env_mism
         return label, team
     raise ValueError(
         f"unknown team {spec!r}; scripted teams: {', '.join(TEAM_NAMES)}, "
-        f"{' / '.join(m + ':CHECKPOINT' for m in FILTER_MODES)}, or a model PATH.zip"
+        f"{' / '.join(m + ':CHECKPOINT' for m in FILTER_MODES)}, {ORACLE_SPEC} (told the evader's "
+        "true position), or a model PATH.zip"
     )
 
 
@@ -208,6 +254,18 @@ def _load_model_team(path: str, config: FugitiveConfig, allow_env_mismatch: bool
             f"this env's layout {layout.version} has {layout.size}: trained on another env configuration"
         )
     return model_label(model), model
+
+
+def reference_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
+    """Markdown lines under a table that name its reference rows (those with ``"reference"``:
+    not observation-only) and say why; none when it has none.
+
+    :param rows: the table's rows (``"team"``, optionally ``"reference"``).
+    """
+    marked = [r for r in rows if r.get("reference")]
+    if not marked:
+        return []
+    return ["", *(f"Reference row, {r['team']}: {r['reference']}." for r in marked)]
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:
@@ -272,6 +330,8 @@ def evaluate_teams(
             label, team = resolve_team(spec, config, team_seed, allow_env_mismatch=allow_env_mismatch)
             episodes = evaluate_policy_episodes(team, n_episodes, seed, env_kwargs, batch, progress, label)
             row = {"team": label, "spec": spec, "summary": summarise(episodes), "episodes": episodes}
+            if needs_true_state(team):  # only its row: every other row is as it was
+                row["reference"] = REFERENCE_NOTE
             if render_dir is not None:
                 row["gif"] = str(
                     render_first_episode(
@@ -363,6 +423,7 @@ def to_markdown(rows: list[dict[str, Any]], prov: dict[str, str], note: str | No
             f"| {s['length_mean']:.0f} ± {s['length_std']:.0f} "
             f"| {s['reached_hideout_mean']:.0%} |"
         )
+    lines += reference_lines(rows)
     published = [r["team"] for r in rows if r["team"] in TABLE3]
     if published:
         lines += ["", "The paper's Table 3 for the same rows (their domain and code; for reference):", ""]

@@ -25,6 +25,11 @@ grid. A learned model is run under such a condition on purpose (``allow_env_mism
 what ``evaluate --allow-env-mismatch`` does; :mod:`sb3_pmc.common.env_match` refuses it
 elsewhere): its embedded filter reads the velocities with the scale it was fitted on, part
 of what this condition tests. Observations of another size stay refused.
+
+A reference row (:data:`REFERENCE_TEAMS`, the ``oracle`` told the evader's true position)
+runs like the others but is not observation-only: the grid records it under
+``"reference"`` and the table says so under its rows. It bounds what a team that knew where
+the evader is could detect under each condition.
 """
 
 from __future__ import annotations
@@ -36,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_pmc.common.evaluation import EVAL_SEED, evaluate_teams
+from sb3_pmc.common.evaluation import EVAL_SEED, evaluate_teams, reference_lines
 from sb3_pmc.common.provenance import atomic_write_all, comment_header, json_bytes, provenance
 
 #: condition name -> env arguments (over the defaults)
@@ -54,6 +59,8 @@ CONDITIONS: dict[str, dict[str, Any]] = {
 }
 #: the rows: the scripted teams and the filter-guided one (the shipped learned team is added)
 DEFAULT_TEAMS = ("heuristic", "eed", "highest-prob:pretrained/pmc_heuristic.pt")
+#: reference rows, not observation-only (the command's default puts them last)
+REFERENCE_TEAMS = ("oracle",)
 
 
 def condition_kwargs(name: str, base: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -140,6 +147,7 @@ def run_grid(
         warnings.simplefilter("ignore", UserWarning)
         labels = team_labels(teams, base, 0, allow_env_mismatch=True)  # one label per row
     cells: dict[str, dict[str, Any]] = {}
+    reference: dict[str, str] = {}  # label -> why it is not observation-only
     with tqdm(total=len(conditions), desc="conditions", unit="condition", disable=not progress) as bar:
         pool = None
         try:
@@ -156,6 +164,9 @@ def run_grid(
                     {"summary": r["summary"], "episodes": r["episodes"]}
                     for label, r in zip(labels, rows, strict=True)
                 }  # fmt: skip
+                reference.update(
+                    (lab, r["reference"]) for lab, r in zip(labels, rows, strict=True) if r.get("reference")
+                )
                 bar.update(1)
         except BaseException:
             if pool is not None:
@@ -173,6 +184,7 @@ def run_grid(
         "episodes": n_episodes,
         "seed": seed,
         "cells": cells,
+        "reference": reference,
     }
 
 
@@ -226,6 +238,7 @@ def grid_markdown(grid: dict[str, Any], prov: dict[str, str]) -> str:
             s = cell["summary"]
             cells.append(f"{s['detection_rate_mean']:.2f} ± {s['detection_rate_std']:.2f}")
         lines.append(f"| {team} | " + " | ".join(cells) + " |")
+    lines += reference_lines([{"team": t, "reference": why} for t, why in grid.get("reference", {}).items()])
     m = detection_matrix(grid)
     if "trained" in conds and len(conds) > 1:
         k = conds.index("trained")

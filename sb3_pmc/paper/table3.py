@@ -20,6 +20,9 @@ Stages (each one's wall time goes into the results):
    episodes (seeds 100000 + i): Heuristic, EED, PMC(Heu)+Highest-Prob, PMC(Heu)+Search;
    a learning row pools its seeds' episodes from their records (mean +- std over all
    episodes) and also reports the spread of the per-seed means (mean +- std over seeds);
+   last, the reference row (:data:`REFERENCE_ROWS`): the oracle, told the evader's true
+   position, so not observation-only and no search team (left out of the claim check), the
+   headroom over PMC(Heu)+Highest-Prob;
 4. **figures** — training curves, the metric bars, side-by-side replays (Heuristic vs
    PMC(Heu)+MADDPG, same seed, the PMC Gaussians drawn) as GIF and three-frame strip;
 5. **pretrained** (``--ship DIR`` only) — the PMC(Heu) filter and the PMC(Heu)+MADDPG models
@@ -55,6 +58,7 @@ from sb3_pmc.common.evaluation import (
     EVAL_SEED,
     evaluate_policy_episodes,
     evaluate_teams,
+    reference_lines,
     resolve_team,
     summarise,
 )
@@ -79,6 +83,8 @@ LEARNING_ROWS: tuple[tuple[str, str, str | None], ...] = (
     ("PMC-Heu-Residual", "PMC(Heu)+LastDet@50c+Residual(Highest-Prob)+MADDPG", "pmc_heuristic"),
 )
 SCRIPTED_ROWS: tuple[str, ...] = ("heuristic", "eed", "highest-prob:{pmc}", "filter-search:{pmc}")
+#: reference rows under the others, not observation-only: the oracle told the evader's position
+REFERENCE_ROWS: tuple[str, ...] = ("oracle",)
 DEFAULT_SEEDS = (1000, 2000, 3000)
 METRICS = ("detection_rate", "closest_distance", "reward")
 SHIPPED_NAME = ENV_ID  # pretrained/<env>.zip: what enjoy -f pretrained/ finds
@@ -401,14 +407,15 @@ def stage_evaluation(
     work: Path, runs: list[dict[str, Any]], n_episodes: int, progress: bool
 ) -> list[dict[str, Any]]:
     """Every Table 3 row on the same ``n_episodes`` evaluation episodes: the scripted teams
-    evaluated here, the learning rows from their runs' records (evaluated in stage 2)."""
+    evaluated here, the learning rows from their runs' records (evaluated in stage 2), then
+    the reference rows (:data:`REFERENCE_ROWS`, marked ``"reference"``)."""
     pmc = work / "filters" / "pmc_heuristic.pt"
     rows = evaluate_teams([s.format(pmc=pmc) for s in SCRIPTED_ROWS], n_episodes, progress=progress)
     for variant, label, _ in LEARNING_ROWS:
         mine = sorted((r for r in runs if r["variant"] == variant), key=lambda r: r["seed"])
         if mine:
             rows.append(pooled_row(label, {r["seed"]: r["episodes"] for r in mine}))
-    return rows
+    return rows + evaluate_teams(list(REFERENCE_ROWS), n_episodes, progress=progress)
 
 
 # ---------------------------------------------------------------------------- stage 4
@@ -733,8 +740,9 @@ def model_card_markdown(card: dict[str, Any]) -> str:
 
 # ---------------------------------------------------------------------------- tables
 def claim_check(rows: list[dict[str, Any]]) -> list[str]:
-    """Sentences on the paper's claims, from the numbers."""
-    by = {r["team"]: r["summary"] for r in rows}
+    """Sentences on the paper's claims, from the numbers (reference rows, not search teams,
+    left out)."""
+    by = {r["team"]: r["summary"] for r in rows if not r.get("reference")}
     out = []
     pmc = by.get("PMC(Heu)+MADDPG")
     if pmc is None:
@@ -815,6 +823,7 @@ def table_markdown(result: dict[str, Any]) -> str:
             f"| {s['closest_distance_mean']:.3f} ± {s['closest_distance_std']:.3f} "
             f"| {s['reward_mean']:.2f} ± {s['reward_std']:.2f} | {paper} |"
         )
+    lines += reference_lines(result["rows"])
     lines += ["", "## The paper's claims", ""] + [f"- {c}" for c in result["claims"]]
     if result.get("runs"):
         lines += [

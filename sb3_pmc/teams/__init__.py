@@ -4,6 +4,9 @@
 dataset's policy), ``"heuristic"`` (the paper's pointwise / intercept / spiral heuristic) or
 ``"eed"`` (Kwa et al.'s exploration-exploitation dynamics). :class:`FilterGuidedTeam` drives
 the searchers by a learned filter (the paper's PMC+Highest-Prob and PMC+Search ablations).
+:class:`OracleTeam` is a reference, not a search team: told the evader's true position
+(``needs_true_state``), it is built by the spec ``oracle`` of
+:func:`sb3_pmc.common.evaluation.resolve_team`, not by ``make_team``.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from sb3_pmc.teams.base import ScriptedTeam, TeamObservation, dict_policy
 from sb3_pmc.teams.eed import EEDTeam
 from sb3_pmc.teams.filter_guided import FilterGuidedTeam
 from sb3_pmc.teams.heuristic import HeuristicTeam, intercept_point
+from sb3_pmc.teams.oracle import ORACLE_LABEL, OracleTeam
 from sb3_pmc.teams.random_team import RandomTeam
 from sb3_pmc.teams.steering import Steering
 
@@ -27,11 +31,13 @@ TEAMS: dict[str, type[ScriptedTeam]] = {
 TEAM_NAMES: tuple[str, ...] = tuple(TEAMS)
 
 __all__ = [
+    "ORACLE_LABEL",
     "TEAMS",
     "TEAM_NAMES",
     "EEDTeam",
     "FilterGuidedTeam",
     "HeuristicTeam",
+    "OracleTeam",
     "RandomTeam",
     "ScriptedTeam",
     "Steering",

@@ -13,7 +13,10 @@ whose episode starts.
 
 Teams read the observation only, by field name through
 :class:`fugitive_escape.ObservationLayout`; ``predict`` has no access to ``infos`` or to the
-world. Randomness comes from one seeded generator per env copy, so what copy ``c`` does
+world. The one exception is a reference team that declares ``needs_true_state = True``
+(:class:`sb3_pmc.teams.oracle.OracleTeam`): the evaluation harness then hands it the
+evader's true position through ``observe_true_state`` before every ``predict``, and never
+to any other team. Randomness comes from one seeded generator per env copy, so what copy ``c`` does
 depends only on its own observations, whatever the batch holds.
 """
 
@@ -63,6 +66,11 @@ class ScriptedTeam:
     """
 
     name = "scripted"
+    #: False for every observation-only team. True: the team reads the evader's true position
+    #: (a reference row, not a search team); the evaluation harness then calls
+    #: ``observe_true_state(evader_position)`` with each copy's ``(n_copies, 2)`` position in
+    #: cells before every ``predict`` (:func:`sb3_pmc.common.evaluation.evaluate_policy_episodes`)
+    needs_true_state: bool = False
 
     def __init__(self, config: FugitiveConfig, seed: int | None = None) -> None:
         self.config = c = config
@@ -234,15 +242,24 @@ def dict_policy(predictor, agents: Sequence[str]):
     with SB3's ``predict`` over one copy's ``(n_agents, D)`` batch (a team or a model); its
     first call starts the episode.
 
+    A team with ``needs_true_state`` (the oracle) is given the evader's true position, read
+    from the env passed as ``policy``'s second argument (as ``play_episode`` does).
+
     :param predictor: a scripted team or an SB3 model.
     :param agents: the env's ``possible_agents`` (row order).
     """
     first = [True]
+    truth = getattr(predictor, "needs_true_state", False) is True
 
     def act(observations: dict, _env=None) -> dict:
         batch = np.stack([observations[a] for a in agents])
         start = np.full(len(agents), first[0])
         first[0] = False
+        if truth:
+            world = getattr(getattr(_env, "unwrapped", _env), "world", None)
+            if world is None:
+                raise ValueError(f"{type(predictor).__name__} needs the env (its evader's true position)")
+            predictor.observe_true_state(np.asarray(world.evader.position, dtype=np.float64)[None])
         actions, _ = predictor.predict(batch, episode_start=start, deterministic=True)
         return {a: actions[i] for i, a in enumerate(agents)}
 
