@@ -179,7 +179,7 @@ def test_the_oracle_spec_resolves_to_a_row_labelled_not_observation_only(capsys)
     (row,) = evaluation.evaluate_teams(["Ceiling=oracle"], 1, env_kwargs={"max_timesteps": 5}, progress=False)
     assert row["team"] == "Ceiling" and row["reference"] == evaluation.REFERENCE_NOTE
     md = evaluation.to_markdown([row], provenance())
-    assert f"Reference row, Ceiling: {evaluation.REFERENCE_NOTE}." in md
+    assert f"Reference row Ceiling: {evaluation.REFERENCE_NOTE}." in md
     with pytest.raises(ValueError, match="oracle \\(told the evader's true position\\)"):
         evaluation.resolve_team("oracel", config, 0)
     with pytest.raises(SystemExit):
@@ -219,7 +219,7 @@ def test_table3_ends_with_the_oracle_reference_row_left_out_of_the_claims(monkey
     }  # fmt: skip
     md = table3.table_markdown(result)
     assert f"| {ORACLE_LABEL} | 0.900 ± 0.000 | — |" in md
-    assert f"Reference row, {ORACLE_LABEL}: {evaluation.REFERENCE_NOTE}." in md
+    assert f"Reference row {ORACLE_LABEL}: {evaluation.REFERENCE_NOTE}." in md
 
 
 def test_the_generalisation_grid_has_the_oracle_as_a_marked_reference_row(monkeypatch, tmp_path):
@@ -228,8 +228,8 @@ def test_the_generalisation_grid_has_the_oracle_as_a_marked_reference_row(monkey
     assert grid["reference"] == {ORACLE_LABEL: evaluation.REFERENCE_NOTE}
     assert all("summary" in grid["cells"][c][ORACLE_LABEL] for c in grid["conditions"])
     md = grid_markdown(grid, provenance())
-    assert f"| {ORACLE_LABEL} | " in md and f"Reference row, {ORACLE_LABEL}: " in md
-    assert "Reference row, Heuristic" not in md
+    assert f"| {ORACLE_LABEL} | " in md and f"Reference row {ORACLE_LABEL}: " in md
+    assert "Reference row Heuristic" not in md
     # the command's default rows end with it
     from sb3_pmc import generalisation as cli
 

@@ -42,9 +42,9 @@ LABELS = {"heuristic": "Heuristic", "eed": "EED", "random": "Random"}
 ORACLE_SPEC = "oracle"
 #: what a reference row's ``"reference"`` says (tables print it under the rows)
 REFERENCE_NOTE = (
-    "not observation-only: its searchers are told the evader's true position (the env's "
-    "infos) and drive there at full speed, routed as PMC(Heu)+Highest-Prob; a reference for "
-    "the headroom, not a search team"
+    "not observation-only, its searchers are told the evader's true position (the env's "
+    "infos) and drive there at full speed, routed as PMC(Heu)+Highest-Prob routes its target: "
+    "a reference for the headroom, not a search team"
 )
 
 
@@ -265,7 +265,7 @@ def reference_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
     marked = [r for r in rows if r.get("reference")]
     if not marked:
         return []
-    return ["", *(f"Reference row, {r['team']}: {r['reference']}." for r in marked)]
+    return ["", *(f"Reference row {r['team']}: {r['reference']}." for r in marked)]
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:
