@@ -159,6 +159,20 @@ def test_metric_bars_writes_a_png(tmp_path, paper):
         assert im.width > 1000 and im.height > 400
 
 
+def test_metric_bars_draw_a_reference_row_hatched_and_say_it_is_not_observation_only(tmp_path, monkeypatch):
+    from sb3_pmc.paper import figures
+
+    saved = []
+    monkeypatch.setattr(figures, "_save_figure", lambda fig, path, dpi: saved.append(fig) or path)
+    oracle = {"team": "Oracle", "summary": summary(0.93, 0.01, 1.5), "reference": "not observation-only"}
+    metric_bars([*ROWS, oracle], tmp_path / "bars.png")
+    (fig,) = saved
+    for ax in fig.axes:
+        assert [b.get_hatch() or "" for b in ax.patches] == ["", "", "", "//"]
+    legend = [t.get_text() for leg in fig.legends for t in leg.get_texts()]
+    assert legend == ["learning (MADDPG)", "scripted", "reference, not observation-only"]
+
+
 def test_metric_bars_rejects_incomplete_rows(tmp_path):
     with pytest.raises(ValueError, match="at least one row"):
         metric_bars([], tmp_path / "bars.png")

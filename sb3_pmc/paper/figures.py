@@ -378,8 +378,9 @@ def metric_bars(rows: list[dict], path: str | Path, paper: dict | None = None, *
     :param rows: ``{"team": label, "summary": {...}}`` in the order to draw, the summary with
         ``detection_rate_mean`` / ``_std``, ``closest_distance_mean`` / ``_std`` and
         ``reward_mean`` / ``_std`` (over episodes; other keys are ignored). Labels ending in
-        ``"+MADDPG"`` are coloured as learning teams, the rest as scripted ones. The error
-        bars of detection rate and closest distance (never negative) stop at zero.
+        ``"+MADDPG"`` are coloured as learning teams, the rest as scripted ones; a row with
+        ``"reference"`` (not observation-only: the oracle) is drawn white and hatched. The
+        error bars of detection rate and closest distance (never negative) stop at zero.
     :param path: the PNG to write.
     :param paper: optional label -> ``{metric: (mean, std)}`` (as
         :data:`sb3_pmc.paper.numbers.TABLE3`); the paper's mean is marked on the bars of the rows it
@@ -403,7 +404,12 @@ def metric_bars(rows: list[dict], path: str | Path, paper: dict | None = None, *
             raise ValueError(f"metric_bars: row {i} ({row.get('team', '?')!r}) lacks {err}") from None
         labels.append(label)
     learning = [lab.endswith("+MADDPG") for lab in labels]
-    colors = [_LEARNING_COLOR if is_l else _SCRIPTED_COLOR for is_l in learning]
+    reference = [bool(row.get("reference")) for row in rows]
+    colors = [
+        "white" if ref else _LEARNING_COLOR if is_l else _SCRIPTED_COLOR
+        for is_l, ref in zip(learning, reference, strict=True)
+    ]
+    hatches = ["//" if ref else "" for ref in reference]
     x = np.arange(len(labels))
 
     from matplotlib.lines import Line2D
@@ -421,6 +427,7 @@ def metric_bars(rows: list[dict], path: str | Path, paper: dict | None = None, *
             mean,
             yerr=np.stack([low, std]),
             color=colors,
+            hatch=hatches,
             edgecolor="black",
             lw=0.6,
             capsize=3,
@@ -439,8 +446,12 @@ def metric_bars(rows: list[dict], path: str | Path, paper: dict | None = None, *
     handles = []
     if any(learning):
         handles.append(Patch(facecolor=_LEARNING_COLOR, edgecolor="black", label="learning (MADDPG)"))
-    if not all(learning):
+    if not all(le or ref for le, ref in zip(learning, reference, strict=True)):
         handles.append(Patch(facecolor=_SCRIPTED_COLOR, edgecolor="black", label="scripted"))
+    if any(reference):
+        handles.append(
+            Patch(facecolor="white", edgecolor="black", hatch="//", label="reference, not observation-only")
+        )
     if drew_paper:
         handles.append(
             Line2D(
