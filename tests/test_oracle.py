@@ -169,6 +169,23 @@ def test_other_teams_rows_are_bit_identical_beside_the_oracle():
     assert rows[0]["reference"] == evaluation.REFERENCE_NOTE
 
 
+def test_a_diagnostic_wrapper_passes_the_true_position_on_to_the_oracle():
+    from sb3_pmc.common.diagnostics import ActionOverride
+
+    class Unchanged(ActionOverride):
+        def override(self, obs, ids):
+            return np.zeros(len(obs), dtype=bool), np.zeros((len(obs), 2), dtype=np.float32)
+
+    config = config_of(fugitive_escape.parallel_env(**SHORT))
+    wrapped = Unchanged(OracleTeam(config, seed=0), config)
+    assert evaluation.needs_true_state(wrapped)
+    alone = evaluation.evaluate_policy_episodes(
+        OracleTeam(config, seed=0), 2, env_kwargs=SHORT, progress=False
+    )
+    assert evaluation.evaluate_policy_episodes(wrapped, 2, env_kwargs=SHORT, progress=False) == alone
+    assert not evaluation.needs_true_state(Unchanged(HeuristicTeam(config, seed=0), config))
+
+
 # -- spec, label, tables -----------------------------------------------------------------
 def test_the_oracle_spec_resolves_to_a_row_labelled_not_observation_only(capsys):
     config = config_of(fugitive_escape.parallel_env())

@@ -213,7 +213,9 @@ class ActionOverride:
     """A team whose actions are the wrapped policy's, except where :meth:`override` says.
 
     Has SB3's ``predict``; forwards ``seed_copies`` when the wrapped team has it, so the
-    evaluation harness seeds it as it would the team itself.
+    evaluation harness seeds it as it would the team itself, and likewise
+    ``needs_true_state`` / ``observe_true_state`` for a team that reads the evader's true
+    position (the oracle).
 
     :param policy: a model or a scripted team (SB3 ``predict``).
     :param config: the env's configuration.
@@ -231,6 +233,9 @@ class ActionOverride:
         self.rows_replaced = 0
         if hasattr(policy, "seed_copies"):
             self.seed_copies = policy.seed_copies
+        if getattr(policy, "needs_true_state", False) is True:
+            self.needs_true_state = True
+            self.observe_true_state = policy.observe_true_state
 
     def override(self, obs: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(mask (R,), actions (R, 2))``: which rows to replace, and by what (only the
