@@ -53,7 +53,9 @@ def test_bc_steps_copy_the_warmup_team_into_the_actors_and_their_targets():
     assert cloned.bc_updates == 600 and plain.bc_updates == 0
     assert _gap(cloned, obs) < 0.05 < 0.15 < _gap(plain, obs)
     # synced (then Polyak-averaged with themselves by the TD update: rounding only)
-    for got, want in zip(cloned.actor_target.state_dict().values(), cloned.actor.state_dict().values()):
+    for got, want in zip(
+        cloned.actor_target.state_dict().values(), cloned.actor.state_dict().values(), strict=True
+    ):
         th.testing.assert_close(got, want, rtol=0, atol=1e-6)
     venv.close()
 
@@ -105,7 +107,7 @@ def test_bc_options_refuse_bad_values_and_residual_actors():
     )
     residual = {"features_extractor_class": FilterFeaturesExtractor, "features_extractor_kwargs": fx_kwargs}
     for kwargs in ({"bc_alpha": 2.5}, {"bc_steps": 10}):
-        with pytest.raises(ValueError, match="these actors are residual .*: use residual_alpha"):
+        with pytest.raises(ValueError, match=r"these actors are residual .*: use residual_alpha"):
             MADDPG("MlpPolicy", venv, policy_kwargs=residual, **kwargs)
     venv.close()
 
@@ -115,7 +117,9 @@ def test_bc_keys_are_yaml_keys_passed_to_the_model():
     hp = validate_hyperparams({"n_timesteps": 10, "bc_steps": 3000, "bc_alpha": 2.5})
     resolved = resolve(hp, 6, venv.layout, 2)
     assert (resolved.model_kwargs["bc_steps"], resolved.model_kwargs["bc_alpha"]) == (3000, 2.5)
-    assert "bc_steps" not in resolve(validate_hyperparams({"n_timesteps": 10}), 6, venv.layout, 2).model_kwargs
+    assert (
+        "bc_steps" not in resolve(validate_hyperparams({"n_timesteps": 10}), 6, venv.layout, 2).model_kwargs
+    )
     with pytest.raises(ValueError, match=r"^config: 'bc_steps'"):
         validate_hyperparams({"n_timesteps": 10, "bc_steps": -1})
     with pytest.raises(ValueError, match=r"^config: 'bc_alpha'"):

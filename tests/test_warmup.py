@@ -102,8 +102,8 @@ def test_a_team_warmup_needs_its_team_which_is_not_saved(tmp_path):
 
 def test_warmup_is_a_yaml_key_and_an_unknown_team_a_clear_error():
     with pytest.raises(ValueError, match=r"^config: 'warmup': unknown warm-up team 'heurstic' \(did you mean "
-                       r"'heuristic'\?\); choose null, policy, random, heuristic, eed, "
-                       r"highest-prob:CHECKPOINT, filter-search:CHECKPOINT$"):  # fmt: skip
+                       r"'heuristic'\?\); choose null, policy, random, heuristic, eed, highest-prob, "
+                       r"filter-search, highest-prob:CHECKPOINT, filter-search:CHECKPOINT$"):  # fmt: skip
         validate_hyperparams({"n_timesteps": 10, "warmup": "heurstic"})
     for value in (None, "policy", "heuristic", "highest-prob:pretrained/pmc_heuristic.pt"):
         assert validate_hyperparams({"n_timesteps": 10, "warmup": value})["warmup"] == value

@@ -723,7 +723,7 @@ def test_the_shipped_config_has_every_paper_row():
     path = default_config_path("maddpg")
     blocks = load_config_file(path)
     rows = ["BaseObs", "Detections", "FC-Random", "FC-Heu", "PMC-Random", "PMC-Heu", "PMC-Heu-Lead"]
-    rows += ["PMC-Heu-Lead-SpeedNoise", "PMC-Heu-Lead-RewardNorm", "PMC-Heu-Residual"]
+    rows += ["PMC-Heu-Lead-SpeedNoise", "PMC-Heu-Lead-RewardNorm", "PMC-Heu-Residual", "PMC-Heu-Cloned"]
     assert set(blocks) == {"FugitiveEscape-v0", *(f"FugitiveEscape-v0-{r}" for r in rows)}
     checked = {name: validate_hyperparams(select_block(blocks, name, path), name) for name in blocks}
     assert checked["FugitiveEscape-v0"] == checked["FugitiveEscape-v0-PMC-Heu"]
@@ -744,6 +744,9 @@ def test_the_shipped_config_has_every_paper_row():
     assert residual == {**lead, "prior_action": "top_gaussian"}
     res_block = checked["FugitiveEscape-v0-PMC-Heu-Residual"]
     assert (res_block["actor_learning_starts"], res_block["residual_alpha"]) == (500_000, 2.5)
+    cloned = checked["FugitiveEscape-v0-PMC-Heu-Cloned"]
+    assert cloned["policy_kwargs"]["features_extractor"] == lead and cloned["warmup"] == "highest-prob"
+    assert (cloned["bc_steps"], cloned["bc_alpha"], cloned["normalize_rewards"]) == (3000, 2.5, True)
     base = checked["FugitiveEscape-v0-BaseObs"]
     assert env_steps_to_sb3(base, 6)["train_freq"] == round(base["train_freq"] / base["n_envs"])
 
@@ -820,3 +823,22 @@ def test_a_missing_filter_checkpoint_is_named_with_the_command_that_makes_it(tmp
                        r"fit_filter --model pmc --data data/heuristic_train"):  # fmt: skip
         resolve(hp, venv.n_agents, venv.layout, 2)
     venv.close()
+
+
+def test_table3s_cloned_row_at_budget_0_2_is_the_ablations_lead_bc_anchor():
+    """The Table 3 row trains what the learning ablation chose on validation episodes (its
+    warm-up with the row's own filter, wherever Table 3 puts it)."""
+    from sb3_pmc.paper import learning_ablation, table3
+    from sb3_pmc.zoo.config import default_config_path, warmup_with_block_filter
+
+    conf = default_config_path("maddpg")
+    filt = Path(learning_ablation.FILTER)
+    steps, starts, actor_starts = (round(v * 0.2) for v in table3._block_steps(conf, "PMC-Heu-Cloned"))
+    row = table3.run_block(conf, "PMC-Heu-Cloned", steps, starts, filt, actor_starts)
+    chosen = learning_ablation.run_block(learning_ablation.Run("lead_bc_anchor", 11, steps, 6, 20), conf)
+    assert warmup_with_block_filter(row) == warmup_with_block_filter(chosen)
+    assert warmup_with_block_filter(row)["warmup"] == f"highest-prob:{filt}"
+    with pytest.raises(
+        ValueError, match=r"'warmup': 'highest-prob' drives the warm-up with the block's own filter"
+    ):
+        warmup_with_block_filter(validate_hyperparams({"n_timesteps": 10, "warmup": "highest-prob"}))

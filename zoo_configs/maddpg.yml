@@ -15,6 +15,7 @@
 #   FugitiveEscape-v0-PMC-Heu-Lead-SpeedNoise  Lead + noise scaled to each agent's speed
 #   FugitiveEscape-v0-PMC-Heu-Lead-RewardNorm  Lead + each agent's reward z-normalised
 #   FugitiveEscape-v0-PMC-Heu-Residual  Lead + residual actors on the Highest-Prob rule
+#   FugitiveEscape-v0-PMC-Heu-Cloned  Lead + plain actors cloned from that rule (TD3+BC)
 #   FugitiveEscape-v0               the default: the same as PMC-Heu
 # Pick one with --variant (python -m sb3_pmc.train --variant BaseObs) or by its full name
 # (--env FugitiveEscape-v0-BaseObs). The block name is also the run's name in the logs
@@ -47,7 +48,7 @@
 #   warmup (how to act before learning_starts: null, the default, SB3's uniform random
 #   actions; policy: the policy, i.e. a residual actor's Highest-Prob rule plus its untrained
 #   residual; or a scripted team: heuristic, eed, random, highest-prob:CHECKPOINT,
-#   filter-search:CHECKPOINT; the exploration noise is added to each, as SB3 adds it to its
+#   filter-search:CHECKPOINT, or highest-prob / filter-search with the block's own filter; the exploration noise is added to each, as SB3 adds it to its
 #   random actions; a team is rebuilt from env_kwargs and the seed on --resume),
 #   action_rule (null, the default: the critics learn on the clip of policy + noise, as SB3
 #   stores it; unit_disc: on the action the env executes, a vector longer than 1 scaled to
@@ -226,6 +227,30 @@ FugitiveEscape-v0-PMC-Heu-Residual:
       append_last_detection: true
       offset_unit: 50.0
       prior_action: top_gaussian
+
+# Lead + plain actors cloned from the PMC(Heu)+Highest-Prob rule: the warm-up is the rule's
+# team (+ noise) driven by the block's own filter (warmup: highest-prob), and when updates
+# start the actors learn its actions by behaviour cloning (bc_steps supervised steps on the
+# buffer); the critics then learn alone for the first third of training, and TD3+BC's
+# anchor (bc_alpha 2.5, their default) keeps the actors near the buffer's actions. At act
+# time the actors are networks alone: nothing scripted is added (unlike -Residual). Chosen
+# on validation episodes by python -m sb3_pmc.learning_ablation (lead_bc_anchor; without
+# the anchor the cloned team collapses once the actors learn).
+FugitiveEscape-v0-PMC-Heu-Cloned:
+  <<: *common
+  normalize_rewards: true
+  warmup: highest-prob
+  learning_starts: 50000
+  bc_steps: 3000
+  actor_learning_starts: 500000
+  bc_alpha: 2.5
+  policy_kwargs:
+    <<: *nets
+    features_extractor:
+      variant: filter
+      filter_checkpoint: data/filters/pmc_heuristic.pt
+      append_last_detection: true
+      offset_unit: 50.0
 
 # The default block (no --variant): the paper's method, PMC(Heu).
 FugitiveEscape-v0: *pmc_heu

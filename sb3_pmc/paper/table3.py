@@ -81,6 +81,8 @@ LEARNING_ROWS: tuple[tuple[str, str, str | None], ...] = (
     ("PMC-Heu-Lead-RewardNorm", "PMC(Heu)+LastDet@50c+RewardNorm+MADDPG", "pmc_heuristic"),
     # ... residual actors on the PMC(Heu)+Highest-Prob rule
     ("PMC-Heu-Residual", "PMC(Heu)+LastDet@50c+Residual(Highest-Prob)+MADDPG", "pmc_heuristic"),
+    # ... plain actors cloned from that rule, then MADDPG with TD3+BC's anchor: no rule at act time
+    ("PMC-Heu-Cloned", "PMC(Heu)+LastDet@50c+RewardNorm+Cloned(Highest-Prob)+TD3BC+MADDPG", "pmc_heuristic"),
 )
 SCRIPTED_ROWS: tuple[str, ...] = ("heuristic", "eed", "highest-prob:{pmc}", "filter-search:{pmc}")
 #: reference rows under the others, not observation-only: the oracle told the evader's position

@@ -219,17 +219,18 @@ def _noise_type(value: Any, key: str) -> str | None:
 
 def _warmup(value: Any, key: str) -> str | None:
     """``warmup``: null (SB3's uniform random actions), ``policy``, a scripted team's name, or
-    a filter-guided team ``highest-prob:CHECKPOINT`` / ``filter-search:CHECKPOINT``."""
+    a filter-guided team ``highest-prob:CHECKPOINT`` / ``filter-search:CHECKPOINT`` (without
+    ``:CHECKPOINT``: the block's own filter, :func:`warmup_with_block_filter`)."""
     from sb3_pmc.common.evaluation import FILTER_MODES
     from sb3_pmc.teams import TEAM_NAMES
 
-    if value is None or value == "policy" or value in TEAM_NAMES:
+    if value is None or value == "policy" or value in TEAM_NAMES or value in FILTER_MODES:
         return value
     if isinstance(value, str):
         mode, sep, path = value.partition(":")
         if sep and mode in FILTER_MODES and path and not path.endswith(".zip"):
             return value
-    choices = ["policy", *TEAM_NAMES, *(f"{m}:CHECKPOINT" for m in FILTER_MODES)]
+    choices = ["policy", *TEAM_NAMES, *FILTER_MODES, *(f"{m}:CHECKPOINT" for m in FILTER_MODES)]
     close = difflib.get_close_matches(str(value), choices, n=1, cutoff=0.5)
     hint = f" (did you mean {close[0]!r}?)" if close else ""
     raise fail(key, f"unknown warm-up team {value!r}{hint}; choose null, {', '.join(choices)}")
@@ -837,6 +838,34 @@ def resolve(
         filter_checkpoint=checkpoint,
         _plain=plain,
     )
+
+
+def warmup_with_block_filter(hp: Mapping[str, Any]) -> dict[str, Any]:
+    """A validated block whose ``warmup`` is a filter-guided team without a checkpoint
+    (``highest-prob``, ``filter-search``), with the block's own ``filter_checkpoint`` named
+    in it: the warm-up drives with the filter the actors read, wherever a command puts it
+    (Table 3's runs override the checkpoint; run this after :func:`locate_filter_checkpoint`).
+
+    :param hp: a block checked by :func:`validate_hyperparams`.
+    :return: the block (a copy; ``warmup`` completed where it was bare).
+    :raises ValueError: a bare filter-guided ``warmup`` in a block without a filter.
+    """
+    from sb3_pmc.common.evaluation import FILTER_MODES
+
+    out = dict(hp)
+    warmup = hp.get("warmup")
+    if warmup not in FILTER_MODES:
+        return out
+    fe = (hp.get("policy_kwargs") or {}).get("features_extractor") or {}
+    checkpoint = fe.get("filter_checkpoint")
+    if fe.get("variant") != "filter" or not isinstance(checkpoint, str):
+        raise fail(
+            "warmup",
+            f"{warmup!r} drives the warm-up with the block's own filter, and this block's extractor "
+            f"has none: name the checkpoint ({warmup}:CHECKPOINT)",
+        )
+    out["warmup"] = f"{warmup}:{checkpoint}"
+    return out
 
 
 def check_warmup_checkpoint(hp: Mapping[str, Any]) -> None:

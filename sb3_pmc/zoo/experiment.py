@@ -131,6 +131,7 @@ from sb3_pmc.zoo.config import (
     select_block,
     update_warnings,
     validate_hyperparams,
+    warmup_with_block_filter,
 )
 
 #: the shipped MADDPG config (package data: :func:`sb3_pmc.zoo.config.default_config_path`)
@@ -672,6 +673,7 @@ class ExperimentManager:
         self.hp = validate_hyperparams(block, f"{conf} [{name}]")
         try:
             self.hp, self.filter_note = locate_filter_checkpoint(self.hp)
+            self.hp = warmup_with_block_filter(self.hp)
             check_warmup_checkpoint(self.hp)
         except ValueError as err:
             raise ValueError(f"{conf} [{name}]: {err}") from None
