@@ -146,6 +146,13 @@ CONFIGS: dict[str, tuple[str, ...]] = {
     # then MADDPG with TD3+BC's anchor, or without it
     "lead_bc_anchor": LAST_DETECTION + OFFSETS_50 + REWARD_NORM + BEHAVIOUR_CLONING + BC_ANCHOR,
     "lead_bc": LAST_DETECTION + OFFSETS_50 + REWARD_NORM + BEHAVIOUR_CLONING,
+    # ... cloned from 5x the warm-up (50 k env steps of the rule) with 10 000 supervised steps
+    "lead_bc_anchor_long": LAST_DETECTION
+    + OFFSETS_50
+    + REWARD_NORM
+    + BEHAVIOUR_CLONING
+    + ("learning_starts:50000", "bc_steps:10000")
+    + BC_ANCHOR,
 }
 DEFAULT_SEEDS = (11, 12, 13)
 #: the residual actors' configs get a figure of their own (with "lead", what they build on)
@@ -159,7 +166,7 @@ RESIDUAL_CONFIGS = (
 #: beyond the paper (online filters, no filter, a distribution of maps) get a third figure,
 #: with the baselines they are read against
 #: plain actors cloned from the rule get a figure of their own (with what they compare with)
-CLONED_CONFIGS = ("lead_bc_anchor", "lead_bc")
+CLONED_CONFIGS = ("lead_bc_anchor", "lead_bc", "lead_bc_anchor_long")
 CLONED_BASELINES = ("lead_reward_norm", "lead_residual_anchor")
 BEYOND_CONFIGS = (
     "online_refine",
