@@ -151,6 +151,18 @@ def summarise(episodes: Sequence[dict[str, Any]]) -> dict[str, float]:
 
 
 FILTER_MODES = {"highest-prob": ("highest_prob", "Highest-Prob"), "filter-search": ("search", "Search")}
+#: scripted variants of PMC+Highest-Prob (departures, issue 23 item 6; evaluation specs only,
+#: not warm-up teams): spec prefix -> (label suffix, FilterGuidedTeam options)
+FILTER_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
+    # helicopter + 2 parties to the heaviest Gaussian, the other parties to the 2nd and 3rd
+    "highest-prob-spread": ("Highest-Prob+Spread(3)", {"mode": "highest_prob", "spread_k": 3}),
+    # within 150 cells of its target a searcher moves at most 20 cells a step (a party's top
+    # speed: in effect the helicopter approaches slowly)
+    "highest-prob-slow": (
+        "Highest-Prob+Slow(150c,20)",
+        {"mode": "highest_prob", "slow_radius": 150.0, "slow_speed": 20.0},
+    ),
+}
 POLICY_TAGS = {"heuristic": "Heu", "random": "Random"}
 
 
@@ -184,8 +196,9 @@ def model_label(model) -> str:
 def resolve_team(spec: str, config: FugitiveConfig, seed: int, *, allow_env_mismatch: bool = False):
     """``(label, team)`` from a spec: a scripted team name (``heuristic``, ``eed``,
     ``random``); ``highest-prob:CKPT`` / ``filter-search:CKPT`` for a filter-guided team
-    (labelled like the paper, e.g. ``PMC(Heu)+Highest-Prob``); ``oracle`` for the reference
-    team told the evader's true position (:class:`sb3_pmc.teams.OracleTeam`, labelled
+    (labelled like the paper, e.g. ``PMC(Heu)+Highest-Prob``), or one of its scripted
+    variants :data:`FILTER_VARIANTS` (``highest-prob-spread:CKPT``, ``highest-prob-slow:CKPT``);
+    ``oracle`` for the reference team told the evader's true position (:class:`sb3_pmc.teams.OracleTeam`, labelled
     :data:`sb3_pmc.teams.ORACLE_LABEL`: not observation-only); or the path of a trained
     MADDPG / MATD3 model (``.zip``, loaded with ``MADDPG.load``, labelled by
     :func:`model_label`). ``LABEL=SPEC`` sets the row's label.
@@ -208,7 +221,7 @@ def resolve_team(spec: str, config: FugitiveConfig, seed: int, *, allow_env_mism
     if spec == ORACLE_SPEC:
         return ORACLE_LABEL, OracleTeam(config, seed=seed)
     mode, sep, path = spec.partition(":")
-    if sep and mode in FILTER_MODES and path.endswith(".zip"):
+    if sep and (mode in FILTER_MODES or mode in FILTER_VARIANTS) and path.endswith(".zip"):
         raise ValueError(
             f"{spec!r}: {mode}: takes a filter checkpoint (.pt, e.g. {mode}:pretrained/pmc_heuristic.pt), "
             f"not the model zip {path}; a model zip is a team spec of its own: --teams {path}"
@@ -222,10 +235,17 @@ def resolve_team(spec: str, config: FugitiveConfig, seed: int, *, allow_env_mism
         policy = team.filter.dataset_metadata.get("policy", "")
         label = f"{team.filter.arch.upper()}({POLICY_TAGS.get(policy, policy)})+{FILTER_MODES[mode][1]}"
         return label, team
+    if sep and mode in FILTER_VARIANTS:
+        from sb3_pmc.teams import FilterGuidedTeam
+
+        suffix, options = FILTER_VARIANTS[mode]
+        team = FilterGuidedTeam(config, seed, filter_checkpoint=path, **options)
+        policy = team.filter.dataset_metadata.get("policy", "")
+        return f"{team.filter.arch.upper()}({POLICY_TAGS.get(policy, policy)})+{suffix}", team
     raise ValueError(
         f"unknown team {spec!r}; scripted teams: {', '.join(TEAM_NAMES)}, "
-        f"{' / '.join(m + ':CHECKPOINT' for m in FILTER_MODES)}, {ORACLE_SPEC} (told the evader's "
-        "true position), or a model PATH.zip"
+        f"{' / '.join(m + ':CHECKPOINT' for m in (*FILTER_MODES, *FILTER_VARIANTS))}, {ORACLE_SPEC} "
+        "(told the evader's true position), or a model PATH.zip"
     )
 
 

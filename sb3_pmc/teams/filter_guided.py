@@ -7,6 +7,15 @@
   nearest free searchers), and each searches around its Gaussian's mean on a circle whose
   radius follows the Gaussian's spread (at least ``min_radius`` cells), moving around it
   step by step.
+- ``highest_prob`` with ``spread_k > 1`` (``highest-prob-spread:CKPT``, a departure, issue 23
+  item 6): the helicopters and the ``spread_leaders`` search parties nearest to it drive to
+  the heaviest Gaussian's mean, the other parties to the next ``spread_k - 1`` Gaussians
+  (counts by largest remainders of their weights, the heavier first, each taking its
+  nearest free parties); a Gaussian lighter than ``spread_min_weight`` gets none (its
+  parties stay with the heaviest).
+- ``slow_radius > 0`` (``highest-prob-slow:CKPT``, a departure): a searcher within
+  ``slow_radius`` cells of its target moves at most ``slow_speed`` cells a step (the evader
+  sees a searcher from farther the faster it moves, and then evades).
 
 The filter reads the detection fields of the team's observation, like the features
 extractor does; the team never sees ``infos``.
@@ -31,6 +40,13 @@ class FilterGuidedTeam(ScriptedTeam):
     :param mode: ``"highest_prob"`` or ``"search"``.
     :param min_radius: smallest search circle, cells.
     :param orbit_step: how far around the circle a searcher moves per step, in radians.
+    :param spread_k: ``highest_prob`` only: the searchers are spread over the ``spread_k``
+        heaviest Gaussians (1: all to the heaviest, the paper's rule).
+    :param spread_leaders: search parties sent with the helicopters to the heaviest Gaussian
+        when spreading.
+    :param spread_min_weight: a Gaussian lighter than this gets no searcher when spreading.
+    :param slow_radius: within this many cells of its target a searcher slows down (0: never).
+    :param slow_speed: the speed cap there, cells / step (a searcher's own top speed if lower).
     """
 
     name = "filter_guided"
@@ -43,10 +59,30 @@ class FilterGuidedTeam(ScriptedTeam):
         mode: str = "highest_prob",
         min_radius: float = 40.0,
         orbit_step: float = 0.15,
+        spread_k: int = 1,
+        spread_leaders: int = 2,
+        spread_min_weight: float = 0.05,
+        slow_radius: float = 0.0,
+        slow_speed: float = 15.0,
     ) -> None:
         super().__init__(config, seed)
         if mode not in ("highest_prob", "search"):
             raise ValueError(f"mode must be 'highest_prob' or 'search', got {mode!r}")
+        if spread_k < 1 or spread_leaders < 0 or not 0.0 <= spread_min_weight <= 1.0:
+            raise ValueError(
+                f"spread_k must be >= 1, spread_leaders >= 0 and spread_min_weight in [0, 1]; got "
+                f"{spread_k}, {spread_leaders}, {spread_min_weight}"
+            )
+        if spread_k > 1 and mode != "highest_prob":
+            raise ValueError(f"spread_k applies to mode 'highest_prob', not {mode!r}")
+        if not slow_radius >= 0.0 or not slow_speed > 0.0:
+            raise ValueError(f"slow_radius must be >= 0 and slow_speed > 0; got {slow_radius}, {slow_speed}")
+        self.spread_k, self.spread_leaders, self.spread_min_weight = (
+            spread_k,
+            spread_leaders,
+            spread_min_weight,
+        )
+        self.slow_radius, self.slow_speed = slow_radius, slow_speed
         if filter_checkpoint is None:
             raise ValueError("a filter-guided team needs filter_checkpoint (a PMC or FC checkpoint)")
         from sb3_pmc.filters import load_filter
@@ -81,6 +117,9 @@ class FilterGuidedTeam(ScriptedTeam):
         n_copies, n = ids.shape
         targets = np.empty((n_copies, n, 2))
         for c in range(n_copies):
+            if self.mode == "highest_prob" and self.spread_k > 1:
+                targets[c] = means[c, self._spread(weights[c], means[c], obs.position[c], ids[c])]
+                continue
             if self.mode == "highest_prob":
                 targets[c] = means[c, int(np.argmax(weights[c]))]
                 continue
@@ -91,7 +130,51 @@ class FilterGuidedTeam(ScriptedTeam):
             targets[c] = means[c, k_of] + offset
         flat = self.steering.push_out(self.steering.clip(targets.reshape(-1, 2)))
         waypoints = self.steering.waypoint(obs.position.reshape(-1, 2), flat).reshape(targets.shape)
-        return steer(obs.position, waypoints, speed)
+        actions = steer(obs.position, waypoints, speed)
+        if self.slow_radius > 0.0:
+            # a searcher near its target moves at most slow_speed (action norm = speed / top speed)
+            near = np.linalg.norm(flat.reshape(targets.shape) - obs.position, axis=-1) <= self.slow_radius
+            cap = np.where(near, np.minimum(self.slow_speed / speed, 1.0), 1.0)
+            norm = np.linalg.norm(actions, axis=-1)
+            actions = actions * np.minimum(1.0, cap / np.maximum(norm, 1e-12))[..., None]
+        return actions
+
+    def _spread(
+        self, weights: np.ndarray, means: np.ndarray, positions: np.ndarray, ids: np.ndarray
+    ) -> np.ndarray:
+        """The Gaussian each searcher drives to when spreading over the ``spread_k`` heaviest:
+        the helicopters and the ``spread_leaders`` parties nearest to the heaviest mean go
+        there; the other parties are split over the next ones by largest remainders of their
+        weights (a Gaussian under ``spread_min_weight`` gets none), the heavier first, each
+        taking its nearest free parties; the rest stay with the heaviest.
+
+        :param weights: ``(K,)`` mixture weights.
+        :param means: ``(K, 2)`` means, cells.
+        :param positions: ``(N, 2)`` searcher positions, cells, rows in identity order.
+        :param ids: ``(N,)`` agent identities.
+        :return: ``(N,)`` Gaussian index of each searcher.
+        """
+        order = np.argsort(-weights, kind="stable")
+        top = order[0]
+        k_of = np.full(len(positions), top, dtype=np.int64)
+        parties = np.flatnonzero(~self.is_helicopter[ids])
+        d_top = np.linalg.norm(positions[parties] - means[top], axis=1)
+        free = parties[np.argsort(d_top, kind="stable")][self.spread_leaders :]
+        others = [k for k in order[1 : self.spread_k] if weights[k] >= self.spread_min_weight]
+        if not others or not len(free):
+            return k_of
+        quota = weights[others] / weights[others].sum() * len(free)
+        counts = np.floor(quota).astype(int)
+        for j in np.argsort(-(quota - counts), kind="stable")[: len(free) - counts.sum()]:
+            counts[j] += 1
+        for k, count in zip(others, counts, strict=True):
+            if count == 0:
+                continue
+            d = np.linalg.norm(positions[free] - means[k], axis=1)
+            chosen = np.argsort(d, kind="stable")[:count]
+            k_of[free[chosen]] = k
+            free = np.delete(free, chosen)
+        return k_of
 
     def _split(self, weights: np.ndarray, means: np.ndarray, positions: np.ndarray) -> np.ndarray:
         """The Gaussian each searcher searches: counts by largest remainders, nearest first."""
