@@ -16,6 +16,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "enjoy": ("sb3_pmc.enjoy", "watch a trained team (GIF) and print its metrics"),
     "evaluate": ("sb3_pmc.evaluate", "evaluate scripted teams and saved models on fixed episodes"),
     "diagnose": ("sb3_pmc.diagnose", "where a learned team falls short of the heuristic"),
+    "gaussian-coverage": (
+        "sb3_pmc.gaussian_coverage",
+        "on the rule's rollouts: is the evader near the filter's 1st, 2nd/3rd or no Gaussian",
+    ),
     "collect": ("sb3_pmc.collect", "collect a filter dataset with a scripted team"),
     "shift-dataset": ("sb3_pmc.shift_dataset", "a dataset whose targets are the evader some steps ahead"),
     "fit-filter": ("sb3_pmc.fit_filter", "fit a filter (PMC, FC, LSTM, GNN, VRNN, VRNN-GNN) on a dataset"),
