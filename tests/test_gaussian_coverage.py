@@ -96,6 +96,9 @@ def test_the_recorder_sees_every_step_of_every_recorded_episode(checkpoint):
     assert round(cov["buckets"][-1]["detected"] * cov["steps"]) == detected
     assert [b["bucket"] for b in cov["buckets"]] == ["0", "1-20", "21-100", ">100", "none yet", "all"]
     assert sum(b["steps"] for b in cov["buckets"][:-1]) == cov["steps"]
+    assert cov["buckets"][-1]["episodes"] == 3 and detected < cov["steps"]  # some misses
+    assert sum(b["share_of_misses"] for b in cov["buckets"][:-1]) == pytest.approx(1.0)
+    assert cov["buckets"][-1]["share_of_misses"] == 1.0
     for d in gc.NEAR_DEFINITIONS:
         shares = [cov["buckets"][-1][d][k]["share"] for k in gc.CATEGORIES]
         assert sum(shares) == pytest.approx(1.0)

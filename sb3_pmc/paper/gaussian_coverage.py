@@ -223,9 +223,10 @@ def mean_r100(
 
 def summarise_steps(steps: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Per age bucket (and over all steps): the steps, their share, the fraction detected,
-    and per definition of near the share of each category and the fraction detected in it.
+    the bucket's share of the undetected steps, the episodes with a step in it, and per definition of near the share of each category and the fraction detected in it.
 
-    :param steps: the recorder's steps (``age``, ``detected`` and one category per definition).
+    :param steps: the recorder's steps (``episode``, ``age``, ``detected`` and one category per
+        definition).
     """
     age = np.array([s["age"] for s in steps], dtype=np.float64)
     detected = np.array([s["detected"] for s in steps], dtype=bool)
@@ -239,6 +240,9 @@ def summarise_steps(steps: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "steps": int(sel.sum()),
             "share": float(sel.mean()) if len(steps) else 0.0,
             "detected": float(detected[sel].mean()) if sel.any() else None,
+            # where the undetected steps are: the bucket's share of all of them
+            "share_of_misses": float((sel & ~detected).sum() / max((~detected).sum(), 1)),
+            "episodes": len({s["episode"] for s, x in zip(steps, sel, strict=True) if x}),
         }
         for d in NEAR_DEFINITIONS:
             cat = np.array([s[d] for s in steps], dtype=np.int64)[sel]
@@ -368,7 +372,9 @@ def to_markdown(result: dict[str, Any], prov: dict[str, str]) -> str:
         f"(Table 3's are 100000..100049); {cov['steps']} steps; Gaussians of `{result['filter']}` "
         "ranked by weight (1 = the heaviest, the rule's target). A step: the observation the team "
         "acts on and the detection (search party or helicopter) at the end of the env step after it; "
-        "age = steps since the team's last detection as the observation records it.",
+        "age = steps since the team's last detection as the observation records it (cameras count; "
+        "none yet = before the episode's first detection); share of misses = the bucket's share of the undetected steps; episodes = "
+        "episodes with a step in the bucket.",
         "",
         "Near: **range** = within 3 r100 of the mean (where a search party at the mean could detect "
         "the evader: terrain at the mean, the evader's speed of the step); **r100** = within r100 "
@@ -379,14 +385,15 @@ def to_markdown(result: dict[str, Any], prov: dict[str, str]) -> str:
             "",
             f"## Near = {d}",
             "",
-            "| age (steps) | steps | share | detected | near 1 | near 2/3, not 1 | near none of 1-3 "
-            "| detected if near 1 | if near 2/3 only | if near none |",
-            "|---|---|---|---|---|---|---|---|---|---|",
+            "| age (steps) | steps | share | episodes | detected | share of misses | near 1 "
+            "| near 2/3, not 1 | near none of 1-3 | detected if near 1 | if near 2/3 only | if near none |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for b in cov["buckets"]:
             c = b[d]
             lines.append(
-                f"| {b['bucket']} | {b['steps']} | {_pct(b['share'])} | {_pct(b['detected'])} | "
+                f"| {b['bucket']} | {b['steps']} | {_pct(b['share'])} | {b['episodes']} | "
+                f"{_pct(b['detected'])} | {_pct(b['share_of_misses'])} | "
                 + " | ".join(_pct(c[k]["share"]) for k in CATEGORIES)
                 + " | "
                 + " | ".join(_pct(c[k]["detected"]) for k in CATEGORIES)
