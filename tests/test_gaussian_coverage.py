@@ -161,6 +161,8 @@ def test_variant_specs_and_bad_options(checkpoint):
     label, team = resolve_team(f"highest-prob-spread:{checkpoint}", CONFIG, 0)
     assert label == "PMC(Heu)+Highest-Prob+Spread(3)"
     assert (team.mode, team.spread_k, team.slow_radius) == ("highest_prob", 3, 0.0)
+    label, team = resolve_team(f"highest-prob-spread2:{checkpoint}", CONFIG, 0)
+    assert (label, team.spread_k) == ("PMC(Heu)+Highest-Prob+Spread(2)", 2)
     label, team = resolve_team(f"highest-prob-slow:{checkpoint}", CONFIG, 0)
     assert label == "PMC(Heu)+Highest-Prob+Slow(150c,20)"
     assert (team.spread_k, team.slow_radius, team.slow_speed) == (1, 150.0, 20.0)

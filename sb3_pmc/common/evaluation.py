@@ -156,6 +156,7 @@ FILTER_MODES = {"highest-prob": ("highest_prob", "Highest-Prob"), "filter-search
 FILTER_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     # helicopter + 2 parties to the heaviest Gaussian, the other parties to the 2nd and 3rd
     "highest-prob-spread": ("Highest-Prob+Spread(3)", {"mode": "highest_prob", "spread_k": 3}),
+    "highest-prob-spread2": ("Highest-Prob+Spread(2)", {"mode": "highest_prob", "spread_k": 2}),
     # within 150 cells of its target a searcher moves at most 20 cells a step (a party's top
     # speed: in effect the helicopter approaches slowly)
     "highest-prob-slow": (
@@ -197,7 +198,8 @@ def resolve_team(spec: str, config: FugitiveConfig, seed: int, *, allow_env_mism
     """``(label, team)`` from a spec: a scripted team name (``heuristic``, ``eed``,
     ``random``); ``highest-prob:CKPT`` / ``filter-search:CKPT`` for a filter-guided team
     (labelled like the paper, e.g. ``PMC(Heu)+Highest-Prob``), or one of its scripted
-    variants :data:`FILTER_VARIANTS` (``highest-prob-spread:CKPT``, ``highest-prob-slow:CKPT``);
+    variants :data:`FILTER_VARIANTS` (``highest-prob-spread:CKPT``, ``highest-prob-spread2:CKPT``,
+    ``highest-prob-slow:CKPT``);
     ``oracle`` for the reference team told the evader's true position (:class:`sb3_pmc.teams.OracleTeam`, labelled
     :data:`sb3_pmc.teams.ORACLE_LABEL`: not observation-only); or the path of a trained
     MADDPG / MATD3 model (``.zip``, loaded with ``MADDPG.load``, labelled by
