@@ -14,6 +14,11 @@ from pathlib import Path
 #: where the files go unless --out says otherwise: never the committed results/
 DEFAULT_OUT = Path("runs/gaussian_coverage")
 PROG = "python -m sb3_pmc.gaussian_coverage"
+DESCRIPTION = (
+    "On a team's own rollouts (the rule's by default, validation episodes): how often the evader is "
+    "near the filter's heaviest Gaussian, near the 2nd / 3rd only, or near none, by steps since the "
+    "last detection; then other teams against it, paired by episode."
+)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -35,7 +40,7 @@ def main(argv: list[str] | None = None) -> None:
         run,
     )
 
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog=PROG, description=DESCRIPTION)
     p.add_argument(
         "--team", default=DEFAULT_TEAM, help=f"the team whose rollouts are measured (default {DEFAULT_TEAM})"
     )

@@ -81,6 +81,13 @@ def test_age_buckets():
         gc.age_bucket(np.array([0.5]))
 
 
+def test_episode_kind_names_table3_episodes():
+    assert gc.episode_kind(200_000, 50) == "validation"
+    assert gc.episode_kind(99_990, 11) == "Table 3's evaluation"
+    assert gc.episode_kind(100_049, 1) == "Table 3's evaluation"
+    assert (gc.episode_kind(100_050, 5), gc.episode_kind(0, 10)) == ("other", "other")
+
+
 def test_paired_differences():
     p = gc.paired([0.5, 0.5, 0.8], [0.6, 0.5, 0.7])
     assert (p["wins"], p["ties"], p["losses"]) == (1, 1, 1)
@@ -196,6 +203,7 @@ def test_the_command_writes_its_files(checkpoint, tmp_path, capsys):
     diff = np.array(data["comparison"][1]["per_episode"]) - np.array(base)
     assert data["comparison"][1]["paired"]["mean"] == pytest.approx(diff.mean())
     md = (out / "gaussian_coverage.md").read_text()
+    assert "2 validation episodes from seed 200000" in md
     assert "## Near = range" in md and "## Near = 2sigma" in md and "paired difference" in md
     assert f"wrote {out / 'gaussian_coverage.md'}" in capsys.readouterr().out
 

@@ -351,6 +351,19 @@ def compare(
 
 
 # -- the files ---------------------------------------------------------------------------
+def episode_kind(seed: int, n_episodes: int) -> str:
+    """What episodes ``seed .. seed + n - 1`` are: ``"validation"`` (the training callbacks'
+    seeds, from :data:`DEFAULT_SEED`), ``"Table 3's evaluation"`` where they meet 100000..100049,
+    else ``"other"``.
+
+    :param seed: first episode seed.
+    :param n_episodes: episodes.
+    """
+    if seed < 100_050 and seed + n_episodes > 100_000:
+        return "Table 3's evaluation"
+    return "validation" if seed >= DEFAULT_SEED else "other"
+
+
 def _pct(value: float | None) -> str:
     return "-" if value is None else f"{100 * value:.1f}%"
 
@@ -368,8 +381,8 @@ def to_markdown(result: dict[str, Any], prov: dict[str, str]) -> str:
         f"Produced by `{prov['command']}` at git {prov['git_revision']} on {prov['machine']} "
         f"({prov['date_utc']}).",
         "",
-        f"{result['n_episodes']} validation episodes from seed {result['seed']} "
-        f"(Table 3's are 100000..100049); {cov['steps']} steps; Gaussians of `{result['filter']}` "
+        f"{result['n_episodes']} {episode_kind(result['seed'], result['n_episodes'])} episodes from seed "
+        f"{result['seed']} (Table 3's are 100000..100049); {cov['steps']} steps; Gaussians of `{result['filter']}` "
         "ranked by weight (1 = the heaviest, the rule's target). A step: the observation the team "
         "acts on and the detection (search party or helicopter) at the end of the env step after it; "
         "age = steps since the team's last detection as the observation records it (cameras count; "
