@@ -62,7 +62,9 @@
 #   stored transitions; default false), online_filter (null: the filter stays frozen; a
 #   mapping: it is fitted during training on the true evader positions, options
 #   learning_rate, batch_size, gradient_steps, weight_decay, max_grad_norm; {} for their
-#   defaults), policy_kwargs (below).
+#   defaults), privileged_critic (true: the critics, never the actors, also read the
+#   evader's true position and velocity from the env's infos, kept in the buffer: training
+#   only, predict and evaluation stay observation-only; default false), policy_kwargs (below).
 # policy_kwargs (a YAML mapping, never a string): net_arch, activation_fn, n_critics,
 #   share_parameters, share_features_extractor, optimizer_class, optimizer_kwargs (the
 #   optimiser's arguments, checked against its constructor: eps: 1e-5 is the number; not

@@ -120,6 +120,7 @@ _POLICY_KWARG_TYPES: dict[str, tuple[type, ...]] = {
     "layout": (dict,),
     "share_parameters": (bool,),
     "identity": (list,),
+    "privileged_dim": (int,),
 }
 _POLICY_CLASSES = {("sb3_pmc.maddpg.policies", "MADDPGPolicy")}
 _REPLAY_BUFFER_CLASSES = {("sb3_pmc.maddpg.buffers", "JointReplayBuffer")}
@@ -659,7 +660,13 @@ def safe_custom_objects(
             out[key] = _noise(item, key, name)
         elif key == "train_freq":
             out[key] = _train_freq(item, key, name)
-        elif key in ("_last_obs", "_last_episode_starts", "_last_original_obs", "tensorboard_log"):
+        elif key in (
+            "_last_obs",
+            "_last_episode_starts",
+            "_last_original_obs",
+            "_last_privileged",
+            "tensorboard_log",
+        ):
             out[key] = None  # the env is reset on the next learn(); the log dir is not needed
         elif key in ("ep_info_buffer", "ep_success_buffer"):
             window = data.get("_stats_window_size", 100)

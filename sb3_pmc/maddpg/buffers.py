@@ -17,6 +17,12 @@ With ``store_evader_position=True`` it also keeps, per transition, the true evad
 of the step's infos (``info["evader_position"]``, cells: the evader's position when the
 next observation was made), for :class:`sb3_pmc.maddpg.online_filter.OnlineFilterLearner`;
 it is never part of any observation and never in :meth:`sample`'s batches.
+
+With ``privileged_dim=P > 0`` it keeps, per transition and env copy, a privileged state of
+the obs and of the next obs (``(P,)`` each; :class:`~sb3_pmc.maddpg.maddpg.MADDPG`'s
+``privileged_critic`` stages the evader's true position and velocity there before each
+``add``, :meth:`stage_privileged`); :meth:`sample` returns them as the batch's
+``privileged`` / ``next_privileged`` ``(B, P)``, for the critics only.
 """
 
 from __future__ import annotations
@@ -36,6 +42,8 @@ class JointReplayBufferSamples(NamedTuple):
     ``observations``/``next_observations`` ``(B, A, D)``, ``actions`` ``(B, A, act_dim)``,
     ``rewards`` ``(B, A)`` (each agent's own reward), ``dones`` ``(B, 1)``: 1 for a
     termination, 0 for a time-limit truncation (which bootstraps) or no end.
+    ``privileged`` / ``next_privileged`` ``(B, P)``: the copy's privileged state at the obs
+    and the next obs (``None`` for a buffer without ``privileged_dim``).
     """
 
     observations: th.Tensor
@@ -43,6 +51,8 @@ class JointReplayBufferSamples(NamedTuple):
     next_observations: th.Tensor
     dones: th.Tensor
     rewards: th.Tensor
+    privileged: th.Tensor | None = None
+    next_privileged: th.Tensor | None = None
 
 
 class JointReplayBuffer(ReplayBuffer):
@@ -62,6 +72,9 @@ class JointReplayBuffer(ReplayBuffer):
         changed.
     :param store_evader_position: also keep each transition's true evader position (see the
         module docstring; :meth:`sample_filter_batch`).
+    :param privileged_dim: also keep a ``(privileged_dim,)`` privileged state of each
+        transition's obs and next obs per env copy, staged before each ``add`` by
+        :meth:`stage_privileged` (0: none).
     """
 
     # class-level defaults: a buffer pickled before the option existed loads as "off"
@@ -69,6 +82,9 @@ class JointReplayBuffer(ReplayBuffer):
     _reward_sum: np.ndarray | None = None
     _reward_sq_sum: np.ndarray | None = None
     evader_positions: np.ndarray | None = None
+    privileged_states: np.ndarray | None = None
+    next_privileged_states: np.ndarray | None = None
+    _staged_privileged: tuple[np.ndarray, np.ndarray] | None = None
 
     def __init__(
         self,
@@ -82,6 +98,7 @@ class JointReplayBuffer(ReplayBuffer):
         n_agents: int = 1,
         normalize_rewards: bool = False,
         store_evader_position: bool = False,
+        privileged_dim: int = 0,
     ):
         if optimize_memory_usage:
             raise ValueError("JointReplayBuffer does not support optimize_memory_usage=True")
@@ -102,6 +119,30 @@ class JointReplayBuffer(ReplayBuffer):
         self._reset_reward_sums()
         if store_evader_position:
             self.evader_positions = np.zeros((self.buffer_size, self.n_envs, 2), dtype=np.float32)
+        if isinstance(privileged_dim, bool) or not isinstance(privileged_dim, int) or privileged_dim < 0:
+            raise ValueError(f"privileged_dim must be an int >= 0, got {privileged_dim!r}")
+        if privileged_dim:
+            shape = (self.buffer_size, self.n_copies, privileged_dim)
+            self.privileged_states = np.zeros(shape, dtype=np.float32)
+            self.next_privileged_states = np.zeros(shape, dtype=np.float32)
+
+    def stage_privileged(self, privileged: np.ndarray, next_privileged: np.ndarray) -> None:
+        """The privileged states of the transition the next :meth:`add` stores.
+
+        :param privileged: ``(n_copies, privileged_dim)`` at the obs.
+        :param next_privileged: ``(n_copies, privileged_dim)`` at the next obs.
+        :raises ValueError: the buffer keeps none, or the shapes are not those.
+        """
+        if self.privileged_states is None:
+            raise ValueError("stage_privileged needs a JointReplayBuffer(privileged_dim > 0)")
+        want = self.privileged_states.shape[1:]
+        staged = (np.asarray(privileged, dtype=np.float32), np.asarray(next_privileged, dtype=np.float32))
+        if any(a.shape != want for a in staged):
+            raise ValueError(
+                f"privileged states must have shape {want} (copies x privileged_dim), "
+                f"got {staged[0].shape} and {staged[1].shape}"
+            )
+        self._staged_privileged = staged
 
     def _agent_sums(self, rewards: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per-agent sums of ``rewards`` (``(..., n_envs)``) and of their squares, float64."""
@@ -119,6 +160,7 @@ class JointReplayBuffer(ReplayBuffer):
     def reset(self) -> None:
         super().reset()
         self._reset_reward_sums()
+        self._staged_privileged = None
 
     def add(
         self,
@@ -137,6 +179,14 @@ class JointReplayBuffer(ReplayBuffer):
                     "store_evader_position needs the env's infos to carry 'evader_position' "
                     "(the Fugitive Escape env's do)"
                 ) from None
+        if self.privileged_states is not None:
+            if self._staged_privileged is None:
+                raise ValueError(
+                    "this buffer keeps privileged states: call stage_privileged() before each add() "
+                    "(MADDPG(privileged_critic=True) does)"
+                )
+            self.privileged_states[self.pos], self.next_privileged_states[self.pos] = self._staged_privileged
+            self._staged_privileged = None  # one staging per transition: never a stale one
         if not self.normalize_rewards:
             super().add(obs, next_obs, action, reward, done, infos)
             return
@@ -189,6 +239,11 @@ class JointReplayBuffer(ReplayBuffer):
             rewards = ((rewards - mean) / std).astype(np.float32)  # agent k is column k
         rewards = self._normalize_reward(rewards, env)
         data = (obs, self.actions[steps, rows], next_obs, done.reshape(-1, 1), rewards)
+        if self.privileged_states is not None:  # the copy's, for the critics only
+            data += (
+                self.privileged_states[batch_inds, copies],
+                self.next_privileged_states[batch_inds, copies],
+            )
         return JointReplayBufferSamples(*tuple(map(self.to_torch, data)))
 
     def sample_filter_batch(self, batch_size: int) -> tuple[th.Tensor, th.Tensor]:

@@ -37,6 +37,17 @@ near the buffer's actions afterwards with TD3+BC's loss (Fujimoto & Gu 2021), so
 that is still wrong cannot pull them far. The actors are plain networks throughout: nothing
 scripted is added at act time (unlike a residual actor's prior).
 
+**A critic that knows more than the actors** (``privileged_critic``, off by default):
+centralised training, decentralised execution as MADDPG intends it. The buffer keeps, per
+transition and env copy, the evader's true position and velocity at the obs and at the next
+obs (from the env's infos, ``evader_position`` / ``evader_velocity``; after an auto-reset the
+reset's infos), scaled as the observation scales them (position / map size, velocity / the
+evader's top speed: ``(x, y, vx, vy)``, :data:`PRIVILEGED_DIM`). The critics and target
+critics read it after the observations' features (every ``critic_input`` and
+``critic_trunk``); the critic step, the TD target and the actor update's Q all take it from
+the batch. The actors never see it: ``predict`` and every evaluation run on observations
+alone, also on an env whose infos do not carry it.
+
 **Units.** MADDPG counts the way SB3 does: one VecEnv step advances ``num_timesteps`` by
 ``num_envs`` = copies x agents, so ``total_timesteps``, ``learning_starts`` and
 ``buffer_size`` are in *agent steps* (rows; one joint transition = ``n_agents`` rows), and
@@ -66,6 +77,7 @@ from stable_baselines3.common.noise import ActionNoise, VectorizedActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import polyak_update
+from stable_baselines3.common.vec_env import VecEnvWrapper
 from stable_baselines3.td3.td3 import TD3
 from torch.nn import functional as F
 
@@ -78,6 +90,8 @@ from sb3_pmc.maddpg.online_filter import check_options as check_online_filter
 from sb3_pmc.maddpg.policies import MADDPGPolicy, MlpPolicy, joint_features
 
 SelfMADDPG = TypeVar("SelfMADDPG", bound="MADDPG")
+#: what ``privileged_critic`` gives the critics: the evader's (x, y, vx, vy), scaled
+PRIVILEGED_DIM = 4
 
 
 class MADDPG(TD3):
@@ -124,6 +138,10 @@ class MADDPG(TD3):
         ``predict(observation, state, episode_start, deterministic)`` on the VecEnv's
         ``(n_copies * n_agents, obs)`` rows. Not saved with the model: set
         ``model.warmup_team`` again after ``load`` to warm up with it once more.
+    :param privileged_critic: the critics (not the actors) also read the evader's true
+        position and velocity from the env's infos, stored in the buffer (see the module
+        docstring); needs an env with ``layout`` (map size, evader top speed) and those infos
+        to train. ``False``: the paper's observation-only critics.
     :param n_agents: agents per env copy; read from the env's ``n_agents`` when ``None``.
 
     The model's ``env_kwargs`` attribute is set from the env (see the module docstring).
@@ -160,6 +178,7 @@ class MADDPG(TD3):
         action_rule: str | None = None,
         warmup: str | None = None,
         warmup_team: Any | None = None,
+        privileged_critic: bool = False,
         n_agents: int | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -233,6 +252,13 @@ class MADDPG(TD3):
         #: the team a team ``warmup`` acts with (not saved: see ``warmup_team``)
         self.warmup_team = warmup_team
         self._warmup_starts: np.ndarray | None = None
+        if not isinstance(privileged_critic, bool):
+            raise ValueError(f"privileged_critic must be true or false, got {privileged_critic!r}")
+        self.privileged_critic = privileged_critic
+        #: the privileged state of each copy at its last observation (``(n_copies, 4)``)
+        self._last_privileged: np.ndarray | None = None
+        #: (map size, map size, evader top speed x 2) of the env learn() runs on
+        self._privileged_scale: tuple[float, ...] | None = None
         self.n_agents = n_agents
         #: the kwargs of the env the model was built on (JSON values; ``None``: unknown)
         self.env_kwargs: dict[str, Any] | None = env_kwargs_of(self.env)
@@ -330,8 +356,14 @@ class MADDPG(TD3):
             self.replay_buffer_kwargs = {**self.replay_buffer_kwargs, "n_agents": self.n_agents}
             if self.online_filter is not None:
                 self.replay_buffer_kwargs["store_evader_position"] = True
+            if self.privileged_critic:
+                self.replay_buffer_kwargs["privileged_dim"] = PRIVILEGED_DIM
         elif self.online_filter is not None:
             raise ValueError("online_filter needs the JointReplayBuffer (it keeps the true evader positions)")
+        elif self.privileged_critic:
+            raise ValueError("privileged_critic needs the JointReplayBuffer (it keeps the privileged states)")
+        if self.privileged_critic:
+            self.policy_kwargs["privileged_dim"] = PRIVILEGED_DIM
         super()._setup_model()
         if self.online_filter is not None:
             # one filter for every extractor copy (a random start differs between them)
@@ -402,13 +434,13 @@ class MADDPG(TD3):
             features = next_features = actor_features = next_actor_features = None
             if cache:
                 with th.no_grad():
-                    actor_features, features = self.critic.joint_features(data.observations)
+                    actor_features, features = self.critic.joint_features(data.observations, data.privileged)
                     next_actor_features, next_features = self.critic_target.joint_features(
-                        data.next_observations
+                        data.next_observations, data.next_privileged
                     )
             target_q = self.critic_targets(data, next_features, next_actor_features)
             if features is None:
-                current_q = self.critic(data.observations, data.actions)
+                current_q = self.critic(data.observations, data.actions, data.privileged)
             else:
                 current_q = tuple(
                     self.critic.q_from_features(features, data.actions, k)
@@ -479,7 +511,7 @@ class MADDPG(TD3):
         """
         next_obs = data.next_observations
         if next_features is None or next_actor_features is None:
-            next_features = self.critic_target.features(next_obs)
+            next_features = self.critic_target.features(next_obs, getattr(data, "next_privileged", None))
             next_actions = self.actor_target.forward_joint(next_obs)
         else:
             next_actions = self.actor_target.actions_from_features(next_actor_features)
@@ -516,7 +548,7 @@ class MADDPG(TD3):
         if features is None or actor_features is None:
             actor_features = joint_features(self.actor.features_extractor, obs)
             with th.no_grad():
-                features = self.critic.features(obs)
+                features = self.critic.features(obs, getattr(data, "privileged", None))
         outputs = self.actor.outputs_from_features(actor_features)  # (B, A, d)
         fresh = executed_actions_torch(self.actor.with_prior(outputs, actor_features), self.action_rule)
         # variant i (first axis) replaces slot i only: (A, B, A, d)
@@ -582,7 +614,64 @@ class MADDPG(TD3):
         if self.env is not None:
             # a warm-up team's episodes start with the env's (SB3's off-policy loop keeps no mask)
             self._warmup_starts = np.full(self.env.num_envs, resets, dtype=bool)
+        if self.privileged_critic:
+            self._setup_privileged(resets)
         return out
+
+    def _setup_privileged(self, reset: bool) -> None:
+        """The scale of the privileged state (the env's layout) and, after a reset, its value
+        at the reset's observations.
+
+        :raises ValueError: an env without ``layout``, or one reset without the infos.
+        """
+        self._set_privileged_scale()
+        if reset or self._last_privileged is None:
+            self._last_privileged = self.privileged_state(self._reset_infos())
+
+    def _set_privileged_scale(self) -> None:
+        layout = self._env_attr("layout")
+        if layout is None:
+            raise ValueError(
+                "privileged_critic needs the env's observation layout (map size, evader top speed) "
+                "to scale the evader's true state; this env has none"
+            )
+        ms, vs = float(layout.map_size), float(layout.velocity_scale)
+        self._privileged_scale = (ms, ms, vs, vs)
+
+    def _reset_infos(self) -> list[dict[str, Any]]:
+        # SB3's VecEnvWrappers (VecNormalize...) keep reset_infos of their own, never filled
+        env = self.env
+        while isinstance(env, VecEnvWrapper):
+            if any("evader_position" in i for i in getattr(env, "reset_infos", [])):
+                return list(env.reset_infos)
+            env = env.venv
+        return list(self.env.reset_infos)  # without the state: privileged_state says so
+
+    def privileged_state(self, infos: list[dict[str, Any]]) -> np.ndarray:
+        """``(n_copies, 4)`` float32: each copy's evader ``(x, y, vx, vy)`` from one info dict
+        per VecEnv row (the copy's first row), scaled as the observation scales positions
+        and velocities (``privileged_critic``; never an actor's input).
+
+        :raises ValueError: the infos do not carry ``evader_position`` and ``evader_velocity``.
+        """
+        if self._privileged_scale is None:
+            self._set_privileged_scale()
+        try:
+            state = np.array(
+                [[*info["evader_position"], *info["evader_velocity"]] for info in infos[:: self.n_agents]],
+                dtype=np.float64,
+            )
+        except (KeyError, TypeError):
+            raise ValueError(
+                "privileged_critic needs the env's infos to carry 'evader_position' and 'evader_velocity' "
+                "(the Fugitive Escape env's do) while it trains"
+            ) from None
+        if state.shape != (self.n_copies, PRIVILEGED_DIM):
+            raise ValueError(
+                f"privileged_critic: expected {self.n_copies} copies' evader (x, y) and (vx, vy) in the "
+                f"infos, got shape {state.shape}"
+            )
+        return (state / np.asarray(self._privileged_scale)).astype(np.float32)
 
     def _sample_action(
         self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
@@ -615,7 +704,15 @@ class MADDPG(TD3):
         return action, executed_actions(buffer_action, self.action_rule)
 
     def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos) -> None:
+        if self.privileged_critic:  # a done row's infos are its final step's (the terminal obs)
+            next_privileged = self.privileged_state(infos)
+            replay_buffer.stage_privileged(self._last_privileged, next_privileged)
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+        if self.privileged_critic:  # a copy that ended starts from its reset's observation
+            restarted = np.asarray(dones, dtype=bool)[:: self.n_agents]
+            if restarted.any():
+                next_privileged[restarted] = self.privileged_state(self._reset_infos())[restarted]
+            self._last_privileged = next_privileged
         self._warmup_starts = np.asarray(dones, dtype=bool).copy()
 
     def learn(

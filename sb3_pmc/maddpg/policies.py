@@ -6,7 +6,10 @@
   batch, on rows in any order, and on one agent's observation alone.
 - :class:`CentralCritic`: per agent ``i`` a Q-network ``Q_i(o_1..o_N, a_1..a_N)`` on the
   features of every agent's observation and every agent's action of the same env copy and
-  step; ``n_critics = 2`` gives twin critics (MATD3).
+  step; ``n_critics = 2`` gives twin critics (MATD3). With ``privileged_dim = P`` each
+  critic also reads a ``(P,)`` privileged state of the copy (MADDPG's ``privileged_critic``:
+  the evader's true position and velocity, at training time only), appended to the
+  observations' part of its input; the actors never read it.
 
 Networks follow the authors' code: actor MLP with tanh output, critic MLP, output layers
 initialised in U(-3e-3, 3e-3). Both take SB3 features extractors (``features_extractor_class``
@@ -320,6 +323,9 @@ class CentralCritic(BaseModel):
         (the paper's); ``"shared"``: the first layer one trunk on the observations for every
         agent, the joint action and a head per agent after it (:class:`SharedTrunkQ`, a
         departure that makes an update cheaper).
+    :param privileged_dim: width of a privileged state appended to the observations' part
+        of the input (after the concat or compact features, so also into the shared trunk);
+        every call then needs it (``privileged``). 0: none, the paper's critics.
     :raises ValueError: ``"compact"`` with an extractor that has no ``critic_input``; a
         ``critic_trunk`` with ``share_parameters``.
     """
@@ -339,6 +345,7 @@ class CentralCritic(BaseModel):
         share_features_extractor: bool = False,
         critic_input: str = "concat",
         critic_trunk: str | None = None,
+        privileged_dim: int = 0,
     ):
         super().__init__(
             observation_space,
@@ -346,6 +353,9 @@ class CentralCritic(BaseModel):
             features_extractor=features_extractor,
             normalize_images=normalize_images,
         )
+        if isinstance(privileged_dim, bool) or not isinstance(privileged_dim, int) or privileged_dim < 0:
+            raise ValueError(f"privileged_dim must be an int >= 0, got {privileged_dim!r}")
+        self.privileged_dim = privileged_dim
         if critic_trunk not in CRITIC_TRUNKS:
             raise ValueError(f"critic_trunk must be None or 'shared', got {critic_trunk!r}")
         if critic_trunk is not None and share_parameters:
@@ -368,7 +378,7 @@ class CentralCritic(BaseModel):
             features_extractor.critic_input_dim(n_agents)
             if critic_input == "compact"
             else n_agents * features_dim
-        )
+        ) + privileged_dim
         in_dim = obs_dim + n_agents * self.action_dim + (n_agents if share_parameters else 0)
         groups = 1 if share_parameters else n_agents
         if critic_trunk == "shared":
@@ -382,23 +392,49 @@ class CentralCritic(BaseModel):
             )
         self.register_buffer("_agent_onehot", th.eye(n_agents), persistent=False)
 
-    def features(self, obs: th.Tensor) -> th.Tensor:
+    def features(self, obs: th.Tensor, privileged: th.Tensor | None = None) -> th.Tensor:
         """``(B, C)`` critic input of joint ``obs (B, A, D)``: every agent's features side by
-        side (``C = A * F``) or the compact input (``critic_input="compact"``)."""
+        side (``C = A * F``) or the compact input (``critic_input="compact"``), then the
+        ``privileged (B, P)`` state when the critic has one (:meth:`with_privileged`)."""
         if self.critic_input == "compact":
             with th.set_grad_enabled(not self.share_features_extractor):
-                return self.features_extractor.critic_input(obs)
-        return self.joint_features(obs)[1]
+                x = self.features_extractor.critic_input(obs)
+            return self.with_privileged(x, privileged)
+        return self.joint_features(obs, privileged)[1]
 
-    def joint_features(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """``(every agent's features (B, A, F), critic input (B, C))`` of joint ``obs (B, A, D)``;
-        with a shared extractor the first are also the actors' features, so one call serves
-        the critic and the actor update."""
+    def joint_features(
+        self, obs: th.Tensor, privileged: th.Tensor | None = None
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """``(every agent's features (B, A, F), critic input (B, C))`` of joint ``obs (B, A, D)``
+        (and ``privileged``, as :meth:`features`); with a shared extractor the first are also
+        the actors' features, so one call serves the critic and the actor update."""
         with th.set_grad_enabled(not self.share_features_extractor):
             f = joint_features(self.features_extractor, obs)
-            if self.critic_input == "compact":
-                return f, self.features_extractor.critic_input(obs)
-        return f, f.reshape(f.shape[0], -1)
+            x = self.features_extractor.critic_input(obs) if self.critic_input == "compact" else None
+        if x is None:
+            x = f.reshape(f.shape[0], -1)
+        return f, self.with_privileged(x, privileged)
+
+    def with_privileged(self, features: th.Tensor, privileged: th.Tensor | None) -> th.Tensor:
+        """``features (B, C')`` with the privileged state ``(B, P)`` appended (``P`` =
+        ``privileged_dim``), or as they are for a critic without one.
+
+        :raises ValueError: a privileged critic given none (or of another width), or a plain
+            critic given one.
+        """
+        if not self.privileged_dim:
+            if privileged is not None:
+                raise ValueError(
+                    "this critic reads no privileged state (privileged_dim=0); pass privileged=None"
+                )
+            return features
+        if privileged is None or privileged.shape != (features.shape[0], self.privileged_dim):
+            got = None if privileged is None else tuple(privileged.shape)
+            raise ValueError(
+                f"this critic reads a privileged state (B, {self.privileged_dim}) with the observations "
+                f"(MADDPG's privileged_critic: the buffer's privileged / next_privileged), got {got}"
+            )
+        return th.cat([features, privileged.to(features.dtype)], dim=1)
 
     def q_from_features(self, features: th.Tensor, actions: th.Tensor, critic: int = 0) -> th.Tensor:
         """``(B, A)``: critic ``critic``'s Q of every agent for joint ``actions (B, A, d)``."""
@@ -428,14 +464,19 @@ class CentralCritic(BaseModel):
             return net(tagged.reshape(1, a * b, -1)).view(a, b).T
         return net(x).squeeze(-1).T
 
-    def forward(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
-        """Every critic's ``(B, A)`` Q-values of joint ``obs (B, A, D)``, ``actions (B, A, d)``."""
-        features = self.features(obs)
+    def forward(
+        self, obs: th.Tensor, actions: th.Tensor, privileged: th.Tensor | None = None
+    ) -> tuple[th.Tensor, ...]:
+        """Every critic's ``(B, A)`` Q-values of joint ``obs (B, A, D)``, ``actions (B, A, d)``
+        (and the ``privileged (B, P)`` state of a privileged critic)."""
+        features = self.features(obs, privileged)
         return tuple(self.q_from_features(features, actions, k) for k in range(self.n_critics))
 
-    def q1_forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+    def q1_forward(
+        self, obs: th.Tensor, actions: th.Tensor, privileged: th.Tensor | None = None
+    ) -> th.Tensor:
         """The first critic's ``(B, A)`` Q-values (used by the actor update)."""
-        return self.q_from_features(self.features(obs), actions, 0)
+        return self.q_from_features(self.features(obs, privileged), actions, 0)
 
 
 class MADDPGPolicy(TD3Policy):
@@ -467,6 +508,9 @@ class MADDPGPolicy(TD3Policy):
         ``"compact"`` (each shared field once; see :class:`CentralCritic`).
     :param critic_trunk: ``None`` (the paper's per-agent critics) or ``"shared"`` (one
         observation trunk, a head per agent; see :class:`SharedTrunkQ`).
+    :param privileged_dim: width of the privileged state the critics read besides the
+        observations (set by :class:`MADDPG` from ``privileged_critic``; 0: none). The
+        actors, ``predict`` and evaluation never read it.
     """
 
     def __init__(
@@ -489,12 +533,14 @@ class MADDPGPolicy(TD3Policy):
         identity: tuple[int, int] | None = None,
         critic_input: str = "concat",
         critic_trunk: str | None = None,
+        privileged_dim: int = 0,
     ):
         if critic_input not in CRITIC_INPUTS:
             raise ValueError(f"critic_input must be one of {', '.join(CRITIC_INPUTS)}, got {critic_input!r}")
         if critic_trunk not in CRITIC_TRUNKS:
             raise ValueError(f"critic_trunk must be None or 'shared', got {critic_trunk!r}")
         self.critic_input, self.critic_trunk = critic_input, critic_trunk
+        self.privileged_dim = privileged_dim
         if n_agents is None or (layout is None and identity is None):
             raise ValueError("MADDPGPolicy needs n_agents and identity (MADDPG sets them from the env)")
         self.n_agents, self.share_parameters = n_agents, share_parameters
@@ -529,6 +575,8 @@ class MADDPGPolicy(TD3Policy):
             critic_input=self.critic_input,
             critic_trunk=self.critic_trunk,
         )
+        if self.privileged_dim:  # only when on: a plain policy saves exactly what it did
+            data["privileged_dim"] = self.privileged_dim
         return data
 
     def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> MultiAgentActor:
@@ -544,6 +592,7 @@ class MADDPGPolicy(TD3Policy):
             share_parameters=self.share_parameters,
             critic_input=self.critic_input,
             critic_trunk=self.critic_trunk,
+            privileged_dim=self.privileged_dim,
             **kwargs,
         ).to(self.device)
 

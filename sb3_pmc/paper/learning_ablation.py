@@ -87,6 +87,8 @@ RULE_WARMUP = (f"warmup:highest-prob:{FILTER}",)
 BEHAVIOUR_CLONING = (*RULE_WARMUP, "bc_steps:3000", *BURN_IN)
 #: ... kept near the buffer's actions by TD3+BC's loss (Fujimoto & Gu 2021)
 BC_ANCHOR = ("bc_alpha:2.5",)
+#: the critics also read the evader's true position and velocity (training only; item 2)
+PRIVILEGED_CRITIC = ("privileged_critic:true",)
 #: name -> ``-params`` overrides of the PMC-Heu block (the first is the default)
 CONFIGS: dict[str, tuple[str, ...]] = {
     "default": (),
@@ -146,6 +148,8 @@ CONFIGS: dict[str, tuple[str, ...]] = {
     # then MADDPG with TD3+BC's anchor, or without it
     "lead_bc_anchor": LAST_DETECTION + OFFSETS_50 + REWARD_NORM + BEHAVIOUR_CLONING + BC_ANCHOR,
     "lead_bc": LAST_DETECTION + OFFSETS_50 + REWARD_NORM + BEHAVIOUR_CLONING,
+    # the best configuration without a prior, its critics told the evader's true state (CTDE)
+    "lead_reward_norm_privileged": LAST_DETECTION + OFFSETS_50 + REWARD_NORM + PRIVILEGED_CRITIC,
 }
 DEFAULT_SEEDS = (11, 12, 13)
 #: the residual actors' configs get a figure of their own (with "lead", what they build on)

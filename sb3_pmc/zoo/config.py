@@ -503,6 +503,12 @@ HYPERPARAMS: dict[str, Param] = {
         "of options ({} for the defaults: learning_rate, batch_size, gradient_steps, "
         "weight_decay, max_grad_norm) or null (frozen)",
     ),
+    "privileged_critic": Param(
+        boolean,
+        False,
+        "the critics (never the actors) also read the evader's true position and velocity from "
+        "the env's infos at training time",
+    ),
 }
 #: the noise keys that only ``noise_type: ou-discrete`` takes
 OU_DISCRETE_KEYS = ("noise_theta", "noise_sigma")
@@ -824,6 +830,8 @@ def resolve(
     if hp.get("online_filter") is not None:
         kwargs["online_filter"] = dict(hp["online_filter"])
         plain["online_filter"] = dict(hp["online_filter"])
+    if hp.get("privileged_critic"):  # only when on: a block without it builds the model it did
+        kwargs["privileged_critic"] = plain["privileged_critic"] = True
 
     return ResolvedConfig(
         n_envs=hp.get("n_envs", 1),
