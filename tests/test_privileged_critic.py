@@ -202,15 +202,25 @@ def test_a_saved_model_round_trips_and_evaluates_on_observations_alone(tmp_path,
     venv.close()
 
 
-def test_a_loaded_model_goes_on_learning_with_the_state():
+def test_a_loaded_model_goes_on_learning_with_the_state(tmp_path):
     model = _trained()
+    # loaded (the safe loader too) on a fresh env: learn() resets it, the state is the reset's
+    model.save(tmp_path / "m.zip")
+    for load in (MADDPG.load, lambda path, env: load_maddpg(path, env=env, verify=False)):
+        venv = make_parallel_vec_env(COPIES, TINY, seed=0)
+        loaded = load(tmp_path / "m.zip", env=venv)
+        loaded.learn(6 * COPIES * 4, reset_num_timesteps=False)
+        np.testing.assert_array_equal(
+            loaded.replay_buffer.privileged_states[0], _truth(venv.reset_infos, venv.layout)
+        )  # 4 steps, no episode end: the VecEnv's reset infos are still those of learn()'s reset
+        venv.close()
     pos = model.replay_buffer.pos
     model.learn(6 * COPIES * 8, reset_num_timesteps=False)
     buf = model.replay_buffer
     assert buf.pos == pos + 8
     # no reset in between: the first new transition starts where the last stored one ended
     # (or at the next episode's start; the velocity is 0 there)
-    continued = np.isclose(buf.privileged_states[pos], buf.next_privileged_states[pos - 1]).all(axis=1)
+    continued = (buf.privileged_states[pos] == buf.next_privileged_states[pos - 1]).all(axis=1)
     restarted = buf.dones[pos - 1, ::6].astype(bool)
     assert (continued | restarted).all() and continued.any()
 
@@ -265,3 +275,42 @@ def test_the_yaml_key_reaches_the_model_and_the_ablation_changes_one_thing(tmp_p
     assert la.CONFIGS["lead_reward_norm_privileged"] == la.CONFIGS["lead_reward_norm"] + (
         "privileged_critic:true",
     )
+
+
+@pytest.mark.parametrize("source", ["episodes", "buffer"])
+def test_the_critic_diagnostics_give_a_privileged_critic_its_states(tmp_path, source):
+    from sb3_pmc.common import diagnostics as dg
+    from sb3_pmc.common.extractors import FilterFeaturesExtractor, filter_features_kwargs
+    from sb3_pmc.filters import PMCFilter
+
+    n_states = 12  # states: one episode of TINY has 13
+    venv = make_parallel_vec_env(COPIES, TINY, seed=0)
+    th.manual_seed(0)
+    PMCFilter(venv.layout, hidden=4).save(tmp_path / "pmc.pt")
+    fe = filter_features_kwargs(tmp_path / "pmc.pt", layout=venv.layout)
+    model = _model(
+        venv,
+        privileged_critic=True,
+        learning_starts=10**6,
+        policy_kwargs={
+            "net_arch": [8],
+            "features_extractor_class": FilterFeaturesExtractor,
+            "features_extractor_kwargs": fe,
+        },
+    )
+    model.learn(STEPS * 6 * COPIES)
+    out = dg.critic_action_alignment(model, n_states, seed=0, env_kwargs=TINY, source=source, n_episodes=1)
+    assert out["n_states"] == n_states and out["n_cosines"] > 0 and np.isfinite(out["q_actor_minus_top_mean"])
+    # the states and their privileged states: the buffer's at the same draws, or the episodes'
+    if source == "buffer":
+        states, privileged = dg._replay_states(model, n_states, np.random.default_rng(0))
+        rng = np.random.default_rng(0)
+        steps, copies = rng.integers(0, STEPS, size=n_states), rng.integers(0, COPIES, size=n_states)
+        np.testing.assert_array_equal(privileged, model.replay_buffer.privileged_states[steps, copies])
+    else:
+        states, privileged = dg._episode_states(model, n_states, 1, 0, TINY, np.random.default_rng(0), True)
+    assert privileged.shape == (n_states, 4) and states.shape[:2] == (n_states, 6)
+    own = th.zeros(n_states, 6, 2)
+    q = dg.own_action_q(model.policy, states, own, privileged)
+    assert (q != dg.own_action_q(model.policy, states, own, privileged + 0.5)).all()
+    venv.close()

@@ -61,6 +61,7 @@ from fugitive_escape.observation import (
 from fugitive_escape.terrain import get_terrain
 from fugitive_escape.world import helicopters_grounded
 from sb3_pmc.common.evaluation import evaluate_policy_episodes
+from sb3_pmc.common.privileged import evader_states
 from sb3_pmc.teams.steering import Steering, steer
 
 #: First seed of the diagnostic episodes: the training callback's validation seeds
@@ -827,8 +828,11 @@ def contact_profile(
 
 
 # -- the critics -------------------------------------------------------------------------
-def _replay_states(model: Any, n_states: int, rng: np.random.Generator) -> np.ndarray | None:
-    """``(B, A, D)`` joint observations drawn from the model's replay buffer, or ``None``."""
+def _replay_states(
+    model: Any, n_states: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray | None] | None:
+    """``(B, A, D)`` joint observations drawn from the model's replay buffer and their
+    ``(B, P)`` privileged states (``None`` for a buffer without them), or ``None``."""
     buf = getattr(model, "replay_buffer", None)
     if buf is None or buf.size() == 0 or not hasattr(buf, "n_agents"):
         return None
@@ -836,7 +840,9 @@ def _replay_states(model: Any, n_states: int, rng: np.random.Generator) -> np.nd
     steps = rng.integers(0, buf.size(), size=n_states)
     copies = rng.integers(0, buf.n_envs // a, size=n_states)
     rows = copies[:, None] * a + np.arange(a)[None, :]
-    return np.asarray(buf.observations[steps[:, None], rows], dtype=np.float32)
+    kept = getattr(buf, "privileged_states", None)
+    privileged = None if kept is None else np.asarray(kept[steps, copies], dtype=np.float32)
+    return np.asarray(buf.observations[steps[:, None], rows], dtype=np.float32), privileged
 
 
 def _episode_states(
@@ -846,18 +852,25 @@ def _episode_states(
     seed: int,
     env_kwargs: dict[str, Any] | None,
     rng: np.random.Generator,
-) -> np.ndarray:
-    """``(B, A, D)`` joint observations drawn from the model's own episodes."""
-    a = _config(env_kwargs).n_searchers
+    privileged: bool = False,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(B, A, D)`` joint observations drawn from the model's own episodes, and with
+    ``privileged`` their ``(B, 4)`` evader states from the infos (else ``None``)."""
+    config = _config(env_kwargs)
+    a = config.n_searchers
+    layout = ObservationLayout.for_config(config)
     seen: list[np.ndarray] = []
+    truth: list[np.ndarray] = []
 
     def collect(obs: np.ndarray, infos: list[dict]) -> None:
         seen.append(np.asarray(obs, dtype=np.float32).reshape(-1, a, obs.shape[-1]))
+        if privileged:
+            truth.append(evader_states(infos, a, layout.map_size, layout.velocity_scale))
 
     evaluate_policy_episodes(model, n_episodes, seed, env_kwargs, progress=False, on_step=collect)
     states = np.concatenate(seen)
-    pick = rng.choice(len(states), size=min(n_states, len(states)), replace=False)
-    return states[np.sort(pick)]
+    pick = np.sort(rng.choice(len(states), size=min(n_states, len(states)), replace=False))
+    return states[pick], np.concatenate(truth)[pick] if privileged else None
 
 
 def _joint_variants(own: th.Tensor, others: th.Tensor) -> th.Tensor:
@@ -867,19 +880,29 @@ def _joint_variants(own: th.Tensor, others: th.Tensor) -> th.Tensor:
     return eye * own.unsqueeze(0) + (1 - eye) * others.unsqueeze(0)
 
 
-def own_action_gradients(policy: Any, states: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _privileged_tensor(privileged: np.ndarray | None, device: Any) -> th.Tensor | None:
+    return (
+        None if privileged is None else th.as_tensor(np.asarray(privileged, dtype=np.float32), device=device)
+    )
+
+
+def own_action_gradients(
+    policy: Any, states: np.ndarray, privileged: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each agent's action, its critic's gradient in that action, and its Q, every agent
     acting as its actor does.
 
     :param policy: a :class:`sb3_pmc.maddpg.policies.MADDPGPolicy`.
     :param states: ``(B, A, D)`` joint observations (slot ``k`` = agent ``k``).
+    :param privileged: ``(B, P)`` their privileged states, for a critic that reads them
+        (``privileged_critic``; the actors never do).
     :return: ``(actions (B, A, d), dQ_i/da_i (B, A, d), Q_i (B, A))`` of the first critic
         (the one the actors are trained on), numpy.
     """
     policy.set_training_mode(False)
     obs = th.as_tensor(np.asarray(states, dtype=np.float32), device=policy.device)
     with th.no_grad():
-        features = policy.critic.features(obs)
+        features = policy.critic.features(obs, _privileged_tensor(privileged, policy.device))
         actions = policy.actor.forward_joint(obs)  # (B, A, d)
     with th.enable_grad():  # also when called under no_grad (e.g. from a callback)
         own = actions.clone().requires_grad_(True)
@@ -889,18 +912,21 @@ def own_action_gradients(policy: Any, states: np.ndarray) -> tuple[np.ndarray, n
     return actions.cpu().numpy(), grad.cpu().numpy(), q.detach().cpu().numpy()
 
 
-def own_action_q(policy: Any, states: np.ndarray, own_actions: th.Tensor) -> np.ndarray:
+def own_action_q(
+    policy: Any, states: np.ndarray, own_actions: th.Tensor, privileged: np.ndarray | None = None
+) -> np.ndarray:
     """``(B, A)``: ``Q_i`` with agent ``i`` playing ``own_actions[:, i]`` and every other
     agent its actor's action (first critic).
 
     :param policy: a :class:`sb3_pmc.maddpg.policies.MADDPGPolicy`.
     :param states: ``(B, A, D)`` joint observations.
     :param own_actions: ``(B, A, d)`` the actions tried, one per agent.
+    :param privileged: as :func:`own_action_gradients`'s.
     """
     policy.set_training_mode(False)
     obs = th.as_tensor(np.asarray(states, dtype=np.float32), device=policy.device)
     with th.no_grad():
-        features = policy.critic.features(obs)
+        features = policy.critic.features(obs, _privileged_tensor(privileged, policy.device))
         actions = policy.actor.forward_joint(obs)
         own = th.as_tensor(own_actions, dtype=actions.dtype, device=actions.device)
         return policy.critic.q_own(features, _joint_variants(own, actions), 0).cpu().numpy()
@@ -950,13 +976,19 @@ def critic_action_alignment(
     config = _config(env_kwargs)
     layout = ObservationLayout.for_config(config)
     rng = np.random.default_rng(seed)
-    states = None if source == "episodes" else _replay_states(model, n_states, rng)
-    if states is None:
+    # a privileged critic (privileged_critic) reads each state's true evader state as well
+    reads_truth = bool(getattr(model.policy.critic, "privileged_dim", 0))
+    drawn = None if source == "episodes" else _replay_states(model, n_states, rng)
+    if drawn is None:
         if source == "buffer":
             raise ValueError("the model has no replay buffer with data")
-        states, used = _episode_states(model, n_states, n_episodes, seed, env_kwargs, rng), "episodes"
+        drawn, used = (
+            _episode_states(model, n_states, n_episodes, seed, env_kwargs, rng, reads_truth),
+            "episodes",
+        )
     else:
         used = "replay_buffer"
+    states, privileged = drawn
     b, a, d = states.shape
     p = config.n_search_parties
     policy = model.policy
@@ -966,8 +998,8 @@ def critic_action_alignment(
     _, mean = top_gaussian(filt, flat)
     position = layout.get(flat.astype(np.float64), "own_position") * layout.map_size
     direction = (mean - position).reshape(b, a, 2)
-    actions, grad, q_actor = own_action_gradients(policy, states)
-    q_top = own_action_q(policy, states, th.as_tensor(top, device=device))
+    actions, grad, q_actor = own_action_gradients(policy, states, privileged)
+    q_top = own_action_q(policy, states, th.as_tensor(top, device=device), privileged)
     g = grad[:, :p].astype(np.float64)
     act = actions[:, :p].astype(np.float64)
     dirs = direction[:, :p]

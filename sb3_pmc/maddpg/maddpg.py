@@ -42,7 +42,7 @@ centralised training, decentralised execution as MADDPG intends it. The buffer k
 transition and env copy, the evader's true position and velocity at the obs and at the next
 obs (from the env's infos, ``evader_position`` / ``evader_velocity``; after an auto-reset the
 reset's infos), scaled as the observation scales them (position / map size, velocity / the
-evader's top speed: ``(x, y, vx, vy)``, :data:`PRIVILEGED_DIM`). The critics and target
+evader's top speed: ``(x, y, vx, vy)``, :mod:`sb3_pmc.common.privileged`). The critics and target
 critics read it after the observations' features (every ``critic_input`` and
 ``critic_trunk``); the critic step, the TD target and the actor update's Q all take it from
 the batch. The actors never see it: ``predict`` and every evaluation run on observations
@@ -84,14 +84,13 @@ from torch.nn import functional as F
 from sb3_pmc.common.actions import check_action_rule, executed_actions, executed_actions_torch
 from sb3_pmc.common.env_match import check_env_kwargs, env_kwargs_of, trained_env_kwargs
 from sb3_pmc.common.model_card import verify_shipped
+from sb3_pmc.common.privileged import PRIVILEGED_DIM, evader_states
 from sb3_pmc.maddpg.buffers import JointReplayBuffer
 from sb3_pmc.maddpg.online_filter import OnlineFilterLearner, filter_extractors
 from sb3_pmc.maddpg.online_filter import check_options as check_online_filter
 from sb3_pmc.maddpg.policies import MADDPGPolicy, MlpPolicy, joint_features
 
 SelfMADDPG = TypeVar("SelfMADDPG", bound="MADDPG")
-#: what ``privileged_critic`` gives the critics: the evader's (x, y, vx, vy), scaled
-PRIVILEGED_DIM = 4
 
 
 class MADDPG(TD3):
@@ -649,29 +648,21 @@ class MADDPG(TD3):
 
     def privileged_state(self, infos: list[dict[str, Any]]) -> np.ndarray:
         """``(n_copies, 4)`` float32: each copy's evader ``(x, y, vx, vy)`` from one info dict
-        per VecEnv row (the copy's first row), scaled as the observation scales positions
-        and velocities (``privileged_critic``; never an actor's input).
+        per VecEnv row, scaled as the observation scales positions and velocities
+        (:func:`sb3_pmc.common.privileged.evader_states`; ``privileged_critic``, never an
+        actor's input).
 
         :raises ValueError: the infos do not carry ``evader_position`` and ``evader_velocity``.
         """
         if self._privileged_scale is None:
             self._set_privileged_scale()
-        try:
-            state = np.array(
-                [[*info["evader_position"], *info["evader_velocity"]] for info in infos[:: self.n_agents]],
-                dtype=np.float64,
-            )
-        except (KeyError, TypeError):
+        map_size, _, velocity_scale, _ = self._privileged_scale
+        state = evader_states(infos, self.n_agents, map_size, velocity_scale)
+        if state.shape[0] != self.n_copies:
             raise ValueError(
-                "privileged_critic needs the env's infos to carry 'evader_position' and 'evader_velocity' "
-                "(the Fugitive Escape env's do) while it trains"
-            ) from None
-        if state.shape != (self.n_copies, PRIVILEGED_DIM):
-            raise ValueError(
-                f"privileged_critic: expected {self.n_copies} copies' evader (x, y) and (vx, vy) in the "
-                f"infos, got shape {state.shape}"
+                f"privileged_critic: {len(infos)} infos, not one per row of {self.n_copies} copies"
             )
-        return (state / np.asarray(self._privileged_scale)).astype(np.float32)
+        return state
 
     def _sample_action(
         self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
