@@ -21,6 +21,7 @@ from sb3_pmc.common.extractors import DetectionsFeaturesExtractor
 from sb3_pmc.common.safe_load import load_maddpg
 from sb3_pmc.common.vec_env import make_parallel_vec_env
 from sb3_pmc.maddpg import MADDPG
+from sb3_pmc.maddpg.policies import CentralCritic
 from sb3_pmc.paper import learning_ablation as la
 from sb3_pmc.train import main as train_main
 from sb3_pmc.zoo.config import resolve, validate_hyperparams
@@ -135,6 +136,20 @@ def test_the_critics_read_the_privileged_state_and_it_changes_q(critic_input, cr
     with pytest.raises(ValueError, match="reads no privileged state"):
         plain.critic(data.observations, data.actions, data.privileged)
     venv.close()
+
+
+def test_the_update_without_the_feature_cache_reads_it_too(monkeypatch):
+    """Extractors not shared (or trainable) take train()'s other path: the critic's forward."""
+    seen = []
+    features = CentralCritic.features
+
+    def recording(self, obs, privileged=None):
+        seen.append(privileged is not None)
+        return features(self, obs, privileged)
+
+    monkeypatch.setattr(CentralCritic, "features", recording)
+    model = _trained(policy_kwargs={"net_arch": [16], "share_features_extractor": False})
+    assert model._n_updates > 0 and len(seen) >= 3 * model._n_updates and all(seen)
 
 
 def test_the_actors_never_read_it_but_their_update_takes_q_with_the_batchs_state(tmp_path):
