@@ -212,6 +212,61 @@ def test_lead_options_append_the_last_detection_and_scale_offsets_to_cells(
     np.testing.assert_array_equal(plain[:, base + k5 : base + k5 + 5].numpy(), record)
 
 
+def _radial(v: np.ndarray, unit_cells: float, map_size: float) -> np.ndarray:
+    """``v / |v| * tanh(|v|)`` of offsets ``v`` (map units) in units of ``unit_cells``."""
+    x = v * map_size / unit_cells
+    r = np.linalg.norm(x, axis=-1, keepdims=True)
+    return x * np.where(r > 1e-6, np.tanh(r) / np.maximum(r, 1e-6), 1.0)
+
+
+def test_radial_squash_keeps_the_offsets_direction_at_any_distance(
+    single_env, layout, checkpoint, observations
+):
+    space = single_env.observation_space
+    opts = {"append_last_detection": True, "offset_unit": 50}
+    component = FilterFeaturesExtractor(
+        space, **observation_variant_kwargs("filter", layout, checkpoint, **opts)
+    )
+    kwargs = observation_variant_kwargs("filter", layout, checkpoint, offset_squash="radial", **opts)
+    assert kwargs["offset_squash"] == "radial"
+    radial = FilterFeaturesExtractor(space, **kwargs)
+    assert radial.features_dim == component.features_dim
+    n, base, k5 = len(observations), layout.base_size, 5 * 8
+    got, per = radial(observations), component(observations)
+    torch.testing.assert_close(got[:, :base], per[:, :base], rtol=0, atol=0)
+    ours, ref = got[:, base : base + k5].reshape(n, 8, 5), per[:, base : base + k5].reshape(n, 8, 5)
+    np.testing.assert_array_equal(ours[:, :, 0].numpy(), ref[:, :, 0].numpy())  # weights
+    np.testing.assert_array_equal(ours[:, :, 3:].numpy(), ref[:, :, 3:].numpy())  # sigmas per component
+    # the means' offsets: direction kept, length tanh-squashed (a reference from the filter itself)
+    mixture = radial._sorted_mixture(observations)
+    own = observations[:, layout["own_position"]].numpy()
+    offsets = mixture[1].numpy() - own[:, None]
+    np.testing.assert_allclose(
+        ours[:, :, 1:3].numpy(), _radial(offsets, 50, layout.map_size), rtol=1e-5, atol=1e-7
+    )
+    far = np.linalg.norm(offsets * layout.map_size / 50, axis=-1) > 3
+    assert far.any()
+    unit = offsets[far] / np.linalg.norm(offsets[far], axis=-1, keepdims=True)
+    np.testing.assert_allclose(ours[:, :, 1:3].numpy()[far], unit, atol=1e-2)  # far: the unit direction
+    # the record's position relative to the searcher: the same squash
+    record = observations[:, layout["last_detection"]].numpy()
+    np.testing.assert_allclose(
+        got[:, base + k5 + 1 : base + k5 + 3].numpy(),
+        _radial(record[:, 1:3] - own, 50, layout.map_size),
+        rtol=1e-5,
+        atol=1e-7,
+    )
+    # per component the same far offsets mostly read as diagonals (what the option fixes)
+    assert np.abs(np.abs(ref[:, :, 1:3].numpy()[far]) - 1).max(axis=-1).mean() < 0.2
+    with pytest.raises(ValueError, match="offset_squash 'radial' needs offset_unit"):
+        observation_variant_kwargs("filter", layout, checkpoint, offset_squash="radial")
+    with pytest.raises(ValueError, match="offset_squash must be one of component, radial or None"):
+        observation_variant_kwargs("filter", layout, checkpoint, offset_unit=50, offset_squash="polar")
+    assert "offset_squash" not in observation_variant_kwargs(
+        "filter", layout, checkpoint, offset_unit=50, offset_squash="component"
+    )
+
+
 def test_lead_options_are_refused_outside_the_filter_variant_or_with_bad_values(
     single_env, layout, checkpoint
 ):

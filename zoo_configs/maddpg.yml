@@ -73,7 +73,9 @@
 #   field once), critic_trunk (null, or shared: heads on one observation trunk),
 #   features_extractor: {variant: base | detections | filter, class (an allowed extractor
 #   class, default the variant's), filter_checkpoint: PATH, and for filter only:
-#   append_last_detection: true|false, offset_unit: CELLS or null, prior_action:
+#   append_last_detection: true|false, offset_unit: CELLS or null, offset_squash:
+#   component (default: tanh of each component) | radial (tanh of the length, the
+#   direction kept; with offset_unit), prior_action:
 #   top_gaussian or null (residual actors), filter_init: checkpoint (default) | random
 #   (the checkpoint's architecture with random weights)}.
 # ou-discrete is the authors' OU noise: x += theta (0 - x) + sigma N(0, 1) per env step, x = 0

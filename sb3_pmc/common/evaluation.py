@@ -189,6 +189,8 @@ def model_label(model) -> str:
         tag += "+LastDet"
     if kwargs.get("offset_unit") is not None:
         tag += f"@{float(kwargs['offset_unit']):g}c"
+        if kwargs.get("offset_squash") == "radial":
+            tag += "r"  # "@50cr": offsets squashed by length, direction kept
     if kwargs.get("prior_action") == "top_gaussian":
         tag += "+Residual(Highest-Prob)"
     return f"{arch.upper()}{tag}+MADDPG"

@@ -25,7 +25,9 @@ see docs/design.md, "Observations that let the actor lead"):
   ``tanh(cells / U)`` instead of map units (where one cell is ``1 / map_size`` = 4e-4, so
   the last cells of an approach are invisible to a small network), and the appended
   record's ``(x, y)`` relative to the searcher, in the same units (0 while there is no
-  detection yet).
+  detection yet); with ``offset_squash="radial"`` an offset ``v`` becomes
+  ``v / |v| * tanh(|v| / U)`` instead (its direction kept at any distance: per component,
+  every offset beyond a few ``U`` reads as a diagonal; the sigmas stay per component).
 
 A third option, ``prior_action="top_gaussian"`` (with ``agent_speeds``, each agent's top
 speed in cells per step in identity order), appends the action of the scripted
@@ -87,6 +89,9 @@ LAST_DETECTION_FIELDS: tuple[str, ...] = ("last_detection", "time_since_detectio
 #: where the filter's weights come from: its checkpoint (or spec), or random (the
 #: architecture only: no warm-start data, for online fitting)
 FILTER_INITS: tuple[str, ...] = ("checkpoint", "random")
+#: how offsets in ``offset_unit`` are squashed: each component by tanh (the default), or
+#: the vector's length by tanh, its direction kept (``offset_squash``)
+OFFSET_SQUASHES = ("component", "radial")
 #: scripted actions an extractor can append for a residual actor (``prior_action``)
 PRIOR_ACTIONS: tuple[str, ...] = ("top_gaussian",)
 
@@ -129,6 +134,7 @@ def filter_features_kwargs(
     prior_action: str | None = None,
     agent_speeds: list[float] | None = None,
     filter_init: str = "checkpoint",
+    offset_squash: str | None = None,
 ) -> dict[str, Any]:
     """The ``features_extractor_kwargs`` for a filter checkpoint, loadable without the file.
 
@@ -149,12 +155,15 @@ def filter_features_kwargs(
     :param agent_speeds: with ``prior_action``: each agent's top speed, identity order.
     :param filter_init: ``"random"``: the checkpoint's architecture with random weights (see
         :class:`FilterFeaturesExtractor`).
+    :param offset_squash: with ``offset_unit``: see :class:`FilterFeaturesExtractor`.
     :raises FileNotFoundError: no such checkpoint.
     :raises FilterCheckpointError: corrupt file, or a layout other than ``layout``.
     :raises ValueError: an option outside the ``"filter"`` variant, or a bad ``offset_unit``.
     """
     _check_variant(variant)
-    options = _lead_options(variant, append_last_detection, offset_unit, prior_action, agent_speeds)
+    options = _lead_options(
+        variant, append_last_detection, offset_unit, prior_action, agent_speeds, offset_squash
+    )
     expected = None if layout is None else _as_layout(layout)
     if filter_init not in FILTER_INITS:
         raise ValueError(f"filter_init must be one of {', '.join(FILTER_INITS)}, got {filter_init!r}")
@@ -178,6 +187,7 @@ def _lead_options(
     offset_unit: float | None,
     prior_action: str | None = None,
     agent_speeds: list[float] | tuple[float, ...] | None = None,
+    offset_squash: str | None = None,
 ) -> dict[str, Any]:
     """The non-default lead options as extractor kwargs (none: the paper's extractor, whose
     kwargs and saved zips stay exactly as before)."""
@@ -192,6 +202,16 @@ def _lead_options(
         options["append_last_detection"] = True
     if offset_unit is not None:
         options["offset_unit"] = float(offset_unit)
+    if offset_squash not in (None, *OFFSET_SQUASHES):
+        raise ValueError(
+            f"offset_squash must be one of {', '.join(OFFSET_SQUASHES)} or None, got {offset_squash!r}"
+        )
+    if offset_squash not in (None, "component"):
+        if offset_unit is None:
+            raise ValueError(
+                f"offset_squash {offset_squash!r} needs offset_unit (it squashes offsets in those units)"
+            )
+        options["offset_squash"] = offset_squash
     if prior_action is not None:
         if prior_action not in PRIOR_ACTIONS:
             raise ValueError(
@@ -222,6 +242,7 @@ def observation_variant_kwargs(
     prior_action: str | None = None,
     agent_speeds: list[float] | None = None,
     filter_init: str = "checkpoint",
+    offset_squash: str | None = None,
 ) -> dict[str, Any]:
     """``features_extractor_kwargs`` for any variant (what training configs call).
 
@@ -233,6 +254,7 @@ def observation_variant_kwargs(
     :param prior_action: ``"filter"`` only, see :class:`FilterFeaturesExtractor`.
     :param agent_speeds: with ``prior_action``: each agent's top speed, identity order.
     :param filter_init: ``"filter"`` only, see :class:`FilterFeaturesExtractor`.
+    :param offset_squash: ``"filter"`` only, see :class:`FilterFeaturesExtractor`.
     :raises ValueError: an unknown variant, ``"filter"`` without a checkpoint, or an option
         of another variant.
     """
@@ -249,8 +271,9 @@ def observation_variant_kwargs(
             prior_action=prior_action,
             agent_speeds=agent_speeds,
             filter_init=filter_init,
+            offset_squash=offset_squash,
         )
-    _lead_options(variant, append_last_detection, offset_unit, prior_action, agent_speeds)
+    _lead_options(variant, append_last_detection, offset_unit, prior_action, agent_speeds, offset_squash)
     if filter_init != "checkpoint":
         raise ValueError(f"filter_init is an option of the 'filter' variant, not {variant!r}")
     return {"variant": variant, "layout": _as_layout(layout).to_dict()}
@@ -338,6 +361,7 @@ class ObservationFeaturesExtractor(BaseFeaturesExtractor):
     # would hide the submodule nn.Module keeps elsewhere)
     append_last_detection: bool = False
     offset_unit: float | None = None
+    offset_squash: str | None = None
     prior_action: str | None = None
     agent_speeds: list[float] | None = None
     _offset_scale: float | None = None
@@ -506,6 +530,9 @@ class FilterFeaturesExtractor(ObservationFeaturesExtractor):
     :param offset_unit: give the Gaussians' offsets and sigmas (and the appended record's
         position, relative to the searcher) as ``tanh(cells / offset_unit)`` instead of map
         units (a departure; ``None``: map units).
+    :param offset_squash: with ``offset_unit``: ``"component"`` (``None``, the default) as
+        above, or ``"radial"``: an offset ``v`` (cells) becomes ``v / |v| * tanh(|v| /
+        offset_unit)``, its direction kept at any distance (the sigmas stay per component).
     :param prior_action: ``"top_gaussian"`` appends the PMC(Heu)+Highest-Prob rule's action
         for the row's searcher (2 numbers, last), which makes
         :class:`~sb3_pmc.maddpg.policies.MultiAgentActor` residual (a departure).
@@ -532,7 +559,13 @@ class FilterFeaturesExtractor(ObservationFeaturesExtractor):
             if a["variant"] not in (None, "filter"):
                 # the kwargs of a model saved before each variant had its class
                 _check_variant(a["variant"])
-                lead = ("append_last_detection", "offset_unit", "prior_action", "agent_speeds")
+                lead = (
+                    "append_last_detection",
+                    "offset_unit",
+                    "prior_action",
+                    "agent_speeds",
+                    "offset_squash",
+                )
                 _lead_options(a["variant"], *(a[k] for k in lead))
                 plain = ("observation_space", "layout", "variant", "filter_checkpoint", "filter_spec")
                 return EXTRACTORS[a["variant"]](**{k: a[k] for k in plain})
@@ -550,11 +583,14 @@ class FilterFeaturesExtractor(ObservationFeaturesExtractor):
         prior_action: str | None = None,
         agent_speeds: list[float] | None = None,
         filter_init: str = "checkpoint",
+        offset_squash: str | None = None,
     ) -> None:
         self._check_own_variant(variant)
         if filter_init not in FILTER_INITS:
             raise ValueError(f"filter_init must be one of {', '.join(FILTER_INITS)}, got {filter_init!r}")
-        _lead_options(self.variant, append_last_detection, offset_unit, prior_action, agent_speeds)
+        _lead_options(
+            self.variant, append_last_detection, offset_unit, prior_action, agent_speeds, offset_squash
+        )
         if filter_checkpoint is not None:
             filter_checkpoint = os.fspath(filter_checkpoint)
         lay, loaded = _resolve_layout(
@@ -579,6 +615,7 @@ class FilterFeaturesExtractor(ObservationFeaturesExtractor):
         self.offset_unit = None if offset_unit is None else float(offset_unit)
         # map units -> offset units (tanh argument)
         self._offset_scale = None if offset_unit is None else lay.map_size / float(offset_unit)
+        self.offset_squash = None if offset_squash in (None, "component") else offset_squash
         self.prior_action = prior_action
         self.agent_speeds = None if agent_speeds is None else [float(v) for v in agent_speeds]
         # not in the state dict: rebuilt from the kwargs, so older zips load unchanged
@@ -737,11 +774,25 @@ class FilterFeaturesExtractor(ObservationFeaturesExtractor):
         if self.append_last_detection:
             parts += [record, first[:, self.layout["time_since_detection"]]]
         if self._offset_scale is not None:
-            top = torch.tanh((means[:, None, 0] - own) * self._offset_scale)  # (B, A, 2)
+            top = self._squashed_offsets(means[:, None, 0] - own)  # (B, A, 2)
             missing = ~record_exists(record)[:, None, None]
-            last = torch.tanh((record_position(record)[:, None] - own) * self._offset_scale)
+            last = self._squashed_offsets(record_position(record)[:, None] - own)
             parts += [top.flatten(1), torch.where(missing, torch.zeros_like(last), last).flatten(1)]
         return parts
+
+    def _squashed_offsets(self, offsets: torch.Tensor) -> torch.Tensor:
+        """Offsets ``(..., 2)`` in map units as the features carry them with ``offset_unit``:
+        ``tanh`` of each component in those units, or (``offset_squash="radial"``) of the
+        length, the direction kept."""
+        x = offsets * self._offset_scale
+        if self.offset_squash != "radial":
+            return torch.tanh(x)
+        length = torch.linalg.vector_norm(x, dim=-1, keepdim=True)
+        # tanh(r) / r -> 1 as r -> 0: the offset itself near the searcher
+        ratio = torch.where(
+            length > 1e-6, torch.tanh(length) / length.clamp(min=1e-6), torch.ones_like(length)
+        )
+        return x * ratio
 
     def _sorted_mixture(self, observations: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The filter's weights ``(N, K)``, means and sigmas ``(N, K, 2)`` (map units),
@@ -766,7 +817,7 @@ class FilterFeaturesExtractor(ObservationFeaturesExtractor):
         own = observations[:, self._own]
         means = means - own[:, None, :]
         if self._offset_scale is not None:
-            means = torch.tanh(means * self._offset_scale)
+            means = self._squashed_offsets(means)
             sigmas = torch.tanh(sigmas * self._offset_scale)
         gaussians = torch.cat([weights[:, :, None], means, sigmas], dim=2)  # (B, K, 5)
         parts = [observations[:, lay.base_slice], gaussians.flatten(1)]
@@ -774,7 +825,7 @@ class FilterFeaturesExtractor(ObservationFeaturesExtractor):
             record = observations[:, lay["last_detection"]]
             if self._offset_scale is not None:
                 missing = ~record_exists(record, keepdims=True)
-                rel = torch.tanh((record_position(record) - own) * self._offset_scale)
+                rel = self._squashed_offsets(record_position(record) - own)
                 record = record.clone()
                 record[:, RECORD_POSITION] = torch.where(missing, torch.zeros_like(rel), rel)
             parts += [record, observations[:, lay["time_since_detection"]]]

@@ -54,6 +54,8 @@ AUTHORS_NOISE = (
 )
 LAST_DETECTION = (f"{_FE}.append_last_detection:true",)
 OFFSETS_50 = (f"{_FE}.offset_unit:50.0",)
+#: ... squashed by their length, direction kept (``offset_squash: radial``)
+RADIAL = (f"{_FE}.offset_squash:radial",)
 SPEED_NOISE = ("noise_per_agent:speed",)
 REWARD_NORM = ("normalize_rewards:true",)
 COMPACT_CRITIC = ("policy_kwargs.critic_input:compact",)
@@ -157,6 +159,15 @@ CONFIGS: dict[str, tuple[str, ...]] = {
     + BC_ANCHOR,
     # the best configuration without a prior, its critics told the evader's true state (CTDE)
     "lead_reward_norm_privileged": LAST_DETECTION + OFFSETS_50 + REWARD_NORM + PRIVILEGED_CRITIC,
+    # the lead offsets squashed by their length, their direction kept (per component, far
+    # offsets read as diagonals): for MADDPG alone, and for the cloned actors
+    "lead_radial_reward_norm": LAST_DETECTION + OFFSETS_50 + RADIAL + REWARD_NORM,
+    "lead_radial_bc_anchor": LAST_DETECTION
+    + OFFSETS_50
+    + RADIAL
+    + REWARD_NORM
+    + BEHAVIOUR_CLONING
+    + BC_ANCHOR,
 }
 DEFAULT_SEEDS = (11, 12, 13)
 #: the residual actors' configs get a figure of their own (with "lead", what they build on)
@@ -170,7 +181,7 @@ RESIDUAL_CONFIGS = (
 #: beyond the paper (online filters, no filter, a distribution of maps) get a third figure,
 #: with the baselines they are read against
 #: plain actors cloned from the rule get a figure of their own (with what they compare with)
-CLONED_CONFIGS = ("lead_bc_anchor", "lead_bc", "lead_bc_anchor_long")
+CLONED_CONFIGS = ("lead_bc_anchor", "lead_bc", "lead_bc_anchor_long", "lead_radial_bc_anchor")
 CLONED_BASELINES = ("lead_reward_norm", "lead_residual_anchor")
 BEYOND_CONFIGS = (
     "online_refine",
@@ -178,6 +189,8 @@ BEYOND_CONFIGS = (
     "baseobs",
     "lead_reward_norm_map_pool",
     "lead_reward_norm_executed",
+    "lead_reward_norm_privileged",
+    "lead_radial_reward_norm",
 )
 BEYOND_BASELINES = ("default", "lead_reward_norm")
 
@@ -500,7 +513,10 @@ def write_outputs(
         groups["learning_ablation_residual.png"] = ("Residual actors", both)
     if beyond:
         with_base = [c for c in (*BEYOND_BASELINES, *beyond) if c in curves]
-        groups["learning_ablation_beyond.png"] = ("Online filters, no filter, ten maps", with_base)
+        groups["learning_ablation_beyond.png"] = (
+            "Online filters, no filter, ten maps, executed actions, privileged critics, radial offsets",
+            with_base,
+        )
     for name, (what, configs) in groups.items():
         if configs:
             paths.append(

@@ -312,6 +312,8 @@ def _features_extractor(value: Any, key: str) -> dict[str, Any]:
 LEAD_OPTIONS: dict[str, Callable[[Any, str], Any]] = {
     "append_last_detection": boolean,
     "offset_unit": optional(real(0.0, lo_open=True)),
+    # with offset_unit: tanh of each component (the default) or of the length, direction kept
+    "offset_squash": optional(choice("component", "radial")),
     # a residual actor on a scripted prior (resolve() fills in the agents' speeds)
     "prior_action": optional(choice("top_gaussian")),
 }
