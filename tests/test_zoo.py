@@ -746,7 +746,7 @@ def test_the_shipped_config_has_every_paper_row():
     assert (res_block["actor_learning_starts"], res_block["residual_alpha"]) == (500_000, 2.5)
     cloned = checked["FugitiveEscape-v0-PMC-Heu-Cloned"]
     assert cloned["policy_kwargs"]["features_extractor"] == lead and cloned["warmup"] == "highest-prob"
-    assert (cloned["bc_steps"], cloned["bc_alpha"], cloned["normalize_rewards"]) == (3000, 2.5, True)
+    assert (cloned["bc_steps"], cloned["bc_alpha"], cloned["normalize_rewards"]) == (10000, 2.5, True)
     base = checked["FugitiveEscape-v0-BaseObs"]
     assert env_steps_to_sb3(base, 6)["train_freq"] == round(base["train_freq"] / base["n_envs"])
 
@@ -825,7 +825,7 @@ def test_a_missing_filter_checkpoint_is_named_with_the_command_that_makes_it(tmp
     venv.close()
 
 
-def test_table3s_cloned_row_at_budget_0_2_is_the_ablations_lead_bc_anchor():
+def test_table3s_cloned_row_at_budget_0_2_is_the_ablations_lead_bc_anchor_long():
     """The Table 3 row trains what the learning ablation chose on validation episodes (its
     warm-up with the row's own filter, wherever Table 3 puts it)."""
     from sb3_pmc.paper import learning_ablation, table3
@@ -835,7 +835,7 @@ def test_table3s_cloned_row_at_budget_0_2_is_the_ablations_lead_bc_anchor():
     filt = Path(learning_ablation.FILTER)
     steps, starts, actor_starts = (round(v * 0.2) for v in table3._block_steps(conf, "PMC-Heu-Cloned"))
     row = table3.run_block(conf, "PMC-Heu-Cloned", steps, starts, filt, actor_starts)
-    chosen = learning_ablation.run_block(learning_ablation.Run("lead_bc_anchor", 11, steps, 6, 20), conf)
+    chosen = learning_ablation.run_block(learning_ablation.Run("lead_bc_anchor_long", 11, steps, 6, 20), conf)
     assert warmup_with_block_filter(row) == warmup_with_block_filter(chosen)
     assert warmup_with_block_filter(row)["warmup"] == f"highest-prob:{filt}"
     with pytest.raises(

@@ -237,15 +237,16 @@ FugitiveEscape-v0-PMC-Heu-Residual:
 # start the actors learn its actions by behaviour cloning (bc_steps supervised steps on the
 # buffer); the critics then learn alone for the first third of training, and TD3+BC's
 # anchor (bc_alpha 2.5, their default) keeps the actors near the buffer's actions. At act
-# time the actors are networks alone: nothing scripted is added (unlike -Residual). Chosen
-# on validation episodes by python -m sb3_pmc.learning_ablation (lead_bc_anchor; without
-# the anchor the cloned team collapses once the actors learn).
+# time the actors are networks alone: nothing scripted is added (unlike -Residual). The
+# warm-up is a sixth of training (50 k env steps at Table 3's budget 0.2), for a faithful
+# copy. Chosen on validation episodes by python -m sb3_pmc.learning_ablation
+# (lead_bc_anchor_long; without the anchor the cloned team collapses once the actors learn).
 FugitiveEscape-v0-PMC-Heu-Cloned:
   <<: *common
   normalize_rewards: true
   warmup: highest-prob
-  learning_starts: 50000
-  bc_steps: 3000
+  learning_starts: 250000
+  bc_steps: 10000
   actor_learning_starts: 500000
   bc_alpha: 2.5
   policy_kwargs:
