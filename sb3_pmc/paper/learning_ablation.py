@@ -87,6 +87,8 @@ RULE_WARMUP = (f"warmup:highest-prob:{FILTER}",)
 #: plain actors cloned from the rule's warm-up (3 000 supervised steps when updates start),
 #: then the critics learn alone for 100 k env steps; no rule at act time
 BEHAVIOUR_CLONING = (*RULE_WARMUP, "bc_steps:3000", *BURN_IN)
+#: ... from 5x the warm-up (50 k env steps of the rule) with 10 000 supervised steps
+LONG_CLONING = (*BEHAVIOUR_CLONING, "learning_starts:50000", "bc_steps:10000")
 #: ... kept near the buffer's actions by TD3+BC's loss (Fujimoto & Gu 2021)
 BC_ANCHOR = ("bc_alpha:2.5",)
 #: the critics also read the evader's true position and velocity (training only; item 2)
@@ -151,23 +153,27 @@ CONFIGS: dict[str, tuple[str, ...]] = {
     "lead_bc_anchor": LAST_DETECTION + OFFSETS_50 + REWARD_NORM + BEHAVIOUR_CLONING + BC_ANCHOR,
     "lead_bc": LAST_DETECTION + OFFSETS_50 + REWARD_NORM + BEHAVIOUR_CLONING,
     # ... cloned from 5x the warm-up (50 k env steps of the rule) with 10 000 supervised steps
-    "lead_bc_anchor_long": LAST_DETECTION
-    + OFFSETS_50
-    + REWARD_NORM
-    + BEHAVIOUR_CLONING
-    + ("learning_starts:50000", "bc_steps:10000")
-    + BC_ANCHOR,
+    "lead_bc_anchor_long": LAST_DETECTION + OFFSETS_50 + REWARD_NORM + LONG_CLONING + BC_ANCHOR,
     # the best configuration without a prior, its critics told the evader's true state (CTDE)
     "lead_reward_norm_privileged": LAST_DETECTION + OFFSETS_50 + REWARD_NORM + PRIVILEGED_CRITIC,
     # the lead offsets squashed by their length, their direction kept (per component, far
     # offsets read as diagonals): for MADDPG alone, and for the cloned actors
     "lead_radial_reward_norm": LAST_DETECTION + OFFSETS_50 + RADIAL + REWARD_NORM,
-    "lead_radial_bc_anchor": LAST_DETECTION
+    "lead_radial_bc_anchor_long": LAST_DETECTION
     + OFFSETS_50
     + RADIAL
     + REWARD_NORM
-    + BEHAVIOUR_CLONING
+    + LONG_CLONING
     + BC_ANCHOR,
+    # the long-cloned actors' RL phase: its critics told the evader's true state, or a 5x
+    # stronger anchor (alpha 0.5: Q's weight against the distance to the buffer's actions)
+    "lead_bc_anchor_long_privileged": LAST_DETECTION
+    + OFFSETS_50
+    + REWARD_NORM
+    + LONG_CLONING
+    + BC_ANCHOR
+    + PRIVILEGED_CRITIC,
+    "lead_bc_long_alpha05": LAST_DETECTION + OFFSETS_50 + REWARD_NORM + LONG_CLONING + ("bc_alpha:0.5",),
 }
 DEFAULT_SEEDS = (11, 12, 13)
 #: the residual actors' configs get a figure of their own (with "lead", what they build on)
@@ -181,7 +187,14 @@ RESIDUAL_CONFIGS = (
 #: beyond the paper (online filters, no filter, a distribution of maps) get a third figure,
 #: with the baselines they are read against
 #: plain actors cloned from the rule get a figure of their own (with what they compare with)
-CLONED_CONFIGS = ("lead_bc_anchor", "lead_bc", "lead_bc_anchor_long", "lead_radial_bc_anchor")
+CLONED_CONFIGS = (
+    "lead_bc_anchor",
+    "lead_bc",
+    "lead_bc_anchor_long",
+    "lead_radial_bc_anchor_long",
+    "lead_bc_anchor_long_privileged",
+    "lead_bc_long_alpha05",
+)
 CLONED_BASELINES = ("lead_reward_norm", "lead_residual_anchor")
 BEYOND_CONFIGS = (
     "online_refine",
