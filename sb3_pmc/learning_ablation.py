@@ -16,6 +16,7 @@ from sb3_pmc.paper.learning_ablation import (
     heuristic_reference,
     load_records,
     plan,
+    rule_reference,
     run_all,
     run_key,
     write_outputs,
@@ -87,7 +88,8 @@ def main(argv: list[str] | None = None) -> None:
             return
         with write_errors_exit(PROG):
             heuristic = heuristic_reference(args.records, args.eval_episodes)
-            for path in write_outputs(by_config, runs, args.out, heuristic):
+            rule = rule_reference(args.records, args.eval_episodes)
+            for path in write_outputs(by_config, runs, args.out, heuristic, rule=rule):
                 print(f"wrote {path}")
     except KeyboardInterrupt:
         exit_interrupted(f"the finished runs' records are kept in {args.records}; the same command resumes")

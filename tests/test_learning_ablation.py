@@ -142,6 +142,47 @@ def test_the_configs_beyond_the_paper_get_a_figure_with_their_baselines(tmp_path
     }
 
 
+def test_the_cloned_configs_get_a_figure_with_the_rule_as_a_second_reference(tmp_path, monkeypatch):
+    drawn = {}
+
+    def fake_figure(curves, path, reference=None, **kwargs):
+        drawn[Path(path).name] = (list(curves), dict(reference))
+        return Path(path)
+
+    monkeypatch.setattr("sb3_pmc.paper.figures.learning_curves_figure", fake_figure)
+    runs = la.plan(["lead_reward_norm", "lead_bc_anchor", "lead_bc_anchor_long"], [1], 1000, 2, 5)
+    by_config = {r.config: [_record(r, [0.4, 0.5])] for r in runs}
+    rule = {"team": "PMC(Heu)+Highest-Prob", "detection_rate": 0.85, "episodes": 5}
+    la.write_outputs(by_config, runs, tmp_path, {"detection_rate": 0.6, "episodes": 5}, rule=rule)
+    both = {"Heuristic (5 validation episodes)": 0.6, "PMC(Heu)+Highest-Prob (5 validation episodes)": 0.85}
+    assert drawn == {
+        "learning_ablation.png": (["lead_reward_norm"], both),
+        "learning_ablation_cloned.png": (["lead_reward_norm", "lead_bc_anchor", "lead_bc_anchor_long"], both),
+    }
+    text = (tmp_path / "learning_ablation.md").read_text()
+    assert (
+        "The heuristic team detects 0.600 of the time on the same validation episodes, the scripted "
+        "PMC(Heu)+Highest-Prob rule (what the cloned and residual actors start from) 0.850." in text
+    )
+
+
+def test_the_rule_reference_is_evaluated_once_and_reused(tmp_path, monkeypatch):
+    calls = []
+
+    def fake_teams(specs, n, seed, progress):
+        calls.append((specs, n, seed))
+        return [{"team": "PMC(Heu)+Highest-Prob", "summary": {"detection_rate_mean": 0.8, "reward_mean": 9.0}}]
+
+    monkeypatch.chdir(Path(__file__).resolve().parents[1])  # the ablation's filter path is relative
+    monkeypatch.setattr("sb3_pmc.common.evaluation.evaluate_teams", fake_teams)
+    first = la.rule_reference(tmp_path, 7)
+    assert la.rule_reference(tmp_path, 7) == first and len(calls) == 1
+    assert calls[0][:2] == ([f"highest-prob:{la.FILTER}"], 7)
+    assert (first["team"], first["detection_rate"], first["episodes"]) == ("PMC(Heu)+Highest-Prob", 0.8, 7)
+    la.rule_reference(tmp_path, 8)  # other episodes: another key, evaluated again
+    assert len(calls) == 2
+
+
 def test_the_cli_refuses_bad_flags_before_training(capsys, monkeypatch):
     monkeypatch.chdir(Path(__file__).resolve().parents[1])
     for argv, message in (
@@ -175,8 +216,9 @@ def test_the_default_out_is_not_the_committed_results(tmp_path, capsys, monkeypa
     written = []
     monkeypatch.setattr(learning_ablation_command, "load_records", lambda *a: {"default": [{}]})
     monkeypatch.setattr(learning_ablation_command, "heuristic_reference", lambda *a: {})
+    monkeypatch.setattr(learning_ablation_command, "rule_reference", lambda *a: {})
     monkeypatch.setattr(
-        learning_ablation_command, "write_outputs", lambda b, r, out, h: written.append(out) or []
+        learning_ablation_command, "write_outputs", lambda b, r, out, h, **kw: written.append(out) or []
     )
     learning_ablation_command.main(["--tables-only"])
     assert written == [Path("runs/tables")]

@@ -439,6 +439,33 @@ def heuristic_reference(records: Path, eval_episodes: int) -> dict[str, Any]:
     return record
 
 
+def rule_reference(records: Path, eval_episodes: int) -> dict[str, Any]:
+    """The PMC(Heu)+Highest-Prob rule's mean detection rate on the same validation episodes,
+    with the ablation's filter (its record ``<records>/rule_validation.json``, keyed by the
+    filter's sha256, evaluated once and reused): what the cloned and residual actors start from."""
+    from sb3_pmc.common.evaluation import evaluate_teams
+    from sb3_pmc.common.model_card import sha256_of
+    from sb3_pmc.zoo.callbacks import VALIDATION_SEED
+
+    spec = f"highest-prob:{FILTER}"
+    key = hashlib.sha256(f"{spec} {sha256_of(FILTER)} {VALIDATION_SEED} {eval_episodes}".encode()).hexdigest()
+    path = records / "rule_validation.json"
+    record = read_record(path, key)
+    if record is None:
+        row = evaluate_teams([spec], eval_episodes, VALIDATION_SEED, progress=False)[0]
+        record = {
+            "key": key,
+            "team": row["team"],
+            "seed": VALIDATION_SEED,
+            "episodes": eval_episodes,
+            "detection_rate": row["summary"]["detection_rate_mean"],
+            "team_reward": row["summary"]["reward_mean"],
+            "provenance": provenance(),
+        }
+        write_json(path, record)
+    return record
+
+
 # ---------------------------------------------------------------------------- tables
 def load_records(records: Path, runs: list[Run], conf: Path) -> dict[str, list[dict[str, Any]]]:
     """Matching records per config, in plan order (configs without any left out)."""
@@ -470,9 +497,17 @@ def summarise(by_config: dict[str, list[dict[str, Any]]], n_seeds: int) -> list[
 
 
 def write_outputs(
-    by_config: dict[str, list[dict[str, Any]]], runs: list[Run], out: Path, heuristic: dict[str, Any]
+    by_config: dict[str, list[dict[str, Any]]],
+    runs: list[Run],
+    out: Path,
+    heuristic: dict[str, Any],
+    rule: dict[str, Any] | None = None,
 ) -> list[Path]:
-    """``learning_ablation.{md,csv,json}`` and ``figures/learning_ablation.png``."""
+    """``learning_ablation.{md,csv,json}`` and ``figures/learning_ablation.png``.
+
+    :param heuristic: the heuristic's validation record (:func:`heuristic_reference`).
+    :param rule: the Highest-Prob rule's (:func:`rule_reference`), a second reference.
+    """
     from sb3_pmc.paper.figures import learning_curves_figure
 
     n_seeds = len({r.seed for r in runs})
@@ -487,7 +522,13 @@ def write_outputs(
         f"Validation detection rate (mean +- std over training seeds; {runs[0].eval_episodes} validation "
         f"episodes per evaluation, {runs[0].evals} evaluations per run; never Table 3's evaluation seeds). "
         "'final' is the last evaluation, 'best' the best one of the run. The heuristic team detects "
-        f"{heuristic['detection_rate']:.3f} of the time on the same validation episodes.",
+        f"{heuristic['detection_rate']:.3f} of the time on the same validation episodes"
+        + (
+            f", the scripted {rule['team']} rule (what the cloned and residual actors start from) "
+            f"{rule['detection_rate']:.3f}."
+            if rule
+            else "."
+        ),
         "",
         "| config | seeds | final detection | best detection | final team reward | wall min/run | changes |",
         "|---|---|---|---|---|---|---|",
@@ -509,6 +550,8 @@ def write_outputs(
     )
     curves = {c: [r["curve"] for r in recs] for c, recs in by_config.items()}
     reference = {f"Heuristic ({heuristic['episodes']} validation episodes)": heuristic["detection_rate"]}
+    if rule:
+        reference[f"{rule['team']} ({rule['episodes']} validation episodes)"] = rule["detection_rate"]
     residual = [c for c in RESIDUAL_CONFIGS if c in curves]
     beyond = [c for c in BEYOND_CONFIGS if c in curves]
     groups = {
