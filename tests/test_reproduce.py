@@ -57,6 +57,19 @@ def test_claim_check_says_what_holds_and_what_does_not():
         claims[4]
         == "PMC(Heu)+LastDet@50c+MADDPG (departures from the paper) vs Heuristic: 0.200 vs 0.500 (NOT higher)."
     )
+    # ... and against the scripted rule they build on; without the paper's row, still checked
+    rule = {"team": "PMC(Heu)+Highest-Prob", "summary": {"detection_rate_mean": 0.15}}
+    oracle = {"team": "Oracle", "summary": {"detection_rate_mean": 0.99}, "reference": "told the truth"}
+    assert reproduce.claim_check([*ours, rule, oracle])[4:] == [
+        "PMC(Heu)+LastDet@50c+MADDPG (departures from the paper) vs Heuristic: 0.200 vs 0.500 (NOT higher).",
+        "PMC(Heu)+LastDet@50c+MADDPG (departures from the paper) vs PMC(Heu)+Highest-Prob: 0.200 vs 0.150 (higher).",
+    ]
+    alone = [rows[0], ours[-1], rule]
+    assert reproduce.claim_check(alone) == [
+        "PMC(Heu)+MADDPG was not trained: the paper's claims are not checked.",
+        "PMC(Heu)+LastDet@50c+MADDPG (departures from the paper) vs Heuristic: 0.200 vs 0.500 (NOT higher).",
+        "PMC(Heu)+LastDet@50c+MADDPG (departures from the paper) vs PMC(Heu)+Highest-Prob: 0.200 vs 0.150 (higher).",
+    ]
 
 
 def test_bad_arguments_are_refused_before_any_work(tmp_path):

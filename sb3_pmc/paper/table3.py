@@ -745,11 +745,18 @@ def claim_check(rows: list[dict[str, Any]]) -> list[str]:
     """Sentences on the paper's claims, from the numbers (reference rows, not search teams,
     left out)."""
     by = {r["team"]: r["summary"] for r in rows if not r.get("reference")}
+    if "PMC(Heu)+MADDPG" not in by:
+        return [
+            "PMC(Heu)+MADDPG was not trained: the paper's claims are not checked.",
+            *_departure_claims(by),
+        ]
+    return [*_paper_claims(by), *_departure_claims(by)]
+
+
+def _paper_claims(by: dict[str, dict[str, Any]]) -> list[str]:
+    """The paper's claims on its own rows (``by``: each team's summary, PMC(Heu)+MADDPG's in it)."""
     out = []
-    pmc = by.get("PMC(Heu)+MADDPG")
-    if pmc is None:
-        return ["PMC(Heu)+MADDPG was not trained: no claim checked."]
-    dr = pmc["detection_rate_mean"]
+    dr = by["PMC(Heu)+MADDPG"]["detection_rate_mean"]
     best = max(by, key=lambda t: by[t]["detection_rate_mean"])
     out.append(
         f"Best detection rate: {best} ({by[best]['detection_rate_mean']:.3f}); PMC(Heu)+MADDPG "
@@ -774,15 +781,23 @@ def claim_check(rows: list[dict[str, Any]]) -> list[str]:
             f"{by[worst_pmc]['detection_rate_mean']:.3f}, strongest other {best_other} "
             f"{by[best_other]['detection_rate_mean']:.3f} — {'holds' if holds else 'does NOT hold'}."
         )
-    if "Heuristic" in by:
-        h = by["Heuristic"]["detection_rate_mean"]
-        for t in by:
-            if t.endswith("+MADDPG") and t not in TABLE3:
-                d = by[t]["detection_rate_mean"]
-                out.append(
-                    f"{t} (departures from the paper) vs Heuristic: {d:.3f} vs {h:.3f} "
-                    f"({'higher' if d > h else 'NOT higher'})."
-                )
+    return out
+
+
+def _departure_claims(by: dict[str, dict[str, Any]]) -> list[str]:
+    """Our rows with departures from the paper against the heuristic, and against the scripted
+    PMC(Heu)+Highest-Prob rule that the residual and cloned rows build on."""
+    out = []
+    ours = [t for t in by if t.endswith("+MADDPG") and t not in TABLE3]
+    for other in ("Heuristic", "PMC(Heu)+Highest-Prob"):
+        if other not in by:
+            continue
+        o = by[other]["detection_rate_mean"]
+        for t in ours:
+            d = by[t]["detection_rate_mean"]
+            out.append(
+                f"{t} (departures from the paper) vs {other}: {d:.3f} vs {o:.3f} ({'higher' if d > o else 'NOT higher'})."
+            )
     return out
 
 
