@@ -12,7 +12,7 @@ _legacy.install()  # modules that moved keep their old import paths (pickled in 
 
 __all__ = ["MADDPG", "FilterFeaturesExtractor", "__version__"]
 
-_LAZY = {"MADDPG": "sb3_pmc.maddpg", "FilterFeaturesExtractor": "sb3_pmc.common.extractors"}
+_LAZY = {"MADDPG": "sb3_pmc.maddpg", "FilterFeaturesExtractor": "sb3_pmc.features.extractors"}
 
 
 def __getattr__(name: str):

@@ -16,12 +16,12 @@ import sys
 #: old module path -> new module path
 MOVED: dict[str, str] = {
     "sb3_pmc.vec_env": "sb3_pmc.common.vec_env",
-    "sb3_pmc.extractor": "sb3_pmc.common.extractors",
-    "sb3_pmc.single_agent": "sb3_pmc.common.single_agent",
+    "sb3_pmc.extractor": "sb3_pmc.features.extractors",
+    "sb3_pmc.single_agent": "sb3_pmc.evaluation.single_agent",
     "sb3_pmc.provenance": "sb3_pmc.common.provenance",
-    "sb3_pmc.safe_load": "sb3_pmc.common.safe_load",
+    "sb3_pmc.safe_load": "sb3_pmc.maddpg.safe_load",
     "sb3_pmc.cli": "sb3_pmc.common.cli",
-    "sb3_pmc.diagnostics": "sb3_pmc.common.diagnostics",
+    "sb3_pmc.diagnostics": "sb3_pmc.evaluation.diagnostics",
     "sb3_pmc.figures": "sb3_pmc.paper.figures",
     "sb3_pmc.table3_records": "sb3_pmc.paper.table3_records",
     "sb3_pmc.filter_fits": "sb3_pmc.paper.filter_fits",
@@ -29,6 +29,14 @@ MOVED: dict[str, str] = {
     "sb3_pmc.train_bench": "sb3_pmc.paper.train_bench",
     "sb3_pmc.thread_bench": "sb3_pmc.paper.thread_bench",
     "sb3_pmc.zoo.train": "sb3_pmc.zoo.experiment",
+    # common/ holds only leaves: what built on the layers above it moved up
+    "sb3_pmc.common.safe_load": "sb3_pmc.maddpg.safe_load",
+    "sb3_pmc.common.extractors": "sb3_pmc.features.extractors",
+    "sb3_pmc.common.evaluation": "sb3_pmc.evaluation.evaluation",
+    "sb3_pmc.common.diagnostics": "sb3_pmc.evaluation.diagnostics",
+    "sb3_pmc.common.diagnosis": "sb3_pmc.evaluation.diagnosis",
+    "sb3_pmc.common.single_agent": "sb3_pmc.evaluation.single_agent",
+    "sb3_pmc.zoo.schema": "sb3_pmc.common.schema",
 }
 
 

@@ -1,6 +1,6 @@
 """Where a trained team falls short of a scripted one: ``python -m sb3_pmc.diagnose MODEL.zip``.
 
-The command line only; the library behind it is :mod:`sb3_pmc.common.diagnosis`.
+The command line only; the library behind it is :mod:`sb3_pmc.evaluation.diagnosis`.
 """
 
 from __future__ import annotations
@@ -18,12 +18,12 @@ from sb3_pmc.common.cli import (
     set_num_threads,
     write_errors_exit,
 )
-from sb3_pmc.common.diagnosis import (
+from sb3_pmc.common.provenance import provenance, write_json
+from sb3_pmc.evaluation.diagnosis import (
     diagnose,
     format_table,
 )
-from sb3_pmc.common.evaluation import resolve_team
-from sb3_pmc.common.provenance import provenance, write_json
+from sb3_pmc.evaluation.evaluation import resolve_team
 
 PROG = "python -m sb3_pmc.diagnose"
 

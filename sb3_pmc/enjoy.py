@@ -70,7 +70,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
 
     :raises FileNotFoundError: no such run or model.
     :raises ValueError: bad flags; a model whose hash is not its model card's, or with a field
-        that could only be had by unpickling (:mod:`sb3_pmc.common.safe_load`), or trained under
+        that could only be had by unpickling (:mod:`sb3_pmc.maddpg.safe_load`), or trained under
         env kwargs that give its observations another meaning (:mod:`sb3_pmc.common.env_match`).
     """
     import fugitive_escape

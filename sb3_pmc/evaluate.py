@@ -1,6 +1,6 @@
 """Evaluate search teams: ``python -m sb3_pmc.evaluate --teams heuristic eed random -n 50``.
 
-The command line only; the library behind it is :mod:`sb3_pmc.common.evaluation`.
+The command line only; the library behind it is :mod:`sb3_pmc.evaluation.evaluation`.
 """
 
 from __future__ import annotations
@@ -20,16 +20,16 @@ from sb3_pmc.common.cli import (
     write_errors_exit,
 )
 from sb3_pmc.common.env_match import ALLOW_FLAG
-from sb3_pmc.common.evaluation import (
+from sb3_pmc.common.provenance import atomic_write_all, comment_header, json_bytes, provenance
+from sb3_pmc.evaluation.evaluation import (
     EVAL_SEED,
     EvaluationInterrupted,
     evaluate_teams,
     format_table,
     team_labels,
     to_csv,
-    to_markdown,
 )
-from sb3_pmc.common.provenance import atomic_write_all, comment_header, json_bytes, provenance
+from sb3_pmc.paper.table3_comparison import to_markdown
 from sb3_pmc.teams import TEAM_NAMES
 
 PROG = "python -m sb3_pmc.evaluate"

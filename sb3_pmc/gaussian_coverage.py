@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> None:
         set_num_threads,
         write_errors_exit,
     )
-    from sb3_pmc.common.evaluation import resolve_team
+    from sb3_pmc.evaluation.evaluation import resolve_team
     from sb3_pmc.paper.gaussian_coverage import (
         DEFAULT_FILTER,
         DEFAULT_SEED,

@@ -18,7 +18,7 @@ from sb3_pmc.common.cli import (
     set_num_threads,
     write_errors_exit,
 )
-from sb3_pmc.common.evaluation import EVAL_SEED
+from sb3_pmc.evaluation.evaluation import EVAL_SEED
 from sb3_pmc.paper.generalisation import CONDITIONS, DEFAULT_TEAMS, REFERENCE_TEAMS, run_grid, write_grid
 
 PROG = "python -m sb3_pmc.generalisation"

@@ -19,7 +19,7 @@ from sb3_pmc.common.cli import (
     set_num_threads,
     write_errors_exit,
 )
-from sb3_pmc.common.evaluation import EVAL_SEED
+from sb3_pmc.evaluation.evaluation import EVAL_SEED
 from sb3_pmc.paper.learning_ablation import DEFAULT_SEEDS, FILTER
 from sb3_pmc.paper.online_comparison import ROWS, measure_all, write_outputs
 

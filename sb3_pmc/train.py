@@ -7,7 +7,7 @@ A thin entry point; the flags, the config schema and the log layout are document
 
 from __future__ import annotations
 
-from sb3_pmc.zoo.experiment import ConfigError, build_parser, cli, main
+from sb3_pmc.zoo.cli import ConfigError, build_parser, cli, main
 
 __all__ = ["ConfigError", "build_parser", "cli", "main"]
 

@@ -97,7 +97,7 @@ def trained_env_kwargs(source: Any) -> dict[str, Any] | None:
     saved before those were recorded, the figures of the observation layout its policy keeps
     (see the module docstring); ``None`` when it records neither.
 
-    :param source: a zip's ``data`` JSON (:func:`sb3_pmc.common.safe_load.read_data`) or a
+    :param source: a zip's ``data`` JSON (:func:`sb3_pmc.maddpg.safe_load.read_data`) or a
         loaded model.
     """
     if isinstance(source, Mapping):

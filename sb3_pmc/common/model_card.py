@@ -3,7 +3,7 @@
 A shipped folder (``pretrained/``, written by ``python -m sb3_pmc.reproduce --ship DIR``)
 holds a ``model_card.json`` whose ``"sha256"`` maps the name of every shipped file (the model
 zips, the filter checkpoints) to its hash. Every loader of such a file checks it here first:
-:func:`sb3_pmc.common.safe_load.load_maddpg` for the zips and
+:func:`sb3_pmc.maddpg.safe_load.load_maddpg` for the zips and
 :func:`sb3_pmc.filters.load_filter` for the filter checkpoints, so every command that loads
 them (``evaluate``, ``enjoy``, ``diagnose``, ``train``'s ``filter_checkpoint`` and ``-i``, the
 demo) refuses a changed or damaged file with one line naming the file, both hashes and the

@@ -18,7 +18,7 @@ that is corrupt, of another format, or recorded with another observation layout.
 still loads, as what it was (:func:`upgrade_spec`): its ``"pmc"`` is this package's first PMC,
 now ``"pmc_v1"``, and its ``"fc"`` the sigmoid-means FC; every other architecture is
 unchanged. The same rule rebuilds a filter spec recorded in an SB3 zip
-(:func:`sb3_pmc.common.extractors.filter_spec_of`): a spec without ``"format"`` was written before
+(:func:`sb3_pmc.features.extractors.filter_spec_of`): a spec without ``"format"`` was written before
 format 2, so the shipped MADDPG zips keep their filter. A checkpoint of any other format is
 refused with a message naming its format and the refit command.
 

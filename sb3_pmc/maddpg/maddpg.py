@@ -280,10 +280,10 @@ class MADDPG(TD3):
         and an ``env`` whose observations mean something else than the one it was trained on.
 
         Like every SB3 ``load`` it unpickles fields of the zip, which runs any code a tampered
-        file holds: use it on files you trust, :func:`sb3_pmc.common.safe_load.load_maddpg` on others.
+        file holds: use it on files you trust, :func:`sb3_pmc.maddpg.safe_load.load_maddpg` on others.
 
         A file listed in its folder's ``model_card.json`` must have the sha256 recorded there
-        (as with :func:`~sb3_pmc.common.safe_load.load_maddpg`).
+        (as with :func:`~sb3_pmc.maddpg.safe_load.load_maddpg`).
 
         :param allow_env_mismatch: load it on such an ``env`` anyway (with a warning).
         :raises sb3_pmc.common.model_card.ShippedFileMismatch: its hash is not its card's.
@@ -292,7 +292,7 @@ class MADDPG(TD3):
         :raises sb3_pmc.common.env_match.EnvMismatchError: ``env`` has another value of a kwarg
             that defines what an observation means (the message names both values).
         """
-        from sb3_pmc.common.safe_load import read_data, refuse_other_algorithms
+        from sb3_pmc.maddpg.zip_data import read_data, refuse_other_algorithms
 
         name = "the model" if isinstance(path, io.IOBase) else str(path)
         if not isinstance(path, io.IOBase):  # "x" is "x.zip", as SB3 reads it

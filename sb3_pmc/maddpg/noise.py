@@ -35,7 +35,7 @@ AUTHORS_SCALE = 0.1
 
 def _floats(values: np.ndarray) -> str:
     """``[0.0, 15.0]``: exact values (``str(ndarray)`` rounds to 8 digits), for the repr
-    that :mod:`sb3_pmc.common.safe_load` reads back."""
+    that :mod:`sb3_pmc.maddpg.safe_load` reads back."""
     return repr(np.asarray(values, dtype=float).tolist())
 
 
@@ -164,7 +164,7 @@ class PerAgentActionNoise(VectorizedActionNoise):
             scale = self._own_scale(base_noise)
         super().__init__(base_noise, n_envs)
         self.n_agents = int(mult.size)
-        # plain floats: SB3's JSON keeps them as numbers, which sb3_pmc.common.safe_load reads back
+        # plain floats: SB3's JSON keeps them as numbers, which sb3_pmc.maddpg.safe_load reads back
         self.multipliers = [float(m) for m in mult]
         self.scale = float(scale)
         self.set_scale(self.scale)

@@ -21,7 +21,7 @@ Two starts: the pretrained checkpoint (``filter_init: checkpoint``, the extracto
 or random weights of the same architecture (``filter_init: random``: no warm-start data at
 all). The learner imports no filter or env module: it works on any extractor with
 ``trainable_filter()``, ``load_filter_weights()`` and ``map_size``
-(:class:`sb3_pmc.common.extractors.FilterFeaturesExtractor`).
+(:class:`sb3_pmc.features.extractors.FilterFeaturesExtractor`).
 """
 
 from __future__ import annotations

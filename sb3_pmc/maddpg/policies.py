@@ -13,7 +13,7 @@
 
 Networks follow the authors' code: actor MLP with tanh output, critic MLP, output layers
 initialised in U(-3e-3, 3e-3). Both take SB3 features extractors (``features_extractor_class``
-in ``policy_kwargs``), e.g. :class:`sb3_pmc.common.extractors.FilterFeaturesExtractor`.
+in ``policy_kwargs``), e.g. :class:`sb3_pmc.features.extractors.FilterFeaturesExtractor`.
 """
 
 from __future__ import annotations
@@ -191,7 +191,7 @@ class MultiAgentActor(BasePolicy):
     :param normalize_images: SB3's flag (unused for flat observations).
 
     An extractor that appends a scripted prior action to its features (a
-    :class:`~sb3_pmc.common.extractors.FilterFeaturesExtractor` with ``prior_action``) makes the
+    :class:`~sb3_pmc.features.extractors.FilterFeaturesExtractor` with ``prior_action``) makes the
     actors residual: action = clip(prior + network output, -1, 1). The output layer starts
     near 0, so an untrained team acts as the prior's scripted team. The actors' output is
     the policy's action as SB3 takes it; with MADDPG's ``action_rule`` the critics see it as
@@ -318,7 +318,7 @@ class CentralCritic(BaseModel):
     :param share_features_extractor: the extractor is the actor's (then no gradient from here).
     :param critic_input: ``"concat"``: every agent's features side by side (``A * F``, the
         paper's); ``"compact"``: the extractor's ``critic_input`` (each shared field once,
-        far narrower: see :meth:`sb3_pmc.common.extractors.FilterFeaturesExtractor.critic_input`).
+        far narrower: see :meth:`sb3_pmc.features.extractors.FilterFeaturesExtractor.critic_input`).
     :param critic_trunk: ``None``: each agent's Q-network an MLP of its own on the whole input
         (the paper's); ``"shared"``: the first layer one trunk on the observations for every
         agent, the joint action and a head per agent after it (:class:`SharedTrunkQ`, a

@@ -3,7 +3,7 @@
 ``python -m sb3_pmc.demo`` (``make demo``) loads the pretrained agent from ``pretrained/`` (the
 best row of Table 3, PMC(Heu)+LastDet@50c+Residual(Highest-Prob)+MADDPG; the paper's
 PMC(Heu)+MADDPG is ``pretrained/paper/``, ``--model pretrained/paper/FugitiveEscape-v0.zip``)
-with :func:`sb3_pmc.common.safe_load.load_maddpg` (no code from the zip runs; the zip and the filter
+with :func:`sb3_pmc.maddpg.safe_load.load_maddpg` (no code from the zip runs; the zip and the filter
 must have the sha256 that ``pretrained/model_card.json`` records), evaluates it and the scripted Heuristic and EED teams on the same
 ``-n`` evaluation episodes (the first of Table 3's seeds, 100000 +), prints the table and
 writes into ``--out``: ``table.md`` (with the paper's numbers), ``bars.png`` (detection
@@ -17,7 +17,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from sb3_pmc.common.evaluation import EVAL_SEED, evaluate_teams, resolve_team, to_markdown
+from sb3_pmc.evaluation.evaluation import EVAL_SEED, evaluate_teams, resolve_team
+from sb3_pmc.paper.table3_comparison import to_markdown
 
 PRETRAINED = Path(__file__).resolve().parents[2] / "pretrained"  # the repository's
 DEFAULT_MODEL = PRETRAINED / "FugitiveEscape-v0.zip"
@@ -44,14 +45,14 @@ def run_demo(
     :param progress: progress bars.
     :return: ``{"rows": [...], "table": Path, "bars": Path, "gif": Path, "strip": Path}``.
     :raises FileNotFoundError: the model is not there.
-    :raises sb3_pmc.common.safe_load.ShippedFileMismatch: the model or filter is not the file its
+    :raises sb3_pmc.maddpg.safe_load.ShippedFileMismatch: the model or filter is not the file its
         folder's model card lists (a ``ValueError``).
-    :raises sb3_pmc.common.safe_load.UnsafeModelError: a model field that could only be had by
+    :raises sb3_pmc.maddpg.safe_load.UnsafeModelError: a model field that could only be had by
         unpickling (a ``ValueError``).
     """
     from fugitive_escape.config import FugitiveConfig
     from sb3_pmc.common.provenance import provenance, write_text
-    from sb3_pmc.common.safe_load import verify_shipped
+    from sb3_pmc.maddpg.safe_load import verify_shipped
     from sb3_pmc.paper import figures
     from sb3_pmc.paper.numbers import TABLE3
 

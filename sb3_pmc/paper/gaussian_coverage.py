@@ -46,8 +46,8 @@ from fugitive_escape.config import FugitiveConfig
 from fugitive_escape.detection import certain_range
 from fugitive_escape.observation import ObservationLayout, record_exists, record_time
 from fugitive_escape.terrain import get_terrain
-from sb3_pmc.common.evaluation import evaluate_policy_episodes, evaluate_teams, resolve_team
 from sb3_pmc.common.provenance import atomic_write_all, json_bytes, provenance
+from sb3_pmc.evaluation.evaluation import evaluate_policy_episodes, evaluate_teams, resolve_team
 
 #: the default team: the rule whose rollouts item 6 asks about
 DEFAULT_TEAM = "highest-prob:pretrained/pmc_heuristic.pt"
@@ -128,7 +128,7 @@ def age_bucket(age: np.ndarray) -> np.ndarray:
 
 # -- recording ---------------------------------------------------------------------------
 class CoverageRecorder:
-    """The ``on_step`` hook of :func:`sb3_pmc.common.evaluation.evaluate_policy_episodes`
+    """The ``on_step`` hook of :func:`sb3_pmc.evaluation.evaluation.evaluate_policy_episodes`
     that records, per step of each recorded episode, the evader's category under each
     definition of near, the time since the last detection and the step's outcome.
 
@@ -269,7 +269,7 @@ def measure(
 ) -> dict[str, Any]:
     """The coverage table of ``team_spec``'s own rollouts on episodes ``seed .. seed + n - 1``.
 
-    :param team_spec: the team (:func:`sb3_pmc.common.evaluation.resolve_team`).
+    :param team_spec: the team (:func:`sb3_pmc.evaluation.evaluation.resolve_team`).
     :param filter_checkpoint: the filter whose Gaussians classify.
     :param n_episodes: episodes.
     :param seed: first episode seed.

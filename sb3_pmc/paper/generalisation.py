@@ -1,6 +1,6 @@
 """Teams on conditions they were not trained on (``python -m sb3_pmc.generalisation``).
 
-Every team is evaluated with :func:`sb3_pmc.common.evaluation.evaluate_teams` on the same
+Every team is evaluated with :func:`sb3_pmc.evaluation.evaluation.evaluate_teams` on the same
 episodes (seeds ``EVAL_SEED + i``) under each condition of :data:`CONDITIONS`, a set of env
 arguments applied to the default domain:
 
@@ -41,8 +41,8 @@ from typing import Any
 
 import numpy as np
 
-from sb3_pmc.common.evaluation import EVAL_SEED, evaluate_teams, reference_lines
 from sb3_pmc.common.provenance import atomic_write_all, comment_header, json_bytes, provenance
+from sb3_pmc.evaluation.evaluation import EVAL_SEED, evaluate_teams, reference_lines
 
 #: condition name -> env arguments (over the defaults)
 CONDITIONS: dict[str, dict[str, Any]] = {
@@ -114,7 +114,7 @@ def run_grid(
 ) -> dict[str, Any]:
     """Evaluate every team under every condition; return the grid (per-episode data kept).
 
-    :param teams: team specs (:func:`sb3_pmc.common.evaluation.resolve_team`).
+    :param teams: team specs (:func:`sb3_pmc.evaluation.evaluation.resolve_team`).
     :param conditions: names of :data:`CONDITIONS`.
     :param n_episodes: episodes per team and condition.
     :param base_env_kwargs: env arguments under every condition (e.g. a shorter episode).
@@ -135,7 +135,7 @@ def run_grid(
         raise ValueError(f"jobs must be >= 1, got {jobs}")
     from fugitive_escape.config import FugitiveConfig
     from sb3_pmc.common.cli import ignore_sigint, sigint_deferred
-    from sb3_pmc.common.evaluation import team_labels
+    from sb3_pmc.evaluation.evaluation import team_labels
 
     threads = 1 if jobs > 1 else th.get_num_threads()
     work = [

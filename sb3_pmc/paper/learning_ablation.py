@@ -418,7 +418,7 @@ def run_all(
 def heuristic_reference(records: Path, eval_episodes: int) -> dict[str, Any]:
     """The heuristic team's mean detection rate on the same validation episodes (its record
     ``<records>/heuristic_validation.json``, evaluated once and reused)."""
-    from sb3_pmc.common.evaluation import evaluate_teams
+    from sb3_pmc.evaluation.evaluation import evaluate_teams
     from sb3_pmc.zoo.callbacks import VALIDATION_SEED
 
     key = hashlib.sha256(f"heuristic {VALIDATION_SEED} {eval_episodes}".encode()).hexdigest()

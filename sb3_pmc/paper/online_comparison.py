@@ -59,7 +59,7 @@ RECORD_FORMAT = 1
 
 
 def _sha256(path: Path) -> str:
-    from sb3_pmc.common.safe_load import sha256_of
+    from sb3_pmc.maddpg.safe_load import sha256_of
 
     return sha256_of(path)
 
@@ -97,7 +97,7 @@ def _dataset_hash(folder: Path) -> str:
 
 
 def mean_ll_scorer(filters: dict[str, Any]) -> tuple[Callable[[np.ndarray, list[dict]], None], dict]:
-    """An ``on_step`` callback of :func:`sb3_pmc.common.evaluation.evaluate_policy_episodes`
+    """An ``on_step`` callback of :func:`sb3_pmc.evaluation.evaluation.evaluate_policy_episodes`
     that sums each filter's log-likelihood of the true evader position (map units) over the
     observations it is shown, and the totals it fills (``{name: [sum, count]}``)."""
     import torch as th
@@ -134,7 +134,7 @@ def measure_run(
     :param heuristic_test: a heuristic dataset folder for the own filter's LL there, or ``None``.
     """
     from fugitive_escape.config import FugitiveConfig
-    from sb3_pmc.common.evaluation import evaluate_policy_episodes, resolve_team, summarise
+    from sb3_pmc.evaluation.evaluation import evaluate_policy_episodes, resolve_team, summarise
     from sb3_pmc.filters import load_filter
     from sb3_pmc.filters.fit import evaluate_filter
     from sb3_pmc.maddpg.online_filter import filter_extractors

@@ -27,7 +27,7 @@ Stages (each one's wall time goes into the results):
    PMC(Heu)+MADDPG, same seed, the PMC Gaussians drawn) as GIF and three-frame strip;
 5. **pretrained** (``--ship DIR`` only) — the PMC(Heu) filter and the PMC(Heu)+MADDPG models
    (or another row's, ``--ship-variant``) copied into ``DIR`` with a model card that records every shipped file's sha256 (checked by
-   :mod:`sb3_pmc.common.safe_load` before loading; ``--rehash-shipped DIR`` re-records them in an
+   :mod:`sb3_pmc.maddpg.safe_load` before loading; ``--rehash-shipped DIR`` re-records them in an
    existing folder and rewrites its ``MODEL_CARD.md``, running nothing else).
 
 ``--budget`` scales every stage: dataset episodes, filter epochs, training env steps (and
@@ -54,7 +54,8 @@ from typing import Any
 import numpy as np
 
 from sb3_pmc.common.cli import run_logged
-from sb3_pmc.common.evaluation import (
+from sb3_pmc.common.provenance import comment_header, provenance, write_json, write_text
+from sb3_pmc.evaluation.evaluation import (
     EVAL_SEED,
     evaluate_policy_episodes,
     evaluate_teams,
@@ -62,7 +63,6 @@ from sb3_pmc.common.evaluation import (
     resolve_team,
     summarise,
 )
-from sb3_pmc.common.provenance import comment_header, provenance, write_json, write_text
 from sb3_pmc.paper.numbers import TABLE3
 
 ENV_ID = "FugitiveEscape-v0"
@@ -468,7 +468,7 @@ def stage_pretrained(
     """Copy the PMC(Heu) filter and the models of the ``variant`` row (default
     PMC(Heu)+MADDPG) into ``ship`` with a model card (which records the sha256 of every
     shipped file)."""
-    from sb3_pmc.common.safe_load import load_maddpg
+    from sb3_pmc.maddpg.safe_load import load_maddpg
     from sb3_pmc.zoo.callbacks import atomic_save_model
 
     label = next((lab for v, lab, _ in LEARNING_ROWS if v == variant), None)
@@ -587,7 +587,7 @@ def ship_filter(checkpoint: str | Path, ship: str | Path) -> list[str]:
 def write_card(ship: Path, card: dict[str, Any]) -> list[str]:
     """Record the sha256 of every shipped file in ``card`` and write ``model_card.json`` and
     ``MODEL_CARD.md`` into ``ship`` (atomically); returns their paths."""
-    from sb3_pmc.common.safe_load import record_hashes
+    from sb3_pmc.maddpg.safe_load import record_hashes
 
     card["sha256"] = record_hashes(ship, shipped_files(card))
     return [
@@ -623,9 +623,9 @@ def rehash_shipped(ship: str | Path) -> list[str]:
 def slim_model(path: Path):
     """The model at ``path`` without its optimisers' running averages (half the zip): the
     shipped models act exactly as trained; training them further restarts Adam's moments.
-    Loaded with :func:`sb3_pmc.common.safe_load.load_maddpg`, so the shipped zip holds only the
+    Loaded with :func:`sb3_pmc.maddpg.safe_load.load_maddpg`, so the shipped zip holds only the
     loader's safe rebuilds of the pickled fields."""
-    from sb3_pmc.common.safe_load import load_maddpg
+    from sb3_pmc.maddpg.safe_load import load_maddpg
 
     model = load_maddpg(path, device="cpu")
     for opt in (model.actor.optimizer, model.critic.optimizer):

@@ -40,9 +40,9 @@ def _sac() -> None:
     from stable_baselines3 import SAC
 
     from sb3_pmc import FilterFeaturesExtractor
-    from sb3_pmc.common.extractors import filter_features_kwargs
+    from sb3_pmc.features.extractors import filter_features_kwargs
 
-    single = gymnasium.make("sb3_pmc.common.single_agent:FugitiveEscapeSingle-v0", agent="party_0")
+    single = gymnasium.make("sb3_pmc.evaluation.single_agent:FugitiveEscapeSingle-v0", agent="party_0")
     kwargs = filter_features_kwargs(FILTER, layout=single.unwrapped.layout)
     policy_kwargs = dict(features_extractor_class=FilterFeaturesExtractor, features_extractor_kwargs=kwargs)
     SAC("MlpPolicy", single, learning_starts=100, seed=0, policy_kwargs=policy_kwargs).learn(300)
@@ -50,8 +50,8 @@ def _sac() -> None:
 
 def _maddpg() -> None:
     from sb3_pmc import MADDPG, FilterFeaturesExtractor
-    from sb3_pmc.common.extractors import filter_features_kwargs
     from sb3_pmc.common.vec_env import make_parallel_vec_env
+    from sb3_pmc.features.extractors import filter_features_kwargs
 
     venv = make_parallel_vec_env(n_copies=8, seed=0)
     policy_kwargs = dict(
@@ -68,8 +68,8 @@ def _maddpg() -> None:
 
 
 def _predict() -> None:
-    from sb3_pmc.common.evaluation import evaluate_policy_episodes
-    from sb3_pmc.common.safe_load import load_maddpg
+    from sb3_pmc.evaluation.evaluation import evaluate_policy_episodes
+    from sb3_pmc.maddpg.safe_load import load_maddpg
 
     model = load_maddpg(MODEL, device="cpu")
     evaluate_policy_episodes(model, n_episodes=2, progress=False)

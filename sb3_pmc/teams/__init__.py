@@ -6,7 +6,7 @@ dataset's policy), ``"heuristic"`` (the paper's pointwise / intercept / spiral h
 the searchers by a learned filter (the paper's PMC+Highest-Prob and PMC+Search ablations).
 :class:`OracleTeam` is a reference, not a search team: told the evader's true position
 (``needs_true_state``), it is built by the spec ``oracle`` of
-:func:`sb3_pmc.common.evaluation.resolve_team`, not by ``make_team``.
+:func:`sb3_pmc.evaluation.evaluation.resolve_team`, not by ``make_team``.
 """
 
 from __future__ import annotations

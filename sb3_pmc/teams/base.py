@@ -69,7 +69,7 @@ class ScriptedTeam:
     #: False for every observation-only team. True: the team reads the evader's true position
     #: (a reference row, not a search team); the evaluation harness then calls
     #: ``observe_true_state(evader_position)`` with each copy's ``(n_copies, 2)`` position in
-    #: cells before every ``predict`` (:func:`sb3_pmc.common.evaluation.evaluate_policy_episodes`)
+    #: cells before every ``predict`` (:func:`sb3_pmc.evaluation.evaluation.evaluate_policy_episodes`)
     needs_true_state: bool = False
 
     def __init__(self, config: FugitiveConfig, seed: int | None = None) -> None:

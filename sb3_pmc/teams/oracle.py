@@ -10,7 +10,7 @@ headroom of the learned part), not what a search team can do: no searcher ever s
 evader's position.
 
 How it gets the position: the team declares ``needs_true_state = True`` and the evaluation
-harness (:func:`sb3_pmc.common.evaluation.evaluate_policy_episodes`) then calls
+harness (:func:`sb3_pmc.evaluation.evaluation.evaluate_policy_episodes`) then calls
 :meth:`OracleTeam.observe_true_state` with each copy's ``info["evader_position"]`` (the
 env's infos of the step that produced the observations) before every ``predict``; it never
 does so for a team without the flag, so every observation-only team runs exactly as before.
@@ -66,7 +66,7 @@ class OracleTeam(ScriptedTeam):
         if self._true_position is None:
             raise ValueError(
                 "the oracle team needs the evader's true position before every predict "
-                "(observe_true_state); evaluate it with sb3_pmc.common.evaluation"
+                "(observe_true_state); evaluate it with sb3_pmc.evaluation.evaluation"
             )
         n_copies = np.asarray(observation).reshape(-1, self.layout.size).shape[0] // self.n_agents
         if self._true_position.shape[0] != n_copies:

@@ -57,8 +57,8 @@ from stable_baselines3.common.logger import Logger, TensorBoardOutputFormat
 from stable_baselines3.common.save_util import save_to_pkl
 from tqdm import tqdm
 
-from sb3_pmc.common.evaluation import evaluate_policy_episodes
 from sb3_pmc.common.provenance import atomic_write, atomic_write_bytes
+from sb3_pmc.evaluation.evaluation import evaluate_policy_episodes
 from sb3_pmc.maddpg.noise import set_noise_scale
 from sb3_pmc.zoo.config import LinearSchedule
 
@@ -298,7 +298,7 @@ class DetectionEvalCallback(_EveryEnvSteps):
     :param eval_at_end: evaluate when training ends, unless the last evaluation was at or
         past the target ``total_timesteps`` (or, for a run stopped early, at its last step);
         ``False``: end without one, as the training loop does on Ctrl-C.
-    :param diagnostics_episodes: also log :func:`sb3_pmc.common.diagnostics.diagnostics_scalars`
+    :param diagnostics_episodes: also log :func:`sb3_pmc.evaluation.diagnostics.diagnostics_scalars`
         (the parties' swap gap, distance / r100, losses of contact, the critics' action
         alignment) on this many of the same validation episodes, as ``diag/*`` scalars
         (0: off; each costs about two more evaluations of that size).
@@ -412,7 +412,7 @@ class DetectionEvalCallback(_EveryEnvSteps):
                 writer.add_scalar(f"eval/{name}", value, steps)
         diagnostics: dict[str, float] = {}
         if self.diagnostics_episodes:
-            from sb3_pmc.common.diagnostics import diagnostics_scalars  # local: it imports the evaluation
+            from sb3_pmc.evaluation.diagnostics import diagnostics_scalars  # local: it imports the evaluation
 
             diagnostics = diagnostics_scalars(
                 self.model, self.diagnostics_episodes, self.seed, self.env_kwargs
@@ -514,7 +514,7 @@ def read_evaluations(path: str | os.PathLike, max_env_steps: int | None = None) 
 def evaluate_filter_episodes(
     model, filt: th.nn.Module, n_episodes: int, seed: int, env_kwargs: dict[str, Any], batch: int = 10
 ) -> tuple[list[dict[str, Any]], float]:
-    """:func:`sb3_pmc.common.evaluation.evaluate_policy_episodes` (same seeds, same metrics), plus the
+    """:func:`sb3_pmc.evaluation.evaluation.evaluate_policy_episodes` (same seeds, same metrics), plus the
     filter's mean log-likelihood of the true evader position over every searcher observation
     of the recorded episodes (positions in map units, ``[0, 1]^2``).
 

@@ -7,7 +7,7 @@ keys starting with ``_`` only hold YAML anchors and are not blocks. It is read w
 :data:`HYPERPARAMS` (an unknown key, a typo or a wrong type is a :class:`ValueError` that
 names the key and suggests the closest allowed one), and classes are named by dotted path
 and imported only if the path is in :data:`ALLOWED_CLASSES`. Values follow the rules of
-:mod:`sb3_pmc.zoo.schema`, shared with the filter-fitting config (numbers, integers,
+:mod:`sb3_pmc.common.schema`, shared with the filter-fitting config (numbers, integers,
 booleans; a number written as a string, such as PyYAML's ``1e-3``, is that number).
 
 The default files ship inside the package (``sb3_pmc.zoo_configs``, the repository's
@@ -54,7 +54,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from sb3_pmc.zoo.schema import (
+from sb3_pmc.common.schedules import LinearSchedule
+from sb3_pmc.common.schema import (
     Param,
     boolean,
     check_keys,
@@ -81,10 +82,14 @@ ALLOWED_CLASSES: dict[str, str] = {
     "torch.optim.AdamW": "optimizer",
     "torch.optim.RMSprop": "optimizer",
     "torch.optim.SGD": "optimizer",
+    "sb3_pmc.features.extractors.FilterFeaturesExtractor": "features_extractor",
+    "sb3_pmc.features.extractors.BaseObsFeaturesExtractor": "features_extractor",
+    "sb3_pmc.features.extractors.DetectionsFeaturesExtractor": "features_extractor",
+    # their paths before the moves (sb3_pmc.extractor, then sb3_pmc.common.extractors)
+    "sb3_pmc.extractor.FilterFeaturesExtractor": "features_extractor",
     "sb3_pmc.common.extractors.FilterFeaturesExtractor": "features_extractor",
     "sb3_pmc.common.extractors.BaseObsFeaturesExtractor": "features_extractor",
     "sb3_pmc.common.extractors.DetectionsFeaturesExtractor": "features_extractor",
-    "sb3_pmc.extractor.FilterFeaturesExtractor": "features_extractor",  # its path before the move
     "stable_baselines3.common.noise.NormalActionNoise": "noise",
     "stable_baselines3.common.noise.OrnsteinUhlenbeckActionNoise": "noise",
     "sb3_pmc.maddpg.noise.DiscreteOUActionNoise": "noise",
@@ -98,9 +103,9 @@ NOISE_TYPES: dict[str, str] = {
 }
 #: the extractor of each observation variant, unless the block names a ``class``
 DEFAULT_EXTRACTORS: dict[str, str] = {
-    "base": "sb3_pmc.common.extractors.BaseObsFeaturesExtractor",
-    "detections": "sb3_pmc.common.extractors.DetectionsFeaturesExtractor",
-    "filter": "sb3_pmc.common.extractors.FilterFeaturesExtractor",
+    "base": "sb3_pmc.features.extractors.BaseObsFeaturesExtractor",
+    "detections": "sb3_pmc.features.extractors.DetectionsFeaturesExtractor",
+    "filter": "sb3_pmc.features.extractors.FilterFeaturesExtractor",
 }
 #: ``--algo`` presets applied over the YAML block (before ``-params``). MATD3 = MADDPG with
 #: TD3's twin critics, target policy smoothing and delayed actor updates.
@@ -111,35 +116,8 @@ ALGO_PRESETS: dict[str, dict[str, Any]] = {
 _LIN = re.compile(r"^lin_(.+)$")
 
 
-class LinearSchedule:
-    """A schedule ``start -> end`` linear in SB3's ``progress_remaining`` (1 at the start of
-    training, 0 at the end); what ``lin_<start>`` in the YAML means (``end`` = 0).
-
-    A class, not a lambda, so the saved model pickles it by reference.
-
-    :param start: value at the start of training.
-    :param end: value at the end.
-    """
-
-    def __init__(self, start: float, end: float = 0.0) -> None:
-        self.start = float(start)
-        self.end = float(end)
-
-    def __call__(self, progress_remaining: float) -> float:
-        return self.end + (self.start - self.end) * float(progress_remaining)
-
-    def __eq__(self, other: object) -> bool:
-        return isinstance(other, LinearSchedule) and (self.start, self.end) == (other.start, other.end)
-
-    def __hash__(self) -> int:
-        return hash((self.start, self.end))
-
-    def __repr__(self) -> str:
-        return f"LinearSchedule(start={self.start!r}, end={self.end!r})"
-
-
 # -- value checkers: (value, key) -> normalised value, or ValueError naming the key ----------
-# The generic ones (numbers, integers, booleans, choices...) are sb3_pmc.zoo.schema's, shared
+# The generic ones (numbers, integers, booleans, choices...) are sb3_pmc.common.schema's, shared
 # with the filter-fitting config; these are the ones only this file has.
 
 
@@ -161,7 +139,7 @@ def _schedule(positive: bool) -> Callable[[Any, str], float | str]:
 def parse_schedule(value: float | str, key: str = "learning_rate") -> float | LinearSchedule:
     """A constant, or the :class:`LinearSchedule` of ``"lin_<start>"`` (``start -> 0``).
 
-    :param value: a number (or a number string, :mod:`sb3_pmc.zoo.schema`) or ``"lin_<number>"``.
+    :param value: a number (or a number string, :mod:`sb3_pmc.common.schema`) or ``"lin_<number>"``.
     :param key: the config key, for the error message.
     :raises ValueError: anything else.
     """
@@ -221,7 +199,7 @@ def _warmup(value: Any, key: str) -> str | None:
     """``warmup``: null (SB3's uniform random actions), ``policy``, a scripted team's name, or
     a filter-guided team ``highest-prob:CHECKPOINT`` / ``filter-search:CHECKPOINT`` (without
     ``:CHECKPOINT``: the block's own filter, :func:`warmup_with_block_filter`)."""
-    from sb3_pmc.common.evaluation import FILTER_MODES
+    from sb3_pmc.evaluation.evaluation import FILTER_MODES
     from sb3_pmc.teams import TEAM_NAMES
 
     if value is None or value == "policy" or value in TEAM_NAMES or value in FILTER_MODES:
@@ -279,7 +257,7 @@ def _env_kwargs(value: Any, key: str) -> dict[str, Any]:
 
 
 def _features_extractor(value: Any, key: str) -> dict[str, Any]:
-    from sb3_pmc.common.extractors import VARIANTS
+    from sb3_pmc.features.extractors import VARIANTS
 
     if not isinstance(value, dict):
         raise fail(
@@ -390,7 +368,7 @@ DEFAULT_OPTIMIZER = "torch.optim.Adam"
 def _optimizer_kwargs(value: dict[str, Any], optimizer: str, key: str) -> dict[str, Any]:
     """``optimizer_kwargs`` checked against the arguments of the optimiser's constructor.
 
-    Each argument takes what its default's type says (:mod:`sb3_pmc.zoo.schema`'s rules, so
+    Each argument takes what its default's type says (:mod:`sb3_pmc.common.schema`'s rules, so
     ``eps: 1e-5``, a string to PyYAML, is the number 1e-05): a number default a number (a
     float: ``weight_decay``'s default 0 does not make it an integer), a boolean default
     ``true``/``false``, a tuple default (``betas``) a list of as many numbers, a ``None``
@@ -738,7 +716,7 @@ def resolve(
     :raises ValueError: a filter checkpoint that is missing, corrupt or for another layout;
         ``noise_per_agent: speed`` without ``agent_speeds``.
     """
-    from sb3_pmc.common.extractors import observation_variant_kwargs
+    from sb3_pmc.features.extractors import observation_variant_kwargs
     from sb3_pmc.filters import FilterCheckpointError
 
     units = env_steps_to_sb3(hp, n_agents)
@@ -860,7 +838,7 @@ def warmup_with_block_filter(hp: Mapping[str, Any]) -> dict[str, Any]:
     :return: the block (a copy; ``warmup`` completed where it was bare).
     :raises ValueError: a bare filter-guided ``warmup`` in a block without a filter.
     """
-    from sb3_pmc.common.evaluation import FILTER_MODES
+    from sb3_pmc.evaluation.evaluation import FILTER_MODES
 
     out = dict(hp)
     warmup = hp.get("warmup")
@@ -904,7 +882,7 @@ def build_warmup_team(warmup: str | None, env_kwargs: Mapping[str, Any] | None, 
     if warmup is None or warmup == "policy":
         return None
     from fugitive_escape.config import FugitiveConfig
-    from sb3_pmc.common.evaluation import resolve_team
+    from sb3_pmc.evaluation.evaluation import resolve_team
 
     try:
         return resolve_team(warmup, FugitiveConfig.from_kwargs(**(env_kwargs or {})), seed)[1]

@@ -101,11 +101,11 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_pmc.common.cli import DEFAULT_NUM_THREADS, make_writable_folder, parse_kwargs
 from sb3_pmc.common.env_match import ALLOW_FLAG, check_env_kwargs, plain_env_kwargs, trained_env_kwargs
-from sb3_pmc.common.evaluation import EVAL_SEED
 from sb3_pmc.common.provenance import write_text
-from sb3_pmc.common.safe_load import load_maddpg, read_data, refuse_other_algorithms, verify_shipped
 from sb3_pmc.common.vec_env import make_parallel_vec_env
+from sb3_pmc.evaluation.evaluation import EVAL_SEED
 from sb3_pmc.maddpg import MADDPG
+from sb3_pmc.maddpg.safe_load import load_maddpg, read_data, refuse_other_algorithms, verify_shipped
 from sb3_pmc.zoo.callbacks import (
     VALIDATION_SEED,
     AtomicCheckpointCallback,
@@ -184,6 +184,87 @@ as for the original run) with the flags it was started with (its args.yml):
 
 class ConfigError(ValueError):
     """A bad config, flag or seed, found at start-up (before any training)."""
+
+
+#: the hyperparameter search (:mod:`sb3_pmc.zoo.optimize`): its samplers, pruners and flags,
+#: here since the training's parser has them and the search builds on this module
+SAMPLERS = ("random", "tpe")
+PRUNERS = ("median", "halving", "none")
+#: the flags that start a search (the zoo's spellings)
+OPTIMIZE_FLAGS = ("--optimize", "-optimize", "--optimize-hyperparameters")
+
+
+#: the destinations of the flags :func:`add_optimize_arguments` adds (a search trains new
+#: runs: none of them goes with ``--resume``)
+OPTIMIZE_DESTS = (
+    "optimize",
+    "n_trials",
+    "max_total_trials",
+    "n_jobs",
+    "sampler",
+    "pruner",
+    "n_startup_trials",
+    "n_evaluations",
+    "storage",
+    "study_name",
+    "optimization_log_path",
+    "no_optim_plots",
+    "heartbeat_interval",
+    "grace_period",
+    "max_retry",
+    "sampler_seed",
+    "allow_no_updates",
+)
+
+
+def add_optimize_arguments(p: argparse.ArgumentParser) -> None:
+    """Add the zoo's optimisation flags (and ours: heartbeat, retries, sampler seed) to ``p``."""
+    g = p.add_argument_group("hyperparameter search (Optuna; see sb3_pmc.zoo.optimize)")
+    g.add_argument(*OPTIMIZE_FLAGS, dest="optimize", action="store_true", help="run an Optuna study")
+    g.add_argument("--n-trials", type=int, default=500, help="trials of this worker, >= 1")
+    g.add_argument(
+        "--max-total-trials",
+        type=int,
+        default=None,
+        help="trials of the study over every worker (finished, pruned or running); replaces --n-trials",
+    )
+    g.add_argument("--n-jobs", type=int, default=1, help="Optuna threads in this process, >= 1")
+    g.add_argument("--sampler", default="tpe", choices=SAMPLERS, help="Optuna sampler")
+    g.add_argument("--pruner", default="median", choices=PRUNERS, help="Optuna pruner")
+    g.add_argument(
+        "--n-startup-trials", type=int, default=10, help="random trials before TPE and the median pruner"
+    )
+    g.add_argument(
+        "--n-evaluations",
+        type=int,
+        default=None,
+        help="evaluations per trial, reported for pruning (default: one per 100k env steps)",
+    )
+    g.add_argument("--storage", default=None, help="database URL (default sqlite:///<log folder>/optuna.db)")
+    g.add_argument("--study-name", default=None, help="study to create or join (default <block>-<algo>)")
+    g.add_argument(
+        "--optimization-log-path",
+        default=None,
+        help="keep each trial's run folder here (trial_<n>); default: temporary",
+    )
+    g.add_argument("--no-optim-plots", action="store_true", help="no PNGs of the study")
+    g.add_argument(
+        "--heartbeat-interval", type=int, default=60, help="seconds between a running trial's heartbeats"
+    )
+    g.add_argument(
+        "--grace-period",
+        type=int,
+        default=None,
+        help="seconds without a heartbeat before a trial counts as dead (default 2 heartbeats)",
+    )
+    g.add_argument("--max-retry", type=int, default=3, help="retries of a trial whose worker died")
+    g.add_argument("--sampler-seed", type=int, default=None, help="sampler seed (default: unseeded)")
+    g.add_argument(
+        "--allow-no-updates",
+        action="store_true",
+        help="run trials whose -n is at or below learning_starts (or actor_learning_starts): "
+        "refused by default, such a trial trains nothing",
+    )
 
 
 def build_parser(prog: str = "python -m sb3_pmc.train") -> argparse.ArgumentParser:
@@ -266,8 +347,6 @@ def build_parser(prog: str = "python -m sb3_pmc.train") -> argparse.ArgumentPars
         default=None,
         help="progress bar (default: on a TTY)",
     )
-    from sb3_pmc.zoo.optimize import add_optimize_arguments  # local: optuna is imported lazily
-
     add_optimize_arguments(p)
     return p
 
@@ -525,22 +604,6 @@ def agent_max_speeds(
         return [float(env.world.max_speed[env.agent_index[a]]) for a in agents]
     finally:
         env.close()
-
-
-def main(argv: Sequence[str] | None = None, callbacks: Sequence[BaseCallback] | None = None) -> Path:
-    """Train as the command line says; return the run folder (with ``--optimize``: the
-    study's report folder, see :mod:`sb3_pmc.zoo.optimize`).
-
-    :param argv: the arguments (default ``sys.argv[1:]``).
-    :param callbacks: extra SB3 callbacks, run after the built-in ones.
-    :raises ValueError: a bad config (key, type, class path, block), flag or seed, at start-up.
-    """
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if build_parser().parse_args(argv).optimize:
-        from sb3_pmc.zoo.optimize import optimize
-
-        return optimize(argv, callbacks)
-    return ExperimentManager(argv, callbacks).run()
 
 
 class ExperimentManager:
@@ -919,11 +982,3 @@ class ExperimentManager:
         with np.load(path) as data:
             steps = data["timesteps"]
         return len(steps) == 0 or int(steps.max()) < min(resolved.n_timesteps, model.env_steps)
-
-
-def cli(argv: Sequence[str] | None = None) -> None:
-    """``main`` for the command line: a config error is one line and exit status 2."""
-    try:
-        main(argv)
-    except ConfigError as err:
-        build_parser().exit(2, f"error: {err}\n")

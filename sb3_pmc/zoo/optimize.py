@@ -72,6 +72,17 @@ from pathlib import Path
 from typing import Any
 
 from sb3_pmc.zoo.callbacks import DetectionEvalCallback
+from sb3_pmc.zoo.experiment import (  # noqa: F401  (the flags: importable from here, as before)
+    OPTIMIZE_DESTS,
+    OPTIMIZE_FLAGS,
+    PRUNERS,
+    SAMPLERS,
+    ConfigError,
+    ExperimentManager,
+    add_optimize_arguments,
+    build_parser,
+    check_writable_dir,
+)
 from sb3_pmc.zoo.storage import (
     heartbeat_seconds,
     make_storage,
@@ -81,85 +92,8 @@ from sb3_pmc.zoo.storage import (
 )
 from sb3_pmc.zoo.study_report import write_study_outputs
 
-SAMPLERS = ("random", "tpe")
-PRUNERS = ("median", "halving", "none")
-#: the flags that start a search (the zoo's spellings)
-OPTIMIZE_FLAGS = ("--optimize", "-optimize", "--optimize-hyperparameters")
 #: env steps per intermediate evaluation when ``--n-evaluations`` is not given (the zoo's)
 STEPS_PER_EVALUATION = 100_000
-
-
-#: the destinations of the flags :func:`add_optimize_arguments` adds (a search trains new
-#: runs: none of them goes with ``--resume``)
-OPTIMIZE_DESTS = (
-    "optimize",
-    "n_trials",
-    "max_total_trials",
-    "n_jobs",
-    "sampler",
-    "pruner",
-    "n_startup_trials",
-    "n_evaluations",
-    "storage",
-    "study_name",
-    "optimization_log_path",
-    "no_optim_plots",
-    "heartbeat_interval",
-    "grace_period",
-    "max_retry",
-    "sampler_seed",
-    "allow_no_updates",
-)
-
-
-def add_optimize_arguments(p: argparse.ArgumentParser) -> None:
-    """Add the zoo's optimisation flags (and ours: heartbeat, retries, sampler seed) to ``p``."""
-    g = p.add_argument_group("hyperparameter search (Optuna; see sb3_pmc.zoo.optimize)")
-    g.add_argument(*OPTIMIZE_FLAGS, dest="optimize", action="store_true", help="run an Optuna study")
-    g.add_argument("--n-trials", type=int, default=500, help="trials of this worker, >= 1")
-    g.add_argument(
-        "--max-total-trials",
-        type=int,
-        default=None,
-        help="trials of the study over every worker (finished, pruned or running); replaces --n-trials",
-    )
-    g.add_argument("--n-jobs", type=int, default=1, help="Optuna threads in this process, >= 1")
-    g.add_argument("--sampler", default="tpe", choices=SAMPLERS, help="Optuna sampler")
-    g.add_argument("--pruner", default="median", choices=PRUNERS, help="Optuna pruner")
-    g.add_argument(
-        "--n-startup-trials", type=int, default=10, help="random trials before TPE and the median pruner"
-    )
-    g.add_argument(
-        "--n-evaluations",
-        type=int,
-        default=None,
-        help="evaluations per trial, reported for pruning (default: one per 100k env steps)",
-    )
-    g.add_argument("--storage", default=None, help="database URL (default sqlite:///<log folder>/optuna.db)")
-    g.add_argument("--study-name", default=None, help="study to create or join (default <block>-<algo>)")
-    g.add_argument(
-        "--optimization-log-path",
-        default=None,
-        help="keep each trial's run folder here (trial_<n>); default: temporary",
-    )
-    g.add_argument("--no-optim-plots", action="store_true", help="no PNGs of the study")
-    g.add_argument(
-        "--heartbeat-interval", type=int, default=60, help="seconds between a running trial's heartbeats"
-    )
-    g.add_argument(
-        "--grace-period",
-        type=int,
-        default=None,
-        help="seconds without a heartbeat before a trial counts as dead (default 2 heartbeats)",
-    )
-    g.add_argument("--max-retry", type=int, default=3, help="retries of a trial whose worker died")
-    g.add_argument("--sampler-seed", type=int, default=None, help="sampler seed (default: unseeded)")
-    g.add_argument(
-        "--allow-no-updates",
-        action="store_true",
-        help="run trials whose -n is at or below learning_starts (or actor_learning_starts): "
-        "refused by default, such a trial trains nothing",
-    )
 
 
 def check_optimize_flags(args: argparse.Namespace) -> None:
@@ -309,8 +243,6 @@ class Objective:
         import numpy as np
         import optuna
 
-        from sb3_pmc.zoo.experiment import ExperimentManager, build_parser
-
         overrides = self.sampler(trial)
         given_seed = build_parser().parse_args(self.argv).seed
         seed = given_seed if given_seed >= 0 else int(np.random.default_rng().integers(1_000, 90_000))
@@ -446,7 +378,6 @@ def optimize(argv: Sequence[str], callbacks: Sequence[Any] | None = None) -> Pat
     import optuna
 
     from sb3_pmc.zoo.config import update_warnings
-    from sb3_pmc.zoo.experiment import ConfigError, ExperimentManager, build_parser, check_writable_dir
     from sb3_pmc.zoo.hyperparams_opt import HYPERPARAMS_SAMPLER
 
     argv = list(argv)

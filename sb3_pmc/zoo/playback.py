@@ -2,7 +2,7 @@
 
 Finds the run folder the way rl-baselines3-zoo does (``<folder>/<algo>/<name>_<exp id>``,
 the newest run without ``--exp-id``; or a folder that holds ``<name>.zip`` directly, such as
-``pretrained/``), loads the model with :func:`sb3_pmc.common.safe_load.load_maddpg` (no code from
+``pretrained/``), loads the model with :func:`sb3_pmc.maddpg.safe_load.load_maddpg` (no code from
 the zip runs; a zip listed in its folder's ``model_card.json`` must have the sha256 recorded
 there), with the env arguments of the run's ``<name>/config.yml``, then ``--env-kwargs`` (a
 model trained under other values of the kwargs that define what an observation means is
@@ -105,7 +105,7 @@ def saved_env_kwargs(run: Path, name: str) -> dict[str, Any]:
 def load_model(
     path: str | Path, env_kwargs: dict[str, Any], device: str = "auto", allow_env_mismatch: bool = False
 ):
-    """The model at ``path``, loaded with :func:`sb3_pmc.common.safe_load.load_maddpg`, for
+    """The model at ``path``, loaded with :func:`sb3_pmc.maddpg.safe_load.load_maddpg`, for
     the env of ``env_kwargs``: refused when it was trained under other values of the kwargs
     that define what an observation means (:mod:`sb3_pmc.common.env_match`), unless
     ``allow_env_mismatch``.
@@ -119,7 +119,7 @@ def load_model(
     """
     from fugitive_escape.config import FugitiveConfig
     from sb3_pmc.common.env_match import check_env_kwargs, plain_env_kwargs, trained_env_kwargs
-    from sb3_pmc.common.safe_load import load_maddpg
+    from sb3_pmc.maddpg.safe_load import load_maddpg
 
     config = FugitiveConfig.from_kwargs(**env_kwargs)
     model = load_maddpg(path, device=device)

@@ -329,7 +329,7 @@ def _resolve_layout(
         else:
             raise ValueError(
                 f"{who} needs the env's observation layout: pass layout=env.layout.to_dict(), or "
-                "build the kwargs with sb3_pmc.common.extractors.filter_features_kwargs / "
+                "build the kwargs with sb3_pmc.features.extractors.filter_features_kwargs / "
                 "observation_variant_kwargs"
             )
     lay = _as_layout(layout)
@@ -664,7 +664,7 @@ class FilterFeaturesExtractor(ObservationFeaturesExtractor):
             if checkpoint is None:
                 raise ValueError(
                     'the "filter" observation variant needs filter_checkpoint or filter_spec '
-                    "(use sb3_pmc.common.extractors.filter_features_kwargs(checkpoint))"
+                    "(use sb3_pmc.features.extractors.filter_features_kwargs(checkpoint))"
                 )
             if loaded is not None:
                 return loaded, ""
@@ -672,7 +672,7 @@ class FilterFeaturesExtractor(ObservationFeaturesExtractor):
                 raise FileNotFoundError(
                     f"filter checkpoint {checkpoint!r} does not exist, and no filter_spec was given "
                     "to rebuild the filter without it. Build features_extractor_kwargs with "
-                    "sb3_pmc.common.extractors.filter_features_kwargs(checkpoint) while the file exists: "
+                    "sb3_pmc.features.extractors.filter_features_kwargs(checkpoint) while the file exists: "
                     "the saved model then carries the architecture and loads without the file"
                 )
             return load_filter(checkpoint, expected_layout=layout), ""

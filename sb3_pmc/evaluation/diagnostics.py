@@ -1,6 +1,6 @@
 """Where a trained search team falls short of a scripted one, measured on the same episodes.
 
-Every diagnostic runs through :func:`sb3_pmc.common.evaluation.evaluate_policy_episodes` (the same
+Every diagnostic runs through :func:`sb3_pmc.evaluation.evaluation.evaluate_policy_episodes` (the same
 seeds, batching and team seeding as Table 3), so two teams, or a team and a modified copy of
 it, are compared episode by episode. Nothing here changes the env: the state is read from
 the observations and ``infos`` handed to the harness's ``on_step`` hook (``evader_position``,
@@ -60,8 +60,8 @@ from fugitive_escape.observation import (
 )
 from fugitive_escape.terrain import get_terrain
 from fugitive_escape.world import helicopters_grounded
-from sb3_pmc.common.evaluation import evaluate_policy_episodes
 from sb3_pmc.common.privileged import evader_states
+from sb3_pmc.evaluation.evaluation import evaluate_policy_episodes
 from sb3_pmc.teams.steering import Steering, steer
 
 #: First seed of the diagnostic episodes: the training callback's validation seeds

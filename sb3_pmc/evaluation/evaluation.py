@@ -33,7 +33,6 @@ from tqdm import tqdm
 from fugitive_escape.config import FugitiveConfig
 from fugitive_escape.metrics import METRIC_NAMES
 from sb3_pmc.common.vec_env import make_parallel_vec_env
-from sb3_pmc.paper.numbers import TABLE3
 from sb3_pmc.teams import ORACLE_LABEL, TEAM_NAMES, OracleTeam, dict_policy, make_team
 
 EVAL_SEED = 100_000
@@ -256,14 +255,14 @@ def resolve_team(spec: str, config: FugitiveConfig, seed: int, *, allow_env_mism
 def _load_model_team(path: str, config: FugitiveConfig, allow_env_mismatch: bool = False):
     """A saved MADDPG model as a team, checked against the env's kwargs and observation layout.
 
-    Loaded with :func:`sb3_pmc.common.safe_load.load_maddpg`: no code from the file runs, and a file
+    Loaded with :func:`sb3_pmc.maddpg.safe_load.load_maddpg`: no code from the file runs, and a file
     listed in its folder's ``model_card.json`` must have the sha256 recorded there. A model
     trained under other env kwargs that define what an observation means is refused
     (:func:`sb3_pmc.common.env_match.check_env_kwargs`) unless ``allow_env_mismatch``.
     """
     from fugitive_escape.observation import ObservationLayout
     from sb3_pmc.common.env_match import check_env_kwargs, plain_env_kwargs, trained_env_kwargs
-    from sb3_pmc.common.safe_load import load_maddpg
+    from sb3_pmc.maddpg.safe_load import load_maddpg
 
     if not Path(path).is_file():
         raise FileNotFoundError(f"no model at {path}")
@@ -420,8 +419,8 @@ def render_first_episode(
 
 
 def to_markdown(rows: list[dict[str, Any]], prov: dict[str, str], note: str | None = None) -> str:
-    """A markdown table (mean ± std over episodes) with where it came from, and the paper's
-    Table 3 numbers for the same rows.
+    """A markdown table (mean ± std over episodes) with where it came from
+    (:func:`sb3_pmc.paper.table3_comparison.to_markdown` adds the paper's Table 3 numbers).
 
     :param rows: :func:`evaluate_teams`'s rows.
     :param prov: the provenance of the run.
@@ -448,15 +447,4 @@ def to_markdown(rows: list[dict[str, Any]], prov: dict[str, str], note: str | No
             f"| {s['reached_hideout_mean']:.0%} |"
         )
     lines += reference_lines(rows)
-    published = [r["team"] for r in rows if r["team"] in TABLE3]
-    if published:
-        lines += ["", "The paper's Table 3 for the same rows (their domain and code; for reference):", ""]
-        lines += ["| team | detection rate | closest distance | reward |", "|---|---|---|---|"]
-        for team in published:
-            p = TABLE3[team]
-            lines.append(
-                f"| {team} | {p['detection_rate'][0]:.2f} ± {p['detection_rate'][1]:.2f} "
-                f"| {p['closest_distance'][0]:.2f} ± {p['closest_distance'][1]:.2f} "
-                f"| {p['reward'][0]:.2f} ± {p['reward'][1]:.2f} |"
-            )
     return "\n".join(lines) + "\n"

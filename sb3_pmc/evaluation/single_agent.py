@@ -8,7 +8,7 @@ termination, truncation and info are that agent's.
 Importing this module registers the gymnasium id ``FugitiveEscapeSingle-v0``::
 
     import gymnasium
-    env = gymnasium.make("sb3_pmc.common.single_agent:FugitiveEscapeSingle-v0", max_timesteps=200)
+    env = gymnasium.make("sb3_pmc.evaluation.single_agent:FugitiveEscapeSingle-v0", max_timesteps=200)
 
 (the ``module:`` prefix imports the module, and so registers the id, on the fly).
 """
@@ -100,4 +100,4 @@ class SingleSearcherEnv(gymnasium.Env):
 
 
 if ENV_ID not in gymnasium.registry:  # re-imports (e.g. by gymnasium.make) must not re-register
-    gymnasium.register(id=ENV_ID, entry_point="sb3_pmc.common.single_agent:SingleSearcherEnv")
+    gymnasium.register(id=ENV_ID, entry_point="sb3_pmc.evaluation.single_agent:SingleSearcherEnv")

@@ -1,6 +1,6 @@
 """Where a trained team falls short of a scripted one: ``python -m sb3_pmc.diagnose MODEL.zip``.
 
-Runs :mod:`sb3_pmc.common.diagnostics` on the same episodes (validation seeds
+Runs :mod:`sb3_pmc.evaluation.diagnostics` on the same episodes (validation seeds
 ``sb3_pmc.zoo.callbacks.VALIDATION_SEED + i`` by default) for the model and the team it is
 compared with (``--against``, the heuristic by default): the contact profile of both (the
 filter-confidence split uses the model's filter for both, so the bins mean the same), the
@@ -15,8 +15,8 @@ import time
 from typing import Any
 
 from fugitive_escape.config import FugitiveConfig
-from sb3_pmc.common import diagnostics as dg
-from sb3_pmc.common.evaluation import resolve_team
+from sb3_pmc.evaluation import diagnostics as dg
+from sb3_pmc.evaluation.evaluation import resolve_team
 
 
 def _fmt(value: Any, kind: str = "f") -> str:
@@ -48,7 +48,7 @@ def diagnose(
     """Every diagnostic of the model and of the team it is compared with, on the same episodes.
 
     :param model_spec: the model's path (``.zip``; any spec of
-        :func:`sb3_pmc.common.evaluation.resolve_team`).
+        :func:`sb3_pmc.evaluation.evaluation.resolve_team`).
     :param against: the other team's spec (``heuristic``, ``eed``, another model...).
     :param n_episodes: episodes.
     :param seed: first episode seed.
@@ -58,10 +58,10 @@ def diagnose(
     :param n_states: states for the critic alignment.
     :param progress: progress bars.
     :return: ``{"model": {...}, "against": {...}}``, each with ``label``, ``spec``,
-        ``contact`` (:func:`~sb3_pmc.common.diagnostics.contact_profile`), ``lead_override``
-        (:func:`~sb3_pmc.common.diagnostics.lead_override_gain`); the model also ``swap``
-        (:func:`~sb3_pmc.common.diagnostics.swap_gap`) and ``critic``
-        (:func:`~sb3_pmc.common.diagnostics.critic_action_alignment`) when it has a filter; and
+        ``contact`` (:func:`~sb3_pmc.evaluation.diagnostics.contact_profile`), ``lead_override``
+        (:func:`~sb3_pmc.evaluation.diagnostics.lead_override_gain`); the model also ``swap``
+        (:func:`~sb3_pmc.evaluation.diagnostics.swap_gap`) and ``critic``
+        (:func:`~sb3_pmc.evaluation.diagnostics.critic_action_alignment`) when it has a filter; and
         ``seconds`` per part.
     """
     config = FugitiveConfig.from_kwargs(**(env_kwargs or {}))

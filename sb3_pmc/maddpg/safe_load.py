@@ -45,15 +45,12 @@ from __future__ import annotations
 import base64
 import binascii
 import io
-import json
 import os
 import pickle
 import pickletools
 import re
 import warnings
-import zipfile
 from collections import deque
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -66,6 +63,12 @@ from sb3_pmc.common.model_card import (  # noqa: F401  (importable from here, as
     recorded_hash,
     sha256_of,
     verify_shipped,
+)
+from sb3_pmc.maddpg.zip_data import is_pickled as _pickled
+from sb3_pmc.maddpg.zip_data import read_bytes as _read_bytes
+from sb3_pmc.maddpg.zip_data import (
+    read_data,
+    refuse_other_algorithms,
 )
 
 if TYPE_CHECKING:
@@ -96,13 +99,19 @@ _ALLOWED_POLICY_CLASSES: dict[str, dict[str, str]] = {
         "torch.optim.sgd.SGD": "torch.optim.SGD",
     },
     "features_extractor_class": {
-        "sb3_pmc.common.extractors.FilterFeaturesExtractor": "sb3_pmc.common.extractors.FilterFeaturesExtractor",
-        "sb3_pmc.common.extractors.BaseObsFeaturesExtractor": "sb3_pmc.common.extractors.BaseObsFeaturesExtractor",
+        "sb3_pmc.features.extractors.FilterFeaturesExtractor": "sb3_pmc.features.extractors.FilterFeaturesExtractor",
+        "sb3_pmc.features.extractors.BaseObsFeaturesExtractor": "sb3_pmc.features.extractors.BaseObsFeaturesExtractor",
+        "sb3_pmc.features.extractors.DetectionsFeaturesExtractor": (
+            "sb3_pmc.features.extractors.DetectionsFeaturesExtractor"
+        ),
+        # zips saved while the module was sb3_pmc.common.extractors (before sb3_pmc.features)
+        "sb3_pmc.common.extractors.FilterFeaturesExtractor": "sb3_pmc.features.extractors.FilterFeaturesExtractor",
+        "sb3_pmc.common.extractors.BaseObsFeaturesExtractor": "sb3_pmc.features.extractors.BaseObsFeaturesExtractor",
         "sb3_pmc.common.extractors.DetectionsFeaturesExtractor": (
-            "sb3_pmc.common.extractors.DetectionsFeaturesExtractor"
+            "sb3_pmc.features.extractors.DetectionsFeaturesExtractor"
         ),
         # zips saved before the module moved into sb3_pmc.common
-        "sb3_pmc.extractor.FilterFeaturesExtractor": "sb3_pmc.common.extractors.FilterFeaturesExtractor",
+        "sb3_pmc.extractor.FilterFeaturesExtractor": "sb3_pmc.features.extractors.FilterFeaturesExtractor",
         "stable_baselines3.common.torch_layers.FlattenExtractor": (
             "stable_baselines3.common.torch_layers.FlattenExtractor"
         ),
@@ -135,73 +144,6 @@ _NUMBER = r"[-+]?(?:inf|nan|(?:\d+\.?\d*|\.\d+)(?:e[-+]?\d+)?)"
 
 class UnsafeModelError(ValueError):
     """A model zip the safe loader will not load: a field it could only get by unpickling."""
-
-
-# ---------------------------------------------------------------------------- the zip's JSON
-def _read_bytes(path: str | os.PathLike | io.BufferedIOBase) -> tuple[bytes, Path | None]:
-    """The zip's bytes and its path (``None`` for a file object); ``x`` finds ``x.zip`` as SB3 does."""
-    if isinstance(path, (str, os.PathLike)):
-        p = Path(path)
-        if not p.is_file() and p.suffix != ".zip" and Path(f"{p}.zip").is_file():
-            p = Path(f"{p}.zip")
-        if not p.is_file():
-            raise FileNotFoundError(f"no model at {path}")
-        return p.read_bytes(), p
-    start = path.tell()
-    content = path.read()
-    path.seek(start)
-    return content, None
-
-
-def read_data(path: str | os.PathLike | io.BufferedIOBase | bytes) -> dict[str, Any]:
-    """The ``data`` JSON of an SB3 model zip, as JSON (pickled fields stay base64 strings).
-
-    :param path: the zip, a binary file object (read, then rewound) or its bytes.
-    :raises FileNotFoundError: no such file.
-    :raises ValueError: not a zip, or no ``data`` entry.
-    """
-    content = path if isinstance(path, bytes) else _read_bytes(path)[0]
-    name = "the model" if isinstance(path, (bytes, io.IOBase)) else str(path)
-    try:
-        with zipfile.ZipFile(io.BytesIO(content)) as archive:
-            text = archive.read("data")
-        data = json.loads(text)
-    except zipfile.BadZipFile:
-        raise ValueError(f"{name} is not a zip file (an SB3 model is one)") from None
-    except KeyError:
-        raise ValueError(f"{name} has no 'data' entry: not an SB3 model zip") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise ValueError(f"{name}: its 'data' entry is not JSON ({err})") from None
-    if not isinstance(data, dict):
-        raise ValueError(f"{name}: its 'data' entry is not a JSON object")
-    return data
-
-
-def _pickled(item: Any) -> bool:
-    return isinstance(item, dict) and ":serialized:" in item
-
-
-def refuse_other_algorithms(data: dict[str, Any], name: str) -> None:
-    """Refuse the ``data`` of a model that is not a MADDPG one, naming its algorithm.
-
-    :param data: the zip's ``data`` JSON (:func:`read_data`).
-    :param name: the file, for the message.
-    :raises ValueError: no ``n_agents`` field (e.g. a plain SB3 ``TD3`` zip).
-    """
-    if "n_agents" in data:
-        return
-    module = data.get("policy_class", {}).get("__module__") if _pickled(data.get("policy_class")) else None
-    m = re.fullmatch(r"stable_baselines3\.(\w+)\.policies", str(module))
-    if m:
-        algo = m.group(1).upper()
-        raise ValueError(
-            f"{name} is a {algo} model, not a MADDPG one (no n_agents field); "
-            f"load it with stable_baselines3.{algo}.load"
-        )
-    raise ValueError(
-        f"{name} is not a MADDPG model (no n_agents field; its policy is from {module or 'an unknown module'}); "
-        "load it with the class that saved it"
-    )
 
 
 # ---------------------------------------------------------------------------- pickle opcodes
@@ -493,7 +435,7 @@ def _schedule_from_repr(text: Any, key: str, name: str):
     from stable_baselines3.common.utils import ConstantSchedule
     from stable_baselines3.common.utils import LinearSchedule as SB3Linear
 
-    from sb3_pmc.zoo.config import LinearSchedule
+    from sb3_pmc.common.schedules import LinearSchedule
 
     s = text if isinstance(text, str) else ""
     if m := re.fullmatch(rf"ConstantSchedule\(val=({_NUMBER})\)", s, re.I):
@@ -512,7 +454,7 @@ def _schedule(item: Any, key: str, name: str):
     from stable_baselines3.common.utils import ConstantSchedule, FloatSchedule
     from stable_baselines3.common.utils import LinearSchedule as SB3Linear
 
-    from sb3_pmc.zoo.config import LinearSchedule
+    from sb3_pmc.common.schedules import LinearSchedule
 
     if isinstance(item, (int, float)) and not isinstance(item, bool):
         return float(item)
@@ -526,7 +468,10 @@ def _schedule(item: Any, key: str, name: str):
             raise _refuse(name, key, f"has {attr} = {v!r}, not a number")
         return float(v)
 
-    if kind == "sb3_pmc.zoo.config.LinearSchedule":
+    if kind in (
+        "sb3_pmc.common.schedules.LinearSchedule",
+        "sb3_pmc.zoo.config.LinearSchedule",
+    ):  # new, old home
         return LinearSchedule(number("start"), number("end"))
     if kind == "stable_baselines3.common.utils.LinearSchedule":
         return SB3Linear(number("start"), number("end"), number("end_fraction"))
