@@ -11,8 +11,8 @@ import time
 from sb3_pmc.common.cli import check_output_file, check_output_folder
 from sb3_pmc.common.provenance import provenance, write_json
 from sb3_pmc.paper.bench_env import (
-    _print_env,
     bench_env,
+    print_env,
 )
 
 
@@ -162,7 +162,7 @@ def main(argv: list[str] | None = None) -> None:
         if args.steps < args.copies or args.repeats < 1:
             parser.error("--steps must be >= --copies and --repeats >= 1")
         result = bench_env(args.steps, args.copies, args.repeats, args.seed)
-        _print_env(result)
+        print_env(result)
         if args.out:
             write_json(args.out, {"provenance": provenance(), "env": result})
             print(f"wrote {args.out}")

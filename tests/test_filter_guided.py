@@ -29,7 +29,7 @@ def first_obs(seed: int = 0) -> np.ndarray:
 
 def test_highest_prob_sends_everyone_to_the_heaviest_mean(checkpoint):
     config = fugitive_escape.FugitiveConfig()
-    team = FilterGuidedTeam(config, 0, filter_checkpoint=checkpoint, mode="highest_prob")
+    team = evaluate.filter_guided_team(config, 0, filter_checkpoint=checkpoint, mode="highest_prob")
     obs = first_obs()
     actions, _ = team.predict(obs, episode_start=np.ones(1, bool))
     weights, means, _ = team.mixture()
@@ -43,7 +43,9 @@ def test_highest_prob_sends_everyone_to_the_heaviest_mean(checkpoint):
 
 
 def test_search_splits_searchers_by_weight_nearest_first(checkpoint):
-    team = FilterGuidedTeam(fugitive_escape.FugitiveConfig(), 0, filter_checkpoint=checkpoint, mode="search")
+    team = evaluate.filter_guided_team(
+        fugitive_escape.FugitiveConfig(), 0, filter_checkpoint=checkpoint, mode="search"
+    )
     weights = np.array([0.5, 0.34, 0.16, 0, 0, 0, 0, 0])
     means = np.zeros((8, 2))
     means[0], means[1], means[2] = [0, 0], [1000, 0], [0, 1000]

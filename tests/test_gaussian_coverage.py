@@ -11,7 +11,7 @@ import torch
 
 import fugitive_escape
 from sb3_pmc import gaussian_coverage as command
-from sb3_pmc.common.evaluation import resolve_team
+from sb3_pmc.evaluation.evaluation import filter_guided_team, resolve_team
 from sb3_pmc.filters import PMCFilter
 from sb3_pmc.paper import gaussian_coverage as gc
 from sb3_pmc.teams import FilterGuidedTeam
@@ -125,15 +125,15 @@ def _fixed(team: FilterGuidedTeam, weights=WEIGHTS, means=MEANS) -> FilterGuided
 
 def test_spread_assigns_helicopter_and_nearest_parties_to_the_heaviest(checkpoint):
     obs = first_obs()  # parties at (182, 40) (425, 1974) (1576, 2216) (1222, 1472) (2356, 1771)
-    pos = FilterGuidedTeam(CONFIG, 0, filter_checkpoint=checkpoint).layout.get(obs, "own_position")
+    pos = filter_guided_team(CONFIG, 0, filter_checkpoint=checkpoint).layout.get(obs, "own_position")
     pos = pos * CONFIG.map_size
     ids = np.arange(6)
-    team3 = FilterGuidedTeam(CONFIG, 0, filter_checkpoint=checkpoint, spread_k=3)
+    team3 = filter_guided_team(CONFIG, 0, filter_checkpoint=checkpoint, spread_k=3)
     # heli + parties 3, 2 (nearest to G1) -> G1; of 0, 1, 4: 1.8 / 1.2 -> 2 to G2 (1, 0), 1 to G3 (4)
     np.testing.assert_array_equal(team3._spread(WEIGHTS, MEANS, pos, ids), [1, 1, 0, 0, 2, 0])
-    team2 = FilterGuidedTeam(CONFIG, 0, filter_checkpoint=checkpoint, spread_k=2)
+    team2 = filter_guided_team(CONFIG, 0, filter_checkpoint=checkpoint, spread_k=2)
     np.testing.assert_array_equal(team2._spread(WEIGHTS, MEANS, pos, ids), [1, 1, 0, 0, 1, 0])
-    light = FilterGuidedTeam(CONFIG, 0, filter_checkpoint=checkpoint, spread_k=3, spread_min_weight=0.25)
+    light = filter_guided_team(CONFIG, 0, filter_checkpoint=checkpoint, spread_k=3, spread_min_weight=0.25)
     np.testing.assert_array_equal(light._spread(WEIGHTS, MEANS, pos, ids), [1, 1, 0, 0, 1, 0])
     alone = np.array([1.0, 0, 0, 0, 0, 0, 0, 0])
     np.testing.assert_array_equal(team3._spread(alone, MEANS, pos, ids), [0] * 6)
@@ -144,7 +144,7 @@ def test_spread_assigns_helicopter_and_nearest_parties_to_the_heaviest(checkpoin
     for k, rows in ((0, [2, 3, 5]), (1, [0, 1]), (2, [4])):
         w = np.zeros(8)
         w[k] = 1.0
-        rule = _fixed(FilterGuidedTeam(CONFIG, 0, filter_checkpoint=checkpoint), weights=w)
+        rule = _fixed(filter_guided_team(CONFIG, 0, filter_checkpoint=checkpoint), weights=w)
         expected[rows] = rule.predict(obs, episode_start=np.ones(1, bool))[0][rows]
     np.testing.assert_array_equal(actions, expected)
 
@@ -153,10 +153,10 @@ def test_slow_caps_the_speed_of_searchers_near_their_target(checkpoint):
     obs = first_obs()
     means = MEANS.copy()
     means[0] = [1222 + 30, 1472 + 40]  # 50 cells from party 3; the others farther than 150
-    rule, _ = _fixed(FilterGuidedTeam(CONFIG, 0, filter_checkpoint=checkpoint), means=means).predict(
+    rule, _ = _fixed(filter_guided_team(CONFIG, 0, filter_checkpoint=checkpoint), means=means).predict(
         obs, episode_start=np.ones(1, bool)
     )
-    slow_team = FilterGuidedTeam(CONFIG, 0, filter_checkpoint=checkpoint, slow_radius=150, slow_speed=10)
+    slow_team = filter_guided_team(CONFIG, 0, filter_checkpoint=checkpoint, slow_radius=150, slow_speed=10)
     slow, _ = _fixed(slow_team, means=means).predict(obs, episode_start=np.ones(1, bool))
     expected = rule.copy()
     expected[3] = [0.3, 0.4]  # 10 of its 20 cells a step, straight at the target
@@ -176,11 +176,11 @@ def test_variant_specs_and_bad_options(checkpoint):
     with pytest.raises(ValueError, match="takes a filter checkpoint"):
         resolve_team("highest-prob-slow:model.zip", CONFIG, 0)
     with pytest.raises(ValueError, match="spread_k must be >= 1"):
-        FilterGuidedTeam(CONFIG, 0, filter_checkpoint=checkpoint, spread_k=0)
+        filter_guided_team(CONFIG, 0, filter_checkpoint=checkpoint, spread_k=0)
     with pytest.raises(ValueError, match="spread_k applies to mode 'highest_prob'"):
-        FilterGuidedTeam(CONFIG, 0, filter_checkpoint=checkpoint, mode="search", spread_k=2)
+        filter_guided_team(CONFIG, 0, filter_checkpoint=checkpoint, mode="search", spread_k=2)
     with pytest.raises(ValueError, match="slow_speed > 0"):
-        FilterGuidedTeam(CONFIG, 0, filter_checkpoint=checkpoint, slow_radius=10, slow_speed=0)
+        filter_guided_team(CONFIG, 0, filter_checkpoint=checkpoint, slow_radius=10, slow_speed=0)
 
 
 # -- the command -----------------------------------------------------------------------------

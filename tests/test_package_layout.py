@@ -1,4 +1,5 @@
-"""The package's shape: commands at the top, libraries in subpackages that never import them."""
+"""The package's shape: commands at the top, libraries in subpackages that never import them,
+the subpackages in layers that import only the layers below (docs/design.md draws them)."""
 
 from __future__ import annotations
 
@@ -31,6 +32,136 @@ def _imports(path: Path) -> set[str]:
             out.add(node.module)
             out |= {f"{node.module}.{a.name}" for a in node.names}
     return out
+
+
+#: the subpackages from the bottom up: each imports only those before it (and the
+#: infrastructure modules ``version`` / the package root); docs/design.md draws this order
+LAYERS = ("common", "teams", "data", "filters", "features", "maddpg", "evaluation", "zoo", "paper")
+#: imports that go against the layers or close a circle, each with why it stays for now: the
+#: filter-fit records are keyed by the syntax trees of filters/*.py
+#: (sb3_pmc.paper.filter_fits.code_fingerprint), so editing those files refits every record
+#: (hours); they go when the records are keyed by the filters' outputs instead
+KNOWN_EXCEPTIONS = {
+    # the schema's value rules, shared with the zoo's config; a stdlib-only leaf
+    ("sb3_pmc.filters.fit", "sb3_pmc.zoo.schema"),
+    # function-local imports of the package that registers every architecture
+    ("sb3_pmc.filters.base", "sb3_pmc.filters"),
+    ("sb3_pmc.filters.fit", "sb3_pmc.filters"),
+}
+
+
+def _module_name(path: Path) -> str:
+    parts = ["sb3_pmc", *path.relative_to(PACKAGE).with_suffix("").parts]
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+MODULES = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
+
+
+def _import_graph() -> dict[str, set[tuple[str, str]]]:
+    """module -> ``(module it imports, name it takes)``, every ``import`` counted (function-local
+    ones too); ``from a import b`` is the module ``a.b`` when there is one, else name ``b`` of ``a``."""
+    graph: dict[str, set[tuple[str, str]]] = {}
+    for name, path in MODULES.items():
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        edges: set[tuple[str, str]] = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                edges |= {(a.name, "") for a in node.names if a.name in MODULES}
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    up = package.split(".")[: len(package.split(".")) - node.level + 1]
+                    base = ".".join([*up, *([node.module] if node.module else [])])
+                for a in node.names:
+                    if f"{base}.{a.name}" in MODULES:
+                        edges.add((f"{base}.{a.name}", ""))
+                    elif base in MODULES:
+                        edges.add((base, a.name))
+        graph[name] = {(m, n) for m, n in edges if m != name}
+    return graph
+
+
+GRAPH = _import_graph()
+
+
+def _layer(module: str) -> str | None:
+    """The subpackage of ``module`` (``None``: a top-level module or the package root)."""
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 and (PACKAGE / parts[1]).is_dir() else None
+
+
+def test_every_subpackage_has_a_layer():
+    assert {p.parent.name for p in PACKAGE.glob("*/__init__.py")} == set(LAYERS)
+
+
+def test_common_imports_no_other_subpackage():
+    up = {(m, t) for m, edges in GRAPH.items() if _layer(m) == "common" for t, _ in edges}
+    assert not {(m, t) for m, t in up if _layer(t) not in ("common", None)}
+
+
+def test_a_subpackage_imports_only_the_layers_below_it():
+    wrong = {
+        (m, t)
+        for m, edges in GRAPH.items()
+        for t, _ in edges
+        if _layer(m) and _layer(t) and LAYERS.index(_layer(t)) > LAYERS.index(_layer(m))
+    }
+    assert wrong <= KNOWN_EXCEPTIONS, sorted(wrong - KNOWN_EXCEPTIONS)
+
+
+def test_no_import_circle_between_modules():
+    graph = {m: {t for t, _ in edges if (m, t) not in KNOWN_EXCEPTIONS} for m, edges in GRAPH.items()}
+    done: set[str] = set()
+
+    def visit(module: str, path: list[str]) -> None:
+        if module in path:
+            raise AssertionError(" -> ".join([*path[path.index(module) :], module]))
+        if module in done:
+            return
+        for target in sorted(graph[module]):
+            visit(target, [*path, module])
+        done.add(module)
+
+    for module in sorted(graph):
+        visit(module, [])
+
+
+def _private_attributes(path: Path) -> set[str]:
+    """``module._name`` read through a module this file imports (``import a.b as m``, ``from a
+    import b`` where ``a.b`` is a module), as ``"a.b._name"``; dunders are public."""
+    tree = ast.parse(path.read_text())
+    aliases: dict[str, str] = {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            aliases |= {a.asname: a.name for a in node.names if a.asname and a.name in MODULES}
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            aliases |= {
+                a.asname or a.name: f"{node.module}.{a.name}"
+                for a in node.names
+                if f"{node.module}.{a.name}" in MODULES
+            }
+    return {
+        f"{aliases[node.value.id]}.{node.attr}"
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Attribute)
+        and isinstance(node.value, ast.Name)
+        and node.value.id in aliases
+        and node.attr.startswith("_")
+        and not node.attr.startswith("__")
+    }
+
+
+def test_no_module_takes_a_private_name_of_another():
+    imported = {
+        (m, t, n)
+        for m, edges in GRAPH.items()
+        for t, n in edges
+        if n.startswith("_") and not n.startswith("__")
+    }
+    assert not imported
+    read = {m: _private_attributes(p) for m, p in MODULES.items()}
+    assert not {m: names for m, names in read.items() if names}
 
 
 def test_every_top_level_module_is_a_command_of_python_m_sb3_pmc():

@@ -14,6 +14,7 @@ from PIL import Image
 
 from sb3_pmc import reproduce as reproduce_command
 from sb3_pmc.paper import table3 as reproduce
+from sb3_pmc.paper import table3_runs
 from sb3_pmc.paper.numbers import TABLE3
 
 
@@ -227,18 +228,18 @@ def fake_evaluation(monkeypatch):
         evaluated.append((job.variant, job.seed))
         return run / "best_model.zip", _episodes([0.5, 0.25]), 900
 
-    monkeypatch.setattr(reproduce, "_evaluate_run", evaluate)
+    monkeypatch.setattr(table3_runs, "_evaluate_run", evaluate)
     return evaluated
 
 
 def test_a_finished_run_is_reused_only_for_the_same_training_length(tmp_path, monkeypatch, fake_evaluation):
     _finished_run(tmp_path, 1000)
     records = tmp_path / "records"
-    record = reproduce._run_one(_job(tmp_path, 1000, ["never-run"]), records, 2)
+    record = table3_runs.run_one(_job(tmp_path, 1000, ["never-run"]), records, 2)
     assert record["wall_s"] == 0.0 and record["from_record"] is None  # trained before, now recorded
     started = []
-    monkeypatch.setattr(reproduce, "run_logged", lambda cmd, log, what: started.append(cmd) or 1.0)
-    record = reproduce._run_one(_job(tmp_path, 2000, ["never-run"], key="k2"), records, 2)
+    monkeypatch.setattr(table3_runs, "run_logged", lambda cmd, log, what: started.append(cmd) or 1.0)
+    record = table3_runs.run_one(_job(tmp_path, 2000, ["never-run"], key="k2"), records, 2)
     assert started == [["never-run"]]  # another budget: a new run, not the old one
 
 
@@ -247,11 +248,11 @@ def test_a_run_with_a_matching_record_is_neither_trained_nor_evaluated(
 ):
     records = tmp_path / "records"
     _finished_run(tmp_path, 1000)
-    first = reproduce._run_one(_job(tmp_path, 1000, ["train"]), records, 2)
+    first = table3_runs.run_one(_job(tmp_path, 1000, ["train"]), records, 2)
     assert fake_evaluation == [("BaseObs", 7)]
     shutil.rmtree(tmp_path / "logs")  # another machine: the record alone
-    monkeypatch.setattr(reproduce, "run_logged", lambda cmd, log, what: pytest.fail(f"started {cmd}"))
-    again = reproduce._run_one(_job(tmp_path, 1000, ["train"]), records, 2)
+    monkeypatch.setattr(table3_runs, "run_logged", lambda cmd, log, what: pytest.fail(f"started {cmd}"))
+    again = table3_runs.run_one(_job(tmp_path, 1000, ["train"]), records, 2)
     assert fake_evaluation == [("BaseObs", 7)] and again["from_record"]
     assert again["episodes"] == first["episodes"] == _episodes([0.5, 0.25])
     assert again["training_curve"]["detection_rate"] == [0.25] and again["evaluated_env_steps"] == 900
@@ -260,7 +261,7 @@ def test_a_run_with_a_matching_record_is_neither_trained_nor_evaluated(
 def test_a_stale_record_is_trained_again_and_a_corrupt_one_is_refused(tmp_path, monkeypatch, fake_evaluation):
     records = tmp_path / "records"
     _finished_run(tmp_path, 1000)
-    reproduce._run_one(_job(tmp_path, 1000, ["train"]), records, 2)
+    table3_runs.run_one(_job(tmp_path, 1000, ["train"]), records, 2)
     shutil.rmtree(tmp_path / "logs")
     started = []
 
@@ -269,19 +270,19 @@ def test_a_stale_record_is_trained_again_and_a_corrupt_one_is_refused(tmp_path, 
         _finished_run(tmp_path, 1000)
         return 1.0
 
-    monkeypatch.setattr(reproduce, "run_logged", fake_train)
-    reproduce._run_one(_job(tmp_path, 1000, ["train"], key="other settings"), records, 2)
+    monkeypatch.setattr(table3_runs, "run_logged", fake_train)
+    table3_runs.run_one(_job(tmp_path, 1000, ["train"], key="other settings"), records, 2)
     assert started == [["train"]]
     (records / "BaseObs_s7.json").write_text("{not json")
     with pytest.raises(ValueError, match=r"BaseObs_s7.json is corrupt"):
-        reproduce._run_one(_job(tmp_path, 1000, ["train"]), records, 2)
+        table3_runs.run_one(_job(tmp_path, 1000, ["train"]), records, 2)
 
 
 def test_an_interrupted_run_is_resumed_from_its_last_checkpoint(tmp_path, monkeypatch, fake_evaluation):
     _finished_run(tmp_path, 1000, model=False)
     started = []
-    monkeypatch.setattr(reproduce, "run_logged", lambda cmd, log, what: started.append(cmd) or 1.0)
-    reproduce._run_one(_job(tmp_path, 1000, ["train"]), tmp_path / "records", 2)
+    monkeypatch.setattr(table3_runs, "run_logged", lambda cmd, log, what: started.append(cmd) or 1.0)
+    table3_runs.run_one(_job(tmp_path, 1000, ["train"]), tmp_path / "records", 2)
     assert started == [["train", "--resume"]]
 
 

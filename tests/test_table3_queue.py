@@ -14,7 +14,7 @@ import optuna
 import pytest
 from optuna.trial import TrialState
 
-from sb3_pmc.paper import table3, table3_records
+from sb3_pmc.paper import table3, table3_records, table3_runs
 from sb3_pmc.paper.table3 import TrainingJob
 from sb3_pmc.paper.table3_queue import KEY_ATTR, QueueObjective, enqueue_runs, run_queue
 from sb3_pmc.zoo.storage import make_storage
@@ -32,7 +32,7 @@ def jobs(tmp_path: Path) -> list[TrainingJob]:
 
 @pytest.fixture
 def fake_runs(monkeypatch):
-    """``_run_one`` replaced by a fast fake that writes a record (and counts its calls)."""
+    """``table3_runs.run_one`` replaced by a fast fake that writes a record (and counts its calls)."""
     calls: list[tuple[str, int, str]] = []
     lock = threading.Lock()
 
@@ -50,7 +50,7 @@ def fake_runs(monkeypatch):
         table3_records.write_record(records, record)
         return {**record, "from_record": None}
 
-    monkeypatch.setattr(table3, "_run_one", run_one)
+    monkeypatch.setattr(table3_runs, "run_one", run_one)
     return calls
 
 

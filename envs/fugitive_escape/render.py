@@ -231,7 +231,11 @@ def background(terrain: Terrain, size: int) -> Image.Image:
 
 
 @functools.lru_cache(maxsize=8)
-def _font(px: int) -> ImageFont.ImageFont | ImageFont.FreeTypeFont:
+def load_font(px: int) -> ImageFont.ImageFont | ImageFont.FreeTypeFont:
+    """Pillow's default font at ``px`` pixels (its fixed-size bitmap font before Pillow 10.1).
+
+    :param px: the font size in pixels.
+    """
     try:
         return ImageFont.load_default(size=px)
     except TypeError:  # Pillow < 10.1: the fixed-size bitmap font
@@ -246,7 +250,7 @@ def _draw_scale_bar(image: Image.Image, map_size: int, cell_m: float = 21.0) -> 
     length = km * 1000.0 / cell_m * size / map_size
     x0, y0 = 8 * u, size - 9 * u
     draw = ImageDraw.Draw(image, "RGBA")
-    font = _font(max(8, round(11 * u)))
+    font = load_font(max(8, round(11 * u)))
     label = f"{km:.0f} km"
     tx = x0 + length + 5 * u
     _, _, r, _ = draw.textbbox((tx, y0), label, font=font, anchor="lm")
@@ -440,7 +444,7 @@ def draw_frame(
     # header
     n_det = int(detected.sum()) + int(cam_detected.sum())
     text = f"t = {world.t}   detections: {n_det}   evader: {world.evader.mode}"
-    font = _font(max(8, round(13 * u)))
+    font = load_font(max(8, round(13 * u)))
     x0, y0 = 5 * u, 4 * u
     left, top, right, bottom = draw.textbbox((x0, y0), text, font=font)
     draw.rectangle([left - 4 * u, top - 3 * u, right + 4 * u, bottom + 3 * u], fill=(0, 0, 0, 140))
@@ -487,7 +491,7 @@ class _Layout:
 
 
 def _layout(width: int, entries: Sequence[LegendEntry], scale: float, min_font: int = 10) -> _Layout:
-    font = _font(max(min_font, round(13 * scale)))
+    font = load_font(max(min_font, round(13 * scale)))
     probe = ImageDraw.Draw(Image.new("RGB", (1, 1)))
     text_w = max(probe.textlength(e.label, font=font) for e in entries)
     icon, gap, spacing, margin = 34 * scale, 6 * scale, 14 * scale, 6 * scale

@@ -2,7 +2,6 @@
 
 - :mod:`~sb3_pmc.common.vec_env`: PettingZoo ParallelEnv copies as one SB3 VecEnv (one row
   per agent, through SuperSuit);
-- :mod:`~sb3_pmc.common.schema`: the value checkers of the YAML configs (zoo and filter fits);
 - :mod:`~sb3_pmc.common.schedules`: the linear schedule ``lin_<start>`` builds;
 - :mod:`~sb3_pmc.common.model_card`: shipped files checked against their ``model_card.json``;
 - :mod:`~sb3_pmc.common.env_match`: the env kwargs a model was trained with;

@@ -32,8 +32,9 @@ from tqdm import tqdm
 
 from fugitive_escape.config import FugitiveConfig
 from fugitive_escape.metrics import METRIC_NAMES
+from fugitive_escape.observation import ObservationLayout
 from sb3_pmc.common.vec_env import make_parallel_vec_env
-from sb3_pmc.teams import ORACLE_LABEL, TEAM_NAMES, OracleTeam, dict_policy, make_team
+from sb3_pmc.teams import ORACLE_LABEL, TEAM_NAMES, FilterGuidedTeam, OracleTeam, dict_policy, make_team
 
 EVAL_SEED = 100_000
 LABELS = {"heuristic": "Heuristic", "eed": "EED", "random": "Random"}
@@ -195,6 +196,28 @@ def model_label(model) -> str:
     return f"{arch.upper()}{tag}+MADDPG"
 
 
+def filter_guided_team(
+    config: FugitiveConfig, seed: int | None = None, filter_checkpoint: str | None = None, **options: Any
+) -> FilterGuidedTeam:
+    """A :class:`~sb3_pmc.teams.FilterGuidedTeam` driven by the filter in ``filter_checkpoint``
+    (loaded for the env's observation layout: another layout is refused).
+
+    :param config: the env's configuration.
+    :param seed: the team's seed.
+    :param filter_checkpoint: a ``detections`` filter checkpoint (PMC or FC).
+    :param options: the team's other arguments (``mode``, ``spread_k`` ...).
+    :raises ValueError: no checkpoint, or a bad option.
+    :raises sb3_pmc.filters.FilterCheckpointError: an unreadable checkpoint or another layout.
+    """
+    from sb3_pmc.filters import load_filter
+
+    if filter_checkpoint is None:
+        raise ValueError("a filter-guided team needs filter_checkpoint (a PMC or FC checkpoint)")
+    layout = ObservationLayout.for_config(config)
+    loaded = load_filter(filter_checkpoint, expected_layout=layout)
+    return FilterGuidedTeam(config, seed, filter=loaded, filter_checkpoint=filter_checkpoint, **options)
+
+
 def resolve_team(spec: str, config: FugitiveConfig, seed: int, *, allow_env_mismatch: bool = False):
     """``(label, team)`` from a spec: a scripted team name (``heuristic``, ``eed``,
     ``random``); ``highest-prob:CKPT`` / ``filter-search:CKPT`` for a filter-guided team
@@ -232,17 +255,13 @@ def resolve_team(spec: str, config: FugitiveConfig, seed: int, *, allow_env_mism
     if spec.endswith(".zip"):
         return _load_model_team(spec, config, allow_env_mismatch)
     if sep and mode in FILTER_MODES:
-        from sb3_pmc.teams import FilterGuidedTeam
-
-        team = FilterGuidedTeam(config, seed, filter_checkpoint=path, mode=FILTER_MODES[mode][0])
+        team = filter_guided_team(config, seed, filter_checkpoint=path, mode=FILTER_MODES[mode][0])
         policy = team.filter.dataset_metadata.get("policy", "")
         label = f"{team.filter.arch.upper()}({POLICY_TAGS.get(policy, policy)})+{FILTER_MODES[mode][1]}"
         return label, team
     if sep and mode in FILTER_VARIANTS:
-        from sb3_pmc.teams import FilterGuidedTeam
-
         suffix, options = FILTER_VARIANTS[mode]
-        team = FilterGuidedTeam(config, seed, filter_checkpoint=path, **options)
+        team = filter_guided_team(config, seed, filter_checkpoint=path, **options)
         policy = team.filter.dataset_metadata.get("policy", "")
         return f"{team.filter.arch.upper()}({POLICY_TAGS.get(policy, policy)})+{suffix}", team
     raise ValueError(

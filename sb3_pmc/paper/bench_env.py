@@ -107,7 +107,11 @@ def bench_env(steps: int = 20_000, copies: int = 8, repeats: int = 3, seed: int 
     }
 
 
-def _print_env(r: dict) -> None:
+def print_env(r: dict) -> None:
+    """Print :func:`bench_env`'s result, one line per measurement.
+
+    :param r: the result.
+    """
     print(f"map construction (cold, caches cleared): {r['construct_cold_s']:.3f} s (median)")
     print(f"map construction (cached map)          : {r['construct_cached_s'] * 1e3:.1f} ms (median)")
     print(f"raw ParallelEnv, random actions         : {r['raw_env_steps_per_s']:,.0f} env steps/s (median)")

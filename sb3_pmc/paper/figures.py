@@ -479,14 +479,14 @@ def caption_height(size: int) -> int:
 
 def _caption(panel: np.ndarray, label: str, t: int, detected: bool, ended: bool) -> Image.Image:
     """The panel with a band above it: team label, step, "detected" / "ended"."""
-    from fugitive_escape.render import _font
+    from fugitive_escape.render import load_font
 
     size = panel.shape[1]
     band = caption_height(size)
     image = Image.new("RGB", (size, band + panel.shape[0]), _CAPTION_BG)
     image.paste(Image.fromarray(panel), (0, band))
     draw = ImageDraw.Draw(image)
-    font = _font(max(8, round(band * 0.55)))
+    font = load_font(max(8, round(band * 0.55)))
     pad = max(2, round(band * 0.25))
     y = band / 2
     draw.text((pad, y), f"{label}   t = {t}", fill=_CAPTION_FG, font=font, anchor="lm")

@@ -290,7 +290,8 @@ def run_folder(work: Path, run: Run) -> Path:
     return work / "logs" / run.name
 
 
-def _run_dir(work: Path, run: Run) -> Path | None:
+def run_dir_of(work: Path, run: Run) -> Path | None:
+    """The newest run folder of ``run`` (``None`` before the first)."""
     from sb3_pmc.zoo.experiment import get_latest_run_id
 
     log_path = run_folder(work, run) / "maddpg"
@@ -312,7 +313,7 @@ def train_one(run: Run, work: Path, conf: Path, key: str) -> dict[str, Any]:
     """Train (or resume) ``run`` and return its record."""
     name = f"{ENV_ID}-{BLOCK}"
     cmd = train_command(run, work, conf)
-    existing = _run_dir(work, run)
+    existing = run_dir_of(work, run)
     finished = existing is not None and (existing / f"{name}.zip").is_file()
     if finished and _same_run(existing / name, run):
         # finished, but its record was never written (the command was stopped meanwhile)
@@ -322,7 +323,7 @@ def train_one(run: Run, work: Path, conf: Path, key: str) -> dict[str, Any]:
     elif existing is not None and any(existing.glob("rl_model_*_steps.zip")):
         cmd = [*cmd, "--resume"]
     wall = run_logged(cmd, work / "logs" / f"{run.name}.log", f"run {run.name}")
-    return _record(run, key, _run_dir(work, run), cmd, wall)
+    return _record(run, key, run_dir_of(work, run), cmd, wall)
 
 
 def _same_run(config_dir: Path, run: Run) -> bool:

@@ -69,7 +69,7 @@ def run_model(work: Path, config: str, seed: int) -> Path | None:
     final one), or ``None`` when the run has not finished."""
     from sb3_pmc.paper import learning_ablation as la
 
-    run_dir = la._run_dir(work, la.Run(config, seed, 1, 1, 1))
+    run_dir = la.run_dir_of(work, la.Run(config, seed, 1, 1, 1))
     if run_dir is None or not (run_dir / f"{la.ENV_ID}-{la.BLOCK}.zip").is_file():
         return None
     best = run_dir / "best_model.zip"

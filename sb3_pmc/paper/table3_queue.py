@@ -72,7 +72,7 @@ def enqueue_runs(study: Any, jobs: Sequence[Any]) -> int:
 
 
 class QueueObjective:
-    """Run the queued trial's Table 3 run (``_run_one``) and store its record in the trial.
+    """Run the queued trial's Table 3 run (:func:`sb3_pmc.paper.table3_runs.run_one`) and store its record in the trial.
 
     :param jobs: the planned runs (:func:`sb3_pmc.paper.table3.plan_training`).
     :param records: this worker's records folder.
@@ -88,7 +88,7 @@ class QueueObjective:
         import optuna
         from optuna.trial import TrialState
 
-        from sb3_pmc.paper import table3
+        from sb3_pmc.paper import table3_runs
 
         key = trial.user_attrs.get(KEY_ATTR)
         if key is None:
@@ -101,7 +101,7 @@ class QueueObjective:
                 "use another --study-name for these"
             )
         # one value space for every trial of a study (Optuna refuses a changing one)
-        trial.suggest_categorical("variant", [v for v, _, _ in table3.LEARNING_ROWS])
+        trial.suggest_categorical("variant", [v for v, _, _ in table3_runs.LEARNING_ROWS])
         trial.suggest_int("seed", 0, SEED_HIGH)
         # the lowest-numbered live trial of a key runs it; a later duplicate steps aside (two
         # duplicates that both stepped aside for each other would leave the run undone)
@@ -114,7 +114,7 @@ class QueueObjective:
             trial.set_user_attr("duplicate", others[0].number)
             raise optuna.TrialPruned(f"trial {others[0].number} holds this run")
         trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
-        record = table3._run_one(job, self.records, self.n_episodes)
+        record = table3_runs.run_one(job, self.records, self.n_episodes)
         record = {k: v for k, v in record.items() if k != "from_record"}
         trial.set_user_attr("record", json.loads(json.dumps(record, default=str)))
         trial.set_user_attr("run", str(record.get("run")))

@@ -36,7 +36,9 @@ class FilterGuidedTeam(ScriptedTeam):
 
     :param config: the env's configuration.
     :param seed: seed of the team's generators (unused: the team is deterministic).
-    :param filter_checkpoint: a ``detections`` filter checkpoint (PMC or FC).
+    :param filter: a loaded ``detections`` filter (PMC or FC) of the env's observation layout;
+        :func:`sb3_pmc.evaluation.evaluation.filter_guided_team` loads it from a checkpoint
+        (teams sit below the filters: they take one, they do not load one).
     :param mode: ``"highest_prob"`` or ``"search"``.
     :param min_radius: smallest search circle, cells.
     :param orbit_step: how far around the circle a searcher moves per step, in radians.
@@ -47,6 +49,7 @@ class FilterGuidedTeam(ScriptedTeam):
     :param spread_min_weight: a Gaussian lighter than this gets no searcher when spreading.
     :param slow_radius: within this many cells of its target a searcher slows down (0: never).
     :param slow_speed: the speed cap there, cells / step (a searcher's own top speed if lower).
+    :param filter_checkpoint: the file ``filter`` was loaded from (kept as the team's record).
     """
 
     name = "filter_guided"
@@ -55,7 +58,7 @@ class FilterGuidedTeam(ScriptedTeam):
         self,
         config: FugitiveConfig,
         seed: int | None = None,
-        filter_checkpoint: str | None = None,
+        filter: torch.nn.Module | None = None,
         mode: str = "highest_prob",
         min_radius: float = 40.0,
         orbit_step: float = 0.15,
@@ -64,6 +67,7 @@ class FilterGuidedTeam(ScriptedTeam):
         spread_min_weight: float = 0.05,
         slow_radius: float = 0.0,
         slow_speed: float = 15.0,
+        filter_checkpoint: str | None = None,
     ) -> None:
         super().__init__(config, seed)
         if mode not in ("highest_prob", "search"):
@@ -83,11 +87,12 @@ class FilterGuidedTeam(ScriptedTeam):
             spread_min_weight,
         )
         self.slow_radius, self.slow_speed = slow_radius, slow_speed
-        if filter_checkpoint is None:
-            raise ValueError("a filter-guided team needs filter_checkpoint (a PMC or FC checkpoint)")
-        from sb3_pmc.filters import load_filter
-
-        self.filter = load_filter(filter_checkpoint, expected_layout=self.layout)
+        if filter is None:
+            raise ValueError(
+                "a filter-guided team needs a filter (filter_guided_team loads one from "
+                "filter_checkpoint, a PMC or FC checkpoint)"
+            )
+        self.filter = filter
         if self.filter.input_kind != "detections":
             raise ValueError(f"a {self.filter.arch!r} filter reads observation windows; use pmc or fc")
         self.mode, self.min_radius, self.orbit_step = mode, min_radius, orbit_step
