@@ -171,10 +171,12 @@ def test_the_rule_reference_is_evaluated_once_and_reused(tmp_path, monkeypatch):
 
     def fake_teams(specs, n, seed, progress):
         calls.append((specs, n, seed))
-        return [{"team": "PMC(Heu)+Highest-Prob", "summary": {"detection_rate_mean": 0.8, "reward_mean": 9.0}}]
+        return [
+            {"team": "PMC(Heu)+Highest-Prob", "summary": {"detection_rate_mean": 0.8, "reward_mean": 9.0}}
+        ]
 
     monkeypatch.chdir(Path(__file__).resolve().parents[1])  # the ablation's filter path is relative
-    monkeypatch.setattr("sb3_pmc.common.evaluation.evaluate_teams", fake_teams)
+    monkeypatch.setattr("sb3_pmc.evaluation.evaluation.evaluate_teams", fake_teams)
     first = la.rule_reference(tmp_path, 7)
     assert la.rule_reference(tmp_path, 7) == first and len(calls) == 1
     assert calls[0][:2] == ([f"highest-prob:{la.FILTER}"], 7)

@@ -444,8 +444,8 @@ def rule_reference(records: Path, eval_episodes: int) -> dict[str, Any]:
     """The PMC(Heu)+Highest-Prob rule's mean detection rate on the same validation episodes,
     with the ablation's filter (its record ``<records>/rule_validation.json``, keyed by the
     filter's sha256, evaluated once and reused): what the cloned and residual actors start from."""
-    from sb3_pmc.common.evaluation import evaluate_teams
     from sb3_pmc.common.model_card import sha256_of
+    from sb3_pmc.evaluation.evaluation import evaluate_teams
     from sb3_pmc.zoo.callbacks import VALIDATION_SEED
 
     spec = f"highest-prob:{FILTER}"
