@@ -159,3 +159,23 @@ def test_evaluate_and_training_refuse_a_changed_shipped_filter_in_one_line(chang
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"{changed_filter} is not the file its model card" in err
     assert "filter_checkpoint" in err
+
+
+@pytest.mark.parametrize("loader", ["MADDPG.load", "load_maddpg"])
+def test_the_learned_folder_acts_with_its_networks_alone_and_the_paper_folder_is_the_papers(loader):
+    """``pretrained/learned/``: plain actors (no scripted prior added at act time), its card's
+    block; ``pretrained/paper/``: the paper's PMC(Heu) observation. Both loaders read them."""
+    from sb3_pmc import MADDPG
+    from sb3_pmc.common.safe_load import load_maddpg
+
+    load = MADDPG.load if loader == "MADDPG.load" else load_maddpg
+    expect = {"learned": "PMC-Heu-Cloned", "paper": "PMC-Heu"}
+    for sub, variant in expect.items():
+        folder = PRETRAINED / sub
+        assert CARDS[folder]["variant"] == variant
+        for name in CARDS[folder]["models"]:
+            model = load(folder / name, device="cpu")
+            fx = model.actor.features_extractor
+            assert not model.actor.residual and fx.prior_action is None, name
+            if sub == "paper":
+                assert (fx.append_last_detection, fx.offset_unit) == (False, None), name

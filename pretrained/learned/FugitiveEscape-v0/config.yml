@@ -1,0 +1,29 @@
+actor_learning_starts: 100000
+batch_size: 256
+bc_alpha: 2.5
+bc_steps: 10000
+buffer_size: 200000
+env_kwargs: {}
+gamma: 0.97
+gradient_steps: 2
+learning_rate: 0.0005
+learning_starts: 50000
+max_grad_norm: 0.5
+n_envs: 8
+n_timesteps: 300000
+noise_std: 0.1
+noise_type: normal
+normalize_rewards: true
+policy: MlpPolicy
+policy_delay: 1
+policy_kwargs:
+  activation_fn: torch.nn.ReLU
+  features_extractor: {append_last_detection: true, filter_checkpoint: runs/table3_cloned/filters/pmc_heuristic.pt,
+    offset_unit: 50.0, variant: filter}
+  net_arch:
+    pi: [64, 64]
+    qf: [64, 64, 64]
+target_policy_noise: 0.0
+tau: 0.01
+train_freq: 64
+warmup: highest-prob:runs/table3_cloned/filters/pmc_heuristic.pt
