@@ -416,41 +416,18 @@ def run_all(
     return {"reused": reused, "trained": trained, "left": left}
 
 
-def heuristic_reference(records: Path, eval_episodes: int) -> dict[str, Any]:
-    """The heuristic team's mean detection rate on the same validation episodes (its record
-    ``<records>/heuristic_validation.json``, evaluated once and reused)."""
+def team_reference(records: Path, eval_episodes: int, spec: str, name: str, key_text: str) -> dict[str, Any]:
+    """A scripted team's mean detection rate on the ablation's validation episodes, from its
+    record ``<records>/<name>.json`` (evaluated once, reused while ``key_text`` is the same).
+
+    :param spec: the team (an evaluate team spec).
+    :param key_text: what defines the record (hashed into its key).
+    """
     from sb3_pmc.evaluation.evaluation import evaluate_teams
     from sb3_pmc.zoo.callbacks import VALIDATION_SEED
 
-    key = hashlib.sha256(f"heuristic {VALIDATION_SEED} {eval_episodes}".encode()).hexdigest()
-    path = records / "heuristic_validation.json"
-    record = read_record(path, key)
-    if record is None:
-        row = evaluate_teams(["heuristic"], eval_episodes, VALIDATION_SEED, progress=False)[0]
-        record = {
-            "key": key,
-            "team": row["team"],
-            "seed": VALIDATION_SEED,
-            "episodes": eval_episodes,
-            "detection_rate": row["summary"]["detection_rate_mean"],
-            "team_reward": row["summary"]["reward_mean"],
-            "provenance": provenance(),
-        }
-        write_json(path, record)
-    return record
-
-
-def rule_reference(records: Path, eval_episodes: int) -> dict[str, Any]:
-    """The PMC(Heu)+Highest-Prob rule's mean detection rate on the same validation episodes,
-    with the ablation's filter (its record ``<records>/rule_validation.json``, keyed by the
-    filter's sha256, evaluated once and reused): what the cloned and residual actors start from."""
-    from sb3_pmc.common.model_card import sha256_of
-    from sb3_pmc.evaluation.evaluation import evaluate_teams
-    from sb3_pmc.zoo.callbacks import VALIDATION_SEED
-
-    spec = f"highest-prob:{FILTER}"
-    key = hashlib.sha256(f"{spec} {sha256_of(FILTER)} {VALIDATION_SEED} {eval_episodes}".encode()).hexdigest()
-    path = records / "rule_validation.json"
+    key = hashlib.sha256(key_text.encode()).hexdigest()
+    path = records / f"{name}.json"
     record = read_record(path, key)
     if record is None:
         row = evaluate_teams([spec], eval_episodes, VALIDATION_SEED, progress=False)[0]
@@ -465,6 +442,27 @@ def rule_reference(records: Path, eval_episodes: int) -> dict[str, Any]:
         }
         write_json(path, record)
     return record
+
+
+def heuristic_reference(records: Path, eval_episodes: int) -> dict[str, Any]:
+    """The heuristic team's mean detection rate on the same validation episodes (its record
+    ``<records>/heuristic_validation.json``, evaluated once and reused)."""
+    from sb3_pmc.zoo.callbacks import VALIDATION_SEED
+
+    key_text = f"heuristic {VALIDATION_SEED} {eval_episodes}"
+    return team_reference(records, eval_episodes, "heuristic", "heuristic_validation", key_text)
+
+
+def rule_reference(records: Path, eval_episodes: int) -> dict[str, Any]:
+    """The PMC(Heu)+Highest-Prob rule's mean detection rate on the same validation episodes,
+    with the ablation's filter (its record ``<records>/rule_validation.json``, keyed by the
+    filter's sha256, evaluated once and reused): what the cloned and residual actors start from."""
+    from sb3_pmc.common.model_card import sha256_of
+    from sb3_pmc.zoo.callbacks import VALIDATION_SEED
+
+    spec = f"highest-prob:{FILTER}"
+    key_text = f"{spec} {sha256_of(FILTER)} {VALIDATION_SEED} {eval_episodes}"
+    return team_reference(records, eval_episodes, spec, "rule_validation", key_text)
 
 
 # ---------------------------------------------------------------------------- tables
