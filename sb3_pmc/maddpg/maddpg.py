@@ -93,6 +93,26 @@ from sb3_pmc.maddpg.policies import MADDPGPolicy, MlpPolicy, joint_features
 SelfMADDPG = TypeVar("SelfMADDPG", bound="MADDPG")
 
 
+def _count(value: Any, name: str) -> int:
+    """``value`` if it is an int >= 0 (not a bool), else a ``ValueError`` naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ValueError(f"{name} must be an int >= 0, got {value!r}")
+    return value
+
+
+def _check_warmup(warmup: Any, warmup_team: Any) -> None:
+    """Refuse a ``warmup`` that is not ``None``, ``"policy"`` or a team's label, a team label
+    without its ``warmup_team``, and a ``warmup_team`` without a team label."""
+    if warmup is not None and (not isinstance(warmup, str) or not warmup):
+        raise ValueError(f"warmup must be None, 'policy' or a team's label, got {warmup!r}")
+    if warmup not in (None, "policy") and not callable(getattr(warmup_team, "predict", None)):
+        raise ValueError(
+            f"warmup {warmup!r} names a team: pass it as warmup_team (an object with SB3's predict)"
+        )
+    if warmup_team is not None and warmup in (None, "policy"):
+        raise ValueError(f"warmup_team is given but warmup is {warmup!r}: give warmup the team's label")
+
+
 class MADDPG(TD3):
     """Multi-agent DDPG with centralised critics.
 
@@ -214,13 +234,7 @@ class MADDPG(TD3):
             _init_setup_model=False,
         )
         self.max_grad_norm = max_grad_norm
-        if (
-            isinstance(actor_learning_starts, bool)
-            or not isinstance(actor_learning_starts, int)
-            or actor_learning_starts < 0
-        ):
-            raise ValueError(f"actor_learning_starts must be an int >= 0, got {actor_learning_starts!r}")
-        self.actor_learning_starts = actor_learning_starts
+        self.actor_learning_starts = _count(actor_learning_starts, "actor_learning_starts")
         if residual_alpha is not None and not (
             isinstance(residual_alpha, int | float) and residual_alpha > 0
         ):
@@ -231,22 +245,13 @@ class MADDPG(TD3):
         ):
             raise ValueError(f"bc_alpha must be a number > 0 or None, got {bc_alpha!r}")
         self.bc_alpha = None if bc_alpha is None else float(bc_alpha)
-        if isinstance(bc_steps, bool) or not isinstance(bc_steps, int) or bc_steps < 0:
-            raise ValueError(f"bc_steps must be an int >= 0, got {bc_steps!r}")
-        self.bc_steps = bc_steps
+        self.bc_steps = _count(bc_steps, "bc_steps")
         #: behaviour-cloning steps done so far (saved: a resumed run does not repeat them)
         self.bc_updates = 0
         self.online_filter = check_online_filter(online_filter)
         self._filter_learner: OnlineFilterLearner | None = None
         self.action_rule = check_action_rule(action_rule)
-        if warmup is not None and (not isinstance(warmup, str) or not warmup):
-            raise ValueError(f"warmup must be None, 'policy' or a team's label, got {warmup!r}")
-        if warmup not in (None, "policy") and not callable(getattr(warmup_team, "predict", None)):
-            raise ValueError(
-                f"warmup {warmup!r} names a team: pass it as warmup_team (an object with SB3's predict)"
-            )
-        if warmup_team is not None and warmup in (None, "policy"):
-            raise ValueError(f"warmup_team is given but warmup is {warmup!r}: give warmup the team's label")
+        _check_warmup(warmup, warmup_team)
         self.warmup = warmup
         #: the team a team ``warmup`` acts with (not saved: see ``warmup_team``)
         self.warmup_team = warmup_team
