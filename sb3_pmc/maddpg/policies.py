@@ -29,6 +29,8 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.td3.policies import TD3Policy
 from torch import nn
 
+from sb3_pmc.common.actions import executed_actions_torch
+
 OUTPUT_INIT = 3e-3
 
 
@@ -189,12 +191,21 @@ class MultiAgentActor(BasePolicy):
     :param share_parameters: one actor network for every agent.
     :param activation_fn: hidden activation.
     :param normalize_images: SB3's flag (unused for flat observations).
+    :param residual_scale: residual actors only: beta, the network's output (in [-1, 1]) is
+        scaled by it before it is added to the prior (1: the residual may reach any action).
+    :param residual_squash: residual actors only: how prior + residual becomes an action,
+        one of :data:`RESIDUAL_SQUASHES`: ``"clip"`` (per component, the default), ``"disc"``
+        (scaled into the unit disc as the env executes it, differentiably: outside the disc
+        only the direction has a gradient) or ``"disc_st"`` (the same action, with a
+        straight-through gradient, so the critic can also shorten an action outside the disc).
 
     An extractor that appends a scripted prior action to its features (a
     :class:`~sb3_pmc.features.extractors.FilterFeaturesExtractor` with ``prior_action``) makes the
-    actors residual: action = clip(prior + network output, -1, 1). The output layer starts
-    near 0, so an untrained team acts as the prior's scripted team. The actors' output is
-    the policy's action as SB3 takes it; with MADDPG's ``action_rule`` the critics see it as
+    actors residual: action = squash(prior + beta x network output), by default
+    clip(prior + network output, -1, 1). The output layer starts near 0, so an untrained team
+    acts as the prior's scripted team; with beta < 1 no residual can take a searcher further
+    than beta from its prior action (the learning issue's bounded residual). The actors' output
+    is the policy's action as SB3 takes it; with MADDPG's ``action_rule`` the critics see it as
     the env executes it (:mod:`sb3_pmc.common.actions`).
     """
 
@@ -210,6 +221,8 @@ class MultiAgentActor(BasePolicy):
         share_parameters: bool = False,
         activation_fn: type[nn.Module] = nn.ReLU,
         normalize_images: bool = True,
+        residual_scale: float = 1.0,
+        residual_squash: str = "clip",
     ):
         super().__init__(
             observation_space,
@@ -231,12 +244,24 @@ class MultiAgentActor(BasePolicy):
                 f"the extractor's prior action has {features_extractor.prior_action_dim} numbers, "
                 f"the action {action_dim}"
             )
+        self.residual_scale, self.residual_squash = check_residual(
+            residual_scale, residual_squash, self.residual
+        )
 
     def with_prior(self, actions: th.Tensor, features: th.Tensor) -> th.Tensor:
-        """``clip(prior + actions, -1, 1)`` for residual actors, else ``actions`` as they are."""
+        """``squash(prior + residual_scale x actions)`` for residual actors (by default
+        ``clip(prior + actions, -1, 1)``), else ``actions`` as they are."""
         if not self.residual:
             return actions
-        return (actions + self.features_extractor.prior_actions(features)).clamp(-1.0, 1.0)
+        if self.residual_scale != 1.0:
+            actions = actions * self.residual_scale
+        summed = actions + self.features_extractor.prior_actions(features)
+        if self.residual_squash == "clip":
+            return summed.clamp(-1.0, 1.0)
+        on_disc = executed_actions_torch(summed, "unit_disc")
+        if self.residual_squash == "disc":
+            return on_disc
+        return summed + (on_disc - summed).detach()  # disc_st: the disc's action, identity gradient
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -249,6 +274,8 @@ class MultiAgentActor(BasePolicy):
             identity=self.identity,
             share_parameters=self.share_parameters,
         )
+        if (self.residual_scale, self.residual_squash) != (1.0, "clip"):  # old actors save as before
+            data.update(residual_scale=self.residual_scale, residual_squash=self.residual_squash)
         return data
 
     def agent_ids(self, obs: th.Tensor) -> th.Tensor:
@@ -282,6 +309,31 @@ class MultiAgentActor(BasePolicy):
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         return self(observation)
+
+
+#: how a residual actor turns prior + residual into an action (``residual_squash``)
+RESIDUAL_SQUASHES = ("clip", "disc", "disc_st")
+
+
+def check_residual(scale: float, squash: str, residual: bool) -> tuple[float, str]:
+    """``(scale, squash)`` checked: ``0 < scale <= 2``, ``squash`` one of
+    :data:`RESIDUAL_SQUASHES`, and either set away from its default only for residual actors.
+
+    :param scale: ``residual_scale``.
+    :param squash: ``residual_squash``.
+    :param residual: whether the actors have a prior action.
+    :raises ValueError: naming the argument that is wrong.
+    """
+    if isinstance(scale, bool) or not isinstance(scale, int | float) or not 0.0 < scale <= 2.0:
+        raise ValueError(f"residual_scale must be a number in (0, 2], got {scale!r}")
+    if squash not in RESIDUAL_SQUASHES:
+        raise ValueError(f"residual_squash must be one of {', '.join(RESIDUAL_SQUASHES)}, got {squash!r}")
+    if not residual and (scale, squash) != (1.0, "clip"):
+        raise ValueError(
+            "residual_scale and residual_squash shape a residual actor's action; these actors have "
+            "no prior action (give the features extractor prior_action, or leave them at 1 and clip)"
+        )
+    return float(scale), squash
 
 
 def joint_features(extractor: BaseFeaturesExtractor, obs: th.Tensor) -> th.Tensor:
@@ -511,6 +563,10 @@ class MADDPGPolicy(TD3Policy):
     :param privileged_dim: width of the privileged state the critics read besides the
         observations (set by :class:`MADDPG` from ``privileged_critic``; 0: none). The
         actors, ``predict`` and evaluation never read it.
+    :param residual_scale: residual actors only: beta, the residual's bound (see
+        :class:`MultiAgentActor`; 1: today's unbounded residual).
+    :param residual_squash: residual actors only: ``"clip"``, ``"disc"`` or ``"disc_st"`` (see
+        :class:`MultiAgentActor`).
     """
 
     def __init__(
@@ -534,7 +590,10 @@ class MADDPGPolicy(TD3Policy):
         critic_input: str = "concat",
         critic_trunk: str | None = None,
         privileged_dim: int = 0,
+        residual_scale: float = 1.0,
+        residual_squash: str = "clip",
     ):
+        self.residual_scale, self.residual_squash = residual_scale, residual_squash
         if critic_input not in CRITIC_INPUTS:
             raise ValueError(f"critic_input must be one of {', '.join(CRITIC_INPUTS)}, got {critic_input!r}")
         if critic_trunk not in CRITIC_TRUNKS:
@@ -577,12 +636,19 @@ class MADDPGPolicy(TD3Policy):
         )
         if self.privileged_dim:  # only when on: a plain policy saves exactly what it did
             data["privileged_dim"] = self.privileged_dim
+        if (self.residual_scale, self.residual_squash) != (1.0, "clip"):  # likewise
+            data.update(residual_scale=self.residual_scale, residual_squash=self.residual_squash)
         return data
 
     def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> MultiAgentActor:
         kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
         return MultiAgentActor(
-            n_agents=self.n_agents, identity=self.identity, share_parameters=self.share_parameters, **kwargs
+            n_agents=self.n_agents,
+            identity=self.identity,
+            share_parameters=self.share_parameters,
+            residual_scale=self.residual_scale,
+            residual_squash=self.residual_squash,
+            **kwargs,
         ).to(self.device)
 
     def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> CentralCritic:

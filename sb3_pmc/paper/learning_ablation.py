@@ -93,6 +93,9 @@ LONG_CLONING = (*BEHAVIOUR_CLONING, "learning_starts:50000", "bc_steps:10000")
 BC_ANCHOR = ("bc_alpha:2.5",)
 #: the critics also read the evader's true position and velocity (training only; item 2)
 PRIVILEGED_CRITIC = ("privileged_critic:true",)
+#: a residual that cannot wreck its rule (item 5): at most 0.2 from the prior action, the sum
+#: scaled into the unit disc as the env executes it, with a straight-through gradient
+BOUNDED_RESIDUAL = ("policy_kwargs.residual_scale:0.2", "policy_kwargs.residual_squash:disc_st")
 #: name -> ``-params`` overrides of the PMC-Heu block (the first is the default)
 CONFIGS: dict[str, tuple[str, ...]] = {
     "default": (),
@@ -174,6 +177,15 @@ CONFIGS: dict[str, tuple[str, ...]] = {
     + BC_ANCHOR
     + PRIVILEGED_CRITIC,
     "lead_bc_long_alpha05": LAST_DETECTION + OFFSETS_50 + REWARD_NORM + LONG_CLONING + ("bc_alpha:0.5",),
+    # residual actors bounded to 0.2 around their rule: without the anchor (against
+    # lead_residual_burnin) and with it (against lead_residual_anchor)
+    "lead_residual_bounded": LAST_DETECTION + OFFSETS_50 + RESIDUAL + BURN_IN + BOUNDED_RESIDUAL,
+    "lead_residual_bounded_anchor": LAST_DETECTION
+    + OFFSETS_50
+    + RESIDUAL
+    + BURN_IN
+    + BOUNDED_RESIDUAL
+    + ("residual_alpha:2.5",),
 }
 DEFAULT_SEEDS = (11, 12, 13)
 #: the residual actors' configs get a figure of their own (with "lead", what they build on)
@@ -183,6 +195,8 @@ RESIDUAL_CONFIGS = (
     "lead_residual_anchor",
     "lead_residual_anchor_map_pool",
     "lead_residual_warmup",
+    "lead_residual_bounded",
+    "lead_residual_bounded_anchor",
 )
 #: beyond the paper (online filters, no filter, a distribution of maps) get a third figure,
 #: with the baselines they are read against

@@ -315,6 +315,10 @@ POLICY_KWARGS: dict[str, Callable[[Any, str], Any]] = {
     "critic_input": choice("concat", "compact"),
     # heads on one observation trunk shared by the agents (a departure; SharedTrunkQ)
     "critic_trunk": choice(None, "shared"),
+    # residual actors: the residual's bound beta and how prior + residual becomes an action
+    # (the learning issue's bounded residual; MultiAgentActor)
+    "residual_scale": real(0.0, 2.0, lo_open=True),
+    "residual_squash": choice("clip", "disc", "disc_st"),
 }
 
 
