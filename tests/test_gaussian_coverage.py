@@ -164,6 +164,41 @@ def test_slow_caps_the_speed_of_searchers_near_their_target(checkpoint):
     np.testing.assert_allclose(slow, expected, atol=1e-6)
 
 
+def test_straight_drives_as_the_extractors_prior_action_and_the_rule_detours(checkpoint):
+    from sb3_pmc.features.extractors import FilterFeaturesExtractor, observation_variant_kwargs
+    from sb3_pmc.zoo.experiment import agent_max_speeds
+
+    env = fugitive_escape.parallel_env()
+    layout = fugitive_escape.ObservationLayout.for_config(CONFIG)
+    fx = FilterFeaturesExtractor(
+        env.observation_space(env.possible_agents[0]),
+        **observation_variant_kwargs(
+            "filter", layout, checkpoint, prior_action="top_gaussian",
+            agent_speeds=agent_max_speeds({}, env.possible_agents),
+        ),
+    )  # fmt: skip
+    label, straight = resolve_team(f"highest-prob-straight:{checkpoint}", CONFIG, 0)
+    assert label == "PMC(Heu)+Highest-Prob+Straight" and straight.straight
+    obs, _ = env.reset(seed=3)
+    for t in range(120):  # the straight team drives an episode, acting as the prior does
+        rows = np.stack([obs[a] for a in env.possible_agents])
+        actions, _ = straight.predict(rows, episode_start=np.array([t == 0]))
+        with torch.no_grad():
+            prior = fx.prior_actions(fx(torch.as_tensor(rows))).numpy()
+        np.testing.assert_allclose(actions, prior, atol=1e-5)
+        obs, *_ = env.step(dict(zip(env.possible_agents, actions, strict=True)))
+    # the top Gaussian behind the mountain at (1600, 1800) from party 2 at (1576, 2216)
+    means = MEANS.copy()
+    means[0] = [1600, 1500]
+    start = np.ones(1, bool)
+    rule = _fixed(filter_guided_team(CONFIG, 0, filter_checkpoint=checkpoint), means=means)
+    line = _fixed(filter_guided_team(CONFIG, 0, filter_checkpoint=checkpoint, straight=True), means=means)
+    rule_actions, line_actions = rule.predict(first_obs(), start)[0], line.predict(first_obs(), start)[0]
+    np.testing.assert_allclose(line_actions[2], [24 / 716.4, -716 / 716.4], atol=1e-3)  # straight at it
+    assert abs(rule_actions[2, 0] - line_actions[2, 0]) > 0.2  # the rule heads for a corner of the mountain
+    np.testing.assert_allclose(np.delete(rule_actions, 2, 0), np.delete(line_actions, 2, 0), atol=1e-6)
+
+
 def test_variant_specs_and_bad_options(checkpoint):
     label, team = resolve_team(f"highest-prob-spread:{checkpoint}", CONFIG, 0)
     assert label == "PMC(Heu)+Highest-Prob+Spread(3)"

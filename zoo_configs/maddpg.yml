@@ -44,7 +44,9 @@
 #   weight of Q against the residual's size, or null), bc_alpha (plain actors: TD3+BC's
 #   weight of Q against the distance to the buffer's actions, or null), bc_steps
 #   (behaviour-cloning actor steps on the buffer, once, when updates start: with a scripted
-#   warmup the actors start as a network copy of that team; default 0),
+#   warmup the actors start as a network copy of that team; default 0), n_steps (the
+#   critics' targets from n-step returns, SB3's TD3 n_steps in the joint buffer: a copy's
+#   rewards over up to n steps, stopped at an episode's end; default 1),
 #   warmup (how to act before learning_starts: null, the default, SB3's uniform random
 #   actions; policy: the policy, i.e. a residual actor's Highest-Prob rule plus its untrained
 #   residual; or a scripted team: heuristic, eed, random, highest-prob:CHECKPOINT,
@@ -71,6 +73,10 @@
 #   optimiser's arguments, checked against its constructor: eps: 1e-5 is the number; not
 #   lr, which is learning_rate), critic_input (concat, the paper's, or compact: each shared
 #   field once), critic_trunk (null, or shared: heads on one observation trunk),
+#   residual_scale and residual_squash (residual actors only: action = squash(prior +
+#   residual_scale x output); squash clip, the default, per component; disc: scaled into
+#   the unit disc as the env executes it; disc_st: the same with a straight-through
+#   gradient; residual_scale below 1 bounds the residual, default 1),
 #   features_extractor: {variant: base | detections | filter, class (an allowed extractor
 #   class, default the variant's), filter_checkpoint: PATH, and for filter only:
 #   append_last_detection: true|false, offset_unit: CELLS or null, offset_squash:

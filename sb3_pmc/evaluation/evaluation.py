@@ -163,6 +163,9 @@ FILTER_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
         "Highest-Prob+Slow(150c,20)",
         {"mode": "highest_prob", "slow_radius": 150.0, "slow_speed": 20.0},
     ),
+    # straight at the heaviest Gaussian, as the extractor's prior_action (what residual
+    # actors start from): no detour around mountains
+    "highest-prob-straight": ("Highest-Prob+Straight", {"mode": "highest_prob", "straight": True}),
 }
 POLICY_TAGS = {"heuristic": "Heu", "random": "Random"}
 

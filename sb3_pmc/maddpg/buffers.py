@@ -23,6 +23,13 @@ the obs and of the next obs (``(P,)`` each; :class:`~sb3_pmc.maddpg.maddpg.MADDP
 ``privileged_critic`` stages the evader's true position and velocity there before each
 ``add``, :meth:`stage_privileged`); :meth:`sample` returns them as the batch's
 ``privileged`` / ``next_privileged`` ``(B, P)``, for the critics only.
+
+With ``n_steps=n > 1`` (SB3's :class:`~stable_baselines3.common.buffers.NStepReplayBuffer`
+rule, here for joint transitions) each sample's rewards are the copy's discounted sum over
+the next ``n`` steps, stopped at the first termination or truncation of the copy (inclusive)
+and at the newest stored step; the next observation is the one after the window's last step
+and the batch's ``discounts`` ``(B, 1)`` is ``gamma ** steps_summed``, what the target's ``Q'``
+is weighted by. Each reward is z-normalised (``normalize_rewards``) before it is summed.
 """
 
 from __future__ import annotations
@@ -44,6 +51,8 @@ class JointReplayBufferSamples(NamedTuple):
     termination, 0 for a time-limit truncation (which bootstraps) or no end.
     ``privileged`` / ``next_privileged`` ``(B, P)``: the copy's privileged state at the obs
     and the next obs (``None`` for a buffer without ``privileged_dim``).
+    ``discounts`` ``(B, 1)``: the weight of the target's ``Q'`` (``gamma ** k`` for ``k``
+    summed rewards; ``None`` for one-step samples, whose weight is ``gamma``).
     """
 
     observations: th.Tensor
@@ -53,6 +62,7 @@ class JointReplayBufferSamples(NamedTuple):
     rewards: th.Tensor
     privileged: th.Tensor | None = None
     next_privileged: th.Tensor | None = None
+    discounts: th.Tensor | None = None
 
 
 class JointReplayBuffer(ReplayBuffer):
@@ -75,6 +85,9 @@ class JointReplayBuffer(ReplayBuffer):
     :param privileged_dim: also keep a ``(privileged_dim,)`` privileged state of each
         transition's obs and next obs per env copy, staged before each ``add`` by
         :meth:`stage_privileged` (0: none).
+    :param n_steps: rewards summed per sample (1: one-step samples; see the module docstring).
+    :param gamma: their discount (``n_steps > 1`` only; :class:`~sb3_pmc.maddpg.MADDPG` passes
+        its own).
     """
 
     # class-level defaults: a buffer pickled before the option existed loads as "off"
@@ -85,6 +98,8 @@ class JointReplayBuffer(ReplayBuffer):
     privileged_states: np.ndarray | None = None
     next_privileged_states: np.ndarray | None = None
     _staged_privileged: tuple[np.ndarray, np.ndarray] | None = None
+    n_steps: int = 1
+    gamma: float = 0.99
 
     def __init__(
         self,
@@ -99,7 +114,13 @@ class JointReplayBuffer(ReplayBuffer):
         normalize_rewards: bool = False,
         store_evader_position: bool = False,
         privileged_dim: int = 0,
+        n_steps: int = 1,
+        gamma: float = 0.99,
     ):
+        if isinstance(n_steps, bool) or not isinstance(n_steps, int) or n_steps < 1:
+            raise ValueError(f"n_steps must be an int >= 1, got {n_steps!r}")
+        if isinstance(gamma, bool) or not isinstance(gamma, int | float) or not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"gamma must be a number in [0, 1], got {gamma!r}")
         if optimize_memory_usage:
             raise ValueError("JointReplayBuffer does not support optimize_memory_usage=True")
         if n_agents < 1 or n_envs % n_agents:
@@ -115,6 +136,7 @@ class JointReplayBuffer(ReplayBuffer):
         )
         self.n_agents = n_agents
         self.n_copies = n_envs // n_agents
+        self.n_steps, self.gamma = n_steps, float(gamma)
         self.normalize_rewards = bool(normalize_rewards)
         self._reset_reward_sums()
         if store_evader_position:
@@ -223,21 +245,27 @@ class JointReplayBuffer(ReplayBuffer):
         std = np.where((std > 0) & (n > 1), std, 1.0)
         return mean, std
 
+    def _sampled_rewards(self, rewards: np.ndarray, env: VecNormalize | None) -> np.ndarray:
+        """Stored rewards ``(..., A)`` as a sample holds them: z-normalised per agent with
+        ``normalize_rewards``, then by a VecNormalize ``env``."""
+        if self.normalize_rewards:
+            mean, std = self.reward_stats()
+            rewards = ((rewards - mean) / std).astype(np.float32)  # agent k is column k
+        return self._normalize_reward(rewards, env)
+
     def _get_samples(
         self, batch_inds: np.ndarray, env: VecNormalize | None = None
     ) -> JointReplayBufferSamples:
         copies = np.random.randint(0, high=self.n_copies, size=(len(batch_inds),))
         rows = copies[:, None] * self.n_agents + np.arange(self.n_agents)[None, :]  # (B, A)
+        if self.n_steps > 1:
+            return self._n_step_samples(batch_inds, copies, rows, env)
         steps = batch_inds[:, None]
         obs = self._normalize_obs(self.observations[steps, rows], env)
         next_obs = self._normalize_obs(self.next_observations[steps, rows], env)
         # every agent of a copy ends together; a truncation is not a termination
         done = self.dones[batch_inds, rows[:, 0]] * (1 - self.timeouts[batch_inds, rows[:, 0]])
-        rewards = self.rewards[steps, rows]
-        if self.normalize_rewards:
-            mean, std = self.reward_stats()
-            rewards = ((rewards - mean) / std).astype(np.float32)  # agent k is column k
-        rewards = self._normalize_reward(rewards, env)
+        rewards = self._sampled_rewards(self.rewards[steps, rows], env)
         data = (obs, self.actions[steps, rows], next_obs, done.reshape(-1, 1), rewards)
         if self.privileged_states is not None:  # the copy's, for the critics only
             data += (
@@ -245,6 +273,42 @@ class JointReplayBuffer(ReplayBuffer):
                 self.next_privileged_states[batch_inds, copies],
             )
         return JointReplayBufferSamples(*tuple(map(self.to_torch, data)))
+
+    def _n_step_samples(
+        self, batch_inds: np.ndarray, copies: np.ndarray, rows: np.ndarray, env: VecNormalize | None
+    ) -> JointReplayBufferSamples:
+        """Samples of ``n_steps`` rewards each (the module docstring's rule; SB3's
+        ``NStepReplayBuffer._get_samples`` for joint rows)."""
+        first = rows[:, :1]  # (B, 1): every agent of a copy ends together
+        # the newest step's successor is not stored yet: end every window there (for now)
+        newest = (self.pos - 1) % self.buffer_size
+        kept_timeouts = self.timeouts[newest].copy()
+        self.timeouts[newest] = np.logical_or(kept_timeouts, np.logical_not(self.dones[newest]))
+        try:
+            window = (batch_inds[:, None] + np.arange(self.n_steps)[None, :]) % self.buffer_size  # (B, n)
+            ends = np.logical_or(self.dones[window, first], self.timeouts[window, first])
+            end_at = np.where(ends.any(axis=1), ends.argmax(axis=1), self.n_steps - 1)  # (B,)
+            last = (batch_inds + end_at) % self.buffer_size
+            done = self.dones[last, rows[:, 0]] * (1 - self.timeouts[last, rows[:, 0]])
+        finally:
+            self.timeouts[newest] = kept_timeouts
+        counted = np.arange(self.n_steps)[None, :] <= end_at[:, None]  # (B, n)
+        weights = (self.gamma ** np.arange(self.n_steps, dtype=np.float32))[None, :] * counted
+        rewards_seq = self._sampled_rewards(
+            self.rewards[window[:, :, None], rows[:, None, :]], env
+        )  # (B, n, A)
+        rewards = (rewards_seq * weights[:, :, None].astype(np.float32)).sum(axis=1)
+        discounts = (self.gamma ** counted.sum(axis=1, keepdims=True)).astype(np.float32)
+        obs = self._normalize_obs(self.observations[batch_inds[:, None], rows], env)
+        next_obs = self._normalize_obs(self.next_observations[last[:, None], rows], env)
+        privileged = next_privileged = None
+        if self.privileged_states is not None:
+            privileged = self.to_torch(self.privileged_states[batch_inds, copies])
+            next_privileged = self.to_torch(self.next_privileged_states[last, copies])
+        data = (obs, self.actions[batch_inds[:, None], rows], next_obs, done.reshape(-1, 1), rewards)
+        return JointReplayBufferSamples(
+            *tuple(map(self.to_torch, data)), privileged, next_privileged, self.to_torch(discounts)
+        )
 
     def sample_filter_batch(self, batch_size: int) -> tuple[th.Tensor, th.Tensor]:
         """``(observations (B, D), evader positions (B, 2) in cells)``: the next observation

@@ -93,10 +93,10 @@ from sb3_pmc.maddpg.policies import MADDPGPolicy, MlpPolicy, joint_features
 SelfMADDPG = TypeVar("SelfMADDPG", bound="MADDPG")
 
 
-def _count(value: Any, name: str) -> int:
-    """``value`` if it is an int >= 0 (not a bool), else a ``ValueError`` naming ``name``."""
-    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-        raise ValueError(f"{name} must be an int >= 0, got {value!r}")
+def _count(value: Any, name: str, minimum: int = 0) -> int:
+    """``value`` if it is an int >= ``minimum`` (not a bool), else a ``ValueError`` naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
     return value
 
 
@@ -136,6 +136,10 @@ class MADDPG(TD3):
         batch each) done once, when updates start, before the first TD update; the target
         actors are then synced. Meant for a scripted team's ``warmup``: the actors start as
         a copy of it. 0: none. Counted in the saved model, so a resumed run does not repeat them.
+    :param n_steps: n-step returns for the critics' targets (SB3's TD3 argument, its
+        ``NStepReplayBuffer`` rule in the joint buffer: the copy's rewards summed over up to
+        ``n_steps`` steps, stopped at an episode's end, then ``gamma ** k`` times the target's
+        ``Q'``). 1: one-step targets. Needs the :class:`JointReplayBuffer`.
     :param online_filter: ``None`` (the design card's frozen filter) or options of
         :class:`sb3_pmc.maddpg.online_filter.OnlineFilterLearner` (``learning_rate``,
         ``batch_size``, ``gradient_steps``, ``weight_decay``, ``max_grad_norm``; ``{}`` takes
@@ -193,6 +197,7 @@ class MADDPG(TD3):
         residual_alpha: float | None = None,
         bc_alpha: float | None = None,
         bc_steps: int = 0,
+        n_steps: int = 1,
         online_filter: dict[str, Any] | None = None,
         action_rule: str | None = None,
         warmup: str | None = None,
@@ -248,6 +253,7 @@ class MADDPG(TD3):
         self.bc_steps = _count(bc_steps, "bc_steps")
         #: behaviour-cloning steps done so far (saved: a resumed run does not repeat them)
         self.bc_updates = 0
+        self.n_steps = _count(n_steps, "n_steps", minimum=1)
         self.online_filter = check_online_filter(online_filter)
         self._filter_learner: OnlineFilterLearner | None = None
         self.action_rule = check_action_rule(action_rule)
@@ -358,17 +364,27 @@ class MADDPG(TD3):
             self.replay_buffer_class = JointReplayBuffer
         if issubclass(self.replay_buffer_class, JointReplayBuffer):
             self.replay_buffer_kwargs = {**self.replay_buffer_kwargs, "n_agents": self.n_agents}
+            if self.n_steps > 1:
+                self.replay_buffer_kwargs.update(n_steps=self.n_steps, gamma=self.gamma)
             if self.online_filter is not None:
                 self.replay_buffer_kwargs["store_evader_position"] = True
             if self.privileged_critic:
                 self.replay_buffer_kwargs["privileged_dim"] = PRIVILEGED_DIM
+        elif self.n_steps > 1:
+            raise ValueError("n_steps > 1 needs the JointReplayBuffer (it sums a copy's rewards)")
         elif self.online_filter is not None:
             raise ValueError("online_filter needs the JointReplayBuffer (it keeps the true evader positions)")
         elif self.privileged_critic:
             raise ValueError("privileged_critic needs the JointReplayBuffer (it keeps the privileged states)")
         if self.privileged_critic:
             self.policy_kwargs["privileged_dim"] = PRIVILEGED_DIM
-        super()._setup_model()
+        # SB3 sets n-step returns up only for its own buffer (and warns for ours): the joint
+        # buffer got them above, so SB3 sees one-step settings while it builds the model
+        n_steps, self.n_steps = self.n_steps, 1
+        try:
+            super()._setup_model()
+        finally:
+            self.n_steps = n_steps
         if self.online_filter is not None:
             # one filter for every extractor copy (a random start differs between them)
             self._filter_learner = OnlineFilterLearner(
@@ -536,7 +552,9 @@ class MADDPG(TD3):
             .min(dim=0)
             .values
         )
-        return data.rewards + (1 - data.dones) * self.gamma * next_q
+        # n-step samples weigh Q' by gamma ** (rewards summed), one-step ones by gamma
+        discounts = getattr(data, "discounts", None)
+        return data.rewards + (1 - data.dones) * (self.gamma if discounts is None else discounts) * next_q
 
     def _actor_step(
         self, data, features: th.Tensor | None = None, actor_features: th.Tensor | None = None

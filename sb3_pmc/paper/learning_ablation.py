@@ -96,6 +96,8 @@ PRIVILEGED_CRITIC = ("privileged_critic:true",)
 #: a residual that cannot wreck its rule (item 5): at most 0.2 from the prior action, the sum
 #: scaled into the unit disc as the env executes it, with a straight-through gradient
 BOUNDED_RESIDUAL = ("policy_kwargs.residual_scale:0.2", "policy_kwargs.residual_squash:disc_st")
+#: the critics' targets from 5-step returns (item 1: what keeps more updates stable)
+N_STEP = ("n_steps:5",)
 #: name -> ``-params`` overrides of the PMC-Heu block (the first is the default)
 CONFIGS: dict[str, tuple[str, ...]] = {
     "default": (),
@@ -186,6 +188,20 @@ CONFIGS: dict[str, tuple[str, ...]] = {
     + BURN_IN
     + BOUNDED_RESIDUAL
     + ("residual_alpha:2.5",),
+    # ... the best plain-actor and bounded-residual rows with 5-step returns
+    "lead_bc_long_alpha05_nstep": LAST_DETECTION
+    + OFFSETS_50
+    + REWARD_NORM
+    + LONG_CLONING
+    + ("bc_alpha:0.5",)
+    + N_STEP,
+    "lead_residual_bounded_anchor_nstep": LAST_DETECTION
+    + OFFSETS_50
+    + RESIDUAL
+    + BURN_IN
+    + BOUNDED_RESIDUAL
+    + ("residual_alpha:2.5",)
+    + N_STEP,
 }
 DEFAULT_SEEDS = (11, 12, 13)
 #: the residual actors' configs get a figure of their own (with "lead", what they build on)
@@ -197,6 +213,7 @@ RESIDUAL_CONFIGS = (
     "lead_residual_warmup",
     "lead_residual_bounded",
     "lead_residual_bounded_anchor",
+    "lead_residual_bounded_anchor_nstep",
 )
 #: beyond the paper (online filters, no filter, a distribution of maps) get a third figure,
 #: with the baselines they are read against
@@ -208,6 +225,7 @@ CLONED_CONFIGS = (
     "lead_radial_bc_anchor_long",
     "lead_bc_anchor_long_privileged",
     "lead_bc_long_alpha05",
+    "lead_bc_long_alpha05_nstep",
 )
 CLONED_BASELINES = ("lead_reward_norm", "lead_residual_anchor")
 BEYOND_CONFIGS = (

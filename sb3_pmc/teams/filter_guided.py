@@ -16,6 +16,10 @@
 - ``slow_radius > 0`` (``highest-prob-slow:CKPT``, a departure): a searcher within
   ``slow_radius`` cells of its target moves at most ``slow_speed`` cells a step (the evader
   sees a searcher from farther the faster it moves, and then evades).
+- ``straight=True`` (``highest-prob-straight:CKPT``): every searcher heads for its target
+  in a straight line, as the features extractor's ``prior_action`` does (no detour around
+  mountains, the target not pushed out of them): the scripted team that residual actors
+  start from, measured on its own.
 
 The filter reads the detection fields of the team's observation, like the features
 extractor does; the team never sees ``infos``.
@@ -49,6 +53,8 @@ class FilterGuidedTeam(ScriptedTeam):
     :param spread_min_weight: a Gaussian lighter than this gets no searcher when spreading.
     :param slow_radius: within this many cells of its target a searcher slows down (0: never).
     :param slow_speed: the speed cap there, cells / step (a searcher's own top speed if lower).
+    :param straight: head for the target in a straight line (no detour, no push out of the
+        mountains), as the features extractor's ``prior_action``.
     :param filter_checkpoint: the file ``filter`` was loaded from (kept as the team's record).
     """
 
@@ -67,6 +73,7 @@ class FilterGuidedTeam(ScriptedTeam):
         spread_min_weight: float = 0.05,
         slow_radius: float = 0.0,
         slow_speed: float = 15.0,
+        straight: bool = False,
         filter_checkpoint: str | None = None,
     ) -> None:
         super().__init__(config, seed)
@@ -87,6 +94,7 @@ class FilterGuidedTeam(ScriptedTeam):
             spread_min_weight,
         )
         self.slow_radius, self.slow_speed = slow_radius, slow_speed
+        self.straight = bool(straight)
         if filter is None:
             raise ValueError(
                 "a filter-guided team needs a filter (filter_guided_team loads one from "
@@ -133,8 +141,11 @@ class FilterGuidedTeam(ScriptedTeam):
             self.phase[c] += self.orbit_step
             offset = np.stack([np.cos(self.phase[c]), np.sin(self.phase[c])], axis=1) * radius[:, None]
             targets[c] = means[c, k_of] + offset
-        flat = self.steering.push_out(self.steering.clip(targets.reshape(-1, 2)))
-        waypoints = self.steering.waypoint(obs.position.reshape(-1, 2), flat).reshape(targets.shape)
+        if self.straight:
+            flat, waypoints = targets.reshape(-1, 2), targets
+        else:
+            flat = self.steering.push_out(self.steering.clip(targets.reshape(-1, 2)))
+            waypoints = self.steering.waypoint(obs.position.reshape(-1, 2), flat).reshape(targets.shape)
         actions = steer(obs.position, waypoints, speed)
         if self.slow_radius > 0.0:
             # a searcher near its target moves at most slow_speed (action norm = speed / top speed)

@@ -434,6 +434,11 @@ HYPERPARAMS: dict[str, Param] = {
         None,
         "plain actors: TD3+BC's weight of Q against the distance to the buffer's actions, or null",
     ),
+    "n_steps": Param(
+        integer(1),
+        1,
+        "n-step returns for the critics' targets (SB3's TD3 n_steps, in the joint buffer; 1: one-step)",
+    ),
     "bc_steps": Param(
         integer(0),
         0,
@@ -741,6 +746,8 @@ def resolve(
             kwargs[key] = plain[key] = hp[key]
     if hp.get("bc_steps"):  # only when set: a block without the key builds the model it did
         kwargs["bc_steps"] = plain["bc_steps"] = hp["bc_steps"]
+    if hp.get("n_steps", 1) > 1:  # likewise
+        kwargs["n_steps"] = plain["n_steps"] = hp["n_steps"]
     for key in (
         "residual_alpha",
         "bc_alpha",
