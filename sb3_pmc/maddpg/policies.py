@@ -61,6 +61,26 @@ class GroupedLinear(nn.Module):
         return th.addmm(self.bias.reshape(1, g * o), x, wide).view(-1, g, o).transpose(0, 1)
 
 
+class GroupedLayerNorm(nn.Module):
+    """Layer norm over the last axis of ``(G, B, H)``, with its own gain and bias per group
+    (one per agent network, as :class:`GroupedLinear` keeps its weights).
+
+    :param groups: number of networks.
+    :param features: the normalised width ``H``.
+    :param eps: added to the variance, as :class:`torch.nn.LayerNorm`.
+    """
+
+    def __init__(self, groups: int, features: int, eps: float = 1e-5) -> None:
+        super().__init__()
+        self.eps = eps
+        self.weight = nn.Parameter(th.ones(groups, 1, features))
+        self.bias = nn.Parameter(th.zeros(groups, 1, features))
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        y = th.nn.functional.layer_norm(x, x.shape[-1:], eps=self.eps)
+        return y * self.weight + self.bias
+
+
 class GroupedMLP(nn.Sequential):
     """``G`` MLPs of the same shape (one per agent), evaluated together.
 
@@ -70,6 +90,8 @@ class GroupedMLP(nn.Sequential):
     :param net_arch: hidden layer sizes.
     :param activation_fn: hidden activation.
     :param squash: tanh on the output (actors).
+    :param layer_norm: a :class:`GroupedLayerNorm` after each hidden layer, before its
+        activation (what keeps critics stable at high replay ratios; off: the paper's MLPs).
     """
 
     def __init__(
@@ -80,11 +102,15 @@ class GroupedMLP(nn.Sequential):
         net_arch: list[int],
         activation_fn: type[nn.Module],
         squash: bool,
+        layer_norm: bool = False,
     ) -> None:
         layers: list[nn.Module] = []
         d = in_dim
         for h in net_arch:
-            layers += [GroupedLinear(groups, d, h), activation_fn()]
+            layers.append(GroupedLinear(groups, d, h))
+            if layer_norm:
+                layers.append(GroupedLayerNorm(groups, h))
+            layers.append(activation_fn())
             d = h
         last = GroupedLinear(groups, d, out_dim)
         nn.init.uniform_(last.weight, -OUTPUT_INIT, OUTPUT_INIT)
@@ -148,17 +174,27 @@ class SharedTrunkQ(nn.Module):
     :param act_dim: width of the joint action.
     :param net_arch: hidden sizes, at least two: the trunk's, then the heads'.
     :param activation_fn: hidden activation.
+    :param layer_norm: layer norm after each hidden layer, trunk and heads (see :class:`GroupedMLP`).
     """
 
     def __init__(
-        self, groups: int, obs_dim: int, act_dim: int, net_arch: list[int], activation_fn: type[nn.Module]
+        self,
+        groups: int,
+        obs_dim: int,
+        act_dim: int,
+        net_arch: list[int],
+        activation_fn: type[nn.Module],
+        layer_norm: bool = False,
     ) -> None:
         if len(net_arch) < 2:
             raise ValueError(f"critic_trunk='shared' needs at least two critic layers (qf), got {net_arch}")
         super().__init__()
         self.obs_dim, self.groups = obs_dim, groups
-        self.trunk = nn.Sequential(nn.Linear(obs_dim, net_arch[0]), activation_fn())
-        self.heads = GroupedMLP(groups, net_arch[0] + act_dim, 1, net_arch[1:], activation_fn, squash=False)
+        norm = [nn.LayerNorm(net_arch[0])] if layer_norm else []
+        self.trunk = nn.Sequential(nn.Linear(obs_dim, net_arch[0]), *norm, activation_fn())
+        self.heads = GroupedMLP(
+            groups, net_arch[0] + act_dim, 1, net_arch[1:], activation_fn, squash=False, layer_norm=layer_norm
+        )
 
     def forward_shared(self, x: th.Tensor) -> th.Tensor:
         """``(G, B, 1)`` of ``x = [observation features, joint action] (B, obs + act)``."""
@@ -378,6 +414,8 @@ class CentralCritic(BaseModel):
     :param privileged_dim: width of a privileged state appended to the observations' part
         of the input (after the concat or compact features, so also into the shared trunk);
         every call then needs it (``privileged``). 0: none, the paper's critics.
+    :param layer_norm: layer norm after each hidden layer of every Q-network (a departure
+        for high replay ratios; see :class:`GroupedMLP`). False: the paper's critics.
     :raises ValueError: ``"compact"`` with an extractor that has no ``critic_input``; a
         ``critic_trunk`` with ``share_parameters``.
     """
@@ -398,6 +436,7 @@ class CentralCritic(BaseModel):
         critic_input: str = "concat",
         critic_trunk: str | None = None,
         privileged_dim: int = 0,
+        layer_norm: bool = False,
     ):
         super().__init__(
             observation_space,
@@ -405,6 +444,9 @@ class CentralCritic(BaseModel):
             features_extractor=features_extractor,
             normalize_images=normalize_images,
         )
+        if not isinstance(layer_norm, bool):
+            raise ValueError(f"critic_layer_norm must be true or false, got {layer_norm!r}")
+        self.layer_norm = layer_norm
         if isinstance(privileged_dim, bool) or not isinstance(privileged_dim, int) or privileged_dim < 0:
             raise ValueError(f"privileged_dim must be an int >= 0, got {privileged_dim!r}")
         self.privileged_dim = privileged_dim
@@ -435,12 +477,13 @@ class CentralCritic(BaseModel):
         groups = 1 if share_parameters else n_agents
         if critic_trunk == "shared":
             self.q_networks = nn.ModuleList(
-                SharedTrunkQ(groups, obs_dim, n_agents * self.action_dim, net_arch, activation_fn)
+                SharedTrunkQ(groups, obs_dim, n_agents * self.action_dim, net_arch, activation_fn, layer_norm)
                 for _ in range(n_critics)
             )
         else:
             self.q_networks = nn.ModuleList(
-                GroupedMLP(groups, in_dim, 1, net_arch, activation_fn, squash=False) for _ in range(n_critics)
+                GroupedMLP(groups, in_dim, 1, net_arch, activation_fn, squash=False, layer_norm=layer_norm)
+                for _ in range(n_critics)
             )
         self.register_buffer("_agent_onehot", th.eye(n_agents), persistent=False)
 
@@ -567,6 +610,8 @@ class MADDPGPolicy(TD3Policy):
         :class:`MultiAgentActor`; 1: today's unbounded residual).
     :param residual_squash: residual actors only: ``"clip"``, ``"disc"`` or ``"disc_st"`` (see
         :class:`MultiAgentActor`).
+    :param critic_layer_norm: layer norm in the critics' hidden layers (see
+        :class:`CentralCritic`; off: the paper's critics).
     """
 
     def __init__(
@@ -592,8 +637,10 @@ class MADDPGPolicy(TD3Policy):
         privileged_dim: int = 0,
         residual_scale: float = 1.0,
         residual_squash: str = "clip",
+        critic_layer_norm: bool = False,
     ):
         self.residual_scale, self.residual_squash = residual_scale, residual_squash
+        self.critic_layer_norm = critic_layer_norm
         if critic_input not in CRITIC_INPUTS:
             raise ValueError(f"critic_input must be one of {', '.join(CRITIC_INPUTS)}, got {critic_input!r}")
         if critic_trunk not in CRITIC_TRUNKS:
@@ -638,6 +685,8 @@ class MADDPGPolicy(TD3Policy):
             data["privileged_dim"] = self.privileged_dim
         if (self.residual_scale, self.residual_squash) != (1.0, "clip"):  # likewise
             data.update(residual_scale=self.residual_scale, residual_squash=self.residual_squash)
+        if self.critic_layer_norm:  # likewise
+            data["critic_layer_norm"] = True
         return data
 
     def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> MultiAgentActor:
@@ -659,6 +708,7 @@ class MADDPGPolicy(TD3Policy):
             critic_input=self.critic_input,
             critic_trunk=self.critic_trunk,
             privileged_dim=self.privileged_dim,
+            layer_norm=self.critic_layer_norm,
             **kwargs,
         ).to(self.device)
 

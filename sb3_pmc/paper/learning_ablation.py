@@ -98,6 +98,9 @@ PRIVILEGED_CRITIC = ("privileged_critic:true",)
 BOUNDED_RESIDUAL = ("policy_kwargs.residual_scale:0.2", "policy_kwargs.residual_squash:disc_st")
 #: the critics' targets from 5-step returns (item 1: what keeps more updates stable)
 N_STEP = ("n_steps:5",)
+#: ... with layer norm in the critics and 4x the updates (8 per 64 env steps): a high
+#: replay ratio with the stabilisers item 1 names
+STABLE_UPDATES = (*N_STEP, "policy_kwargs.critic_layer_norm:true", "gradient_steps:8")
 #: name -> ``-params`` overrides of the PMC-Heu block (the first is the default)
 CONFIGS: dict[str, tuple[str, ...]] = {
     "default": (),
@@ -202,6 +205,19 @@ CONFIGS: dict[str, tuple[str, ...]] = {
     + BOUNDED_RESIDUAL
     + ("residual_alpha:2.5",)
     + N_STEP,
+    "lead_bc_long_alpha05_stable": LAST_DETECTION
+    + OFFSETS_50
+    + REWARD_NORM
+    + LONG_CLONING
+    + ("bc_alpha:0.5",)
+    + STABLE_UPDATES,
+    "lead_residual_bounded_anchor_stable": LAST_DETECTION
+    + OFFSETS_50
+    + RESIDUAL
+    + BURN_IN
+    + BOUNDED_RESIDUAL
+    + ("residual_alpha:2.5",)
+    + STABLE_UPDATES,
 }
 DEFAULT_SEEDS = (11, 12, 13)
 #: the residual actors' configs get a figure of their own (with "lead", what they build on)
@@ -214,6 +230,7 @@ RESIDUAL_CONFIGS = (
     "lead_residual_bounded",
     "lead_residual_bounded_anchor",
     "lead_residual_bounded_anchor_nstep",
+    "lead_residual_bounded_anchor_stable",
 )
 #: beyond the paper (online filters, no filter, a distribution of maps) get a third figure,
 #: with the baselines they are read against
@@ -226,6 +243,7 @@ CLONED_CONFIGS = (
     "lead_bc_anchor_long_privileged",
     "lead_bc_long_alpha05",
     "lead_bc_long_alpha05_nstep",
+    "lead_bc_long_alpha05_stable",
 )
 CLONED_BASELINES = ("lead_reward_norm", "lead_residual_anchor")
 BEYOND_CONFIGS = (

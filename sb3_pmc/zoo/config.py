@@ -319,6 +319,8 @@ POLICY_KWARGS: dict[str, Callable[[Any, str], Any]] = {
     # (the learning issue's bounded residual; MultiAgentActor)
     "residual_scale": real(0.0, 2.0, lo_open=True),
     "residual_squash": choice("clip", "disc", "disc_st"),
+    # layer norm in the critics' hidden layers (a departure for high replay ratios)
+    "critic_layer_norm": boolean,
 }
 
 
