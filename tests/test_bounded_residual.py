@@ -113,7 +113,9 @@ def test_straight_through_passes_the_radial_gradient_that_the_disc_cuts(tmp_path
 def test_a_bounded_residual_saves_loads_and_acts_the_same_with_both_loaders(tmp_path):
     from sb3_pmc.maddpg.safe_load import load_maddpg
 
-    venv, model = _residual_model(tmp_path, residual_scale=0.3, residual_squash="disc_st")
+    venv, model = _residual_model(
+        tmp_path, residual_scale=0.3, residual_squash="disc_st", residual_per_agent="speed"
+    )
     model.learn(12 * 30)
     model.save(tmp_path / "bounded.zip")
     obs = venv.reset()
@@ -122,6 +124,8 @@ def test_a_bounded_residual_saves_loads_and_acts_the_same_with_both_loaders(tmp_
         load_maddpg(tmp_path / "bounded.zip"),
     ):
         assert (loaded.actor.residual_scale, loaded.actor.residual_squash) == (0.3, "disc_st")
+        assert loaded.actor.residual_per_agent == "speed"
+        th.testing.assert_close(loaded.actor._agent_residual, model.actor._agent_residual)
         np.testing.assert_array_equal(
             loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0]
         )
@@ -153,3 +157,41 @@ def test_the_yaml_takes_the_residual_keys_and_names_a_bad_one():
         validate_hyperparams({**block, "policy_kwargs": {"residual_scale": 3}})
     with pytest.raises(ValueError, match=r"policy_kwargs\.residual_squash"):
         validate_hyperparams({**block, "policy_kwargs": {"residual_squash": "box"}})
+
+
+def test_a_speed_scaled_residual_bounds_every_agent_by_the_same_cells_per_step(tmp_path):
+    from sb3_pmc.zoo.experiment import agent_max_speeds
+
+    venv, model = _residual_model(
+        tmp_path, residual_scale=0.2, residual_squash="disc_st", residual_per_agent="speed"
+    )
+    speeds = np.array(agent_max_speeds(TINY, venv.possible_agents))
+    actor = model.actor
+    np.testing.assert_allclose(actor._agent_residual.numpy(), speeds.min() / speeds, rtol=1e-6)
+    obs = th.as_tensor(venv.reset()).float()  # 2 copies x 6 agents, rows in agent order
+    features = actor.features_extractor(obs)
+    ids = actor.agent_ids(obs)
+    outputs = th.ones(len(obs), 2) / np.sqrt(2)  # a unit residual direction for every row
+    rows = actor.with_prior(outputs, features, ids) - actor.features_extractor.prior_actions(features)
+    joint = actor.with_prior(outputs.view(2, 6, 2), features.view(2, 6, -1)).reshape(-1, 2)
+    th.testing.assert_close(joint, rows + actor.features_extractor.prior_actions(features))  # one rule
+    # inside the disc the residual is exactly beta x min_speed / speed_i in action units:
+    # 0.2 x 20 = 4 cells a step for every agent, the helicopter included
+    inside = th.linalg.vector_norm(rows + actor.features_extractor.prior_actions(features), dim=1) < 1 - 1e-6
+    cells = th.linalg.vector_norm(rows, dim=1).numpy() * speeds[ids.numpy()]
+    np.testing.assert_allclose(cells[inside.numpy()], 0.2 * speeds.min(), rtol=1e-5)
+    assert inside.any()
+    venv.close()
+
+
+def test_a_speed_scaled_residual_needs_residual_actors():
+    venv = make_parallel_vec_env(n_copies=1, env_kwargs=TINY, seed=0)
+    with pytest.raises(ValueError, match="residual_per_agent='speed' needs residual actors"):
+        MADDPG(
+            "MlpPolicy", venv, buffer_size=600, policy_kwargs={"net_arch": [8], "residual_per_agent": "speed"}
+        )
+    with pytest.raises(ValueError, match="residual_per_agent must be one of equal, speed, got 'cells'"):
+        MADDPG(
+            "MlpPolicy", venv, buffer_size=600, policy_kwargs={"net_arch": [8], "residual_per_agent": "cells"}
+        )
+    venv.close()

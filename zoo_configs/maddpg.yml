@@ -76,7 +76,9 @@
 #   residual_scale and residual_squash (residual actors only: action = squash(prior +
 #   residual_scale x output); squash clip, the default, per component; disc: scaled into
 #   the unit disc as the env executes it; disc_st: the same with a straight-through
-#   gradient; residual_scale below 1 bounds the residual, default 1), critic_layer_norm
+#   gradient; residual_scale below 1 bounds the residual, default 1), residual_per_agent
+#   (equal, the default: the same bound in action units; speed: agent i's bound x
+#   min_speed / max_speed_i, the same in cells per step), critic_layer_norm
 #   (true: layer norm after each hidden layer of the critics; default false),
 #   features_extractor: {variant: base | detections | filter, class (an allowed extractor
 #   class, default the variant's), filter_checkpoint: PATH, and for filter only:

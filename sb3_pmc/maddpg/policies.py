@@ -234,6 +234,11 @@ class MultiAgentActor(BasePolicy):
         (scaled into the unit disc as the env executes it, differentiably: outside the disc
         only the direction has a gradient) or ``"disc_st"`` (the same action, with a
         straight-through gradient, so the critic can also shorten an action outside the disc).
+    :param residual_per_agent: residual actors only: ``"equal"`` (every agent's residual
+        bounded by ``residual_scale`` in action units) or ``"speed"`` (agent i's by
+        ``residual_scale x min_speed / max_speed_i``: the same bound in cells per step, so the
+        helicopter, 127 cells a step at action 1, is not pushed 6x further than a party; the
+        speeds are the extractor's ``agent_speeds``).
 
     An extractor that appends a scripted prior action to its features (a
     :class:`~sb3_pmc.features.extractors.FilterFeaturesExtractor` with ``prior_action``) makes the
@@ -259,6 +264,7 @@ class MultiAgentActor(BasePolicy):
         normalize_images: bool = True,
         residual_scale: float = 1.0,
         residual_squash: str = "clip",
+        residual_per_agent: str = "equal",
     ):
         super().__init__(
             observation_space,
@@ -283,13 +289,41 @@ class MultiAgentActor(BasePolicy):
         self.residual_scale, self.residual_squash = check_residual(
             residual_scale, residual_squash, self.residual
         )
+        if residual_per_agent not in RESIDUAL_PER_AGENT:
+            raise ValueError(
+                f"residual_per_agent must be one of {', '.join(RESIDUAL_PER_AGENT)}, got {residual_per_agent!r}"
+            )
+        self.residual_per_agent = residual_per_agent
+        #: each agent's residual bound over residual_scale, identity order (None: 1 for all)
+        agent_residual = None
+        if residual_per_agent == "speed":
+            speeds = getattr(features_extractor, "agent_speeds", None) if self.residual else None
+            if speeds is None or len(speeds) != n_agents:
+                raise ValueError(
+                    "residual_per_agent='speed' needs residual actors whose extractor has every "
+                    f"agent's top speed (agent_speeds, {n_agents} values), got {speeds!r}"
+                )
+            speeds_t = th.as_tensor(speeds, dtype=th.float32)
+            agent_residual = speeds_t.min() / speeds_t
+        self.register_buffer("_agent_residual", agent_residual, persistent=False)  # None: a buffer slot
 
-    def with_prior(self, actions: th.Tensor, features: th.Tensor) -> th.Tensor:
+    def with_prior(
+        self, actions: th.Tensor, features: th.Tensor, agent_ids: th.Tensor | None = None
+    ) -> th.Tensor:
         """``squash(prior + residual_scale x actions)`` for residual actors (by default
-        ``clip(prior + actions, -1, 1)``), else ``actions`` as they are."""
+        ``clip(prior + actions, -1, 1)``), else ``actions`` as they are.
+
+        :param actions: the networks' outputs: rows ``(B, d)`` with ``agent_ids``, or joint
+            ``(B, A, d)`` (slot k = agent k) without.
+        :param features: their features, the same leading shape.
+        :param agent_ids: ``(B,)`` agent of each row (rows only).
+        """
         if not self.residual:
             return actions
-        if self.residual_scale != 1.0:
+        if self._agent_residual is not None:
+            per_agent = self._agent_residual[agent_ids] if agent_ids is not None else self._agent_residual
+            actions = actions * (self.residual_scale * per_agent).unsqueeze(-1)
+        elif self.residual_scale != 1.0:
             actions = actions * self.residual_scale
         summed = actions + self.features_extractor.prior_actions(features)
         if self.residual_squash == "clip":
@@ -312,6 +346,8 @@ class MultiAgentActor(BasePolicy):
         )
         if (self.residual_scale, self.residual_squash) != (1.0, "clip"):  # old actors save as before
             data.update(residual_scale=self.residual_scale, residual_squash=self.residual_squash)
+        if self.residual_per_agent != "equal":
+            data["residual_per_agent"] = self.residual_per_agent
         return data
 
     def agent_ids(self, obs: th.Tensor) -> th.Tensor:
@@ -321,11 +357,11 @@ class MultiAgentActor(BasePolicy):
     def forward(self, obs: th.Tensor) -> th.Tensor:
         """Actions ``(B, act_dim)`` for rows of any agents, each by its own actor."""
         features = self.extract_features(obs, self.features_extractor)
-        b = features.shape[0]
+        b, ids = features.shape[0], self.agent_ids(obs)
         if self.share_parameters:
-            return self.with_prior(self.mu(features.unsqueeze(0))[0], features)
+            return self.with_prior(self.mu(features.unsqueeze(0))[0], features, ids)
         every = self.mu(features.unsqueeze(0).expand(self.n_agents, b, -1))  # (A, B, d): all actors
-        return self.with_prior(every[self.agent_ids(obs), th.arange(b, device=features.device)], features)
+        return self.with_prior(every[ids, th.arange(b, device=features.device)], features, ids)
 
     def forward_joint(self, obs: th.Tensor) -> th.Tensor:
         """Actions ``(B, A, act_dim)`` for joint observations ``(B, A, D)`` (slot k = agent k)."""
@@ -349,6 +385,8 @@ class MultiAgentActor(BasePolicy):
 
 #: how a residual actor turns prior + residual into an action (``residual_squash``)
 RESIDUAL_SQUASHES = ("clip", "disc", "disc_st")
+#: how the residual's bound differs between agents (``residual_per_agent``)
+RESIDUAL_PER_AGENT = ("equal", "speed")
 
 
 def check_residual(scale: float, squash: str, residual: bool) -> tuple[float, str]:
@@ -612,6 +650,8 @@ class MADDPGPolicy(TD3Policy):
         :class:`MultiAgentActor`).
     :param critic_layer_norm: layer norm in the critics' hidden layers (see
         :class:`CentralCritic`; off: the paper's critics).
+    :param residual_per_agent: residual actors only: ``"equal"`` or ``"speed"`` (see
+        :class:`MultiAgentActor`).
     """
 
     def __init__(
@@ -638,8 +678,10 @@ class MADDPGPolicy(TD3Policy):
         residual_scale: float = 1.0,
         residual_squash: str = "clip",
         critic_layer_norm: bool = False,
+        residual_per_agent: str = "equal",
     ):
         self.residual_scale, self.residual_squash = residual_scale, residual_squash
+        self.residual_per_agent = residual_per_agent
         self.critic_layer_norm = critic_layer_norm
         if critic_input not in CRITIC_INPUTS:
             raise ValueError(f"critic_input must be one of {', '.join(CRITIC_INPUTS)}, got {critic_input!r}")
@@ -687,6 +729,8 @@ class MADDPGPolicy(TD3Policy):
             data.update(residual_scale=self.residual_scale, residual_squash=self.residual_squash)
         if self.critic_layer_norm:  # likewise
             data["critic_layer_norm"] = True
+        if self.residual_per_agent != "equal":  # likewise
+            data["residual_per_agent"] = self.residual_per_agent
         return data
 
     def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> MultiAgentActor:
@@ -697,6 +741,7 @@ class MADDPGPolicy(TD3Policy):
             share_parameters=self.share_parameters,
             residual_scale=self.residual_scale,
             residual_squash=self.residual_squash,
+            residual_per_agent=self.residual_per_agent,
             **kwargs,
         ).to(self.device)
 

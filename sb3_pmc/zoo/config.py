@@ -319,6 +319,7 @@ POLICY_KWARGS: dict[str, Callable[[Any, str], Any]] = {
     # (the learning issue's bounded residual; MultiAgentActor)
     "residual_scale": real(0.0, 2.0, lo_open=True),
     "residual_squash": choice("clip", "disc", "disc_st"),
+    "residual_per_agent": choice("equal", "speed"),
     # layer norm in the critics' hidden layers (a departure for high replay ratios)
     "critic_layer_norm": boolean,
 }
