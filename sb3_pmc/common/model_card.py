@@ -1,4 +1,4 @@
-"""Shipped files checked against their folder's ``model_card.json`` (a leaf: stdlib only).
+"""Shipped files checked against their folder's ``model_card.json`` (a leaf: stdlib and common/).
 
 A shipped folder (``pretrained/``, written by ``python -m sb3_pmc.reproduce --ship DIR``)
 holds a ``model_card.json`` whose ``"sha256"`` maps the name of every shipped file (the model
@@ -21,6 +21,8 @@ import json
 import os
 from pathlib import Path
 
+from sb3_pmc.common.records import file_sha256
+
 #: the model card in a shipped folder; its ``"sha256"`` maps file names to hashes
 CARD_NAME = "model_card.json"
 
@@ -30,12 +32,8 @@ class ShippedFileMismatch(ValueError):
 
 
 def sha256_of(path: str | os.PathLike) -> str:
-    """The hex sha256 of a file."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    """The hex sha256 of a file (:func:`sb3_pmc.common.records.file_sha256`)."""
+    return file_sha256(path)
 
 
 def record_hashes(folder: str | os.PathLike, names: list[str]) -> dict[str, str]:

@@ -47,6 +47,7 @@ from fugitive_escape.detection import certain_range
 from fugitive_escape.observation import ObservationLayout, record_exists, record_time
 from fugitive_escape.terrain import get_terrain
 from sb3_pmc.common.provenance import atomic_write_all, json_bytes, provenance
+from sb3_pmc.common.report import markdown_table, pm, produced_by
 from sb3_pmc.evaluation.evaluation import evaluate_policy_episodes, evaluate_teams, resolve_team
 
 #: the default team: the rule whose rollouts item 6 asks about
@@ -368,6 +369,31 @@ def _pct(value: float | None) -> str:
     return "-" if value is None else f"{100 * value:.1f}%"
 
 
+#: the coverage tables' columns
+COVERAGE_COLUMNS = ("age (steps)", "steps", "share", "episodes", "detected", "share of misses", "near 1",
+                    "near 2/3, not 1", "near none of 1-3", "detected if near 1", "if near 2/3 only",
+                    "if near none")  # fmt: skip
+#: the teams' comparison table's columns
+COMPARISON_COLUMNS = ("team", "spec", "detection rate", "paired difference", "± SE", "better / same / worse")
+
+
+def _coverage_cells(b: dict[str, Any], d: str) -> list[Any]:
+    """One bucket of ages under the definition of near ``d``."""
+    c = b[d]
+    return [b["bucket"], b["steps"], _pct(b["share"]), b["episodes"], _pct(b["detected"]),
+            _pct(b["share_of_misses"]), *(_pct(c[k]["share"]) for k in CATEGORIES),
+            *(_pct(c[k]["detected"]) for k in CATEGORIES)]  # fmt: skip
+
+
+def _comparison_cells(r: dict[str, Any]) -> list[str]:
+    """One team against the first, paired by episode."""
+    p = r.get("paired")
+    diff = "-" if p is None else f"{p['mean']:+.3f} ± {p['std']:.3f}"
+    se = "-" if p is None else f"{p['se']:.3f}"
+    wl = "-" if p is None else f"{p['wins']} / {p['ties']} / {p['losses']}"
+    return [r["team"], f"`{r['spec']}`", pm(r["detection_rate_mean"], r["detection_rate_std"]), diff, se, wl]
+
+
 def to_markdown(result: dict[str, Any], prov: dict[str, str]) -> str:
     """The command's markdown: the coverage table per definition of near, then the comparison.
 
@@ -378,8 +404,7 @@ def to_markdown(result: dict[str, Any], prov: dict[str, str]) -> str:
     lines = [
         f"# Where the evader is relative to the filter's Gaussians ({cov['label']}'s rollouts)",
         "",
-        f"Produced by `{prov['command']}` at git {prov['git_revision']} on {prov['machine']} "
-        f"({prov['date_utc']}).",
+        produced_by(prov),
         "",
         f"{result['n_episodes']} {episode_kind(result['seed'], result['n_episodes'])} episodes from seed "
         f"{result['seed']} (Table 3's are 100000..100049); {cov['steps']} steps; Gaussians of `{result['filter']}` "
@@ -394,24 +419,8 @@ def to_markdown(result: dict[str, Any], prov: dict[str, str]) -> str:
         "(detection certain); **2sigma** = within 2 standard deviations of the Gaussian.",
     ]
     for d in NEAR_DEFINITIONS:
-        lines += [
-            "",
-            f"## Near = {d}",
-            "",
-            "| age (steps) | steps | share | episodes | detected | share of misses | near 1 "
-            "| near 2/3, not 1 | near none of 1-3 | detected if near 1 | if near 2/3 only | if near none |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|",
-        ]
-        for b in cov["buckets"]:
-            c = b[d]
-            lines.append(
-                f"| {b['bucket']} | {b['steps']} | {_pct(b['share'])} | {b['episodes']} | "
-                f"{_pct(b['detected'])} | {_pct(b['share_of_misses'])} | "
-                + " | ".join(_pct(c[k]["share"]) for k in CATEGORIES)
-                + " | "
-                + " | ".join(_pct(c[k]["detected"]) for k in CATEGORIES)
-                + " |"
-            )
+        lines += ["", f"## Near = {d}", ""]
+        lines += markdown_table(COVERAGE_COLUMNS, (_coverage_cells(b, d) for b in cov["buckets"]))
     comp = result.get("comparison") or []
     if comp:
         lines += [
@@ -421,18 +430,8 @@ def to_markdown(result: dict[str, Any], prov: dict[str, str]) -> str:
             f"Detection rate, mean ± std over episodes; paired = per-episode difference from "
             f"{comp[0]['team']} (mean ± std, ± standard error), episodes better / same / worse.",
             "",
-            "| team | spec | detection rate | paired difference | ± SE | better / same / worse |",
-            "|---|---|---|---|---|---|",
         ]
-        for r in comp:
-            p = r.get("paired")
-            diff = "-" if p is None else f"{p['mean']:+.3f} ± {p['std']:.3f}"
-            se = "-" if p is None else f"{p['se']:.3f}"
-            wl = "-" if p is None else f"{p['wins']} / {p['ties']} / {p['losses']}"
-            lines.append(
-                f"| {r['team']} | `{r['spec']}` | {r['detection_rate_mean']:.3f} ± "
-                f"{r['detection_rate_std']:.3f} | {diff} | {se} | {wl} |"
-            )
+        lines += markdown_table(COMPARISON_COLUMNS, (_comparison_cells(r) for r in comp))
     return "\n".join(lines) + "\n"
 
 

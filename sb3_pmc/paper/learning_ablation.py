@@ -24,8 +24,6 @@ machine produced it.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -36,7 +34,9 @@ from typing import Any
 import numpy as np
 
 from sb3_pmc.common.cli import run_logged
-from sb3_pmc.common.provenance import provenance, write_json, write_table_files
+from sb3_pmc.common.provenance import provenance, write_table_files
+from sb3_pmc.common.records import file_sha256, payload_key, read_record, text_key, write_record
+from sb3_pmc.common.report import markdown_table, mean_std, produced_by
 from sb3_pmc.paper.table3_records import validation_curve
 
 ENV_ID = "FugitiveEscape-v0"
@@ -254,12 +254,9 @@ def run_block(run: Run, conf: Path) -> dict[str, Any]:
 def run_key(run: Run, conf: Path) -> str:
     """sha256 over everything that defines ``run``'s result (not the code revision: the
     record names it; rerun with ``--rerun`` after a change that should count)."""
-    blob = json.dumps(
-        {"block": run_block(run, conf), "seed": run.seed, "evals": run.evals, "episodes": run.eval_episodes},
-        sort_keys=True,
-        default=str,
+    return payload_key(
+        {"block": run_block(run, conf), "seed": run.seed, "evals": run.evals, "episodes": run.eval_episodes}
     )
-    return hashlib.sha256(blob.encode()).hexdigest()
 
 
 def plan(configs: list[str], seeds: list[int], steps: int, evals: int, eval_episodes: int) -> list[Run]:
@@ -298,15 +295,6 @@ def run_dir_of(work: Path, run: Run) -> Path | None:
     name = f"{ENV_ID}-{BLOCK}"
     run_id = get_latest_run_id(log_path, name)
     return log_path / f"{name}_{run_id}" if run_id else None
-
-
-def read_record(path: Path, key: str) -> dict[str, Any] | None:
-    """The record at ``path`` if it is for ``key`` (else ``None``: absent, stale or corrupt)."""
-    try:
-        record = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    return record if isinstance(record, dict) and record.get("key") == key else None
 
 
 def train_one(run: Run, work: Path, conf: Path, key: str) -> dict[str, Any]:
@@ -402,7 +390,7 @@ def run_all(
         if time_limit_s is not None and time.monotonic() - t0 > time_limit_s:
             left.append(run.name)
             return run.name
-        write_json(records / f"{run.name}.json", train_one(run, work, conf, key))
+        write_record(records / f"{run.name}.json", train_one(run, work, conf, key))
         trained.append(run.name)
         return run.name
 
@@ -426,7 +414,7 @@ def team_reference(records: Path, eval_episodes: int, spec: str, name: str, key_
     from sb3_pmc.evaluation.evaluation import evaluate_teams
     from sb3_pmc.zoo.callbacks import VALIDATION_SEED
 
-    key = hashlib.sha256(key_text.encode()).hexdigest()
+    key = text_key(key_text)
     path = records / f"{name}.json"
     record = read_record(path, key)
     if record is None:
@@ -440,7 +428,7 @@ def team_reference(records: Path, eval_episodes: int, spec: str, name: str, key_
             "team_reward": row["summary"]["reward_mean"],
             "provenance": provenance(),
         }
-        write_json(path, record)
+        write_record(path, record)
     return record
 
 
@@ -457,11 +445,10 @@ def rule_reference(records: Path, eval_episodes: int) -> dict[str, Any]:
     """The PMC(Heu)+Highest-Prob rule's mean detection rate on the same validation episodes,
     with the ablation's filter (its record ``<records>/rule_validation.json``, keyed by the
     filter's sha256, evaluated once and reused): what the cloned and residual actors start from."""
-    from sb3_pmc.common.model_card import sha256_of
     from sb3_pmc.zoo.callbacks import VALIDATION_SEED
 
     spec = f"highest-prob:{FILTER}"
-    key_text = f"{spec} {sha256_of(FILTER)} {VALIDATION_SEED} {eval_episodes}"
+    key_text = f"{spec} {file_sha256(FILTER)} {VALIDATION_SEED} {eval_episodes}"
     return team_reference(records, eval_episodes, spec, "rule_validation", key_text)
 
 
@@ -477,7 +464,7 @@ def load_records(records: Path, runs: list[Run], conf: Path) -> dict[str, list[d
 
 
 def _pm(values: list[float]) -> str:
-    return f"{np.mean(values):.3f} +- {np.std(values):.3f}"
+    return mean_std(values, 3, sep=" +- ")
 
 
 def summarise(by_config: dict[str, list[dict[str, Any]]], n_seeds: int) -> list[dict[str, Any]]:
@@ -493,6 +480,18 @@ def summarise(by_config: dict[str, list[dict[str, Any]]], n_seeds: int) -> list[
         row["changes"] = " ".join(CONFIGS[config]) or "(the YAML default)"
         rows.append(row)
     return rows
+
+
+#: the table's columns
+COLUMNS = (
+    "config",
+    "seeds",
+    "final detection",
+    "best detection",
+    "final team reward",
+    "wall min/run",
+    "changes",
+)
 
 
 def write_outputs(
@@ -514,31 +513,9 @@ def write_outputs(
     rows = summarise(by_config, n_seeds)
     prov = provenance()
     lines = [
-        f"# Learning ablation: PMC(Heu)+MADDPG at {steps:,} env steps",
-        "",
-        f"Produced by `{prov['command']}` at git {prov['git_revision']} on {prov['machine']} ({prov['date_utc']}).",
-        "",
-        f"Validation detection rate (mean +- std over training seeds; {runs[0].eval_episodes} validation "
-        f"episodes per evaluation, {runs[0].evals} evaluations per run; never Table 3's evaluation seeds). "
-        "'final' is the last evaluation, 'best' the best one of the run. The heuristic team detects "
-        f"{heuristic['detection_rate']:.3f} of the time on the same validation episodes"
-        + (
-            f", the scripted {rule['team']} rule (what the cloned and residual actors start from) "
-            f"{rule['detection_rate']:.3f}."
-            if rule
-            else "."
-        ),
-        "",
-        "| config | seeds | final detection | best detection | final team reward | wall min/run | changes |",
-        "|---|---|---|---|---|---|---|",
+        *_intro_lines(runs, prov, heuristic, rule),
+        *markdown_table(COLUMNS, (_table_cells(row, by_config[row["config"]], n_seeds) for row in rows)),
     ]
-    for row in rows:
-        recs = by_config[row["config"]]
-        lines.append(
-            f"| {row['config']} | {row['seeds']} of {n_seeds} | {_pm([r['final_detection_rate'] for r in recs])} | "
-            f"{_pm([r['best_detection_rate'] for r in recs])} | {_pm([r['final_team_reward'] for r in recs])} | "
-            f"{row['median_wall_min']:.1f} | `{row['changes']}` |"
-        )
     if any(row["seeds"] < n_seeds for row in rows):
         lines += [
             "",
@@ -551,28 +528,7 @@ def write_outputs(
     reference = {f"Heuristic ({heuristic['episodes']} validation episodes)": heuristic["detection_rate"]}
     if rule:
         reference[f"{rule['team']} ({rule['episodes']} validation episodes)"] = rule["detection_rate"]
-    residual = [c for c in RESIDUAL_CONFIGS if c in curves]
-    beyond = [c for c in BEYOND_CONFIGS if c in curves]
-    groups = {
-        "learning_ablation.png": (
-            "PMC(Heu)+MADDPG",
-            [c for c in curves if c not in (*RESIDUAL_CONFIGS, *BEYOND_CONFIGS, *CLONED_CONFIGS)],
-        )
-    }
-    cloned = [c for c in CLONED_CONFIGS if c in curves]
-    if cloned:
-        with_base = [c for c in (*CLONED_BASELINES, *cloned) if c in curves]
-        groups["learning_ablation_cloned.png"] = ("Plain actors cloned from the rule", with_base)
-    if residual:
-        both = [c for c in ("lead", *residual) if c in curves]
-        groups["learning_ablation_residual.png"] = ("Residual actors", both)
-    if beyond:
-        with_base = [c for c in (*BEYOND_BASELINES, *beyond) if c in curves]
-        groups["learning_ablation_beyond.png"] = (
-            "Online filters, no filter, ten maps, executed actions, privileged critics, radial offsets",
-            with_base,
-        )
-    for name, (what, configs) in groups.items():
+    for name, (what, configs) in figure_groups(list(curves)).items():
         if configs:
             paths.append(
                 learning_curves_figure(
@@ -583,3 +539,66 @@ def write_outputs(
                 )
             )
     return paths
+
+
+def _intro_lines(
+    runs: list[Run], prov: dict, heuristic: dict[str, Any], rule: dict[str, Any] | None
+) -> list[str]:
+    """The title, where the table came from, and what it measures against which references."""
+    return [
+        f"# Learning ablation: PMC(Heu)+MADDPG at {runs[0].steps:,} env steps",
+        "",
+        produced_by(prov),
+        "",
+        f"Validation detection rate (mean +- std over training seeds; {runs[0].eval_episodes} validation "
+        f"episodes per evaluation, {runs[0].evals} evaluations per run; never Table 3's evaluation seeds). "
+        "'final' is the last evaluation, 'best' the best one of the run. The heuristic team detects "
+        f"{heuristic['detection_rate']:.3f} of the time on the same validation episodes"
+        + (
+            f", the scripted {rule['team']} rule (what the cloned and residual actors start from) "
+            f"{rule['detection_rate']:.3f}."
+            if rule
+            else "."
+        ),
+        "",
+    ]
+
+
+def _table_cells(row: dict[str, Any], recs: list[dict[str, Any]], n_seeds: int) -> list[str]:
+    """One table row: the config, its seeds, the three metrics over seeds, wall time, changes."""
+    return [
+        row["config"],
+        f"{row['seeds']} of {n_seeds}",
+        *(
+            _pm([r[m] for r in recs])
+            for m in ("final_detection_rate", "best_detection_rate", "final_team_reward")
+        ),
+        f"{row['median_wall_min']:.1f}",
+        f"`{row['changes']}`",
+    ]
+
+
+def figure_groups(configs: list[str]) -> dict[str, tuple[str, list[str]]]:
+    """The figures' files -> (what they show, the configs of ``configs`` they draw)."""
+    residual = [c for c in RESIDUAL_CONFIGS if c in configs]
+    beyond = [c for c in BEYOND_CONFIGS if c in configs]
+    groups = {
+        "learning_ablation.png": (
+            "PMC(Heu)+MADDPG",
+            [c for c in configs if c not in (*RESIDUAL_CONFIGS, *BEYOND_CONFIGS, *CLONED_CONFIGS)],
+        )
+    }
+    cloned = [c for c in CLONED_CONFIGS if c in configs]
+    if cloned:
+        with_base = [c for c in (*CLONED_BASELINES, *cloned) if c in configs]
+        groups["learning_ablation_cloned.png"] = ("Plain actors cloned from the rule", with_base)
+    if residual:
+        both = [c for c in ("lead", *residual) if c in configs]
+        groups["learning_ablation_residual.png"] = ("Residual actors", both)
+    if beyond:
+        with_base = [c for c in (*BEYOND_BASELINES, *beyond) if c in configs]
+        groups["learning_ablation_beyond.png"] = (
+            "Online filters, no filter, ten maps, executed actions, privileged critics, radial offsets",
+            with_base,
+        )
+    return groups

@@ -31,7 +31,6 @@ saying which command, git revision and machine produced it.
 
 from __future__ import annotations
 
-import hashlib
 import json
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -39,7 +38,9 @@ from typing import Any
 
 import numpy as np
 
-from sb3_pmc.common.provenance import provenance, write_json, write_table_files
+from sb3_pmc.common.provenance import provenance, write_table_files
+from sb3_pmc.common.records import file_sha256, payload_key, read_record, write_record
+from sb3_pmc.common.report import markdown_table, mean_std, produced_by
 
 #: ablation config -> row label, in table order
 ROWS: dict[str, str] = {
@@ -56,12 +57,6 @@ METRICS = ("detection_rate", "closest_distance", "reward")
 #: the LL columns of a run's record
 LL_KEYS = ("own_filter_ll", "frozen_filter_ll", "own_filter_heuristic_test_ll")
 RECORD_FORMAT = 1
-
-
-def _sha256(path: Path) -> str:
-    from sb3_pmc.maddpg.safe_load import sha256_of
-
-    return sha256_of(path)
 
 
 def run_model(work: Path, config: str, seed: int) -> Path | None:
@@ -82,13 +77,13 @@ def record_key(
     """sha256 over what defines a run's measurements."""
     blob = {
         "format": RECORD_FORMAT,
-        "model": None if model is None else _sha256(model),  # None: the scripted heuristic
+        "model": None if model is None else file_sha256(model),  # None: the scripted heuristic
         "episodes": n_episodes,
         "seed": seed,
-        "reference": _sha256(reference),
+        "reference": file_sha256(reference),
         "heuristic_test": None if heuristic_test is None else _dataset_hash(heuristic_test),
     }
-    return hashlib.sha256(json.dumps(blob, sort_keys=True).encode()).hexdigest()
+    return payload_key(blob)
 
 
 def _dataset_hash(folder: Path) -> str:
@@ -163,15 +158,6 @@ def measure_run(
     return out
 
 
-def read_record(path: Path, key: str) -> dict[str, Any] | None:
-    """The record at ``path`` if it is for ``key`` (else ``None``: absent, stale or corrupt)."""
-    try:
-        record = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    return record if isinstance(record, dict) and record.get("key") == key else None
-
-
 def measure_all(
     work: Path,
     records: Path,
@@ -210,7 +196,7 @@ def measure_all(
                 "config": config,
                 "seed": s,
                 "model": str(model),
-                "model_sha256": _sha256(model),
+                "model_sha256": file_sha256(model),
                 "reference_filter": str(reference),
                 "episodes": n_episodes,
                 "first_seed": seed,
@@ -221,7 +207,7 @@ def measure_all(
             record["validation_curve"] = validation_curve(model.parent)
             ablation = _ablation_record(ablation_records, config, s)
             record["train_wall_s"] = ablation.get("wall_s_this_session") if ablation else None
-            write_json(path, record)
+            write_record(path, record)
         out[config].append(record)
     out = {c: recs for c, recs in out.items() if recs}
     if out:  # the scripted reference, on the same episodes
@@ -240,7 +226,7 @@ def measure_all(
                 "validation_curve": {},
                 "provenance": provenance(),
             }
-            write_json(path, record)
+            write_record(path, record)
         out[HEURISTIC] = [record]
     return out
 
@@ -250,13 +236,6 @@ def _ablation_record(folder: Path, config: str, seed: int) -> dict[str, Any] | N
         return json.loads((folder / f"{config}_s{seed}.json").read_text())
     except (OSError, ValueError):
         return None
-
-
-def _pm(values: Sequence[float | None], digits: int = 3) -> str:
-    vals = [v for v in values if v is not None]
-    if not vals:
-        return "—"
-    return f"{np.mean(vals):.{digits}f} ± {np.std(vals):.{digits}f}"
 
 
 def summarise_rows(by_config: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
@@ -276,6 +255,11 @@ def summarise_rows(by_config: dict[str, list[dict[str, Any]]]) -> list[dict[str,
     return rows
 
 
+#: the table's columns
+COLUMNS = ("row", "seeds", "detection rate", "closest distance", "reward", "own filter LL",
+           "frozen PMC(Heu) LL", "own filter, heuristic test LL")  # fmt: skip
+
+
 def write_outputs(
     by_config: dict[str, list[dict[str, Any]]],
     out: Path,
@@ -284,10 +268,26 @@ def write_outputs(
     validation_reference: dict[str, float] | None = None,
 ) -> list[Path]:
     """``online_filter.{md,csv,json}`` and ``figures/online_filter.png``."""
-    from sb3_pmc.paper.figures import learning_curves_figure
-
     rows = summarise_rows(by_config)
     prov = provenance()
+    lines = [
+        *_intro_lines(by_config, prov, heuristic_test),
+        *markdown_table(COLUMNS, (_table_cells(row, by_config[row["config"]], n_seeds) for row in rows)),
+        *_per_seed_lines(by_config),
+    ]
+    if any(0 < row["seeds"] < n_seeds for row in rows) or len(rows) < len(LABELS):
+        lines += ["", "Rows with fewer seeds than planned (or missing rows) are unfinished runs."]
+    paths = write_table_files(
+        out, "online_filter", "\n".join(lines) + "\n", rows, {"rows": rows, "runs": by_config}, prov
+    )
+    figure = _curves_figure(by_config, out, validation_reference)
+    return paths + ([figure] if figure is not None else [])
+
+
+def _intro_lines(
+    by_config: dict[str, list[dict[str, Any]]], prov: dict, heuristic_test: Path | None
+) -> list[str]:
+    """The title, where the table came from and what its columns are."""
     recs0 = next(iter(by_config.values()))[0]
     steps = {
         r["validation_curve"]["env_steps"][-1]
@@ -295,10 +295,10 @@ def write_outputs(
         for r in recs
         if c != HEURISTIC and r["validation_curve"].get("env_steps")
     }
-    lines = [
+    return [
         "# A filter that learns during MARL: frozen, refined online, from scratch online, none",
         "",
-        f"Produced by `{prov['command']}` at git {prov['git_revision']} on {prov['machine']} ({prov['date_utc']}).",
+        produced_by(prov),
         "",
         f"PMC(Heu)+MADDPG runs of the learning ablation ({', '.join(f'{s:,}' for s in sorted(steps))} env "
         "steps each; the paper's observation, only the filter differs). Each run's `best_model.zip` "
@@ -313,21 +313,20 @@ def write_outputs(
         "- *own filter, heuristic test LL*: the run's own filter on the heuristic team's test "
         f"dataset{f' (`{heuristic_test}`)' if heuristic_test else ' (not measured: no --heuristic-test)'}.",
         "",
-        "| row | seeds | detection rate | closest distance | reward | own filter LL | frozen PMC(Heu) LL | "
-        "own filter, heuristic test LL |",
-        "|---|---|---|---|---|---|---|---|",
     ]
-    for row in rows:
-        recs = by_config[row["config"]]
-        cells = [_pm([r["summary"][f"{m}_mean"] for r in recs]) for m in METRICS]
-        cells += [_pm([r.get(k) for r in recs], 2) for k in LL_KEYS]
-        seeds = "—" if row["config"] == HEURISTIC else f"{row['seeds']} of {n_seeds}"
-        lines.append(f"| {row['label']} | {seeds} | " + " | ".join(cells) + " |")
-    lines += [
-        "",
-        "Per seed (detection rate; own / frozen filter LL):",
-        "",
-    ]
+
+
+def _table_cells(row: dict[str, Any], recs: list[dict[str, Any]], n_seeds: int) -> list[str]:
+    """One table row: label, seeds, Table 3's metrics and the LLs (mean ± std over seeds)."""
+    seeds = "—" if row["config"] == HEURISTIC else f"{row['seeds']} of {n_seeds}"
+    cells = [mean_std([r["summary"][f"{m}_mean"] for r in recs]) for m in METRICS]
+    cells += [mean_std([r.get(k) for r in recs], 2) for k in LL_KEYS]
+    return [row["label"], seeds, *cells]
+
+
+def _per_seed_lines(by_config: dict[str, list[dict[str, Any]]]) -> list[str]:
+    """Each learned row's detection rate and filter LLs per seed."""
+    lines = ["", "Per seed (detection rate; own / frozen filter LL):", ""]
     for config, recs in by_config.items():
         if config == HEURISTIC:
             continue
@@ -338,27 +337,30 @@ def write_outputs(
             for r in recs
         )  # fmt: skip
         lines.append(f"- {LABELS[config]}: {per}")
-    if any(0 < row["seeds"] < n_seeds for row in rows) or len(rows) < len(LABELS):
-        lines += ["", "Rows with fewer seeds than planned (or missing rows) are unfinished runs."]
-    paths = write_table_files(
-        out, "online_filter", "\n".join(lines) + "\n", rows, {"rows": rows, "runs": by_config}, prov
-    )
+    return lines
+
+
+def _curves_figure(
+    by_config: dict[str, list[dict[str, Any]]], out: Path, validation_reference: dict[str, float] | None
+) -> Path | None:
+    """``figures/online_filter.png``: validation detection rate and own filter LL per row
+    (``None``: no run has a validation curve)."""
+    from sb3_pmc.paper.figures import learning_curves_figure
+
     curves = {
         LABELS[c]: [r["validation_curve"] for r in recs if r["validation_curve"]]
         for c, recs in by_config.items()
     }
     curves = {k: v for k, v in curves.items() if v}
-    if curves:
-        paths.append(
-            learning_curves_figure(
-                curves,
-                out / "figures" / "online_filter.png",
-                title="frozen vs online filters",
-                reference=validation_reference,
-                panels=(
-                    ("detection_rate", "detection rate on validation episodes"),
-                    ("filter_ll", "own filter's LL on the team's validation episodes"),
-                ),
-            )
-        )
-    return paths
+    if not curves:
+        return None
+    return learning_curves_figure(
+        curves,
+        out / "figures" / "online_filter.png",
+        title="frozen vs online filters",
+        reference=validation_reference,
+        panels=(
+            ("detection_rate", "detection rate on validation episodes"),
+            ("filter_ll", "own filter's LL on the team's validation episodes"),
+        ),
+    )

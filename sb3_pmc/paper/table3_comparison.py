@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from sb3_pmc.common.report import markdown_table, pm
 from sb3_pmc.evaluation.evaluation import to_markdown as evaluation_markdown
 from sb3_pmc.paper.numbers import TABLE3
 
@@ -17,15 +18,9 @@ def table3_lines(teams: list[str]) -> list[str]:
     if not published:
         return []
     lines = ["", "The paper's Table 3 for the same rows (their domain and code; for reference):", ""]
-    lines += ["| team | detection rate | closest distance | reward |", "|---|---|---|---|"]
-    for team in published:
-        p = TABLE3[team]
-        lines.append(
-            f"| {team} | {p['detection_rate'][0]:.2f} ± {p['detection_rate'][1]:.2f} "
-            f"| {p['closest_distance'][0]:.2f} ± {p['closest_distance'][1]:.2f} "
-            f"| {p['reward'][0]:.2f} ± {p['reward'][1]:.2f} |"
-        )
-    return lines
+    metrics = ("detection_rate", "closest_distance", "reward")
+    cells = ([team, *(pm(*TABLE3[team][m], 2) for m in metrics)] for team in published)
+    return lines + markdown_table(["team", "detection rate", "closest distance", "reward"], cells)
 
 
 def to_markdown(rows: list[dict[str, Any]], prov: dict[str, str], note: str | None = None) -> str:

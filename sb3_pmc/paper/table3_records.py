@@ -20,28 +20,20 @@ refused with an error naming the file: delete it to train that run again.
 
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from sb3_pmc.common.provenance import provenance, write_json
+from sb3_pmc.common import records as common_records
+from sb3_pmc.common.provenance import provenance
+from sb3_pmc.common.records import file_sha256, payload_key
 
 #: fields every record holds (a file without one of them is refused)
 RECORD_FIELDS = ("key", "variant", "seed", "env_steps", "episodes", "training_curve", "wall_s", "provenance")
 #: digits kept of the per-episode training curve (the figure's rolling means need no more)
 CURVE_DIGITS = 4
-
-
-def file_sha256(path: str | Path) -> str:
-    """sha256 of a file's bytes."""
-    digest = hashlib.sha256()
-    with Path(path).open("rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 def run_key(block: dict[str, Any], seed: int, n_episodes: int, eval_seed: int) -> str:
@@ -54,12 +46,7 @@ def run_key(block: dict[str, Any], seed: int, n_episodes: int, eval_seed: int) -
     :param n_episodes: Table 3 evaluation episodes.
     :param eval_seed: seed of the first evaluation episode.
     """
-    blob = json.dumps(
-        {"block": block, "seed": seed, "episodes": n_episodes, "eval_seed": eval_seed},
-        sort_keys=True,
-        default=str,
-    )
-    return hashlib.sha256(blob.encode()).hexdigest()
+    return payload_key({"block": block, "seed": seed, "episodes": n_episodes, "eval_seed": eval_seed})
 
 
 def block_for_key(block: dict[str, Any]) -> dict[str, Any]:
@@ -90,25 +77,9 @@ def read_record(path: Path, key: str) -> dict[str, Any] | None:
     :raises ValueError: the file is not a JSON object with every field of
         :data:`RECORD_FIELDS` (a corrupt record is refused, never guessed at).
     """
-    path = Path(path)
-    if not path.is_file():
-        return None
-    try:
-        record = json.loads(path.read_text())
-    except ValueError as err:
-        raise ValueError(
-            f"Table 3 run record {path} is corrupt ({err}); delete it to train that run again"
-        ) from None
-    if not isinstance(record, dict):
-        raise ValueError(
-            f"Table 3 run record {path} is corrupt: expected a JSON object, got {type(record).__name__}"
-        )
-    missing = [f for f in RECORD_FIELDS if f not in record]
-    if missing:
-        raise ValueError(
-            f"Table 3 run record {path} lacks {', '.join(missing)}; delete it to train that run again"
-        )
-    return record if record["key"] == key else None
+    return common_records.read_record(
+        path, key, refuse_as="Table 3 run record", redo="train that run again", fields=RECORD_FIELDS
+    )
 
 
 def training_curve(progress_csv: Path) -> dict[str, list[float]]:
@@ -187,4 +158,4 @@ def make_record(
 
 def write_record(records: Path, record: dict[str, Any]) -> Path:
     """Write ``record`` atomically to its :func:`record_path`."""
-    return write_json(record_path(records, record["variant"], record["seed"]), record)
+    return common_records.write_record(record_path(records, record["variant"], record["seed"]), record)
