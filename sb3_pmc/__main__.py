@@ -25,6 +25,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "fit-filter": ("sb3_pmc.fit_filter", "fit a filter (PMC, FC, LSTM, GNN, VRNN, VRNN-GNN) on a dataset"),
     "reproduce": ("sb3_pmc.reproduce", "the paper's Table 3 from scratch"),
     "learning-ablation": ("sb3_pmc.learning_ablation", "which training change helps the learned team"),
+    "filter-records": (
+        "sb3_pmc.filter_records",
+        "which filter-fit records bench filters reuses; --migrate: to the behaviour key",
+    ),
     "filter-ahead": ("sb3_pmc.filter_ahead", "filters fitted one step ahead, with Tables 1-2's metrics"),
     "online-comparison": (
         "sb3_pmc.online_comparison",

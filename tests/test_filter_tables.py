@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -137,14 +138,188 @@ def test_job_key_changes_with_what_the_result_depends_on():
     assert base != job_key(job, "x", "b", "c") != job_key(job, "a", "x", "c") != job_key(job, "a", "b", "x")
 
 
-def test_code_fingerprint_ignores_docstrings_but_not_code():
+def test_the_old_code_fingerprint_ignores_docstrings_but_not_code():
     import ast
 
+    from sb3_pmc.paper import filter_fit_keys
+
     src = 'def f(x):\n    """Doc."""\n    return x + 1\n'
-    tree = filter_fits._strip_docstrings(ast.parse(src))
-    assert ast.dump(tree) == ast.dump(filter_fits._strip_docstrings(ast.parse(src.replace("Doc.", "Other."))))
-    assert ast.dump(tree) != ast.dump(filter_fits._strip_docstrings(ast.parse(src.replace("+ 1", "+ 2"))))
-    assert len(filter_fits.code_fingerprint()) == 64
+    tree = filter_fit_keys._strip_docstrings(ast.parse(src))
+    assert ast.dump(tree) == ast.dump(
+        filter_fit_keys._strip_docstrings(ast.parse(src.replace("Doc.", "Other.")))
+    )
+    assert ast.dump(tree) != ast.dump(filter_fit_keys._strip_docstrings(ast.parse(src.replace("+ 1", "+ 2"))))
+    assert len(filter_fit_keys.code_fingerprint()) == 64
+
+
+# -- the records keyed by behaviour (what the code does), not by the code's text --------------
+REPO = Path(__file__).resolve().parents[1]
+#: a refactor of sb3_pmc/filters/mixture.py: a local renamed, two independent lines swapped
+REFACTOR = (
+    "        k = self.n_gaussians\n"
+    "        weights = mixture_weights(self.logits(weights_in))\n"
+    "        means = mixture_means(self.mean(means_in), self.means_mode).view(-1, k, 2)\n"
+    "        sigmas = mixture_sigmas(self.sigma(sigmas_in), self.sigmas_mode).view(-1, k, 2)\n",
+    "        n = self.n_gaussians\n"
+    "        weights = mixture_weights(self.logits(weights_in))\n"
+    "        sigmas = mixture_sigmas(self.sigma(sigmas_in), self.sigmas_mode).view(-1, n, 2)\n"
+    "        means = mixture_means(self.mean(means_in), self.means_mode).view(-1, n, 2)\n",
+)
+#: a change of what the filters compute (the Gaussians' density, slightly)
+CHANGE = ("0.5 * z * z).sum(dim=-1)", "0.5 * z * z * 1.001).sum(dim=-1)")
+
+
+@pytest.fixture(scope="module")
+def probe_data(tmp_path_factory):
+    """``random_{train,test}`` dataset folders of four 40-step heuristic episodes each."""
+    from sb3_pmc.data.dataset import save_dataset
+    from sb3_pmc.data.rollout import collect_episodes
+
+    root = tmp_path_factory.mktemp("probe_data")
+    for split, seeds in (("train", [1, 2, 3, 4]), ("test", [500, 501])):
+        rows = collect_episodes("heuristic", seeds, {"max_timesteps": 40})
+        save_dataset(root / f"random_{split}", rows, {"max_timesteps": 40}, "heuristic", seeds)
+    return root
+
+
+def _probe_jobs() -> list[FitJob]:
+    return plan_jobs(DEFAULT_CONF, ["random"], [0], 1, [], budget=0.01, models=("pmc", "fc", "lstm"))
+
+
+def _write_records(records, data_dirs, jobs, keys) -> None:
+    from dataclasses import asdict
+
+    from sb3_pmc.common.records import write_record
+
+    for job, key in zip(jobs, keys, strict=True):
+        write_record(
+            filter_fits.record_path(records, job), {"key": key, "job": asdict(job), "test": {"ll": 1.0}}
+        )
+
+
+def _plan_in_tree(tree, data_dirs, records) -> dict:
+    """What the planner does with ``records`` under the package at ``tree`` (a subprocess)."""
+    import subprocess
+    import sys
+
+    script = (
+        "import json, sys\n"
+        "import sb3_pmc.filters.mixture as m; print(m.__file__)\n"
+        "from sb3_pmc.paper.filter_fits import plan_fits, plan_jobs\n"
+        "from sb3_pmc.fit_filter import DEFAULT_CONF\n"
+        "jobs = plan_jobs(DEFAULT_CONF, ['random'], [0], 1, [], budget=0.01, models=('pmc', 'fc', 'lstm'))\n"
+        f"todo, reused = plan_fits(jobs, {data_dirs!r}, 'ckpt', {str(records)!r})\n"
+        "print(json.dumps({'todo': [j.name for j, _ in todo], 'reused': reused}))\n"
+    )
+    env = {"PYTHONPATH": f"{tree}:{tree / 'envs'}", "PATH": "/usr/bin:/bin"}
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, cwd=tree)
+    assert done.returncode == 0, done.stderr
+    assert f"{tree}/sb3_pmc" in done.stdout.splitlines()[-2]  # that package, not this one
+    return json.loads(done.stdout.splitlines()[-1])
+
+
+def _tree_with(tmp_path, edit: tuple[str, str] | None) -> Path:
+    """A copy of the package (``sb3_pmc`` and ``envs``) with ``edit`` made to filters/mixture.py."""
+    import shutil
+
+    tree = tmp_path / "tree"
+    shutil.copytree(REPO / "sb3_pmc", tree / "sb3_pmc", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(REPO / "envs", tree / "envs", ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
+    shutil.copytree(REPO / "zoo_configs", tree / "zoo_configs")
+    if edit is not None:
+        path = tree / "sb3_pmc" / "filters" / "mixture.py"
+        text = path.read_text()
+        assert text.count(edit[0]) == 1, "the test's edit no longer applies to filters/mixture.py"
+        path.write_text(text.replace(edit[0], edit[1]))
+    return tree
+
+
+def test_a_refactor_of_the_filters_keeps_every_record_and_a_change_refits(probe_data, tmp_path):
+    from sb3_pmc.paper.filter_fit_keys import code_fingerprint
+
+    dirs = {"random": (str(probe_data / "random_train"), str(probe_data / "random_test"))}
+    jobs, records = _probe_jobs(), tmp_path / "records"
+    _write_records(records, dirs, jobs, filter_fits.job_keys(jobs, dirs))
+    names = [f"random/{j.name}" for j in jobs]
+    assert filter_fits.plan_fits(jobs, dirs, tmp_path / "ckpt", records) == ([], names)
+    refactored = _tree_with(tmp_path / "a", REFACTOR)
+    # the old key (the syntax trees) would refit all of them; the behaviour key keeps them
+    assert code_fingerprint() != _fingerprint_in(refactored)
+    assert _plan_in_tree(refactored, dirs, records) == {"todo": [], "reused": names}
+    changed = _tree_with(tmp_path / "b", CHANGE)
+    assert _plan_in_tree(changed, dirs, records) == {"todo": [j.name for j in jobs], "reused": []}
+
+
+def _fingerprint_in(tree: Path) -> str:
+    import ast
+    import hashlib
+
+    from sb3_pmc.paper import filter_fit_keys
+
+    digest = hashlib.sha256()
+    for module in filter_fit_keys._FINGERPRINT_MODULES:
+        tree_ = filter_fit_keys._strip_docstrings(
+            ast.parse((tree / "sb3_pmc/filters" / f"{module}.py").read_text())
+        )
+        digest.update(module.encode() + b"\0" + ast.dump(tree_).encode() + b"\0")
+    return digest.hexdigest()
+
+
+def test_the_behaviour_fingerprint_is_deterministic_and_follows_the_fit(probe_data):
+    from sb3_pmc.data.dataset import load_dataset
+    from sb3_pmc.filters.probe import behaviour_fingerprint, probe_dataset
+
+    probe = probe_dataset(load_dataset(probe_data / "random_train"))
+    assert sorted(set(probe["episode"])) == [1, 2, 3, 4] and probe["t"].max() == 31
+    job, fc = _probe_jobs()[:2]
+    fp = behaviour_fingerprint(job.arch, job.config, job.seed, probe)
+    assert fp == behaviour_fingerprint(job.arch, dict(job.config), job.seed, probe)
+    others = [
+        behaviour_fingerprint(job.arch, job.config, 1, probe),
+        behaviour_fingerprint(job.arch, {**job.config, "lr": job.config["lr"] * 2}, job.seed, probe),
+        behaviour_fingerprint(job.arch, {**job.config, "weight_decay": 0.5}, job.seed, probe),
+        behaviour_fingerprint(
+            job.arch, {**job.config, "hparams": {**job.config["hparams"], "hidden": 8}}, 0, probe
+        ),
+        behaviour_fingerprint(fc.arch, fc.config, fc.seed, probe),
+    ]
+    assert len({fp, *others}) == 1 + len(others)
+
+
+def test_migrate_keys_moves_records_of_the_old_key_and_leaves_the_others(probe_data, tmp_path, capsys):
+    from sb3_pmc import filter_records
+    from sb3_pmc.data.dataset import load_dataset
+    from sb3_pmc.paper.filter_fit_keys import code_fingerprint, legacy_job_key, migrate_keys
+
+    dirs = {"random": (str(probe_data / "random_train"), str(probe_data / "random_test"))}
+    jobs, records = _probe_jobs(), tmp_path / "records"
+    shas = [load_dataset(p).metadata["data_sha256"] for p in dirs["random"]]
+    old = [legacy_job_key(j, *shas, code_fingerprint()) for j in jobs]
+    old[-1] = legacy_job_key(jobs[-1], *shas, "another code")  # fitted by code that is not today's
+    _write_records(records, dirs, jobs, old)
+    paths = [filter_fits.record_path(records, j) for j in jobs]
+    before = [p.read_text() for p in paths]
+    names = [f"random/{j.name}" for j in jobs]
+    kept, stale = sorted(names[:-1]), names[-1:]  # the outcomes list the records in file order
+    (records / "random" / "broken.json").write_text("{")
+    dry = migrate_keys(records, dirs, dry_run=True)
+    assert (
+        dry["migrated"] == kept
+        and dry["stale"] == stale
+        and dry["unreadable"] == ["random/broken"]
+    )
+    assert [p.read_text() for p in paths] == before  # a dry run writes nothing
+    done = migrate_keys(records, dirs)
+    assert done == dry
+    new = filter_fits.job_keys(jobs, dirs)
+    for path, text, key, job in zip(paths, before, new, jobs, strict=True):
+        want = text.replace(json.loads(text)["key"], key) if job != jobs[-1] else text
+        assert path.read_text() == want  # the key alone changed, and only where it matched
+    assert migrate_keys(records, dirs)["current"] == kept
+    filter_records.main(["--records", str(records), "--data", str(probe_data)])
+    out = capsys.readouterr().out
+    assert f"3 reused (the key today's code gives): {', '.join(kept)}" in out
+    assert f"1 would be fitted again (another key): {stale[0]}" in out
 
 
 def test_split_by_time_since_detection_bins_every_row_once():

@@ -26,10 +26,11 @@ from typing import Any
 import numpy as np
 
 from sb3_pmc.common.provenance import provenance, write_json, write_text
+from sb3_pmc.common.records import read_record
+from sb3_pmc.common.report import markdown_table, mean_std, produced_by
 
-
-def _pm(values: list[float], digits: int) -> str:
-    return f"{np.mean(values):.{digits}f} ± {np.std(values):.{digits}f}"
+#: the table's columns
+COLUMNS = ("filter", "target", "seeds", "LL ↑", "ADE ↓", "CTP ↑")
 
 
 def run(
@@ -45,41 +46,57 @@ def run(
     budget: float = 1.0,
 ) -> list[Path]:
     """Steps 1-4 of the module docstring; returns the files written."""
-    from sb3_pmc.data.ahead import write_shifted
-    from sb3_pmc.data.dataset import load_dataset
-    from sb3_pmc.filters import load_filter
-    from sb3_pmc.filters.fit import evaluate_filter
-    from sb3_pmc.paper.filter_fits import (
-        checkpoint_path,
-        code_fingerprint,
-        job_key,
-        plan_jobs,
-        read_record,
-        record_path,
-        run_jobs,
-    )
+    from sb3_pmc.paper.filter_fits import checkpoint_path, plan_jobs, run_jobs
 
     name = f"heuristic_ahead{steps}"
-    dirs = {}
-    for split in ("train", "test"):
-        src, dst = data / f"heuristic_{split}", data / f"{name}_{split}"
-        if not (dst / "metadata.json").is_file():
-            write_shifted(src, dst, steps, overwrite=True)
-        dirs[split] = dst
+    dirs = ahead_datasets(data, steps)
     plan = plan_jobs(conf, [name], seeds, 0, [], budget=budget, models=("pmc", "fc"))
     first_pmc = next(j for j in plan if j.row == "pmc")
     run_jobs(plan, {name: (dirs["train"], dirs["test"])}, ckpt_dir, records, jobs,
              keep_checkpoint=lambda j: j == first_pmc)  # fmt: skip
+    rows = [*fitted_rows(plan, dirs, records, steps), *reference_rows(reference, data, dirs, steps)]
+    ckpt_dir.mkdir(parents=True, exist_ok=True)
+    shipped = ckpt_dir / f"pmc_heuristic_ahead{steps}.pt"
+    shutil.copyfile(checkpoint_path(ckpt_dir, first_pmc), shipped)
+    prov = provenance()
+    out.mkdir(parents=True, exist_ok=True)
+    return [
+        write_text(out / f"filter_ahead{steps}.md", markdown(rows, steps, shipped, prov)),
+        write_json(
+            out / f"filter_ahead{steps}.json", {"provenance": prov, "rows": rows, "checkpoint": str(shipped)}
+        ),
+    ]
 
-    shas = [load_dataset(dirs[s]).metadata["data_sha256"] for s in ("train", "test")]
-    fingerprint = code_fingerprint()
+
+def ahead_datasets(data: Path, steps: int) -> dict[str, Path]:
+    """Step 1: ``{"train", "test"}`` -> the ``heuristic_ahead<steps>_<split>`` folders under
+    ``data``, made from ``heuristic_<split>`` where missing."""
+    from sb3_pmc.data.ahead import write_shifted
+
+    dirs = {}
+    for split in ("train", "test"):
+        src, dst = data / f"heuristic_{split}", data / f"heuristic_ahead{steps}_{split}"
+        if not (dst / "metadata.json").is_file():
+            write_shifted(src, dst, steps, overwrite=True)
+        dirs[split] = dst
+    return dirs
+
+
+def fitted_rows(plan: list, dirs: dict[str, Path], records: Path, steps: int) -> list[dict[str, Any]]:
+    """The table's PMC and FC rows from the fits' records (FC: the mean parametrisation of
+    lower mean validation NLL, as Tables 1-2 choose it).
+
+    :raises RuntimeError: a fit of ``plan`` has no matching record.
+    """
+    from sb3_pmc.paper.filter_fits import job_keys, record_path
+
+    name = f"heuristic_ahead{steps}"
     by_row: dict[str, list[dict[str, Any]]] = {}
-    for job in plan:
-        record = read_record(record_path(records, job), job_key(job, *shas, fingerprint))
+    for job, key in zip(plan, job_keys(plan, {name: (dirs["train"], dirs["test"])}), strict=True):
+        record = read_record(record_path(records, job), key)
         if record is None:
             raise RuntimeError(f"fit {name}/{job.name} has no record after running")
         by_row.setdefault(job.row, []).append(record)
-    # the tables' FC: the parametrisation of lower mean validation NLL
     fc = min(("fc_sigmoid", "fc_clip"), key=lambda r: np.mean([x["fit"]["best_val_nll"] for x in by_row[r]]))
     rows = []
     for row, label in (("pmc", "PMC fitted one step ahead"), (fc, f"FC fitted one step ahead ({fc})")):
@@ -88,7 +105,17 @@ def run(
             "filter": label, "target": f"position {steps} step(s) ahead", "seeds": len(recs),
             **{m: [float(r["test"][m]) for r in recs] for m in ("ll", "ade", "ctp")},
         })  # fmt: skip
+    return rows
+
+
+def reference_rows(reference: Path, data: Path, dirs: dict[str, Path], steps: int) -> list[dict[str, Any]]:
+    """The current-position filter scored against the current and against the next position."""
+    from sb3_pmc.data.dataset import load_dataset
+    from sb3_pmc.filters import load_filter
+    from sb3_pmc.filters.fit import evaluate_filter
+
     ref = load_filter(reference)
+    rows = []
     for split, target in (
         (data / "heuristic_test", "current position"),
         (dirs["test"], f"position {steps} ahead"),
@@ -98,32 +125,32 @@ def run(
             "filter": f"{reference} (current-position PMC)", "target": target, "seeds": 1,
             **{m: [float(metrics[m])] for m in ("ll", "ade", "ctp")},
         })  # fmt: skip
+    return rows
 
-    ckpt_dir.mkdir(parents=True, exist_ok=True)
-    shipped = ckpt_dir / f"pmc_heuristic_ahead{steps}.pt"
-    shutil.copyfile(checkpoint_path(ckpt_dir, first_pmc), shipped)
-    prov = provenance()
+
+def markdown(rows: list[dict[str, Any]], steps: int, shipped: Path, prov: dict[str, str]) -> str:
+    """``filter_ahead<steps>.md``: the rows, mean ± std over seeds."""
+    cells = (
+        [
+            r["filter"],
+            r["target"],
+            r["seeds"],
+            mean_std(r["ll"], 3),
+            mean_std(r["ade"], 4),
+            mean_std(r["ctp"], 3),
+        ]
+        for r in rows
+    )
     lines = [
         f"# Filters of the evader's position {steps} step(s) ahead (heuristic data)",
         "",
-        f"Produced by `{prov['command']}` at git {prov['git_revision']} on {prov['machine']} ({prov['date_utc']}).",
+        produced_by(prov),
         "",
         "Test split of the heuristic dataset (seeds 500-599); each filter scored against its target. "
         "Detection is checked after the evader's move, so the next position is where an actor should aim.",
         "",
-        "| filter | target | seeds | LL ↑ | ADE ↓ | CTP ↑ |",
-        "|---|---|---|---|---|---|",
+        *markdown_table(COLUMNS, cells),
+        "",
+        f"The first seed's PMC is `{shipped}` (a training block's `filter_checkpoint`).",
     ]
-    for r in rows:
-        lines.append(
-            f"| {r['filter']} | {r['target']} | {r['seeds']} | {_pm(r['ll'], 3)} | {_pm(r['ade'], 4)} | "
-            f"{_pm(r['ctp'], 3)} |"
-        )
-    lines += ["", f"The first seed's PMC is `{shipped}` (a training block's `filter_checkpoint`)."]
-    out.mkdir(parents=True, exist_ok=True)
-    return [
-        write_text(out / f"filter_ahead{steps}.md", "\n".join(lines) + "\n"),
-        write_json(
-            out / f"filter_ahead{steps}.json", {"provenance": prov, "rows": rows, "checkpoint": str(shipped)}
-        ),
-    ]
+    return "\n".join(lines) + "\n"

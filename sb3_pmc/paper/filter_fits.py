@@ -16,15 +16,15 @@ A finished fit writes a JSON record (test-split metrics, metrics by time since t
 detection, how the fit went, provenance) under ``records_dir/<dataset>/<row>_s<seed>.json``.
 Records are small and committed, so a benchmark longer than one working session goes on
 where it stopped, on any machine: a job whose :func:`job_key` (architecture, resolved fit
-config, seed, the training and test data's sha256 and a fingerprint of the filters' code)
-matches its record's is not fitted again. A record of another key is refitted over.
+config, seed, the training and test data's sha256 and what the filters' code does on a
+probe of the training data, :func:`sb3_pmc.filters.probe.behaviour_fingerprint`) matches
+its record's is not fitted again: a refactor of ``sb3_pmc/filters/`` that leaves the fits'
+outputs unchanged keeps every record. A record of another key is refitted over
+(:mod:`sb3_pmc.paper.filter_fit_keys` moved the records of the older, code-text key).
 """
 
 from __future__ import annotations
 
-import ast
-import hashlib
-import json
 import multiprocessing
 import time
 from collections.abc import Callable, Sequence
@@ -36,7 +36,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from sb3_pmc.common.provenance import provenance, write_json
+from sb3_pmc.common.provenance import provenance
+from sb3_pmc.common.records import payload_key, read_record, write_record
 
 SEQUENCE_MODELS = ("lstm", "gnn", "vrnn", "vrnn_gnn")
 #: bins of time since the last detection, in env steps (inclusive bounds; None: no bound)
@@ -65,8 +66,8 @@ ABLATION_LABELS = {
 }
 #: the FC variants; the tables' FC is the one with the better mean validation NLL
 FC_ROWS: dict[str, dict[str, Any]] = {"fc_sigmoid": {"means": "sigmoid"}, "fc_clip": {"means": "clip"}}
-# the modules whose code decides a fit's result (docstrings and comments do not count)
-_FINGERPRINT_MODULES = ("base", "mixture", "metrics", "fit", "training_data", "pmc", "recurrent", "graph")
+#: the records' key format: ``behaviour-1`` holds what the code does, not its text
+KEY_FORMAT = "behaviour-1"
 
 
 @dataclass(frozen=True)
@@ -93,41 +94,64 @@ class FitJob:
         return f"{self.row}_s{self.seed}"
 
 
-def _strip_docstrings(tree: ast.AST) -> ast.AST:
-    for node in ast.walk(tree):
-        body = getattr(node, "body", None)
-        if (
-            isinstance(body, list)
-            and body
-            and isinstance(body[0], ast.Expr)
-            and isinstance(body[0].value, ast.Constant)
-            and isinstance(body[0].value.value, str)
-        ):
-            node.body = body[1:] or [ast.Pass()]
-    return tree
+def job_key(job: FitJob, train_sha256: str, test_sha256: str, behaviour: str) -> str:
+    """What a fit's result depends on, hashed: equal keys give the same record.
 
-
-def code_fingerprint() -> str:
-    """sha256 of the filters' code (its syntax tree, without docstrings or comments)."""
-    root = Path(__file__).resolve().parents[1] / "filters"
-    digest = hashlib.sha256()
-    for module in _FINGERPRINT_MODULES:
-        tree = _strip_docstrings(ast.parse((root / f"{module}.py").read_text()))
-        digest.update(module.encode() + b"\0" + ast.dump(tree).encode() + b"\0")
-    return digest.hexdigest()
-
-
-def job_key(job: FitJob, train_sha256: str, test_sha256: str, fingerprint: str) -> str:
-    """What a fit's result depends on, hashed: equal keys give the same record."""
+    :param job: the fit.
+    :param train_sha256: its training data's ``data_sha256``.
+    :param test_sha256: its test data's.
+    :param behaviour: :func:`sb3_pmc.filters.probe.behaviour_fingerprint` of the job (what
+        the code does, not its text).
+    """
     payload = {
+        "format": KEY_FORMAT,
         "arch": job.arch,
         "config": job.config,
         "seed": job.seed,
         "train_sha256": train_sha256,
         "test_sha256": test_sha256,
-        "code": fingerprint,
+        "behaviour": behaviour,
     }
-    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+    return payload_key(payload)
+
+
+def behaviour_keys(
+    jobs: dict[str, FitJob], train: dict[str, Any], shas: dict[str, Sequence[str]]
+) -> dict[str, str]:
+    """:func:`job_key` of each job, its behaviour probed on its training data's probe.
+
+    :param jobs: name -> job.
+    :param train: dataset -> its loaded training dataset.
+    :param shas: dataset -> (training ``data_sha256``, test ``data_sha256``).
+    """
+    from sb3_pmc.filters.probe import behaviour_fingerprint, probe_dataset
+
+    probes = {
+        d: probe_dataset(data) for d, data in train.items() if any(j.dataset == d for j in jobs.values())
+    }
+    return {
+        name: job_key(
+            job,
+            *shas[job.dataset],
+            behaviour_fingerprint(job.arch, job.config, job.seed, probes[job.dataset]),
+        )
+        for name, job in jobs.items()
+    }
+
+
+def job_keys(jobs: Sequence[FitJob], data_dirs: dict[str, tuple[str | Path, str | Path]]) -> list[str]:
+    """:func:`job_key` of every job, in order (each dataset loaded once).
+
+    :param jobs: the plan.
+    :param data_dirs: dataset -> (training folder, test folder).
+    """
+    from sb3_pmc.data.dataset import load_dataset
+
+    needed = {j.dataset for j in jobs}
+    pairs = {d: [load_dataset(p) for p in data_dirs[d]] for d in needed}
+    shas = {d: [x.metadata["data_sha256"] for x in pair] for d, pair in pairs.items()}
+    keys = behaviour_keys({str(i): j for i, j in enumerate(jobs)}, {d: p[0] for d, p in pairs.items()}, shas)
+    return [keys[str(i)] for i in range(len(jobs))]
 
 
 def plan_jobs(
@@ -282,15 +306,33 @@ def checkpoint_path(ckpt_dir: str | Path, job: FitJob) -> Path:
     return Path(ckpt_dir) / job.dataset / f"{job.name}.pt"
 
 
-def read_record(path: Path, key: str | None = None) -> dict[str, Any] | None:
-    """The record at ``path`` if it exists, parses and (when given) has this key."""
-    try:
-        record = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    if not isinstance(record, dict) or (key is not None and record.get("key") != key):
-        return None
-    return record
+def plan_fits(
+    jobs: Sequence[FitJob],
+    data_dirs: dict[str, tuple[str | Path, str | Path]],
+    ckpt_dir: str | Path,
+    records_dir: str | Path,
+    keep_checkpoint: Callable[[FitJob], bool] | None = None,
+) -> tuple[list[tuple[FitJob, str]], list[str]]:
+    """Which jobs :func:`run_jobs` fits and which it reuses (fits nothing itself).
+
+    :param jobs: the plan (:func:`plan_jobs`).
+    :param data_dirs: dataset -> (training folder, test folder), already collected.
+    :param ckpt_dir: the checkpoints' folder.
+    :param records_dir: the records' folder.
+    :param keep_checkpoint: jobs whose checkpoint must be there too for their record to count.
+    :return: ``(todo, reused)``: the (job, key) pairs to fit, and the reused jobs' names
+        (``dataset/row_s<seed>``).
+    """
+    todo, reused = [], []
+    for job, key in zip(jobs, job_keys(jobs, data_dirs), strict=True):
+        needs_file = keep_checkpoint is not None and keep_checkpoint(job)
+        if read_record(record_path(records_dir, job), key) is not None and (
+            not needs_file or checkpoint_path(ckpt_dir, job).is_file()
+        ):
+            reused.append(f"{job.dataset}/{job.name}")
+        else:
+            todo.append((job, key))
+    return todo, reused
 
 
 def run_jobs(
@@ -319,22 +361,9 @@ def run_jobs(
     """
     from tqdm import tqdm
 
-    from sb3_pmc.data.dataset import load_dataset
-
     if n_jobs < 1:
         raise ValueError(f"n_jobs must be >= 1, got {n_jobs}")
-    fingerprint = code_fingerprint()
-    shas = {d: tuple(load_dataset(p).metadata["data_sha256"] for p in dirs) for d, dirs in data_dirs.items()}
-    todo, reused = [], []
-    for job in jobs:
-        key = job_key(job, *shas[job.dataset], fingerprint)
-        needs_file = keep_checkpoint is not None and keep_checkpoint(job)
-        if read_record(record_path(records_dir, job), key) is not None and (
-            not needs_file or checkpoint_path(ckpt_dir, job).is_file()
-        ):
-            reused.append(f"{job.dataset}/{job.name}")
-        else:
-            todo.append((job, key))
+    todo, reused = plan_fits(jobs, data_dirs, ckpt_dir, records_dir, keep_checkpoint)
     fitted: list[str] = []
     t0 = time.monotonic()
     bar = tqdm(total=len(todo), desc="filter fits", unit="fit", disable=not progress)
@@ -361,7 +390,7 @@ def run_jobs(
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
             for future in done:
                 job = pending.pop(future)
-                write_json(record_path(records_dir, job), future.result())
+                write_record(record_path(records_dir, job), future.result())
                 fitted.append(f"{job.dataset}/{job.name}")
                 bar.set_postfix_str(job.name)
                 bar.update()

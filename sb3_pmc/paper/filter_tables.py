@@ -38,6 +38,8 @@ import numpy as np
 import torch
 
 from sb3_pmc.common.provenance import comment_header, provenance, write_json, write_text
+from sb3_pmc.common.records import read_record
+from sb3_pmc.common.report import markdown_table, pm, provenance_lines
 from sb3_pmc.data.dataset import Dataset, DatasetError, load_dataset, save_dataset
 from sb3_pmc.paper.numbers import FILTER_LABELS, TABLE1_RANDOM, TABLE2_HEURISTIC
 
@@ -119,15 +121,7 @@ def build_tables(
     :param progress: show progress bars.
     :param rt_repeats: timed forward passes per RT figure.
     """
-    from sb3_pmc.paper.filter_fits import (
-        checkpoint_path,
-        code_fingerprint,
-        job_key,
-        plan_jobs,
-        read_record,
-        record_path,
-        run_jobs,
-    )
+    from sb3_pmc.paper.filter_fits import plan_jobs, run_jobs
     from sb3_pmc.zoo.config import default_config_path
 
     prov = provenance()  # the revision that runs, not the one at the end of a long run
@@ -135,6 +129,57 @@ def build_tables(
     ckpt_dir = Path(ckpt_dir) if ckpt_dir else data_dir / "filters"
     records_dir = Path(records_dir) if records_dir else Path(out_dir) / "filter_fits"
     conf = conf or default_config_path("filters")
+    dirs, tests, timings = prepare_datasets(
+        data_dir, policies, train_episodes, test_episodes, workers, progress
+    )
+    ablations = tuple(p for p in ablation_policies if p in policies) if "pmc" in models else ()
+    jobs = plan_jobs(conf, policies, seeds, seq_seeds, ablations, budget, models)
+    first = seeds[0]
+
+    def table_checkpoint(job) -> bool:  # reproduce and the shipped filter need these files
+        return job.seed == first and job.row in ("pmc", "fc_sigmoid", "fc_clip")
+
+    t0 = time.perf_counter()
+    ran = run_jobs(jobs, dirs, ckpt_dir, records_dir, n_jobs, time_limit_s, progress, table_checkpoint)
+    timings["fits_s"] = time.perf_counter() - t0
+    results = _run_summary(ran, timings, budget=budget, train_episodes=train_episodes,
+                           test_episodes=test_episodes, seeds=list(seeds), seq_seeds=seq_seeds)  # fmt: skip
+    if ran["left"]:
+        return results
+    records = fit_records(jobs, dirs, records_dir, policies)
+    for policy in policies:
+        results.update(
+            policy_results(policy, records[policy], models, tests[policy], rt_repeats, policy in ablations)
+        )
+        copy_table_checkpoints(results[policy], jobs, policy, first, ckpt_dir)
+    write_tables(results, out_dir, policies, prov)
+    return results
+
+
+def _run_summary(ran: dict[str, list[str]], timings: dict[str, float], **settings: Any) -> dict[str, Any]:
+    """The results' head: complete or not, the settings, the fit counts, what is left, timings."""
+    return {
+        "complete": not ran["left"],
+        **settings,
+        "fits": {k: len(v) for k, v in ran.items()},
+        "left": ran["left"],
+        "timings_s": timings,
+    }
+
+
+def prepare_datasets(
+    data_dir: Path,
+    policies: tuple[str, ...],
+    train_episodes: int,
+    test_episodes: int,
+    workers: int,
+    progress: bool,
+) -> tuple[dict[str, tuple[str, str]], dict[str, Dataset], dict[str, float]]:
+    """Each policy's training and test datasets under ``data_dir``, collected where absent.
+
+    :return: ``(dirs, tests, timings)``: policy -> (training folder, test folder), policy ->
+        its loaded test dataset, and ``datasets_<policy>_s`` -> seconds.
+    """
     timings: dict[str, float] = {}
     dirs: dict[str, tuple[str, str]] = {}
     tests: dict[str, Dataset] = {}
@@ -146,56 +191,62 @@ def build_tables(
         tests[policy] = ensure_dataset(test_dir, policy, test_seeds, workers, progress)
         dirs[policy] = (str(train_dir), str(test_dir))
         timings[f"datasets_{policy}_s"] = time.perf_counter() - t0
-    ablations = tuple(p for p in ablation_policies if p in policies) if "pmc" in models else ()
-    jobs = plan_jobs(conf, policies, seeds, seq_seeds, ablations, budget, models)
-    first = seeds[0]
+    return dirs, tests, timings
 
-    def table_checkpoint(job) -> bool:  # reproduce and the shipped filter need these files
-        return job.seed == first and job.row in ("pmc", "fc_sigmoid", "fc_clip")
 
-    t0 = time.perf_counter()
-    ran = run_jobs(jobs, dirs, ckpt_dir, records_dir, n_jobs, time_limit_s, progress, table_checkpoint)
-    timings["fits_s"] = time.perf_counter() - t0
-    results: dict[str, Any] = {
-        "complete": not ran["left"],
-        "budget": budget,
-        "train_episodes": train_episodes,
-        "test_episodes": test_episodes,
-        "seeds": list(seeds),
-        "seq_seeds": seq_seeds,
-        "fits": {k: len(v) for k, v in ran.items()},
-        "left": ran["left"],
-        "timings_s": timings,
-    }
-    if ran["left"]:
-        return results
-    fingerprint = code_fingerprint()
-    shas = {p: tuple(load_dataset(d).metadata["data_sha256"] for d in dirs[p]) for p in policies}
+def fit_records(
+    jobs: list, dirs: dict[str, tuple[str, str]], records_dir: Path, policies: tuple[str, ...]
+) -> dict[str, dict[str, list[dict]]]:
+    """policy -> row -> the records of its fits, in plan order.
+
+    :raises RuntimeError: a job has no matching record (after :func:`run_jobs` ran them all).
+    """
+    from sb3_pmc.paper.filter_fits import job_keys, record_path
+
     records: dict[str, dict[str, list[dict]]] = {p: {} for p in policies}
-    for job in jobs:
-        rec = read_record(record_path(records_dir, job), job_key(job, *shas[job.dataset], fingerprint))
+    for job, key in zip(jobs, job_keys(jobs, dirs), strict=True):
+        rec = read_record(record_path(records_dir, job), key)
         if rec is None:
             raise RuntimeError(f"fit {job.dataset}/{job.name} has no matching record after running")
         records[job.dataset].setdefault(job.row, []).append(rec)
-    for policy in policies:
-        rows = table_rows(records[policy], models)
-        for r in rows:
-            r["rt_s"] = time_row(r["arch"], r["hparams"], tests[policy], rt_repeats)
-            if _fusable(r):
-                r["rt_fused_s"] = time_row(r["arch"], r["hparams"], tests[policy], rt_repeats, fused=True)
-        results[policy] = rows
-        results[f"{policy}_fc_variants"] = [
-            summarise_row(records[policy][k], k) for k in records[policy] if k.startswith("fc_")
-        ]
-        if policy in ablations:
-            results[f"{policy}_ablation"] = ablation_rows(records[policy])
-        for arch in ("pmc", "fc"):  # the tables' checkpoint of each, first seed
-            row = next((r for r in rows if r["model"] == arch), None)
-            if row is not None:
-                job = next(j for j in jobs if j.dataset == policy and j.row == row["row"] and j.seed == first)
-                shutil.copyfile(checkpoint_path(ckpt_dir, job), ckpt_dir / f"{arch}_{policy}.pt")
-    write_tables(results, out_dir, policies, prov)
-    return results
+    return records
+
+
+def policy_results(
+    policy: str,
+    recs: dict[str, list[dict]],
+    models: tuple[str, ...],
+    test: Dataset,
+    rt_repeats: int,
+    ablation: bool,
+) -> dict[str, Any]:
+    """One dataset's numbers: its table rows with RT (and PMC's fused RT), both FC variants,
+    and its ablation rows when ``ablation``."""
+    rows = table_rows(recs, models)
+    for r in rows:
+        r["rt_s"] = time_row(r["arch"], r["hparams"], test, rt_repeats)
+        if _fusable(r):
+            r["rt_fused_s"] = time_row(r["arch"], r["hparams"], test, rt_repeats, fused=True)
+    out: dict[str, Any] = {
+        policy: rows,
+        f"{policy}_fc_variants": [summarise_row(recs[k], k) for k in recs if k.startswith("fc_")],
+    }
+    if ablation:
+        out[f"{policy}_ablation"] = ablation_rows(recs)
+    return out
+
+
+def copy_table_checkpoints(
+    rows: list[dict[str, Any]], jobs: list, policy: str, first: int, ckpt_dir: Path
+) -> None:
+    """The tables' PMC and FC of ``policy`` (first seed) as ``<ckpt_dir>/<arch>_<policy>.pt``."""
+    from sb3_pmc.paper.filter_fits import checkpoint_path
+
+    for arch in ("pmc", "fc"):
+        row = next((r for r in rows if r["model"] == arch), None)
+        if row is not None:
+            job = next(j for j in jobs if j.dataset == policy and j.row == row["row"] and j.seed == first)
+            shutil.copyfile(checkpoint_path(ckpt_dir, job), ckpt_dir / f"{arch}_{policy}.pt")
 
 
 def _mean_std(values: list[float]) -> tuple[float, float]:
@@ -343,10 +394,7 @@ def claim_check(rows: list[dict[str, Any]]) -> list[str]:
 
 def _provenance_lines(prov: dict, results: dict) -> list[str]:
     return [
-        f"Command: `{prov['command']}`  ",
-        f"Git revision: `{prov['git_revision']}`  ",
-        f"Machine: {prov['machine']}  ",
-        f"Date (UTC): {prov['date_utc']}  ",
+        *provenance_lines(prov, more=True),
         f"Data: {results['train_episodes']} training episodes (seeds 0-{results['train_episodes'] - 1}), "
         f"{results['test_episodes']} test episodes (seeds {TEST_FIRST_SEED}-"
         f"{TEST_FIRST_SEED + results['test_episodes'] - 1}); epochs scaled by budget {results['budget']}; "
@@ -357,8 +405,21 @@ def _provenance_lines(prov: dict, results: dict) -> list[str]:
 
 
 def _pm(row: dict, m: str) -> str:
-    fmt = ".4f" if m == "ade" else ".3f"
-    return f"{row[m]:{fmt}} ± {row[f'{m}_std']:{fmt}}"
+    return pm(row[m], row[f"{m}_std"], 4 if m == "ade" else 3)
+
+
+#: Tables 1 and 2's columns
+TABLE_COLUMNS = ("filter", "seeds", "RT (s)", "RT fused (s)", "LL ↑", "ADE ↓", "CTP ↑", "epochs (best), median",
+                 "paper RT", "paper LL", "paper ADE", "paper CTP")  # fmt: skip
+
+
+def _table_cells(r: dict[str, Any], p: tuple | None) -> list[str]:
+    """One row of Table 1 / 2: ours, then the paper's (``p``; dashes where it has none)."""
+    ref = [f"{p[0]:.2e}", f"{p[1]:.2f}", f"{p[2]:.3f}", f"{p[3]:.3f}"] if p else ["–"] * 4
+    label = r["label"] + (f" ({r['hparams'].get('means')} means)" if r["model"] == "fc" else "")
+    fused = f"{r['rt_fused_s']:.2e}" if "rt_fused_s" in r else "–"
+    return [label, str(r["n_seeds"]), f"{r['rt_s']:.2e}", fused, _pm(r, "ll"), _pm(r, "ade"), _pm(r, "ctp"),
+            f"{r['epochs_run']:g} ({r['best_epoch']:g})", *ref]  # fmt: skip
 
 
 def _table_markdown(policy: str, rows: list[dict[str, Any]], results: dict, prov: dict) -> str:
@@ -371,18 +432,8 @@ def _table_markdown(policy: str, rows: list[dict[str, Any]], results: dict, prov
         f"RT: median forward time of one batch of {RT_BATCH}, one CPU thread, timed after all fits "
         "(RT fused: PMC's inference form as three matrix products, `sb3_pmc.filters.fused`).",
         "",
-        "| filter | seeds | RT (s) | RT fused (s) | LL ↑ | ADE ↓ | CTP ↑ | epochs (best), median | paper RT | paper LL | paper ADE | paper CTP |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for r in rows:
-        p = paper.get(r["model"])
-        ref = f"{p[0]:.2e} | {p[1]:.2f} | {p[2]:.3f} | {p[3]:.3f}" if p else "– | – | – | –"
-        label = r["label"] + (f" ({r['hparams'].get('means')} means)" if r["model"] == "fc" else "")
-        fused = f"{r['rt_fused_s']:.2e}" if "rt_fused_s" in r else "–"
-        lines.append(
-            f"| {label} | {r['n_seeds']} | {r['rt_s']:.2e} | {fused} | {_pm(r, 'll')} | {_pm(r, 'ade')} | {_pm(r, 'ctp')} "
-            f"| {r['epochs_run']:g} ({r['best_epoch']:g}) | {ref} |"
-        )
+    lines += markdown_table(TABLE_COLUMNS, (_table_cells(r, paper.get(r["model"])) for r in rows))
     variants = results.get(f"{policy}_fc_variants") or []
     if len(variants) > 1:
         lines += ["", "FC's two mean parametrisations (the table's FC: lower mean validation NLL):", ""]
@@ -397,26 +448,48 @@ def _table_markdown(policy: str, rows: list[dict[str, Any]], results: dict, prov
     return "\n".join(lines) + "\n"
 
 
+#: the ablation table's columns
+ABLATION_COLUMNS = (
+    "PMC",
+    "change",
+    "seeds",
+    "LL ↑",
+    "ADE ↓",
+    "CTP ↑",
+    "ΔLL vs authors'",
+    "epochs (best), median",
+)
+
+
+def _ablation_cells(r: dict[str, Any], base: dict[str, Any] | None) -> list[str]:
+    """One ablation row: what changed from the authors' layout (``base``) and the metrics."""
+    delta = f"{r['ll'] - base['ll']:+.3f}" if base is not None else "–"
+    change = ", ".join(f"{k}={v}" for k, v in r["hparams"].items()) if r["row"] != "pmc" else "–"
+    if r["row"] not in ("pmc", "pmc_v1") and base is not None:
+        change = ", ".join(f"{k}={v}" for k, v in r["hparams"].items() if base["hparams"].get(k) != v)
+    return [r["label"], change, str(r["n_seeds"]), _pm(r, "ll"), _pm(r, "ade"), _pm(r, "ctp"), delta,
+            f"{r['epochs_run']:g} ({r['best_epoch']:g})"]  # fmt: skip
+
+
 def _ablation_markdown(policy: str, rows: list[dict[str, Any]], results: dict, prov: dict) -> str:
     lines = [
         f"# PMC ablation, {policy} dataset: the authors' layout and each single change back toward our first PMC",
         "",
         *_provenance_lines(prov, results),
         "",
-        "| PMC | change | seeds | LL ↑ | ADE ↓ | CTP ↑ | ΔLL vs authors' | epochs (best), median |",
-        "|---|---|---|---|---|---|---|---|",
     ]
     base = next((r for r in rows if r["row"] == "pmc"), None)
-    for r in rows:
-        delta = f"{r['ll'] - base['ll']:+.3f}" if base is not None else "–"
-        change = ", ".join(f"{k}={v}" for k, v in r["hparams"].items()) if r["row"] != "pmc" else "–"
-        if r["row"] not in ("pmc", "pmc_v1") and base is not None:
-            change = ", ".join(f"{k}={v}" for k, v in r["hparams"].items() if base["hparams"].get(k) != v)
-        lines.append(
-            f"| {r['label']} | {change} | {r['n_seeds']} | {_pm(r, 'll')} | {_pm(r, 'ade')} | {_pm(r, 'ctp')} "
-            f"| {delta} | {r['epochs_run']:g} ({r['best_epoch']:g}) |"
-        )
+    lines += markdown_table(ABLATION_COLUMNS, (_ablation_cells(r, base) for r in rows))
     return "\n".join(lines) + "\n"
+
+
+def _dt_cells(r: dict[str, Any], bins: list[str]) -> list[str]:
+    """One row of the split by time since the last detection: LL per bin, then ADE per bin."""
+    return [
+        r["label"],
+        *(f"{r['by_dt'][b]['ll']:.3f}" for b in bins),
+        *(f"{r['by_dt'][b]['ade']:.4f}" for b in bins),
+    ]
 
 
 def _dt_markdown(results: dict, policies: tuple[str, ...], prov: dict) -> str:
@@ -433,17 +506,9 @@ def _dt_markdown(results: dict, policies: tuple[str, ...], prov: dict) -> str:
         lines += [
             f"## {policy} dataset (share of rows per bin of steps since the last detection: {shares})",
             "",
-            "| filter | "
-            + " | ".join(f"LL dt {b}" for b in bins)
-            + " | "
-            + " | ".join(f"ADE dt {b}" for b in bins)
-            + " |",
-            "|---|" + "---|" * (2 * len(bins)),
         ]
-        for r in rows:
-            ll = " | ".join(f"{r['by_dt'][b]['ll']:.3f}" for b in bins)
-            de = " | ".join(f"{r['by_dt'][b]['ade']:.4f}" for b in bins)
-            lines.append(f"| {r['label']} | {ll} | {de} |")
+        header = ["filter", *(f"LL dt {b}" for b in bins), *(f"ADE dt {b}" for b in bins)]
+        lines += markdown_table(header, (_dt_cells(r, bins) for r in rows))
         lines.append("")
     return "\n".join(lines)
 
@@ -548,18 +613,20 @@ def time_checkpoints(
     lines = [
         "# RT: forward time of one batch of 128 (median), each fitted filter, one CPU thread",
         "",
-        f"Command: `{prov['command']}`  ",
-        f"Git revision: `{prov['git_revision']}`  ",
-        f"Machine: {prov['machine']}  ",
-        f"Date (UTC): {prov['date_utc']}  ",
+        *provenance_lines(prov, more=True),
         f"Median of {repeats} no-grad forward passes after 20 warm-up passes, all in one process.",
         "",
-        "| filter | " + " | ".join(f"{p} dataset (s)" for p in policies) + " | paper (random, s) |",
-        "|---|" + "---|" * len(policies) + "---|",
     ]
-    for arch in models:
-        cells = " | ".join(f"{by[(p, arch)]:.2e}" for p in policies)
-        lines.append(f"| {FILTER_LABELS.get(arch, arch)} | {cells} | {TABLE1_RANDOM[arch][0]:.2e} |")
+    header = ["filter", *(f"{p} dataset (s)" for p in policies), "paper (random, s)"]
+    cells = (
+        [
+            FILTER_LABELS.get(arch, arch),
+            *(f"{by[(p, arch)]:.2e}" for p in policies),
+            f"{TABLE1_RANDOM[arch][0]:.2e}",
+        ]
+        for arch in models
+    )
+    lines += markdown_table(header, cells)
     if "pmc" in models and "fc" in models:
         ratios = ", ".join(f"{p}: {by[(p, 'pmc')] / by[(p, 'fc')]:.2f}x" for p in policies)
         lines += ["", f"PMC / FC forward time, same run: {ratios} (paper: {9.17e-4 / 5.02e-4:.2f}x)."]
