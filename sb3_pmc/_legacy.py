@@ -36,6 +36,8 @@ MOVED: dict[str, str] = {
     "sb3_pmc.common.diagnostics": "sb3_pmc.evaluation.diagnostics",
     "sb3_pmc.common.diagnosis": "sb3_pmc.evaluation.diagnosis",
     "sb3_pmc.common.single_agent": "sb3_pmc.evaluation.single_agent",
+    # the config schema's value rules, a stdlib-only leaf that filters/ and zoo/ share
+    "sb3_pmc.zoo.schema": "sb3_pmc.common.schema",
 }
 
 

@@ -37,13 +37,10 @@ def _imports(path: Path) -> set[str]:
 #: the subpackages from the bottom up: each imports only those before it (and the
 #: infrastructure modules ``version`` / the package root); docs/design.md draws this order
 LAYERS = ("common", "teams", "data", "filters", "features", "maddpg", "evaluation", "zoo", "paper")
-#: imports that go against the layers or close a circle, each with why it stays for now: the
-#: filter-fit records are keyed by the syntax trees of filters/*.py
-#: (sb3_pmc.paper.filter_fits.code_fingerprint), so editing those files refits every record
-#: (hours); they go when the records are keyed by the filters' outputs instead
+#: imports that go against the layers or close a circle, each with why it stays for now (the
+#: filter-fit records are keyed by what the filters do, sb3_pmc.filters.probe, no longer by
+#: the text of filters/*.py, so these can go without a refit)
 KNOWN_EXCEPTIONS = {
-    # the schema's value rules, shared with the zoo's config; a stdlib-only leaf
-    ("sb3_pmc.filters.fit", "sb3_pmc.zoo.schema"),
     # function-local imports of the package that registers every architecture
     ("sb3_pmc.filters.base", "sb3_pmc.filters"),
     ("sb3_pmc.filters.fit", "sb3_pmc.filters"),

@@ -7,6 +7,10 @@
 - :mod:`~sb3_pmc.common.env_match`: the env kwargs a model was trained with;
 - :mod:`~sb3_pmc.common.privileged`: the evader's true state as privileged critics read it;
 - :mod:`~sb3_pmc.common.provenance`: where a result came from, and atomic writes;
+- :mod:`~sb3_pmc.common.records`: the studies' JSON records, reused while their key matches
+  (file sha256, payload key, read / write);
+- :mod:`~sb3_pmc.common.report`: the studies' markdown (provenance header, tables, mean ± std);
+- :mod:`~sb3_pmc.common.schema`: the value rules of every YAML config (training and filters);
 - :mod:`~sb3_pmc.common.cli`: helpers the command lines share;
 - :mod:`~sb3_pmc.common.actions`: what the env makes of an action (the unit-disc rule), for
   MADDPG's ``action_rule``.

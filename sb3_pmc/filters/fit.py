@@ -51,8 +51,8 @@ from sb3_pmc.data.dataset import Dataset, load_dataset
 from sb3_pmc.filters.base import FILTERS, BaseFilter
 from sb3_pmc.filters.metrics import evaluate_mixture
 from sb3_pmc.filters.training_data import FilterData
-from sb3_pmc.zoo import schema
-from sb3_pmc.zoo.schema import Param
+from sb3_pmc.common import schema
+from sb3_pmc.common.schema import Param
 
 logger = logging.getLogger(__name__)
 

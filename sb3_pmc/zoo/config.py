@@ -55,7 +55,7 @@ import numpy as np
 import yaml
 
 from sb3_pmc.common.schedules import LinearSchedule
-from sb3_pmc.zoo.schema import (
+from sb3_pmc.common.schema import (
     Param,
     boolean,
     check_keys,
