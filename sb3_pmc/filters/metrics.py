@@ -23,16 +23,16 @@ CTP_THRESHOLD = 0.5
 
 def ade(mixture: Mixture, y: torch.Tensor) -> torch.Tensor:
     """``(B,)`` weighted average displacement ``sum_i lambda_i ||mu_i - y||``."""
-    dist = torch.linalg.vector_norm(mixture.means - y[:, None, :], dim=-1)
-    return (mixture.weights * dist).sum(dim=-1)
+    distance = torch.linalg.vector_norm(mixture.means - y[:, None, :], dim=-1)
+    return (mixture.weights * distance).sum(dim=-1)
 
 
 def box_mass(mixture: Mixture, y: torch.Tensor, half_width: float = CTP_HALF_WIDTH) -> torch.Tensor:
     """``(B, K)`` probability mass of each Gaussian inside the box ``y +- half_width``."""
-    lo = (y[:, None, :] - half_width - mixture.means) / mixture.sigmas
-    hi = (y[:, None, :] + half_width - mixture.means) / mixture.sigmas
-    per_dim = 0.5 * (torch.erf(hi / math.sqrt(2.0)) - torch.erf(lo / math.sqrt(2.0)))
-    return per_dim.prod(dim=-1)
+    upper = (y[:, None, :] + half_width - mixture.means) / mixture.sigmas
+    lower = (y[:, None, :] - half_width - mixture.means) / mixture.sigmas
+    per_axis = 0.5 * (torch.erf(upper / math.sqrt(2.0)) - torch.erf(lower / math.sqrt(2.0)))
+    return per_axis.prod(dim=-1)
 
 
 def ctp(mixture: Mixture, y: torch.Tensor) -> torch.Tensor:
