@@ -463,10 +463,6 @@ def load_records(records: Path, runs: list[Run], conf: Path) -> dict[str, list[d
     return out
 
 
-def _pm(values: list[float]) -> str:
-    return mean_std(values, 3, sep=" +- ")
-
-
 def summarise(by_config: dict[str, list[dict[str, Any]]], n_seeds: int) -> list[dict[str, Any]]:
     """One row per config: mean and std over seeds of the final / best validation detection
     rate and final team reward, and the median wall time per run."""
@@ -570,7 +566,7 @@ def _table_cells(row: dict[str, Any], recs: list[dict[str, Any]], n_seeds: int) 
         row["config"],
         f"{row['seeds']} of {n_seeds}",
         *(
-            _pm([r[m] for r in recs])
+            mean_std([r[m] for r in recs], 3, sep=" +- ")
             for m in ("final_detection_rate", "best_detection_rate", "final_team_reward")
         ),
         f"{row['median_wall_min']:.1f}",

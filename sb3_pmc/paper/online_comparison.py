@@ -232,10 +232,7 @@ def measure_all(
 
 
 def _ablation_record(folder: Path, config: str, seed: int) -> dict[str, Any] | None:
-    try:
-        return json.loads((folder / f"{config}_s{seed}.json").read_text())
-    except (OSError, ValueError):
-        return None
+    return read_record(folder / f"{config}_s{seed}.json")
 
 
 def summarise_rows(by_config: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
