@@ -37,14 +37,11 @@ def _imports(path: Path) -> set[str]:
 #: the subpackages from the bottom up: each imports only those before it (and the
 #: infrastructure modules ``version`` / the package root); docs/design.md draws this order
 LAYERS = ("common", "teams", "data", "filters", "features", "maddpg", "evaluation", "zoo", "paper")
-#: imports that go against the layers or close a circle, each with why it stays for now (the
-#: filter-fit records are keyed by what the filters do, sb3_pmc.filters.probe, no longer by
-#: the text of filters/*.py, so these can go without a refit)
-KNOWN_EXCEPTIONS = {
-    # function-local imports of the package that registers every architecture
-    ("sb3_pmc.filters.base", "sb3_pmc.filters"),
-    ("sb3_pmc.filters.fit", "sb3_pmc.filters"),
-}
+#: imports that go against the layers or close a circle, each with why it stays for now: none
+#: left (filters/ took zoo/schema.py, now common/schema.py, and filters/base.py imported the
+#: package that imported it; the filter-fit records are keyed by what the filters do,
+#: sb3_pmc.filters.probe, not by their text, so such edits refit nothing)
+KNOWN_EXCEPTIONS: set[tuple[str, str]] = set()
 
 
 def _module_name(path: Path) -> str:

@@ -332,8 +332,8 @@ def load_filter(
     :raises UnfinishedFitError: the checkpoint of an unfinished fit, unless
         ``allow_unfinished``.
     """
-    import sb3_pmc.filters  # noqa: F401  (registers every architecture)
-
+    # every architecture is registered here: importing this module imported the package
+    # sb3_pmc.filters first, which imports each architecture's module (pmc, recurrent, graph)
     if isinstance(path, (str, os.PathLike)):
         try:
             content = Path(path).read_bytes()
