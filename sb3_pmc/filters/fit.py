@@ -258,6 +258,36 @@ def fit_filter(
             torch.set_flush_denormal(False)
 
 
+@dataclass
+class _FitState:
+    """What the epoch loop carries from one epoch to the next (the best one so far)."""
+
+    history: list[dict[str, float]] = field(default_factory=list)
+    best_epoch: int = 0
+    best_val_nll: float = math.inf
+    since_best: int = 0
+    saved: Path | None = None
+    best_state: dict[str, torch.Tensor] | None = None
+    stopped_reason: str | None = None
+    epochs_run: int = 0
+
+
+@dataclass
+class _FitRun:
+    """The set-up of one fit: the model, its rows, its optimiser and what its checkpoints say."""
+
+    arch: str
+    model: BaseFilter
+    data: FilterData
+    train_rows: np.ndarray
+    val_rows: np.ndarray
+    rng: np.random.Generator
+    optimizer: torch.optim.Optimizer
+    out_path: Path
+    dataset_meta: dict[str, Any]
+    training_meta: dict[str, Any]
+
+
 def _fit(
     arch,
     train_dataset,
@@ -278,12 +308,81 @@ def _fit(
     command,
 ) -> FitResult:
     """The body of :func:`fit_filter`, same arguments (run with the thread count set)."""
-    import sb3_pmc.filters as filters  # the package registers every architecture
-
     _check_fit_args(epochs, batch_size, lr, weight_decay, patience, val_fraction, max_rows, eval_batch)
-    hparams = dict(hparams or {})
-    dataset = _as_dataset(train_dataset)
-    out_path = Path(out_path)
+    run = _set_up_fit(
+        arch,
+        _as_dataset(train_dataset),
+        Path(out_path),
+        dict(hparams or {}),
+        batch_size=batch_size,
+        lr=lr,
+        weight_decay=weight_decay,
+        val_fraction=val_fraction,
+        seed=seed,
+        max_rows=max_rows,
+        epochs=epochs,
+        patience=patience,
+        command=command,
+    )
+    writer, run_dir = _open_writer(tensorboard_log, arch)
+    state = _FitState()
+    t_start = time.perf_counter()
+    epoch_bar = tqdm(range(1, epochs + 1), desc=f"fit {arch}", unit="epoch", disable=not progress)
+    try:
+        for epoch in epoch_bar:
+            state.epochs_run = epoch
+            if not _run_epoch(run, state, epoch, batch_size, eval_batch, writer, progress):
+                break
+            epoch_bar.set_postfix(
+                train_nll=f"{state.history[-1]['train_nll']:.3f}",
+                val_nll=f"{state.history[-1]['val_nll']:.3f}",
+                best=state.best_epoch,
+            )
+            if patience is not None and state.since_best >= patience and epoch < epochs:
+                state.stopped_reason = (
+                    f"no validation NLL improvement for {patience} epochs (best epoch {state.best_epoch})"
+                )
+                break
+    finally:
+        epoch_bar.close()
+        if writer is not None:
+            writer.close()
+    stop_reason = _finish_fit(run, state)
+    return FitResult(
+        best_epoch=state.best_epoch,
+        best_val_nll=state.best_val_nll,
+        epochs_run=state.epochs_run,
+        stopped_early=state.stopped_reason is not None,
+        history=state.history,
+        path=state.saved,
+        stopped_reason=state.stopped_reason,
+        tensorboard_dir=run_dir,
+        n_train_rows=len(run.train_rows),
+        n_val_rows=len(run.val_rows),
+        seconds=time.perf_counter() - t_start,
+        model=run.model if state.best_state is not None else None,
+        stop_reason=stop_reason,
+    )
+
+
+def _set_up_fit(
+    arch: str,
+    dataset: Dataset,
+    out_path: Path,
+    hparams: dict[str, Any],
+    *,
+    batch_size: int,
+    lr: float,
+    weight_decay: float,
+    val_fraction: float,
+    seed: int,
+    max_rows: int | None,
+    epochs: int,
+    patience: int | None,
+    command: str | None,
+) -> _FitRun:
+    """Seed, make the model, split the rows by episode, subsample, and write the metadata."""
+    import sb3_pmc.filters as filters  # the package registers every architecture
 
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -296,7 +395,6 @@ def _fit(
         )
     if max_rows is not None and max_rows < len(train_rows):
         train_rows = np.sort(rng.choice(train_rows, size=max_rows, replace=False))
-    n_batches = math.ceil(len(train_rows) / batch_size)
     optimizer = torch.optim.Adam(model.parameters(), lr=lr, weight_decay=weight_decay)
 
     if out_path.exists():
@@ -318,146 +416,160 @@ def _fit(
         "val_episodes": [int(e) for e in np.unique(data.episode[val_rows])],
         "provenance": provenance(command),
     }
+    return _FitRun(
+        arch, model, data, train_rows, val_rows, rng, optimizer, out_path, dataset_meta, training_meta
+    )
 
-    writer = None
-    run_dir = None
-    if tensorboard_log is not None:
-        from torch.utils.tensorboard import SummaryWriter  # imported lazily: it is slow to import
 
-        run_dir = next_run_dir(tensorboard_log, arch)
-        writer = SummaryWriter(log_dir=str(run_dir))
+def _open_writer(tensorboard_log: str | Path | None, arch: str) -> tuple[Any, Path | None]:
+    """A TensorBoard writer on ``<tensorboard_log>/<arch>_<n>`` and its folder, or ``(None, None)``."""
+    if tensorboard_log is None:
+        return None, None
+    from torch.utils.tensorboard import SummaryWriter  # imported lazily: it is slow to import
 
-    history: list[dict[str, float]] = []
-    best_epoch, best_val_nll, since_best = 0, math.inf, 0
-    saved: Path | None = None
-    best_state: dict[str, torch.Tensor] | None = None
-    stopped_reason: str | None = None
-    epochs_run = 0
-    t_start = time.perf_counter()
-    epoch_bar = tqdm(range(1, epochs + 1), desc=f"fit {arch}", unit="epoch", disable=not progress)
-    try:
-        for epoch in epoch_bar:
-            epochs_run = epoch
-            t_epoch = time.perf_counter()
-            model.train()
-            order = rng.permutation(train_rows)
-            loss_sum = nll_sum = 0.0
-            batch_bar = tqdm(
-                total=n_batches,
-                desc=f"epoch {epoch}",
-                unit="batch",
-                leave=False,
-                mininterval=0.5,
-                disable=not progress,
-            )
-            for b in range(n_batches):
-                rows = order[b * batch_size : (b + 1) * batch_size]
-                x, y = data.batch(rows)
-                loss, nll = model.training_loss(x, y)
-                loss_value, nll_value = loss.detach().item(), nll.detach().item()
-                if not (math.isfinite(loss_value) and math.isfinite(nll_value)):
-                    # stop before the step: the weights in memory and on disk stay finite
-                    stopped_reason = f"nan loss at epoch {epoch} batch {b + 1}"
-                    break
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                optimizer.step()
-                loss_sum += loss_value * len(rows)
-                nll_sum += nll_value * len(rows)
-                batch_bar.update(1)
-                if b % 20 == 0 or b == n_batches - 1:
-                    batch_bar.set_postfix(loss=f"{loss_value:.3f}")
-            batch_bar.close()
-            if stopped_reason:
-                break
+    run_dir = next_run_dir(tensorboard_log, arch)
+    return SummaryWriter(log_dir=str(run_dir)), run_dir
 
-            val = _evaluate_rows(model, data, val_rows, eval_batch)
-            record = {
-                "epoch": epoch,
-                "train_loss": loss_sum / len(train_rows),
-                "train_nll": nll_sum / len(train_rows),
-                "val_nll": -val["ll"],
-                "val_ll": val["ll"],
-                "val_ade": val["ade"],
-                "val_ctp": val["ctp"],
-                "seconds": time.perf_counter() - t_epoch,
-            }
-            history.append(record)
-            if writer is not None:
-                for tag, key in (
-                    ("train/loss", "train_loss"),
-                    ("train/nll", "train_nll"),
-                    ("val/nll", "val_nll"),
-                    ("val/ll", "val_ll"),
-                    ("val/ade", "val_ade"),
-                    ("val/ctp", "val_ctp"),
-                ):
-                    writer.add_scalar(tag, record[key], epoch)
-                writer.flush()
-            if not math.isfinite(record["val_nll"]) or not _weights_finite(model):
-                stopped_reason = f"non-finite validation nll or weights at epoch {epoch}"
-                break
 
-            if record["val_nll"] < best_val_nll:
-                best_epoch, best_val_nll, since_best = epoch, record["val_nll"], 0
-                training_meta.update(
-                    best_epoch=best_epoch,
-                    best_val_nll=best_val_nll,
-                    best_val={k: record[k] for k in ("val_ll", "val_ade", "val_ctp")},
-                    history=[dict(h) for h in history],
-                    # rewritten True at the end: a file left by a killed fit says it
-                    fit_complete=False,
-                )
-                model.save(out_path, dataset=dataset_meta, training=training_meta)
-                saved = out_path
-                best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
-            else:
-                since_best += 1
-            epoch_bar.set_postfix(
-                train_nll=f"{record['train_nll']:.3f}", val_nll=f"{record['val_nll']:.3f}", best=best_epoch
-            )
-            if patience is not None and since_best >= patience and epoch < epochs:
-                stopped_reason = (
-                    f"no validation NLL improvement for {patience} epochs (best epoch {best_epoch})"
-                )
-                break
-    finally:
-        epoch_bar.close()
-        if writer is not None:
-            writer.close()
+def _run_epoch(
+    run: _FitRun,
+    state: _FitState,
+    epoch: int,
+    batch_size: int,
+    eval_batch: int,
+    writer: Any,
+    progress: bool,
+) -> bool:
+    """Train one epoch, validate, log and keep the model if it is the best; ``False``: stop (NaN)."""
+    t_epoch = time.perf_counter()
+    sums = _train_epoch(run, state, epoch, batch_size, progress)
+    if state.stopped_reason:
+        return False
+    record = _validate(run, epoch, sums, eval_batch, t_epoch)
+    state.history.append(record)
+    _log_epoch(writer, record, epoch)
+    if not math.isfinite(record["val_nll"]) or not _weights_finite(run.model):
+        state.stopped_reason = f"non-finite validation nll or weights at epoch {epoch}"
+        return False
+    _keep_if_best(run, state, record, epoch)
+    return True
 
+
+def _train_epoch(
+    run: _FitRun, state: _FitState, epoch: int, batch_size: int, progress: bool
+) -> tuple[float, float]:
+    """One pass over the shuffled training rows; sets ``state.stopped_reason`` on a NaN loss."""
+    model, data = run.model, run.data
+    n_batches = math.ceil(len(run.train_rows) / batch_size)
+    model.train()
+    order = run.rng.permutation(run.train_rows)
+    loss_sum = nll_sum = 0.0
+    batch_bar = tqdm(
+        total=n_batches,
+        desc=f"epoch {epoch}",
+        unit="batch",
+        leave=False,
+        mininterval=0.5,
+        disable=not progress,
+    )
+    for b in range(n_batches):
+        rows = order[b * batch_size : (b + 1) * batch_size]
+        x, y = data.batch(rows)
+        loss, nll = model.training_loss(x, y)
+        loss_value, nll_value = loss.detach().item(), nll.detach().item()
+        if not (math.isfinite(loss_value) and math.isfinite(nll_value)):
+            # stop before the step: the weights in memory and on disk stay finite
+            state.stopped_reason = f"nan loss at epoch {epoch} batch {b + 1}"
+            break
+        run.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        run.optimizer.step()
+        loss_sum += loss_value * len(rows)
+        nll_sum += nll_value * len(rows)
+        batch_bar.update(1)
+        if b % 20 == 0 or b == n_batches - 1:
+            batch_bar.set_postfix(loss=f"{loss_value:.3f}")
+    batch_bar.close()
+    return loss_sum, nll_sum
+
+
+def _validate(
+    run: _FitRun, epoch: int, sums: tuple[float, float], eval_batch: int, t_epoch: float
+) -> dict[str, float]:
+    """The epoch's history record: mean training loss / NLL, the validation metrics, its time."""
+    val = _evaluate_rows(run.model, run.data, run.val_rows, eval_batch)
+    n_train = len(run.train_rows)
+    return {
+        "epoch": epoch,
+        "train_loss": sums[0] / n_train,
+        "train_nll": sums[1] / n_train,
+        "val_nll": -val["ll"],
+        "val_ll": val["ll"],
+        "val_ade": val["ade"],
+        "val_ctp": val["ctp"],
+        "seconds": time.perf_counter() - t_epoch,
+    }
+
+
+def _log_epoch(writer: Any, record: dict[str, float], epoch: int) -> None:
+    """The epoch's scalars in TensorBoard (nothing without a writer)."""
+    if writer is None:
+        return
+    for tag, key in (
+        ("train/loss", "train_loss"),
+        ("train/nll", "train_nll"),
+        ("val/nll", "val_nll"),
+        ("val/ll", "val_ll"),
+        ("val/ade", "val_ade"),
+        ("val/ctp", "val_ctp"),
+    ):
+        writer.add_scalar(tag, record[key], epoch)
+    writer.flush()
+
+
+def _keep_if_best(run: _FitRun, state: _FitState, record: dict[str, float], epoch: int) -> None:
+    """Save the checkpoint (``fit_complete=False``) and a copy of the weights if the NLL improved."""
+    if record["val_nll"] >= state.best_val_nll:
+        state.since_best += 1
+        return
+    state.best_epoch, state.best_val_nll, state.since_best = epoch, record["val_nll"], 0
+    run.training_meta.update(
+        best_epoch=state.best_epoch,
+        best_val_nll=state.best_val_nll,
+        best_val={k: record[k] for k in ("val_ll", "val_ade", "val_ctp")},
+        history=[dict(h) for h in state.history],
+        # rewritten True at the end: a file left by a killed fit says it
+        fit_complete=False,
+    )
+    run.model.save(run.out_path, dataset=run.dataset_meta, training=run.training_meta)
+    state.saved = run.out_path
+    state.best_state = {k: v.detach().clone() for k, v in run.model.state_dict().items()}
+
+
+def _finish_fit(run: _FitRun, state: _FitState) -> str:
+    """Warn on a NaN stop, restore the best weights and save them marked finished; the stop reason."""
+    stopped_reason = state.stopped_reason
     nan_stopped = bool(stopped_reason and stopped_reason.startswith(("nan", "non-finite")))
     stop_reason = "nan_stopped" if nan_stopped else "early_stopped" if stopped_reason else "all_epochs"
     if nan_stopped:
-        if saved:
-            kept = f"kept the checkpoint of epoch {best_epoch} at {saved}"
+        if state.saved:
+            kept = f"kept the checkpoint of epoch {state.best_epoch} at {state.saved}"
         else:
-            stale = f" ({out_path} is from an earlier run)" if out_path.exists() else ""
+            stale = f" ({run.out_path} is from an earlier run)" if run.out_path.exists() else ""
             kept = "no checkpoint written" + stale
-        logger.warning("%s: training stopped: %s; %s", arch, stopped_reason, kept)
-    if best_state is not None:
-        model.load_state_dict(best_state)  # hand back the checkpoint's model, not the last one
-        model.eval()
+        logger.warning("%s: training stopped: %s; %s", run.arch, stopped_reason, kept)
+    if state.best_state is not None:
+        run.model.load_state_dict(state.best_state)  # hand back the checkpoint's model, not the last one
+        run.model.eval()
         # the fit ended (not killed): the same weights again, now marked finished
-        training_meta.update(
-            fit_complete=True, stop_reason=stop_reason, stopped_reason=stopped_reason, epochs_run=epochs_run
+        run.training_meta.update(
+            fit_complete=True,
+            stop_reason=stop_reason,
+            stopped_reason=stopped_reason,
+            epochs_run=state.epochs_run,
         )
-        model.save(out_path, dataset=dataset_meta, training=training_meta)
-    return FitResult(
-        best_epoch=best_epoch,
-        best_val_nll=best_val_nll,
-        epochs_run=epochs_run,
-        stopped_early=stopped_reason is not None,
-        history=history,
-        path=saved,
-        stopped_reason=stopped_reason,
-        tensorboard_dir=run_dir,
-        n_train_rows=len(train_rows),
-        n_val_rows=len(val_rows),
-        seconds=time.perf_counter() - t_start,
-        model=model if best_state is not None else None,
-        stop_reason=stop_reason,
-    )
+        run.model.save(run.out_path, dataset=run.dataset_meta, training=run.training_meta)
+    return stop_reason
 
 
 def _check_fit_args(epochs, batch_size, lr, weight_decay, patience, val_fraction, max_rows, eval_batch):
