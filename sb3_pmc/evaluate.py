@@ -48,7 +48,8 @@ TEAM_SPECS = f"""team specs (--teams), one table row each:
 """
 
 
-def main(argv: list[str] | None = None) -> None:
+def build_parser() -> argparse.ArgumentParser:
+    """The command line (the team specs in the epilog)."""
     parser = argparse.ArgumentParser(
         prog=PROG,
         description=__doc__.splitlines()[0],
@@ -74,7 +75,33 @@ def main(argv: list[str] | None = None) -> None:
         "observations mean (max_timesteps, team size, map size, known hideouts, evader top speed)",
     )
     add_num_threads_argument(parser)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = build_parser()
     args = parser.parse_args(argv)
+    env_kwargs = _check_args(parser, args)
+    rows, partial = _evaluate(args, env_kwargs)
+    if rows:
+        print()
+        print(format_table(rows))
+    written = _write_outputs(args, env_kwargs, rows, partial) if args.out and rows else ""
+    if partial:
+        kept = f"wrote the {len(rows)} finished team(s) to {written} (marked partial)" if written else (
+            f"{len(rows)} team(s) had finished (table above); nothing written" if rows
+            else "no team had finished; nothing written"
+        )  # fmt: skip
+        exit_interrupted(kept)
+    if written:
+        print(f"\nwrote {written}")
+    for r in rows:
+        if "gif" in r:
+            print(f"GIF of {r['team']}'s first episode: {r['gif']}")
+
+
+def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> dict:
+    """Check the flags, the team specs and the outputs before any episode runs; the env kwargs."""
     if args.episodes < 1 or args.batch < 1:
         parser.error("--episodes and --batch must be >= 1")
     try:
@@ -95,7 +122,11 @@ def main(argv: list[str] | None = None) -> None:
         parser.error(str(err))
     except KeyboardInterrupt:
         exit_interrupted("before any episode ran; nothing written")
-    partial = None
+    return env_kwargs
+
+
+def _evaluate(args: argparse.Namespace, env_kwargs: dict) -> tuple[list[dict], str | None]:
+    """The rows of the teams evaluated, and the partial note if Ctrl-C stopped it (else ``None``)."""
     try:
         rows = evaluate_teams(
             args.teams,
@@ -108,43 +139,31 @@ def main(argv: list[str] | None = None) -> None:
             allow_env_mismatch=args.allow_env_mismatch,
         )
     except EvaluationInterrupted as stop:
-        rows = stop.rows
-        partial = f"Partial: interrupted (Ctrl-C) after {len(rows)} of {len(args.teams)} teams"
-    if rows:
-        print()
-        print(format_table(rows))
-    written = ""
-    if args.out and rows:
-        with sigint_ignored(), write_errors_exit(PROG):
-            prov = provenance()
-            payload = {
-                "provenance": prov,
-                "episodes": args.episodes,
-                "first_seed": args.seed,
-                "env_kwargs": env_kwargs,
-                **({"partial": partial, "teams_requested": args.teams} if partial else {}),
-                "rows": rows,
+        return stop.rows, f"Partial: interrupted (Ctrl-C) after {len(stop.rows)} of {len(args.teams)} teams"
+    return rows, None
+
+
+def _write_outputs(args: argparse.Namespace, env_kwargs: dict, rows: list[dict], partial: str | None) -> str:
+    """OUT.json, OUT.csv and OUT.md, all three or none; what was written, for the message."""
+    with sigint_ignored(), write_errors_exit(PROG):
+        prov = provenance()
+        payload = {
+            "provenance": prov,
+            "episodes": args.episodes,
+            "first_seed": args.seed,
+            "env_kwargs": env_kwargs,
+            **({"partial": partial, "teams_requested": args.teams} if partial else {}),
+            "rows": rows,
+        }
+        head = comment_header(prov) + (f"# {partial}\n" if partial else "")
+        atomic_write_all(  # the three or none: a full disk leaves the old ones as they were
+            {
+                Path(f"{args.out}.json"): json_bytes(payload),
+                Path(f"{args.out}.csv"): (head + to_csv(rows)).encode(),
+                Path(f"{args.out}.md"): to_markdown(rows, prov, note=partial).encode(),
             }
-            head = comment_header(prov) + (f"# {partial}\n" if partial else "")
-            atomic_write_all(  # the three or none: a full disk leaves the old ones as they were
-                {
-                    Path(f"{args.out}.json"): json_bytes(payload),
-                    Path(f"{args.out}.csv"): (head + to_csv(rows)).encode(),
-                    Path(f"{args.out}.md"): to_markdown(rows, prov, note=partial).encode(),
-                }
-            )
-        written = f"{args.out}.json, {args.out}.csv and {args.out}.md"
-    if partial:
-        kept = f"wrote the {len(rows)} finished team(s) to {written} (marked partial)" if written else (
-            f"{len(rows)} team(s) had finished (table above); nothing written" if rows
-            else "no team had finished; nothing written"
-        )  # fmt: skip
-        exit_interrupted(kept)
-    if written:
-        print(f"\nwrote {written}")
-    for r in rows:
-        if "gif" in r:
-            print(f"GIF of {r['team']}'s first episode: {r['gif']}")
+        )
+    return f"{args.out}.json, {args.out}.csv and {args.out}.md"
 
 
 if __name__ == "__main__":
