@@ -97,67 +97,99 @@ def diagnose(
     return out
 
 
-def format_table(result: dict[str, Any]) -> str:
-    """The terminal table: one line per diagnostic, the model and the other team side by side."""
-    m, a = result["model"], result["against"]
-    width = max(14, len(m["label"]) + 2, len(a["label"]) + 2)
-    rows: list[tuple[str, str, str]] = []
+class _Rows:
+    """The table's rows, ``(name, model's value, other team's value)``; a section has no values."""
 
-    def row(name: str, get, kind: str = "f") -> None:
+    def __init__(self, m: dict[str, Any], a: dict[str, Any]) -> None:
+        self.m, self.a = m, a
+        self.rows: list[tuple[str, str, str]] = []
+
+    def row(self, name: str, get, kind: str = "f") -> None:
         def safe(side: dict[str, Any]) -> Any:
             try:
                 return get(side)
             except (KeyError, IndexError, TypeError):
                 return None
 
-        rows.append((name, _fmt(safe(m), kind), _fmt(safe(a), kind)))
+        self.rows.append((name, _fmt(safe(self.m), kind), _fmt(safe(self.a), kind)))
 
-    def section(name: str) -> None:
-        rows.append((name, "", ""))
+    def section(self, name: str) -> None:
+        self.rows.append((name, "", ""))
 
-    row("detection rate", lambda s: s["contact"]["detection_rate"])
-    section("nearest active searcher, distance / its r100")
-    row("  median", lambda s: s["contact"]["nearest_over_r100"]["median"])
-    row("  share < 1 (certain)", lambda s: s["contact"]["nearest_over_r100"]["share_below_1"], "%")
-    row("  share 1-3", lambda s: s["contact"]["nearest_over_r100"]["share_1_to_3"], "%")
-    row("  share > 3 (no chance)", lambda s: s["contact"]["nearest_over_r100"]["share_above_3"], "%")
-    row("  best searcher's ratio, median", lambda s: s["contact"]["best_over_r100"]["median"])
-    section("P(detect | nearest d / r100)")
-    for i, b in enumerate(m["contact"]["detection_by_nearest_over_r100"]):
-        row(
+
+def format_table(result: dict[str, Any]) -> str:
+    """The terminal table: one line per diagnostic, the model and the other team side by side."""
+    m, a = result["model"], result["against"]
+    width = max(14, len(m["label"]) + 2, len(a["label"]) + 2)
+    t = _Rows(m, a)
+    _distance_rows(t)
+    _detector_and_contact_rows(t)
+    _mode_and_confidence_rows(t)
+    _lead_swap_and_critic_rows(t)
+    rows = t.rows
+    name_w = max(len(n) for n, x, y in rows if x or y) + 2  # section titles may run over
+    head = f"{'':<{name_w}}{m['label']:>{width}}{a['label']:>{width}}"
+    lines = [head, "-" * len(head)]
+    lines += [f"{n:<{name_w}}{x:>{width}}{y:>{width}}" if x or y else n for n, x, y in rows]
+    return "\n".join(lines)
+
+
+def _distance_rows(t: _Rows) -> None:
+    """The detection rate, the nearest searcher's distance over its r100 and P(detect | it)."""
+    t.row("detection rate", lambda s: s["contact"]["detection_rate"])
+    t.section("nearest active searcher, distance / its r100")
+    t.row("  median", lambda s: s["contact"]["nearest_over_r100"]["median"])
+    t.row("  share < 1 (certain)", lambda s: s["contact"]["nearest_over_r100"]["share_below_1"], "%")
+    t.row("  share 1-3", lambda s: s["contact"]["nearest_over_r100"]["share_1_to_3"], "%")
+    t.row("  share > 3 (no chance)", lambda s: s["contact"]["nearest_over_r100"]["share_above_3"], "%")
+    t.row("  best searcher's ratio, median", lambda s: s["contact"]["best_over_r100"]["median"])
+    t.section("P(detect | nearest d / r100)")
+    for i, b in enumerate(t.m["contact"]["detection_by_nearest_over_r100"]):
+        t.row(
             f"  {_bin_label(b, 'r100')}",
             lambda s, i=i: s["contact"]["detection_by_nearest_over_r100"][i]["detection_rate"],
         )
-    section("detections (of steps anyone detected)")
+
+
+def _detector_and_contact_rows(t: _Rows) -> None:
+    """Who detects, and how contact is lost and regained."""
+    t.section("detections (of steps anyone detected)")
     for who in ("party", "helicopter", "camera", "camera_only"):
-        row(
+        t.row(
             f"  by {who.replace('_', ' ')}",
             lambda s, w=who: s["contact"]["detectors"]["share_of_detections"][w],
             "%",
         )
-    row(
+    t.row(
         "helicopter detects, airborne steps",
         lambda s: s["contact"]["detectors"]["helicopter_rate_airborne"],
         "%",
     )
-    section("contact")
-    row("  losses per episode", lambda s: s["contact"]["contact"]["losses_per_episode"])
-    row("  median steps to re-detect", lambda s: s["contact"]["contact"]["median_steps_to_redetect"])
-    row("  mean steps to re-detect", lambda s: s["contact"]["contact"]["mean_steps_to_redetect"])
-    row("  never re-detected per episode", lambda s: s["contact"]["contact"]["unrecovered_per_episode"])
+    t.section("contact")
+    t.row("  losses per episode", lambda s: s["contact"]["contact"]["losses_per_episode"])
+    t.row("  median steps to re-detect", lambda s: s["contact"]["contact"]["median_steps_to_redetect"])
+    t.row("  mean steps to re-detect", lambda s: s["contact"]["contact"]["mean_steps_to_redetect"])
+    t.row("  never re-detected per episode", lambda s: s["contact"]["contact"]["unrecovered_per_episode"])
+
+
+def _mode_and_confidence_rows(t: _Rows) -> None:
+    """By the evader's mode, and by the model filter's top weight (when they were measured)."""
+    m, a = t.m, t.a
     modes = sorted(set(m["contact"].get("evader_modes", {})) | set(a["contact"].get("evader_modes", {})))
     if modes:
-        section("evader mode: share of steps / detection rate")
+        t.section("evader mode: share of steps / detection rate")
         for mode in modes:
-            row(f"  {mode}: share", lambda s, x=mode: s["contact"]["evader_modes"][x]["share_of_steps"], "%")
-            row(
+            t.row(
+                f"  {mode}: share", lambda s, x=mode: s["contact"]["evader_modes"][x]["share_of_steps"], "%"
+            )
+            t.row(
                 f"  {mode}: detection rate",
                 lambda s, x=mode: s["contact"]["evader_modes"][x]["detection_rate"],
             )
     if "detection_by_confidence" in m["contact"]:
-        section("detection rate by the model filter's top weight (share of steps)")
+        t.section("detection rate by the model filter's top weight (share of steps)")
         for i, b in enumerate(m["contact"]["detection_by_confidence"]):
-            rows.append(
+            t.rows.append(
                 (
                     f"  {_bin_label(b, '')}".rstrip(),
                     *(
@@ -169,26 +201,26 @@ def format_table(result: dict[str, Any]) -> str:
                     ),
                 )
             )
-    section(f"lead override (<= {m['lead_override']['radius']:g} cells of a detection <= "
-            f"{m['lead_override']['max_age']} step old)")  # fmt: skip
-    row("  detection rate overridden", lambda s: s["lead_override"]["overridden"]["detection_rate"])
-    row("  gain", lambda s: s["lead_override"]["gain"], "+")
-    row("  actions replaced", lambda s: s["lead_override"]["overridden"]["replaced_share"], "%")
+
+
+def _lead_swap_and_critic_rows(t: _Rows) -> None:
+    """The lead override of both; the model's swap gap and critic alignment (with a filter)."""
+    m = t.m
+    t.section(f"lead override (<= {m['lead_override']['radius']:g} cells of a detection <= "
+              f"{m['lead_override']['max_age']} step old)")  # fmt: skip
+    t.row("  detection rate overridden", lambda s: s["lead_override"]["overridden"]["detection_rate"])
+    t.row("  gain", lambda s: s["lead_override"]["gain"], "+")
+    t.row("  actions replaced", lambda s: s["lead_override"]["overridden"]["replaced_share"], "%")
     if "swap" in m:
-        section(f"swap: {', '.join(m['swap']['agents'])} -> full speed to the top Gaussian")
-        row("  detection rate swapped", lambda s: s["swap"]["swapped"]["detection_rate"])
-        row("  swap gap (swapped - as is)", lambda s: s["swap"]["gap"], "+")
-        row("  its paired std. error", lambda s: s["swap"]["gap_se"])
+        t.section(f"swap: {', '.join(m['swap']['agents'])} -> full speed to the top Gaussian")
+        t.row("  detection rate swapped", lambda s: s["swap"]["swapped"]["detection_rate"])
+        t.row("  swap gap (swapped - as is)", lambda s: s["swap"]["gap"], "+")
+        t.row("  its paired std. error", lambda s: s["swap"]["gap_se"])
     if "critic" in m:
-        section(
+        t.section(
             f"party critics vs the top Gaussian ({m['critic']['n_states']} states, {m['critic']['source']})"
         )
-        row("  cos(dQ_i/da_i, to Gaussian), mean", lambda s: s["critic"]["cosine_mean"], "+")
-        row("  cos > 0", lambda s: s["critic"]["cosine_positive_share"], "%")
-        row("  cos(actor action, to Gaussian), mean", lambda s: s["critic"]["actor_cosine_mean"], "+")
-        row("  Q(actor) > Q(top Gaussian)", lambda s: s["critic"]["share_actor_preferred"], "%")
-    name_w = max(len(n) for n, x, y in rows if x or y) + 2  # section titles may run over
-    head = f"{'':<{name_w}}{m['label']:>{width}}{a['label']:>{width}}"
-    lines = [head, "-" * len(head)]
-    lines += [f"{n:<{name_w}}{x:>{width}}{y:>{width}}" if x or y else n for n, x, y in rows]
-    return "\n".join(lines)
+        t.row("  cos(dQ_i/da_i, to Gaussian), mean", lambda s: s["critic"]["cosine_mean"], "+")
+        t.row("  cos > 0", lambda s: s["critic"]["cosine_positive_share"], "%")
+        t.row("  cos(actor action, to Gaussian), mean", lambda s: s["critic"]["actor_cosine_mean"], "+")
+        t.row("  Q(actor) > Q(top Gaussian)", lambda s: s["critic"]["share_actor_preferred"], "%")
