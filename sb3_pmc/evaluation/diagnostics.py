@@ -974,8 +974,22 @@ def critic_action_alignment(
             "critic_action_alignment needs a model whose features extractor has variant 'filter'"
         )
     config = _config(env_kwargs)
-    layout = ObservationLayout.for_config(config)
     rng = np.random.default_rng(seed)
+    states, privileged, used = _alignment_states(model, source, n_states, n_episodes, seed, env_kwargs, rng)
+    cos, actor_cos, diff = _alignment_cosines(model.policy, filt, config, states, privileged, detour)
+    return _alignment_summary(used, states.shape[0], cos, actor_cos, diff, agent_names(config))
+
+
+def _alignment_states(
+    model: Any,
+    source: str,
+    n_states: int,
+    n_episodes: int,
+    seed: int,
+    env_kwargs: dict[str, Any] | None,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray | None, str]:
+    """The states of :func:`critic_action_alignment`, their privileged part and where they came from."""
     # a privileged critic (privileged_critic) reads each state's true evader state as well
     reads_truth = bool(getattr(model.policy.critic, "privileged_dim", 0))
     drawn = None if source == "episodes" else _replay_states(model, n_states, rng)
@@ -989,9 +1003,22 @@ def critic_action_alignment(
     else:
         used = "replay_buffer"
     states, privileged = drawn
+    return states, privileged, used
+
+
+def _alignment_cosines(
+    policy: Any,
+    filt: Any,
+    config: FugitiveConfig,
+    states: np.ndarray,
+    privileged: np.ndarray | None,
+    detour: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per state and party: cos(dQ_i/da_i, to the top Gaussian), cos(actor action, same), and
+    Q_i(actor) - Q_i(top-Gaussian action); NaN cosines where undefined."""
+    layout = ObservationLayout.for_config(config)
     b, a, d = states.shape
     p = config.n_search_parties
-    policy = model.policy
     device = policy.device
     flat = states.reshape(b * a, d)
     top = top_gaussian_actions(filt, config, flat, detour).reshape(b, a, -1)
@@ -1011,7 +1038,14 @@ def critic_action_alignment(
     ok_a = (dn >= 1.0) & (an > 1e-12)
     actor_cos = np.where(ok_a, (act * dirs).sum(-1) / np.maximum(an * dn, 1e-300), np.nan)
     diff = (q_actor - q_top)[:, :p].astype(np.float64)
-    names = agent_names(config)
+    return cos, actor_cos, diff
+
+
+def _alignment_summary(
+    used: str, b: int, cos: np.ndarray, actor_cos: np.ndarray, diff: np.ndarray, names: list[str]
+) -> dict[str, Any]:
+    """:func:`critic_action_alignment`'s dict from the per-state, per-party values."""
+    p = cos.shape[1]
 
     def _nanmean(x: np.ndarray) -> float | None:
         return float(np.nanmean(x)) if np.isfinite(x).any() else None
