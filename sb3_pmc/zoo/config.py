@@ -697,6 +697,38 @@ def env_steps_to_sb3(hp: Mapping[str, Any], n_agents: int) -> dict[str, Any]:
     }
 
 
+_SAME = object()  # _Arguments.set: the plain mirror is (a copy of) the value itself
+
+
+class _Arguments:
+    """:class:`MADDPG`'s keyword arguments and their plain mirror (what
+    :meth:`ResolvedConfig.describe` shows), each key written once, in the same order."""
+
+    def __init__(self, **plain_head: Any) -> None:
+        self.kwargs: dict[str, Any] = {}
+        self.plain: dict[str, Any] = dict(plain_head)
+
+    def set(self, key: str, value: Any, plain: Any = _SAME) -> None:
+        """``kwargs[key] = value``; ``plain[key]`` = ``plain``, by default a copy of ``value``."""
+        self.kwargs[key] = value
+        self.plain[key] = copy.deepcopy(value) if plain is _SAME else plain
+
+
+#: keys of a block passed to MADDPG as they are, when the block has them
+_PLAIN_KEYS = (
+    "residual_alpha",
+    "bc_alpha",
+    "batch_size",
+    "gradient_steps",
+    "gamma",
+    "tau",
+    "policy_delay",
+    "target_policy_noise",
+    "target_noise_clip",
+    "max_grad_norm",
+)
+
+
 def resolve(
     hp: Mapping[str, Any],
     n_agents: int,
@@ -716,116 +748,138 @@ def resolve(
     :raises ValueError: a filter checkpoint that is missing, corrupt or for another layout;
         ``noise_per_agent: speed`` without ``agent_speeds``.
     """
-    from sb3_pmc.features.extractors import observation_variant_kwargs
-    from sb3_pmc.filters import FilterCheckpointError
-
     units = env_steps_to_sb3(hp, n_agents)
-    kwargs: dict[str, Any] = {
-        "policy": hp.get("policy", "MlpPolicy"),
-        "learning_starts": units["learning_starts"],
-        "buffer_size": units["buffer_size"],
-        "train_freq": units["train_freq"],
-    }
-    if hp.get("actor_learning_starts"):
-        # only when set: a block without the key builds exactly the model it did before
-        kwargs["actor_learning_starts"] = units["actor_learning_starts"]
-    plain: dict[str, Any] = {"total_timesteps": units["total_timesteps"], "n_agents": n_agents, **kwargs}
-    if isinstance(units["train_freq"], tuple):
-        plain["train_freq"] = list(units["train_freq"])
-    for key in ("warmup", "action_rule"):
-        if hp.get(key) is not None:  # only when on: a block without it builds the model it did
-            kwargs[key] = plain[key] = hp[key]
-    if hp.get("bc_steps"):  # only when set: a block without the key builds the model it did
-        kwargs["bc_steps"] = plain["bc_steps"] = hp["bc_steps"]
-    for key in (
-        "residual_alpha",
-        "bc_alpha",
-        "batch_size",
-        "gradient_steps",
-        "gamma",
-        "tau",
-        "policy_delay",
-        "target_policy_noise",
-        "target_noise_clip",
-        "max_grad_norm",
-    ):
-        if key in hp:
-            kwargs[key] = plain[key] = hp[key]
-    if "learning_rate" in hp:
-        kwargs["learning_rate"] = parse_schedule(hp["learning_rate"], "learning_rate")
-        plain["learning_rate"] = hp["learning_rate"]
-
+    args = _Arguments(total_timesteps=units["total_timesteps"], n_agents=n_agents)
+    _set_training_arguments(args, hp, units)
     checkpoint = None
     if hp.get("policy_kwargs"):
-        policy_kwargs, plain_pk = {}, {}
-        for key, value in hp["policy_kwargs"].items():
-            if key in ("activation_fn", "optimizer_class"):
-                policy_kwargs[key] = resolve_class(value, f"policy_kwargs.{key}")
-                plain_pk[key] = value
-            elif key == "features_extractor":
-                where = "policy_kwargs.features_extractor"
-                cls_path = value.get("class", DEFAULT_EXTRACTORS[value["variant"]])
-                checkpoint = value.get("filter_checkpoint")
-                try:
-                    options = {k: value[k] for k in FILTER_OPTIONS if k in value}
-                    if options.get("prior_action") is not None:
-                        if agent_speeds is None:
-                            raise ValueError(
-                                f"{where}.prior_action needs the agents' max speeds (resolve(..., agent_speeds=...))"
-                            )
-                        options["agent_speeds"] = list(agent_speeds)
-                    fe_kwargs = observation_variant_kwargs(value["variant"], layout, checkpoint, **options)
-                except FileNotFoundError:
-                    raise fail(f"{where}.filter_checkpoint", missing_filter_message(checkpoint)) from None
-                except FilterCheckpointError as err:
-                    raise fail(f"{where}.filter_checkpoint", str(err)) from None
-                policy_kwargs["features_extractor_class"] = resolve_class(cls_path, f"{where}.class")
-                policy_kwargs["features_extractor_kwargs"] = fe_kwargs
-                plain_pk["features_extractor_class"] = cls_path
-                plain_pk["features_extractor_kwargs"] = {
-                    k: v
-                    for k, v in fe_kwargs.items()
-                    if k in ("variant", "filter_checkpoint", "agent_speeds", *FILTER_OPTIONS)
-                }
-            else:
-                policy_kwargs[key] = plain_pk[key] = copy.deepcopy(value)
-        kwargs["policy_kwargs"] = policy_kwargs
-        plain["policy_kwargs"] = plain_pk
-
-    schedule, fraction = None, 1.0
-    if hp.get("noise_type") is not None:
-        std = parse_schedule(hp["noise_std"], "noise_std")
-        if isinstance(std, LinearSchedule):
-            schedule, fraction = std, hp.get("noise_decay_fraction", 1.0)
-        kwargs["action_noise"], plain["action_noise"] = _action_noise(
-            hp, std, hp.get("n_envs", 1) * n_agents, n_agents, action_dim, agent_speeds
+        policy_kwargs, plain_pk, checkpoint = _resolve_policy_kwargs(
+            hp["policy_kwargs"], layout, agent_speeds
         )
-        if schedule is not None:
-            is_ou = noise_class_path(hp["noise_type"]) == NOISE_TYPES["ou-discrete"]
-            what = "output scale" if is_ou else "sigma"
-            plain["action_noise"] += f", {what} -> 0 linearly over {fraction:g} of training"
-    if hp.get("normalize_rewards"):
-        # only when on: a block without the key builds exactly the buffer it did before
-        kwargs["replay_buffer_kwargs"] = {"normalize_rewards": True}
-        plain["replay_buffer_kwargs"] = {"normalize_rewards": True}
-    if hp.get("online_filter") is not None:
-        kwargs["online_filter"] = dict(hp["online_filter"])
-        plain["online_filter"] = dict(hp["online_filter"])
-    if hp.get("privileged_critic"):  # only when on: a block without it builds the model it did
-        kwargs["privileged_critic"] = plain["privileged_critic"] = True
-
+        args.set("policy_kwargs", policy_kwargs, plain_pk)
+    schedule, fraction = _set_action_noise(args, hp, n_agents, action_dim, agent_speeds)
+    _set_switches(args, hp)
     return ResolvedConfig(
         n_envs=hp.get("n_envs", 1),
         n_agents=n_agents,
         n_timesteps=hp["n_timesteps"],
         total_timesteps=units["total_timesteps"],
         env_kwargs=dict(hp.get("env_kwargs") or {}),
-        model_kwargs=kwargs,
+        model_kwargs=args.kwargs,
         noise_schedule=schedule,
         noise_decay_fraction=fraction,
         filter_checkpoint=checkpoint,
-        _plain=plain,
+        _plain=args.plain,
     )
+
+
+def _set_training_arguments(args: _Arguments, hp: Mapping[str, Any], units: dict[str, Any]) -> None:
+    """The policy, the step counts in SB3's units, and the optimisation settings of the block."""
+    args.set("policy", hp.get("policy", "MlpPolicy"))
+    args.set("learning_starts", units["learning_starts"])
+    args.set("buffer_size", units["buffer_size"])
+    train_freq = units["train_freq"]
+    args.set("train_freq", train_freq, list(train_freq) if isinstance(train_freq, tuple) else train_freq)
+    if hp.get("actor_learning_starts"):
+        # only when set: a block without the key builds exactly the model it did before
+        args.set("actor_learning_starts", units["actor_learning_starts"])
+    for key in ("warmup", "action_rule"):
+        if hp.get(key) is not None:  # only when on: a block without it builds the model it did
+            args.set(key, hp[key])
+    if hp.get("bc_steps"):  # only when set: a block without the key builds the model it did
+        args.set("bc_steps", hp["bc_steps"])
+    for key in _PLAIN_KEYS:
+        if key in hp:
+            args.set(key, hp[key])
+    if "learning_rate" in hp:
+        args.set("learning_rate", parse_schedule(hp["learning_rate"], "learning_rate"), hp["learning_rate"])
+
+
+def _resolve_policy_kwargs(
+    block_pk: Mapping[str, Any], layout: Any, agent_speeds: Sequence[float] | None
+) -> tuple[dict[str, Any], dict[str, Any], str | None]:
+    """``policy_kwargs`` with its classes imported, its plain mirror, and the filter checkpoint."""
+    policy_kwargs: dict[str, Any] = {}
+    plain_pk: dict[str, Any] = {}
+    checkpoint = None
+    for key, value in block_pk.items():
+        if key in ("activation_fn", "optimizer_class"):
+            policy_kwargs[key] = resolve_class(value, f"policy_kwargs.{key}")
+            plain_pk[key] = value
+        elif key == "features_extractor":
+            cls_path = value.get("class", DEFAULT_EXTRACTORS[value["variant"]])
+            checkpoint = value.get("filter_checkpoint")
+            fe_kwargs = _features_extractor_kwargs(value, layout, checkpoint, agent_speeds)
+            policy_kwargs["features_extractor_class"] = resolve_class(
+                cls_path, "policy_kwargs.features_extractor.class"
+            )
+            policy_kwargs["features_extractor_kwargs"] = fe_kwargs
+            plain_pk["features_extractor_class"] = cls_path
+            plain_pk["features_extractor_kwargs"] = {
+                k: v
+                for k, v in fe_kwargs.items()
+                if k in ("variant", "filter_checkpoint", "agent_speeds", *FILTER_OPTIONS)
+            }
+        else:
+            policy_kwargs[key] = plain_pk[key] = copy.deepcopy(value)
+    return policy_kwargs, plain_pk, checkpoint
+
+
+def _features_extractor_kwargs(
+    value: Mapping[str, Any], layout: Any, checkpoint: str | None, agent_speeds: Sequence[float] | None
+) -> dict[str, Any]:
+    """The extractor's keyword arguments of a ``features_extractor`` block (its filter loaded)."""
+    from sb3_pmc.features.extractors import observation_variant_kwargs
+    from sb3_pmc.filters import FilterCheckpointError
+
+    where = "policy_kwargs.features_extractor"
+    try:
+        options = {k: value[k] for k in FILTER_OPTIONS if k in value}
+        if options.get("prior_action") is not None:
+            if agent_speeds is None:
+                raise ValueError(
+                    f"{where}.prior_action needs the agents' max speeds (resolve(..., agent_speeds=...))"
+                )
+            options["agent_speeds"] = list(agent_speeds)
+        return observation_variant_kwargs(value["variant"], layout, checkpoint, **options)
+    except FileNotFoundError:
+        raise fail(f"{where}.filter_checkpoint", missing_filter_message(checkpoint)) from None
+    except FilterCheckpointError as err:
+        raise fail(f"{where}.filter_checkpoint", str(err)) from None
+
+
+def _set_action_noise(
+    args: _Arguments,
+    hp: Mapping[str, Any],
+    n_agents: int,
+    action_dim: int,
+    agent_speeds: Sequence[float] | None,
+) -> tuple[LinearSchedule | None, float]:
+    """The exploration noise of a block with a ``noise_type``; its decay schedule and fraction."""
+    schedule, fraction = None, 1.0
+    if hp.get("noise_type") is None:
+        return schedule, fraction
+    std = parse_schedule(hp["noise_std"], "noise_std")
+    if isinstance(std, LinearSchedule):
+        schedule, fraction = std, hp.get("noise_decay_fraction", 1.0)
+    noise, text = _action_noise(hp, std, hp.get("n_envs", 1) * n_agents, n_agents, action_dim, agent_speeds)
+    if schedule is not None:
+        is_ou = noise_class_path(hp["noise_type"]) == NOISE_TYPES["ou-discrete"]
+        what = "output scale" if is_ou else "sigma"
+        text += f", {what} -> 0 linearly over {fraction:g} of training"
+    args.set("action_noise", noise, text)
+    return schedule, fraction
+
+
+def _set_switches(args: _Arguments, hp: Mapping[str, Any]) -> None:
+    """Reward normalisation, the online filter and the privileged critic, only when on: a block
+    without them builds exactly the model it did before."""
+    if hp.get("normalize_rewards"):
+        args.set("replay_buffer_kwargs", {"normalize_rewards": True})
+    if hp.get("online_filter") is not None:
+        args.set("online_filter", dict(hp["online_filter"]))
+    if hp.get("privileged_critic"):
+        args.set("privileged_critic", True)
 
 
 def warmup_with_block_filter(hp: Mapping[str, Any]) -> dict[str, Any]:
