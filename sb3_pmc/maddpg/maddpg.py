@@ -233,6 +233,26 @@ class MADDPG(TD3):
             device=device,
             _init_setup_model=False,
         )
+        self._set_training_options(
+            max_grad_norm, actor_learning_starts, residual_alpha, bc_alpha, bc_steps, online_filter
+        )
+        self._set_acting_options(action_rule, warmup, warmup_team, privileged_critic)
+        self.n_agents = n_agents
+        #: the kwargs of the env the model was built on (JSON values; ``None``: unknown)
+        self.env_kwargs: dict[str, Any] | None = env_kwargs_of(self.env)
+        if _init_setup_model:
+            self._setup_model()
+
+    def _set_training_options(
+        self,
+        max_grad_norm: float | None,
+        actor_learning_starts: int,
+        residual_alpha: float | None,
+        bc_alpha: float | None,
+        bc_steps: int,
+        online_filter: dict[str, Any] | None,
+    ) -> None:
+        """Check and set the options of :meth:`train` beyond TD3's (the ``__init__`` arguments)."""
         self.max_grad_norm = max_grad_norm
         self.actor_learning_starts = _count(actor_learning_starts, "actor_learning_starts")
         if residual_alpha is not None and not (
@@ -250,6 +270,11 @@ class MADDPG(TD3):
         self.bc_updates = 0
         self.online_filter = check_online_filter(online_filter)
         self._filter_learner: OnlineFilterLearner | None = None
+
+    def _set_acting_options(
+        self, action_rule: str | None, warmup: str | None, warmup_team: Any | None, privileged_critic: bool
+    ) -> None:
+        """Check and set how the model acts and what its critics read (the ``__init__`` arguments)."""
         self.action_rule = check_action_rule(action_rule)
         _check_warmup(warmup, warmup_team)
         self.warmup = warmup
@@ -263,11 +288,6 @@ class MADDPG(TD3):
         self._last_privileged: np.ndarray | None = None
         #: (map size, map size, evader top speed x 2) of the env learn() runs on
         self._privileged_scale: tuple[float, ...] | None = None
-        self.n_agents = n_agents
-        #: the kwargs of the env the model was built on (JSON values; ``None``: unknown)
-        self.env_kwargs: dict[str, Any] | None = env_kwargs_of(self.env)
-        if _init_setup_model:
-            self._setup_model()
 
     @classmethod
     def load(
