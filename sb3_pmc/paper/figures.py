@@ -190,19 +190,7 @@ def training_curves(
     series: dict[str, dict[str, np.ndarray]] = {}  # label -> column -> (seeds, n)
     n_seeds: dict[str, int] = {}
     for label, files in runs.items():
-        loaded = []
-        for f in files:
-            if isinstance(f, Mapping):
-                data = {c: np.asarray(f[c], dtype=float) for c in _CURVE_COLUMNS}
-            elif not Path(f).exists():
-                warnings.warn(f"{label}: {f} does not exist; left out", stacklevel=2)
-                continue
-            else:
-                data = read_progress(f)
-            if len(data["total_reward"]) == 0:
-                warnings.warn(f"{label}: {f} has no episodes; left out", stacklevel=2)
-                continue
-            loaded.append(data)
+        loaded = _load_curves(label, files)
         if not loaded:
             warnings.warn(f"training curves: row {label!r} has no data; left out", stacklevel=2)
             continue
@@ -214,7 +202,33 @@ def training_curves(
     if not series:
         names = [str(f) for files in runs.values() for f in files]
         raise ValueError(f"training curves: nothing to plot; every file is empty or missing: {names}")
+    return _plot_training_curves(series, n_seeds, window, path, dpi)
 
+
+def _load_curves(
+    label: str, files: Sequence[str | Path | Mapping[str, Sequence[float]]]
+) -> list[dict[str, np.ndarray]]:
+    """The curve columns of a row's seeds; a missing or empty file is left out with a warning."""
+    loaded = []
+    for f in files:
+        if isinstance(f, Mapping):
+            data = {c: np.asarray(f[c], dtype=float) for c in _CURVE_COLUMNS}
+        elif not Path(f).exists():
+            warnings.warn(f"{label}: {f} does not exist; left out", stacklevel=3)
+            continue
+        else:
+            data = read_progress(f)
+        if len(data["total_reward"]) == 0:
+            warnings.warn(f"{label}: {f} has no episodes; left out", stacklevel=3)
+            continue
+        loaded.append(data)
+    return loaded
+
+
+def _plot_training_curves(
+    series: dict[str, dict[str, np.ndarray]], n_seeds: dict[str, int], window: int, path: str | Path, dpi: int
+) -> Path:
+    """The two panels of :func:`training_curves` from the smoothed series, written to ``path``."""
     from matplotlib import colormaps
 
     cmap = colormaps["tab10"]
@@ -389,6 +403,20 @@ def metric_bars(rows: list[dict], path: str | Path, paper: dict | None = None, *
     :return: ``path``.
     :raises ValueError: no rows, or a row without a team or one of the summary values.
     """
+    labels, means, stds = _bar_values(rows)
+    learning = [lab.endswith("+MADDPG") for lab in labels]
+    reference = [bool(row.get("reference")) for row in rows]
+    fig = _figure((max(10.0, 3 * (0.42 * len(labels) + 1.2)), 5.2))
+    axes = fig.subplots(1, 3)
+    drew_paper = _draw_bars(axes, labels, means, stds, learning, reference, paper)
+    handles = _bar_legend(learning, reference, drew_paper)
+    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize="small")
+    fig.suptitle("Search teams on the test episodes (mean ± std over episodes)")
+    return _save_figure(fig, path, dpi)
+
+
+def _bar_values(rows: list[dict]) -> tuple[list[str], dict[str, list[float]], dict[str, list[float]]]:
+    """The rows' labels and, per metric, their means and stds (a row lacking one: ValueError)."""
     if not rows:
         raise ValueError("metric_bars needs at least one row")
     labels: list[str] = []
@@ -403,20 +431,25 @@ def metric_bars(rows: list[dict], path: str | Path, paper: dict | None = None, *
         except (KeyError, TypeError) as err:
             raise ValueError(f"metric_bars: row {i} ({row.get('team', '?')!r}) lacks {err}") from None
         labels.append(label)
-    learning = [lab.endswith("+MADDPG") for lab in labels]
-    reference = [bool(row.get("reference")) for row in rows]
+    return labels, means, stds
+
+
+def _draw_bars(
+    axes: Any,
+    labels: list[str],
+    means: dict[str, list[float]],
+    stds: dict[str, list[float]],
+    learning: list[bool],
+    reference: list[bool],
+    paper: dict | None,
+) -> bool:
+    """One panel of bars per metric, the paper's means marked; whether any was marked."""
     colors = [
         "white" if ref else _LEARNING_COLOR if is_l else _SCRIPTED_COLOR
         for is_l, ref in zip(learning, reference, strict=True)
     ]
     hatches = ["//" if ref else "" for ref in reference]
     x = np.arange(len(labels))
-
-    from matplotlib.lines import Line2D
-    from matplotlib.patches import Patch
-
-    fig = _figure((max(10.0, 3 * (0.42 * len(labels) + 1.2)), 5.2))
-    axes = fig.subplots(1, 3)
     drew_paper = False
     for ax, (m, title) in zip(axes, _BAR_METRICS, strict=True):
         mean, std = np.asarray(means[m]), np.asarray(stds[m])
@@ -443,6 +476,14 @@ def metric_bars(rows: list[dict], path: str | Path, paper: dict | None = None, *
         ax.set_xticks(x, labels, rotation=40, ha="right", fontsize="small")
         ax.axhline(0.0, color="black", lw=0.6)
         ax.grid(axis="y", alpha=0.3)
+    return drew_paper
+
+
+def _bar_legend(learning: list[bool], reference: list[bool], drew_paper: bool) -> list[Any]:
+    """The legend's entries: learning, scripted, reference teams and the paper's marks, as drawn."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
     handles = []
     if any(learning):
         handles.append(Patch(facecolor=_LEARNING_COLOR, edgecolor="black", label="learning (MADDPG)"))
@@ -466,9 +507,7 @@ def metric_bars(rows: list[dict], path: str | Path, paper: dict | None = None, *
                 label="paper (their domain)",
             )
         )
-    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize="small")
-    fig.suptitle("Search teams on the test episodes (mean ± std over episodes)")
-    return _save_figure(fig, path, dpi)
+    return handles
 
 
 # -- side-by-side replay -------------------------------------------------------------------
@@ -623,55 +662,14 @@ def replay_images(
     :return: the frames, their steps, the strip, the episode lengths and the legend's rows.
     :raises ValueError: as :func:`side_by_side_replay`.
     """
-    if not teams:
-        raise ValueError("side_by_side_replay needs at least one team")
-    if every < 1:
-        raise ValueError(f"every must be >= 1, got {every}")
-    if strip_frames < 1:
-        raise ValueError(f"strip_frames must be >= 1, got {strip_frames}")
-    if size < 16:
-        raise ValueError(f"size must be >= 16 pixels, got {size}")
-    if max_steps is not None and max_steps < 1:
-        raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+    _check_replay_args(teams, every, strip_frames, size, max_steps)
     env_kwargs = dict(env_kwargs or {})
-
-    filt = None
-    if filter_checkpoint is not None:
-        from fugitive_escape.config import FugitiveConfig
-        from fugitive_escape.observation import ObservationLayout
-        from sb3_pmc.filters import load_filter
-
-        layout = ObservationLayout.for_config(FugitiveConfig.from_kwargs(**env_kwargs))
-        filt = load_filter(filter_checkpoint, expected_layout=layout)
-        if filt.input_kind != "detections":
-            raise ValueError(
-                f"the {filt.arch!r} filter reads windows of the team's observations; "
-                "side_by_side_replay draws detections filters only (pmc, fc)"
-            )
-
+    filt = _replay_filter(filter_checkpoint, env_kwargs)
     played = [
         (label, *_play(policy, seed, env_kwargs, filt, every, size, max_steps)) for label, policy in teams
     ]
-
-    def panel(label: str, frames: dict, detected: dict, length: int, step: int) -> Image.Image:
-        held = max(s for s in frames if s <= step)  # an ended episode holds its last frame
-        return _caption(frames[held], label, held, detected[held], ended=step > length)
-
-    # GIF: every step any team drew
-    all_steps = sorted(set().union(*(frames.keys() for _, frames, _, _ in played)))
-    gif_frames = [
-        np.asarray(_hstack([panel(lab, fr, det, n, step) for lab, fr, det, n in played]))
-        for step in all_steps
-    ]
-
-    # strip: a few moments of the shorter episode that every team drew
-    shortest = min(n for _, _, _, n in played)
-    common = set.intersection(*(set(s for s in frames if s <= shortest) for _, frames, _, _ in played))
-    steps = strip_steps(shortest, common, strip_frames)
-    rows = [
-        _hstack([_caption(fr[s], lab, s, det[s], ended=False) for s in steps]) for lab, fr, det, _ in played
-    ]
-    strip = _vstack(rows)
+    all_steps, gif_frames = _gif_frames(played)
+    steps, strip = _strip(played, strip_frames)
     lengths = [n for _, _, _, n in played]
     if not legend:
         return ReplayImages(gif_frames, all_steps, strip, steps, lengths)
@@ -685,6 +683,65 @@ def replay_images(
     strip_array = with_legend(np.asarray(strip), gaussians=mixture, scale=scale)
     legend_rows = (gif_frames[0].shape[0] - height, strip_array.shape[0] - strip.height)
     return ReplayImages(gif_frames, all_steps, Image.fromarray(strip_array), steps, lengths, legend_rows)
+
+
+def _check_replay_args(
+    teams: list[tuple[str, object]], every: int, strip_frames: int, size: int, max_steps: int | None
+) -> None:
+    if not teams:
+        raise ValueError("side_by_side_replay needs at least one team")
+    if every < 1:
+        raise ValueError(f"every must be >= 1, got {every}")
+    if strip_frames < 1:
+        raise ValueError(f"strip_frames must be >= 1, got {strip_frames}")
+    if size < 16:
+        raise ValueError(f"size must be >= 16 pixels, got {size}")
+    if max_steps is not None and max_steps < 1:
+        raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+
+
+def _replay_filter(filter_checkpoint: str | Path | None, env_kwargs: dict) -> Any:
+    """The ``detections`` filter drawn over the replay (``None`` without a checkpoint)."""
+    if filter_checkpoint is None:
+        return None
+    from fugitive_escape.config import FugitiveConfig
+    from fugitive_escape.observation import ObservationLayout
+    from sb3_pmc.filters import load_filter
+
+    layout = ObservationLayout.for_config(FugitiveConfig.from_kwargs(**env_kwargs))
+    filt = load_filter(filter_checkpoint, expected_layout=layout)
+    if filt.input_kind != "detections":
+        raise ValueError(
+            f"the {filt.arch!r} filter reads windows of the team's observations; "
+            "side_by_side_replay draws detections filters only (pmc, fc)"
+        )
+    return filt
+
+
+def _gif_frames(played: list[tuple]) -> tuple[list[int], list[np.ndarray]]:
+    """The GIF: every step any team drew, the teams side by side (an ended one holds its last frame)."""
+
+    def panel(label: str, frames: dict, detected: dict, length: int, step: int) -> Image.Image:
+        held = max(s for s in frames if s <= step)  # an ended episode holds its last frame
+        return _caption(frames[held], label, held, detected[held], ended=step > length)
+
+    all_steps = sorted(set().union(*(frames.keys() for _, frames, _, _ in played)))
+    gif_frames = [
+        np.asarray(_hstack([panel(lab, fr, det, n, step) for lab, fr, det, n in played]))
+        for step in all_steps
+    ]
+    return all_steps, gif_frames
+
+
+def _strip(played: list[tuple], strip_frames: int) -> tuple[list[int], Image.Image]:
+    """The strip: a few moments of the shorter episode that every team drew, one row per team."""
+    shortest = min(n for _, _, _, n in played)
+    common = set.intersection(*(set(s for s in frames if s <= shortest) for _, frames, _, _ in played))
+    steps = strip_steps(shortest, common, strip_frames)
+    rows = [
+        _hstack([_caption(fr[s], lab, s, det[s], ended=False) for s in steps]) for lab, fr, det, _ in played
+    ]
+    return steps, _vstack(rows)
 
 
 def side_by_side_replay(
