@@ -497,8 +497,6 @@ def slim_model(path: Path):
 
 def model_card_markdown(card: dict[str, Any]) -> str:
     """The human-readable model card."""
-    p = card["provenance"]
-    s = card["row"]["summary"]
     team = card["row"].get("team", "PMC(Heu)+MADDPG")
     variant, folder = card.get("variant", "PMC-Heu"), card.get("folder", "pretrained")
     lines = [
@@ -506,41 +504,56 @@ def model_card_markdown(card: dict[str, Any]) -> str:
         "",
         "MADDPG (`sb3_pmc.MADDPG`, a TD3 subclass with a centralised critic per searcher) whose",
         "actors and critics read the base observation plus the frozen PMC filter's 8 Gaussians",
-        *(
-            [
-                f"(the filter they were trained with, fitted on the heuristic team's data, is `{card['agents_filter']}`",
-                "and also travels inside every zip). One model per training seed; `"
-                + card["default_model"]
-                + "` is the first.",
-                "",
-                f"`{card['filter']}` is the filter refitted since ({card['filter_refit']['arch']}: the "
-                "authors' layout), for new",
-                "training runs and the filter-guided teams; the agents above do not read it:",
-                f"`{card['filter_refit']['provenance']['command']}` (git revision",
-                f"`{card['filter_refit']['provenance']['git_revision']}`), from `{card['filter_refit']['source']}`,",
-                f"{card['filter_refit']['epochs_run']} epochs (best {card['filter_refit']['best_epoch']}, "
-                f"validation NLL {card['filter_refit']['best_val_nll']:.3f}).",
-                "",
-            ]
-            if card.get("agents_filter") and card.get("filter_refit")
-            else [
-                f"(the filter, fitted on the heuristic team's data, is `{card['filter']}` and also travels",
-                "inside every zip). One model per training seed; `"
-                + card["default_model"]
-                + "` is the first.",
-            ]
-        ),
-        *(
-            [
-                "",
-                f"This row departs from the paper's method ({team}; the block `{card['config_block']}`):",
-                "see docs/design.md for what each part of its name changes, and the README for how",
-                "it compares with its parts alone.",
-                "",
-            ]
-            if variant != "PMC-Heu"
-            else []
-        ),
+        *_card_filter_lines(card),
+        *_card_departure_lines(card, team, variant),
+        *_card_usage_lines(card, variant, folder),
+        *_card_hash_lines(card),
+        *_card_evaluation_lines(card),
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _card_filter_lines(card: dict[str, Any]) -> list[str]:
+    """Which filter the agents read (and the one refitted since, if any); the models shipped."""
+    if card.get("agents_filter") and card.get("filter_refit"):
+        return [
+            f"(the filter they were trained with, fitted on the heuristic team's data, is `{card['agents_filter']}`",
+            "and also travels inside every zip). One model per training seed; `"
+            + card["default_model"]
+            + "` is the first.",
+            "",
+            f"`{card['filter']}` is the filter refitted since ({card['filter_refit']['arch']}: the "
+            "authors' layout), for new",
+            "training runs and the filter-guided teams; the agents above do not read it:",
+            f"`{card['filter_refit']['provenance']['command']}` (git revision",
+            f"`{card['filter_refit']['provenance']['git_revision']}`), from `{card['filter_refit']['source']}`,",
+            f"{card['filter_refit']['epochs_run']} epochs (best {card['filter_refit']['best_epoch']}, "
+            f"validation NLL {card['filter_refit']['best_val_nll']:.3f}).",
+            "",
+        ]
+    return [
+        f"(the filter, fitted on the heuristic team's data, is `{card['filter']}` and also travels",
+        "inside every zip). One model per training seed; `" + card["default_model"] + "` is the first.",
+    ]
+
+
+def _card_departure_lines(card: dict[str, Any], team: str, variant: str) -> list[str]:
+    """A row other than the paper's PMC-Heu says so."""
+    if variant == "PMC-Heu":
+        return []
+    return [
+        "",
+        f"This row departs from the paper's method ({team}; the block `{card['config_block']}`):",
+        "see docs/design.md for what each part of its name changes, and the README for how",
+        "it compares with its parts alone.",
+        "",
+    ]
+
+
+def _card_usage_lines(card: dict[str, Any], variant: str, folder: str) -> list[str]:
+    """How the models were made, how to retrain, load and watch one, and how to load it safely."""
+    p = card["provenance"]
+    return [
         "The zips carry no optimiser moments (half the size): they act exactly as trained, and",
         "training one further restarts Adam's running averages.",
         "",
@@ -563,6 +576,11 @@ def model_card_markdown(card: dict[str, Any]) -> str:
         "`make demo`, `python -m sb3_pmc.enjoy` and `python -m sb3_pmc.evaluate` load models this way.",
         "",
     ]
+
+
+def _card_hash_lines(card: dict[str, Any]) -> list[str]:
+    """The shipped files' sha256 table (none in a card without hashes)."""
+    lines: list[str] = []
     if card.get("sha256"):
         lines += [
             "sha256 of the shipped files (checked before loading; re-record with",
@@ -576,7 +594,13 @@ def model_card_markdown(card: dict[str, Any]) -> str:
         if card.get("sha256_provenance"):
             h = card["sha256_provenance"]
             lines += [f"Hashes recorded by `{h['command']}` (git revision `{h['git_revision']}`).", ""]
-    lines += [
+    return lines
+
+
+def _card_evaluation_lines(card: dict[str, Any]) -> list[str]:
+    """Each model's evaluation on Table 3's episodes, and all seeds together."""
+    s = card["row"]["summary"]
+    lines = [
         f"Evaluation on Table 3's episodes (seeds {EVAL_SEED}+, deterministic actions; "
         f"{s['episodes'] // s['seeds']} per seed):",
         "",
@@ -599,7 +623,7 @@ def model_card_markdown(card: dict[str, Any]) -> str:
         f"episodes, {s['seed_detection_rate_mean']:.3f} ± {s['seed_detection_rate_std']:.3f} over seeds "
         "(the paper: 0.84 ± 0.12). See `results/table3.md` for every row.",
     ]
-    return "\n".join(lines) + "\n"
+    return lines
 
 
 # ---------------------------------------------------------------------------- tables
