@@ -83,6 +83,29 @@ def test_bad_arguments_are_refused_before_any_work(tmp_path):
     assert not any(tmp_path.iterdir())
 
 
+def test_table3_settings_are_reproduces_arguments_checked_and_completed(tmp_path):
+    import inspect
+    from pathlib import Path
+
+    from sb3_pmc.zoo.experiment import DEFAULT_CONF
+
+    defaults = {n: p.default for n, p in inspect.signature(reproduce.reproduce).parameters.items()}
+    settings = reproduce.Table3Settings.checked(**{**defaults, "work": "w", "out": "o"})
+    assert settings == reproduce.Table3Settings(
+        budget=1.0, seeds=[1000, 2000, 3000], work=Path("w"), out=Path("o"), jobs=2, conf=Path(DEFAULT_CONF),
+        variants=[v for v, _, _ in table3_runs.LEARNING_ROWS], reuse_filters=False, ship=None, progress=True,
+        n_episodes=50, records=Path("o/table3_runs"), ship_variant="PMC-Heu", filter_budget=None, storage=None,
+        study_name="table3", heartbeat_interval=60,
+    )  # fmt: skip
+    small = reproduce.Table3Settings.checked(
+        **{**defaults, "budget": 0.01, "seeds": (7,), "ship": "s", "records": "r", "variants": ["PMC-Heu"]}
+    )
+    assert (small.n_episodes, small.seeds, small.ship, small.records) == (2, [7], Path("s"), Path("r"))
+    assert small.variants == ["PMC-Heu"]
+    with pytest.raises(ValueError, match="--heartbeat-interval must be >= 1 s, got 0"):
+        reproduce.Table3Settings.checked(**{**defaults, "heartbeat_interval": 0})
+
+
 def test_train_command_points_the_filter_rows_at_the_pipelines_checkpoints(tmp_path):
     cmd = reproduce.train_command("PMC-Heu", 7, tmp_path, 1000, 100, tmp_path / "c.yml", "pmc_heuristic")
     assert cmd[cmd.index("--seed") + 1] == "7" and cmd[cmd.index("-n") + 1] == "1000"

@@ -46,6 +46,7 @@ import os
 import shutil
 import time
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -819,71 +820,130 @@ def reproduce(
     :param heartbeat_interval: seconds between a queued run's heartbeats (a run whose worker
         is silent for two of them is run again by another worker).
     """
-    from sb3_pmc.zoo.experiment import DEFAULT_CONF
+    settings = Table3Settings.checked(**locals())  # the arguments above, checked
+    return _run_stages(settings)
 
-    if budget <= 0:
-        raise ValueError(f"--budget must be > 0, got {budget}")
-    if filter_budget is not None and filter_budget <= 0:
-        raise ValueError(f"--filter-budget must be > 0, got {filter_budget}")
-    if episodes is not None and episodes < 1:
-        raise ValueError(f"--episodes must be >= 1, got {episodes}")
-    if jobs < 1:
-        raise ValueError(f"--jobs must be >= 1, got {jobs}")
-    if heartbeat_interval < 1:
-        raise ValueError(f"--heartbeat-interval must be >= 1 s, got {heartbeat_interval}")
-    seeds = list(seeds or DEFAULT_SEEDS)
-    known = [v for v, _, _ in LEARNING_ROWS]
-    variants = list(variants or known)
-    unknown = sorted(set(variants) - set(known))
-    if unknown:
-        raise ValueError(f"unknown variant(s) {unknown}; choose from {known}")
-    if len(set(seeds)) != len(seeds):
-        raise ValueError(f"--seeds must differ, got {seeds}")
-    work, out, conf = Path(work), Path(out), Path(conf or DEFAULT_CONF)
-    records = Path(records) if records is not None else out / "table3_runs"
-    n_episodes = episodes or _scaled(50, budget, 2)
+
+@dataclass(frozen=True)
+class Table3Settings:
+    """:func:`reproduce`'s arguments checked and completed (defaults filled in, paths as
+    :class:`~pathlib.Path`, ``n_episodes`` scaled), what every stage reads; the parameters
+    are :func:`reproduce`'s."""
+
+    budget: float
+    seeds: list[int]
+    work: Path
+    out: Path
+    jobs: int
+    conf: Path
+    variants: list[str]
+    reuse_filters: bool
+    ship: Path | None
+    progress: bool
+    n_episodes: int
+    records: Path
+    ship_variant: str
+    filter_budget: float | None
+    storage: str | None
+    study_name: str
+    heartbeat_interval: int
+
+    @classmethod
+    def checked(cls, *, seeds, work, out, conf, variants, ship, episodes, records, **rest) -> Table3Settings:
+        """The settings of :func:`reproduce`'s keyword arguments (the same names).
+
+        :raises ValueError: a bad budget, count, variant or repeated seed (the flag named).
+        """
+        from sb3_pmc.zoo.experiment import DEFAULT_CONF
+
+        budget, filter_budget = rest["budget"], rest["filter_budget"]
+        if budget <= 0:
+            raise ValueError(f"--budget must be > 0, got {budget}")
+        if filter_budget is not None and filter_budget <= 0:
+            raise ValueError(f"--filter-budget must be > 0, got {filter_budget}")
+        if episodes is not None and episodes < 1:
+            raise ValueError(f"--episodes must be >= 1, got {episodes}")
+        if rest["jobs"] < 1:
+            raise ValueError(f"--jobs must be >= 1, got {rest['jobs']}")
+        if rest["heartbeat_interval"] < 1:
+            raise ValueError(f"--heartbeat-interval must be >= 1 s, got {rest['heartbeat_interval']}")
+        seeds = list(seeds or DEFAULT_SEEDS)
+        known = [v for v, _, _ in LEARNING_ROWS]
+        variants = list(variants or known)
+        unknown = sorted(set(variants) - set(known))
+        if unknown:
+            raise ValueError(f"unknown variant(s) {unknown}; choose from {known}")
+        if len(set(seeds)) != len(seeds):
+            raise ValueError(f"--seeds must differ, got {seeds}")
+        out = Path(out)
+        return cls(
+            seeds=seeds,
+            work=Path(work),
+            out=out,
+            conf=Path(conf or DEFAULT_CONF),
+            variants=variants,
+            ship=None if ship is None else Path(ship),
+            n_episodes=episodes or _scaled(50, budget, 2),
+            records=Path(records) if records is not None else out / "table3_runs",
+            **rest,
+        )
+
+
+def _run_stages(s: Table3Settings) -> dict[str, Any]:
+    """Filters, (the queue), training, evaluation, figures, (the shipped models), then the files."""
     prov = provenance()
     walls: dict[str, float] = {}
-    t0 = time.perf_counter()
-    filters = stage_filters(work, budget, reuse_filters, progress, variants, filter_budget)
-    walls["filters (datasets + FC/PMC fits)"] = time.perf_counter() - t0
+    filters = _timed(
+        walls, "filters (datasets + FC/PMC fits)",
+        stage_filters, s.work, s.budget, s.reuse_filters, s.progress, s.variants, s.filter_budget,
+    )  # fmt: skip
     queue = None
-    if storage is not None:
-        from sb3_pmc.paper.table3_queue import run_queue
-
-        t0 = time.perf_counter()
-        planned = plan_training(work, budget, seeds, conf, variants, n_episodes)
-        queue = run_queue(planned, records, n_episodes, storage, study_name, heartbeat_interval)
-        walls["queue (this worker's runs, waiting for the others')"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    runs = stage_training(work, budget, seeds, jobs, conf, variants, progress, records, n_episodes)
-    walls["training + evaluation of the learning runs"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    rows = stage_evaluation(work, runs, n_episodes, progress)
-    walls["evaluation of the scripted teams"] = time.perf_counter() - t0
+    if s.storage is not None:
+        queue = _timed(walls, "queue (this worker's runs, waiting for the others')", _stage_queue, s)
+    runs = _timed(
+        walls, "training + evaluation of the learning runs",
+        stage_training, s.work, s.budget, s.seeds, s.jobs, s.conf, s.variants, s.progress, s.records, s.n_episodes,
+    )  # fmt: skip
+    rows = _timed(
+        walls, "evaluation of the scripted teams", stage_evaluation, s.work, runs, s.n_episodes, s.progress
+    )
     result: dict[str, Any] = {
         "provenance": prov,
-        "budget": budget,
-        "filter_budget": budget if filter_budget is None else filter_budget,
-        "seeds": seeds,
-        "episodes": n_episodes,
-        "train_env_steps": _scaled(_block_steps(conf, variants[0])[0], budget, 400),
+        "budget": s.budget,
+        "filter_budget": s.budget if s.filter_budget is None else s.filter_budget,
+        "seeds": s.seeds,
+        "episodes": s.n_episodes,
+        "train_env_steps": _scaled(_block_steps(s.conf, s.variants[0])[0], s.budget, 400),
         "filters": filters,
         "runs": [run_summary(r) for r in runs],
-        "records": str(records),
+        "records": str(s.records),
         "queue": queue,
         "rows": rows,
         "claims": claim_check(rows),
         "stage_wall_s": walls,
     }
-    t0 = time.perf_counter()
-    result["figures"] = stage_figures(work, out, runs, rows)
-    walls["figures"] = time.perf_counter() - t0
-    if ship is not None:
-        t0 = time.perf_counter()
-        result["pretrained"] = stage_pretrained(Path(ship), work, runs, rows, prov, budget, ship_variant)
-        walls["pretrained"] = time.perf_counter() - t0
-    write_json(out / "table3.json", result)
-    write_text(out / "table3.csv", table_csv(result))
-    write_text(out / "table3.md", table_markdown(result))
+    result["figures"] = _timed(walls, "figures", stage_figures, s.work, s.out, runs, rows)
+    if s.ship is not None:
+        result["pretrained"] = _timed(
+            walls, "pretrained", stage_pretrained, s.ship, s.work, runs, rows, prov, s.budget, s.ship_variant
+        )
+    write_json(s.out / "table3.json", result)
+    write_text(s.out / "table3.csv", table_csv(result))
+    write_text(s.out / "table3.md", table_markdown(result))
     return result
+
+
+def _timed(walls: dict[str, float], name: str, stage, *args):
+    """``stage(*args)``, its wall time kept as ``walls[name]``."""
+    t0 = time.perf_counter()
+    value = stage(*args)
+    walls[name] = time.perf_counter() - t0
+    return value
+
+
+def _stage_queue(s: Table3Settings) -> Any:
+    """The runs as a queue of trials that every worker drains (:mod:`sb3_pmc.paper.table3_queue`)."""
+    from sb3_pmc.paper.table3_queue import run_queue
+
+    planned = plan_training(s.work, s.budget, s.seeds, s.conf, s.variants, s.n_episodes)
+    return run_queue(planned, s.records, s.n_episodes, s.storage, s.study_name, s.heartbeat_interval)
