@@ -18,8 +18,17 @@ from sb3_pmc.paper.table3 import (
 )
 
 
-def main(argv: list[str] | None = None) -> None:
+def build_parser() -> argparse.ArgumentParser:
+    """The command line: the stages' settings, where the results go, the one-off jobs."""
     p = argparse.ArgumentParser(prog="python -m sb3_pmc.reproduce", description=__doc__.splitlines()[0])
+    _add_stage_arguments(p)
+    _add_output_arguments(p)
+    _add_only_arguments(p)
+    add_num_threads_argument(p)  # this process's evaluation; each training run has 1
+    return p
+
+
+def _add_stage_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--budget", type=float, default=1.0, help="scales every stage (1: full size)")
     p.add_argument(
         "--filter-budget",
@@ -36,6 +45,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument(
         "--reuse-filters", action="store_true", help="keep fitted FC/PMC checkpoints in <work>/filters"
     )
+
+
+def _add_output_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--ship", default=None, metavar="DIR", help="copy the PMC(Heu) models to DIR with a model card"
     )
@@ -69,6 +81,9 @@ def main(argv: list[str] | None = None) -> None:
         help="seconds between a queued run's heartbeats; silent for two, it is run again elsewhere",
     )
     p.add_argument("--no-progress", action="store_true")
+
+
+def _add_only_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--rehash-shipped",
         default=None,
@@ -81,35 +96,19 @@ def main(argv: list[str] | None = None) -> None:
         metavar="CKPT",
         help="only replace the shipped filter of --ship DIR by CKPT (the agents' own is kept beside it)",
     )
-    add_num_threads_argument(p)  # this process's evaluation; each training run has 1
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = build_parser()
     args = p.parse_args(argv)
     try:
         set_num_threads(args.num_threads)
     except ValueError as err:
         p.error(str(err))
-    if args.ship_filter is not None:
-        if args.ship is None:
-            p.error("--ship-filter needs --ship DIR (the shipped folder)")
-        try:
-            written = ship_filter(args.ship_filter, args.ship)
-        except (FileNotFoundError, ValueError) as err:
-            p.error(str(err))
-        print("\n".join(f"wrote {w}" for w in written))
+    if args.ship_filter is not None or args.rehash_shipped is not None:
+        _run_only(p, args)
         return
-    if args.rehash_shipped is not None:
-        try:
-            written = rehash_shipped(args.rehash_shipped)
-        except (FileNotFoundError, ValueError) as err:
-            p.error(str(err))
-        print("\n".join(f"wrote {w}" for w in written))
-        return
-    try:  # before hours of work, not after them
-        check_output_folder(args.out)
-        check_output_folder(args.work, "--work")
-        if args.records:
-            check_output_folder(args.records, "--records")
-    except ValueError as err:
-        p.error(str(err))
+    _check_outputs(p, args)
     try:
         result = reproduce(
             args.budget, args.seeds, args.work, args.out, args.jobs, args.conf_file, args.variants,
@@ -122,6 +121,31 @@ def main(argv: list[str] | None = None) -> None:
     print()
     print(Path(args.out, "table3.md").read_text())
     print(json.dumps(result["stage_wall_s"], indent=1))
+
+
+def _run_only(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """``--ship-filter`` (first) or ``--rehash-shipped``: that job alone, nothing trained."""
+    try:
+        if args.ship_filter is not None:
+            if args.ship is None:
+                p.error("--ship-filter needs --ship DIR (the shipped folder)")
+            written = ship_filter(args.ship_filter, args.ship)
+        else:
+            written = rehash_shipped(args.rehash_shipped)
+    except (FileNotFoundError, ValueError) as err:
+        p.error(str(err))
+    print("\n".join(f"wrote {w}" for w in written))
+
+
+def _check_outputs(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """The output folders are writable, before hours of work, not after them."""
+    try:
+        check_output_folder(args.out)
+        check_output_folder(args.work, "--work")
+        if args.records:
+            check_output_folder(args.records, "--records")
+    except ValueError as err:
+        p.error(str(err))
 
 
 if __name__ == "__main__":
