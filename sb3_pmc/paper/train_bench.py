@@ -91,12 +91,6 @@ def bench_train(
     :param update_repeats: timed single updates per configuration.
     :raises ValueError: no such block, or ``filter_checkpoint`` for a block without a filter.
     """
-    from stable_baselines3.common.logger import configure
-
-    from sb3_pmc.common.vec_env import make_parallel_vec_env
-    from sb3_pmc.filters import PMCFilter
-    from sb3_pmc.maddpg import MADDPG
-
     takes_filter = block_takes_filter(block)
     if filter_checkpoint is not None and not takes_filter:
         raise ValueError(
@@ -107,51 +101,20 @@ def bench_train(
     try:
         with tempfile.TemporaryDirectory() as tmp:
             path = filter_checkpoint
-            probe = make_parallel_vec_env(n_copies=1, seed=seed)
             if path is None and takes_filter:
                 path = str(Path(tmp) / "pmc.pt")
-                PMCFilter(probe.layout).save(path)
-            hp, resolved = _resolved(block, path, {}, probe)
-            probe.close()
-            venv = make_parallel_vec_env(n_copies=resolved.n_envs, env_kwargs=resolved.env_kwargs, seed=seed)
-            model = MADDPG(env=venv, seed=seed, **resolved.model_kwargs)
-            model.learn(model.learning_starts + venv.num_envs)  # fill the buffer past learning_starts
-            updates0 = model._n_updates
-            t0 = time.perf_counter()
-            model.learn(env_steps * venv.n_agents, reset_num_timesteps=False)
-            learn_s = time.perf_counter() - t0
-            n_updates = model._n_updates - updates0
-            update_s = _update_time(model, update_repeats)
-
-            obs = venv.reset()
-            steps = max(env_steps // (4 * resolved.n_envs), 1)
-            t0 = time.perf_counter()
-            for _ in range(steps):
-                actions, _ = model.predict(obs, deterministic=True)
-                obs, *_ = venv.step(actions)
-            act_sps = steps * resolved.n_envs / (time.perf_counter() - t0)
-
-            def variant_update_s(overrides: dict[str, Any], repeats: int) -> float:
-                """One update of the block with ``overrides``, on the model's buffer."""
-                _, cfg = _resolved(block, path, overrides, venv)
-                other = MADDPG(env=venv, seed=seed, **cfg.model_kwargs)
-                other.replay_buffer = model.replay_buffer
-                other.set_logger(configure(None, []))  # train() logs; learn() was never called
-                other.num_timesteps = model.num_timesteps  # past actor_learning_starts, as the model
-                return _update_time(other, repeats)
-
-            # the authors' networks and batch, timed per update on the same buffer contents
-            authors_update_s = variant_update_s(
-                {"policy_kwargs.net_arch": AUTHORS_NETS, "batch_size": 256}, max(update_repeats // 3, 5)
+            hp, resolved, venv, model = _bench_model(
+                block, path, filter_checkpoint is None and takes_filter, seed
             )
-            # the compact critic input (each shared field once)
-            compact_update_s = variant_update_s({"policy_kwargs.critic_input": "compact"}, update_repeats)
-            # heads on one observation trunk shared by the agents (critic_trunk: shared)
-            trunk_update_s = variant_update_s({"policy_kwargs.critic_trunk": "shared"}, update_repeats)
+            learn_s, n_updates = _time_learn(model, venv, env_steps)
+            update_s = _update_time(model, update_repeats)
+            act_sps = _act_speed(model, venv, max(env_steps // (4 * resolved.n_envs), 1), resolved.n_envs)
+            variants = _variant_update_times(block, path, venv, model, seed, update_repeats)
             update_s = _update_time(model, update_repeats)  # again, interleaved: the ratio is fair
         venv.close()
     finally:
         th.set_num_threads(old_threads)
+    authors_update_s, compact_update_s, trunk_update_s = variants
     return {
         "block": block,
         "variant": hp.get("policy_kwargs", {}).get("features_extractor", {}).get("variant"),
@@ -172,6 +135,71 @@ def bench_train(
         "authors_env_steps_per_s_bound": 1.0 / authors_update_s,
         "speedup_vs_authors": (env_steps / learn_s) * authors_update_s,
     }
+
+
+def _bench_model(block: str, path: str | None, make_filter: bool, seed: int) -> tuple[dict, Any, Any, Any]:
+    """The block resolved (an untrained PMC saved at ``path`` first if ``make_filter``), its
+    VecEnv and its model with the buffer filled past ``learning_starts``."""
+    from sb3_pmc.common.vec_env import make_parallel_vec_env
+    from sb3_pmc.filters import PMCFilter
+    from sb3_pmc.maddpg import MADDPG
+
+    probe = make_parallel_vec_env(n_copies=1, seed=seed)
+    if make_filter:
+        PMCFilter(probe.layout).save(path)
+    hp, resolved = _resolved(block, path, {}, probe)
+    probe.close()
+    venv = make_parallel_vec_env(n_copies=resolved.n_envs, env_kwargs=resolved.env_kwargs, seed=seed)
+    model = MADDPG(env=venv, seed=seed, **resolved.model_kwargs)
+    model.learn(model.learning_starts + venv.num_envs)  # fill the buffer past learning_starts
+    return hp, resolved, venv, model
+
+
+def _time_learn(model, venv, env_steps: int) -> tuple[float, int]:
+    """Seconds of ``env_steps`` env steps of ``learn()`` and the updates done in them."""
+    updates0 = model._n_updates
+    t0 = time.perf_counter()
+    model.learn(env_steps * venv.n_agents, reset_num_timesteps=False)
+    return time.perf_counter() - t0, model._n_updates - updates0
+
+
+def _act_speed(model, venv, steps: int, n_envs: int) -> float:
+    """Env steps per second of acting alone (deterministic ``predict`` and ``step``)."""
+    obs = venv.reset()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        actions, _ = model.predict(obs, deterministic=True)
+        obs, *_ = venv.step(actions)
+    return steps * n_envs / (time.perf_counter() - t0)
+
+
+def _variant_update_times(
+    block: str, path: str | None, venv, model, seed: int, update_repeats: int
+) -> tuple[float, float, float]:
+    """Seconds of one update of the authors' networks and batch, of the compact critic input
+    and of a shared critic trunk, each on the model's buffer."""
+    from stable_baselines3.common.logger import configure
+
+    from sb3_pmc.maddpg import MADDPG
+
+    def variant_update_s(overrides: dict[str, Any], repeats: int) -> float:
+        """One update of the block with ``overrides``, on the model's buffer."""
+        _, cfg = _resolved(block, path, overrides, venv)
+        other = MADDPG(env=venv, seed=seed, **cfg.model_kwargs)
+        other.replay_buffer = model.replay_buffer
+        other.set_logger(configure(None, []))  # train() logs; learn() was never called
+        other.num_timesteps = model.num_timesteps  # past actor_learning_starts, as the model
+        return _update_time(other, repeats)
+
+    # the authors' networks and batch, timed per update on the same buffer contents
+    authors = variant_update_s(
+        {"policy_kwargs.net_arch": AUTHORS_NETS, "batch_size": 256}, max(update_repeats // 3, 5)
+    )
+    # the compact critic input (each shared field once)
+    compact = variant_update_s({"policy_kwargs.critic_input": "compact"}, update_repeats)
+    # heads on one observation trunk shared by the agents (critic_trunk: shared)
+    trunk = variant_update_s({"policy_kwargs.critic_trunk": "shared"}, update_repeats)
+    return authors, compact, trunk
 
 
 def print_train(r: dict[str, Any]) -> None:
