@@ -123,29 +123,53 @@ def run_grid(
     :param jobs: conditions evaluated at a time, each in its own process with one torch
         thread (the cells do not depend on it: every condition's episodes are seeded).
     """
-    import multiprocessing as mp
-
     import torch as th
-    from tqdm import tqdm
 
     unknown = [c for c in conditions if c not in CONDITIONS]
     if unknown:
         raise ValueError(f"unknown condition(s) {unknown}; conditions: {', '.join(CONDITIONS)}")
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs}")
-    from fugitive_escape.config import FugitiveConfig
-    from sb3_pmc.common.cli import ignore_sigint, sigint_deferred
-    from sb3_pmc.evaluation.evaluation import team_labels
-
     threads = 1 if jobs > 1 else th.get_num_threads()
     work = [
         (list(teams), n_episodes, seed, condition_kwargs(c, base_env_kwargs), threads) for c in conditions
     ]
-    # the rows' labels, from the teams as built for the base domain (a bad spec fails here)
+    labels = _row_labels(teams, base_env_kwargs)
+    cells, reference = _evaluate_conditions(work, conditions, labels, jobs, progress)
+    return {
+        "teams": labels,
+        "specs": list(teams),
+        "conditions": list(conditions),
+        "env_kwargs": {c: condition_kwargs(c, base_env_kwargs) for c in conditions},
+        "episodes": n_episodes,
+        "seed": seed,
+        "cells": cells,
+        "reference": reference,
+    }
+
+
+def _row_labels(teams: Sequence[str], base_env_kwargs: dict[str, Any] | None) -> list[str]:
+    """The rows' labels, from the teams as built for the base domain (a bad spec fails here)."""
+    from fugitive_escape.config import FugitiveConfig
+    from sb3_pmc.evaluation.evaluation import team_labels
+
     base = FugitiveConfig.from_kwargs(**(base_env_kwargs or {}))
     with warnings.catch_warnings():  # as the cells: a model on purpose under other env kwargs
         warnings.simplefilter("ignore", UserWarning)
-        labels = team_labels(teams, base, 0, allow_env_mismatch=True)  # one label per row
+        return team_labels(teams, base, 0, allow_env_mismatch=True)  # one label per row
+
+
+def _evaluate_conditions(
+    work: list[tuple], conditions: Sequence[str], labels: list[str], jobs: int, progress: bool
+) -> tuple[dict[str, dict[str, Any]], dict[str, str]]:
+    """The cells of every condition (here, or ``jobs`` processes at a time) and the rows that
+    are not observation-only (label -> why)."""
+    import multiprocessing as mp
+
+    from tqdm import tqdm
+
+    from sb3_pmc.common.cli import ignore_sigint, sigint_deferred
+
     cells: dict[str, dict[str, Any]] = {}
     reference: dict[str, str] = {}  # label -> why it is not observation-only
     with tqdm(total=len(conditions), desc="conditions", unit="condition", disable=not progress) as bar:
@@ -176,16 +200,7 @@ def run_grid(
             if pool is not None:
                 pool.close()
                 pool.join()
-    return {
-        "teams": labels,
-        "specs": list(teams),
-        "conditions": list(conditions),
-        "env_kwargs": {c: condition_kwargs(c, base_env_kwargs) for c in conditions},
-        "episodes": n_episodes,
-        "seed": seed,
-        "cells": cells,
-        "reference": reference,
-    }
+    return cells, reference
 
 
 def detection_matrix(grid: dict[str, Any]) -> np.ndarray:
