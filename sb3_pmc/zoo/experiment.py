@@ -275,6 +275,15 @@ def build_parser(prog: str = "python -m sb3_pmc.train") -> argparse.ArgumentPars
         epilog=RESUME_HELP,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    _add_config_arguments(p)
+    _add_evaluation_arguments(p)
+    _add_start_and_runtime_arguments(p)
+    add_optimize_arguments(p)
+    return p
+
+
+def _add_config_arguments(p: argparse.ArgumentParser) -> None:
+    """What to train: the algorithm, the config block, its length, the seed, the log folders."""
     p.add_argument(
         "--algo", default="maddpg", choices=sorted(ALGO_PRESETS), help="matd3 = MADDPG + TD3 tricks"
     )
@@ -287,6 +296,10 @@ def build_parser(prog: str = "python -m sb3_pmc.train") -> argparse.ArgumentPars
     p.add_argument("--seed", type=int, default=-1, help="seed, >= 0 (-1: random)")
     p.add_argument("-f", "--log-folder", default="logs", help="log folder")
     p.add_argument("-tb", "--tensorboard-log", default="", help="TensorBoard folder ('' for none)")
+
+
+def _add_evaluation_arguments(p: argparse.ArgumentParser) -> None:
+    """How often to evaluate, diagnose and save."""
     p.add_argument(
         "--eval-freq",
         type=int,
@@ -310,6 +323,10 @@ def build_parser(prog: str = "python -m sb3_pmc.train") -> argparse.ArgumentPars
         default=False,
         help="save the replay buffer with the model",
     )
+
+
+def _add_start_and_runtime_arguments(p: argparse.ArgumentParser) -> None:
+    """Env and config overrides, where to start from, and how the run uses the machine."""
     p.add_argument("--env-kwargs", nargs="+", default=[], metavar="KEY:VALUE", help="env arguments")
     p.add_argument(
         "-params", "--hyperparams", nargs="+", default=[], metavar="KEY:VALUE", help="config overrides"
@@ -347,8 +364,6 @@ def build_parser(prog: str = "python -m sb3_pmc.train") -> argparse.ArgumentPars
         default=None,
         help="progress bar (default: on a TTY)",
     )
-    add_optimize_arguments(p)
-    return p
 
 
 def given_flags(argv: Sequence[str], parser: argparse.ArgumentParser | None = None) -> set[str]:
