@@ -221,3 +221,20 @@ def test_no_public_name_shadows_one_of_sb3s():
     assert not ours & sb3_names
     with pytest.warns(DeprecationWarning, match="make_parallel_vec_env"):
         assert vec_env.make_vec_env is vec_env.make_parallel_vec_env
+
+
+#: the most lines a function of the library may have (signature and docstring included)
+MAX_FUNCTION_LINES = 80
+
+
+def test_no_function_of_the_library_is_over_80_lines():
+    """A long function is cut into named steps that read top to bottom (issue 25); the
+    commands' mains count as the library's functions."""
+    long = [
+        f"{name}.{node.name} (line {node.lineno}): {node.end_lineno - node.lineno + 1} lines"
+        for name, path in sorted(MODULES.items())
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8")))
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef)
+        and node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES
+    ]
+    assert not long, f"functions over {MAX_FUNCTION_LINES} lines:\n" + "\n".join(long)
