@@ -377,9 +377,6 @@ def optimize(argv: Sequence[str], callbacks: Sequence[Any] | None = None) -> Pat
     """
     import optuna
 
-    from sb3_pmc.zoo.config import update_warnings
-    from sb3_pmc.zoo.hyperparams_opt import HYPERPARAMS_SAMPLER
-
     argv = list(argv)
     try:
         check_optimize_flags(build_parser().parse_args(argv))
@@ -388,32 +385,10 @@ def optimize(argv: Sequence[str], callbacks: Sequence[Any] | None = None) -> Pat
     base = ExperimentManager(argv)  # checks the flags and the block before any study exists
     args = base.args
     try:
-        if args.eval_freq == -1:
-            raise ValueError("--optimize needs evaluations: --eval-freq -1 is refused (use --n-evaluations)")
-        sampler = HYPERPARAMS_SAMPLER[args.algo]
-        first = ExperimentManager(argv, overrides=sampler(optuna.trial.FixedTrial(_first_choices(sampler))))
-        n_timesteps = int(args.n_timesteps or base.hp["n_timesteps"])
-        if not args.allow_no_updates:
-            for hp in (base.hp, first.hp):  # the block after -params, and with sampled values
-                problems = update_warnings({**hp, "n_timesteps": n_timesteps})
-                if problems:
-                    raise ValueError(f"--optimize: {problems[0]} (--allow-no-updates runs such trials)")
-        if args.optimization_log_path:
-            check_writable_dir(
-                args.optimization_log_path, f"--optimization-log-path {args.optimization_log_path}"
-            )
+        sampler, n_timesteps = _check_trials(argv, base)
         n_evals = n_evaluations_for(n_timesteps, args.n_evaluations)
         url = args.storage or f"sqlite:///{Path(args.log_folder) / 'optuna.db'}"
-        storage = make_storage(url, args.heartbeat_interval, args.grace_period, args.max_retry)
-        study_name = args.study_name or f"{base.name}-{args.algo}"
-        study = optuna.create_study(
-            storage=storage,
-            sampler=make_sampler(args.sampler, args.n_startup_trials, args.sampler_seed),
-            pruner=make_pruner(args.pruner, args.n_startup_trials, n_evals),
-            study_name=study_name,
-            direction="maximize",
-            load_if_exists=True,
-        )
+        storage, study, study_name = _open_study(args, base, url, n_evals)
     except ValueError as err:
         raise ConfigError(str(err)) from None
     if study.direction != optuna.study.StudyDirection.MAXIMIZE:
@@ -430,6 +405,62 @@ def optimize(argv: Sequence[str], callbacks: Sequence[Any] | None = None) -> Pat
         redact_argv(argv), sampler, n_timesteps, n_evals, args.optimization_log_path, callbacks
     )
     optuna.logging.set_verbosity(optuna.logging.INFO if args.verbose else optuna.logging.WARNING)
+    _run_until_stopped(study, storage, objective, args)
+    out_dir = Path(args.optimization_log_path or Path(args.log_folder) / args.algo)
+    written = write_study_outputs(study, out_dir, argv, sampler, plots=not args.no_optim_plots)
+    if args.verbose:
+        _print_study_summary(study, study_name, written)
+    return out_dir
+
+
+def _check_trials(argv: list[str], base: ExperimentManager) -> tuple[Callable[[Any], dict[str, Any]], int]:
+    """The sampler and the env steps of a trial, once a first trial's settings are known to
+    train (and the log folder to be writable).
+
+    :raises ValueError: no evaluations, a trial that would train nothing, an unwritable folder.
+    """
+    import optuna
+
+    from sb3_pmc.zoo.config import update_warnings
+    from sb3_pmc.zoo.hyperparams_opt import HYPERPARAMS_SAMPLER
+
+    args = base.args
+    if args.eval_freq == -1:
+        raise ValueError("--optimize needs evaluations: --eval-freq -1 is refused (use --n-evaluations)")
+    sampler = HYPERPARAMS_SAMPLER[args.algo]
+    first = ExperimentManager(argv, overrides=sampler(optuna.trial.FixedTrial(_first_choices(sampler))))
+    n_timesteps = int(args.n_timesteps or base.hp["n_timesteps"])
+    if not args.allow_no_updates:
+        for hp in (base.hp, first.hp):  # the block after -params, and with sampled values
+            problems = update_warnings({**hp, "n_timesteps": n_timesteps})
+            if problems:
+                raise ValueError(f"--optimize: {problems[0]} (--allow-no-updates runs such trials)")
+    if args.optimization_log_path:
+        check_writable_dir(
+            args.optimization_log_path, f"--optimization-log-path {args.optimization_log_path}"
+        )
+    return sampler, n_timesteps
+
+
+def _open_study(args: Any, base: ExperimentManager, url: str, n_evals: int) -> tuple[Any, Any, str]:
+    """The storage at ``url``, the study (made or loaded) and its name."""
+    import optuna
+
+    storage = make_storage(url, args.heartbeat_interval, args.grace_period, args.max_retry)
+    study_name = args.study_name or f"{base.name}-{args.algo}"
+    study = optuna.create_study(
+        storage=storage,
+        sampler=make_sampler(args.sampler, args.n_startup_trials, args.sampler_seed),
+        pruner=make_pruner(args.pruner, args.n_startup_trials, n_evals),
+        study_name=study_name,
+        direction="maximize",
+        load_if_exists=True,
+    )
+    return storage, study, study_name
+
+
+def _run_until_stopped(study: Any, storage: Any, objective: Objective, args: Any) -> None:
+    """This worker's trials, until they are done or Ctrl-C / SIGTERM stops it."""
     # SIGTERM (a scheduler's stop, `kill`) ends the worker as Ctrl-C does: its running trial
     # is told failed (and retried by another worker), the study's outputs are written
     previous = _sigterm_as_interrupt()
@@ -440,18 +471,20 @@ def optimize(argv: Sequence[str], callbacks: Sequence[Any] | None = None) -> Pat
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
-    out_dir = Path(args.optimization_log_path or Path(args.log_folder) / args.algo)
-    written = write_study_outputs(study, out_dir, argv, sampler, plots=not args.no_optim_plots)
-    if args.verbose:
-        states = [t.state.name for t in study.get_trials(deepcopy=False)]
-        print(
-            f"Study {study_name!r}: {len(states)} trials ({', '.join(f'{s} {states.count(s)}' for s in sorted(set(states)))})"
-        )
-        if study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,)):
-            print(f"Best trial {study.best_trial.number}: {study.best_value:.4f} with {study.best_params}")
-        for path in written:
-            print(f"Wrote {path}")
-    return out_dir
+
+
+def _print_study_summary(study: Any, study_name: str, written: Sequence[Path]) -> None:
+    """The trials by state, the best one, and the files written."""
+    import optuna
+
+    states = [t.state.name for t in study.get_trials(deepcopy=False)]
+    print(
+        f"Study {study_name!r}: {len(states)} trials ({', '.join(f'{s} {states.count(s)}' for s in sorted(set(states)))})"
+    )
+    if study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,)):
+        print(f"Best trial {study.best_trial.number}: {study.best_value:.4f} with {study.best_params}")
+    for path in written:
+        print(f"Wrote {path}")
 
 
 def _sigterm_as_interrupt() -> Any:
