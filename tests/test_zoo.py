@@ -717,6 +717,29 @@ def test_resolve_builds_maddpg_arguments_and_matd3_preset():
     venv.close()
 
 
+def test_describe_mirrors_every_model_argument_once_in_the_same_order():
+    """``describe()`` has each MADDPG argument of ``model_kwargs`` (YAML values, in the same
+    order) after the two counts; a later change of ``model_kwargs`` does not reach it."""
+    venv = make_parallel_vec_env(1, ENV_KWARGS, seed=0)
+    block = {
+        **TINY, "train_freq": [2, "episode"], "actor_learning_starts": 60, "bc_steps": 5, "bc_alpha": 2.0,
+        "warmup": "policy", "normalize_rewards": True, "privileged_critic": True, "gamma": 0.9,
+    }  # fmt: skip
+    resolved = resolve(validate_hyperparams(block), venv.n_agents, venv.layout, 2)
+    venv.close()
+    kw, plain = resolved.model_kwargs, resolved.describe()
+    assert list(plain) == ["total_timesteps", "n_agents", *kw]
+    assert (plain["total_timesteps"], plain["n_agents"]) == (240 * N_AGENTS, N_AGENTS)
+    assert (kw["train_freq"], plain["train_freq"]) == ((2 * N_AGENTS, "episode"), [2 * N_AGENTS, "episode"])
+    assert (kw["learning_rate"], plain["learning_rate"]) == (LinearSchedule(1e-3), "lin_1e-3")
+    assert plain["action_noise"] == "NormalActionNoise(sigma=0.3), sigma -> 0 linearly over 1 of training"
+    as_is = ("policy", "learning_starts", "buffer_size", "actor_learning_starts", "warmup", "bc_steps",
+             "bc_alpha", "batch_size", "gradient_steps", "gamma", "replay_buffer_kwargs", "privileged_critic")  # fmt: skip
+    assert {k: plain[k] for k in as_is} == {k: kw[k] for k in as_is}
+    kw["replay_buffer_kwargs"]["normalize_rewards"] = False
+    assert resolved.describe()["replay_buffer_kwargs"] == {"normalize_rewards": True}
+
+
 def test_the_shipped_config_has_every_paper_row():
     from sb3_pmc.zoo.config import default_config_path
 
