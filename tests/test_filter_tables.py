@@ -303,11 +303,7 @@ def test_migrate_keys_moves_records_of_the_old_key_and_leaves_the_others(probe_d
     kept, stale = sorted(names[:-1]), names[-1:]  # the outcomes list the records in file order
     (records / "random" / "broken.json").write_text("{")
     dry = migrate_keys(records, dirs, dry_run=True)
-    assert (
-        dry["migrated"] == kept
-        and dry["stale"] == stale
-        and dry["unreadable"] == ["random/broken"]
-    )
+    assert dry["migrated"] == kept and dry["stale"] == stale and dry["unreadable"] == ["random/broken"]
     assert [p.read_text() for p in paths] == before  # a dry run writes nothing
     done = migrate_keys(records, dirs)
     assert done == dry
