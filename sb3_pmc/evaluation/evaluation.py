@@ -33,6 +33,7 @@ from tqdm import tqdm
 from fugitive_escape.config import FugitiveConfig
 from fugitive_escape.metrics import METRIC_NAMES
 from fugitive_escape.observation import ObservationLayout
+from sb3_pmc.common.report import markdown_table, pm, provenance_lines
 from sb3_pmc.common.vec_env import make_parallel_vec_env
 from sb3_pmc.teams import ORACLE_LABEL, TEAM_NAMES, FilterGuidedTeam, OracleTeam, dict_policy, make_team
 
@@ -448,25 +449,25 @@ def to_markdown(rows: list[dict[str, Any]], prov: dict[str, str], note: str | No
     :param prov: the provenance of the run.
     :param note: a line under the provenance (e.g. that the run was interrupted).
     """
+    header = ("team", "episodes", "detection rate", "closest distance", "reward", "length", "reached hideout")
+    table = [
+        (
+            r["team"],
+            s["episodes"],
+            pm(s["detection_rate_mean"], s["detection_rate_std"]),
+            pm(s["closest_distance_mean"], s["closest_distance_std"]),
+            pm(s["reward_mean"], s["reward_std"]),
+            pm(s["length_mean"], s["length_std"], digits=0),
+            f"{s['reached_hideout_mean']:.0%}",
+        )
+        for r in rows
+        for s in (r["summary"],)
+    ]
     lines = [
-        f"Command: `{prov['command']}`  ",
-        f"Git revision: `{prov['git_revision']}`  ",
-        f"Machine: {prov['machine']}  ",
-        f"Date (UTC): {prov['date_utc']}",
+        *provenance_lines(prov),
         "",
         *([f"**{note}**", ""] if note else []),
-        "| team | episodes | detection rate | closest distance | reward | length | reached hideout |",
-        "|---|---|---|---|---|---|---|",
+        *markdown_table(header, table),
     ]
-    for r in rows:
-        s = r["summary"]
-        lines.append(
-            f"| {r['team']} | {s['episodes']} "
-            f"| {s['detection_rate_mean']:.3f} ± {s['detection_rate_std']:.3f} "
-            f"| {s['closest_distance_mean']:.3f} ± {s['closest_distance_std']:.3f} "
-            f"| {s['reward_mean']:.3f} ± {s['reward_std']:.3f} "
-            f"| {s['length_mean']:.0f} ± {s['length_std']:.0f} "
-            f"| {s['reached_hideout_mean']:.0%} |"
-        )
     lines += reference_lines(rows)
     return "\n".join(lines) + "\n"

@@ -24,7 +24,7 @@ input) with Adam on the mixture NLL (:meth:`BaseFilter.training_loss`):
 :func:`load_filter_config` reads one block of ``zoo_configs/filters.yml`` with
 ``yaml.safe_load`` (never ``eval()``), applies ``key:value`` overrides (dotted for nested
 keys, ``hparams.hidden:24``) and checks every key, type and range with the value rules of
-:mod:`sb3_pmc.zoo.schema`, the training config's too (so ``lr: 1e-3``, which PyYAML reads as
+:mod:`sb3_pmc.common.schema`, the training config's too (so ``lr: 1e-3``, which PyYAML reads as
 a string, is 0.001 in both).
 """
 
@@ -592,7 +592,7 @@ def _check_fit_args(epochs, batch_size, lr, weight_decay, patience, val_fraction
 
 # -- configuration -----------------------------------------------------------------------
 
-#: every key of a model block: its check (:mod:`sb3_pmc.zoo.schema`, the rules of the training
+#: every key of a model block: its check (:mod:`sb3_pmc.common.schema`, the rules of the training
 #: config too) and its value when the block leaves it out
 CONFIG_KEYS: dict[str, Param] = {
     "hparams": Param(schema.mapping, {}, "constructor arguments of the architecture"),

@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from sb3_pmc.common.provenance import atomic_write_all, comment_header, json_bytes, provenance
+from sb3_pmc.common.report import provenance_lines
 from sb3_pmc.evaluation.evaluation import EVAL_SEED, evaluate_teams, reference_lines
 
 #: condition name -> env arguments (over the defaults)
@@ -231,10 +232,7 @@ def grid_markdown(grid: dict[str, Any], prov: dict[str, str]) -> str:
     lines = [
         "# Generalisation: detection rate on conditions the teams were not trained on",
         "",
-        f"Command: `{prov['command']}`  ",
-        f"Git revision: `{prov['git_revision']}`  ",
-        f"Machine: {prov['machine']}  ",
-        f"Date (UTC): {prov['date_utc']}",
+        *provenance_lines(prov),
         "",
         f"{grid['episodes']} episodes per cell (seeds {grid['seed']}..{grid['seed'] + grid['episodes'] - 1}, "
         "the same in every cell); mean ± std over episodes. Conditions: see "

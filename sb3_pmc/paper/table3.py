@@ -53,6 +53,7 @@ from typing import Any
 import numpy as np
 
 from sb3_pmc.common.provenance import comment_header, provenance, write_json, write_text
+from sb3_pmc.common.report import markdown_table, pm, provenance_lines
 from sb3_pmc.evaluation.evaluation import (
     EVAL_SEED,
     evaluate_policy_episodes,
@@ -587,9 +588,7 @@ def _card_hash_lines(card: dict[str, Any]) -> list[str]:
             "sha256 of the shipped files (checked before loading; re-record with",
             "`python -m sb3_pmc.reproduce --rehash-shipped DIR`):",
             "",
-            "| file | sha256 |",
-            "|---|---|",
-            *(f"| `{name}` | `{digest}` |" for name, digest in card["sha256"].items()),
+            *markdown_table(["file", "sha256"], ([f"`{n}`", f"`{d}`"] for n, d in card["sha256"].items())),
             "",
         ]
         if card.get("sha256_provenance"):
@@ -605,19 +604,17 @@ def _card_evaluation_lines(card: dict[str, Any]) -> list[str]:
         f"Evaluation on Table 3's episodes (seeds {EVAL_SEED}+, deterministic actions; "
         f"{s['episodes'] // s['seeds']} per seed):",
         "",
-        "| model | training seed | env steps | detection rate | closest distance | reward |"
-        f" first {CARD_CHECK_EPISODES} episodes: detection rate |",
-        "|---|---|---|---|---|---|---|",
     ]
+    header = ["model", "training seed", "env steps", "detection rate", "closest distance", "reward"]
+    table = []
     for name, m in card["models"].items():
         e, q = m["evaluation"], m[f"first_{CARD_CHECK_EPISODES}_episodes"]
-        lines.append(
-            f"| `{name}` | {m['training_seed']} | {m['env_steps']} "
-            f"| {e['detection_rate_mean']:.3f} ± {e['detection_rate_std']:.3f} "
-            f"| {e['closest_distance_mean']:.3f} ± {e['closest_distance_std']:.3f} "
-            f"| {e['reward_mean']:.2f} ± {e['reward_std']:.2f} "
-            f"| {q['detection_rate_mean']:.3f} ± {q['detection_rate_std']:.3f} |"
-        )
+        table.append([
+            f"`{name}`", m["training_seed"], m["env_steps"], pm(e["detection_rate_mean"], e["detection_rate_std"]),
+            pm(e["closest_distance_mean"], e["closest_distance_std"]), pm(e["reward_mean"], e["reward_std"], digits=2),
+            pm(q["detection_rate_mean"], q["detection_rate_std"]),
+        ])  # fmt: skip
+    lines += markdown_table([*header, f"first {CARD_CHECK_EPISODES} episodes: detection rate"], table)
     lines += [
         "",
         f"All seeds: detection rate {s['detection_rate_mean']:.3f} ± {s['detection_rate_std']:.3f} over "
@@ -699,10 +696,7 @@ def table_markdown(result: dict[str, Any]) -> str:
     lines = [
         "# Table 3: search teams on Fugitive Escape",
         "",
-        f"Command: `{prov['command']}`  ",
-        f"Git revision: `{prov['git_revision']}`  ",
-        f"Machine: {prov['machine']}  ",
-        f"Date (UTC): {prov['date_utc']}  ",
+        *provenance_lines(prov, more=True),
         f"Budget: {result['budget']} (training {result['train_env_steps']} env steps per run, "
         f"seeds {', '.join(map(str, result['seeds']))}; {result['episodes']} evaluation episodes, "
         f"seeds {EVAL_SEED}..{EVAL_SEED + result['episodes'] - 1}, the same for every row)",
@@ -710,23 +704,20 @@ def table_markdown(result: dict[str, Any]) -> str:
         "Mean ± std over episodes (learning rows: all seeds' episodes pooled; the column "
         "'over seeds' is mean ± std of the per-seed means). Paper: their Table 3.",
         "",
-        "| team | detection rate | over seeds | closest distance | reward | paper: detection rate "
-        "| paper: closest distance | paper: reward |",
-        "|---|---|---|---|---|---|---|---|",
     ]
+    header = ["team", "detection rate", "over seeds", "closest distance", "reward"]
+    header += ["paper: detection rate", "paper: closest distance", "paper: reward"]
+    table = []
     for r in result["rows"]:
         s, p = r["summary"], TABLE3.get(r["team"])
-        seeds = (
-            f"{s['seed_detection_rate_mean']:.3f} ± {s['seed_detection_rate_std']:.3f}"
-            if "seeds" in s
-            else "—"
-        )
-        paper = " | ".join(f"{p[m][0]:.2f} ± {p[m][1]:.2f}" for m in METRICS) if p else "— | — | —"
-        lines.append(
-            f"| {r['team']} | {s['detection_rate_mean']:.3f} ± {s['detection_rate_std']:.3f} | {seeds} "
-            f"| {s['closest_distance_mean']:.3f} ± {s['closest_distance_std']:.3f} "
-            f"| {s['reward_mean']:.2f} ± {s['reward_std']:.2f} | {paper} |"
-        )
+        seeds = pm(s["seed_detection_rate_mean"], s["seed_detection_rate_std"]) if "seeds" in s else "—"
+        paper = [pm(*p[m], digits=2) for m in METRICS] if p else ["—"] * len(METRICS)
+        table.append([
+            r["team"], pm(s["detection_rate_mean"], s["detection_rate_std"]), seeds,
+            pm(s["closest_distance_mean"], s["closest_distance_std"]), pm(s["reward_mean"], s["reward_std"], digits=2),
+            *paper,
+        ])  # fmt: skip
+    lines += markdown_table(header, table)
     lines += reference_lines(result["rows"])
     lines += ["", "## The paper's claims", ""] + [f"- {c}" for c in result["claims"]]
     if result.get("runs"):
@@ -738,18 +729,23 @@ def table_markdown(result: dict[str, Any]) -> str:
             "same settings). Wall time: training only, this machine's or the recording machine's "
             "(0: trained by an earlier command).",
             "",
-            "| row | seed | env steps | training wall (min) | evaluated model (its env steps) | from record | git |",
-            "|---|---|---|---|---|---|---|",
         ]
-        for r in result["runs"]:
-            lines.append(
-                f"| {r['variant']} | {r['seed']} | {r.get('env_steps')} | {(r.get('wall_s') or 0) / 60:.1f} "
-                f"| `{Path(str(r.get('evaluated_model'))).name}` ({r.get('evaluated_env_steps', '?')}) "
-                f"| {'yes' if r.get('from_record') else 'no'} "
-                f"| `{_short_revision(str(r.get('git_revision')))}` |"
-            )
-    lines += ["", "## Wall time per stage", "", "| stage | seconds |", "|---|---|"]
-    lines += [f"| {k} | {v:.0f} |" for k, v in result["stage_wall_s"].items()]
+        header = ["row", "seed", "env steps", "training wall (min)", "evaluated model (its env steps)"]
+        lines += markdown_table(
+            [*header, "from record", "git"],
+            (
+                [
+                    r["variant"], r["seed"], r.get("env_steps"), f"{(r.get('wall_s') or 0) / 60:.1f}",
+                    f"`{Path(str(r.get('evaluated_model'))).name}` ({r.get('evaluated_env_steps', '?')})",
+                    "yes" if r.get("from_record") else "no", f"`{_short_revision(str(r.get('git_revision')))}`",
+                ]
+                for r in result["runs"]
+            ),
+        )  # fmt: skip
+    lines += ["", "## Wall time per stage", ""]
+    lines += markdown_table(
+        ["stage", "seconds"], ([k, f"{v:.0f}"] for k, v in result["stage_wall_s"].items())
+    )
     lines += ["", "Reward: the env's summed team reward per step, averaged over the episode (not the"
               " paper's normalisation; see docs/design.md)."]  # fmt: skip
     if result.get("figures"):

@@ -3,8 +3,9 @@
 - :mod:`sb3_pmc.zoo.config`: the schema of ``zoo_configs/maddpg.yml`` (allowed keys and
   types, class paths from an allow-list, ``lin_`` schedules) and the conversion of its
   env-step counts into SB3's units;
-- :mod:`sb3_pmc.zoo.schema`: the value rules shared with the filter-fitting config
-  (numbers, integers, numbers written as strings);
+- the value rules it shares with the filter-fitting config (numbers, integers, numbers
+  written as strings) are :mod:`sb3_pmc.common.schema`'s (``sb3_pmc.zoo.schema`` still
+  imports, as an old path);
 - :mod:`sb3_pmc.zoo.callbacks`: evaluation (``best_model.zip``, ``evaluations.npz``,
   ``eval/*`` scalars), atomic checkpoints, per-episode team reward (``rollout/*`` and
   ``progress_episodes.csv``), exploration-noise decay and the progress bar;

@@ -7,7 +7,7 @@ keys starting with ``_`` only hold YAML anchors and are not blocks. It is read w
 :data:`HYPERPARAMS` (an unknown key, a typo or a wrong type is a :class:`ValueError` that
 names the key and suggests the closest allowed one), and classes are named by dotted path
 and imported only if the path is in :data:`ALLOWED_CLASSES`. Values follow the rules of
-:mod:`sb3_pmc.zoo.schema`, shared with the filter-fitting config (numbers, integers,
+:mod:`sb3_pmc.common.schema`, shared with the filter-fitting config (numbers, integers,
 booleans; a number written as a string, such as PyYAML's ``1e-3``, is that number).
 
 The default files ship inside the package (``sb3_pmc.zoo_configs``, the repository's
@@ -117,7 +117,7 @@ _LIN = re.compile(r"^lin_(.+)$")
 
 
 # -- value checkers: (value, key) -> normalised value, or ValueError naming the key ----------
-# The generic ones (numbers, integers, booleans, choices...) are sb3_pmc.zoo.schema's, shared
+# The generic ones (numbers, integers, booleans, choices...) are sb3_pmc.common.schema's, shared
 # with the filter-fitting config; these are the ones only this file has.
 
 
@@ -139,7 +139,7 @@ def _schedule(positive: bool) -> Callable[[Any, str], float | str]:
 def parse_schedule(value: float | str, key: str = "learning_rate") -> float | LinearSchedule:
     """A constant, or the :class:`LinearSchedule` of ``"lin_<start>"`` (``start -> 0``).
 
-    :param value: a number (or a number string, :mod:`sb3_pmc.zoo.schema`) or ``"lin_<number>"``.
+    :param value: a number (or a number string, :mod:`sb3_pmc.common.schema`) or ``"lin_<number>"``.
     :param key: the config key, for the error message.
     :raises ValueError: anything else.
     """
@@ -375,7 +375,7 @@ DEFAULT_OPTIMIZER = "torch.optim.Adam"
 def _optimizer_kwargs(value: dict[str, Any], optimizer: str, key: str) -> dict[str, Any]:
     """``optimizer_kwargs`` checked against the arguments of the optimiser's constructor.
 
-    Each argument takes what its default's type says (:mod:`sb3_pmc.zoo.schema`'s rules, so
+    Each argument takes what its default's type says (:mod:`sb3_pmc.common.schema`'s rules, so
     ``eps: 1e-5``, a string to PyYAML, is the number 1e-05): a number default a number (a
     float: ``weight_decay``'s default 0 does not make it an integer), a boolean default
     ``true``/``false``, a tuple default (``betas``) a list of as many numbers, a ``None``

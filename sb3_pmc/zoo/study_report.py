@@ -16,6 +16,7 @@ from typing import Any
 import yaml
 
 from sb3_pmc.common.provenance import comment_header, provenance, write_text
+from sb3_pmc.common.report import provenance_lines
 from sb3_pmc.zoo.storage import redact_argv
 
 
@@ -117,10 +118,7 @@ def study_markdown(study: Any, prov: dict[str, str], pictures: Sequence[Path] = 
     lines = [
         f"# Optuna study `{study.study_name}`",
         "",
-        f"Command: `{prov['command']}`  ",
-        f"Git revision: `{prov['git_revision']}`  ",
-        f"Machine: {prov['machine']}  ",
-        f"Written (UTC): {prov['date_utc']}",
+        *provenance_lines(prov, date_label="Written (UTC)"),
         "",
         "Objective: the detection rate on the validation episodes at the trial's last evaluation "
         "(maximised; never Table 3's evaluation seeds).",
