@@ -61,6 +61,16 @@ class FugitiveConfig:
     :param evader_cruise_speed: evader's speed when not evading.
     :param evader_evasive_speed: speed while running to cover.
     :param evader_hiding_speed: speed while sneaking inside dense forest under pursuit.
+    :param n_evaders: evaders in the game (>= 1; 1, the default, is the paper's game and
+        keeps its episodes bit for bit). Each has its own start, its own unknown hideouts
+        (drawn per evader; the known ones are the episode's), goal, modes and random
+        generator; an evader within ``hideout_radius`` of one of its hideouts leaves the
+        game and the episode ends when all have. See :mod:`fugitive_escape.world`.
+    :param evader_starts: one fixed start cell per evader (``n_evaders`` points, none in a
+        mountain); empty (the default): drawn per episode in ``[evader_spawn_low,
+        map_size)^2``, the evaders after the first at least ``evader_start_spacing`` apart.
+    :param evader_start_spacing: the least distance between the drawn starts of several
+        evaders (kept as far as the spawn square allows).
     :param n_search_parties: number of search parties (learning agents).
     :param search_party_speed: max speed of a search party.
     :param n_helicopters: number of helicopters (learning agents).
@@ -117,6 +127,9 @@ class FugitiveConfig:
     evader_cruise_speed: float = 15.0
     evader_evasive_speed: float = 10.0
     evader_hiding_speed: float = 4.0
+    n_evaders: int = 1
+    evader_starts: tuple[Point, ...] = ()
+    evader_start_spacing: float = 100.0
     n_search_parties: int = 5
     search_party_speed: float = 20.0
     n_helicopters: int = 1
@@ -191,6 +204,7 @@ class FugitiveConfig:
             "n_random_cameras",
             "planner_visibility_cost",
             "forest_search_radius",
+            "evader_start_spacing",
             "detection_reward",
             "distance_penalty",
             "helicopter_evasion_distance",
@@ -201,6 +215,13 @@ class FugitiveConfig:
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if self.n_evaders < 1:
+            raise ValueError(f"n_evaders must be >= 1, got {self.n_evaders!r}")
+        if self.evader_starts and len(self.evader_starts) != self.n_evaders:
+            raise ValueError(
+                f"evader_starts must hold one (x, y) point per evader (n_evaders={self.n_evaders}), "
+                f"got {len(self.evader_starts)}"
+            )
         if self.n_search_parties + self.n_helicopters < 1:
             raise ValueError("n_search_parties + n_helicopters must be >= 1 (no searchers)")
         if self.n_unknown_hideouts < 1:
@@ -226,7 +247,12 @@ class FugitiveConfig:
                 f"n_unknown_hideouts={self.n_unknown_hideouts} exceeds the "
                 f"{len(self.unknown_hideout_candidates)} unknown_hideout_candidates"
             )
-        for name in ("known_hideout_candidates", "unknown_hideout_candidates", "mountain_centers"):
+        for name in (
+            "known_hideout_candidates",
+            "unknown_hideout_candidates",
+            "mountain_centers",
+            "evader_starts",
+        ):
             for p in getattr(self, name):
                 if len(p) != 2 or not all(0 <= c < self.map_size for c in p):
                     raise ValueError(f"{name}: point {p!r} is not inside the {self.map_size}-cell map")

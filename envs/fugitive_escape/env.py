@@ -197,14 +197,17 @@ class FugitiveEscapeEnv(ParallelEnv):
 
     def _infos(self, final: bool) -> dict[str, dict]:
         w = self.world
-        common = {
-            "t": w.t,
-            "evader_position": w.evader.position.copy(),
-            "evader_velocity": w.evader.velocity.copy(),
-            "detected_by": w.searcher_detected.copy(),
-            "camera_detected": bool(w.camera_detected.any()),
-            "evader_mode": w.evader.mode,
-        }
+        if w.n_evaders > 1:
+            common = self._multi_evader_infos()
+        else:
+            common = {
+                "t": w.t,
+                "evader_position": w.evader.position.copy(),
+                "evader_velocity": w.evader.velocity.copy(),
+                "detected_by": w.searcher_detected.copy(),
+                "camera_detected": bool(w.camera_detected.any()),
+                "evader_mode": w.evader.mode,
+            }
         for value in common.values():  # shared by every agent's dict: make them read-only
             if isinstance(value, np.ndarray):
                 value.flags.writeable = False
@@ -212,9 +215,25 @@ class FugitiveEscapeEnv(ParallelEnv):
             common["episode_metrics"] = w.metrics.summary(w.reached_hideout())
         return {a: dict(common) for a in self.agents}
 
+    def _multi_evader_infos(self) -> dict[str, Any]:
+        """The infos of several evaders: each of today's keys with a leading evader axis,
+        and ``evader_in_game``."""
+        w = self.world
+        return {
+            "t": w.t,
+            "evader_position": np.array([ev.position for ev in w.evaders]),
+            "evader_velocity": np.array([ev.velocity for ev in w.evaders]),
+            "detected_by": w.detected.copy(),
+            "camera_detected": w.camera_detections.any(axis=1),
+            "evader_mode": tuple(ev.mode for ev in w.evaders),
+            "evader_in_game": w.in_game.copy(),
+        }
+
     def _record_trail(self) -> None:
         if self.render_mode is not None:
-            self.trail.append((self.world.evader.position.copy(), self.world.positions.copy()))
+            w = self.world
+            evader = w.evader.position if w.n_evaders == 1 else np.array([ev.position for ev in w.evaders])
+            self.trail.append((evader.copy(), w.positions.copy()))
 
     def render(self) -> np.ndarray | None:
         """An RGB frame of the map (``render_mode="rgb_array"``); with ``"human"`` the same

@@ -43,7 +43,11 @@ import numpy as np
 
 ArrayT = TypeVar("ArrayT")  # a numpy array or a torch tensor
 
+#: the layout of one evader (the paper's game)
 OBSERVATION_VERSION = "fugitive-escape-obs-1"
+#: the layout of several evaders (``n_evaders > 1``): one block of detection fields each
+OBSERVATION_VERSION_MULTI = "fugitive-escape-obs-2"
+OBSERVATION_VERSIONS = (OBSERVATION_VERSION, OBSERVATION_VERSION_MULTI)
 #: the time of a record that does not exist yet (every real record has t >= 0)
 MISSING_TIME = -1.0
 #: the parts of a detection record, in order
@@ -131,9 +135,9 @@ class ObservationLayout:
     :param map_size: cells per map side (position scale).
     :param max_timesteps: episode limit (time scale).
     :param velocity_scale: evader max speed (velocity scale).
+    :param n_evaders: evaders of the game: 1 gives layout version 1 (the detection fields
+        without an evader index), more give version 2 (one block of them per evader).
     """
-
-    version = OBSERVATION_VERSION
 
     def __init__(
         self,
@@ -142,23 +146,36 @@ class ObservationLayout:
         map_size: int,
         max_timesteps: int,
         velocity_scale: float,
+        n_evaders: int = 1,
     ) -> None:
+        if n_evaders < 1:
+            raise ValueError(f"n_evaders must be >= 1, got {n_evaders!r}")
         self.n_searchers = n_searchers
         self.n_known_hideouts = n_known_hideouts
         self.map_size = map_size
         self.max_timesteps = max_timesteps
         self.velocity_scale = velocity_scale
+        self.n_evaders = n_evaders
+        #: ``OBSERVATION_VERSION`` for one evader, ``OBSERVATION_VERSION_MULTI`` for several
+        self.version = OBSERVATION_VERSION if n_evaders == 1 else OBSERVATION_VERSION_MULTI
+        block = (
+            ("evader_start", 2, 0.0, 1.0),
+            ("last_detection", RECORD_SIZE, -1.0, 1.0),
+            ("previous_detection", RECORD_SIZE, -1.0, 1.0),
+            ("time_since_detection", 1, 0.0, 1.0),
+        )
+        if n_evaders == 1:  # version 1: the names without an evader index
+            detection = block
+        else:  # version 2: one block per evader, ``<name>_<evader>``, in evader order
+            detection = tuple((f"{name}_{e}", *rest) for e in range(n_evaders) for name, *rest in block)
         specs = (
             ("time", 1, 0.0, 1.0),
             ("own_position", 2, 0.0, 1.0),
             ("identity", n_searchers, 0.0, 1.0),
             ("known_hideouts", 2 * n_known_hideouts, -1.0, 1.0),
             ("other_searchers", 2 * (n_searchers - 1), -1.0, 1.0),
-            ("detected_now", 1, 0.0, 1.0),
-            ("evader_start", 2, 0.0, 1.0),
-            ("last_detection", RECORD_SIZE, -1.0, 1.0),
-            ("previous_detection", RECORD_SIZE, -1.0, 1.0),
-            ("time_since_detection", 1, 0.0, 1.0),
+            ("detected_now", n_evaders, 0.0, 1.0),
+            *detection,
         )
         self.fields: dict[str, Field] = {}
         start = 0
@@ -166,7 +183,9 @@ class ObservationLayout:
             self.fields[name] = Field(name, start, size, low, high)
             start += size
         self.size = start
-        self.base_size = self.fields[DETECTION_FIELDS[0]].start
+        self.base_size = self.fields[detection[0][0]].start
+        #: numbers of one evader's detection fields (13): ``detection_slice`` has ``n_evaders``
+        self.evader_block_size = sum(size for _, size, _, _ in block)
         self.low = np.empty(self.size, dtype=np.float32)
         self.high = np.empty(self.size, dtype=np.float32)
         for f in self.fields.values():
@@ -185,6 +204,7 @@ class ObservationLayout:
             config.map_size,
             config.max_timesteps,
             config.evader_max_speed,
+            config.n_evaders,
         )
 
     def __getitem__(self, name: str) -> slice:
@@ -192,7 +212,10 @@ class ObservationLayout:
         try:
             return self.fields[name].slice
         except KeyError:
-            raise KeyError(f"no observation field {name!r}; fields: {', '.join(self.fields)}") from None
+            hint = ""
+            if name in DETECTION_FIELDS and self.n_evaders > 1:
+                hint = f" (layout {self.version} has one per evader: evader_field({name!r}, e))"
+            raise KeyError(f"no observation field {name!r}{hint}; fields: {', '.join(self.fields)}") from None
 
     def get(self, obs: np.ndarray, name: str) -> np.ndarray:
         """Field ``name`` of one observation or a batch (last axis is the layout)."""
@@ -213,15 +236,32 @@ class ObservationLayout:
 
     @property
     def detection_slice(self) -> slice:
-        """The detection fields (start, last two detections, time since)."""
+        """The detection fields (start, last two detections, time since) of every evader:
+        ``n_evaders`` blocks of ``evader_block_size`` numbers, in evader order."""
         return slice(self.base_size, self.size)
 
+    def evader_detection_slice(self, evader: int) -> slice:
+        """The detection fields of evader ``evader`` alone (one block, laid out as the
+        detection fields of version 1; ``detection_slice`` when there is one evader)."""
+        if not 0 <= evader < self.n_evaders:
+            raise IndexError(f"evader {evader!r} out of range for {self.n_evaders} evader(s)")
+        start = self.base_size + evader * self.evader_block_size
+        return slice(start, start + self.evader_block_size)
+
+    def evader_field(self, name: str, evader: int) -> slice:
+        """The slice of detection field ``name`` of evader ``evader`` in an observation
+        (``layout[name]`` for one evader, ``layout[f"{name}_{evader}"]`` for several)."""
+        block = self.evader_detection_slice(evader)
+        inner = self.detection_field(name)
+        return slice(block.start + inner.start, block.start + inner.stop)
+
     def detection_field(self, name: str) -> slice:
-        """The slice of detection field ``name`` within the detection fields (the
-        ``detection_slice`` of an observation)."""
+        """The slice of detection field ``name`` within one evader's detection fields (the
+        ``detection_slice`` of an observation of version 1, an ``evader_detection_slice``
+        of version 2: each block has the same layout)."""
         if name not in DETECTION_FIELDS:
             raise KeyError(f"no detection field {name!r}; detection fields: {', '.join(DETECTION_FIELDS)}")
-        s = self[name]
+        s = self.fields[name if self.n_evaders == 1 else f"{name}_0"].slice
         return slice(s.start - self.base_size, s.stop - self.base_size)
 
     def denormalise_detection(self, record: np.ndarray) -> np.ndarray:
@@ -230,7 +270,7 @@ class ObservationLayout:
 
     def to_dict(self) -> dict:
         """Everything that makes two layouts compatible (stored in datasets and checkpoints)."""
-        return {
+        data = {
             "version": self.version,
             "n_searchers": self.n_searchers,
             "n_known_hideouts": self.n_known_hideouts,
@@ -239,21 +279,30 @@ class ObservationLayout:
             "velocity_scale": float(self.velocity_scale),
             "fields": {name: [f.start, f.size] for name, f in self.fields.items()},
         }
+        if self.n_evaders > 1:  # version 1's dict stays as it was
+            data["n_evaders"] = self.n_evaders
+        return data
 
     @classmethod
     def from_dict(cls, data: dict) -> ObservationLayout:
-        """Rebuild a layout saved with :meth:`to_dict`; refuses another layout version."""
-        if data.get("version") != OBSERVATION_VERSION:
+        """Rebuild a layout saved with :meth:`to_dict`; refuses another layout version (and a
+        version 2 dict without several evaders)."""
+        version = data.get("version")
+        n_evaders = data.get("n_evaders", 1)
+        if version not in OBSERVATION_VERSIONS:
             raise ValueError(
-                f"observation layout version {data.get('version')!r} is not the current "
-                f"{OBSERVATION_VERSION!r}"
+                f"observation layout version {version!r} is not one of the current "
+                f"{', '.join(map(repr, OBSERVATION_VERSIONS))}"
             )
+        if (version == OBSERVATION_VERSION) != (n_evaders == 1):
+            raise ValueError(f"observation layout version {version!r} does not match n_evaders={n_evaders!r}")
         return cls(
             data["n_searchers"],
             data["n_known_hideouts"],
             data["map_size"],
             data["max_timesteps"],
             data["velocity_scale"],
+            n_evaders,
         )
 
     def __eq__(self, other: object) -> bool:
@@ -294,7 +343,8 @@ class ObservationBuilder:
         :param t: current step.
         :param positions: ``(n, 2)`` searcher positions in cells.
         :param known_hideouts: ``(n_known, 2)`` known hideouts in cells.
-        :param detected_now: ``(n,)`` whether each searcher detects the evader now.
+        :param detected_now: ``(n,)`` whether each searcher detects the evader now; with
+            several evaders ``(n, n_evaders)``, per evader.
         :param detection_fields: the shared, already normalised detection fields
             (``layout.detection_slice`` of every row).
         """
@@ -311,7 +361,7 @@ class ObservationBuilder:
         if n > 1:
             rel = (positions[self._others] - positions[:, None, :]) * inv
             obs[:, s["other_searchers"]] = rel.reshape(n, -1)
-        obs[:, s["detected_now"]] = detected_now[:, None]
+        obs[:, s["detected_now"]] = detected_now[:, None] if detected_now.ndim == 1 else detected_now
         obs[:, lay.detection_slice] = detection_fields
         return obs
 
@@ -322,7 +372,8 @@ class ObservationBuilder:
         last: np.ndarray | None,
         previous: np.ndarray | None,
     ) -> np.ndarray:
-        """The normalised detection fields from raw records (t, x, y, vx, vy in cells/steps).
+        """One evader's normalised detection fields (``evader_block_size`` numbers; all of
+        them with one evader) from raw records (t, x, y, vx, vy in cells/steps).
 
         :param t: current step.
         :param evader_start: ``(2,)`` start location in cells.
@@ -330,7 +381,7 @@ class ObservationBuilder:
         :param previous: the detection before it, or ``None``.
         """
         lay = self.layout
-        out = np.zeros(lay.size - lay.base_size, dtype=np.float32)
+        out = np.zeros(lay.evader_block_size, dtype=np.float32)
         out[lay.detection_field("evader_start")] = evader_start / lay.map_size
         for name, rec in (("last_detection", last), ("previous_detection", previous)):
             sl = lay.detection_field(name)

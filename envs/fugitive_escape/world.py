@@ -11,20 +11,39 @@ see :mod:`fugitive_escape.planner`). Order of events within a step:
 
 Random draws come from the generator handed to :meth:`World.reset`, in a fixed order and a
 fixed count per step, so an episode is a function of its seed and the actions.
+
+**Several evaders** (``n_evaders > 1``): step 2 runs for every evader still in the game, in
+evader order, then step 3 for each of them; each evader perceives the searchers, decides and
+is detected as the single evader is (its own goal, modes, tracked histories and "seen by
+all types"). Evader 0 draws from the episode's generator exactly as the single evader does;
+every other evader has its own generator, seeded at reset from the episode's generator
+*after* every draw of the one-evader game, so ``n_evaders=1`` draws the same numbers in the
+same order as before evaders could be several. At reset evader ``e >= 1`` draws its unknown
+hideouts (the known ones are the episode's, shared) and its start (in the spawn square, at
+least ``evader_start_spacing`` from the earlier starts while the square allows; or
+``evader_starts``); with ``camera_at_evader_start`` every start gets a camera. An evader
+within ``hideout_radius`` of one of its hideouts (the known ones and its own unknown ones)
+leaves the game at the end of that step: it no longer moves, is no longer detected and no
+longer draws numbers; the episode terminates when every evader has left. A searcher's
+reward is ``detection_reward`` times the evaders it detects minus ``distance_penalty`` times
+its distance to the nearest evader in the game (this step's), over map_size.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from fugitive_escape.cameras import place_cameras
+from fugitive_escape.cameras import camera_net, place_cameras
 from fugitive_escape.config import FugitiveConfig
 from fugitive_escape.detection import certain_range, detect
 from fugitive_escape.evader import Evader
-from fugitive_escape.metrics import EpisodeMetrics
+from fugitive_escape.metrics import EpisodeMetrics, MultiEvaderMetrics
 from fugitive_escape.observation import ObservationBuilder, ObservationLayout, detection_record
 from fugitive_escape.planner import get_planner, hideout_candidates
 from fugitive_escape.terrain import get_terrain
+
+#: drawn starts of several evaders keep ``evader_start_spacing`` for this many tries
+_SPACING_TRIES = 100
 
 
 def helicopters_grounded(config: FugitiveConfig, t: int | np.ndarray) -> bool | np.ndarray:
@@ -59,7 +78,13 @@ class World:
         self.detection_k = np.where(self.is_helicopter, c.helicopter_detection_k, c.search_party_detection_k)
         self.layout = ObservationLayout.for_config(config)
         self.builder = ObservationBuilder(self.layout)
-        self.evader = Evader(config, self.terrain, self.planner)
+        self.n_evaders = c.n_evaders
+        #: every evader, in index order; ``evader`` is the first (the only one by default)
+        self.evaders = [Evader(config, self.terrain, self.planner) for _ in range(c.n_evaders)]
+        self.evader = self.evaders[0]
+        for p in c.evader_starts:
+            if self.terrain.is_mountain(*p):
+                raise ValueError(f"evader_starts: point {p!r} is inside a mountain")
 
     def __getstate__(self) -> dict:
         # The map and planner fields (~40 MB) are rebuilt from the config, not pickled.
@@ -71,7 +96,8 @@ class World:
         self.__dict__.update(state)
         self.terrain = get_terrain(self.config)
         self.planner = get_planner(self.config, self.terrain)
-        self.evader.terrain, self.evader.planner = self.terrain, self.planner
+        for ev in self.evaders:
+            ev.terrain, ev.planner = self.terrain, self.planner
 
     # -- episode start -------------------------------------------------------------------
     def reset(self, rng: np.random.Generator) -> None:
@@ -91,6 +117,8 @@ class World:
         start = rng.integers(c.evader_spawn_low, c.map_size, size=2).astype(np.float64)
         while self.terrain.is_mountain(*start):
             start = rng.integers(c.evader_spawn_low, c.map_size, size=2).astype(np.float64)
+        if c.evader_starts:  # drawn all the same: the rest of the episode is the seed's
+            start = np.array(c.evader_starts[0], dtype=np.float64)
         self.evader_start = start
         self.evader.reset(start, self.known_targets, self.unknown_targets)
 
@@ -103,6 +131,14 @@ class World:
         self.velocities = np.zeros((self.n, 2))
 
         self.cameras, self.camera_known_to_evader = place_cameras(c, self.known_hideouts, start, rng)
+        self.evader_rngs = [rng]
+        self.evader_starts = start[None]
+        self.evader_unknown_targets = [self.unknown_targets]
+        self.evader_hideouts = [self.hideouts]
+        if self.n_evaders > 1:
+            self._reset_other_evaders(rng)
+        self.in_game = np.ones(self.n_evaders, dtype=bool)
+        self.reached = np.zeros(self.n_evaders, dtype=bool)
         cam_cells = self.cameras.astype(np.int64)
         m = len(self.cameras)
         self._detector_xy = np.concatenate([np.zeros((self.n, 2)), self.cameras])
@@ -112,15 +148,71 @@ class World:
         self._detector_k = np.concatenate([self.detection_k, np.full(m, c.camera_detection_k)])
         self._detector_active = np.ones(self.n + m, dtype=bool)
         self.seen_by_all_types = False
+        E = self.n_evaders
+        #: ``(n_evaders, n)`` which searchers detect each evader now (``searcher_detected``:
+        #: the only evader's row; with several evaders, whether a searcher detects any)
+        self.detected = np.zeros((E, self.n), dtype=bool)
+        self.camera_detections = np.zeros((E, m), dtype=bool)
+        self.evader_seen_by_all_types = [False] * E
 
         self.last_detection: np.ndarray | None = None
         self.previous_detection: np.ndarray | None = None
+        #: each evader's latest and previous team detection (raw records, or ``None``)
+        self.last_detections: list[np.ndarray | None] = [None] * E
+        self.previous_detections: list[np.ndarray | None] = [None] * E
         self._fields: np.ndarray | None = None
         self._fields_for: np.ndarray | None = None
-        self.metrics = EpisodeMetrics()
+        self._block_for: list[np.ndarray | None] = [None] * E
+        self.metrics = EpisodeMetrics() if E == 1 else MultiEvaderMetrics(E)
         self.rewards = np.zeros(self.n)
         self.terminated = self.truncated = False
-        self._team_detect()
+        if E == 1:
+            self._team_detect()
+        else:
+            self._team_detect_all()
+
+    def _reset_other_evaders(self, rng: np.random.Generator) -> None:
+        """Evaders 1, 2, ...: their generators (seeded from ``rng`` after every draw of the
+        one-evader game), unknown hideouts, starts, and a camera at each start."""
+        c = self.config
+        seeds = rng.integers(0, 2**63, size=self.n_evaders - 1)
+        starts = [self.evader_start]
+        for e in range(1, self.n_evaders):
+            g = np.random.default_rng(int(seeds[e - 1]))
+            unknown = np.sort(
+                self.n_known_candidates
+                + g.choice(len(c.unknown_hideout_candidates), size=c.n_unknown_hideouts, replace=False)
+            )
+            if c.evader_starts:
+                start = np.array(c.evader_starts[e], dtype=np.float64)
+            else:
+                start = self._draw_start(g, np.array(starts))
+            self.evaders[e].reset(start, self.known_targets, unknown)
+            self.evader_rngs.append(g)
+            self.evader_unknown_targets.append(unknown)
+            self.evader_hideouts.append(np.concatenate([self.known_hideouts, self.candidates[unknown]]))
+            starts.append(start)
+        self.evader_starts = np.array(starts)
+        every = np.unique(np.concatenate(self.evader_unknown_targets))
+        self.unknown_hideouts = self.candidates[every]  # every evader's (what a frame draws)
+        if c.camera_at_evader_start:  # beside the first evader's start camera, unknown to them
+            at = len(camera_net(c)) + (len(self.known_hideouts) if c.camera_at_known_hideouts else 0) + 1
+            self.cameras = np.insert(self.cameras, at, self.evader_starts[1:], axis=0)
+            self.camera_known_to_evader = np.insert(self.camera_known_to_evader, at, False)
+
+    def _draw_start(self, g: np.random.Generator, taken: np.ndarray) -> np.ndarray:
+        """A start in the spawn square off the mountains, ``evader_start_spacing`` from the
+        ``taken`` ones (for the first ``_SPACING_TRIES`` tries)."""
+        c = self.config
+        tries = 0
+        while True:
+            tries += 1
+            p = g.integers(c.evader_spawn_low, c.map_size, size=2).astype(np.float64)
+            if self.terrain.is_mountain(*p):
+                continue
+            if tries <= _SPACING_TRIES and np.hypot(*(taken - p).T).min() < c.evader_start_spacing:
+                continue
+            return p
 
     # -- one step ------------------------------------------------------------------------
     def grounded(self) -> np.ndarray:
@@ -142,6 +234,9 @@ class World:
         vel = a * self.max_speed[:, None]
         vel[grounded] = 0.0
         self._move_searchers(vel)
+        if self.n_evaders > 1:
+            self._step_evaders()
+            return
 
         # evader perceives the searchers (terrain at its own cell, the searcher's speed)
         ev = self.evader
@@ -164,6 +259,69 @@ class World:
         hd = np.sqrt(((self.hideouts - ev.position) ** 2).sum(axis=1))
         self.terminated = bool((hd <= c.hideout_radius).any())
         self.truncated = not self.terminated and self.t >= c.max_timesteps
+
+    def _step_evaders(self) -> None:
+        """The rest of :meth:`step` with several evaders (see the module docstring)."""
+        c = self.config
+        speeds = np.sqrt((self.velocities**2).sum(axis=1))
+        in_game = self.in_game.copy()  # this step's: who moves, is detected, counts
+        for e in np.flatnonzero(in_game):
+            ev = self.evaders[e]
+            r100 = certain_range(
+                c.detection_factor, self.terrain.visibility_at(*ev.position), self.detection_k, speeds
+            )
+            sees = detect(self.positions, ev.position, r100, self.evader_rngs[e])
+            ev.step(
+                self.positions[sees & self.is_helicopter],
+                self.positions[sees & ~self.is_helicopter],
+                self.evader_seen_by_all_types[e],
+            )
+        self.t += 1
+        self._team_detect_all()
+
+        evader_xy = np.array([ev.position for ev in self.evaders])
+        d = np.sqrt(((self.positions[None, :, :] - evader_xy[:, None, :]) ** 2).sum(axis=2)) / c.map_size
+        detected = self.detected
+        self.rewards = c.detection_reward * detected.sum(axis=0) - c.distance_penalty * d[in_game].min(axis=0)
+        self.metrics.update(in_game, detected.any(axis=1), d.min(axis=1), float(self.rewards.sum()))
+        for e in np.flatnonzero(in_game):
+            hd = np.sqrt(((self.evader_hideouts[e] - evader_xy[e]) ** 2).sum(axis=1))
+            if (hd <= c.hideout_radius).any():  # it leaves the game
+                self.reached[e] = True
+                self.in_game[e] = False
+        self.terminated = not self.in_game.any()
+        self.truncated = not self.terminated and self.t >= c.max_timesteps
+
+    def _team_detect_all(self) -> None:
+        """Step 3 for every evader in the game (several evaders), each with its generator."""
+        c, n = self.config, self.n
+        xy = self._detector_xy
+        xy[:n] = self.positions
+        cells = self.positions.astype(np.int64)
+        self._detector_vis[:n] = self.terrain.visibility[cells[:, 0], cells[:, 1]]
+        active = self._detector_active
+        active[:n] = ~self.grounded()
+        self.detected[:] = False
+        self.camera_detections[:] = False
+        known_cams = self.camera_known_to_evader
+        heli = self.is_helicopter
+        for e in np.flatnonzero(self.in_game):
+            ev = self.evaders[e]
+            r100 = certain_range(c.detection_factor, self._detector_vis, self._detector_k, ev.speed)
+            seen = detect(xy, ev.position, r100, self.evader_rngs[e], active)
+            det, cam = seen[:n], seen[n:]
+            self.detected[e], self.camera_detections[e] = det, cam
+            self.evader_seen_by_all_types[e] = bool(
+                (det & heli).any() and (det & ~heli).any() and (cam & known_cams).any()
+            )
+            if seen.any():
+                record = detection_record(self.t, ev.position, ev.velocity)
+                self.previous_detections[e], self.last_detections[e] = self.last_detections[e], record
+        self.searcher_detected = self.detected.any(axis=0)
+        self.camera_detected = self.camera_detections.any(axis=0)
+        # evader 0's, as with one evader
+        self.seen_by_all_types = self.evader_seen_by_all_types[0]
+        self.last_detection, self.previous_detection = self.last_detections[0], self.previous_detections[0]
 
     def _move_searchers(self, vel: np.ndarray) -> None:
         limit = self.config.map_size - 1
@@ -194,6 +352,7 @@ class World:
         active[:n] = ~self.grounded()
         seen = detect(xy, ev.position, r100, self.rng, active)
         self.searcher_detected, self.camera_detected = seen[:n], seen[n:]
+        self.detected[0], self.camera_detections[0] = self.searcher_detected, self.camera_detected
         # "seen by helicopter, search party and camera at once" (passive: they detect it),
         # acted upon by the evader on its next move; cameras it knows of only
         det = self.searcher_detected
@@ -205,10 +364,13 @@ class World:
         if seen.any():
             record = detection_record(self.t, ev.position, ev.velocity)
             self.previous_detection, self.last_detection = self.last_detection, record
+            self.last_detections[0], self.previous_detections[0] = record, self.previous_detection
 
     # -- what the team sees --------------------------------------------------------------
     def observations(self) -> np.ndarray:
         """``(n, layout.size)`` float32 observations, one row per searcher."""
+        if self.n_evaders > 1:
+            return self._observations_multi()
         # the detection fields change only with a new detection, but for the time since it
         if self._fields_for is not self.last_detection or self._fields is None:
             self._fields = self.builder.detection_fields(
@@ -220,6 +382,24 @@ class World:
         fields = self._fields
         return self.builder.build(self.t, self.positions, self.known_hideouts, self.searcher_detected, fields)
 
-    def reached_hideout(self) -> bool:
-        """Whether the evader is at a hideout (the episode terminated)."""
-        return self.terminated
+    def _observations_multi(self) -> np.ndarray:
+        lay = self.layout
+        if self._fields is None:
+            self._fields = np.zeros(lay.size - lay.base_size, dtype=np.float32)
+        k = lay.evader_block_size
+        for e in range(self.n_evaders):
+            block = self._fields[e * k : (e + 1) * k]  # a view: filled in place
+            last = self.last_detections[e]
+            if self._block_for[e] is not last or self.t == 0:
+                block[:] = self.builder.detection_fields(
+                    self.t, self.evader_starts[e], last, self.previous_detections[e]
+                )
+                self._block_for[e] = last
+            else:
+                self.builder.update_time_since(block, self.t, last)
+        return self.builder.build(self.t, self.positions, self.known_hideouts, self.detected.T, self._fields)
+
+    def reached_hideout(self) -> bool | np.ndarray:
+        """Whether the evader is at a hideout (the episode terminated); with several
+        evaders ``(n_evaders,)``, which of them reached one."""
+        return self.terminated if self.n_evaders == 1 else self.reached.copy()
