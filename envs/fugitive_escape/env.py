@@ -221,7 +221,7 @@ class FugitiveEscapeEnv(ParallelEnv):
         w = self.world
         return {
             "t": w.t,
-            "evader_position": np.array([ev.position for ev in w.evaders]),
+            "evader_position": w.evader_xy.copy(),
             "evader_velocity": np.array([ev.velocity for ev in w.evaders]),
             "detected_by": w.detected.copy(),
             "camera_detected": w.camera_detections.any(axis=1),

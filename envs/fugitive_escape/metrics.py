@@ -71,32 +71,37 @@ class MultiEvaderMetrics:
         self.length = 0
         self._reward_sum = 0.0
         self._any_detected_steps = 0
-        self._in_game_steps = np.zeros(n_evaders, dtype=np.int64)
-        self._detected_steps = np.zeros(n_evaders, dtype=np.int64)
-        self._closest_sum = np.zeros(n_evaders)
+        # Python lists: a few evaders, updated thousands of times a second
+        self._in_game_steps = [0] * n_evaders
+        self._detected_steps = [0] * n_evaders
+        self._closest_sum = [0.0] * n_evaders
 
     def update(
         self,
-        in_game: np.ndarray,
-        searcher_detected: np.ndarray,
-        closest_distance: np.ndarray,
+        in_game: list[bool],
+        searcher_detected: list[bool],
+        closest_distance: list[float],
         team_reward: float,
     ) -> None:
         """Record one step.
 
-        :param in_game: ``(n_evaders,)`` the evaders that were in the game this step.
-        :param searcher_detected: ``(n_evaders,)`` a searcher detected that evader this step.
-        :param closest_distance: ``(n_evaders,)`` distance from each evader to its nearest
+        :param in_game: ``n_evaders`` flags: the evaders that were in the game this step.
+        :param searcher_detected: ``n_evaders`` flags: a searcher detected that evader.
+        :param closest_distance: ``n_evaders`` distances from each evader to its nearest
             searcher / map size (read for the evaders in the game only).
         :param team_reward: sum of all searchers' rewards this step.
         """
-        detected = searcher_detected & in_game
         self.length += 1
         self._reward_sum += float(team_reward)
-        self._any_detected_steps += bool(detected.any())
-        self._in_game_steps += in_game
-        self._detected_steps += detected
-        self._closest_sum[in_game] += closest_distance[in_game]
+        any_detected = False
+        for e, playing in enumerate(in_game):
+            if playing:
+                self._in_game_steps[e] += 1
+                self._closest_sum[e] += float(closest_distance[e])
+                if searcher_detected[e]:
+                    self._detected_steps[e] += 1
+                    any_detected = True
+        self._any_detected_steps += any_detected
 
     def summary(self, reached_hideout: np.ndarray) -> dict:
         """The metrics of the episode so far (see the module docstring).
@@ -104,7 +109,8 @@ class MultiEvaderMetrics:
         :param reached_hideout: ``(n_evaders,)`` which evaders reached a hideout.
         """
         steps = np.maximum(self._in_game_steps, 1)
-        rates, closest = self._detected_steps / steps, self._closest_sum / steps
+        rates = np.array(self._detected_steps) / steps
+        closest = np.array(self._closest_sum) / steps
         reached = np.asarray(reached_hideout, dtype=bool)
         per_evader = [
             {

@@ -15,27 +15,32 @@ fixed count per step, so an episode is a function of its seed and the actions.
 **Several evaders** (``n_evaders > 1``): step 2 runs for every evader still in the game, in
 evader order, then step 3 for each of them; each evader perceives the searchers, decides and
 is detected as the single evader is (its own goal, modes, tracked histories and "seen by
-all types"). Evader 0 draws from the episode's generator exactly as the single evader does;
-every other evader has its own generator, seeded at reset from the episode's generator
-*after* every draw of the one-evader game, so ``n_evaders=1`` draws the same numbers in the
-same order as before evaders could be several. At reset evader ``e >= 1`` draws its unknown
-hideouts (the known ones are the episode's, shared) and its start (in the spawn square, at
-least ``evader_start_spacing`` from the earlier starts while the square allows; or
-``evader_starts``); with ``camera_at_evader_start`` every start gets a camera. An evader
+all types"; the planner's cost-to-go fields are shared, being the map's). Random draws:
+``n_evaders=1`` draws the same numbers in the same order as before evaders could be several
+(its code path is unchanged). With several, the reset makes every draw of the one-evader
+reset first (evader 0 gets what the single evader would), then evader 1, 2, ... draw their
+unknown hideouts (the known ones are the episode's, shared) and starts (in the spawn
+square, at least ``evader_start_spacing`` from the earlier starts while the square allows;
+or ``evader_starts``); with ``camera_at_evader_start`` every start gets a camera. Each step
+then draws one ``(n_evaders, n)`` block for the evaders' perception and one
+``(n_evaders, searchers + cameras)`` block for the team's detection, whole blocks whoever is
+still in the game, so one evader's leaving does not shift the others' numbers. An evader
 within ``hideout_radius`` of one of its hideouts (the known ones and its own unknown ones)
-leaves the game at the end of that step: it no longer moves, is no longer detected and no
-longer draws numbers; the episode terminates when every evader has left. A searcher's
-reward is ``detection_reward`` times the evaders it detects minus ``distance_penalty`` times
-its distance to the nearest evader in the game (this step's), over map_size.
+leaves the game at the end of that step: it no longer moves and is no longer detected; the
+episode terminates when every evader has left. A searcher's reward is ``detection_reward``
+times the evaders it detects minus ``distance_penalty`` times its distance to the nearest
+evader in the game this step, over map_size.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
 from fugitive_escape.cameras import camera_net, place_cameras
 from fugitive_escape.config import FugitiveConfig
-from fugitive_escape.detection import certain_range, detect
+from fugitive_escape.detection import certain_range, detect, detection_probability
 from fugitive_escape.evader import Evader
 from fugitive_escape.metrics import EpisodeMetrics, MultiEvaderMetrics
 from fugitive_escape.observation import ObservationBuilder, ObservationLayout, detection_record
@@ -44,6 +49,9 @@ from fugitive_escape.terrain import get_terrain
 
 #: drawn starts of several evaders keep ``evader_start_spacing`` for this many tries
 _SPACING_TRIES = 100
+# no searcher positions (what an evader that sees no one is handed); never written to
+_NOBODY = np.empty((0, 2))
+_NOBODY.flags.writeable = False
 
 
 def helicopters_grounded(config: FugitiveConfig, t: int | np.ndarray) -> bool | np.ndarray:
@@ -131,10 +139,10 @@ class World:
         self.velocities = np.zeros((self.n, 2))
 
         self.cameras, self.camera_known_to_evader = place_cameras(c, self.known_hideouts, start, rng)
-        self.evader_rngs = [rng]
         self.evader_starts = start[None]
         self.evader_unknown_targets = [self.unknown_targets]
-        self.evader_hideouts = [self.hideouts]
+        #: ``(n_evaders, n_known + n_unknown, 2)`` the hideouts each evader knows (and leaves at)
+        self.evader_hideouts = self.hideouts[None]
         if self.n_evaders > 1:
             self._reset_other_evaders(rng)
         self.in_game = np.ones(self.n_evaders, dtype=bool)
@@ -169,36 +177,39 @@ class World:
         if E == 1:
             self._team_detect()
         else:
-            self._team_detect_all()
+            self.evader_xy = self.evader_starts.copy()
+            self._team_detect_all(self.evader_xy, [True] * E)
 
     def _reset_other_evaders(self, rng: np.random.Generator) -> None:
-        """Evaders 1, 2, ...: their generators (seeded from ``rng`` after every draw of the
-        one-evader game), unknown hideouts, starts, and a camera at each start."""
+        """Evaders 1, 2, ...: their unknown hideouts and starts (drawn from ``rng`` after
+        every draw of the one-evader reset), and a camera at each start."""
         c = self.config
-        seeds = rng.integers(0, 2**63, size=self.n_evaders - 1)
         starts = [self.evader_start]
         for e in range(1, self.n_evaders):
-            g = np.random.default_rng(int(seeds[e - 1]))
             unknown = np.sort(
                 self.n_known_candidates
-                + g.choice(len(c.unknown_hideout_candidates), size=c.n_unknown_hideouts, replace=False)
+                + rng.choice(len(c.unknown_hideout_candidates), size=c.n_unknown_hideouts, replace=False)
             )
             if c.evader_starts:
                 start = np.array(c.evader_starts[e], dtype=np.float64)
             else:
-                start = self._draw_start(g, np.array(starts))
+                start = self._draw_start(rng, np.array(starts))
             self.evaders[e].reset(start, self.known_targets, unknown)
-            self.evader_rngs.append(g)
             self.evader_unknown_targets.append(unknown)
-            self.evader_hideouts.append(np.concatenate([self.known_hideouts, self.candidates[unknown]]))
             starts.append(start)
         self.evader_starts = np.array(starts)
+        self.evader_hideouts = np.stack(
+            [np.concatenate([self.known_hideouts, self.candidates[u]]) for u in self.evader_unknown_targets]
+        )
+        self._hideout_xy = self.evader_hideouts.astype(np.float64).tolist()
         every = np.unique(np.concatenate(self.evader_unknown_targets))
         self.unknown_hideouts = self.candidates[every]  # every evader's (what a frame draws)
         if c.camera_at_evader_start:  # beside the first evader's start camera, unknown to them
             at = len(camera_net(c)) + (len(self.known_hideouts) if c.camera_at_known_hideouts else 0) + 1
             self.cameras = np.insert(self.cameras, at, self.evader_starts[1:], axis=0)
-            self.camera_known_to_evader = np.insert(self.camera_known_to_evader, at, False)
+            self.camera_known_to_evader = np.insert(
+                self.camera_known_to_evader, at, [False] * (self.n_evaders - 1)
+            )
 
     def _draw_start(self, g: np.random.Generator, taken: np.ndarray) -> np.ndarray:
         """A start in the spawn square off the mountains, ``evader_start_spacing`` from the
@@ -262,66 +273,93 @@ class World:
 
     def _step_evaders(self) -> None:
         """The rest of :meth:`step` with several evaders (see the module docstring)."""
-        c = self.config
-        speeds = np.sqrt((self.velocities**2).sum(axis=1))
+        # (vectorised over the evaders, with few numpy calls: this runs thousands of times
+        # a second, on arrays of a few numbers)
+        c, n = self.config, self.n
+        heli, evaders = self.is_helicopter, self.evaders
         in_game = self.in_game.copy()  # this step's: who moves, is detected, counts
-        for e in np.flatnonzero(in_game):
-            ev = self.evaders[e]
-            r100 = certain_range(
-                c.detection_factor, self.terrain.visibility_at(*ev.position), self.detection_k, speeds
-            )
-            sees = detect(self.positions, ev.position, r100, self.evader_rngs[e])
-            ev.step(
-                self.positions[sees & self.is_helicopter],
-                self.positions[sees & ~self.is_helicopter],
-                self.evader_seen_by_all_types[e],
-            )
+        playing = in_game.tolist()
+        # every evader perceives the searchers at once: one (n_evaders, n) block of draws
+        speeds = np.sqrt((self.velocities**2).sum(axis=1))
+        xy = np.array([ev.position for ev in evaders])
+        vis = np.array([self.terrain.visibility_at(x, y) for x, y in xy.tolist()])
+        r100 = certain_range(c.detection_factor, vis[:, None], self.detection_k, speeds)
+        d = np.sqrt(((self.positions[None, :, :] - xy[:, None, :]) ** 2).sum(axis=2))
+        sees = self.rng.random(d.shape) < detection_probability(d, r100)
+        sees_any = sees.any(axis=1).tolist()
+        for e, ev in enumerate(evaders):
+            if not playing[e]:
+                continue
+            if sees_any[e]:
+                s = sees[e]
+                ev.step(self.positions[s & heli], self.positions[s & ~heli], self.evader_seen_by_all_types[e])
+            else:  # mostly: it sees no one
+                ev.step(_NOBODY, _NOBODY, self.evader_seen_by_all_types[e])
         self.t += 1
-        self._team_detect_all()
+        xy = np.array([ev.position for ev in evaders])
+        self.evader_xy = xy
+        d = self._team_detect_all(xy, playing)[:, :n] / c.map_size  # the searchers' distances to each evader
 
-        evader_xy = np.array([ev.position for ev in self.evaders])
-        d = np.sqrt(((self.positions[None, :, :] - evader_xy[:, None, :]) ** 2).sum(axis=2)) / c.map_size
         detected = self.detected
-        self.rewards = c.detection_reward * detected.sum(axis=0) - c.distance_penalty * d[in_game].min(axis=0)
-        self.metrics.update(in_game, detected.any(axis=1), d.min(axis=1), float(self.rewards.sum()))
-        for e in np.flatnonzero(in_game):
-            hd = np.sqrt(((self.evader_hideouts[e] - evader_xy[e]) ** 2).sum(axis=1))
-            if (hd <= c.hideout_radius).any():  # it leaves the game
-                self.reached[e] = True
+        nearest = d.min(axis=0) if all(playing) else d[in_game].min(axis=0)
+        self.rewards = c.detection_reward * detected.sum(axis=0) - c.distance_penalty * nearest
+        self.metrics.update(
+            playing, detected.any(axis=1).tolist(), d.min(axis=1).tolist(), float(self.rewards.sum())
+        )
+        radius = c.hideout_radius
+        for e, (x, y) in enumerate(xy.tolist()):  # the one-evader rule, in Python floats
+            if playing[e] and any(
+                math.sqrt((hx - x) ** 2 + (hy - y) ** 2) <= radius for hx, hy in self._hideout_xy[e]
+            ):
+                self.reached[e] = True  # it leaves the game
                 self.in_game[e] = False
         self.terminated = not self.in_game.any()
         self.truncated = not self.terminated and self.t >= c.max_timesteps
 
-    def _team_detect_all(self) -> None:
-        """Step 3 for every evader in the game (several evaders), each with its generator."""
+    def _team_detect_all(self, xy: np.ndarray, playing: list[bool]) -> np.ndarray:
+        """Step 3 for every evader at once (several evaders): one ``(n_evaders, detectors)``
+        block of draws, whoever is still in the game.
+
+        :param xy: ``(n_evaders, 2)`` the evaders' positions.
+        :param playing: which evaders are in the game.
+        :return: ``(n_evaders, detectors)`` the distances from each evader to each detector.
+        """
         c, n = self.config, self.n
-        xy = self._detector_xy
-        xy[:n] = self.positions
+        det_xy = self._detector_xy
+        det_xy[:n] = self.positions
         cells = self.positions.astype(np.int64)
         self._detector_vis[:n] = self.terrain.visibility[cells[:, 0], cells[:, 1]]
         active = self._detector_active
         active[:n] = ~self.grounded()
-        self.detected[:] = False
-        self.camera_detections[:] = False
-        known_cams = self.camera_known_to_evader
-        heli = self.is_helicopter
-        for e in np.flatnonzero(self.in_game):
-            ev = self.evaders[e]
-            r100 = certain_range(c.detection_factor, self._detector_vis, self._detector_k, ev.speed)
-            seen = detect(xy, ev.position, r100, self.evader_rngs[e], active)
-            det, cam = seen[:n], seen[n:]
-            self.detected[e], self.camera_detections[e] = det, cam
-            self.evader_seen_by_all_types[e] = bool(
-                (det & heli).any() and (det & ~heli).any() and (cam & known_cams).any()
-            )
-            if seen.any():
+        evaders = self.evaders
+        ev_speed = np.array([[ev.speed] for ev in evaders])
+        r100 = certain_range(c.detection_factor, self._detector_vis, self._detector_k, ev_speed)
+        d = np.sqrt(((det_xy[None, :, :] - xy[:, None, :]) ** 2).sum(axis=2))
+        seen = self.rng.random(d.shape) < detection_probability(d, r100)
+        seen &= active
+        if not all(playing):
+            seen &= np.array(playing)[:, None]  # who left is not seen
+        self.detected, self.camera_detections = det, cam = seen[:, :n], seen[:, n:]
+        seen_any = seen.any(axis=1)
+        if seen_any.any():
+            heli = self.is_helicopter
+            all_types = (det & heli).any(axis=1) & (det & ~heli).any(axis=1)
+            all_types &= (cam & self.camera_known_to_evader).any(axis=1)
+            self.evader_seen_by_all_types = all_types.tolist()
+            for e in np.flatnonzero(seen_any).tolist():
+                ev = evaders[e]
                 record = detection_record(self.t, ev.position, ev.velocity)
                 self.previous_detections[e], self.last_detections[e] = self.last_detections[e], record
-        self.searcher_detected = self.detected.any(axis=0)
-        self.camera_detected = self.camera_detections.any(axis=0)
+            self.searcher_detected = det.any(axis=0)
+            self.camera_detected = cam.any(axis=0)
+        else:
+            self.evader_seen_by_all_types = [False] * self.n_evaders
+            self.searcher_detected = np.zeros(n, dtype=bool)
+            self.camera_detected = np.zeros(seen.shape[1] - n, dtype=bool)
         # evader 0's, as with one evader
         self.seen_by_all_types = self.evader_seen_by_all_types[0]
         self.last_detection, self.previous_detection = self.last_detections[0], self.previous_detections[0]
+        return d
 
     def _move_searchers(self, vel: np.ndarray) -> None:
         limit = self.config.map_size - 1
@@ -384,20 +422,23 @@ class World:
 
     def _observations_multi(self) -> np.ndarray:
         lay = self.layout
-        if self._fields is None:
-            self._fields = np.zeros(lay.size - lay.base_size, dtype=np.float32)
         k = lay.evader_block_size
+        if self.t == 0 or self._fields is None:  # a new episode: every block from scratch
+            self._fields = np.zeros(lay.size - lay.base_size, dtype=np.float32)
+            self._block_for = [False] * self.n_evaders  # never a record (nor None)
+            self._time_since_at = lay.detection_field("time_since_detection").start
+        fields, t, horizon = self._fields, self.t, lay.max_timesteps
         for e in range(self.n_evaders):
-            block = self._fields[e * k : (e + 1) * k]  # a view: filled in place
             last = self.last_detections[e]
-            if self._block_for[e] is not last or self.t == 0:
-                block[:] = self.builder.detection_fields(
-                    self.t, self.evader_starts[e], last, self.previous_detections[e]
+            if self._block_for[e] is not last:
+                fields[e * k : (e + 1) * k] = self.builder.detection_fields(
+                    t, self.evader_starts[e], last, self.previous_detections[e]
                 )
                 self._block_for[e] = last
-            else:
-                self.builder.update_time_since(block, self.t, last)
-        return self.builder.build(self.t, self.positions, self.known_hideouts, self.detected.T, self._fields)
+            else:  # only the time since the last detection changed
+                dt = t - last[0] if last is not None else t
+                fields[e * k + self._time_since_at] = min(dt / horizon, 1.0)
+        return self.builder.build(t, self.positions, self.known_hideouts, self.detected.T, fields)
 
     def reached_hideout(self) -> bool | np.ndarray:
         """Whether the evader is at a hideout (the episode terminated); with several
