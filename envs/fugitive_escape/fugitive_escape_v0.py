@@ -67,13 +67,31 @@ Per searcher a flat `Box(float32)`, identical for all agents, with the versioned
 The first six fields are the base observation, the last four the detection fields. The
 observation never contains the true evader position.
 
+With `n_evaders > 1` the layout is version `fugitive-escape-obs-2`: `detected_now` has one
+number per evader and the four detection fields come once per evader, in evader order, as
+`evader_start_<e>`, `last_detection_<e>`, `previous_detection_<e>`,
+`time_since_detection_<e>` (read them with `env.layout.evader_field("last_detection", e)`;
+size `35 + 14 (n_evaders - 1)` with the default team). With one evader the layout is
+version 1's, as above.
+
+### Several evaders
+`n_evaders` (default 1: the paper's game, bit for bit) evaders play at once. Each has its
+own start (drawn in the north-east spawn square, at least `evader_start_spacing` = 100
+cells from the others', or fixed with `evader_starts`), with a camera at each start; its
+own unknown hideouts (drawn per evader; the known ones are the episode's); its own goal,
+modes and tracked histories, reacting to the searchers as the single evader does. An evader
+within 50 cells of one of its hideouts leaves the game (it stops, is no longer detected);
+the episode terminates when all have left.
+
 ### Rewards
 Per searcher per step: +3 when this searcher detects the evader (cameras earn nothing),
-minus 0.5 x (distance from this searcher to the evader) / 2428.
+minus 0.5 x (distance from this searcher to the evader) / 2428. With several evaders, +3
+for each evader it detects, minus 0.5 x (distance to the nearest evader in the game) / 2428.
 
 ### Termination and truncation
-Terminated when the evader is within 50 cells of any hideout of the episode; truncated at
-`max_timesteps` (4320). All agents end together.
+Terminated when the evader is within 50 cells of any hideout of the episode (with several
+evaders: when every evader has reached one of its hideouts); truncated at `max_timesteps`
+(4320). All agents end together.
 
 ### Infos
 Per agent, for logging and datasets only (a policy must not read them): `t`,
@@ -81,6 +99,14 @@ Per agent, for logging and datasets only (a policy must not read them): `t`,
 searcher, `possible_agents` order), `camera_detected`, `evader_mode`
 (`cruise`/`evade`/`hide`/`give_up`); on the last step also `episode_metrics`
 (`detection_rate`, `closest_distance`, `reward`, `length`, `reached_hideout`).
+With several evaders `evader_position`, `evader_velocity` are `(n_evaders, 2)`,
+`detected_by` `(n_evaders, n_searchers)`, `camera_detected` `(n_evaders,)`, `evader_mode`
+a tuple, and `evader_in_game` `(n_evaders,)` says who is still in the game;
+`episode_metrics` has each evader's `detection_rate` and `closest_distance` (over the steps
+it was in the game) averaged over the evaders, `reached_hideout` (all did),
+`any_detection_rate` (share of steps a searcher detects any evader),
+`evaders_reached_hideout`, and `per_evader` (a dict per evader: `detection_rate`,
+`closest_distance`, `length`, `reached_hideout`).
 
 ### Arguments
 ``` python
@@ -92,12 +118,14 @@ map from it, for training on a distribution of maps), `detection_factor=4.0` (3.
 high), `max_timesteps=4320`,
 `n_search_parties=5`, `search_party_speed=20`, `n_helicopters=1`, `helicopter_speed=127`,
 `helicopter_flight_steps=200`, `helicopter_recharge_steps=40`, `evader_max_speed=15`,
-`n_known_hideouts=1`, `n_unknown_hideouts=2`, `n_random_cameras=33`, ... Invalid values
-(`map_seed=-1`, `n_search_parties=2.5`, `camera_net_x=3000`, ...) raise `ValueError` naming
-the argument; numpy scalars (`np.int64(3)`, `np.float32(4.0)`) are accepted as numbers.
+`n_known_hideouts=1`, `n_unknown_hideouts=2`, `n_random_cameras=33`, `n_evaders=1`,
+`evader_starts=()`, `evader_start_spacing=100.0`, ... Invalid values
+(`map_seed=-1`, `n_search_parties=2.5`, `camera_net_x=3000`, `n_evaders=0`, ...) raise
+`ValueError` naming the argument; numpy scalars (`np.int64(3)`, `np.float32(4.0)`) are accepted as numbers.
 
 `render_mode="rgb_array"` draws terrain, mountain, hideouts (known / unknown), cameras,
-searchers with their detection ranges, the evader and recent trails;
+searchers with their detection ranges, the evader and recent trails (several evaders each
+in its colour, `fugitive_escape.render.EVADER_COLOURS`, hollow once out of the game);
 `fugitive_escape.render.save_gif` writes an episode as an animated GIF.
 `render_mode="human"` draws the same frame in a matplotlib window at every `reset` and
 `step` (at most `metadata["render_fps"]` frames a second; `render()` redraws it and returns
@@ -119,6 +147,9 @@ the window is drawn off screen, so PettingZoo's `render_test` runs headless.
   accepted for number arguments (`n_search_parties=np.int64(3)`); a camera-net coordinate
   (`camera_net_x`, `camera_net_y`, `camera_net_start`, `camera_net_end`) outside the map
   raises a `ValueError` naming it and the map size (it used to be clipped onto the edge).
+* v0, later (new arguments; the default episodes, spaces, observations and layout unchanged
+  bit for bit): `n_evaders`, `evader_starts`, `evader_start_spacing`; several evaders use
+  observation layout `fugitive-escape-obs-2`.
 """
 
 from pettingzoo.utils.conversions import parallel_to_aec

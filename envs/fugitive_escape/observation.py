@@ -23,6 +23,35 @@ field                        size                    meaning (normalisation)
 ============================ ======================= =====================================
 
 The first six fields are the *base* observation, the last four the *detection fields*.
+
+**Several evaders** (``n_evaders > 1``, version ``OBSERVATION_VERSION_MULTI``,
+``fugitive-escape-obs-2``): ``detected_now`` holds ``n_evaders`` numbers (this searcher
+detects evader ``e`` now), and the detection fields come once per evader, as consecutive
+blocks in evader order, each laid out as version 1's four and named with the evader's
+index (``last_detection`` is the *team's* latest detection of that evader):
+
+============================ ======================= =====================================
+field                        size                    meaning (normalisation)
+============================ ======================= =====================================
+``time`` ... ``other_searchers``                     as in version 1
+``detected_now``             n_evaders               1 if this searcher detects evader e now
+``evader_start_<e>``         2                       evader e's start / map_size
+``last_detection_<e>``       5                       the team's latest detection of e
+``previous_detection_<e>``   5                       the one before it
+``time_since_detection_<e>`` 1                       (t - t_last of e) / max_timesteps
+============================ ======================= =====================================
+
+for ``e = 0 .. n_evaders - 1`` (size ``35 + 14 (n_evaders - 1)`` with the default team).
+Read them with :meth:`ObservationLayout.evader_field` (``evader_field("last_detection",
+e)``) or one evader's whole block with :meth:`ObservationLayout.evader_detection_slice`:
+:meth:`ObservationLayout.detection_field` gives a field's place within any block, so code
+written for one evader's detection fields reads each block alike. An evader that has left
+the game keeps its last records (its time since detection goes on growing). With one
+evader the layout, its version and :meth:`ObservationLayout.to_dict` are version 1's, as
+they were before evaders could be several.
+
+Version history: ``fugitive-escape-obs-1``, the one-evader layout (unchanged);
+``fugitive-escape-obs-2``, several evaders (the per-evader detection fields above).
 A detection record is (t / max_timesteps, x / map_size, y / map_size, vx / v_scale,
 vy / v_scale) with ``v_scale`` = the evader's max speed. A record that does not exist yet
 (before the second detection) has ``t = MISSING_TIME`` (-1) and zeros elsewhere. Turn a

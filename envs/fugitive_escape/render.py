@@ -12,11 +12,15 @@ ground light, the mountain light grey) that is computed once per terrain and ima
   searcher or camera that detects the evader this step gets a yellow ring;
 - the recent trails of the evader (red) and the searchers (blue / cyan);
 - the evader (red dot, white outline) and a header with the time and detection count;
+  with several evaders (``n_evaders > 1``) each evader and its trail in its own colour of
+  :data:`EVADER_COLOURS` (evader 0 red, as the single one), hollow once it has left the
+  game, the ranges for the fastest evader still in it, and the header lists their modes;
 - optionally a Gaussian mixture (gold 1- and 2-sigma ellipses, opacity by weight).
 
 Every mark's colours, shape and size come from one table, :data:`MARKS`; the legend
 (:func:`legend_band`, :func:`with_legend`: a band below the map naming each mark with an
-icon drawn by the same code, :func:`legend_entries`) reads the same table.
+icon drawn by the same code, :func:`legend_entries`) reads the same table. With
+``n_evaders > 1`` the legend has one "evader e + trail" line per evader, in its colour.
 :meth:`FugitiveEscapeEnv.render` returns the map alone (``size x size``);
 :func:`record_episode` adds the legend to its GIF's frames unless told not to.
 
@@ -66,6 +70,9 @@ HELICOPTER = (0, 220, 255)
 GROUNDED = (150, 150, 150)
 EVADER = (235, 20, 20)
 DETECT = (255, 240, 0)
+#: evader ``e``'s colour is ``EVADER_COLOURS[e % len(EVADER_COLOURS)]`` (evader 0: the
+#: single evader's red); the "evader" mark in that fill
+EVADER_COLOURS: tuple[Color, ...] = (EVADER, (150, 60, 255), (255, 120, 0), (255, 255, 255), (255, 105, 180))
 GOLD = (255, 200, 0)
 OUTLINE = (15, 15, 15)
 WHITE = (255, 255, 255)
@@ -152,6 +159,7 @@ class LegendEntry:
 
     label: str
     marks: tuple[str, ...]
+    fill: Color | None = None  # drawn in this fill (an evader's colour), not the marks' own
 
 
 _LEGEND = (
@@ -316,10 +324,23 @@ def _draw_ranges(draw: ImageDraw.ImageDraw, key: str, c: np.ndarray, r: float, u
     _circle(draw, c, r, fill=st.fill, outline=st.outline, width=w)
 
 
-def _draw_line(draw: ImageDraw.ImageDraw, key: str, points: Sequence[tuple[float, float]], u: float) -> None:
-    """The polyline ``points`` (pixels) in the style of trail ``MARKS[key]``."""
+def _draw_line(
+    draw: ImageDraw.ImageDraw,
+    key: str,
+    points: Sequence[tuple[float, float]],
+    u: float,
+    fill: Color | None = None,
+) -> None:
+    """The polyline ``points`` (pixels) in the style of trail ``MARKS[key]`` (in ``fill``
+    instead of its colour, keeping its opacity, when given)."""
     st = MARKS[key]
-    draw.line(list(points), fill=st.fill, width=_px(st.width, u), joint="curve")
+    colour = st.fill if fill is None else (*fill[:3], *st.fill[3:])
+    draw.line(list(points), fill=colour, width=_px(st.width, u), joint="curve")
+
+
+def evader_colour(evader: int) -> Color:
+    """The colour evader ``evader`` is drawn in (:data:`EVADER_COLOURS`, cycled)."""
+    return EVADER_COLOURS[evader % len(EVADER_COLOURS)]
 
 
 def _draw_component(
@@ -394,7 +415,11 @@ def draw_frame(
     pix = to_pixel(positions, n_map, size)
     cells = np.clip(positions.astype(np.int64), 0, n_map - 1)
     vis = terrain.visibility[cells[:, 0], cells[:, 1]]
-    r100 = certain_range(c.detection_factor, vis, world.detection_k, max(world.evader.speed, 1.0))
+    evaders = getattr(world, "evaders", [world.evader])
+    many = len(evaders) > 1
+    in_game = np.asarray(getattr(world, "in_game", [True] * len(evaders)), dtype=bool)
+    speed = max([ev.speed for ev, inside in zip(evaders, in_game, strict=True) if inside] or [0.0])
+    r100 = certain_range(c.detection_factor, vis, world.detection_k, max(speed, 1.0))
     grounded = world.grounded()
     heli = world.is_helicopter
     for i in range(len(positions)):
@@ -403,12 +428,17 @@ def draw_frame(
 
     # trails
     if len(trail) > 1:
-        ev_trail = to_pixel(np.array([e for e, _ in trail]), n_map, size)
+        ev_trail = to_pixel(np.array([e for e, _ in trail]), n_map, size)  # (T, 2) or (T, E, 2)
         se_trail = to_pixel(np.array([p for _, p in trail]), n_map, size)  # (T, n, 2)
         for i in range(se_trail.shape[1]):
             key = "helicopter_trail" if heli[i] else "party_trail"
             _draw_line(draw, key, [tuple(p) for p in se_trail[:, i]], u)
-        _draw_line(draw, "evader_trail", [tuple(p) for p in ev_trail], u)
+        if ev_trail.ndim == 2:
+            _draw_line(draw, "evader_trail", [tuple(p) for p in ev_trail], u)
+        else:
+            for e in range(ev_trail.shape[1]):
+                points = [tuple(p) for p in ev_trail[:, e]]
+                _draw_line(draw, "evader_trail", points, u, fill=evader_colour(e))
 
     # cameras
     cam_detected = np.asarray(world.camera_detected, dtype=bool)
@@ -438,12 +468,24 @@ def draw_frame(
         key = ("grounded" if grounded[i] else "helicopter") if heli[i] else "party"
         _draw_mark(draw, key, pix[i], u)
 
-    # evader
-    _draw_mark(draw, "evader", to_pixel(world.evader.position, n_map, size), u)
+    # evader(s)
+    if not many:
+        _draw_mark(draw, "evader", to_pixel(world.evader.position, n_map, size), u)
+    else:
+        for e, ev in enumerate(evaders):
+            colour = evader_colour(e)
+            if in_game[e]:
+                _draw_mark(draw, "evader", to_pixel(ev.position, n_map, size), u, fill=colour)
+            else:  # it left the game (at a hideout): hollow
+                _draw_mark(draw, "evader", to_pixel(ev.position, n_map, size), u, fill=None, outline=colour)
 
     # header
     n_det = int(detected.sum()) + int(cam_detected.sum())
-    text = f"t = {world.t}   detections: {n_det}   evader: {world.evader.mode}"
+    if many:
+        modes = "/".join(ev.mode if inside else "out" for ev, inside in zip(evaders, in_game, strict=True))
+        text = f"t = {world.t}   detections: {n_det}   evaders: {modes}"
+    else:
+        text = f"t = {world.t}   detections: {n_det}   evader: {world.evader.mode}"
     font = load_font(max(8, round(13 * u)))
     x0, y0 = 5 * u, 4 * u
     left, top, right, bottom = draw.textbbox((x0, y0), text, font=font)
@@ -459,15 +501,27 @@ _ICON_TILE = MID_GROUND  # behind the icons, so the marks look as on the map
 _SWATCH_FRAME = (120, 120, 120)  # around a swatch without an outline of its own
 
 
-def legend_entries(gaussians: bool = False) -> list[LegendEntry]:
+def legend_entries(gaussians: bool = False, n_evaders: int = 1) -> list[LegendEntry]:
     """The legend's lines: one per kind of mark a frame can have, named as the marks they show.
 
     :param gaussians: include the filter mixture's ellipses (draw it only where frames
         have a mixture).
+    :param n_evaders: with more than one, one "evader e + trail" line per evader in its
+        colour instead of "evader + trail".
     :return: the entries, in the legend's order; together their ``marks`` are every key of
         :data:`MARKS` (less ``"mixture"`` without ``gaussians``).
     """
-    return [e for e in _LEGEND if gaussians or "mixture" not in e.marks]
+    entries = []
+    for entry in _LEGEND:
+        if not gaussians and "mixture" in entry.marks:
+            continue
+        if n_evaders > 1 and entry.marks == ("evader_trail", "evader"):
+            entries += [
+                LegendEntry(f"evader {e} + trail", entry.marks, evader_colour(e)) for e in range(n_evaders)
+            ]
+        else:
+            entries.append(entry)
+    return entries
 
 
 def legend_scale(size: int) -> float:
@@ -506,9 +560,9 @@ def _layout(width: int, entries: Sequence[LegendEntry], scale: float, min_font: 
     return _Layout(font, scale, icon, gap, col, row, margin, cols, rows, x0)
 
 
-def legend_height(width: int, gaussians: bool = False, scale: float = 1.0) -> int:
-    """Height in pixels of :func:`legend_band` ``(width, gaussians, scale)``."""
-    lay = _layout(width, legend_entries(gaussians), scale)
+def legend_height(width: int, gaussians: bool = False, scale: float = 1.0, n_evaders: int = 1) -> int:
+    """Height in pixels of :func:`legend_band` ``(width, gaussians, scale, n_evaders)``."""
+    lay = _layout(width, legend_entries(gaussians, n_evaders), scale)
     return round(2 * lay.margin + lay.rows * lay.row)
 
 
@@ -527,7 +581,8 @@ def _draw_icon(
     for key in entry.marks:
         glyph = MARKS[key].glyph
         if glyph == "line":
-            _draw_line(draw, key, [(x + 2 * u, cy + 3 * u), (x + 0.4 * lay.icon, cy - 2 * u), (cx, cy)], u)
+            points = [(x + 2 * u, cy + 3 * u), (x + 0.4 * lay.icon, cy - 2 * u), (cx, cy)]
+            _draw_line(draw, key, points, u, fill=entry.fill)
         elif glyph == "ranges":  # side by side, small: r100 filled, 3 r100 outlined
             dx = (ranges.index(key) - (len(ranges) - 1) / 2) * 9.8 * u
             _draw_ranges(draw, key, np.array([x + lay.icon / 2 + dx, cy]), 1.6 * u, u)
@@ -537,11 +592,13 @@ def _draw_icon(
             st = MARKS[key]
             box = [x + 4 * u, cy - 6 * u, x + lay.icon - 4 * u, cy + 6 * u]
             draw.rectangle(box, fill=st.fill, outline=st.outline or _SWATCH_FRAME, width=_px(1, u))
+        elif entry.fill is not None:
+            _draw_mark(draw, key, np.array([cx, cy]), u, fill=entry.fill)
         else:
             _draw_mark(draw, key, np.array([cx, cy]), u)
 
 
-def legend_band(width: int, gaussians: bool = False, scale: float = 1.0) -> np.ndarray:
+def legend_band(width: int, gaussians: bool = False, scale: float = 1.0, n_evaders: int = 1) -> np.ndarray:
     """A legend of every mark, as a band ``width`` pixels wide to go below (or beside) maps.
 
     Entries (:func:`legend_entries`) run left to right in as many columns as fit; each icon
@@ -550,18 +607,20 @@ def legend_band(width: int, gaussians: bool = False, scale: float = 1.0) -> np.n
     :param width: the band's width in pixels.
     :param gaussians: include the filter mixture's entry.
     :param scale: size of icons and text (1: as on a 512 px map; see :func:`legend_scale`).
-    :return: ``(legend_height(width, gaussians, scale), width, 3)`` uint8 array (a copy).
+    :param n_evaders: one line per evader, in its colour, when more than one.
+    :return: ``(legend_height(width, gaussians, scale, n_evaders), width, 3)`` uint8 array
+        (a copy).
     """
-    return _legend_band(int(width), bool(gaussians), float(scale)).copy()
+    return _legend_band(int(width), bool(gaussians), float(scale), int(n_evaders)).copy()
 
 
 @functools.lru_cache(maxsize=16)
-def _legend_band(width: int, gaussians: bool, scale: float) -> np.ndarray:
+def _legend_band(width: int, gaussians: bool, scale: float, n_evaders: int = 1) -> np.ndarray:
     """:func:`legend_band`, drawn once per arguments (every frame of a GIF has the same),
     read-only."""
-    entries = legend_entries(gaussians)
+    entries = legend_entries(gaussians, n_evaders)
     lay = _layout(width, entries, scale)
-    image = Image.new("RGB", (width, legend_height(width, gaussians, scale)), LEGEND_BG)
+    image = Image.new("RGB", (width, legend_height(width, gaussians, scale, n_evaders)), LEGEND_BG)
     draw = ImageDraw.Draw(image, "RGBA")
     for i, entry in enumerate(entries):
         r, col = divmod(i, lay.cols)
@@ -574,17 +633,21 @@ def _legend_band(width: int, gaussians: bool, scale: float) -> np.ndarray:
     return band
 
 
-def with_legend(frame: np.ndarray, gaussians: bool = False, scale: float | None = None) -> np.ndarray:
+def with_legend(
+    frame: np.ndarray, gaussians: bool = False, scale: float | None = None, n_evaders: int = 1
+) -> np.ndarray:
     """``frame`` with :func:`legend_band` below it; the frame's pixels are kept as they are.
 
     :param frame: ``(H, W, 3)`` uint8 image (a map, or several side by side).
     :param gaussians: include the filter mixture's entry.
     :param scale: legend scale; ``None``: :func:`legend_scale` of the frame's width.
+    :param n_evaders: the evaders of the frames (one legend line each when more than one).
     :return: ``(H + legend_height, W, 3)`` uint8 array.
     """
     frame = np.asarray(frame)
     width = frame.shape[1]
-    band = _legend_band(int(width), bool(gaussians), legend_scale(width) if scale is None else float(scale))
+    scale = legend_scale(width) if scale is None else float(scale)
+    band = _legend_band(int(width), bool(gaussians), scale, int(n_evaders))
     return np.concatenate([frame.astype(np.uint8, copy=False), band], axis=0)
 
 
@@ -595,6 +658,7 @@ def _exact_colors() -> list[Color]:
         for c in (st.fill, st.outline, st.ring):
             if c is not None and (len(c) == 3 or c[3] == 255) and tuple(c[:3]) not in out:
                 out.append(tuple(c[:3]))
+    out += [c for c in EVADER_COLOURS if c not in out]
     return out + [c for c in (LEGEND_BG, LEGEND_FG, _ICON_TILE, WHITE) if c not in out]
 
 
@@ -737,10 +801,11 @@ def record_episode(
             f"got render_mode={getattr(env, 'render_mode', None)!r}"
         )
     frames: list[np.ndarray] = []
+    n_evaders = getattr(getattr(env, "config", None), "n_evaders", 1)
 
     def draw(*_: Any) -> None:
         frame = env.render()
-        frames.append(with_legend(frame) if legend else frame)
+        frames.append(with_legend(frame, n_evaders=n_evaders) if legend else frame)
 
     metrics, _ = play_episode(env, policy, seed, max_steps, every, draw)
     save_gif(frames, path, fps=env.metadata.get("render_fps", 10))
