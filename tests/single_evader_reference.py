@@ -3,7 +3,8 @@
 Each case is an env configuration, a policy and seeds; each episode is played from
 ``reset(seed=seed)`` to its end and reduced to sha256 digests of its observations, rewards,
 terminations, truncations and infos (reset and every step, every agent, every byte of every
-array, floats exactly), with its length and summed reward for a reader.
+array, floats exactly), with its length and summed reward for a reader; each case also records its observation
+layout (``to_dict``: version, fields) and a digest of its spaces.
 
 ``tests/data/single_evader_reference.json`` was written by running this file against the
 code from before evaders could be several (commit e0b4f5a, the env of ``/work/base``)::
@@ -118,10 +119,23 @@ def episode_digest(make_env: Callable[..., Any], kwargs: dict, policy: str, seed
     return {"length": length, "reward_sum": reward_sum} | {k: d.hexdigest() for k, d in digests.items()}
 
 
+def layout_record(make_env: Callable[..., Any], kwargs: dict) -> dict:
+    """The observation layout of ``make_env(**kwargs)`` (its ``to_dict``) and a digest of its
+    agents' observation and action spaces (bounds, shapes, dtypes)."""
+    env = make_env(**kwargs)
+    spaces = _Digest()
+    for agent in env.possible_agents:
+        for space in (env.observation_space(agent), env.action_space(agent)):
+            spaces.add([agent, space.low, space.high, str(space.dtype)])
+    return {"layout": env.layout.to_dict(), "spaces": spaces.hexdigest()}
+
+
 def reference(make_env: Callable[..., Any]) -> dict[str, dict[str, dict]]:
-    """Every case's episodes: ``{case: {str(seed): episode_digest(...)}}``."""
+    """Every case's layout and episodes: ``{case: {"layout": layout_record(...), str(seed):
+    episode_digest(...), ...}}``."""
     return {
-        name: {str(seed): episode_digest(make_env, kwargs, policy, seed) for seed in seeds}
+        name: {"layout": layout_record(make_env, kwargs)}
+        | {str(seed): episode_digest(make_env, kwargs, policy, seed) for seed in seeds}
         for name, kwargs, policy, seeds in CASES
     }
 
