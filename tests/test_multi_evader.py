@@ -51,9 +51,18 @@ def test_one_evader_layout_and_spaces_are_those_of_before(case):
 
 
 # -- the API ---------------------------------------------------------------------------
-@pytest.mark.parametrize("n_evaders", [2, 3])
-def test_parallel_api(n_evaders):
-    parallel_api_test(fugitive_escape.parallel_env(n_evaders=n_evaders), num_cycles=400)
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"n_evaders": 2},
+        {"n_evaders": 3},
+        # no start cameras (no record at t = 0), no known hideouts, a short episode
+        {"n_evaders": 3, "camera_at_evader_start": False, "n_known_hideouts": 0, "max_timesteps": 150},
+    ],
+    ids=["2", "3", "3-bare"],
+)
+def test_parallel_api(kwargs):
+    parallel_api_test(fugitive_escape.parallel_env(**kwargs), num_cycles=400)
 
 
 @pytest.mark.parametrize("n_evaders", [2, 3])
@@ -158,7 +167,12 @@ def _play(env, seed, policy="chase"):
         act = _chase(env, infos, rng) if policy == "chase" else random_actions(env, rng)
         obs, rew, term, trunc, infos = env.step(act)
         w = env.world
-        state = {"positions": w.positions.copy(), "last": list(w.last_detections), "t": w.t}
+        state = {
+            "positions": w.positions.copy(),
+            "last": list(w.last_detections),
+            "previous": list(w.previous_detections),
+            "t": w.t,
+        }
         steps.append((before, rew, term, trunc, infos, obs, state))
     return steps
 
@@ -194,12 +208,15 @@ def test_each_evader_has_its_own_start_hideouts_and_camera():
         assert o[lay.evader_field("previous_detection", e)][0] == -1.0
 
 
-def test_fixed_starts_keep_the_rest_of_the_seeds_episode():
-    starts = ((2300, 2300), (2100, 2400))
-    env = fugitive_escape.parallel_env(n_evaders=2, evader_starts=starts)
+@pytest.mark.parametrize("n_evaders", [1, 2])
+def test_fixed_starts_keep_the_rest_of_the_seeds_episode(n_evaders):
+    starts = ((2300, 2300), (2100, 2400))[:n_evaders]
+    env = fugitive_escape.parallel_env(n_evaders=n_evaders, evader_starts=starts)
     env.reset(seed=3)
     np.testing.assert_array_equal(env.world.evader_starts, np.array(starts, dtype=float))
-    drawn = fugitive_escape.parallel_env(n_evaders=2)
+    np.testing.assert_array_equal(env.world.evader.position, starts[0])
+    assert any((cam == starts[-1]).all() for cam in env.world.cameras)  # the start camera
+    drawn = fugitive_escape.parallel_env(n_evaders=n_evaders)
     drawn.reset(seed=3)
     np.testing.assert_array_equal(env.world.positions, drawn.world.positions)
     np.testing.assert_array_equal(env.world.known_hideouts, drawn.world.known_hideouts)
@@ -328,3 +345,33 @@ def test_frames_draw_each_evader_in_its_colour_and_the_legend_names_them():
     band = render.legend_band(512, n_evaders=3)
     assert band.shape[0] == render.legend_height(512, n_evaders=3) >= render.legend_height(512)
     assert tuple(render.with_legend(frame, n_evaders=3).shape) == (size + band.shape[0], 512, 3)
+
+
+def test_observations_never_hold_a_true_evader_position():
+    """No field holds any evader's true position, absolute or relative to the searcher, but
+    for that evader's detection records of a position it is at again (this very step's, or
+    an earlier one it came back to: a hiding evader may step back and forth)."""
+    env = fugitive_escape.parallel_env(n_evaders=2, max_timesteps=150)
+    lay, size = env.layout, env.config.map_size
+    checked = set()
+    for _, _, _, _, infos, obs, state in _play(env, seed=3):
+        truths = infos["party_0"]["evader_position"] / size
+        for o in obs.values():
+            own = lay.get(o, "own_position")
+            for name, f in lay.fields.items():
+                values = o[f.slice].astype(np.float64)
+                if len(values) < 2:
+                    continue
+                pairs = np.lib.stride_tricks.sliding_window_view(values, 2)
+                for e, truth in enumerate(truths):
+                    record = {
+                        f"last_detection_{e}": state["last"][e],
+                        f"previous_detection_{e}": state["previous"][e],
+                    }
+                    rec = record.get(name)
+                    if rec is not None and np.array_equal(rec[1:3], infos["party_0"]["evader_position"][e]):
+                        continue  # a record of where it is now: legitimately current
+                    for target in (truth, truth - own):
+                        assert not np.all(np.abs(pairs - target) < 1e-5, axis=1).any(), (name, e, state["t"])
+                checked.add(name)
+    assert checked == {n for n, f in lay.fields.items() if f.size >= 2}
