@@ -168,6 +168,9 @@ class ObservationLayout:
         without an evader index), more give version 2 (one block of them per evader).
     """
 
+    #: the one-evader version (an instance of several evaders has ``OBSERVATION_VERSION_MULTI``)
+    version = OBSERVATION_VERSION
+
     def __init__(
         self,
         n_searchers: int,
