@@ -12,7 +12,9 @@ from sb3_pmc.common.cli import check_output_file, check_output_folder
 from sb3_pmc.common.provenance import provenance, write_json
 from sb3_pmc.paper.bench_env import (
     bench_env,
+    bench_evaders,
     print_env,
+    print_evaders,
 )
 
 
@@ -35,6 +37,11 @@ def _add_env(sub) -> None:
     p_env.add_argument("--repeats", type=int, default=3)
     p_env.add_argument("--seed", type=int, default=0)
     p_env.add_argument("--out", help="also write the numbers as JSON here")
+    p_env.add_argument(
+        "--evaders", type=int, nargs="+", default=None,
+        help="also time the raw env with these evader counts in paired rounds (e.g. 1 2 3)",
+    )  # fmt: skip
+    p_env.add_argument("--rounds", type=int, default=20, help="paired rounds of --evaders")
 
 
 def _add_filters(sub) -> None:
@@ -205,8 +212,13 @@ def _print_filter_tables(results: dict, policies: list[str]) -> None:
 def _run_env(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     if args.steps < args.copies or args.repeats < 1:
         parser.error("--steps must be >= --copies and --repeats >= 1")
+    if args.evaders is not None and (min(args.evaders) < 1 or args.rounds < 1):
+        parser.error("--evaders must be evader counts >= 1 and --rounds >= 1")
     result = bench_env(args.steps, args.copies, args.repeats, args.seed)
     print_env(result)
+    if args.evaders is not None:
+        result["evaders"] = bench_evaders(args.evaders, args.steps // 10, args.rounds, args.seed)
+        print_evaders(result["evaders"])
     _write_out(args, "env", result)
 
 

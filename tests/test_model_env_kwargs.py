@@ -31,6 +31,7 @@ OTHER = {
     "n_search_parties": 4,
     "n_helicopters": 2,
     "n_known_hideouts": 2,
+    "n_evaders": 2,
 }
 BLOCK = "FugitiveEscape-v0-BaseObs"
 TINY = {
@@ -108,7 +109,7 @@ def test_the_shipped_zip_without_a_record_is_judged_by_its_layout_and_refused_by
     assert "env_kwargs" not in read_data(SHIPPED)
     assert trained_env_kwargs(read_data(SHIPPED)) == {
         "map_size": 2428, "max_timesteps": 4320, "evader_max_speed": 15.0,
-        "n_known_hideouts": 1, "n_searchers": 6,
+        "n_known_hideouts": 1, "n_searchers": 6, "n_evaders": 1,
     }  # fmt: skip
     with pytest.raises(SystemExit) as exit_:
         evaluate_command.main(["--teams", str(SHIPPED), "-n", "1", "--env-kwargs", "max_timesteps:20"])

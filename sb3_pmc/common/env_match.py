@@ -13,7 +13,7 @@ keeps the layout it was built for too).
 (:data:`LAYOUT_KWARGS`): ``map_size`` (positions are divided by it), ``max_timesteps``
 (times), ``evader_max_speed`` (velocities), ``n_search_parties`` and ``n_helicopters``
 (the identity one-hot and the other searchers' offsets: which row is which searcher) and
-``n_known_hideouts`` (the hideout offsets) — the figures of
+``n_known_hideouts`` (the hideout offsets) and ``n_evaders`` (a detection block per evader) — the figures of
 :meth:`fugitive_escape.observation.ObservationLayout.for_config`, the team split in two.
 The detection factor, the map seed, the hideout candidates... change the episodes, not the
 meaning of an observation: a model runs under them (``python -m sb3_pmc.generalisation``).
@@ -45,6 +45,8 @@ LAYOUT_KWARGS = (
     "n_search_parties",
     "n_helicopters",
     "n_known_hideouts",
+    # several evaders: one detection block each in the observation (layout obs-2)
+    "n_evaders",
 )
 #: the flag of the commands that run a model under other values anyway
 ALLOW_FLAG = "--allow-env-mismatch"
@@ -87,8 +89,9 @@ def _from_layout(layout: Any) -> dict[str, Any] | None:
             "evader_max_speed": float(layout["velocity_scale"]),
             "n_known_hideouts": layout["n_known_hideouts"],
             "n_searchers": layout["n_searchers"],
+            "n_evaders": layout.get("n_evaders", 1),  # a one-evader layout does not record it
         }
-    except (KeyError, TypeError, ValueError):
+    except (AttributeError, KeyError, TypeError, ValueError):
         return None
 
 
@@ -134,6 +137,7 @@ def env_mismatches(trained: Mapping[str, Any], env: Mapping[str, Any]) -> list[t
     """
     trained, env = dict(trained), dict(env)
     for side in (trained, env):
+        side.setdefault("n_evaders", 1)  # records from before several evaders: one
         if "n_searchers" not in side and all(k in side for k in _TEAM):
             side["n_searchers"] = side["n_search_parties"] + side["n_helicopters"]
     keys = [k for k in LAYOUT_KWARGS if k in trained and k in env]

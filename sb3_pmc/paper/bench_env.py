@@ -23,6 +23,11 @@ where it stopped (``--time-limit MINUTES`` stops starting new fits).
 
 Speeds are compared as ratios within one run (``vec / raw``). ``--out FILE`` also writes
 the numbers as JSON with the command, git revision and machine.
+
+``env --evaders 1 2 3`` also times the raw env with several evaders
+(:func:`bench_evaders`): paired rounds, each count in turn on the same pre-drawn actions,
+so a busy machine slows every count of a round alike; it reports each count's median env
+steps/s and the median over rounds of its ratio to the first count's.
 """
 
 from __future__ import annotations
@@ -119,3 +124,51 @@ def print_env(r: dict) -> None:
         f"SB3 VecEnv, {r['vec_env_copies']} copies, in-process     : "
         f"{r['vec_env_steps_per_s']:,.0f} env steps/s (median), {r['vec_over_raw']:.2f}x raw"
     )
+
+
+def bench_evaders(counts: list[int], steps: int = 2_000, rounds: int = 20, seed: int = 0) -> dict:
+    """Raw ParallelEnv env steps per second for each evader count, in paired rounds.
+
+    :param counts: evader counts (``n_evaders``), the first the reference of the ratios.
+    :param steps: env steps per count and round.
+    :param rounds: rounds (each times every count once, in turn).
+    :param seed: seed of the episodes and of the random actions.
+    :return: ``{"counts", "steps_per_round", "rounds", "steps_per_s": {count: median},
+        "ratio_to_first": {count: median of the per-round ratios}}``.
+    """
+    import fugitive_escape
+
+    envs = {n: fugitive_escape.parallel_env(n_evaders=n) for n in counts}
+    agents = envs[counts[0]].possible_agents
+    actions = np.random.default_rng(seed).uniform(-1, 1, size=(steps, len(agents), 2))
+
+    def run(env) -> float:
+        env.reset(seed=seed)
+        t0 = time.perf_counter()
+        for i in range(steps):
+            if not env.agents:
+                env.reset()
+            env.step({agent: actions[i, j] for j, agent in enumerate(agents)})
+        return steps / (time.perf_counter() - t0)
+
+    per_round = [{n: run(envs[n]) for n in counts} for _ in range(rounds)]
+    return {
+        "counts": list(counts),
+        "steps_per_round": steps,
+        "rounds": rounds,
+        "steps_per_s": {n: statistics.median(r[n] for r in per_round) for n in counts},
+        "ratio_to_first": {n: statistics.median(r[n] / r[counts[0]] for r in per_round) for n in counts},
+    }
+
+
+def print_evaders(r: dict) -> None:
+    """Print :func:`bench_evaders`'s result, one line per evader count.
+
+    :param r: the result.
+    """
+    first = r["counts"][0]
+    for n in r["counts"]:
+        print(
+            f"raw ParallelEnv, {n} evader(s)            : {r['steps_per_s'][n]:,.0f} env steps/s (median), "
+            f"{r['ratio_to_first'][n]:.2f}x {first} evader(s) (median paired ratio, {r['rounds']} rounds)"
+        )
