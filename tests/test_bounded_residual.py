@@ -82,6 +82,9 @@ def test_the_default_residual_is_the_old_clip_of_prior_plus_output(tmp_path):
     outputs = th.linspace(-1, 1, prior.numel()).view_as(prior)
     th.testing.assert_close(model.actor.with_prior(outputs, features), (prior + outputs).clamp(-1, 1))
     assert (model.actor.residual_scale, model.actor.residual_squash) == (1.0, "clip")
+    from sb3_pmc.evaluation.evaluation import model_label
+
+    assert model_label(model).endswith("+Residual(Highest-Prob)+MADDPG")
     saved = model.policy._get_constructor_parameters()
     assert "residual_scale" not in saved and "residual_squash" not in saved  # old zips' contents
     venv.close()
@@ -111,6 +114,7 @@ def test_straight_through_passes_the_radial_gradient_that_the_disc_cuts(tmp_path
 
 
 def test_a_bounded_residual_saves_loads_and_acts_the_same_with_both_loaders(tmp_path):
+    from sb3_pmc.evaluation.evaluation import model_label
     from sb3_pmc.maddpg.safe_load import load_maddpg
 
     venv, model = _residual_model(
@@ -125,6 +129,7 @@ def test_a_bounded_residual_saves_loads_and_acts_the_same_with_both_loaders(tmp_
     ):
         assert (loaded.actor.residual_scale, loaded.actor.residual_squash) == (0.3, "disc_st")
         assert loaded.actor.residual_per_agent == "speed"
+        assert model_label(loaded).endswith("+BoundedResidual(Highest-Prob)+MADDPG")
         th.testing.assert_close(loaded.actor._agent_residual, model.actor._agent_residual)
         np.testing.assert_array_equal(
             loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0]

@@ -747,6 +747,7 @@ def test_the_shipped_config_has_every_paper_row():
     blocks = load_config_file(path)
     rows = ["BaseObs", "Detections", "FC-Random", "FC-Heu", "PMC-Random", "PMC-Heu", "PMC-Heu-Lead"]
     rows += ["PMC-Heu-Lead-SpeedNoise", "PMC-Heu-Lead-RewardNorm", "PMC-Heu-Residual", "PMC-Heu-Cloned"]
+    rows += ["PMC-Heu-Bounded"]
     assert set(blocks) == {"FugitiveEscape-v0", *(f"FugitiveEscape-v0-{r}" for r in rows)}
     checked = {name: validate_hyperparams(select_block(blocks, name, path), name) for name in blocks}
     assert checked["FugitiveEscape-v0"] == checked["FugitiveEscape-v0-PMC-Heu"]
@@ -846,6 +847,25 @@ def test_a_missing_filter_checkpoint_is_named_with_the_command_that_makes_it(tmp
                        r"fit_filter --model pmc --data data/heuristic_train"):  # fmt: skip
         resolve(hp, venv.n_agents, venv.layout, 2)
     venv.close()
+
+
+def test_table3s_bounded_row_at_budget_0_2_is_the_ablations_lead_residual_bounded_anchor():
+    """The Table 3 row trains what the learning ablation chose on validation episodes."""
+    from sb3_pmc.paper import learning_ablation, table3
+    from sb3_pmc.zoo.config import default_config_path
+
+    conf = default_config_path("maddpg")
+    filt = Path(learning_ablation.FILTER)
+    steps, starts, actor_starts = (round(v * 0.2) for v in table3._block_steps(conf, "PMC-Heu-Bounded"))
+    row = table3.run_block(conf, "PMC-Heu-Bounded", steps, starts, filt, actor_starts)
+    chosen = learning_ablation.run_block(
+        learning_ablation.Run("lead_residual_bounded_anchor", 11, steps, 6, 20), conf
+    )
+    assert row == chosen
+    assert (row["policy_kwargs"]["residual_scale"], row["policy_kwargs"]["residual_squash"]) == (
+        0.2,
+        "disc_st",
+    )
 
 
 def test_table3s_cloned_row_at_budget_0_2_is_the_ablations_lead_bc_anchor_long():

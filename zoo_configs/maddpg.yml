@@ -16,6 +16,7 @@
 #   FugitiveEscape-v0-PMC-Heu-Lead-RewardNorm  Lead + each agent's reward z-normalised
 #   FugitiveEscape-v0-PMC-Heu-Residual  Lead + residual actors on the Highest-Prob rule
 #   FugitiveEscape-v0-PMC-Heu-Cloned  Lead + plain actors cloned from that rule (TD3+BC)
+#   FugitiveEscape-v0-PMC-Heu-Bounded  Lead + residual actors bounded to 0.2 around that rule
 #   FugitiveEscape-v0               the default: the same as PMC-Heu
 # Pick one with --variant (python -m sb3_pmc.train --variant BaseObs) or by its full name
 # (--env FugitiveEscape-v0-BaseObs). The block name is also the run's name in the logs
@@ -265,6 +266,28 @@ FugitiveEscape-v0-PMC-Heu-Cloned:
       filter_checkpoint: data/filters/pmc_heuristic.pt
       append_last_detection: true
       offset_unit: 50.0
+
+# Lead + residual actors as -Residual, the residual bounded: action = prior + 0.2 x output,
+# scaled into the unit disc as the env executes it, with a straight-through gradient
+# (residual_scale, residual_squash), so no update can take a searcher further than 0.2 from
+# the rule; the anchor and the burn-in as -Residual. learning_starts is 5x the common one, so
+# Table 3's budget 0.2 trains exactly the ablation's lead_residual_bounded_anchor (10 k). Chosen
+# on validation episodes by python -m sb3_pmc.learning_ablation.
+FugitiveEscape-v0-PMC-Heu-Bounded:
+  <<: *common
+  learning_starts: 50000
+  actor_learning_starts: 500000
+  residual_alpha: 2.5
+  policy_kwargs:
+    <<: *nets
+    residual_scale: 0.2
+    residual_squash: disc_st
+    features_extractor:
+      variant: filter
+      filter_checkpoint: data/filters/pmc_heuristic.pt
+      append_last_detection: true
+      offset_unit: 50.0
+      prior_action: top_gaussian
 
 # The default block (no --variant): the paper's method, PMC(Heu).
 FugitiveEscape-v0: *pmc_heu

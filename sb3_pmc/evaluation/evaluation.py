@@ -177,7 +177,8 @@ def model_label(model) -> str:
     architecture, and the dataset it was fitted on from its checkpoint's file name,
     ``{arch}_{policy}.pt`` as ``fit_filter`` writes them); the extractor's lead options
     add ``+LastDet`` (last detection appended) and ``@<U>c`` (offsets in units of U cells),
-    a prior action ``+Residual(Highest-Prob)`` (residual actors on that rule)."""
+    a prior action ``+Residual(Highest-Prob)`` (residual actors on that rule; bounded ones,
+    ``residual_scale`` below 1, ``+BoundedResidual(Highest-Prob)``)."""
     kwargs = model.policy_kwargs.get("features_extractor_kwargs") or {}
     variant = kwargs.get("variant", "base")
     if variant == "base":
@@ -196,7 +197,8 @@ def model_label(model) -> str:
         if kwargs.get("offset_squash") == "radial":
             tag += "r"  # "@50cr": offsets squashed by length, direction kept
     if kwargs.get("prior_action") == "top_gaussian":
-        tag += "+Residual(Highest-Prob)"
+        bounded = float(model.policy_kwargs.get("residual_scale", 1.0)) < 1.0
+        tag += "+BoundedResidual(Highest-Prob)" if bounded else "+Residual(Highest-Prob)"
     return f"{arch.upper()}{tag}+MADDPG"
 
 

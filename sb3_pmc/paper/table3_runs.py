@@ -31,6 +31,8 @@ LEARNING_ROWS: tuple[tuple[str, str, str | None], ...] = (
     ("PMC-Heu-Residual", "PMC(Heu)+LastDet@50c+Residual(Highest-Prob)+MADDPG", "pmc_heuristic"),
     # ... plain actors cloned from that rule, then MADDPG with TD3+BC's anchor: no rule at act time
     ("PMC-Heu-Cloned", "PMC(Heu)+LastDet@50c+RewardNorm+Cloned(Highest-Prob)+TD3BC+MADDPG", "pmc_heuristic"),
+    # ... residual actors bounded to 0.2 around the rule (the action as the env executes it)
+    ("PMC-Heu-Bounded", "PMC(Heu)+LastDet@50c+BoundedResidual(Highest-Prob)+MADDPG", "pmc_heuristic"),
 )
 
 
