@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from sb3_pmc.common.provenance import atomic_write_all, comment_header, json_bytes, provenance
-from sb3_pmc.common.report import provenance_lines
+from sb3_pmc.common.report import markdown_table, pm, provenance_lines
 from sb3_pmc.evaluation.evaluation import EVAL_SEED, evaluate_teams, reference_lines
 
 #: condition name -> env arguments (over the defaults)
@@ -238,19 +238,17 @@ def grid_markdown(grid: dict[str, Any], prov: dict[str, str]) -> str:
         "the same in every cell); mean ± std over episodes. Conditions: see "
         "`sb3_pmc/paper/generalisation.py`.",
         "",
-        "| team | " + " | ".join(conds) + " |",
-        "|---|" + "---|" * len(conds),
     ]
-    for team in grid["teams"]:
-        cells = []
-        for c in conds:
-            cell = grid["cells"][c][team]
-            if "refused" in cell:
-                cells.append("refused")
-                continue
-            s = cell["summary"]
-            cells.append(f"{s['detection_rate_mean']:.2f} ± {s['detection_rate_std']:.2f}")
-        lines.append(f"| {team} | " + " | ".join(cells) + " |")
+
+    def cell(c: str, team: str) -> str:
+        got = grid["cells"][c][team]
+        if "refused" in got:
+            return "refused"
+        return pm(got["summary"]["detection_rate_mean"], got["summary"]["detection_rate_std"], digits=2)
+
+    lines += markdown_table(
+        ["team", *conds], ([team, *(cell(c, team) for c in conds)] for team in grid["teams"])
+    )
     lines += reference_lines([{"team": t, "reference": why} for t, why in grid.get("reference", {}).items()])
     m = detection_matrix(grid)
     if "trained" in conds and len(conds) > 1:
