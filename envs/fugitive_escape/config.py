@@ -30,6 +30,61 @@ UNKNOWN_HIDEOUT_CANDIDATES: tuple[Point, ...] = (
 )  # fmt: skip
 
 
+#: the fields that must be > 0, checked in this order
+POSITIVE_FIELDS: tuple[str, ...] = (
+    "map_size",
+    "terrain_feature_scale",
+    "mountain_arm_length",
+    "mountain_arm_width",
+    "hideout_radius",
+    "max_timesteps",
+    "evader_max_speed",
+    "evader_cruise_speed",
+    "evader_evasive_speed",
+    "evader_hiding_speed",
+    "search_party_speed",
+    "helicopter_speed",
+    "helicopter_flight_steps",
+    "camera_net_spacing",
+    "detection_factor",
+    "camera_detection_k",
+    "helicopter_detection_k",
+    "search_party_detection_k",
+    "planner_pool",
+    "evasion_window",
+    "give_up_window",
+    "terrain_octaves",
+)
+#: the fields that must be >= 0, checked in this order (after :data:`POSITIVE_FIELDS`)
+NON_NEGATIVE_FIELDS: tuple[str, ...] = (
+    "map_seed",  # numpy's seeding would refuse it without naming the argument
+    "n_known_hideouts",
+    "n_unknown_hideouts",
+    "n_search_parties",
+    "n_helicopters",
+    "helicopter_recharge_steps",
+    "n_random_cameras",
+    "planner_visibility_cost",
+    "forest_search_radius",
+    "evader_start_spacing",
+    "detection_reward",
+    "distance_penalty",
+    "helicopter_evasion_distance",
+    "helicopter_evasion_distance_in_forest",
+    "search_party_evasion_distance",
+    "search_party_evasion_distance_in_forest",
+)
+#: the fields of (x, y) points that must lie inside the map
+POINT_FIELDS: tuple[str, ...] = (
+    "known_hideout_candidates",
+    "unknown_hideout_candidates",
+    "mountain_centers",
+    "evader_starts",
+)
+#: the camera net's coordinates, each in ``[0, map_size)``
+CAMERA_NET_FIELDS: tuple[str, ...] = ("camera_net_x", "camera_net_y", "camera_net_start", "camera_net_end")
+
+
 @dataclass(frozen=True)
 class FugitiveConfig:
     """All figures of the domain. Distances in cells (1 cell = 21 m), times in steps (1 min).
@@ -163,58 +218,36 @@ class FugitiveConfig:
     distance_penalty: float = 0.5
 
     def __post_init__(self) -> None:
+        # the steps run in this order, each raising at its first bad field, so a config with
+        # several errors always names the same one first
+        self._check_types()
+        self._check_ranges()
+        self._check_counts()
+        self._check_terrain()
+        self._check_speeds()
+        self._check_hideouts()
+        self._check_geometry()
+        self._check_evasion()
+        self._check_camera_net()
+
+    def _check_types(self) -> None:
+        """Each field of its annotated type, stored as the Python type."""
         for f in fields(self):
             # numpy scalars (np.int64(3), np.float32(4.0), np.bool_) are stored as the Python
             # type, so configs compare, hash and serialise the same whatever built them
             object.__setattr__(self, f.name, _check_type(f.name, getattr(self, f.name), f.type))
-        positive = [
-            "map_size",
-            "terrain_feature_scale",
-            "mountain_arm_length",
-            "mountain_arm_width",
-            "hideout_radius",
-            "max_timesteps",
-            "evader_max_speed",
-            "evader_cruise_speed",
-            "evader_evasive_speed",
-            "evader_hiding_speed",
-            "search_party_speed",
-            "helicopter_speed",
-            "helicopter_flight_steps",
-            "camera_net_spacing",
-            "detection_factor",
-            "camera_detection_k",
-            "helicopter_detection_k",
-            "search_party_detection_k",
-            "planner_pool",
-            "evasion_window",
-            "give_up_window",
-            "terrain_octaves",
-        ]
-        for name in positive:
+
+    def _check_ranges(self) -> None:
+        """The fields of :data:`POSITIVE_FIELDS` > 0, then those of :data:`NON_NEGATIVE_FIELDS` >= 0."""
+        for name in POSITIVE_FIELDS:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
-        non_negative = [
-            "map_seed",  # numpy's seeding would refuse it without naming the argument
-            "n_known_hideouts",
-            "n_unknown_hideouts",
-            "n_search_parties",
-            "n_helicopters",
-            "helicopter_recharge_steps",
-            "n_random_cameras",
-            "planner_visibility_cost",
-            "forest_search_radius",
-            "evader_start_spacing",
-            "detection_reward",
-            "distance_penalty",
-            "helicopter_evasion_distance",
-            "helicopter_evasion_distance_in_forest",
-            "search_party_evasion_distance",
-            "search_party_evasion_distance_in_forest",
-        ]
-        for name in non_negative:
+        for name in NON_NEGATIVE_FIELDS:
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+
+    def _check_counts(self) -> None:
+        """At least one evader (one start each when starts are given), searcher and goal."""
         if self.n_evaders < 1:
             raise ValueError(f"n_evaders must be >= 1, got {self.n_evaders!r}")
         if self.evader_starts and len(self.evader_starts) != self.n_evaders:
@@ -226,6 +259,9 @@ class FugitiveConfig:
             raise ValueError("n_search_parties + n_helicopters must be >= 1 (no searchers)")
         if self.n_unknown_hideouts < 1:
             raise ValueError("n_unknown_hideouts must be >= 1: the evader needs a goal")
+
+    def _check_terrain(self) -> None:
+        """The visibility coefficients inside (0, 1]."""
         if not 0 < self.terrain_low <= self.terrain_high <= 1:
             raise ValueError(
                 f"terrain_low, terrain_high must satisfy 0 < low <= high <= 1, got "
@@ -233,10 +269,16 @@ class FugitiveConfig:
             )
         if not 0 < self.dense_forest_value <= 1:
             raise ValueError(f"dense_forest_value must be in (0, 1], got {self.dense_forest_value}")
+
+    def _check_speeds(self) -> None:
+        """The evader's top speed bounds its other speeds."""
         if self.evader_max_speed < max(
             self.evader_cruise_speed, self.evader_evasive_speed, self.evader_hiding_speed
         ):
             raise ValueError("evader_max_speed must be >= the cruise, evasive and hiding speeds")
+
+    def _check_hideouts(self) -> None:
+        """No more hideouts drawn than there are candidates."""
         if self.n_known_hideouts > len(self.known_hideout_candidates):
             raise ValueError(
                 f"n_known_hideouts={self.n_known_hideouts} exceeds the "
@@ -247,22 +289,26 @@ class FugitiveConfig:
                 f"n_unknown_hideouts={self.n_unknown_hideouts} exceeds the "
                 f"{len(self.unknown_hideout_candidates)} unknown_hideout_candidates"
             )
-        for name in (
-            "known_hideout_candidates",
-            "unknown_hideout_candidates",
-            "mountain_centers",
-            "evader_starts",
-        ):
+
+    def _check_geometry(self) -> None:
+        """Every point of :data:`POINT_FIELDS` and the evader's spawn square inside the map."""
+        for name in POINT_FIELDS:
             for p in getattr(self, name):
                 if len(p) != 2 or not all(0 <= c < self.map_size for c in p):
                     raise ValueError(f"{name}: point {p!r} is not inside the {self.map_size}-cell map")
         if not 0 <= self.evader_spawn_low < self.map_size:
             raise ValueError(f"evader_spawn_low must be in [0, map_size), got {self.evader_spawn_low}")
+
+    def _check_evasion(self) -> None:
+        """The tracked-step thresholds within their windows."""
         if self.evasion_min_tracked > self.evasion_window:
             raise ValueError("evasion_min_tracked must be <= evasion_window")
         if self.give_up_min_tracked > self.give_up_window:
             raise ValueError("give_up_min_tracked must be <= give_up_window")
-        for name in ("camera_net_x", "camera_net_y", "camera_net_start", "camera_net_end"):
+
+    def _check_camera_net(self) -> None:
+        """The camera net's coordinates (:data:`CAMERA_NET_FIELDS`) inside the map, in order."""
+        for name in CAMERA_NET_FIELDS:
             # refused rather than clipped: a clipped net is not the net that was asked for
             if not 0 <= getattr(self, name) < self.map_size:
                 raise ValueError(
