@@ -48,6 +48,7 @@ from fugitive_escape.detection import certain_range
 
 if TYPE_CHECKING:
     from fugitive_escape.env import FugitiveEscapeEnv
+    from fugitive_escape.evader import Evader
     from fugitive_escape.terrain import Terrain
     from fugitive_escape.world import World
 
@@ -400,47 +401,81 @@ def draw_frame(
     """
     if size < 16:
         raise ValueError(f"size must be >= 16 pixels, got {size}")
-    terrain, c = world.terrain, world.config
-    n_map = terrain.size
+    n_map = world.terrain.size
     u = size / 512  # marker scale: sizes in MARKS are in pixels at 512 px
-    s = size / n_map
-    image = background(terrain, size).copy()
+    image = background(world.terrain, size).copy()
     draw = ImageDraw.Draw(image, "RGBA")  # RGBA colours blend into the RGB image
-
+    # back to front: each step paints over the ones before it
     if gaussians:
         _draw_gaussians(draw, gaussians, size, u)
+    pix = to_pixel(np.asarray(world.positions, dtype=np.float64), n_map, size)
+    grounded = world.grounded()
+    evaders, in_game = _evaders_in_game(world)
+    _draw_detection_ranges(draw, world, pix, grounded, evaders, in_game, size, u)
+    _draw_trails(draw, trail, world.is_helicopter, n_map, size, u)
+    _draw_cameras(draw, world, n_map, size, u)
+    _draw_hideouts(draw, world, n_map, size, u)
+    _draw_searchers(draw, world, pix, grounded, u)
+    _draw_evaders(draw, world, evaders, in_game, n_map, size, u)
+    _draw_header(draw, world, evaders, in_game, u)
+    return np.array(image)  # a writable copy
 
-    # detection ranges of the searchers for the evader's current speed
+
+def _evaders_in_game(world: World) -> tuple[Sequence[Evader], np.ndarray]:
+    """The evaders of ``world`` and which of them are still in the game (bool array)."""
+    evaders = getattr(world, "evaders", [world.evader])
+    in_game = np.asarray(getattr(world, "in_game", [True] * len(evaders)), dtype=bool)
+    return evaders, in_game
+
+
+def _draw_detection_ranges(
+    draw: ImageDraw.ImageDraw,
+    world: World,
+    pix: np.ndarray,
+    grounded: np.ndarray,
+    evaders: Sequence[Evader],
+    in_game: np.ndarray,
+    size: int,
+    u: float,
+) -> None:
+    """The detection ranges of the searchers (at pixels ``pix``) for the speed of the fastest
+    evader still in the game."""
+    terrain, c = world.terrain, world.config
+    n_map = terrain.size
     positions = np.asarray(world.positions, dtype=np.float64)
-    pix = to_pixel(positions, n_map, size)
     cells = np.clip(positions.astype(np.int64), 0, n_map - 1)
     vis = terrain.visibility[cells[:, 0], cells[:, 1]]
-    evaders = getattr(world, "evaders", [world.evader])
-    many = len(evaders) > 1
-    in_game = np.asarray(getattr(world, "in_game", [True] * len(evaders)), dtype=bool)
     speed = max([ev.speed for ev, inside in zip(evaders, in_game, strict=True) if inside] or [0.0])
     r100 = certain_range(c.detection_factor, vis, world.detection_k, max(speed, 1.0))
-    grounded = world.grounded()
+    s = size / n_map
     heli = world.is_helicopter
     for i in range(len(positions)):
         key = "grounded_range" if grounded[i] else "helicopter_range" if heli[i] else "party_range"
         _draw_ranges(draw, key, pix[i], r100[i] * s, u)
 
-    # trails
-    if len(trail) > 1:
-        ev_trail = to_pixel(np.array([e for e, _ in trail]), n_map, size)  # (T, 2) or (T, E, 2)
-        se_trail = to_pixel(np.array([p for _, p in trail]), n_map, size)  # (T, n, 2)
-        for i in range(se_trail.shape[1]):
-            key = "helicopter_trail" if heli[i] else "party_trail"
-            _draw_line(draw, key, [tuple(p) for p in se_trail[:, i]], u)
-        if ev_trail.ndim == 2:
-            _draw_line(draw, "evader_trail", [tuple(p) for p in ev_trail], u)
-        else:
-            for e in range(ev_trail.shape[1]):
-                points = [tuple(p) for p in ev_trail[:, e]]
-                _draw_line(draw, "evader_trail", points, u, fill=evader_colour(e))
 
-    # cameras
+def _draw_trails(
+    draw: ImageDraw.ImageDraw, trail: Trail, heli: np.ndarray, n_map: int, size: int, u: float
+) -> None:
+    """The searchers' trails, then the evader's (one per evader, in its colour, when the
+    trail holds several)."""
+    if len(trail) <= 1:
+        return
+    ev_trail = to_pixel(np.array([e for e, _ in trail]), n_map, size)  # (T, 2) or (T, E, 2)
+    se_trail = to_pixel(np.array([p for _, p in trail]), n_map, size)  # (T, n, 2)
+    for i in range(se_trail.shape[1]):
+        key = "helicopter_trail" if heli[i] else "party_trail"
+        _draw_line(draw, key, [tuple(p) for p in se_trail[:, i]], u)
+    if ev_trail.ndim == 2:
+        _draw_line(draw, "evader_trail", [tuple(p) for p in ev_trail], u)
+    else:
+        for e in range(ev_trail.shape[1]):
+            points = [tuple(p) for p in ev_trail[:, e]]
+            _draw_line(draw, "evader_trail", points, u, fill=evader_colour(e))
+
+
+def _draw_cameras(draw: ImageDraw.ImageDraw, world: World, n_map: int, size: int, u: float) -> None:
+    """Every camera (known to the evader or hidden), ringed when it detects the evader."""
     cam_detected = np.asarray(world.camera_detected, dtype=bool)
     for cam, known, seen in zip(
         to_pixel(world.cameras, n_map, size), world.camera_known_to_evader, cam_detected, strict=True
@@ -449,8 +484,11 @@ def draw_frame(
             _draw_mark(draw, "detection", cam, u, **_CAMERA_DETECTION)
         _draw_mark(draw, "camera" if known else "hidden_camera", cam, u)
 
-    # hideouts (over the cameras that guard the known ones), each with its radius
-    ring = c.hideout_radius * s
+
+def _draw_hideouts(draw: ImageDraw.ImageDraw, world: World, n_map: int, size: int, u: float) -> None:
+    """The known and unknown hideouts, each with its radius (drawn over the cameras that
+    guard the known ones)."""
+    ring = world.config.hideout_radius * (size / n_map)
     for key, hideouts in (
         ("known_hideout", world.known_hideouts),
         ("unknown_hideout", world.unknown_hideouts),
@@ -459,29 +497,49 @@ def draw_frame(
             _draw_ring(draw, key, h, ring, u)
             _draw_mark(draw, key, h, u)
 
-    # searchers
+
+def _draw_searchers(
+    draw: ImageDraw.ImageDraw, world: World, pix: np.ndarray, grounded: np.ndarray, u: float
+) -> None:
+    """The searchers at pixels ``pix``, ringed when they detect the evader."""
     detected = np.asarray(world.searcher_detected, dtype=bool)
-    for i in range(len(positions)):
+    heli = world.is_helicopter
+    for i in range(len(pix)):
         if detected[i]:
             _draw_mark(draw, "detection", pix[i], u)
         # a grounded helicopter is hollow and grey: no motion, no detection while recharging
         key = ("grounded" if grounded[i] else "helicopter") if heli[i] else "party"
         _draw_mark(draw, key, pix[i], u)
 
-    # evader(s)
-    if not many:
-        _draw_mark(draw, "evader", to_pixel(world.evader.position, n_map, size), u)
-    else:
-        for e, ev in enumerate(evaders):
-            colour = evader_colour(e)
-            if in_game[e]:
-                _draw_mark(draw, "evader", to_pixel(ev.position, n_map, size), u, fill=colour)
-            else:  # it left the game (at a hideout): hollow
-                _draw_mark(draw, "evader", to_pixel(ev.position, n_map, size), u, fill=None, outline=colour)
 
-    # header
-    n_det = int(detected.sum()) + int(cam_detected.sum())
-    if many:
+def _draw_evaders(
+    draw: ImageDraw.ImageDraw,
+    world: World,
+    evaders: Sequence[Evader],
+    in_game: np.ndarray,
+    n_map: int,
+    size: int,
+    u: float,
+) -> None:
+    """The evader; several each in its colour, hollow once it has left the game."""
+    if len(evaders) <= 1:
+        _draw_mark(draw, "evader", to_pixel(world.evader.position, n_map, size), u)
+        return
+    for e, ev in enumerate(evaders):
+        colour = evader_colour(e)
+        if in_game[e]:
+            _draw_mark(draw, "evader", to_pixel(ev.position, n_map, size), u, fill=colour)
+        else:  # it left the game (at a hideout): hollow
+            _draw_mark(draw, "evader", to_pixel(ev.position, n_map, size), u, fill=None, outline=colour)
+
+
+def _draw_header(
+    draw: ImageDraw.ImageDraw, world: World, evaders: Sequence[Evader], in_game: np.ndarray, u: float
+) -> None:
+    """The line at the top: time, detections and the evaders' modes, on a dark box."""
+    detected = np.asarray(world.searcher_detected, dtype=bool)
+    n_det = int(detected.sum()) + int(np.asarray(world.camera_detected, dtype=bool).sum())
+    if len(evaders) > 1:
         modes = "/".join(ev.mode if inside else "out" for ev, inside in zip(evaders, in_game, strict=True))
         text = f"t = {world.t}   detections: {n_det}   evaders: {modes}"
     else:
@@ -491,7 +549,6 @@ def draw_frame(
     left, top, right, bottom = draw.textbbox((x0, y0), text, font=font)
     draw.rectangle([left - 4 * u, top - 3 * u, right + 4 * u, bottom + 3 * u], fill=(0, 0, 0, 140))
     draw.text((x0, y0), text, fill=(255, 255, 255), font=font)
-    return np.array(image)  # a writable copy
 
 
 # -- legend --------------------------------------------------------------------------------
