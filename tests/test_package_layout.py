@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+import fugitive_escape
 import sb3_pmc
 from sb3_pmc import _legacy
 from sb3_pmc.__main__ import COMMANDS
@@ -219,14 +220,23 @@ def test_no_public_name_shadows_one_of_sb3s():
 
 #: the most lines a function of the library may have (signature and docstring included)
 MAX_FUNCTION_LINES = 80
+#: the env's modules (the package imported, so the code under test is the one measured),
+#: held to the same rule as the library's
+ENV_PACKAGE = Path(fugitive_escape.__file__).parent
+ENV_MODULES = {
+    ".".join(("fugitive_escape", *p.relative_to(ENV_PACKAGE).with_suffix("").parts)): p
+    for p in ENV_PACKAGE.rglob("*.py")
+}
 
 
 def test_no_function_of_the_library_is_over_80_lines():
     """A long function is cut into named steps that read top to bottom (issue 25); the
-    commands' mains count as the library's functions."""
+    commands' mains count as the library's functions, and the env's (envs/fugitive_escape/)
+    are held to the same rule."""
+    assert {"fugitive_escape.config", "fugitive_escape.render", "fugitive_escape.world"} <= set(ENV_MODULES)
     long = [
         f"{name}.{node.name} (line {node.lineno}): {node.end_lineno - node.lineno + 1} lines"
-        for name, path in sorted(MODULES.items())
+        for name, path in sorted({**MODULES, **ENV_MODULES}.items())
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8")))
         if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef)
         and node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES
