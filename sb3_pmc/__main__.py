@@ -15,6 +15,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("sb3_pmc.train", "train MADDPG / MATD3 from the YAML config (rl-zoo flags)"),
     "enjoy": ("sb3_pmc.enjoy", "watch a trained team (GIF) and print its metrics"),
     "evaluate": ("sb3_pmc.evaluate", "evaluate scripted teams and saved models on fixed episodes"),
+    "paired": ("sb3_pmc.paired", "an evaluation's teams against a reference team, episode by episode"),
     "diagnose": ("sb3_pmc.diagnose", "where a learned team falls short of the heuristic"),
     "gaussian-coverage": (
         "sb3_pmc.gaussian_coverage",
