@@ -57,12 +57,15 @@ def test_the_command_prints_and_writes_the_table(tmp_path, capsys):
     path = tmp_path / "eval.json"
     path.write_text(json.dumps(_evaluation(rule=[0.5, 0.8], team=[0.6, 0.9])))
     out = tmp_path / "paired.md"
-    command.main([str(path), "--reference", "rule", "--out", str(out)])
+    command.main([str(path), "--reference", "rule", "team", "--out", str(out)])
     printed = capsys.readouterr().out
     assert "against rule:" in printed and "+0.1000" in printed and "more 2, less 0, same 0" in printed
+    assert "against team:" in printed and "-0.1000" in printed
     text = out.read_text()
-    assert text.startswith("# Detection rate against rule, episode by episode\n\nCommand: `")
+    assert text.startswith("# Detection rate against reference teams, episode by episode\n\nCommand: `")
+    assert "## Against rule\n\n| team | episodes |" in text and "## Against team\n" in text
     assert "| team | 2 | +0.1000 | 0.0000 | 2 / 0 / 0 | 0.5 |" in text
+    assert "| rule | 2 | -0.1000 | 0.0000 | 0 / 2 / 0 | 0.5 |" in text
     assert (
         "The evaluation: `python -m sb3_pmc.evaluate ...` at git `abc` (d); 2 episodes from seed 200020"
         in text
