@@ -21,7 +21,8 @@ from sb3_pmc.maddpg import MADDPG
 from sb3_pmc.train import cli as train_cli
 from sb3_pmc.train import main as train_main
 
-SHIPPED = Path(__file__).resolve().parent.parent / "pretrained" / "FugitiveEscape-v0.zip"
+#: a shipped zip saved before models recorded their env kwargs (the paper-faithful team's)
+SHIPPED = Path(__file__).resolve().parent.parent / "pretrained" / "paper" / "FugitiveEscape-v0.zip"
 SMALL = {"max_timesteps": 40}
 #: a value of each layout kwarg other than SMALL's (valid with the other defaults)
 OTHER = {
