@@ -269,7 +269,7 @@ FugitiveEscape-v0-PMC-Heu-Cloned:
 
 # Lead + residual actors as -Residual, the residual bounded: action = prior + 0.2 x output,
 # scaled into the unit disc as the env executes it, with a straight-through gradient
-# (residual_scale, residual_squash), so no update can take a searcher's action further than 0.2 per component from
+# (residual_scale, residual_squash), so no update can take a searcher's action further than 0.28 (0.2 x sqrt 2) from
 # the rule; the anchor and the burn-in as -Residual. learning_starts is 5x the common one, so
 # Table 3's budget 0.2 trains exactly the ablation's lead_residual_bounded_anchor (10 k). Chosen
 # on validation episodes by python -m sb3_pmc.learning_ablation.

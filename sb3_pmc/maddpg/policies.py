@@ -245,8 +245,8 @@ class MultiAgentActor(BasePolicy):
     actors residual: action = squash(prior + beta x network output), by default
     clip(prior + network output, -1, 1). The output layer starts near 0, so an untrained team
     acts as the prior's scripted team; with beta < 1 no residual can take an action further
-    than beta per component from its prior action (the learning issue's bounded residual; the
-    disc squashes keep that, since the disc is convex and holds the prior). The actors' output
+    than beta x sqrt(2) from its prior action (the learning issue's bounded residual; the disc
+    squashes keep that, since the disc is convex and holds the prior). The actors' output
     is the policy's action as SB3 takes it; with MADDPG's ``action_rule`` the critics see it as
     the env executes it (:mod:`sb3_pmc.common.actions`).
     """
