@@ -205,6 +205,14 @@ CONFIGS: dict[str, tuple[str, ...]] = {
     + BOUNDED_RESIDUAL
     + ("residual_alpha:2.5",)
     + N_STEP,
+    # ... the bound the same in cells per step for every agent (the helicopter's 0.2 is 25
+    # cells a step in action units; review cause 5)
+    "lead_residual_bounded_anchor_speed": LAST_DETECTION
+    + OFFSETS_50
+    + RESIDUAL
+    + BURN_IN
+    + BOUNDED_RESIDUAL
+    + ("policy_kwargs.residual_per_agent:speed", "residual_alpha:2.5"),
     "lead_bc_long_alpha05_stable": LAST_DETECTION
     + OFFSETS_50
     + REWARD_NORM
@@ -231,6 +239,7 @@ RESIDUAL_CONFIGS = (
     "lead_residual_bounded_anchor",
     "lead_residual_bounded_anchor_nstep",
     "lead_residual_bounded_anchor_stable",
+    "lead_residual_bounded_anchor_speed",
 )
 #: beyond the paper (online filters, no filter, a distribution of maps) get a third figure,
 #: with the baselines they are read against
