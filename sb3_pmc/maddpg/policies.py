@@ -345,10 +345,7 @@ class MultiAgentActor(BasePolicy):
             identity=self.identity,
             share_parameters=self.share_parameters,
         )
-        if (self.residual_scale, self.residual_squash) != (1.0, "clip"):  # old actors save as before
-            data.update(residual_scale=self.residual_scale, residual_squash=self.residual_squash)
-        if self.residual_per_agent != "equal":
-            data["residual_per_agent"] = self.residual_per_agent
+        data.update(non_default_residual(self.residual_scale, self.residual_squash, self.residual_per_agent))
         return data
 
     def agent_ids(self, obs: th.Tensor) -> th.Tensor:
@@ -388,6 +385,22 @@ class MultiAgentActor(BasePolicy):
 RESIDUAL_SQUASHES = ("clip", "disc", "disc_st")
 #: how the residual's bound differs between agents (``residual_per_agent``)
 RESIDUAL_PER_AGENT = ("equal", "speed")
+
+
+def non_default_residual(scale: float, squash: str, per_agent: str) -> dict[str, Any]:
+    """The residual options that differ from their defaults, as constructor kwargs: what a
+    saved actor or policy records (old ones, without them, save and load exactly as before).
+
+    :param scale: ``residual_scale``.
+    :param squash: ``residual_squash``.
+    :param per_agent: ``residual_per_agent``.
+    """
+    out: dict[str, Any] = {}
+    if (scale, squash) != (1.0, "clip"):
+        out.update(residual_scale=scale, residual_squash=squash)
+    if per_agent != "equal":
+        out["residual_per_agent"] = per_agent
+    return out
 
 
 def check_residual(scale: float, squash: str, residual: bool) -> tuple[float, str]:
@@ -726,12 +739,9 @@ class MADDPGPolicy(TD3Policy):
         )
         if self.privileged_dim:  # only when on: a plain policy saves exactly what it did
             data["privileged_dim"] = self.privileged_dim
-        if (self.residual_scale, self.residual_squash) != (1.0, "clip"):  # likewise
-            data.update(residual_scale=self.residual_scale, residual_squash=self.residual_squash)
+        data.update(non_default_residual(self.residual_scale, self.residual_squash, self.residual_per_agent))
         if self.critic_layer_norm:  # likewise
             data["critic_layer_norm"] = True
-        if self.residual_per_agent != "equal":  # likewise
-            data["residual_per_agent"] = self.residual_per_agent
         return data
 
     def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> MultiAgentActor:

@@ -48,6 +48,17 @@ def _median_time(fn: Callable[[], object], repeats: int) -> tuple[float, list[fl
     return statistics.median(times), times
 
 
+def _run_raw(env, actions: np.ndarray, seed: int) -> None:
+    """Reset ``env`` at ``seed`` and step it with the pre-drawn ``actions`` ``(steps, agents, 2)``,
+    resetting whenever an episode ends."""
+    env.reset(seed=seed)
+    agents = env.possible_agents
+    for a in actions:
+        if not env.agents:
+            env.reset()
+        env.step({agent: a[j] for j, agent in enumerate(agents)})
+
+
 def bench_env(steps: int = 20_000, copies: int = 8, repeats: int = 3, seed: int = 0) -> dict:
     """Construction time and steps per second of the raw env and of the VecEnv.
 
@@ -72,16 +83,7 @@ def bench_env(steps: int = 20_000, copies: int = 8, repeats: int = 3, seed: int 
     rng = np.random.default_rng(seed)
     actions = rng.uniform(-1, 1, size=(steps, len(env.possible_agents), 2))
 
-    def run_raw() -> None:
-        env.reset(seed=seed)
-        agents = env.possible_agents
-        for i in range(steps):
-            if not env.agents:
-                env.reset()
-            a = actions[i]
-            env.step({agent: a[j] for j, agent in enumerate(agents)})
-
-    raw, raw_runs = _median_time(run_raw, repeats)
+    raw, raw_runs = _median_time(lambda: _run_raw(env, actions, seed), repeats)
 
     from sb3_pmc.common.vec_env import make_parallel_vec_env
 
@@ -143,12 +145,8 @@ def bench_evaders(counts: list[int], steps: int = 2_000, rounds: int = 20, seed:
     actions = np.random.default_rng(seed).uniform(-1, 1, size=(steps, len(agents), 2))
 
     def run(env) -> float:
-        env.reset(seed=seed)
         t0 = time.perf_counter()
-        for i in range(steps):
-            if not env.agents:
-                env.reset()
-            env.step({agent: actions[i, j] for j, agent in enumerate(agents)})
+        _run_raw(env, actions, seed)
         return steps / (time.perf_counter() - t0)
 
     per_round = [{n: run(envs[n]) for n in counts} for _ in range(rounds)]
