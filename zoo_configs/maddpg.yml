@@ -17,6 +17,7 @@
 #   FugitiveEscape-v0-PMC-Heu-Residual  Lead + residual actors on the Highest-Prob rule
 #   FugitiveEscape-v0-PMC-Heu-Cloned  Lead + plain actors cloned from that rule (TD3+BC)
 #   FugitiveEscape-v0-PMC-Heu-Bounded  Lead + residual actors bounded to 0.2 around that rule
+#   FugitiveEscape-v0-PMC-Heu-Bounded-Maps  ... trained on map 0 and maps 10-19
 #   FugitiveEscape-v0               the default: the same as PMC-Heu
 # Pick one with --variant (python -m sb3_pmc.train --variant BaseObs) or by its full name
 # (--env FugitiveEscape-v0-BaseObs). The block name is also the run's name in the logs
@@ -278,6 +279,28 @@ FugitiveEscape-v0-PMC-Heu-Bounded:
   learning_starts: 50000
   actor_learning_starts: 500000
   residual_alpha: 2.5
+  policy_kwargs:
+    <<: *nets
+    residual_scale: 0.2
+    residual_squash: disc_st
+    features_extractor:
+      variant: filter
+      filter_checkpoint: data/filters/pmc_heuristic.pt
+      append_last_detection: true
+      offset_unit: 50.0
+      prior_action: top_gaussian
+
+# ... trained on a distribution of maps: each training episode on map 0 (Table 3's) or one of
+# maps 10-19. The generalisation grid's unseen maps are 1-5, so none of them is trained on;
+# the bounded residual trained on map 0 alone falls 0.001 below its rule there
+# (results/generalisation_bounded.md).
+FugitiveEscape-v0-PMC-Heu-Bounded-Maps:
+  <<: *common
+  learning_starts: 50000
+  actor_learning_starts: 500000
+  residual_alpha: 2.5
+  env_kwargs:
+    map_seeds: [0, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19]
   policy_kwargs:
     <<: *nets
     residual_scale: 0.2

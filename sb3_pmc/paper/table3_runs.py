@@ -33,6 +33,9 @@ LEARNING_ROWS: tuple[tuple[str, str, str | None], ...] = (
     ("PMC-Heu-Cloned", "PMC(Heu)+LastDet@50c+RewardNorm+Cloned(Highest-Prob)+TD3BC+MADDPG", "pmc_heuristic"),
     # ... residual actors bounded to 0.2 around the rule (the action as the env executes it)
     ("PMC-Heu-Bounded", "PMC(Heu)+LastDet@50c+BoundedResidual(Highest-Prob)+MADDPG", "pmc_heuristic"),
+    # ... trained on a distribution of maps (map 0 and maps 10-19; the generalisation grid's
+    # unseen maps 1-5 are not among them)
+    ("PMC-Heu-Bounded-Maps", "PMC(Heu)+LastDet@50c+BoundedResidual(Highest-Prob)+Maps+MADDPG", "pmc_heuristic"),
 )
 
 
