@@ -162,3 +162,32 @@ def test_scalar_and_detection_field_read_by_name():
         np.testing.assert_array_equal(fields[:, LAYOUT.detection_field(name)], LAYOUT.get(obs, name))
     with pytest.raises(KeyError, match="no detection field 'time'"):
         LAYOUT.detection_field("time")
+
+
+@pytest.mark.parametrize("n_evaders", [1, 2, 3])
+def test_one_evaders_view_reads_as_the_one_evader_layout(n_evaders):
+    """Every field of the view (version 1) holds that evader's field of the observation."""
+    lay = ObservationLayout(6, 1, 2428, 4320, 15.0, n_evaders)
+    one = lay.single_evader_layout()
+    assert one.version == "fugitive-escape-obs-1" and one.size == 35
+    obs = np.random.default_rng(0).uniform(-1, 1, size=(4, 6, lay.size)).astype(np.float32)
+    for e in range(n_evaders):
+        view = lay.single_evader_view(obs, e)
+        assert view.shape == (4, 6, 35)
+        for name in BASE_FIELDS:
+            expected = (
+                obs[..., lay["detected_now"].start + e][..., None]
+                if name == "detected_now"
+                else lay.get(obs, name)
+            )
+            np.testing.assert_array_equal(one.get(view, name), expected)
+        for name in DETECTION_FIELDS:
+            np.testing.assert_array_equal(one.get(view, name), obs[..., lay.evader_field(name, e)])
+        torch_view = lay.single_evader_view(torch.as_tensor(obs), e)
+        np.testing.assert_array_equal(torch_view.numpy(), view)
+    if n_evaders == 1:
+        np.testing.assert_array_equal(lay.single_evader_view(obs, 0), obs)
+    with pytest.raises(IndexError, match="out of range"):
+        lay.single_evader_view(obs, n_evaders)
+    with pytest.raises(ValueError, match="numbers on its last axis"):
+        lay.single_evader_view(obs[..., :-1], 0)

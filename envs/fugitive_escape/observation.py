@@ -43,7 +43,10 @@ field                        size                    meaning (normalisation)
 
 for ``e = 0 .. n_evaders - 1`` (size ``35 + 14 (n_evaders - 1)`` with the default team).
 Read them with :meth:`ObservationLayout.evader_field` (``evader_field("last_detection",
-e)``) or one evader's whole block with :meth:`ObservationLayout.evader_detection_slice`:
+e)``), one evader's whole block with :meth:`ObservationLayout.evader_detection_slice`, or
+the observation as the one-evader game would show it about evader ``e`` (version 1, so a
+filter or a team written for one evader reads it) with
+:meth:`ObservationLayout.single_evader_view`:
 :meth:`ObservationLayout.detection_field` gives a field's place within any block, so code
 written for one evader's detection fields reads each block alike. An evader that has left
 the game keeps its last records (its time since detection goes on growing). With one
@@ -295,6 +298,47 @@ class ObservationLayout:
             raise KeyError(f"no detection field {name!r}; detection fields: {', '.join(DETECTION_FIELDS)}")
         s = self.fields[name if self.n_evaders == 1 else f"{name}_0"].slice
         return slice(s.start - self.base_size, s.stop - self.base_size)
+
+    def single_evader_layout(self) -> ObservationLayout:
+        """The one-evader layout (version 1) with this layout's team and scales: what
+        :meth:`single_evader_view` returns observations of (``self`` for one evader)."""
+        if self.n_evaders == 1:
+            return self
+        return ObservationLayout(
+            self.n_searchers, self.n_known_hideouts, self.map_size, self.max_timesteps, self.velocity_scale
+        )
+
+    def single_evader_index(self, evader: int) -> np.ndarray:
+        """The indices that make one evader's view of an observation: the base fields, that
+        evader's ``detected_now`` and its detection block (``obs[..., index]`` is an
+        observation of :meth:`single_evader_layout`). Works for numpy and torch alike.
+
+        :param evader: the evader's index.
+        """
+        block = self.evader_detection_slice(evader)  # an IndexError names a bad evader
+        now = self.fields["detected_now"].start + evader
+        base = np.arange(self.fields["detected_now"].start)
+        return np.concatenate([base, [now], np.arange(block.start, block.stop)]).astype(np.int64)
+
+    def single_evader_view(self, obs: ArrayT, evader: int) -> ArrayT:
+        """Observation(s) ``obs`` as the one-evader game shows them, about evader ``evader``:
+        the base fields, whether this searcher detects that evader now, and its detection
+        fields, laid out by :meth:`single_evader_layout`. So anything written for one evader
+        (a filter, a scripted team, a features extractor) reads each evader alike.
+
+        :param obs: ``(..., size)`` observations of this layout (numpy or torch).
+        :param evader: the evader's index.
+        """
+        if obs.shape[-1] != self.size:
+            raise ValueError(
+                f"observation must have {self.size} numbers on its last axis, got {obs.shape[-1]}"
+            )
+        index = self.single_evader_index(evader)
+        if isinstance(obs, np.ndarray):
+            return obs[..., index]
+        import torch
+
+        return obs[..., torch.as_tensor(index, device=obs.device)]
 
     def denormalise_detection(self, record: np.ndarray) -> np.ndarray:
         """A ``(..., 5)`` normalised record back to (t steps, x, y cells, vx, vy cells/step)."""
