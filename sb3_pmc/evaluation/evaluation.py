@@ -35,7 +35,15 @@ from fugitive_escape.metrics import METRIC_NAMES
 from fugitive_escape.observation import ObservationLayout
 from sb3_pmc.common.report import markdown_table, pm, provenance_lines
 from sb3_pmc.common.vec_env import make_parallel_vec_env
-from sb3_pmc.teams import ORACLE_LABEL, TEAM_NAMES, FilterGuidedTeam, OracleTeam, dict_policy, make_team
+from sb3_pmc.teams import (
+    ORACLE_LABEL,
+    TEAM_NAMES,
+    EvaderSplitTeam,
+    FilterGuidedTeam,
+    OracleTeam,
+    dict_policy,
+    make_team,
+)
 
 EVAL_SEED = 100_000
 LABELS = {"heuristic": "Heuristic", "eed": "EED", "random": "Random"}
@@ -59,11 +67,15 @@ def needs_true_state(policy) -> bool:
     return getattr(policy, "needs_true_state", False) is True
 
 
-def _true_positions(infos: Sequence[dict], n_agents: int) -> np.ndarray:
-    """``(n_copies, 2)`` true evader positions from one info dict per row (each copy's first)."""
-    return np.stack(
-        [np.asarray(infos[r]["evader_position"], dtype=np.float64) for r in range(0, len(infos), n_agents)]
-    )
+def _true_positions(infos: Sequence[dict], n_agents: int) -> tuple[np.ndarray, ...]:
+    """The arguments of ``observe_true_state`` from one info dict per row (each copy's first):
+    ``((n_copies, 2),)`` true evader positions, or with several evaders
+    ``((n_copies, E, 2), (n_copies, E))``, their positions and which are still in the game."""
+    firsts = [infos[r] for r in range(0, len(infos), n_agents)]
+    positions = np.stack([np.asarray(i["evader_position"], dtype=np.float64) for i in firsts])
+    if "evader_in_game" not in firsts[0]:
+        return (positions,)
+    return positions, np.stack([np.asarray(i["evader_in_game"], dtype=bool) for i in firsts])
 
 
 def evaluate_policy_episodes(
@@ -122,7 +134,7 @@ def _first_episodes(policy, venv, copies: int, seed: int, bar, on_step=None) -> 
     while any(m is None for m in done_metrics):
         live = np.repeat([m is None for m in done_metrics], n_agents)
         if truth:
-            policy.observe_true_state(true_positions)
+            policy.observe_true_state(*true_positions)
         actions, state = policy.predict(obs, state=state, episode_start=episode_start, deterministic=True)
         obs, _, dones, infos = venv.step(actions)
         episode_start = dones
@@ -219,8 +231,16 @@ def filter_guided_team(
 
     if filter_checkpoint is None:
         raise ValueError("a filter-guided team needs filter_checkpoint (a PMC or FC checkpoint)")
-    layout = ObservationLayout.for_config(config)
+    layout = ObservationLayout.for_config(config).single_evader_layout()  # a filter reads one evader
     loaded = load_filter(filter_checkpoint, expected_layout=layout)
+    if config.n_evaders > 1:  # one copy per evader, the searchers split among them
+        return EvaderSplitTeam(
+            config,
+            seed,
+            lambda one, s: FilterGuidedTeam(
+                one, s, filter=loaded, filter_checkpoint=filter_checkpoint, **options
+            ),
+        )
     return FilterGuidedTeam(config, seed, filter=loaded, filter_checkpoint=filter_checkpoint, **options)
 
 
@@ -251,6 +271,8 @@ def resolve_team(spec: str, config: FugitiveConfig, seed: int, *, allow_env_mism
     if spec in TEAM_NAMES:
         return LABELS.get(spec, spec), make_team(spec, config, seed=seed)
     if spec == ORACLE_SPEC:
+        if config.n_evaders > 1:
+            return ORACLE_LABEL, EvaderSplitTeam(config, seed, lambda one, s: OracleTeam(one, seed=s))
         return ORACLE_LABEL, OracleTeam(config, seed=seed)
     mode, sep, path = spec.partition(":")
     if sep and (mode in FILTER_MODES or mode in FILTER_VARIANTS) and path.endswith(".zip"):

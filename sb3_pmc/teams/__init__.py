@@ -4,7 +4,8 @@
 dataset's policy), ``"heuristic"`` (the paper's pointwise / intercept / spiral heuristic) or
 ``"eed"`` (Kwa et al.'s exploration-exploitation dynamics). :class:`FilterGuidedTeam` drives
 the searchers by a learned filter (the paper's PMC+Highest-Prob and PMC+Search ablations).
-:class:`OracleTeam` is a reference, not a search team: told the evader's true position
+:class:`EvaderSplitTeam` plays any of them against several evaders (the searchers split
+among the evaders by a balanced assignment). :class:`OracleTeam` is a reference, not a search team: told the evader's true position
 (``needs_true_state``), it is built by the spec ``oracle`` of
 :func:`sb3_pmc.evaluation.evaluation.resolve_team`, not by ``make_team``.
 """
@@ -21,6 +22,7 @@ from sb3_pmc.teams.filter_guided import FilterGuidedTeam
 from sb3_pmc.teams.heuristic import HeuristicTeam, intercept_point
 from sb3_pmc.teams.oracle import ORACLE_LABEL, OracleTeam
 from sb3_pmc.teams.random_team import RandomTeam
+from sb3_pmc.teams.split import EvaderSplitTeam
 from sb3_pmc.teams.steering import Steering
 
 TEAMS: dict[str, type[ScriptedTeam]] = {
@@ -35,6 +37,7 @@ __all__ = [
     "TEAMS",
     "TEAM_NAMES",
     "EEDTeam",
+    "EvaderSplitTeam",
     "FilterGuidedTeam",
     "HeuristicTeam",
     "OracleTeam",
@@ -73,8 +76,11 @@ def config_of(env_or_config: Any) -> FugitiveConfig:
     raise TypeError(f"cannot find a FugitiveConfig in {type(env_or_config).__name__}")
 
 
-def make_team(name: str, env_or_config: Any, seed: int | None = None, **kwargs: Any) -> ScriptedTeam:
-    """Build a scripted team by name.
+def make_team(
+    name: str, env_or_config: Any, seed: int | None = None, **kwargs: Any
+) -> ScriptedTeam | EvaderSplitTeam:
+    """Build a scripted team by name (for several evaders, one copy per evader, the searchers
+    split among them: :class:`EvaderSplitTeam`).
 
     :param name: ``"random"``, ``"heuristic"`` or ``"eed"``.
     :param env_or_config: the env (or its config, or its keyword arguments).
@@ -86,4 +92,7 @@ def make_team(name: str, env_or_config: Any, seed: int | None = None, **kwargs: 
         cls = TEAMS[name]
     except KeyError:
         raise ValueError(f"unknown team {name!r}; teams are {', '.join(TEAMS)}") from None
-    return cls(config_of(env_or_config), seed=seed, **kwargs)
+    config = config_of(env_or_config)
+    if config.n_evaders > 1:
+        return EvaderSplitTeam(config, seed, lambda one, s: cls(one, seed=s, **kwargs))
+    return cls(config, seed=seed, **kwargs)

@@ -259,7 +259,12 @@ def dict_policy(predictor, agents: Sequence[str]):
             world = getattr(getattr(_env, "unwrapped", _env), "world", None)
             if world is None:
                 raise ValueError(f"{type(predictor).__name__} needs the env (its evader's true position)")
-            predictor.observe_true_state(np.asarray(world.evader.position, dtype=np.float64)[None])
+            if world.n_evaders > 1:
+                predictor.observe_true_state(
+                    np.asarray(world.evader_xy, dtype=np.float64)[None], world.in_game[None]
+                )
+            else:
+                predictor.observe_true_state(np.asarray(world.evader.position, dtype=np.float64)[None])
         actions, _ = predictor.predict(batch, episode_start=start, deterministic=True)
         return {a: actions[i] for i, a in enumerate(agents)}
 

@@ -106,10 +106,12 @@ class FilterGuidedTeam(ScriptedTeam):
         self.mode, self.min_radius, self.orbit_step = mode, min_radius, orbit_step
         self.filter_checkpoint = filter_checkpoint
         self._raw: np.ndarray | None = None
+        self._mixture: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def predict(self, observation, state=None, episode_start=None, deterministic=True):
         # the filter needs the raw detection fields; the base class decodes the rest
         self._raw = np.asarray(observation, dtype=np.float32).reshape(-1, self.layout.size)
+        self._mixture = None
         return super().predict(observation, state, episode_start, deterministic)
 
     def _allocate_state(self, n_copies: int) -> None:
@@ -119,11 +121,14 @@ class FilterGuidedTeam(ScriptedTeam):
         self.phase[copies] = np.linspace(0.0, 2.0 * np.pi, self.n_agents, endpoint=False)
 
     def mixture(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Per copy: weights ``(C, K)``, means ``(C, K, 2)`` and sigmas ``(C, K, 2)`` in cells."""
-        first_rows = self._raw.reshape(self.n_copies, self.n_agents, -1)[:, 0]
-        m = self.filter.predict(torch.from_numpy(first_rows))
-        size = self.config.map_size
-        return m.weights.numpy(), m.means.numpy() * size, m.sigmas.numpy() * size
+        """Per copy: weights ``(C, K)``, means ``(C, K, 2)`` and sigmas ``(C, K, 2)`` in cells, of
+        the last :meth:`predict`'s observations (computed once per call)."""
+        if self._mixture is None:
+            first_rows = self._raw.reshape(self.n_copies, self.n_agents, -1)[:, 0]
+            m = self.filter.predict(torch.from_numpy(first_rows))
+            size = self.config.map_size
+            self._mixture = (m.weights.numpy(), m.means.numpy() * size, m.sigmas.numpy() * size)
+        return self._mixture
 
     def _act(self, obs: TeamObservation, ids: np.ndarray, speed: np.ndarray) -> np.ndarray:
         weights, means, sigmas = self.mixture()
