@@ -36,6 +36,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "the filter frozen, refined online, from scratch, none",
     ),
     "generalisation": ("sb3_pmc.generalisation", "teams on maps and conditions they were not trained on"),
+    "multi-evader": ("sb3_pmc.multi_evader", "several evaders: every team per evader count, the split"),
     "bench": ("sb3_pmc.bench", "benchmarks: env, filters, train, threads"),
     "demo": ("sb3_pmc.demo", "the pretrained team beside the heuristic, as a GIF"),
 }

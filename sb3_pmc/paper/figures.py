@@ -678,9 +678,10 @@ def replay_images(
     from fugitive_escape.render import legend_scale, with_legend
 
     scale, mixture = legend_scale(size), filt is not None
+    evaders = int(env_kwargs.get("n_evaders", 1))  # one "evader e" line each, in its colour
     height = gif_frames[0].shape[0]
-    gif_frames = [with_legend(f, gaussians=mixture, scale=scale) for f in gif_frames]
-    strip_array = with_legend(np.asarray(strip), gaussians=mixture, scale=scale)
+    gif_frames = [with_legend(f, gaussians=mixture, scale=scale, n_evaders=evaders) for f in gif_frames]
+    strip_array = with_legend(np.asarray(strip), gaussians=mixture, scale=scale, n_evaders=evaders)
     legend_rows = (gif_frames[0].shape[0] - height, strip_array.shape[0] - strip.height)
     return ReplayImages(gif_frames, all_steps, Image.fromarray(strip_array), steps, lengths, legend_rows)
 
@@ -798,3 +799,49 @@ def side_by_side_replay(
     buf = io.BytesIO()
     images.strip.save(buf, format="PNG")
     return Path(gif), atomic_write_bytes(strip_path, buf.getvalue())
+
+
+def multi_evader_figure(study: dict[str, Any], path: str | Path, *, dpi: int = DPI) -> Path:
+    """Detection rate per team and evader count (bars), and for two evaders the searchers
+    near the least followed evader over time (lines), from a study of
+    :func:`sb3_pmc.paper.multi_evader.run_study`.
+
+    :param study: the study.
+    :param path: the PNG to write.
+    :param dpi: resolution.
+    """
+
+    fig = _figure((11.0, 4.2))
+    bars, lines = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.4, 1.0]})
+    teams = study["teams"]
+    counts = study["counts"]
+    width = 0.8 / len(counts)
+    x = np.arange(len(teams))
+    for j, n in enumerate(counts):
+        vals = [study["cells"][str(n)][t]["summary"]["detection_rate_mean"] if "summary" in study["cells"][str(n)][t]
+                else np.nan for t in teams]  # fmt: skip
+        bars.bar(
+            x + (j - (len(counts) - 1) / 2) * width, vals, width, label=f"{n} evader{'s' if n > 1 else ''}"
+        )
+    bars.set_xticks(x, [study["labels"][t] for t in teams], rotation=25, ha="right", fontsize=7)
+    bars.set_ylabel("detection rate (mean over evaders)")
+    bars.set_ylim(0, 1)
+    bars.legend(fontsize=8)
+    if 2 in counts:
+        for t in teams:
+            cell = study["cells"]["2"][t]
+            if "split" not in cell:
+                continue
+            prof = np.asarray(cell["split"]["profile"])[:, 1]
+            seen = np.asarray(cell["split"]["profile_steps"]) > 0
+            steps = (np.arange(len(prof)) + 0.5) * cell["split"]["profile_bin_steps"]
+            lines.plot(steps[seen], prof[seen], marker="o", ms=3, label=cell["team"])
+        lines.axhline(3.0, color="0.6", lw=0.8, ls="--")
+        lines.set_xlabel("step")
+        lines.set_ylabel("searchers near the least followed evader")
+        lines.set_title("two evaders: how the six searchers split", fontsize=9)
+        lines.set_ylim(0, 3.2)
+        lines.legend(fontsize=6)
+    else:
+        lines.set_axis_off()
+    return _save_figure(fig, path, dpi)
