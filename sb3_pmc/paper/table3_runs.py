@@ -35,7 +35,11 @@ LEARNING_ROWS: tuple[tuple[str, str, str | None], ...] = (
     ("PMC-Heu-Bounded", "PMC(Heu)+LastDet@50c+BoundedResidual(Highest-Prob)+MADDPG", "pmc_heuristic"),
     # ... trained on a distribution of maps (map 0 and maps 10-19; the generalisation grid's
     # unseen maps 1-5 are not among them)
-    ("PMC-Heu-Bounded-Maps", "PMC(Heu)+LastDet@50c+BoundedResidual(Highest-Prob)+Maps+MADDPG", "pmc_heuristic"),
+    (
+        "PMC-Heu-Bounded-Maps",
+        "PMC(Heu)+LastDet@50c+BoundedResidual(Highest-Prob)+Maps+MADDPG",
+        "pmc_heuristic",
+    ),
 )
 
 
