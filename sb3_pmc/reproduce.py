@@ -9,7 +9,7 @@ import argparse
 import json
 from pathlib import Path
 
-from sb3_pmc.common.cli import add_num_threads_argument, check_output_folder, set_num_threads
+from sb3_pmc.common.cli import add_num_threads_argument, check_output_folder, parse_kwargs, set_num_threads
 from sb3_pmc.paper.table3 import (
     DEFAULT_SEEDS,
     rehash_shipped,
@@ -80,6 +80,14 @@ def _add_output_arguments(p: argparse.ArgumentParser) -> None:
         default=60,
         help="seconds between a queued run's heartbeats; silent for two, it is run again elsewhere",
     )
+    p.add_argument(
+        "--env-kwargs",
+        nargs="*",
+        default=[],
+        metavar="KEY:VALUE",
+        help="the env of every row's episodes (default: the paper's game), e.g. n_evaders:2; "
+        "each variant's block must train on it",
+    )
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -110,11 +118,15 @@ def main(argv: list[str] | None = None) -> None:
         return
     _check_outputs(p, args)
     try:
+        env_kwargs = parse_kwargs(args.env_kwargs)
+    except (ValueError, argparse.ArgumentTypeError) as err:
+        p.error(f"--env-kwargs: {err}")
+    try:
         result = reproduce(
             args.budget, args.seeds, args.work, args.out, args.jobs, args.conf_file, args.variants,
             args.reuse_filters, args.ship, not args.no_progress, args.episodes, args.records,
             args.ship_variant, args.filter_budget, args.storage, args.study_name,
-            args.heartbeat_interval,
+            args.heartbeat_interval, env_kwargs,
         )  # fmt: skip
     except ValueError as err:
         p.error(str(err))

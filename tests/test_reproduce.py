@@ -93,9 +93,9 @@ def test_table3_settings_are_reproduces_arguments_checked_and_completed(tmp_path
     settings = reproduce.Table3Settings.checked(**{**defaults, "work": "w", "out": "o"})
     assert settings == reproduce.Table3Settings(
         budget=1.0, seeds=[1000, 2000, 3000], work=Path("w"), out=Path("o"), jobs=2, conf=Path(DEFAULT_CONF),
-        variants=[v for v, _, _ in table3_runs.LEARNING_ROWS], reuse_filters=False, ship=None, progress=True,
-        n_episodes=50, records=Path("o/table3_runs"), ship_variant="PMC-Heu", filter_budget=None, storage=None,
-        study_name="table3", heartbeat_interval=60,
+        variants=[v for v, _, _ in table3_runs.LEARNING_ROWS if not v.endswith("Evaders")], reuse_filters=False,
+        ship=None, progress=True, n_episodes=50, records=Path("o/table3_runs"), ship_variant="PMC-Heu",
+        filter_budget=None, storage=None, study_name="table3", heartbeat_interval=60, env_kwargs={},
     )  # fmt: skip
     small = reproduce.Table3Settings.checked(
         **{**defaults, "budget": 0.01, "seeds": (7,), "ship": "s", "records": "r", "variants": ["PMC-Heu"]}
@@ -104,6 +104,59 @@ def test_table3_settings_are_reproduces_arguments_checked_and_completed(tmp_path
     assert small.variants == ["PMC-Heu"]
     with pytest.raises(ValueError, match="--heartbeat-interval must be >= 1 s, got 0"):
         reproduce.Table3Settings.checked(**{**defaults, "heartbeat_interval": 0})
+
+
+def test_a_table_of_several_evaders_trains_only_the_rows_of_that_env(tmp_path):
+    import inspect
+
+    defaults = {n: p.default for n, p in inspect.signature(reproduce.reproduce).parameters.items()}
+    two = reproduce.Table3Settings.checked(
+        **{**defaults, "work": "w", "out": "o", "env_kwargs": {"n_evaders": 2}}
+    )
+    assert two.variants == ["PMC-Heu-Bounded-2Evaders"] and two.env_kwargs == {"n_evaders": 2}
+    (tmp_path / "filters").mkdir()
+    shutil.copyfile("pretrained/pmc_heuristic.pt", tmp_path / "filters" / "pmc_heuristic.pt")
+    jobs = reproduce.plan_training(tmp_path, 0.01, [7], two.conf, two.variants, 2, two.env_kwargs)
+    assert [(j.variant, j.env_kwargs) for j in jobs] == [("PMC-Heu-Bounded-2Evaders", {"n_evaders": 2})]
+    with pytest.raises(ValueError, match=r"'PMC-Heu-Bounded' trains on another env than this table's \(n_evaders: "
+                       r"the block 1, the table 2\)"):  # fmt: skip
+        reproduce.plan_training(tmp_path, 0.01, [7], two.conf, ["PMC-Heu-Bounded"], 2, two.env_kwargs)
+    with pytest.raises(ValueError, match="n_evaders"):
+        reproduce.Table3Settings.checked(**{**defaults, "env_kwargs": {"n_evaders": 0}})
+
+
+def test_a_table_of_another_game_leaves_the_papers_columns_and_claims_out():
+    summary = {f"{m}_{x}": 0.5 for m in reproduce.METRICS for x in ("mean", "std")} | {"episodes": 2}
+    rows = [{"team": t, "summary": dict(summary)} for t in ("Heuristic", "PMC(Heu)+Highest-Prob")]
+    rows.append(
+        {
+            "team": "PMC(Heu)+LastDet@50c+BoundedResidual(Split)+MADDPG",
+            "summary": dict(summary, detection_rate_mean=0.7),
+        }
+    )
+    env = {"n_evaders": 2}
+    claims = reproduce.claim_check(rows, env)
+    assert claims[0] == "Not the paper's game (n_evaders=2): the paper's claims are not checked."
+    assert claims[1].endswith("vs Heuristic: 0.700 vs 0.500 (higher).")
+    result = {"provenance": {"command": "c", "git_revision": "r", "machine": "m", "date_utc": "d"}, "budget": 0.2,
+              "train_env_steps": 300000, "seeds": [1], "episodes": 2, "rows": rows, "claims": claims,
+              "stage_wall_s": {}, "env_kwargs": env}  # fmt: skip
+    md = reproduce.table_markdown(result)
+    assert md.startswith("# Table 3: search teams on Fugitive Escape (n_evaders=2)")
+    assert "| Heuristic | 0.500 ± 0.500 | — | 0.500 ± 0.500 | 0.50 ± 0.50 | — | — | — |" in md
+    assert "Env: n_evaders=2, not the paper's game" in md and "Paper: their Table 3" not in md
+    csv_heuristic = next(
+        line for line in reproduce.table_csv(result).splitlines() if line.startswith("Heuristic")
+    )
+    assert csv_heuristic.endswith(",,,,,,")
+
+
+def test_bad_env_kwargs_are_refused_in_one_line(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        reproduce_command.main(
+            ["--env-kwargs", "n_evaders", "--work", str(tmp_path), "--out", str(tmp_path / "o")]
+        )
+    assert "--env-kwargs: expected key:value, got 'n_evaders'" in capsys.readouterr().err
 
 
 def test_train_command_points_the_filter_rows_at_the_pipelines_checkpoints(tmp_path):

@@ -747,7 +747,12 @@ def test_the_shipped_config_has_every_paper_row():
     blocks = load_config_file(path)
     rows = ["BaseObs", "Detections", "FC-Random", "FC-Heu", "PMC-Random", "PMC-Heu", "PMC-Heu-Lead"]
     rows += ["PMC-Heu-Lead-SpeedNoise", "PMC-Heu-Lead-RewardNorm", "PMC-Heu-Residual", "PMC-Heu-Cloned"]
-    rows += ["PMC-Heu-Bounded", "PMC-Heu-Bounded-Maps"]
+    rows += [
+        "PMC-Heu-Bounded",
+        "PMC-Heu-Bounded-Maps",
+        "PMC-Heu-Bounded-2Evaders",
+        "PMC-Heu-Bounded-3Evaders",
+    ]
     assert set(blocks) == {"FugitiveEscape-v0", *(f"FugitiveEscape-v0-{r}" for r in rows)}
     checked = {name: validate_hyperparams(select_block(blocks, name, path), name) for name in blocks}
     assert checked["FugitiveEscape-v0"] == checked["FugitiveEscape-v0-PMC-Heu"]

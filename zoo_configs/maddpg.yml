@@ -18,6 +18,8 @@
 #   FugitiveEscape-v0-PMC-Heu-Cloned  Lead + plain actors cloned from that rule (TD3+BC)
 #   FugitiveEscape-v0-PMC-Heu-Bounded  Lead + residual actors bounded to 0.2 around that rule
 #   FugitiveEscape-v0-PMC-Heu-Bounded-Maps  ... trained on map 0 and maps 10-19
+#   FugitiveEscape-v0-PMC-Heu-Bounded-2Evaders  ... against 2 evaders at once
+#   FugitiveEscape-v0-PMC-Heu-Bounded-3Evaders  ... against 3 evaders at once
 #   FugitiveEscape-v0               the default: the same as PMC-Heu
 # Pick one with --variant (python -m sb3_pmc.train --variant BaseObs) or by its full name
 # (--env FugitiveEscape-v0-BaseObs). The block name is also the run's name in the logs
@@ -301,6 +303,50 @@ FugitiveEscape-v0-PMC-Heu-Bounded-Maps:
   residual_alpha: 2.5
   env_kwargs:
     map_seeds: [0, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19]
+  policy_kwargs:
+    <<: *nets
+    residual_scale: 0.2
+    residual_squash: disc_st
+    features_extractor:
+      variant: filter
+      filter_checkpoint: data/filters/pmc_heuristic.pt
+      append_last_detection: true
+      offset_unit: 50.0
+      prior_action: top_gaussian
+
+# ... against 2 evaders at once (beyond the paper): the one-evader filter runs per evader, the
+# extractor appends every evader's mixture, and the prior action is the split rule's (each
+# searcher to the top Gaussian of the evader the balanced assignment gives it:
+# sb3_pmc/teams/split.py). Table 3 of this env: python -m sb3_pmc.reproduce --env-kwargs n_evaders:2
+FugitiveEscape-v0-PMC-Heu-Bounded-2Evaders:
+  <<: *common
+  learning_starts: 50000
+  actor_learning_starts: 500000
+  residual_alpha: 2.5
+  env_kwargs:
+    n_evaders: 2
+  policy_kwargs:
+    <<: *nets
+    residual_scale: 0.2
+    residual_squash: disc_st
+    features_extractor:
+      variant: filter
+      filter_checkpoint: data/filters/pmc_heuristic.pt
+      append_last_detection: true
+      offset_unit: 50.0
+      prior_action: top_gaussian
+
+# ... against 3 evaders at once (beyond the paper): the one-evader filter runs per evader, the
+# extractor appends every evader's mixture, and the prior action is the split rule's (each
+# searcher to the top Gaussian of the evader the balanced assignment gives it:
+# sb3_pmc/teams/split.py). Table 3 of this env: python -m sb3_pmc.reproduce --env-kwargs n_evaders:3
+FugitiveEscape-v0-PMC-Heu-Bounded-3Evaders:
+  <<: *common
+  learning_starts: 50000
+  actor_learning_starts: 500000
+  residual_alpha: 2.5
+  env_kwargs:
+    n_evaders: 3
   policy_kwargs:
     <<: *nets
     residual_scale: 0.2

@@ -181,10 +181,17 @@ def plan_training(
     conf: Path,
     variants: list[str],
     n_episodes: int,
+    env_kwargs: dict[str, Any] | None = None,
 ) -> list[TrainingJob]:
-    """Every (variant, seed) run of Table 3 at ``budget``: its command, log and record key."""
+    """Every (variant, seed) run of Table 3 at ``budget``: its command, log and record key.
+
+    :param env_kwargs: the env of Table 3's episodes (default: the paper's game); every
+        variant's block must train on an env whose observations mean the same.
+    :raises ValueError: a block trained on another env than ``env_kwargs``.
+    """
     from sb3_pmc.paper import table3_records
 
+    env_kwargs = dict(env_kwargs or {})
     todo = []
     for variant, _, filt in LEARNING_ROWS:
         if variant not in variants:
@@ -194,17 +201,50 @@ def plan_training(
         learning_starts = min(_scaled(starts, budget, 100), n_steps // 2)
         actor_learning_starts = round(actor_starts * budget)
         filt_path = work / "filters" / f"{filt}.pt" if filt else None
-        block = table3_records.block_for_key(
-            run_block(conf, variant, n_steps, learning_starts, filt_path, actor_learning_starts)
-        )
+        resolved = run_block(conf, variant, n_steps, learning_starts, filt_path, actor_learning_starts)
+        _check_block_env(variant, resolved.get("env_kwargs") or {}, env_kwargs)
+        block = table3_records.block_for_key(resolved)
         for seed in seeds:
             cmd = train_command(
                 variant, seed, work, n_steps, learning_starts, conf, filt, actor_learning_starts
             )
             log = work / "logs" / f"seed_{seed}" / f"{variant}.log"
             key = table3_records.run_key(block, seed, n_episodes, EVAL_SEED)
-            todo.append(TrainingJob(variant, seed, cmd, work, log, n_steps, key))
+            todo.append(TrainingJob(variant, seed, cmd, work, log, n_steps, key, env_kwargs))
     return todo
+
+
+def _env_mismatches(block_env: dict[str, Any], env_kwargs: dict[str, Any]) -> list[tuple[str, Any, Any]]:
+    """What differs between a block's env and a table's in what an observation means."""
+    from fugitive_escape.config import FugitiveConfig
+    from sb3_pmc.common.env_match import env_mismatches, plain_env_kwargs
+
+    trained = plain_env_kwargs(FugitiveConfig.from_kwargs(**block_env))
+    return env_mismatches(trained, plain_env_kwargs(FugitiveConfig.from_kwargs(**env_kwargs)))
+
+
+def _plays(conf: Path, variant: str, env_kwargs: dict[str, Any]) -> bool:
+    """Whether ``variant``'s block trains on the env of a table of ``env_kwargs`` (a block
+    missing from ``conf`` is left to the stages, which name it)."""
+    from sb3_pmc.zoo.config import load_config_file, select_block
+
+    try:
+        block = select_block(load_config_file(conf), f"{ENV_ID}-{variant}", conf)
+    except (KeyError, ValueError, OSError):
+        return True
+    return not _env_mismatches(dict(block.get("env_kwargs") or {}), env_kwargs)
+
+
+def _check_block_env(variant: str, block_env: dict[str, Any], env_kwargs: dict[str, Any]) -> None:
+    """Refuse a variant whose block trains on an env whose observations mean something else
+    than Table 3's (``env_kwargs``): its models could not play Table 3's episodes."""
+    diffs = _env_mismatches(block_env, env_kwargs)
+    if diffs:
+        what = ", ".join(f"{k}: the block {a!r}, the table {b!r}" for k, a, b in diffs)
+        raise ValueError(
+            f"variant {variant!r} trains on another env than this table's ({what}); "
+            f"give --env-kwargs as its block's env_kwargs, or choose variants of this env"
+        )
 
 
 def stage_training(
@@ -217,13 +257,14 @@ def stage_training(
     progress: bool,
     records: Path,
     n_episodes: int,
+    env_kwargs: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
     """Train and evaluate every (variant, seed), ``jobs`` at a time; return one record per run
     (see :mod:`sb3_pmc.paper.table3_records`: a run with a matching record in ``records`` is
     neither trained nor evaluated again)."""
     from tqdm import tqdm
 
-    todo = plan_training(work, budget, seeds, conf, variants, n_episodes)
+    todo = plan_training(work, budget, seeds, conf, variants, n_episodes, env_kwargs)
     out = []
     with (
         ThreadPoolExecutor(max_workers=jobs) as pool,
@@ -270,25 +311,39 @@ def pooled_row(label: str, per_seed: dict[int, list[dict[str, Any]]]) -> dict[st
 
 
 def stage_evaluation(
-    work: Path, runs: list[dict[str, Any]], n_episodes: int, progress: bool
+    work: Path,
+    runs: list[dict[str, Any]],
+    n_episodes: int,
+    progress: bool,
+    env_kwargs: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
     """Every Table 3 row on the same ``n_episodes`` evaluation episodes: the scripted teams
     evaluated here, the learning rows from their runs' records (evaluated in stage 2), then
-    the reference rows (:data:`REFERENCE_ROWS`, marked ``"reference"``)."""
+    the reference rows (:data:`REFERENCE_ROWS`, marked ``"reference"``); ``env_kwargs``: the
+    env of those episodes (default the paper's game; with several evaders the scripted teams
+    split their searchers, :mod:`sb3_pmc.teams.split`)."""
     pmc = work / "filters" / "pmc_heuristic.pt"
-    rows = evaluate_teams([s.format(pmc=pmc) for s in SCRIPTED_ROWS], n_episodes, progress=progress)
+    env = env_kwargs or None
+    rows = evaluate_teams(
+        [s.format(pmc=pmc) for s in SCRIPTED_ROWS], n_episodes, env_kwargs=env, progress=progress
+    )
     for variant, label, _ in LEARNING_ROWS:
         mine = sorted((r for r in runs if r["variant"] == variant), key=lambda r: r["seed"])
         if mine:
             rows.append(pooled_row(label, {r["seed"]: r["episodes"] for r in mine}))
-    return rows + evaluate_teams(list(REFERENCE_ROWS), n_episodes, progress=progress)
+    return rows + evaluate_teams(list(REFERENCE_ROWS), n_episodes, env_kwargs=env, progress=progress)
 
 
 # ---------------------------------------------------------------------------- stage 4
 def stage_figures(
-    work: Path, out: Path, runs: list[dict[str, Any]], rows: list[dict[str, Any]]
+    work: Path,
+    out: Path,
+    runs: list[dict[str, Any]],
+    rows: list[dict[str, Any]],
+    env_kwargs: dict[str, Any] | None = None,
 ) -> dict[str, str]:
-    """Training curves, metric bars and the side-by-side replay; returns the files."""
+    """Training curves, metric bars and the side-by-side replay (the paper's game only);
+    returns the files."""
     from fugitive_escape.config import FugitiveConfig
     from sb3_pmc.paper import figures
     from sb3_pmc.teams import make_team
@@ -302,9 +357,11 @@ def stage_figures(
     written = {}
     if curves:
         written["training_curves"] = str(figures.training_curves(curves, fig_dir / "training_curves.png"))
-    written["metric_bars"] = str(figures.metric_bars(rows, fig_dir / "table3_bars.png", paper=TABLE3))
+    paper = None if env_kwargs else TABLE3  # the paper's numbers are of its game
+    written["metric_bars"] = str(figures.metric_bars(rows, fig_dir / "table3_bars.png", paper=paper))
     # the replay needs a model on this machine (a run recorded elsewhere has none here)
     pmc_runs = [r for r in runs if r["variant"] == "PMC-Heu" and Path(r["evaluated_model"]).is_file()]
+    pmc_runs = [] if env_kwargs else pmc_runs
     if pmc_runs:
         config = FugitiveConfig.from_kwargs()
         _, model = resolve_team(pmc_runs[0]["evaluated_model"], config, 0)
@@ -328,10 +385,11 @@ def stage_pretrained(
     prov: dict,
     budget: float,
     variant: str = "PMC-Heu",
+    env_kwargs: dict[str, Any] | None = None,
 ) -> list[str]:
     """Copy the PMC(Heu) filter and the models of the ``variant`` row (default
     PMC(Heu)+MADDPG) into ``ship`` with a model card (which records the sha256 of every
-    shipped file)."""
+    shipped file; ``env_kwargs``: the env they play, default the paper's game)."""
     from sb3_pmc.maddpg.safe_load import load_maddpg
     from sb3_pmc.zoo.callbacks import atomic_save_model
 
@@ -372,7 +430,11 @@ def stage_pretrained(
                 copy(config, ship / SHIPPED_NAME / "config.yml")
         # what a user loads, checked as such (the hashes are recorded below, once all are written)
         model = load_maddpg(ship / name, device="cpu", verify=False)
-        quick = summarise(evaluate_policy_episodes(model, CARD_CHECK_EPISODES, EVAL_SEED, progress=False))
+        quick = summarise(
+            evaluate_policy_episodes(
+                model, CARD_CHECK_EPISODES, EVAL_SEED, env_kwargs or None, progress=False
+            )
+        )
         seeds[name] = {
             "training_seed": r["seed"],
             "env_steps": int(model.num_timesteps // model.n_agents),
@@ -392,6 +454,8 @@ def stage_pretrained(
         "models": seeds,
         "row": {k: v for k, v in row.items() if k != "episodes"},
     }
+    if env_kwargs:
+        card["env_kwargs"] = dict(env_kwargs)
     return written + write_card(ship, card)
 
 
@@ -502,7 +566,7 @@ def model_card_markdown(card: dict[str, Any]) -> str:
     team = card["row"].get("team", "PMC(Heu)+MADDPG")
     variant, folder = card.get("variant", "PMC-Heu"), card.get("folder", "pretrained")
     lines = [
-        f"# Pretrained {team} for FugitiveEscape-v0",
+        f"# Pretrained {team} for FugitiveEscape-v0{_env_title(card.get('env_kwargs'))}",
         "",
         "MADDPG (`sb3_pmc.MADDPG`, a TD3 subclass with a centralised critic per searcher) whose",
         "actors and critics read the base observation plus the frozen PMC filter's 8 Gaussians",
@@ -599,9 +663,10 @@ def _card_hash_lines(card: dict[str, Any]) -> list[str]:
 
 def _card_evaluation_lines(card: dict[str, Any]) -> list[str]:
     """Each model's evaluation on Table 3's episodes, and all seeds together."""
-    s = card["row"]["summary"]
+    s, env = card["row"]["summary"], card.get("env_kwargs")
+    on = f" with {_env_text(env)}" if env else ""
     lines = [
-        f"Evaluation on Table 3's episodes (seeds {EVAL_SEED}+, deterministic actions; "
+        f"Evaluation on Table 3's episodes{on} (seeds {EVAL_SEED}+, deterministic actions; "
         f"{s['episodes'] // s['seeds']} per seed):",
         "",
     ]
@@ -619,16 +684,32 @@ def _card_evaluation_lines(card: dict[str, Any]) -> list[str]:
         "",
         f"All seeds: detection rate {s['detection_rate_mean']:.3f} ± {s['detection_rate_std']:.3f} over "
         f"episodes, {s['seed_detection_rate_mean']:.3f} ± {s['seed_detection_rate_std']:.3f} over seeds "
-        "(the paper: 0.84 ± 0.12). See `results/table3.md` for every row.",
-    ]
+        + ("(the paper: 0.84 ± 0.12). See `results/table3.md` for every row." if not env else
+           "(not the paper's game: it has one evader). The command's table3.md has every row."),
+    ]  # fmt: skip
     return lines
 
 
+def _env_text(env_kwargs: dict[str, Any] | None) -> str:
+    """``n_evaders=2`` style, the env kwargs a table or card departs from the paper's game by."""
+    return ", ".join(f"{k}={v!r}" for k, v in sorted((env_kwargs or {}).items()))
+
+
+def _env_title(env_kwargs: dict[str, Any] | None) -> str:
+    """A title's suffix: `` (n_evaders=2)`` for another game than the paper's, else empty."""
+    return f" ({_env_text(env_kwargs)})" if env_kwargs else ""
+
+
 # ---------------------------------------------------------------------------- tables
-def claim_check(rows: list[dict[str, Any]]) -> list[str]:
+def claim_check(rows: list[dict[str, Any]], env_kwargs: dict[str, Any] | None = None) -> list[str]:
     """Sentences on the paper's claims, from the numbers (reference rows, not search teams,
-    left out)."""
+    left out; on another game than the paper's, ``env_kwargs``, its claims are not checked)."""
     by = {r["team"]: r["summary"] for r in rows if not r.get("reference")}
+    if env_kwargs:
+        return [
+            f"Not the paper's game ({_env_text(env_kwargs)}): the paper's claims are not checked.",
+            *_departure_claims(by),
+        ]
     if "PMC(Heu)+MADDPG" not in by:
         return [
             "PMC(Heu)+MADDPG was not trained: the paper's claims are not checked.",
@@ -692,9 +773,9 @@ def _short_revision(rev: str) -> str:
 
 def table_markdown(result: dict[str, Any]) -> str:
     """``table3.md``: our rows, the paper's, the claim check and the stage times."""
-    prov = result["provenance"]
+    prov, env = result["provenance"], result.get("env_kwargs")
     lines = [
-        "# Table 3: search teams on Fugitive Escape",
+        f"# Table 3: search teams on Fugitive Escape{_env_title(env)}",
         "",
         *provenance_lines(prov, more=True),
         f"Budget: {result['budget']} (training {result['train_env_steps']} env steps per run, "
@@ -705,11 +786,19 @@ def table_markdown(result: dict[str, Any]) -> str:
         "'over seeds' is mean ± std of the per-seed means). Paper: their Table 3.",
         "",
     ]
+    if env:
+        lines[-2] = lines[-2].replace(" Paper: their Table 3.", "")
+        lines[-1:] = [
+            f"Env: {_env_text(env)}, not the paper's game (its columns are left out); every row plays "
+            "the same episodes of that env (with several evaders, the scripted teams split their "
+            "searchers among the evaders: `sb3_pmc/teams/split.py`).",
+            "",
+        ]
     header = ["team", "detection rate", "over seeds", "closest distance", "reward"]
     header += ["paper: detection rate", "paper: closest distance", "paper: reward"]
     table = []
     for r in result["rows"]:
-        s, p = r["summary"], TABLE3.get(r["team"])
+        s, p = r["summary"], (None if env else TABLE3.get(r["team"]))
         seeds = pm(s["seed_detection_rate_mean"], s["seed_detection_rate_std"]) if "seeds" in s else "—"
         paper = [pm(*p[m], digits=2) for m in METRICS] if p else ["—"] * len(METRICS)
         table.append([
@@ -763,7 +852,7 @@ def table_csv(result: dict[str, Any]) -> str:
         ",".join(["team", "episodes", "seeds", *cols, *seed_cols, *(f"paper_{m}_{s}" for m in METRICS for s in ("mean", "std"))]),
     ]  # fmt: skip
     for r in result["rows"]:
-        s, p = r["summary"], TABLE3.get(r["team"])
+        s, p = r["summary"], (None if result.get("env_kwargs") else TABLE3.get(r["team"]))
         vals = [r["team"], str(s["episodes"]), str(s.get("seeds", ""))]
         vals += [f"{s[c]:.6g}" for c in cols] + [f"{s[c]:.6g}" if c in s else "" for c in seed_cols]
         vals += [f"{p[m][i]:.6g}" if p else "" for m in METRICS for i in (0, 1)]
@@ -790,6 +879,7 @@ def reproduce(
     storage: str | None = None,
     study_name: str = "table3",
     heartbeat_interval: int = 60,
+    env_kwargs: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Run every stage; write ``<out>/table3.{md,csv,json}`` and ``<out>/figures/``.
 
@@ -815,6 +905,8 @@ def reproduce(
     :param study_name: the queue's study.
     :param heartbeat_interval: seconds between a queued run's heartbeats (a run whose worker
         is silent for two of them is run again by another worker).
+    :param env_kwargs: the env of every row's episodes (default the paper's game), e.g.
+        ``{"n_evaders": 2}``; each variant's block must train on it (checked before training).
     """
     settings = Table3Settings.checked(**locals())  # the arguments above, checked
     return _run_stages(settings)
@@ -843,9 +935,12 @@ class Table3Settings:
     storage: str | None
     study_name: str
     heartbeat_interval: int
+    env_kwargs: dict[str, Any]
 
     @classmethod
-    def checked(cls, *, seeds, work, out, conf, variants, ship, episodes, records, **rest) -> Table3Settings:
+    def checked(
+        cls, *, seeds, work, out, conf, variants, ship, episodes, records, env_kwargs, **rest
+    ) -> Table3Settings:
         """The settings of :func:`reproduce`'s keyword arguments (the same names).
 
         :raises ValueError: a bad budget, count, variant or repeated seed (the flag named).
@@ -863,9 +958,15 @@ class Table3Settings:
             raise ValueError(f"--jobs must be >= 1, got {rest['jobs']}")
         if rest["heartbeat_interval"] < 1:
             raise ValueError(f"--heartbeat-interval must be >= 1 s, got {rest['heartbeat_interval']}")
+        from fugitive_escape.config import FugitiveConfig
+
+        env_kwargs = dict(env_kwargs or {})
+        FugitiveConfig.from_kwargs(**env_kwargs)  # a bad key or value is refused here, by name
+        conf = Path(conf or DEFAULT_CONF)
         seeds = list(seeds or DEFAULT_SEEDS)
         known = [v for v, _, _ in LEARNING_ROWS]
-        variants = list(variants or known)
+        # by default every row of this table's env (the several-evader rows only with theirs)
+        variants = list(variants or [v for v in known if _plays(conf, v, env_kwargs)])
         unknown = sorted(set(variants) - set(known))
         if unknown:
             raise ValueError(f"unknown variant(s) {unknown}; choose from {known}")
@@ -873,10 +974,11 @@ class Table3Settings:
             raise ValueError(f"--seeds must differ, got {seeds}")
         out = Path(out)
         return cls(
+            env_kwargs=env_kwargs,
             seeds=seeds,
             work=Path(work),
             out=out,
-            conf=Path(conf or DEFAULT_CONF),
+            conf=conf,
             variants=variants,
             ship=None if ship is None else Path(ship),
             n_episodes=episodes or _scaled(50, budget, 2),
@@ -899,10 +1001,12 @@ def _run_stages(s: Table3Settings) -> dict[str, Any]:
     runs = _timed(
         walls, "training + evaluation of the learning runs",
         stage_training, s.work, s.budget, s.seeds, s.jobs, s.conf, s.variants, s.progress, s.records, s.n_episodes,
+        s.env_kwargs,
     )  # fmt: skip
     rows = _timed(
-        walls, "evaluation of the scripted teams", stage_evaluation, s.work, runs, s.n_episodes, s.progress
-    )
+        walls, "evaluation of the scripted teams",
+        stage_evaluation, s.work, runs, s.n_episodes, s.progress, s.env_kwargs,
+    )  # fmt: skip
     result: dict[str, Any] = {
         "provenance": prov,
         "budget": s.budget,
@@ -915,14 +1019,17 @@ def _run_stages(s: Table3Settings) -> dict[str, Any]:
         "records": str(s.records),
         "queue": queue,
         "rows": rows,
-        "claims": claim_check(rows),
+        "claims": claim_check(rows, s.env_kwargs),
         "stage_wall_s": walls,
     }
-    result["figures"] = _timed(walls, "figures", stage_figures, s.work, s.out, runs, rows)
+    if s.env_kwargs:
+        result["env_kwargs"] = s.env_kwargs
+    result["figures"] = _timed(walls, "figures", stage_figures, s.work, s.out, runs, rows, s.env_kwargs)
     if s.ship is not None:
         result["pretrained"] = _timed(
-            walls, "pretrained", stage_pretrained, s.ship, s.work, runs, rows, prov, s.budget, s.ship_variant
-        )
+            walls, "pretrained",
+            stage_pretrained, s.ship, s.work, runs, rows, prov, s.budget, s.ship_variant, s.env_kwargs,
+        )  # fmt: skip
     write_json(s.out / "table3.json", result)
     write_text(s.out / "table3.csv", table_csv(result))
     write_text(s.out / "table3.md", table_markdown(result))
@@ -941,5 +1048,5 @@ def _stage_queue(s: Table3Settings) -> Any:
     """The runs as a queue of trials that every worker drains (:mod:`sb3_pmc.paper.table3_queue`)."""
     from sb3_pmc.paper.table3_queue import run_queue
 
-    planned = plan_training(s.work, s.budget, s.seeds, s.conf, s.variants, s.n_episodes)
+    planned = plan_training(s.work, s.budget, s.seeds, s.conf, s.variants, s.n_episodes, s.env_kwargs)
     return run_queue(planned, s.records, s.n_episodes, s.storage, s.study_name, s.heartbeat_interval)

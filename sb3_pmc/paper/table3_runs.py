@@ -6,7 +6,7 @@
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +40,9 @@ LEARNING_ROWS: tuple[tuple[str, str, str | None], ...] = (
         "PMC(Heu)+LastDet@50c+BoundedResidual(Highest-Prob)+Maps+MADDPG",
         "pmc_heuristic",
     ),
+    # ... against several evaders (beyond the paper; Table 3 of that env: --env-kwargs n_evaders:N)
+    ("PMC-Heu-Bounded-2Evaders", "PMC(Heu)+LastDet@50c+BoundedResidual(Split)+MADDPG", "pmc_heuristic"),
+    ("PMC-Heu-Bounded-3Evaders", "PMC(Heu)+LastDet@50c+BoundedResidual(Split)+MADDPG", "pmc_heuristic"),
 )
 
 
@@ -127,6 +130,8 @@ class TrainingJob:
     log: Path
     n_steps: int
     key: str
+    #: the env of Table 3's episodes (default: the paper's game; e.g. ``{"n_evaders": 2}``)
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
 
 
 def _evaluate_run(job: TrainingJob, run: Path, n_episodes: int) -> tuple[Path, list[dict[str, Any]], int]:
@@ -135,8 +140,8 @@ def _evaluate_run(job: TrainingJob, run: Path, n_episodes: int) -> tuple[Path, l
     from fugitive_escape.config import FugitiveConfig
 
     path = model_path(run, job.variant)
-    _, model = resolve_team(str(path), FugitiveConfig.from_kwargs(), 0)
-    episodes = evaluate_policy_episodes(model, n_episodes, EVAL_SEED, progress=False)
+    _, model = resolve_team(str(path), FugitiveConfig.from_kwargs(**job.env_kwargs), 0)
+    episodes = evaluate_policy_episodes(model, n_episodes, EVAL_SEED, job.env_kwargs or None, progress=False)
     return path, episodes, int(model.num_timesteps // model.n_agents)
 
 
