@@ -65,6 +65,7 @@ from copy import deepcopy
 from typing import Any
 
 import gymnasium
+import numpy as np
 import torch
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
@@ -77,6 +78,7 @@ from fugitive_escape.observation import (
     record_exists,
     record_position,
 )
+from sb3_pmc.common.assignment import assign
 from sb3_pmc.filters import FILTERS, BaseFilter, FilterCheckpointError, UnfinishedFitError, load_filter
 from sb3_pmc.filters.base import CHECKPOINT_FORMAT, upgrade_spec
 
@@ -98,6 +100,30 @@ PRIOR_ACTIONS: tuple[str, ...] = ("top_gaussian",)
 
 def _as_layout(layout: ObservationLayout | dict) -> ObservationLayout:
     return layout if isinstance(layout, ObservationLayout) else ObservationLayout.from_dict(layout)
+
+
+def _several_evaders_mismatch(found: ObservationLayout, layout: ObservationLayout, what: str) -> str:
+    """The message refusing a filter recorded with layout ``found`` on an env of several
+    evaders (``layout``), whose filter must read :meth:`ObservationLayout.single_evader_view`."""
+    return (
+        f"{what} was recorded with observation layout {found!r}, but the env has {layout.n_evaders} "
+        f"evaders and its filter reads each evader's one-evader view, layout "
+        f"{layout.single_evader_layout()!r}; fit the filter on the one-evader env of the same team, "
+        "map and scales (n_evaders=1)"
+    )
+
+
+def _load_filter_for(checkpoint: str | os.PathLike, layout: ObservationLayout | None) -> BaseFilter:
+    """The checkpoint's filter, refused unless it reads ``layout``'s observations: its own
+    layout, or with several evaders the one-evader layout of each evader's view."""
+    if layout is None or layout.n_evaders == 1:
+        return load_filter(checkpoint, expected_layout=layout)
+    model = load_filter(checkpoint)
+    if model.layout != layout.single_evader_layout():
+        raise FilterCheckpointError(
+            _several_evaders_mismatch(model.layout, layout, f"filter checkpoint {checkpoint!r}")
+        )
+    return model
 
 
 def _check_variant(variant: str) -> None:
@@ -169,11 +195,12 @@ def filter_features_kwargs(
         raise ValueError(f"filter_init must be one of {', '.join(FILTER_INITS)}, got {filter_init!r}")
     if filter_init != "checkpoint" and variant != "filter":
         raise ValueError(f"filter_init is an option of the 'filter' variant, not {variant!r}")
-    model = load_filter(checkpoint_path, expected_layout=expected)
+    model = _load_filter_for(checkpoint_path, expected)
     spec = filter_spec_of(model)
     return {
         "variant": variant,
-        "layout": spec["layout"],
+        # several evaders: the env's layout (the filter's is the one-evader view of it)
+        "layout": spec["layout"] if expected is None or expected.n_evaders == 1 else expected.to_dict(),
         "filter_checkpoint": os.fspath(checkpoint_path),
         "filter_spec": spec,
         **options,
@@ -599,9 +626,11 @@ class FilterFeaturesExtractor(ObservationFeaturesExtractor):
         model, missing = self._build_filter(lay, filter_checkpoint, filter_spec, loaded)
         if filter_init == "random" and (filter_spec is None or "state_dict" not in filter_spec):
             model = self._filter_from_spec(filter_spec_of(model), lay)  # fresh weights
-        features_dim = lay.base_size + len(GAUSSIAN_FEATURES) * model.n_gaussians
+        # several evaders: every evader's Gaussians, then (an option) every evader's record
+        n_evaders = lay.n_evaders
+        features_dim = lay.base_size + n_evaders * len(GAUSSIAN_FEATURES) * model.n_gaussians
         if append_last_detection:
-            features_dim += sum(lay.fields[n].size for n in LAST_DETECTION_FIELDS)
+            features_dim += n_evaders * sum(model.layout.fields[n].size for n in LAST_DETECTION_FIELDS)
         if prior_action is not None:
             if len(agent_speeds) != lay.fields["identity"].size:
                 raise ValueError(
@@ -610,6 +639,11 @@ class FilterFeaturesExtractor(ObservationFeaturesExtractor):
                 )
             features_dim += lay.fields["own_position"].size  # one action: as many as a position
         super().__init__(observation_space, lay, features_dim)
+        self.n_evaders = n_evaders
+        if n_evaders > 1:
+            # (E, D1): the indices of each evader's one-evader view (not in the state dict)
+            index = torch.as_tensor(np.stack([lay.single_evader_index(e) for e in range(n_evaders)]))
+            self.register_buffer("_evader_index", index, persistent=False)
         self.filter_checkpoint = filter_checkpoint
         self.append_last_detection = append_last_detection
         self.offset_unit = None if offset_unit is None else float(offset_unit)
@@ -633,7 +667,15 @@ class FilterFeaturesExtractor(ObservationFeaturesExtractor):
 
     # -- online fitting (sb3_pmc.maddpg.online_filter) -------------------------------------
     def trainable_filter(self) -> BaseFilter:
-        """A copy of the filter with trainable parameters (this extractor's stays frozen)."""
+        """A copy of the filter with trainable parameters (this extractor's stays frozen).
+
+        :raises ValueError: an env of several evaders (online fitting pairs an observation
+            with one evader's position)."""
+        if self.n_evaders > 1:
+            raise ValueError(
+                f"online_filter fits the filter on one evader's true position; this env has "
+                f"{self.n_evaders} evaders (train with a frozen filter: leave online_filter unset)"
+            )
         return _thaw(self.filter, self._filter_param_names).train()
 
     def load_filter_weights(self, source: nn.Module) -> None:
@@ -675,7 +717,7 @@ class FilterFeaturesExtractor(ObservationFeaturesExtractor):
                     "sb3_pmc.features.extractors.filter_features_kwargs(checkpoint) while the file exists: "
                     "the saved model then carries the architecture and loads without the file"
                 )
-            return load_filter(checkpoint, expected_layout=layout), ""
+            return _load_filter_for(checkpoint, layout), ""
 
         model = cls._filter_from_spec(spec, layout)
         if "state_dict" in spec:
@@ -717,6 +759,11 @@ class FilterFeaturesExtractor(ObservationFeaturesExtractor):
                 "extractor sees one observation at a time and needs a 'detections' filter (pmc, fc)"
             )
         spec_layout = _as_layout(spec["layout"])
+        if layout.n_evaders > 1:
+            # several evaders: the filter reads one evader's view at a time
+            if spec_layout != layout.single_evader_layout():
+                raise FilterCheckpointError(_several_evaders_mismatch(spec_layout, layout, "filter_spec"))
+            return cls(spec_layout, **hparams)
         if spec_layout != layout:
             raise FilterCheckpointError(
                 f"filter_spec was recorded with observation layout {spec_layout!r}, which does not "
@@ -741,7 +788,7 @@ class FilterFeaturesExtractor(ObservationFeaturesExtractor):
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
         """``(B, features_dim)`` features of ``(B, D)`` observations (one filter call)."""
-        return self._filter_features(observations, self._sorted_mixture(observations))
+        return self._filter_features(observations, self._evader_mixtures(observations))
 
     def forward_joint(self, observations: torch.Tensor) -> torch.Tensor:
         """``(B, A, features_dim)`` features of joint observations ``(B, A, D)`` (every agent
@@ -750,35 +797,43 @@ class FilterFeaturesExtractor(ObservationFeaturesExtractor):
         agent of a copy (A times fewer filter calls)."""
         b, a, d = observations.shape
         flat = observations.reshape(b * a, d)
-        mixture = tuple(t.repeat_interleave(a, dim=0) for t in self._sorted_mixture(observations[:, 0]))
+        mixture = tuple(t.repeat_interleave(a, dim=0) for t in self._evader_mixtures(observations[:, 0]))
         return self._filter_features(flat, mixture).view(b, a, -1)
 
     def critic_input_dim(self, n_agents: int) -> int:
         """Width of :meth:`critic_input` for ``n_agents`` agents."""
-        lay = self.layout
-        width = super().critic_input_dim(n_agents) + len(GAUSSIAN_FEATURES) * self.filter.n_gaussians
+        one = self.filter.layout  # one evader's fields (the layout itself with one evader)
+        e = self.n_evaders
+        width = super().critic_input_dim(n_agents) + e * len(GAUSSIAN_FEATURES) * self.filter.n_gaussians
         if self.append_last_detection:
-            width += sum(lay.fields[n].size for n in LAST_DETECTION_FIELDS)
+            width += e * sum(one.fields[n].size for n in LAST_DETECTION_FIELDS)
         if self._offset_scale is not None:
-            width += n_agents * 4  # offsets to the top Gaussian and to the last detection
+            width += n_agents * e * 4  # offsets to each top Gaussian and each last detection
         return width
 
     def _critic_parts(self, observations: torch.Tensor, own: torch.Tensor) -> list[torch.Tensor]:
         """The mixture once (means in map coordinates); with ``offset_unit`` (nonlinear
         offsets) also each agent's offsets to the top Gaussian and to the last detection in
-        those units, which a linear first layer cannot make."""
+        those units, which a linear first layer cannot make. Several evaders: each evader's
+        mixture in evader order, then each one's record, then the offsets ``(A, E, 2)``."""
         first = observations[:, 0]
-        weights, means, sigmas = self._sorted_mixture(first)
-        parts = [weights, means.flatten(1), sigmas.flatten(1)]
-        record = first[:, self.layout["last_detection"]]
+        weights, means, sigmas = self._evader_mixtures(first)  # (B, E, K), (B, E, K, 2) x 2
+        evaders = range(self.n_evaders)
+        parts = [p for e in evaders for p in (weights[:, e], means[:, e].flatten(1), sigmas[:, e].flatten(1))]
+        record = torch.stack([first[:, self._evader_field("last_detection", e)] for e in evaders], 1)
         if self.append_last_detection:
-            parts += [record, first[:, self.layout["time_since_detection"]]]
+            for e in evaders:
+                parts += [record[:, e], first[:, self._evader_field("time_since_detection", e)]]
         if self._offset_scale is not None:
-            top = self._squashed_offsets(means[:, None, 0] - own)  # (B, A, 2)
-            missing = ~record_exists(record)[:, None, None]
-            last = self._squashed_offsets(record_position(record)[:, None] - own)
+            top = self._squashed_offsets(means[:, None, :, 0] - own[:, :, None])  # (B, A, E, 2)
+            missing = ~record_exists(record)[:, None, :, None]
+            last = self._squashed_offsets(record_position(record)[:, None] - own[:, :, None])
             parts += [top.flatten(1), torch.where(missing, torch.zeros_like(last), last).flatten(1)]
         return parts
+
+    def _evader_field(self, name: str, evader: int) -> slice:
+        """Detection field ``name`` of evader ``evader`` (``layout[name]`` with one evader)."""
+        return self.layout.evader_field(name, evader)
 
     def _squashed_offsets(self, offsets: torch.Tensor) -> torch.Tensor:
         """Offsets ``(..., 2)`` in map units as the features carry them with ``offset_unit``:
@@ -794,9 +849,23 @@ class FilterFeaturesExtractor(ObservationFeaturesExtractor):
         )
         return x * ratio
 
+    def _evader_mixtures(self, observations: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Every evader's sorted mixture (:meth:`_sorted_mixture` of its one-evader view) of
+        observations ``(N, D)`` of the env's layout, in one filter call: weights
+        ``(N, E, K)``, means and sigmas ``(N, E, K, 2)`` (``E = 1`` with one evader)."""
+        n = observations.shape[0]
+        if self.n_evaders == 1:
+            return tuple(t.unsqueeze(1) for t in self._sorted_mixture(observations))
+        # (N, E, D1) -> (E N, D1), evader-major: one batch for the filter
+        views = observations[:, self._evader_index].transpose(0, 1).reshape(n * self.n_evaders, -1)
+        return tuple(
+            t.view(self.n_evaders, n, *t.shape[1:]).transpose(0, 1) for t in self._sorted_mixture(views)
+        )
+
     def _sorted_mixture(self, observations: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The filter's weights ``(N, K)``, means and sigmas ``(N, K, 2)`` (map units),
-        sorted by weight, largest first."""
+        sorted by weight, largest first, of ``(N, D1)`` observations of the filter's layout
+        (one evader's)."""
         if not self._filter_weights_loaded:
             raise RuntimeError(
                 f"the filter has no trained weights ({self._no_weights_reason}) and no state dict "
@@ -812,25 +881,30 @@ class FilterFeaturesExtractor(ObservationFeaturesExtractor):
     def _filter_features(
         self, observations: torch.Tensor, mixture: tuple[torch.Tensor, torch.Tensor, torch.Tensor]
     ) -> torch.Tensor:
+        """The features of ``(B, D)`` observations from every evader's sorted mixture
+        (:meth:`_evader_mixtures`: ``(B, E, K)``, ``(B, E, K, 2)`` x 2)."""
         lay = self.layout
         weights, means, sigmas = mixture
         own = observations[:, self._own]
-        means = means - own[:, None, :]
+        means = means - own[:, None, None, :]
         if self._offset_scale is not None:
             means = self._squashed_offsets(means)
             sigmas = torch.tanh(sigmas * self._offset_scale)
-        gaussians = torch.cat([weights[:, :, None], means, sigmas], dim=2)  # (B, K, 5)
+        gaussians = torch.cat([weights[..., None], means, sigmas], dim=-1)  # (B, E, K, 5)
         parts = [observations[:, lay.base_slice], gaussians.flatten(1)]
         if self.append_last_detection:
-            record = observations[:, lay["last_detection"]]
-            if self._offset_scale is not None:
-                missing = ~record_exists(record, keepdims=True)
-                rel = self._squashed_offsets(record_position(record) - own)
-                record = record.clone()
-                record[:, RECORD_POSITION] = torch.where(missing, torch.zeros_like(rel), rel)
-            parts += [record, observations[:, lay["time_since_detection"]]]
+            for e in range(self.n_evaders):
+                record = observations[:, self._evader_field("last_detection", e)]
+                if self._offset_scale is not None:
+                    missing = ~record_exists(record, keepdims=True)
+                    rel = self._squashed_offsets(record_position(record) - own)
+                    record = record.clone()
+                    record[:, RECORD_POSITION] = torch.where(missing, torch.zeros_like(rel), rel)
+                parts += [record, observations[:, self._evader_field("time_since_detection", e)]]
         if self.prior_action is not None:
-            parts.append(self._prior_action(observations, mixture[1][:, 0]))
+            tops = mixture[1][:, :, 0]  # (B, E, 2) each evader's top Gaussian's mean
+            target = tops[:, 0] if self.n_evaders == 1 else self._assigned_target(observations, tops)
+            parts.append(self._prior_action(observations, target))
         return torch.cat(parts, dim=1)
 
     @property
@@ -843,6 +917,38 @@ class FilterFeaturesExtractor(ObservationFeaturesExtractor):
         if self.prior_action is None:
             raise ValueError("this extractor appends no prior action (prior_action=None)")
         return features[..., -self.prior_action_dim :]
+
+    def evader_assignment(self, observations: torch.Tensor, tops: torch.Tensor) -> torch.Tensor:
+        """Which evader each searcher follows, as each row of ``(B, D)`` observations sees
+        it: :func:`sb3_pmc.common.assignment.assign` (the cheapest balanced split) of every
+        searcher's distance in cells to every evader's top-Gaussian mean ``tops`` ``(B, E, 2)``
+        (map units). A row holds every searcher's position (its own and the others' offsets,
+        ``possible_agents`` order without itself), so each row computes the same split.
+
+        :return: ``(B, N)`` evader index per searcher, identity order.
+        """
+        lay = self.layout
+        n = lay.n_searchers
+        own = observations[:, self._own].double()  # (B, 2)
+        positions = own[:, None].expand(-1, n, -1)
+        if n > 1:
+            others = observations[:, lay["other_searchers"]].double().view(-1, n - 1, 2) + own[:, None]
+            me = observations[:, lay["identity"]].argmax(dim=1)  # (B,) the row's searcher
+            j = torch.arange(n, device=observations.device)[None]  # (1, N)
+            # searcher j is the others' entry j - 1 past the row's searcher, j before it
+            at = (j - (j > me[:, None]).long()).clamp(max=n - 2)
+            gathered = torch.gather(others, 1, at[..., None].expand(-1, -1, 2))
+            positions = torch.where((j == me[:, None])[..., None], positions, gathered)
+        cells = torch.linalg.vector_norm(positions[:, :, None] - tops.double()[:, None], dim=-1)
+        return assign(cells * lay.map_size)  # (B, N, E) costs
+
+    def _assigned_target(self, observations: torch.Tensor, tops: torch.Tensor) -> torch.Tensor:
+        """``(B, 2)``: the top-Gaussian mean of the evader each row's searcher follows
+        (:meth:`evader_assignment`)."""
+        split = self.evader_assignment(observations, tops)
+        me = observations[:, self.layout["identity"]].argmax(dim=1, keepdim=True)
+        mine = split.gather(1, me)[:, 0]  # (B,) the row's own evader
+        return tops[torch.arange(len(tops), device=tops.device), mine]
 
     def _prior_action(self, observations: torch.Tensor, top_mean: torch.Tensor) -> torch.Tensor:
         """PMC(Heu)+Highest-Prob's action (``sb3_pmc.teams.steering.steer`` toward the top
@@ -857,9 +963,19 @@ class FilterFeaturesExtractor(ObservationFeaturesExtractor):
     def feature_names(self) -> list[str]:
         """A name for each output feature, in order (``own_position[0]``, ``g0.lambda``...)."""
         names = super().feature_names
-        names += [f"g{k}.{p}" for k in range(self.filter.n_gaussians) for p in GAUSSIAN_FEATURES]
+        k = self.filter.n_gaussians
+        if self.n_evaders == 1:
+            names += [f"g{i}.{p}" for i in range(k) for p in GAUSSIAN_FEATURES]
+        else:  # several evaders: e1.g0.lambda, ..., as the layout names their fields
+            names += [
+                f"e{e}.g{i}.{p}" for e in range(self.n_evaders) for i in range(k) for p in GAUSSIAN_FEATURES
+            ]
         if self.append_last_detection:
-            names += [f"last_detection.{p}" for p in DETECTION_RECORD] + ["time_since_detection"]
+            for e in range(self.n_evaders):
+                tail = "" if self.n_evaders == 1 else f"_{e}"
+                names += [f"last_detection{tail}.{p}" for p in DETECTION_RECORD] + [
+                    f"time_since_detection{tail}"
+                ]
         if self.prior_action is not None:
             names += [f"prior_action[{i}]" for i in range(self.prior_action_dim)]
         return names
