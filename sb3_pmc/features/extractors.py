@@ -105,11 +105,17 @@ def _as_layout(layout: ObservationLayout | dict) -> ObservationLayout:
 def _several_evaders_mismatch(found: ObservationLayout, layout: ObservationLayout, what: str) -> str:
     """The message refusing a filter recorded with layout ``found`` on an env of several
     evaders (``layout``), whose filter must read :meth:`ObservationLayout.single_evader_view`."""
+    mine, theirs = found.to_dict(), layout.single_evader_layout().to_dict()
+    differ = ", ".join(
+        f"{k}: filter {mine.get(k)!r}, view {theirs.get(k)!r}"
+        for k in sorted(set(mine) | set(theirs))
+        if k != "fields" and mine.get(k) != theirs.get(k)
+    )
     return (
         f"{what} was recorded with observation layout {found!r}, but the env has {layout.n_evaders} "
         f"evaders and its filter reads each evader's one-evader view, layout "
-        f"{layout.single_evader_layout()!r}; fit the filter on the one-evader env of the same team, "
-        "map and scales (n_evaders=1)"
+        f"{layout.single_evader_layout()!r} ({differ or 'fields differ'}); fit the filter on the "
+        "one-evader env of the same team, map and scales (n_evaders=1)"
     )
 
 
