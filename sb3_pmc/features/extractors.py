@@ -36,6 +36,33 @@ Gaussian's mean, at most full speed, landing on it when within reach (2 numbers,
 :class:`sb3_pmc.maddpg.policies.MultiAgentActor` then acts residually: its network's output
 is added to this prior action (a departure: residual policy learning on a scripted prior).
 
+**Several evaders** (an env with ``n_evaders = E > 1``, observation layout
+``fugitive-escape-obs-2``; a departure: the paper has one evader). The filter is the
+one-evader filter: its checkpoint is accepted when its layout is the env layout's
+:meth:`~fugitive_escape.ObservationLayout.single_evader_layout` (the one-evader layout of
+the same team, map and scales; any other layout is refused), and it runs on each evader's
+:meth:`~fugitive_escape.ObservationLayout.single_evader_view` (the E views batched into one
+filter call). The features are, in order: the base fields of the multi layout
+(``layout.base_slice``, with its E ``detected_now`` numbers), then for each evader in
+evader order its ``5 K`` Gaussian features (as above: sorted by weight, offsets relative to
+the searcher, in ``offset_unit`` if given), then with ``append_last_detection`` one block of
+6 numbers per evader (its ``last_detection_<e>`` and ``time_since_detection_<e>``), then the
+prior action (2 numbers). So ``base + E (5 K + 6 [option]) + 2 [prior]``: the
+PMC-Heu-Bounded block's options (8 Gaussians) give 70 features for one evader, 117 for two,
+164 for three. Feature names say the evader (``e1.g0.lambda``, ``last_detection_1.x``). The
+compact critic input likewise carries every evader's mixture and records, and with
+``offset_unit`` every agent's offsets to every evader's top Gaussian and last detection.
+With several evaders the prior action first splits the team: each row holds every
+searcher's position (its own, and the others' offsets in ``possible_agents`` order), from
+which it computes :func:`sb3_pmc.common.assignment.assign` (the cheapest *balanced* split,
+each evader followed by ``floor(N / E)`` or ``ceil(N / E)`` searchers) of the distances in
+cells from every searcher to every evader's top-Gaussian mean; every row computes the same
+split. The row's searcher then steers toward the top-Gaussian mean of the evader the split
+gives it, by the one-evader rule above (:meth:`FilterFeaturesExtractor.evader_assignment`).
+One evader builds exactly the extractor of before (features, names, critic input, saved
+kwargs: ``tests/test_extractor_multi_evader.py``). Fitting the filter online
+(``online_filter``) is for one evader only.
+
 The filter is trained offline and frozen here: it runs under ``torch.no_grad()``, always in
 eval mode (whatever ``.train()`` SB3 calls), and its weights are kept as *buffers*, not
 parameters. That last point matters: SB3's target networks are updated with
@@ -179,7 +206,9 @@ def filter_features_kwargs(
     :param variant: the observation variant (``"filter"`` normally; the others ignore the
         filter but take its layout).
     :param layout: the env's observation layout; when given, a checkpoint recorded with
-        another layout is refused (:class:`FilterCheckpointError`). Without it the layout
+        another layout is refused (:class:`FilterCheckpointError`; with several evaders the
+        checkpoint's must be the one-evader layout of each evader's view, see the module
+        docstring, and the kwargs' ``layout`` is the env's). Without it the layout
         is the checkpoint's, and only the observation size is checked against the env.
     :param append_last_detection: see :class:`FilterFeaturesExtractor` (a departure).
     :param offset_unit: see :class:`FilterFeaturesExtractor` (a departure).
