@@ -217,6 +217,16 @@ def test_a_filter_of_another_layout_is_refused_on_several_evaders(tmp_path, chec
     fx = FilterFeaturesExtractor(space, **kwargs)
     with pytest.raises(ValueError, match="online_filter fits the filter on one evader's true position"):
         fx.trainable_filter()
+    # the "detections" variant reads one evader's fields: a one-line refusal, not a KeyError
+    refusal = "'detections' observation variant reads one evader's detection fields; this env has 2 evaders"
+    with pytest.raises(ValueError, match=refusal):
+        observation_variant_kwargs("detections", layout)
+    with pytest.raises(ValueError, match=refusal):
+        FilterFeaturesExtractor(space, layout=layout.to_dict(), variant="detections")
+    assert (
+        FilterFeaturesExtractor(space, **observation_variant_kwargs("base", layout)).features_dim
+        == layout.base_size
+    )
 
 
 # -- MADDPG end to end ----------------------------------------------------------------------

@@ -159,6 +159,15 @@ def _load_filter_for(checkpoint: str | os.PathLike, layout: ObservationLayout | 
     return model
 
 
+def _check_one_evader(variant: str, layout: ObservationLayout) -> None:
+    """Refuse a variant that reads one evader's detection fields on an env of several."""
+    if layout.n_evaders > 1:
+        raise ValueError(
+            f"the {variant!r} observation variant reads one evader's detection fields; this env has "
+            f"{layout.n_evaders} evaders (use the 'filter' variant, which reads each evader's, or 'base')"
+        )
+
+
 def _check_variant(variant: str) -> None:
     if variant not in VARIANTS:
         raise ValueError(f"unknown observation variant {variant!r}; variants are {', '.join(VARIANTS)}")
@@ -338,6 +347,8 @@ def observation_variant_kwargs(
     _lead_options(variant, append_last_detection, offset_unit, prior_action, agent_speeds, offset_squash)
     if filter_init != "checkpoint":
         raise ValueError(f"filter_init is an option of the 'filter' variant, not {variant!r}")
+    if variant == "detections":
+        _check_one_evader(variant, _as_layout(layout))
     return {"variant": variant, "layout": _as_layout(layout).to_dict()}
 
 
@@ -544,6 +555,7 @@ class DetectionsFeaturesExtractor(BaseObsFeaturesExtractor):
 
     @staticmethod
     def _features_dim(lay: ObservationLayout) -> int:
+        _check_one_evader("detections", lay)
         return lay.base_size + sum(lay.fields[n].size for n in DETECTION_VARIANT_FIELDS)
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
@@ -578,7 +590,8 @@ class FilterFeaturesExtractor(ObservationFeaturesExtractor):
 
     :param observation_space: the searcher's flat ``Box`` observation space.
     :param layout: the env's :meth:`ObservationLayout.to_dict` (or the layout itself);
-        ``None`` takes the layout of ``filter_spec`` or of the checkpoint.
+        ``None`` takes the layout of ``filter_spec`` or of the checkpoint. With several
+        evaders the filter's layout is this one's one-evader layout (module docstring).
     :param variant: ``"filter"`` (or ``None``); another variant builds its own extractor.
     :param filter_checkpoint: the filter's ``.pt`` checkpoint.
     :param filter_spec: ``{"arch", "hparams", "layout"}`` and optionally ``"state_dict"``:
