@@ -143,3 +143,34 @@ def test_every_scripted_team_evaluates_on_two_evaders():
     assert [r["team"] for r in rows] == ["Heuristic", "PMC(Heu)+Highest-Prob", rows[2]["team"]]
     for r in rows:
         assert 0.0 <= r["summary"]["detection_rate_mean"] <= 1.0
+
+
+def test_the_split_straight_rule_is_the_residual_actors_prior_on_two_evaders():
+    """What the residual actors of several evaders add to (the extractor's prior action) is
+    the scripted split rule heading straight for its evader's top Gaussian, step by step."""
+    import torch
+
+    from sb3_pmc.features.extractors import FilterFeaturesExtractor, observation_variant_kwargs
+    from sb3_pmc.zoo.experiment import agent_max_speeds
+
+    env = fugitive_escape.parallel_env(n_evaders=2)
+    config = env.unwrapped.config
+    layout = fugitive_escape.ObservationLayout.for_config(config)
+    fx = FilterFeaturesExtractor(
+        env.observation_space(env.possible_agents[0]),
+        **observation_variant_kwargs(
+            "filter", layout, FILTER, prior_action="top_gaussian",
+            agent_speeds=agent_max_speeds({"n_evaders": 2}, env.possible_agents),
+        ),
+    )  # fmt: skip
+    label, straight = resolve_team(f"highest-prob-straight:{FILTER}", config, 0)
+    assert label == "PMC(Heu)+Highest-Prob+Straight" and isinstance(straight, EvaderSplitTeam)
+    obs, _ = env.reset(seed=4)
+    for t in range(80):
+        rows = np.stack([obs[a] for a in env.possible_agents])
+        actions, _ = straight.predict(rows, episode_start=np.array([t == 0]))
+        with torch.no_grad():
+            prior = fx.prior_actions(fx(torch.as_tensor(rows))).numpy()
+        # the same split; the extractor rebuilds each row's positions from float32 offsets
+        np.testing.assert_allclose(actions, prior, atol=1e-4)
+        obs, *_ = env.step(dict(zip(env.possible_agents, actions, strict=True)))
