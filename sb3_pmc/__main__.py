@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "collect": ("sb3_pmc.collect", "collect a filter dataset with a scripted team"),
     "shift-dataset": ("sb3_pmc.shift_dataset", "a dataset whose targets are the evader some steps ahead"),
     "fit-filter": ("sb3_pmc.fit_filter", "fit a filter (PMC, FC, LSTM, GNN, VRNN, VRNN-GNN) on a dataset"),
+    "score-filter": ("sb3_pmc.score_filter", "a filter's LL, ADE and CTP on a dataset (--by-evader)"),
     "reproduce": ("sb3_pmc.reproduce", "the paper's Table 3 from scratch"),
     "learning-ablation": ("sb3_pmc.learning_ablation", "which training change helps the learned team"),
     "filter-records": (

@@ -7,7 +7,8 @@ filters, which estimate the current one) tells an actor where to be, not where t
 was. :func:`shift_targets` makes such a dataset from a collected one: row ``t`` keeps its
 inputs (detection fields, observations, ``detected``, ``t``) and takes the evader position
 and velocity of row ``t + steps`` of the same episode; the last ``steps`` rows of each
-episode, which have no such row, are dropped.
+episode, which have no such row, are dropped. In a dataset of several evaders the rows of
+each (episode, evader) are shifted alike, within that evader's own rows.
 
 ``python -m sb3_pmc.shift_dataset --data data/heuristic_train --out data/heuristic_train_ahead1``
 writes the folder (``--steps``, default 1); its metadata says ``target_steps_ahead`` and
@@ -20,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_pmc.data.dataset import ARRAYS, Dataset, load_dataset, save_dataset
+from sb3_pmc.data.dataset import ARRAYS, EVADER_ARRAY, Dataset, load_dataset, save_dataset, sequence_starts
 
 #: the arrays that take the value of the row ``steps`` ahead
 TARGETS = ("evader_position", "evader_velocity")
@@ -35,18 +36,21 @@ def shift_targets(dataset: Dataset, steps: int = 1) -> dict[str, np.ndarray]:
     """
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
-    episode, t = np.asarray(dataset["episode"]), np.asarray(dataset["t"])
+    t = np.asarray(dataset["t"])
     n = len(t)
+    # a sequence: an episode, or (episode, evader) in a dataset of several evaders
+    starts = sequence_starts(dataset.arrays)
+    sequence = np.cumsum(starts)
     ahead = np.arange(n) + steps
     valid = ahead < n
-    valid[valid] = (episode[ahead[valid]] == episode[valid]) & (t[ahead[valid]] == t[valid] + steps)
-    # every row but the last `steps` of an episode has its successor `steps` rows later
-    starts = np.r_[True, episode[1:] != episode[:-1]]
+    valid[valid] = (sequence[ahead[valid]] == sequence[valid]) & (t[ahead[valid]] == t[valid] + steps)
+    # every row but the last `steps` of a sequence has its successor `steps` rows later
     lengths = np.diff(np.r_[np.flatnonzero(starts), n])
     if int(valid.sum()) != int(np.maximum(lengths - steps, 0).sum()):
         raise ValueError("the dataset's rows are not consecutive steps of each episode")
     rows = np.flatnonzero(valid)
-    out = {name: np.asarray(dataset[name])[rows] for name in ARRAYS}
+    names = [*ARRAYS, *([EVADER_ARRAY] if EVADER_ARRAY in dataset.arrays else [])]
+    out = {name: np.asarray(dataset[name])[rows] for name in names}
     for name in TARGETS:
         out[name] = np.asarray(dataset[name])[rows + steps]
     return out

@@ -145,13 +145,21 @@ def _evaluate_rows(
     return {key: value / len(rows) for key, value in sums.items()}
 
 
-def evaluate_filter(model: BaseFilter, dataset: Dataset | str | Path, batch: int = EVAL_BATCH) -> dict:
+def evaluate_filter(
+    model: BaseFilter, dataset: Dataset | str | Path, batch: int = EVAL_BATCH, by_evader: bool = False
+) -> dict:
     """LL, ADE and CTP of ``model`` on every row of ``dataset`` (the paper's Tables 1 and 2).
+
+    A dataset of several evaders holds one-evader rows per evader, so a one-evader filter is
+    scored on each evader's rows alike (the one-evader filter applied per evader).
 
     :param model: a filter (its mode is restored afterwards).
     :param dataset: a loaded dataset or its folder.
     :param batch: rows per forward pass.
-    :return: ``{"ll", "ade", "ctp", "n_rows"}``.
+    :param by_evader: also the metrics of each evader's rows alone.
+    :return: ``{"ll", "ade", "ctp", "n_rows"}``, and with ``by_evader``
+        ``"per_evader"``: one ``{"evader", "ll", "ade", "ctp", "n_rows"}`` per evader of
+        the game (one for a one-evader dataset), in evader order.
     :raises ValueError: the dataset was recorded with another observation layout.
     """
     dataset = _as_dataset(dataset)
@@ -162,6 +170,17 @@ def evaluate_filter(model: BaseFilter, dataset: Dataset | str | Path, batch: int
     data = FilterData(dataset, model.input_kind, getattr(model, "window", 1))
     metrics: dict[str, Any] = _evaluate_rows(model, data, np.arange(len(data)), batch)
     metrics["n_rows"] = len(data)
+    if by_evader:
+        evader = dataset.evader
+        metrics["per_evader"] = []
+        for e in range(dataset.n_evaders):
+            rows = np.flatnonzero(evader == e)
+            part = (
+                _evaluate_rows(model, data, rows, batch)
+                if len(rows)
+                else dict.fromkeys(("ll", "ade", "ctp"), math.nan)
+            )
+            metrics["per_evader"].append({"evader": e, **part, "n_rows": len(rows)})
     return metrics
 
 

@@ -2,8 +2,10 @@
 
 ``"detections"`` filters get the detection fields of each row; ``"sequence"`` filters get
 the window of the team's observations over the last ``window`` steps of the same episode
-(oldest first), the first step repeated before the episode's start. Windows are gathered
-per batch, so memory stays that of the dataset.
+(oldest first), the first step repeated before the episode's start; in a dataset of
+several evaders, of the same episode and evader (each its own sequence:
+:func:`sb3_pmc.data.dataset.sequence_starts`). Windows are gathered per batch, so memory
+stays that of the dataset.
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from sb3_pmc.data.dataset import Dataset
+from sb3_pmc.data.dataset import Dataset, sequence_starts
 
 
 class FilterData:
@@ -32,9 +34,10 @@ class FilterData:
             self.x = torch.from_numpy(np.asarray(dataset["detection_fields"], dtype=np.float32))
         else:
             self.x = torch.from_numpy(np.asarray(dataset["observations"], dtype=np.float32))
-            # index of each row's episode start: windows never reach into another episode
+            # index of each row's sequence start: windows never reach into another episode
+            # (nor another evader's rows of the same episode)
             n = len(self.episode)
-            first = np.r_[True, self.episode[1:] != self.episode[:-1]]
+            first = sequence_starts(dataset.arrays)
             self._episode_start = np.maximum.accumulate(np.where(first, np.arange(n), 0))
 
     def __len__(self) -> int:
