@@ -4,6 +4,12 @@ The command line only; the library behind it is :mod:`sb3_pmc.data.collection`. 
 writes the episodes finished so far as a partial dataset (which loaders refuse); the same
 command with ``--resume`` collects the missing episodes and writes the whole dataset, the
 same as one uninterrupted run.
+
+With ``--env-kwargs n_evaders:N`` (N > 1) each episode gives one-evader rows per evader
+(each evader's view of the observations and its own true position), so the dataset is a
+one-evader dataset that ``fit_filter`` fits and ``score_filter`` scores as any other; its
+``evader`` array and ``n_evaders`` metadata say whose rows they are
+(:mod:`sb3_pmc.data.dataset`).
 """
 
 from __future__ import annotations
@@ -14,6 +20,7 @@ import shlex
 import sys
 from pathlib import Path
 
+from fugitive_escape.config import FugitiveConfig
 from sb3_pmc.common.cli import (
     check_output_folder,
     exit_interrupted,
@@ -65,6 +72,18 @@ def _finished_episodes(out: Path, args, env_kwargs: dict, seeds: list[int]) -> d
     return split_episodes(dataset.arrays)
 
 
+def _env_evaders(env_kwargs: dict) -> int:
+    """The evader count of the env ``env_kwargs`` make, its arguments checked before any
+    episode runs (a bad one would otherwise stop every worker with a traceback).
+
+    :raises ValueError: ``env_kwargs`` do not make a valid env (the message names the flag).
+    """
+    try:
+        return FugitiveConfig.from_kwargs(**env_kwargs).n_evaders
+    except ValueError as err:
+        raise ValueError(f"--env-kwargs: {err}") from None
+
+
 def _is_partial(folder: Path) -> bool:
     """Whether ``folder``'s metadata says it is a partial dataset (unchecked otherwise)."""
     try:
@@ -102,6 +121,7 @@ def main(argv: list[str] | None = None) -> None:
     resume = _resume_command(sys.argv[1:] if argv is None else list(argv))
     done: dict[int, dict] = {}
     try:
+        n_evaders = _env_evaders(env_kwargs)
         check_output_folder(out)
         if args.resume and (out / METADATA_FILE).is_file():
             done = _finished_episodes(out, args, env_kwargs, seeds)
@@ -134,7 +154,8 @@ def main(argv: list[str] | None = None) -> None:
     rows = concatenate([done[s] for s in seeds])
     with write_errors_exit(PROG):
         save_dataset(out, rows, env_kwargs, args.policy, seeds, overwrite=args.overwrite or args.resume)
-    print(f"wrote {out}: {len(seeds)} episodes, {len(rows['t'])} rows")
+    per_evader = f" (one-evader rows of each of {n_evaders} evaders)" if n_evaders > 1 else ""
+    print(f"wrote {out}: {len(seeds)} episodes, {len(rows['t'])} rows{per_evader}")
 
 
 if __name__ == "__main__":

@@ -296,21 +296,7 @@ def load_dataset(
     data = data_path.read_bytes()
     if hashlib.sha256(data).hexdigest() != metadata.get("data_sha256"):
         raise DatasetError(f"{data_path} does not match the hash in {METADATA_FILE} (corrupt or replaced)")
-    env_kwargs = metadata.get("env_kwargs")
-    if not isinstance(env_kwargs, dict):
-        raise DatasetError(
-            f"{meta_path}: 'env_kwargs' must be a JSON object of env arguments, got {env_kwargs!r}"
-        )
-    try:
-        env = fugitive_escape.parallel_env(**env_kwargs)
-    except ValueError as err:
-        raise DatasetError(f"{meta_path}: its env_kwargs do not make a valid env: {err}") from None
-    stated_evaders = metadata.get(EVADERS_FIELD, 1)
-    if stated_evaders != env.layout.n_evaders:
-        raise DatasetError(
-            f"{path}: {METADATA_FILE} says {EVADERS_FIELD} = {stated_evaders!r} but its env_kwargs make "
-            f"{env.layout.n_evaders} evader(s) (metadata edited); collect it again"
-        )
+    env = _metadata_env(path, metadata)
     if expected_layout is None:
         expected_layout = _dataset_layout(env)
     stored = metadata.get("layout")
@@ -341,6 +327,31 @@ def load_dataset(
             "(metadata edited or from another dataset); collect it again"
         )
     return Dataset(arrays, metadata)
+
+
+def _metadata_env(path: Path, metadata: dict[str, Any]):
+    """The env a dataset's metadata names, checked against its ``n_evaders``.
+
+    :raises DatasetError: ``env_kwargs`` that are not an object or make no valid env, or an
+        evader count that is not the env's.
+    """
+    meta_path = path / METADATA_FILE
+    env_kwargs = metadata.get("env_kwargs")
+    if not isinstance(env_kwargs, dict):
+        raise DatasetError(
+            f"{meta_path}: 'env_kwargs' must be a JSON object of env arguments, got {env_kwargs!r}"
+        )
+    try:
+        env = fugitive_escape.parallel_env(**env_kwargs)
+    except ValueError as err:
+        raise DatasetError(f"{meta_path}: its env_kwargs do not make a valid env: {err}") from None
+    stated_evaders = metadata.get(EVADERS_FIELD, 1)
+    if stated_evaders != env.layout.n_evaders:
+        raise DatasetError(
+            f"{path}: {METADATA_FILE} says {EVADERS_FIELD} = {stated_evaders!r} but its env_kwargs make "
+            f"{env.layout.n_evaders} evader(s) (metadata edited); collect it again"
+        )
+    return env
 
 
 def _json_type(value: Any) -> str:
