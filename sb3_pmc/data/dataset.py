@@ -142,7 +142,10 @@ def _check_evader_rows(env, arrays: dict[str, np.ndarray]) -> str | None:
     n_evaders = env.layout.n_evaders
     if n_evaders == 1:
         if EVADER_ARRAY in arrays:
-            return f"an {EVADER_ARRAY!r} array belongs to a dataset of several evaders, but its env has n_evaders=1"
+            return (
+                f"an {EVADER_ARRAY!r} array belongs to a dataset of several evaders, "
+                "but its env has n_evaders=1"
+            )
         return None
     if EVADER_ARRAY not in arrays:
         return (
@@ -153,7 +156,10 @@ def _check_evader_rows(env, arrays: dict[str, np.ndarray]) -> str | None:
     if evader.ndim != 1 or evader.dtype.kind not in "iu":
         return f"the {EVADER_ARRAY!r} array must be 1-d integers, got {evader.dtype} of shape {evader.shape}"
     if len(evader) and not (evader.min() >= 0 and evader.max() < n_evaders):
-        return f"the {EVADER_ARRAY!r} array must hold evader indices 0..{n_evaders - 1}, got {evader.min()}..{evader.max()}"
+        return (
+            f"the {EVADER_ARRAY!r} array must hold evader indices 0..{n_evaders - 1}, "
+            f"got {evader.min()}..{evader.max()}"
+        )
     return None
 
 
