@@ -516,7 +516,8 @@ def evaluate_filter_episodes(
 ) -> tuple[list[dict[str, Any]], float]:
     """:func:`sb3_pmc.evaluation.evaluation.evaluate_policy_episodes` (same seeds, same metrics), plus the
     filter's mean log-likelihood of the true evader position over every searcher observation
-    of the recorded episodes (positions in map units, ``[0, 1]^2``).
+    of the recorded episodes (positions in map units, ``[0, 1]^2``; with several evaders, of
+    each evader's position from its one-evader view, over the steps it is in the game).
 
     :param model: the policy (SB3 ``predict``).
     :param filt: the filter (``filt(obs) -> Mixture``), e.g. the features extractor's.
@@ -526,19 +527,33 @@ def evaluate_filter_episodes(
     :param batch: episodes run side by side.
     :return: per-episode metrics and the mean log-likelihood.
     """
+    from fugitive_escape.config import FugitiveConfig
+    from fugitive_escape.observation import ObservationLayout
     from sb3_pmc.filters import log_likelihood
 
     device = model.device
     map_size = float(filt.layout.map_size)
+    layout = ObservationLayout.for_config(FugitiveConfig.from_kwargs(**(env_kwargs or {})))
     total = {"ll": 0.0, "n": 0}
+
+    def add(x: np.ndarray, positions: np.ndarray) -> None:
+        with th.no_grad():
+            mixture = filt(th.as_tensor(x, dtype=th.float32, device=device))
+            ll = log_likelihood(mixture, th.as_tensor(positions, dtype=th.float32, device=device))
+        total["ll"] += float(ll.sum())
+        total["n"] += len(ll)
 
     def score(obs: np.ndarray, infos: list[dict]) -> None:
         positions = np.stack([info["evader_position"] for info in infos]) / map_size
-        with th.no_grad():
-            x = th.as_tensor(obs, dtype=th.float32, device=device)
-            ll = log_likelihood(filt(x), th.as_tensor(positions, dtype=th.float32, device=device))
-        total["ll"] += float(ll.sum())
-        total["n"] += len(ll)
+        if positions.ndim == 2:
+            add(obs, positions)
+            return
+        # several evaders: each evader's view against its own position, while it is in the game
+        playing = np.stack([info["evader_in_game"] for info in infos]).astype(bool)
+        for e in range(layout.n_evaders):
+            rows = playing[:, e]
+            if rows.any():
+                add(layout.single_evader_view(np.asarray(obs)[rows], e), positions[rows, e])
 
     episodes = evaluate_policy_episodes(
         model, n_episodes, seed, env_kwargs, batch=batch, progress=False, on_step=score
