@@ -24,7 +24,8 @@ import json, sys
 from sb3_pmc import MADDPG
 from sb3_pmc.common.evaluation import EVAL_SEED, evaluate_policy_episodes, summarise
 model = MADDPG.load(sys.argv[1], device="cpu")
-print(json.dumps(summarise(evaluate_policy_episodes(model, int(sys.argv[2]), EVAL_SEED, progress=False))))
+env_kwargs = json.loads(sys.argv[3]) or None  # the env the card's models play (several evaders)
+print(json.dumps(summarise(evaluate_policy_episodes(model, int(sys.argv[2]), EVAL_SEED, env_kwargs, progress=False))))
 """
 
 
@@ -55,7 +56,7 @@ def test_the_card_records_the_sha256_of_every_shipped_file(folder):
 def test_a_pretrained_agent_loads_in_a_fresh_process_and_matches_its_model_card(folder, name):
     n = 5
     out = subprocess.run(
-        [sys.executable, "-c", FRESH_PROCESS, str(folder / name), str(n)],
+        [sys.executable, "-c", FRESH_PROCESS, str(folder / name), str(n), json.dumps(CARDS[folder].get("env_kwargs", {}))],
         capture_output=True, text=True, check=True, cwd="/",  # no repo files but the zip
     ).stdout  # fmt: skip
     got = json.loads(out.splitlines()[-1])
