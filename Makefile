@@ -45,9 +45,9 @@ bench-env: $(VENV)/.installed
 # about 20 CPU-minutes. Writes results/multi_evader_filters/*.json (the data stay in runs/).
 ME := runs/multi_evader_filters
 multi-evader-filters: $(VENV)/.installed
-	$(PY) -m sb3_pmc.collect --policy heuristic --episodes 300 --seed 20000 --out $(ME)/heuristic2_train --env-kwargs n_evaders:2 --no-progress
-	$(PY) -m sb3_pmc.collect --policy heuristic --episodes 100 --seed 30000 --out $(ME)/heuristic2_test --env-kwargs n_evaders:2 --no-progress
-	$(PY) -m sb3_pmc.fit_filter --model pmc --data $(ME)/heuristic2_train --out $(ME)/pmc_heuristic2.pt --seed 0 --no-progress
+	$(PY) -m sb3_pmc.collect --policy heuristic --episodes 300 --seed 20000 --out $(ME)/heuristic2_train --env-kwargs n_evaders:2 --overwrite
+	$(PY) -m sb3_pmc.collect --policy heuristic --episodes 100 --seed 30000 --out $(ME)/heuristic2_test --env-kwargs n_evaders:2 --overwrite
+	$(PY) -m sb3_pmc.fit_filter --model pmc --data $(ME)/heuristic2_train --out $(ME)/pmc_heuristic2.pt --seed 0 --overwrite --no-progress
 	$(PY) -m sb3_pmc.score_filter --filter pretrained/pmc_heuristic.pt --data $(ME)/heuristic2_test --by-evader --out results/multi_evader_filters/one_evader_pmc_per_evader.json --overwrite
 	$(PY) -m sb3_pmc.score_filter --filter $(ME)/pmc_heuristic2.pt --data $(ME)/heuristic2_test --by-evader --out results/multi_evader_filters/pmc_fitted_on_2_evaders.json --overwrite
 
