@@ -38,9 +38,11 @@ def test_the_split_counts_each_searcher_for_its_nearest_evader_in_the_game():
     tracker(obs, [dict(info, t=70, evader_in_game=np.array([1, 0]))] * 6)
     s = tracker.summary()
     assert s["steps"] == 2 and s["counted_share"] == 1.0
-    np.testing.assert_allclose(s["searchers_near_sorted"], [5.0, 1.0])
+    # the most followed over both steps; the least followed only while both play
+    np.testing.assert_allclose(s["searchers_near_sorted"], [5.0, 2.0])
     assert s["alone_share"] == 0.0
     np.testing.assert_allclose(np.asarray(s["profile"])[:2], [[4.0, 2.0], [6.0, 0.0]])
+    np.testing.assert_array_equal(np.asarray(s["profile_steps"])[:2], [[1, 1], [1, 0]])
 
 
 def test_steps_with_the_evaders_close_together_do_not_count():

@@ -833,13 +833,13 @@ def multi_evader_figure(study: dict[str, Any], path: str | Path, *, dpi: int = D
             if "split" not in cell:
                 continue
             prof = np.asarray(cell["split"]["profile"])[:, 1]
-            seen = np.asarray(cell["split"]["profile_steps"]) > 0
+            seen = np.asarray(cell["split"]["profile_steps"])[:, 1] > 0  # both evaders in the game
             steps = (np.arange(len(prof)) + 0.5) * cell["split"]["profile_bin_steps"]
             lines.plot(steps[seen], prof[seen], marker="o", ms=3, label=cell["team"])
         lines.axhline(3.0, color="0.6", lw=0.8, ls="--")
         lines.set_xlabel("step")
         lines.set_ylabel("searchers near the least followed evader")
-        lines.set_title("two evaders: how the six searchers split", fontsize=9)
+        lines.set_title("two evaders, both in the game: how the six searchers split", fontsize=9)
         lines.set_ylim(0, 3.2)
         lines.legend(fontsize=6)
     else:

@@ -12,7 +12,8 @@ the cell says so). Per team and count:
 - the closest distance (mean over evaders);
 - how the searchers split: at every step each searcher is counted for the evader still in the
   game nearest to it (the true positions: a diagnostic, never a team's input), giving the mean
-  number of searchers near the most and the least followed evader, and the share of steps in
+  number of searchers near the most and the least followed evader (the k-th most followed over
+  the steps with at least k + 1 evaders in the game), and the share of steps in
   which an evader in the game has no searcher nearer to it than to another evader ("alone");
   the same counts over time (bins of 50 steps) for the figure. Only steps at which the evaders
   in the game are at least :data:`APART` cells from each other count (nearer, "nearest"
@@ -65,10 +66,13 @@ class SplitTracker:
         self.n_agents, self.n_evaders, self.map_size, self.layout = n_agents, n_evaders, map_size, layout
         self.steps = 0  # steps that counted (the evaders apart)
         self.seen = 0  # steps with an evader in the game
-        self.sorted_sum = np.zeros(n_evaders)  # searchers near the most .. least followed evader
+        # searchers near the most .. least followed evader, and the steps with that many in the
+        # game (the k-th most followed exists while at least k + 1 evaders play)
+        self.sorted_sum = np.zeros(n_evaders)
+        self.sorted_n = np.zeros(n_evaders)
         self.alone_steps = 0
         self.bin_sum = np.zeros((N_BINS, n_evaders))
-        self.bin_count = np.zeros(N_BINS)
+        self.bin_count = np.zeros((N_BINS, n_evaders))
 
     def __call__(self, obs: np.ndarray, infos: Sequence[dict]) -> None:
         positions = self.layout.get(np.asarray(obs, dtype=np.float64), "own_position") * self.map_size
@@ -89,21 +93,23 @@ class SplitTracker:
             counts = np.bincount(np.argmin(dist, axis=1), minlength=live.size)
             ordered = np.zeros(self.n_evaders)
             ordered[: live.size] = np.sort(counts)[::-1]
+            playing_k = np.arange(self.n_evaders) < live.size
             self.steps += 1
             self.sorted_sum += ordered
+            self.sorted_n += playing_k
             self.alone_steps += bool((counts == 0).any())
             b = min(int(info["t"]) // BIN_STEPS, N_BINS - 1)
             self.bin_sum[b] += ordered
-            self.bin_count[b] += 1
+            self.bin_count[b] += playing_k
 
     def summary(self) -> dict[str, Any]:
         """The split's means over every recorded step (see the module docstring)."""
         steps = max(self.steps, 1)
-        profile = self.bin_sum / np.maximum(self.bin_count, 1)[:, None]
+        profile = self.bin_sum / np.maximum(self.bin_count, 1)
         return {
             "steps": int(self.steps),
             "counted_share": self.steps / max(self.seen, 1),
-            "searchers_near_sorted": (self.sorted_sum / steps).tolist(),
+            "searchers_near_sorted": (self.sorted_sum / np.maximum(self.sorted_n, 1)).tolist(),
             "alone_share": self.alone_steps / steps,
             "profile_bin_steps": BIN_STEPS,
             "profile": profile.tolist(),
