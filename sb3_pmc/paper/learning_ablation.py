@@ -76,6 +76,9 @@ AHEAD_FILTER = (f"{_FE}.filter_checkpoint:data/filters/pmc_heuristic_ahead1.pt",
 #: a distribution of maps: each training episode on one of ten maps (seeds 10-19; the
 #: generalisation grid's unseen maps are 1-5, so none of them is trained on)
 MAP_POOL = ("env_kwargs.map_seeds:[10, 11, 12, 13, 14, 15, 16, 17, 18, 19]",)
+#: ... and map 0 (the validation episodes' map) among them, as the Table 3 block
+#: FugitiveEscape-v0-PMC-Heu-Bounded-Maps has it
+MAP_POOL_WITH_0 = ("env_kwargs.map_seeds:[0, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19]",)
 #: the paper's BaseObs observation: no filter (so the block's filter checkpoint is not named)
 BASE_OBS = (f"{_FE}:{{variant: base}}",)
 #: the critics learn on the action the env executes (the unit-disc rule; the learning issue's item 3)
@@ -219,6 +222,14 @@ CONFIGS: dict[str, tuple[str, ...]] = {
     + LONG_CLONING
     + ("bc_alpha:0.5",)
     + STABLE_UPDATES,
+    # ... trained on map 0 and maps 10-19 (Table 3's PMC-Heu-Bounded-Maps)
+    "lead_residual_bounded_anchor_map_pool": LAST_DETECTION
+    + OFFSETS_50
+    + RESIDUAL
+    + BURN_IN
+    + BOUNDED_RESIDUAL
+    + ("residual_alpha:2.5",)
+    + MAP_POOL_WITH_0,
     "lead_residual_bounded_anchor_stable": LAST_DETECTION
     + OFFSETS_50
     + RESIDUAL
@@ -240,6 +251,7 @@ RESIDUAL_CONFIGS = (
     "lead_residual_bounded_anchor_nstep",
     "lead_residual_bounded_anchor_stable",
     "lead_residual_bounded_anchor_speed",
+    "lead_residual_bounded_anchor_map_pool",
 )
 #: beyond the paper (online filters, no filter, a distribution of maps) get a third figure,
 #: with the baselines they are read against
