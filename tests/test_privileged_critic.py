@@ -329,3 +329,15 @@ def test_the_critic_diagnostics_give_a_privileged_critic_its_states(tmp_path, so
     q = dg.own_action_q(model.policy, states, own, privileged)
     assert (q != dg.own_action_q(model.policy, states, own, privileged + 0.5)).all()
     venv.close()
+
+
+def test_several_evaders_are_refused_in_one_line():
+    """It reads one evader's state; on a 2-evader env it used to fail mid-rollout on the
+    infos' shapes."""
+    venv = make_parallel_vec_env(COPIES, {**TINY, "n_evaders": 2}, seed=0)
+    model = _model(venv, privileged_critic=True, policy_kwargs={"net_arch": [16]})
+    with pytest.raises(
+        ValueError, match="privileged_critic reads one evader's true state .* this env has 2 evaders"
+    ):
+        model.learn(STEPS * 6 * COPIES)
+    venv.close()

@@ -678,6 +678,11 @@ class MADDPG(TD3):
                 "privileged_critic needs the env's observation layout (map size, evader top speed) "
                 "to scale the evader's true state; this env has none"
             )
+        if getattr(layout, "n_evaders", 1) > 1:
+            raise ValueError(
+                f"privileged_critic reads one evader's true state (x, y, vx, vy); this env has "
+                f"{layout.n_evaders} evaders: train it without privileged_critic"
+            )
         ms, vs = float(layout.map_size), float(layout.velocity_scale)
         self._privileged_scale = (ms, ms, vs, vs)
 
