@@ -49,7 +49,8 @@ def main(argv: list[str] | None = None) -> None:
         nargs="+",
         default=[*DEFAULT_TEAMS, *REFERENCE_TEAMS],
         help="team specs, as python -m sb3_pmc.evaluate takes them; a model plays the evader "
-        "count it was trained for (default: the scripted teams, PMC(Heu)+Highest-Prob and the oracle)",
+        "count it was trained for, and LABEL=A.zip,B.zip,C.zip pools several training seeds' models in one "
+        "row (default: the scripted teams, PMC(Heu)+Highest-Prob and the oracle)",
     )
     p.add_argument("--counts", nargs="+", type=int, default=list(COUNTS), help="evader counts")
     p.add_argument("-n", "--episodes", type=int, default=50, help="episodes per team and count")

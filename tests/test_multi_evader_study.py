@@ -72,6 +72,17 @@ def test_the_study_runs_every_team_per_count_and_refuses_a_model_of_another_coun
         run_study(["pretrained/FugitiveEscape-v0.zip"], counts=(2,), n_episodes=1, progress=False)
 
 
+def test_a_group_pools_its_seeds_models_on_the_same_episodes():
+    group = "Bounded=pretrained/FugitiveEscape-v0.zip,pretrained/FugitiveEscape-v0_seed2000.zip"
+    study = run_study([group, "pretrained/FugitiveEscape-v0.zip"], counts=(1,), n_episodes=1, progress=False)
+    pooled, alone = study["cells"]["1"][group], study["cells"]["1"]["pretrained/FugitiveEscape-v0.zip"]
+    assert pooled["team"] == "Bounded" and pooled["summary"]["seeds"] == 2 and len(pooled["episodes"]) == 2
+    assert pooled["episodes"][0] == alone["episodes"][0]  # the first seed's model, the same episode
+    rates = pooled["summary"]["seed_detection_rates"]
+    np.testing.assert_allclose(rates, [e["detection_rate"] for e in pooled["episodes"]])
+    np.testing.assert_allclose(pooled["summary"]["seed_detection_rate_mean"], np.mean(rates))
+
+
 def test_the_command_writes_the_tables_and_the_figure(tmp_path, capsys):
     out = tmp_path / "me"
     cli.main(

@@ -117,12 +117,24 @@ class SplitTracker:
         }
 
 
+def _models_of(spec: str) -> tuple[str, list[str]] | None:
+    """``LABEL=A.zip,B.zip,...`` (one team's models of several training seeds, pooled in one
+    row): the label and the models; None for any other spec."""
+    label, eq, rest = spec.partition("=")
+    paths = rest.split(",")
+    if not eq or len(paths) < 2 or not all(p.endswith(".zip") for p in paths):
+        return None
+    return label, paths
+
+
 def evaluate_cell(spec: str, n_evaders: int, n_episodes: int, seed: int) -> dict[str, Any]:
     """One team on ``n_episodes`` episodes with ``n_evaders`` evaders: its label, summary,
     per-evader means, split and episodes; ``{"refused": reason}`` for a team that cannot play
-    that env (a model trained for another count).
+    that env (a model trained for another count). ``LABEL=A.zip,B.zip,C.zip`` pools the
+    models of several training seeds in one row (every seed on the same episodes; the
+    summary also gives the mean ± std of the per-seed means, ``seed_detection_rate_*``).
 
-    :param spec: a team spec (:func:`sb3_pmc.evaluation.evaluation.resolve_team`).
+    :param spec: a team spec (:func:`sb3_pmc.evaluation.evaluation.resolve_team`), or such a group.
     :param n_evaders: evaders of the env.
     :param n_episodes: episodes.
     :param seed: first episode seed.
@@ -133,35 +145,48 @@ def evaluate_cell(spec: str, n_evaders: int, n_episodes: int, seed: int) -> dict
 
     env_kwargs = {"n_evaders": n_evaders}
     config = FugitiveConfig.from_kwargs(**env_kwargs)
+    group = _models_of(spec)
+    members = [spec] if group is None else group[1]
     try:
-        label, team = resolve_team(spec, config, 0)
+        teams = [resolve_team(m, config, 0) for m in members]
     except ValueError as err:
         return {"spec": spec, "refused": str(err)}
+    label = teams[0][0] if group is None else group[0]
     tracker = SplitTracker(
         config.n_searchers, n_evaders, config.map_size, ObservationLayout.for_config(config)
     )
+    per_seed = []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
-        episodes = evaluate_policy_episodes(
-            team, n_episodes, seed, env_kwargs, 10, False, label, on_step=tracker
-        )
+        for _, team in teams:
+            per_seed.append(
+                evaluate_policy_episodes(
+                    team, n_episodes, seed, env_kwargs, 10, False, label, on_step=tracker
+                )
+            )
+    episodes = [e for eps in per_seed for e in eps]
     per_evader = [
         float(np.mean([ep["per_evader"][k]["detection_rate"] if "per_evader" in ep else ep["detection_rate"]
                        for ep in episodes]))
         for k in range(n_evaders)
     ]  # fmt: skip
     any_rate = [ep.get("any_detection_rate", ep["detection_rate"]) for ep in episodes]
+    summary = summarise(episodes)
+    if group is not None:
+        means = [summarise(eps)["detection_rate_mean"] for eps in per_seed]
+        summary |= {"seeds": len(means), "seed_detection_rate_mean": float(np.mean(means)),
+                    "seed_detection_rate_std": float(np.std(means)), "seed_detection_rates": means}  # fmt: skip
     row = {
         "spec": spec,
         "team": label,
-        "summary": summarise(episodes),
+        "summary": summary,
         "per_evader_detection_rate": per_evader,
         "any_detection_rate_mean": float(np.mean(any_rate)),
         "any_detection_rate_std": float(np.std(any_rate)),
         "split": tracker.summary(),
         "episodes": episodes,
     }
-    if getattr(team, "needs_true_state", False):
+    if any(getattr(team, "needs_true_state", False) for _, team in teams):
         row["reference"] = (
             "its searchers are told the evaders' true positions and which are still in the game: "
             "a reference for the headroom, not a search team"
@@ -222,7 +247,9 @@ def study_markdown(study: dict[str, Any], prov: dict[str, str]) -> str:
         *provenance_lines(prov),
         "",
         f"{study['episodes']} episodes per team and count (seeds {study['seed']}..{study['seed'] + study['episodes'] - 1}, "
-        "the same for every team; Table 3's with 50). Mean ± std over episodes. Detection rate: the mean over "
+        "the same for every team; Table 3's with 50). Mean ± std over episodes (a learned row pools its "
+        "training seeds' models, each on those episodes; 'over seeds': mean ± std of the per-seed means). "
+        "Detection rate: the mean over "
         "evaders of the share of its steps in the game in which a searcher detects it. Searchers near: at each "
         "step, the searchers nearest each evader in the game, most followed evader first (mean over steps); "
         "alone: the share of steps in which an evader in the game has none; counted: the share of steps at "
@@ -235,6 +262,7 @@ def study_markdown(study: dict[str, Any], prov: dict[str, str]) -> str:
         head = [
             "team",
             "detection rate",
+            "over seeds",
             *per,
             "any evader detected",
             "closest distance",
@@ -251,6 +279,7 @@ def study_markdown(study: dict[str, Any], prov: dict[str, str]) -> str:
             rows.append([
                 c["team"],
                 pm(s["detection_rate_mean"], s["detection_rate_std"]),
+                pm(s["seed_detection_rate_mean"], s["seed_detection_rate_std"]) if "seeds" in s else "—",
                 *(f"{v:.3f}" for v in (c["per_evader_detection_rate"] if n > 1 else [])),
                 pm(c["any_detection_rate_mean"], c["any_detection_rate_std"]),
                 pm(s["closest_distance_mean"], s["closest_distance_std"]),
