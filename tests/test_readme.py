@@ -121,7 +121,7 @@ def test_readme_table3_rounds_the_committed_numbers():
     assert len(rows) == len(summaries)
     for cells in rows:
         team = cells[0].split(" (")[0]
-        s = summaries[team]
+        s = summaries[team] if team in summaries else summaries[cells[0]]  # a label with "(" itself
         assert cells[1] == _pm(s["detection_rate_mean"], s["detection_rate_std"], 2), team
         seeds = (
             "–" if "seeds" not in s else _pm(s["seed_detection_rate_mean"], s["seed_detection_rate_std"], 3)
