@@ -254,7 +254,7 @@ def test_ctrl_c_in_evaluate_keeps_the_finished_teams_marked_partial(tmp_path):
     assert data["teams_requested"] == ["random", "heuristic"]
     # the kept row is the one an uninterrupted evaluation gives
     whole = evaluation.evaluate_teams(
-        ["random"], 100, env_kwargs={"max_timesteps": 30}, batch=1, progress=False
+        ["random"], 20, env_kwargs={"max_timesteps": 30}, batch=1, progress=False
     )
     assert data["rows"] == json.loads(json.dumps(whole))
     assert "**Partial: interrupted (Ctrl-C) after 1 of 2 teams**" in out.with_suffix(".md").read_text()
