@@ -214,7 +214,7 @@ def test_the_oracle_renders_a_gif_of_the_tables_first_episode(tmp_path):
 def test_table3_ends_with_the_oracle_reference_row_left_out_of_the_claims(monkeypatch, tmp_path):
     asked = []
 
-    def fake(specs, n_episodes, progress=True):
+    def fake(specs, n_episodes, progress=True, env_kwargs=None):
         asked.append(list(specs))
         return [
             {"team": ORACLE_LABEL, "summary": _summary(0.9), "reference": evaluation.REFERENCE_NOTE}
