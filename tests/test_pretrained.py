@@ -50,7 +50,13 @@ def test_the_card_records_the_sha256_of_every_shipped_file(folder):
 
 @pytest.mark.parametrize(
     "folder, name",
-    [(f, n) for f in FOLDERS for n in sorted(CARDS[f]["models"])],
+    # each folder's default model in the default run, its other seeds' with -m slow (a fresh
+    # process and 5 episodes each: about 10 s)
+    [
+        (f, n) if n == CARDS[f]["default_model"] else pytest.param(f, n, marks=pytest.mark.slow)
+        for f in FOLDERS
+        for n in sorted(CARDS[f]["models"])
+    ],
     ids=lambda x: getattr(x, "name", x),
 )
 def test_a_pretrained_agent_loads_in_a_fresh_process_and_matches_its_model_card(folder, name):
