@@ -46,10 +46,12 @@ def postgres_url():
         yield url
 
 
-@pytest.fixture(params=["sqlite", "postgresql"])
+# the SQLite variants under -m slow (they repeat the PostgreSQL ones' work on the other
+# storage; together they cost about a minute of the default run)
+@pytest.fixture(params=[pytest.param("sqlite", marks=pytest.mark.slow), "postgresql"])
 def storage_url(request, tmp_path):
     """An Optuna storage URL: a SQLite file in ``tmp_path``, or the PostgreSQL server (each
-    test uses its own study names)."""
+    test uses its own study names; the SQLite variant is a slow test)."""
     if request.param == "sqlite":
         return f"sqlite:///{tmp_path / 'optuna.db'}"
     return request.getfixturevalue("postgres_url")
