@@ -337,7 +337,7 @@ def test_several_evaders_are_refused_in_one_line():
     venv = make_parallel_vec_env(COPIES, {**TINY, "n_evaders": 2}, seed=0)
     model = _model(venv, privileged_critic=True, policy_kwargs={"net_arch": [16]})
     with pytest.raises(
-        ValueError, match="privileged_critic reads one evader's true state .* this env has 2 evaders"
+        ValueError, match=r"privileged_critic reads one evader's true state .* this env has 2 evaders"
     ):
         model.learn(STEPS * 6 * COPIES)
     venv.close()
