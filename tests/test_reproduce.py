@@ -244,17 +244,17 @@ def test_reproduce_at_the_smallest_budget_writes_every_row_and_figure(tmp_path):
     subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=1800)
     result = json.loads((out / "table3.json").read_text())
     teams = [r["team"] for r in result["rows"]]
+    # every row of the paper's game (the several-evader rows belong to tables of their env)
+    one_evader = [(v, label) for v, label, _ in reproduce.LEARNING_ROWS if not v.endswith("Evaders")]
     assert teams == [
         "Heuristic", "EED", "PMC(Heu)+Highest-Prob", "PMC(Heu)+Search",
-        *(label for _, label, _ in reproduce.LEARNING_ROWS),
+        *(label for _, label in one_evader),
         "Oracle (true evader position; not observation-only)",  # the reference row, last
     ]  # fmt: skip
     assert set(teams) >= set(TABLE3)  # every row of the paper's table (and ours beside them)
     for r in result["rows"]:
         assert r["summary"]["episodes"] == (2 * 3 if r["team"].endswith("+MADDPG") else 2)
-    assert len(result["runs"]) == len(reproduce.LEARNING_ROWS) * 3 and result["seeds"] == list(
-        reproduce.DEFAULT_SEEDS
-    )
+    assert len(result["runs"]) == len(one_evader) * 3 and result["seeds"] == list(reproduce.DEFAULT_SEEDS)
     assert set(result["stage_wall_s"]) >= {
         "filters (datasets + FC/PMC fits)",
         "training + evaluation of the learning runs",
@@ -272,9 +272,7 @@ def test_reproduce_at_the_smallest_budget_writes_every_row_and_figure(tmp_path):
     assert len(card["models"]) == 3 and (ship / "FugitiveEscape-v0.zip").is_file()
     assert "## Training runs" in md
     records = sorted(p.name for p in (out / "table3_runs").iterdir())
-    assert records == sorted(
-        f"{v}_s{s}.json" for v, _, _ in reproduce.LEARNING_ROWS for s in reproduce.DEFAULT_SEEDS
-    )
+    assert records == sorted(f"{v}_s{s}.json" for v, _ in one_evader for s in reproduce.DEFAULT_SEEDS)
     # a second run reuses every run's record instead of training and evaluating again
     subprocess.run([*cmd, "--reuse-filters"], check=True, capture_output=True, text=True, timeout=1800)
     again = json.loads((out / "table3.json").read_text())
