@@ -57,6 +57,20 @@ class TeamObservation:
         return np.where(self.has_last, self.t - record_time(self.last), np.inf)
 
 
+def observation_batch(observation: np.ndarray, size: int, n_agents: int) -> np.ndarray:
+    """``observation`` as a float64 ``(n_copies * n_agents, size)`` batch, or a ValueError
+    naming the shape it must have (what every scripted team's ``predict`` takes).
+
+    :param observation: the batch handed to ``predict``.
+    :param size: the observation layout's size.
+    :param n_agents: searchers per env copy.
+    """
+    obs = np.asarray(observation, dtype=np.float64)
+    if obs.ndim != 2 or obs.shape[1] != size or obs.shape[0] % n_agents:
+        raise ValueError(f"observation must have shape (n_copies * {n_agents}, {size}), got {obs.shape}")
+    return obs
+
+
 class ScriptedTeam:
     """Base class of the scripted search teams.
 
@@ -107,12 +121,7 @@ class ScriptedTeam:
             observations and its seeded generators.
         :return: ``(actions, state)``, actions ``(n_rows, 2)`` float32 in [-1, 1].
         """
-        obs = np.asarray(observation, dtype=np.float64)
-        if obs.ndim != 2 or obs.shape[1] != self.layout.size or obs.shape[0] % self.n_agents:
-            raise ValueError(
-                f"observation must have shape (n_copies * {self.n_agents}, {self.layout.size}), "
-                f"got {obs.shape}"
-            )
+        obs = observation_batch(observation, self.layout.size, self.n_agents)
         if not np.isfinite(obs).all():
             raise ValueError("observation contains NaN or inf")
         n_copies = obs.shape[0] // self.n_agents

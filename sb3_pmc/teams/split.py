@@ -32,7 +32,7 @@ import numpy as np
 from fugitive_escape.config import FugitiveConfig
 from fugitive_escape.observation import ObservationLayout, record_exists, record_position
 from sb3_pmc.common.assignment import assign
-from sb3_pmc.teams.base import ScriptedTeam
+from sb3_pmc.teams.base import ScriptedTeam, observation_batch
 
 #: builds a one-evader team: (config with n_evaders 1, seed) -> team
 TeamFactory = Callable[[FugitiveConfig, "int | None"], ScriptedTeam]
@@ -86,11 +86,7 @@ class EvaderSplitTeam:
         :param episode_start: ``(n_copies,)`` or ``(n_copies * n_agents,)`` booleans.
         :param deterministic: ignored.
         """
-        obs = np.asarray(observation, dtype=np.float64)
-        if obs.ndim != 2 or obs.shape[1] != self.layout.size or obs.shape[0] % self.n_agents:
-            raise ValueError(
-                f"observation must have shape (n_copies * {self.n_agents}, {self.layout.size}), got {obs.shape}"
-            )
+        obs = observation_batch(observation, self.layout.size, self.n_agents)
         n_copies = obs.shape[0] // self.n_agents
         true = self._take_true_state(n_copies)
         per_evader = []
