@@ -2,19 +2,23 @@
 ``n_evaders=1`` builds the extractor of before evaders could be several.
 
 Each case is a set of the ``"filter"`` variant's options; for each, the extractor is built
-on the env's layout with a seeded, untrained PMC filter and reduced to sha256 digests (every
-byte of every float, exactly) of: its features of fixed random observations and of real
-env observations (``forward`` and ``forward_joint``), its compact critic input, the prior
-actions, its feature names, its saved keyword arguments (the checkpoint path left out) and
-its state dict's keys; with the sizes for a reader.
+on the env's layout with a seeded, untrained PMC filter, and the record holds: its features
+of fixed random observations and of real env observations (``forward`` and
+``forward_joint``), its compact critic input and the prior actions, as arrays; sha256
+digests of its feature names and its saved keyword arguments (the checkpoint path left
+out); its state dict's keys and the sizes.
 
-``tests/data/extractor_one_evader_reference.json`` was written by running this file
+The arrays are compared to float rounding, not bit for bit: two CPU kinds of this
+workplace (with and without AVX-512) round the same torch code differently in the last
+bits (byte digests of them, which this reference held first, failed on the other kind).
+
+``tests/data/extractor_one_evader_reference.{json,npz}`` were written by running this file
 against the code from before the extractor read several evaders (commit 1da5335)::
 
     PYTHONPATH=<that checkout>:<that checkout>/envs python tests/extractor_one_evader_reference.py \\
-        tests/data/extractor_one_evader_reference.json
+        tests/data/extractor_one_evader_reference
 
-``tests/test_extractor_multi_evader.py`` computes the same digests on today's code.
+``tests/test_extractor_multi_evader.py`` computes the same on today's code.
 """
 
 from __future__ import annotations
@@ -39,11 +43,6 @@ CASES: tuple[tuple[str, dict[str, Any]], ...] = (
 ENV_KWARGS = {"max_timesteps": 30}
 
 
-def _digest(array: torch.Tensor | np.ndarray) -> str:
-    a = np.ascontiguousarray(np.asarray(array))
-    return hashlib.sha256(f"{a.dtype}{a.shape}".encode() + a.tobytes()).hexdigest()
-
-
 def _observations(layout) -> tuple[torch.Tensor, torch.Tensor]:
     """``(64, D)`` random observations within the layout's bounds, and ``(4, 6, D)`` joint
     observations of two env copies (reset and three random steps' worth)."""
@@ -64,30 +63,31 @@ def _observations(layout) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.as_tensor(random), torch.as_tensor(joint)
 
 
-def case_record(fx: Any, kwargs: dict[str, Any], random: torch.Tensor, joint: torch.Tensor) -> dict[str, Any]:
-    """The digests of one extractor (see the module docstring)."""
+def case_record(
+    fx: Any, kwargs: dict[str, Any], random: torch.Tensor, joint: torch.Tensor
+) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """``(exact, arrays)`` of one extractor (see the module docstring): what must be equal,
+    and the float outputs, compared to rounding."""
     b, a, d = joint.shape
     with torch.no_grad():
         features = fx(random)
         env_features = fx(joint.reshape(b * a, d))
         joint_features = fx.forward_joint(joint)
         critic = fx.critic_input(joint)
-    record = {
+    exact = {
         "features_dim": fx.features_dim,
         "critic_input_dim": fx.critic_input_dim(a),
-        "features": _digest(features),
-        "env_features": _digest(env_features),
-        "joint_features": _digest(joint_features),
-        "critic_input": _digest(critic),
         "feature_names": hashlib.sha256(json.dumps(fx.feature_names).encode()).hexdigest(),
         "kwargs": hashlib.sha256(
             json.dumps({k: v for k, v in kwargs.items() if k != "filter_checkpoint"}, sort_keys=True).encode()
         ).hexdigest(),
         "state_dict_keys": sorted(fx.state_dict()),
     }
+    arrays = {"features": features, "env_features": env_features, "joint_features": joint_features,
+              "critic_input": critic}  # fmt: skip
     if fx.prior_action is not None:
-        record["prior_actions"] = _digest(fx.prior_actions(env_features))
-    return record
+        arrays["prior_actions"] = fx.prior_actions(env_features)
+    return exact, {k: np.asarray(v, dtype=np.float32) for k, v in arrays.items()}
 
 
 def build(layout, options: dict[str, Any], checkpoint: str):
@@ -109,8 +109,9 @@ def build(layout, options: dict[str, Any], checkpoint: str):
     return FilterFeaturesExtractor(space, **kwargs), kwargs
 
 
-def reference(folder: str) -> dict[str, Any]:
-    """Every case's record, the filter saved under ``folder``."""
+def reference(folder: str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """Every case's ``(exact, arrays)`` (:func:`case_record`), the filter saved under
+    ``folder``: ``({case: exact}, {"<case>/<output>": array})``."""
     from fugitive_escape import FugitiveConfig, ObservationLayout
     from sb3_pmc.filters import PMCFilter
 
@@ -120,19 +121,19 @@ def reference(folder: str) -> dict[str, Any]:
     torch.manual_seed(0)
     PMCFilter(layout, hidden=8).save(checkpoint)
     random, joint = _observations(layout)
-    out = {}
+    exact, arrays = {}, {}
     for name, options in CASES:
         fx, kwargs = build(layout, options, checkpoint)
-        out[name] = case_record(fx, kwargs, random, joint)
-    return out
+        exact[name], outputs = case_record(fx, kwargs, random, joint)
+        arrays.update({f"{name}/{k}": v for k, v in outputs.items()})
+    return exact, arrays
 
 
 if __name__ == "__main__":
+    if len(sys.argv) != 2:
+        sys.exit("usage: python tests/extractor_one_evader_reference.py OUT (writes OUT.json and OUT.npz)")
     with tempfile.TemporaryDirectory() as tmp:
-        data = {"commit": "1da5335", "cases": reference(tmp)}
-    text = json.dumps(data, indent=1, sort_keys=True) + "\n"
-    if len(sys.argv) > 1:
-        with open(sys.argv[1], "w") as f:
-            f.write(text)
-    else:
-        print(text)
+        exact, arrays = reference(tmp)
+    with open(sys.argv[1] + ".json", "w") as f:
+        f.write(json.dumps({"commit": "1da5335", "cases": exact}, indent=1, sort_keys=True) + "\n")
+    np.savez_compressed(sys.argv[1] + ".npz", **arrays)

@@ -1,7 +1,7 @@
 """The filter features extractor on several evaders (``n_evaders > 1``).
 
-Covers: one evader builds exactly the extractor of before (digests of commit 1da5335's
-outputs, ``tests/extractor_one_evader_reference.py``); with several, the one-evader filter
+Covers: one evader builds the extractor of before (commit 1da5335's outputs, the floats to
+rounding, ``tests/extractor_one_evader_reference.py``); with several, the one-evader filter
 runs on each evader's one-evader view and the features, names and compact critic input are
 the one-evader extractor's pieces per evader, in evader order; the prior action follows the
 balanced assignment of searchers to evaders, the same split in every row; checkpoints of
@@ -33,7 +33,7 @@ from sb3_pmc.filters import FilterCheckpointError, PMCFilter, load_filter
 from sb3_pmc.maddpg import MADDPG
 from sb3_pmc.zoo.experiment import agent_max_speeds
 
-REFERENCE = pathlib.Path(__file__).parent / "data" / "extractor_one_evader_reference.json"
+REFERENCE = pathlib.Path(__file__).parent / "data" / "extractor_one_evader_reference"
 MAX_T = 30
 BOUNDED = {"append_last_detection": True, "offset_unit": 50.0, "prior_action": "top_gaussian"}
 K = 8  # the filter's Gaussians
@@ -94,15 +94,22 @@ def _extractor(layout: ObservationLayout, checkpoint: str, agents: list[str], n_
 
 # -- one evader: the extractor of before ------------------------------------------------------
 @pytest.fixture(scope="module")
-def one_evader_records(tmp_path_factory) -> dict:
+def one_evader_records(tmp_path_factory) -> tuple[dict, dict]:
     return reference(str(tmp_path_factory.mktemp("reference")))
 
 
 @pytest.mark.parametrize("case", [name for name, _ in CASES])
 def test_one_evader_features_critic_inputs_names_and_kwargs_are_those_of_before(one_evader_records, case):
-    """Digests of every output against those written on commit 1da5335's code."""
-    expected = json.loads(REFERENCE.read_text())["cases"][case]
-    assert one_evader_records[case] == expected
+    """Every output against commit 1da5335's: names, kwargs and keys exactly, the float
+    outputs to rounding (two CPU kinds round them differently in the last bits)."""
+    exact, arrays = one_evader_records
+    assert exact[case] == json.loads(REFERENCE.with_suffix(".json").read_text())["cases"][case]
+    with np.load(REFERENCE.with_suffix(".npz")) as expected:
+        names = sorted(k for k in expected.files if k.startswith(f"{case}/"))
+        assert names == sorted(k for k in arrays if k.startswith(f"{case}/"))
+        for name in names:
+            assert arrays[name].shape == expected[name].shape, name
+            np.testing.assert_allclose(arrays[name], expected[name], rtol=1e-5, atol=1e-6, err_msg=name)
 
 
 # -- several evaders: each evader's view, in evader order -------------------------------------
