@@ -32,6 +32,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "which filter-fit records bench filters reuses; --migrate: to the behaviour key",
     ),
     "filter-ahead": ("sb3_pmc.filter_ahead", "filters fitted one step ahead, with Tables 1-2's metrics"),
+    "filter-gaps": ("sb3_pmc.filter_gaps", "why a filter loses the evader after long gaps since a detection"),
     "online-comparison": (
         "sb3_pmc.online_comparison",
         "the filter frozen, refined online, from scratch, none",

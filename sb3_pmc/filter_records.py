@@ -1,12 +1,14 @@
-"""The filter-fit records: which ones ``bench filters`` would reuse, and moving them to the
-behaviour key: ``python -m sb3_pmc.filter_records [--migrate [--code-at REV ...]]``.
+"""The filter-fit records: which ones ``bench filters`` would reuse, and moving records of
+older keys on: ``python -m sb3_pmc.filter_records [--migrate [--code-at REV ...]]``.
 
 Without ``--migrate`` it fits and writes nothing: for every record under ``--records`` it
-says whether today's code gives the job it records the key it holds (reused) or not (that
-fit would run again). With ``--migrate`` every record whose old, code-text key matches the
-code that fitted it (today's, or that of a ``--code-at`` revision whose fit behaves as
-today's on the record's probe) gets the behaviour key, written atomically, nothing else
-changed (``--dry-run``: only say so); the others are left alone and listed.
+says whether the planner would reuse it (its job's key, and a behaviour that matches
+today's code's up to rounding) or not (that fit would run again). With ``--migrate`` every
+record of an older key that today's code would accept gets today's key and behaviour
+summary, written atomically, nothing else changed (``--dry-run``: only say so): a
+``behaviour-1`` record whose key this machine's code gives, or a record of the code-text key
+whose code is today's or that of a ``--code-at`` revision whose fit behaves as today's on
+the record's probe. The others are left alone and listed.
 The library behind it is :mod:`sb3_pmc.paper.filter_fit_keys`.
 """
 
@@ -38,7 +40,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--records", type=Path, default=Path("results/filter_fits"), help="the fit records")
     p.add_argument("--data", type=Path, default=Path("data"), help="folder of <dataset>_{train,test}")
     p.add_argument("--datasets", nargs="+", default=None, help="default: the records' folders")
-    p.add_argument("--migrate", action="store_true", help="give records of the old key the behaviour key")
+    p.add_argument("--migrate", action="store_true", help="give records of an older key today's key")
     p.add_argument(
         "--code-at", nargs="+", default=[], metavar="REV", help="git revisions that may have fitted records"
     )
@@ -66,21 +68,21 @@ def main(argv: list[str] | None = None) -> None:
         outcomes,
         {
             **MIGRATE_WORDS,
-            "migrated": "would be given the behaviour key" if args.dry_run else MIGRATE_WORDS["migrated"],
+            "migrated": "would be given today's key" if args.dry_run else MIGRATE_WORDS["migrated"],
         },
     )
 
 
 PLAN_WORDS = {
-    "reused": "reused (the key today's code gives)",
-    "refit": "would be fitted again (another key)",
+    "reused": "reused (their job's key, a behaviour that today's code matches)",
+    "refit": "would be fitted again (another key or behaviour)",
     "no_data": "of datasets not under --data (not checked)",
     "unreadable": "unreadable (not a record: fitted over)",
 }
 MIGRATE_WORDS = {
-    "migrated": "given the behaviour key",
-    "current": "already keyed by behaviour",
-    "stale": "left alone (old key of no accepted code, or that code fits otherwise)",
+    "migrated": "given today's key",
+    "current": "already of today's key",
+    "stale": "left alone (an older key of no accepted code or this machine's rounding, or that code fits otherwise)",
     "no_data": "of datasets not under --data (left alone)",
     "unreadable": "unreadable (left alone)",
 }

@@ -17,8 +17,11 @@ def layout():
 
 @pytest.mark.parametrize(
     "hparams",
-    [{}, {"gate": "scalar"}, {"means": "sigmoid", "sigma": "softplus"}, {"prior_nll": False}, {"hidden": 8}],
-)
+    [{}, {"gate": "scalar"}, {"means": "sigmoid", "sigma": "softplus"}, {"prior_nll": False}, {"hidden": 8},
+     {"prior_input": "start_dt"}, {"prior_input": "start_last", "gate": "scalar"}, {"motion_input": "estimate_last"},
+     {"sigma_growth": True}, {"prior_input": "start_last", "motion_input": "estimate_last", "sigma_growth": True},
+     {"prior_input": "start_track"}],
+)  # fmt: skip
 def test_fused_pmc_gives_the_modules_mixture(layout, hparams):
     torch.manual_seed(3)
     model = make_filter("pmc", layout, **hparams).eval()

@@ -80,7 +80,10 @@ def tiny_problem(n: int = 256, seed: int = 0) -> tuple[torch.Tensor, torch.Tenso
     return torch.from_numpy(obs), torch.from_numpy(np.clip(y, 0, 1).astype(np.float32))
 
 
-OVERFIT = [("pmc", {}), ("pmc", {"means": "sigmoid"}), ("pmc_v1", {}), ("fc", {}), ("fc", {"means": "clip"})]
+OVERFIT = [
+    ("pmc", {}), ("pmc", {"means": "sigmoid"}), ("pmc_v1", {}), ("fc", {}), ("fc", {"means": "clip"}),
+    ("pmc", {"prior_input": "start_last", "motion_input": "estimate_last", "sigma_growth": True}),
+]  # fmt: skip
 
 
 @pytest.mark.parametrize(("arch", "hparams"), OVERFIT)
@@ -105,6 +108,7 @@ def test_each_model_overfits_a_tiny_dataset(arch, hparams):
 ROUND_TRIP = [
     ("pmc", {}),
     ("pmc", {"means": "sigmoid", "sigma": "softplus", "gate": "scalar", "motion": "mlp", "prior_nll": False}),
+    ("pmc", {"prior_input": "start_last", "motion_input": "estimate_last", "sigma_growth": True}),
     ("pmc_v1", {}),
     ("fc", {"means": "clip"}),
 ]

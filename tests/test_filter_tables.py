@@ -42,10 +42,15 @@ def test_filter_tables_end_to_end_with_seeds_ablation_and_dt_split(tmp_path, cap
     assert all(r["rt_s"] > 0 and r["n_seeds"] == 2 for r in rows)
     assert rows[1]["rt_fused_s"] > 0 and "rt_fused_s" not in rows[0]  # PMC's inference form only
     assert "RT, PMC fused inference form" in md
-    # the ablation: the authors' layout and each change back, 2 seeds each
+    # the ablation: the authors' layout, each change back and each long-gap departure, 2 seeds each
     ablation = data["heuristic_ablation"]
-    assert [r["row"] for r in ablation] == list(filter_fits.ABLATIONS)
-    assert "| sigmoid means | means=sigmoid | 2 |" in (results / "filter_ablation_heuristic.md").read_text()
+    assert [r["row"] for r in ablation] == [*filter_fits.ABLATIONS, *filter_fits.GAP_ABLATIONS]
+    ablation_md = (results / "filter_ablation_heuristic.md").read_text()
+    assert "| sigmoid means | means=sigmoid | 2 |" in ablation_md
+    assert (
+        "| departure: the motion branch reads the last detection | motion_input=estimate_last | 2 |"
+        in ablation_md
+    )
     # the dt split: every bin for every row, shares summing to 1, and its figure
     for r in rows:
         assert list(r["by_dt"]) == [b for b, _, _ in DT_BINS]
@@ -54,7 +59,7 @@ def test_filter_tables_end_to_end_with_seeds_ablation_and_dt_split(tmp_path, cap
         results / "figures" / "filter_dt_split.png"
     ).is_file()
     # one record per fit, and the first seed's table checkpoints for reproduce
-    assert len(list((results / "filter_fits" / "heuristic").glob("*.json"))) == 2 * (2 + 6)
+    assert len(list((results / "filter_fits" / "heuristic").glob("*.json"))) == 2 * (2 + 6 + 4)
     assert (tmp_path / "data" / "filters" / "pmc_heuristic.pt").is_file()
     assert (tmp_path / "data" / "filters" / "fc_heuristic.pt").is_file()
 
@@ -65,7 +70,7 @@ def test_filter_tables_end_to_end_with_seeds_ablation_and_dt_split(tmp_path, cap
         ["filters", *_common(tmp_path), "--models", "fc", "pmc", "--policies", "heuristic",
          "--seeds", "0", "1", *TINY]
     )  # fmt: skip
-    assert "0 fitted now, 16 reused" in capsys.readouterr().out
+    assert "0 fitted now, 24 reused" in capsys.readouterr().out
     assert (tmp_path / "data" / "heuristic_train" / "metadata.json").stat().st_mtime == meta
     after = {p.name: p.read_text() for p in (results / "filter_fits" / "heuristic").glob("*.json")}
     assert after == before
@@ -112,12 +117,30 @@ def test_filters_rt_retimes_the_table_checkpoints(tmp_path, capsys):
     assert "PMC / FC forward time, same run" in md and "Command:" in md
 
 
+def by_name(jobs: list[FitJob]) -> dict[tuple[str, str, int], FitJob]:
+    return {(j.dataset, j.row, j.seed): j for j in jobs}
+
+
 def test_the_plan_fits_detection_filters_first_and_each_fit_once():
     jobs = plan_jobs(DEFAULT_CONF, ["random", "heuristic"], [0, 1, 2], 1, ["heuristic"])
     names = [f"{j.dataset}/{j.name}" for j in jobs]
     assert len(names) == len(set(names))
-    per_dataset = 3 * 3 + 4  # pmc + two FCs x 3 seeds, 4 sequence models x 1 seed
-    assert len(jobs) == 2 * per_dataset + 5 * 3  # + 5 ablation rows (the authors' is pmc) x 3 seeds
+    per_dataset = 3 * 5 + 4  # pmc, its 2 departures + two FCs x 3 seeds, 4 sequence models x 1 seed
+    # + 5 ablation rows (the authors' is pmc) and 3 long-gap rows (the fourth is the departure) x 3 seeds
+    assert len(jobs) == 2 * per_dataset + 8 * 3
+    assert (
+        by_name(jobs)[("heuristic", "pmc_motion_last", 0)].config["hparams"]["motion_input"]
+        == "estimate_last"
+    )
+    # seeds outermost: a run stopped early has the same seeds of both datasets
+    assert [(j.dataset, j.seed) for j in jobs[:10:5]] == [("random", 0), ("heuristic", 0)]
+    assert [j.row for j in jobs[:5]] == [
+        "pmc",
+        "pmc_motion_last",
+        "pmc_motion_prior_last",
+        "fc_sigmoid",
+        "fc_clip",
+    ]
     sequence = [i for i, j in enumerate(jobs) if j.arch in filter_fits.SEQUENCE_MODELS]
     assert min(sequence) > max(i for i, j in enumerate(jobs) if j.arch not in filter_fits.SEQUENCE_MODELS)
     by = {(j.dataset, j.row, j.seed): j for j in jobs}
@@ -131,11 +154,11 @@ def test_the_plan_fits_detection_filters_first_and_each_fit_once():
 def test_job_key_changes_with_what_the_result_depends_on():
     cfg = {"hparams": {"hidden": 16}, "epochs": 200}
     job = FitJob("random", "pmc", "pmc", 0, cfg)
-    base = job_key(job, "a", "b", "c")
-    assert base == job_key(FitJob("random", "pmc", "pmc", 0, dict(cfg)), "a", "b", "c")
-    assert base != job_key(FitJob("random", "pmc", "pmc", 1, cfg), "a", "b", "c")
-    assert base != job_key(FitJob("random", "pmc", "pmc", 0, {**cfg, "epochs": 10}), "a", "b", "c")
-    assert base != job_key(job, "x", "b", "c") != job_key(job, "a", "x", "c") != job_key(job, "a", "b", "x")
+    base = job_key(job, "a", "b")
+    assert base == job_key(FitJob("random", "pmc", "pmc", 0, dict(cfg)), "a", "b")
+    assert base != job_key(FitJob("random", "pmc", "pmc", 1, cfg), "a", "b")
+    assert base != job_key(FitJob("random", "pmc", "pmc", 0, {**cfg, "epochs": 10}), "a", "b")
+    assert base != job_key(job, "x", "b") != job_key(job, "a", "x")
 
 
 def test_the_old_code_fingerprint_ignores_docstrings_but_not_code():
@@ -186,15 +209,20 @@ def _probe_jobs() -> list[FitJob]:
     return plan_jobs(DEFAULT_CONF, ["random"], [0], 1, [], budget=0.01, models=("pmc", "fc", "lstm"))
 
 
-def _write_records(records, data_dirs, jobs, keys) -> None:
+def _write_records(records, data_dirs, jobs, keys, behaviours=None) -> None:
+    """Records of ``jobs`` under ``keys``, with today's behaviour unless ``behaviours`` says
+    otherwise (``None`` in it: a record without one, as the formats before ``behaviour-2``)."""
     from dataclasses import asdict
 
     from sb3_pmc.common.records import write_record
 
-    for job, key in zip(jobs, keys, strict=True):
-        write_record(
-            filter_fits.record_path(records, job), {"key": key, "job": asdict(job), "test": {"ll": 1.0}}
-        )
+    if behaviours is None:
+        behaviours = filter_fits.job_behaviours(jobs, data_dirs)
+    for job, key, behaviour in zip(jobs, keys, behaviours, strict=True):
+        record = {"key": key, "job": asdict(job), "test": {"ll": 1.0}}
+        if behaviour is not None:
+            record["behaviour"] = behaviour
+        write_record(filter_fits.record_path(records, job), record)
 
 
 def _plan_in_tree(tree, data_dirs, records) -> dict:
@@ -209,7 +237,7 @@ def _plan_in_tree(tree, data_dirs, records) -> dict:
         "from sb3_pmc.fit_filter import DEFAULT_CONF\n"
         "jobs = plan_jobs(DEFAULT_CONF, ['random'], [0], 1, [], budget=0.01, models=('pmc', 'fc', 'lstm'))\n"
         f"todo, reused = plan_fits(jobs, {data_dirs!r}, 'ckpt', {str(records)!r})\n"
-        "print(json.dumps({'todo': [j.name for j, _ in todo], 'reused': reused}))\n"
+        "print(json.dumps({'todo': [j.name for j, _, _ in todo], 'reused': reused}))\n"
     )
     env = {"PYTHONPATH": f"{tree}:{tree / 'envs'}", "PATH": "/usr/bin:/bin"}
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, cwd=tree)
@@ -286,36 +314,120 @@ def test_the_behaviour_fingerprint_is_deterministic_and_follows_the_fit(probe_da
     assert len({fp, *others}) == 1 + len(others)
 
 
-def test_migrate_keys_moves_records_of_the_old_key_and_leaves_the_others(probe_data, tmp_path, capsys):
+def test_migrate_keys_moves_records_of_the_old_keys_and_leaves_the_others(probe_data, tmp_path, capsys):
     from sb3_pmc import filter_records
     from sb3_pmc.data.dataset import load_dataset
-    from sb3_pmc.paper.filter_fit_keys import code_fingerprint, legacy_job_key, migrate_keys
+    from sb3_pmc.filters.probe import behaviour_fingerprint, probe_dataset
+    from sb3_pmc.paper.filter_fit_keys import (
+        behaviour1_job_key,
+        code_fingerprint,
+        legacy_job_key,
+        migrate_keys,
+    )
 
     dirs = {"random": (str(probe_data / "random_train"), str(probe_data / "random_test"))}
     jobs, records = _probe_jobs(), tmp_path / "records"
+    assert len(jobs) == 4
     shas = [load_dataset(p).metadata["data_sha256"] for p in dirs["random"]]
-    old = [legacy_job_key(j, *shas, code_fingerprint()) for j in jobs]
-    old[-1] = legacy_job_key(jobs[-1], *shas, "another code")  # fitted by code that is not today's
-    _write_records(records, dirs, jobs, old)
+    probe = probe_dataset(load_dataset(dirs["random"][0]))
+    exact = [behaviour_fingerprint(j.arch, j.config, j.seed, probe) for j in jobs]
+    old = [
+        legacy_job_key(jobs[0], *shas, code_fingerprint()),  # the code-text key of today's code
+        behaviour1_job_key(jobs[1], *shas, exact[1]),  # behaviour-1, as this machine rounds
+        behaviour1_job_key(jobs[2], *shas, "another machine's rounding"),
+        legacy_job_key(jobs[3], *shas, "another code"),  # fitted by code that is not today's
+    ]
+    _write_records(records, dirs, jobs, old, behaviours=[None] * len(jobs))
     paths = [filter_fits.record_path(records, j) for j in jobs]
     before = [p.read_text() for p in paths]
     names = [f"random/{j.name}" for j in jobs]
-    kept, stale = sorted(names[:-1]), names[-1:]  # the outcomes list the records in file order
+    kept, stale = sorted(names[:2]), sorted(names[2:])  # the outcomes list the records in file order
     (records / "random" / "broken.json").write_text("{")
     dry = migrate_keys(records, dirs, dry_run=True)
     assert dry["migrated"] == kept and dry["stale"] == stale and dry["unreadable"] == ["random/broken"]
     assert [p.read_text() for p in paths] == before  # a dry run writes nothing
     done = migrate_keys(records, dirs)
     assert done == dry
-    new = filter_fits.job_keys(jobs, dirs)
-    for path, text, key, job in zip(paths, before, new, jobs, strict=True):
-        want = text.replace(json.loads(text)["key"], key) if job != jobs[-1] else text
-        assert path.read_text() == want  # the key alone changed, and only where it matched
+    keys, behaviours = filter_fits.job_keys(jobs, dirs), filter_fits.job_behaviours(jobs, dirs)
+    for i, (path, text) in enumerate(zip(paths, before, strict=True)):
+        # today's key and behaviour added where it was accepted, nothing else changed
+        want = {**json.loads(text), "key": keys[i], "behaviour": behaviours[i]} if i < 2 else json.loads(text)
+        assert json.loads(path.read_text()) == want
     assert migrate_keys(records, dirs)["current"] == kept
     filter_records.main(["--records", str(records), "--data", str(probe_data)])
     out = capsys.readouterr().out
-    assert f"3 reused (the key today's code gives): {', '.join(kept)}" in out
-    assert f"1 would be fitted again (another key): {stale[0]}" in out
+    assert f"2 reused (their job's key, a behaviour that today's code matches): {', '.join(kept)}" in out
+    assert f"2 would be fitted again (another key or behaviour): {', '.join(stale)}" in out
+
+
+def test_the_behaviour1_key_is_the_key_of_that_format(probe_data):
+    """Records of format behaviour-1 were keyed by the job, its data and the exact hash."""
+    from sb3_pmc.common.records import payload_key
+    from sb3_pmc.paper.filter_fit_keys import behaviour1_job_key
+
+    job = _probe_jobs()[0]
+    payload = {"format": "behaviour-1", "arch": job.arch, "config": job.config, "seed": job.seed,
+               "train_sha256": "a", "test_sha256": "b", "behaviour": "c"}  # fmt: skip
+    assert behaviour1_job_key(job, "a", "b", "c") == payload_key(payload)
+
+
+def test_a_behaviour_that_differs_by_rounding_matches_and_a_change_of_the_maths_does_not(probe_data):
+    """Another CPU kind rounds the probe's numbers differently in the last bits: emulated by
+    moving the probe's inputs by one float32 ulp. A 0.1% change of the Gaussians' density
+    must still refit."""
+    import sb3_pmc.filters.mixture as mixture
+    from sb3_pmc.data.dataset import Dataset, load_dataset
+    from sb3_pmc.filters.probe import (
+        BEHAVIOUR_RTOL,
+        behaviour_difference,
+        behaviour_match,
+        behaviour_summary,
+        probe_dataset,
+        probe_outputs,
+    )  # fmt: skip
+
+    probe = probe_dataset(load_dataset(probe_data / "random_train"))
+    arrays = dict(probe.arrays)
+    rng = np.random.default_rng(0)
+    for name in ("detection_fields", "observations"):
+        a = np.asarray(arrays[name], dtype=np.float32)
+        arrays[name] = (a * (1 + rng.choice([-1.0, 1.0], a.shape) * 1.2e-7)).astype(np.float32)
+    nudged = Dataset(arrays, dict(probe.metadata))
+    change = mixture.component_log_prob
+
+    def changed(m, y):
+        return change(m, y) * 1.001
+
+    for job in _probe_jobs():
+        today = behaviour_summary(probe_outputs(job.arch, job.config, job.seed, probe))
+        rounded = behaviour_summary(probe_outputs(job.arch, job.config, job.seed, nudged))
+        assert (
+            behaviour_match(today, rounded) and 0 < behaviour_difference(today, rounded) < BEHAVIOUR_RTOL / 5
+        )
+        mixture.component_log_prob = changed
+        try:
+            other = behaviour_summary(probe_outputs(job.arch, job.config, job.seed, probe))
+        finally:
+            mixture.component_log_prob = change
+        assert behaviour_difference(today, other) > 5 * BEHAVIOUR_RTOL, job.name
+        assert not behaviour_match(today, other) and not behaviour_match(today, None)
+
+
+def test_a_behaviour_summary_refuses_another_shape_or_exact_output():
+    from sb3_pmc.filters.probe import behaviour_difference, behaviour_summary
+
+    base = [("epochs", [2, 2, 10, 3]), ("stop", "max_epochs"), ("ll", np.linspace(0.0, 1.0, 9))]
+    summary = behaviour_summary(base)
+    assert behaviour_difference(summary, behaviour_summary(base)) == 0.0
+    for other in (
+        [("epochs", [1, 2, 10, 3]), *base[1:]],
+        [base[0], ("stop", "patience"), base[2]],
+        [*base[:2], ("ll", np.linspace(0.0, 1.0, 10))],
+        [*base[:2], ("ll", np.r_[np.linspace(0.0, 1.0, 8), np.nan])],
+        base[:2],
+    ):
+        assert behaviour_difference(summary, behaviour_summary(other)) == float("inf")
+    assert behaviour_difference(summary, {"format": "other"}) == float("inf")
 
 
 def test_split_by_time_since_detection_bins_every_row_once():

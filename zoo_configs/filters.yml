@@ -13,7 +13,9 @@ pmc:
   # clip(linear, 0, 1) means, exp sigmas, one gate per head, one Linear(3, 16) per head on
   # the motion estimate, the prior network's own NLL added to the loss. Each ablation is one
   # switch, e.g. --params hparams.means:sigmoid (sigma:softplus, gate:scalar, motion:mlp,
-  # prior_nll:false); the checkpoint records them.
+  # prior_nll:false); the checkpoint records them. Departures for long gaps since the last
+  # detection (docs/design.md): hparams.motion_input:estimate_last (the tables' departure row),
+  # prior_input:start_dt|start_last|start_track, sigma_growth:true.
   hparams: {hidden: 16, means: clip, sigma: exp, gate: per_head, motion: linear, prior_nll: true}
   epochs: 200
   batch_size: 128

@@ -137,6 +137,8 @@ class DetectionFields:
             "previous": width(self._prev),
             "dt": width(self._dt),
             "motion": width(RECORD_POSITION),
+            "origin": width(RECORD_POSITION),
+            "velocity": width(RECORD_POSITION),
         }
 
     def width(self, *names: str) -> int:
@@ -155,7 +157,9 @@ class DetectionFields:
         )
 
     def decode(self, fields: torch.Tensor) -> dict[str, torch.Tensor]:
-        """``t, start (.., 2), last (.., 5), previous (.., 5), dt`` and the motion estimate."""
+        """``t, start (.., 2), last (.., 5), previous (.., 5), dt``, the motion estimate, its
+        ``origin`` (the last detection's position, or the start before any) and ``velocity``
+        (the last detection's, or 0 before any)."""
         start = fields[..., self._start]
         last = fields[..., self._last]
         prev = fields[..., self._prev]
@@ -165,7 +169,10 @@ class DetectionFields:
         origin = torch.where(has_last, record_position(last), start)
         velocity = torch.where(has_last, record_velocity(last), torch.zeros_like(start))
         motion = (origin + dt * self.motion_scale * velocity).clamp(0.0, 1.0)
-        return {"t": t, "start": start, "last": last, "previous": prev, "dt": dt, "motion": motion}
+        return {
+            "t": t, "start": start, "last": last, "previous": prev, "dt": dt, "motion": motion,
+            "origin": origin, "velocity": velocity,
+        }  # fmt: skip
 
 
 def flush_denormals(t: torch.Tensor) -> torch.Tensor:

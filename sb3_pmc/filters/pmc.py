@@ -60,6 +60,7 @@ dt)``, through a plain MLP and the shared decoder, with either mean parametrisat
 
 from __future__ import annotations
 
+import math
 from typing import ClassVar
 
 import torch
@@ -67,7 +68,7 @@ from torch import nn
 
 from fugitive_escape.observation import ObservationLayout
 from sb3_pmc.filters.base import BaseFilter, mlp, register_filter
-from sb3_pmc.filters.mixture import N_GAUSSIANS, Mixture, MixtureDecoder, check_mode, mixture_nll
+from sb3_pmc.filters.mixture import N_GAUSSIANS, SIGMA_MAX, Mixture, MixtureDecoder, check_mode, mixture_nll
 
 #: the mixture's three heads, each with its own prior embedding, motion embedding and gate
 HEADS: tuple[str, ...] = ("weights", "means", "sigmas")
@@ -79,6 +80,22 @@ SHARED_GATE = "all"
 PRIOR_INPUT: tuple[str, ...] = ("t", "start")
 MOTION_INPUT: tuple[str, ...] = ("motion", "dt")
 SELECT_INPUT: tuple[str, ...] = PRIOR_INPUT + MOTION_INPUT
+#: what the prior reads, by ``prior_input``: the authors' ``(t, x0, y0)``; with the time since
+#: the last detection; with that and the last detection's position (``origin``: the start
+#: before any detection), so that after a long gap it can say where the evader went from there;
+#: with its velocity too (``start_track``: the heading it was seen on)
+PRIOR_INPUTS: dict[str, tuple[str, ...]] = {
+    "start": PRIOR_INPUT,
+    "start_dt": (*PRIOR_INPUT, "dt"),
+    "start_last": (*PRIOR_INPUT, "origin", "dt"),
+    "start_track": (*PRIOR_INPUT, "origin", "velocity", "dt"),
+}
+#: what the motion branch reads, by ``motion_input``: the authors' ``(x_hat, y_hat, dt)``; or
+#: the last detection's position too, so that a mean can stay near it when the velocity is stale
+MOTION_INPUTS: dict[str, tuple[str, ...]] = {
+    "estimate": MOTION_INPUT,
+    "estimate_last": ("motion", "origin", "dt"),
+}
 #: PMC v1's prior reads ``(x0, y0, t)``
 V1_PRIOR_INPUT: tuple[str, ...] = ("start", "t")
 #: FC reads ``(t, x0, y0, last two records (t, x, y, vx, vy), dt)``
@@ -89,7 +106,30 @@ PMC_CHOICES: dict[str, tuple] = {
     "gate": ("per_head", "scalar"),
     "motion": ("linear", "mlp"),
     "prior_nll": (True, False),
+    "prior_input": tuple(PRIOR_INPUTS),
+    "motion_input": tuple(MOTION_INPUTS),
+    "sigma_growth": (False, True),
 }
+#: ``sigma_growth``'s rate at initialisation, as a share of the layout's top speed
+SIGMA_RATE_INIT = 0.1
+
+
+def select_input(prior_input: tuple[str, ...], motion_input: tuple[str, ...]) -> tuple[str, ...]:
+    """What the gates read: the prior's inputs, then the motion branch's not already there
+    (the authors' ``sel_input``: ``t, x0, y0, x_hat, y_hat, dt``)."""
+    return prior_input + tuple(n for n in motion_input if n not in prior_input)
+
+
+def grown_sigmas(sigmas: torch.Tensor, rate: torch.Tensor, dt: torch.Tensor) -> torch.Tensor:
+    """``sqrt(sigma^2 + (rate_k * dt)^2)``, capped at :data:`SIGMA_MAX`: each Gaussian widens
+    with the time since the last detection at its own rate (``sigma_growth``).
+
+    :param sigmas: ``(B, K, 2)`` the decoder's sigmas.
+    :param rate: ``(K,)`` map units per unit of ``dt``, positive.
+    :param dt: ``(B, 1)`` time since the last detection (T units).
+    """
+    spread = (rate[None, :] * dt)[..., None]  # (B, K, 1)
+    return torch.sqrt(sigmas * sigmas + spread * spread).clamp(max=SIGMA_MAX)
 
 
 class PriorNetwork(nn.Module):
@@ -134,10 +174,26 @@ class PMCFilter(BaseFilter):
         ``(x_hat, y_hat, dt)``) or ``"mlp"`` (two hidden ReLU layers per head).
     :param prior_nll: add the prior network's own NLL to the loss and detach the prior
         embedding in the combination (authors), or train everything by the combined NLL.
+    :param prior_input: what the prior reads (:data:`PRIOR_INPUTS`): ``"start"`` (authors:
+        ``t, x0, y0``), ``"start_dt"`` (and the time since the last detection) or
+        ``"start_last"`` (and the last detection's position and the time since it) or
+        ``"start_track"`` (and that detection's velocity too).
+    :param motion_input: what the motion branch reads (:data:`MOTION_INPUTS`):
+        ``"estimate"`` (authors: ``x_hat, y_hat, dt``) or ``"estimate_last"`` (and the last
+        detection's position).
+    :param sigma_growth: widen each Gaussian with the time since the last detection,
+        ``sqrt(sigma^2 + (r_k dt)^2)`` with a learned rate ``r_k`` per Gaussian (not in the
+        authors' code), or not (authors).
     """
 
     arch = "pmc"
     hparam_choices: ClassVar[dict[str, tuple]] = PMC_CHOICES
+    #: the departures' defaults (the authors' layout); recorded in hparams only when changed
+    DEFAULTS: ClassVar[dict[str, object]] = {
+        "prior_input": "start",
+        "motion_input": "estimate",
+        "sigma_growth": False,
+    }
 
     def __init__(
         self,
@@ -149,35 +205,81 @@ class PMCFilter(BaseFilter):
         gate: str = "per_head",
         motion: str = "linear",
         prior_nll: bool = True,
+        prior_input: str = "start",
+        motion_input: str = "estimate",
+        sigma_growth: bool = False,
     ) -> None:
         super().__init__(layout, n_gaussians)
-        for name, value in (("means", means), ("sigma", sigma), ("gate", gate), ("motion", motion)):
+        modes = (("means", means), ("sigma", sigma), ("gate", gate), ("motion", motion),
+                 ("prior_input", prior_input), ("motion_input", motion_input))  # fmt: skip
+        for name, value in modes:
             check_mode(name, value, PMC_CHOICES[name])
-        if not isinstance(prior_nll, bool):
-            raise ValueError(f"prior_nll must be True or False; got {prior_nll!r}")
+        for name, flag in (("prior_nll", prior_nll), ("sigma_growth", sigma_growth)):
+            if not isinstance(flag, bool):
+                raise ValueError(f"{name} must be True or False; got {flag!r}")
         self.hparams.update(
             hidden=hidden, means=means, sigma=sigma, gate=gate, motion=motion, prior_nll=prior_nll
         )
+        # the departures are recorded only when on: a checkpoint of the authors' layout keeps
+        # the hparams it always had
+        self.hparams.update(
+            {k: v for k, v in (("prior_input", prior_input), ("motion_input", motion_input),
+                               ("sigma_growth", sigma_growth)) if v != self.DEFAULTS[k]}
+        )  # fmt: skip
         self.prior_nll = prior_nll
+        self.prior_input = PRIOR_INPUTS[prior_input]
+        self.motion_input = MOTION_INPUTS[motion_input]
+        self.select_input = select_input(self.prior_input, self.motion_input)
         width = self.fields.width
-        self.prior = PriorNetwork(width(*PRIOR_INPUT), hidden, n_gaussians)
+        self.prior = PriorNetwork(width(*self.prior_input), hidden, n_gaussians)
         if motion == "linear":
-            self.motion = nn.ModuleDict({h: nn.Linear(width(*MOTION_INPUT), hidden) for h in HEADS})
+            self.motion = nn.ModuleDict({h: nn.Linear(width(*self.motion_input), hidden) for h in HEADS})
         else:
-            self.motion = nn.ModuleDict({h: mlp(width(*MOTION_INPUT), hidden, hidden) for h in HEADS})
+            self.motion = nn.ModuleDict({h: mlp(width(*self.motion_input), hidden, hidden) for h in HEADS})
         # Linear(6, hidden) -> ReLU -> Linear(hidden, 2), then a softmax over the two
         gate_keys = HEADS if gate == "per_head" else (SHARED_GATE,)
-        self.gate = nn.ModuleDict({g: mlp(width(*SELECT_INPUT), hidden, 2, layers=1) for g in gate_keys})
+        self.gate = nn.ModuleDict({g: mlp(width(*self.select_input), hidden, 2, layers=1) for g in gate_keys})
         self.decoder = MixtureDecoder(hidden, n_gaussians, means=means, sigmas=sigma)
+        if sigma_growth:
+            # rate_k = top speed x softplus(rho_k): the layout's top speed in map units per T
+            # (``motion_scale``) keeps rho of order 1, which Adam moves in a few thousand steps
+            rho = math.log(math.expm1(SIGMA_RATE_INIT))
+            self.sigma_rho = nn.Parameter(torch.full((n_gaussians,), rho))
+        else:
+            self.sigma_rho = None
+
+    def sigma_rate(self) -> torch.Tensor | None:
+        """``(K,)`` each Gaussian's widening rate in map units per T unit of ``dt``
+        (``sigma_growth``), or ``None``."""
+        if self.sigma_rho is None:
+            return None
+        return self.fields.motion_scale * nn.functional.softplus(self.sigma_rho)
+
+    def input_columns(self, names: tuple[str, ...]) -> list[int]:
+        """The columns of the gates' input (``select``) that hold the entries ``names``."""
+        start, where = 0, {}
+        for n in self.select_input:
+            where[n] = range(start, start + self.fields.widths[n])
+            start += self.fields.widths[n]
+        return [c for n in names for c in where[n]]
+
+    def widen(self, mixture: Mixture, dt: torch.Tensor) -> Mixture:
+        """``mixture`` with its sigmas grown by ``dt`` (``sigma_growth``), else as it is."""
+        rate = self.sigma_rate()
+        if rate is None:
+            return mixture
+        return Mixture(mixture.log_weights, mixture.means, grown_sigmas(mixture.sigmas, rate, dt))
 
     def inputs(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         """The authors' three inputs: ``prior (t, x0, y0)``, ``motion (x_hat, y_hat, dt)``
-        and ``select`` (all six, for the gates)."""
+        and ``select`` (all six, for the gates), as ``prior_input`` and ``motion_input`` set
+        them; and ``dt`` (for ``sigma_growth``)."""
         f = self.fields.decode(self.fields.of(x))
-        prior = torch.cat([f[k] for k in PRIOR_INPUT], dim=-1)
-        motion = torch.cat([f[k] for k in MOTION_INPUT], dim=-1)
-        # SELECT_INPUT: the prior's inputs, then the motion branch's
-        return {"prior": prior, "motion": motion, "select": torch.cat([prior, motion], dim=-1)}
+        prior = torch.cat([f[k] for k in self.prior_input], dim=-1)
+        motion = torch.cat([f[k] for k in self.motion_input], dim=-1)
+        # the prior's inputs, then the motion branch's not already there
+        select = torch.cat([f[k] for k in self.select_input], dim=-1)
+        return {"prior": prior, "motion": motion, "select": select, "dt": f["dt"]}
 
     def gates(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         """``{head: (B, 2)}`` gate weights (prior, motion), each row a softmax summing to 1."""
@@ -198,7 +300,7 @@ class PMCFilter(BaseFilter):
             w = weights[h]
             combined = w[:, 0:1] * p + w[:, 1:2] * self.motion[h](inputs["motion"])
             hidden.append(torch.relu(combined))  # the heads are ReLU -> Linear
-        return self.decoder.heads(*hidden)
+        return self.widen(self.decoder.heads(*hidden), inputs["dt"])
 
     def forward(self, x: torch.Tensor) -> Mixture:
         inputs = self.inputs(x)

@@ -1,17 +1,25 @@
-"""The filter-fit records' keys: from a hash of the filters' code to a hash of what it does.
+"""The filter-fit records' keys, from a hash of the filters' code to what the code does.
 
-Until the key format ``behaviour-1`` a filter-fit record was keyed by
-:func:`legacy_job_key`: the job and its data, and :func:`code_fingerprint`, the sha256 of
-the syntax trees of ``sb3_pmc/filters/*.py``. Any edit of those files, even one that leaves
-every output byte-identical, changed every key and so refitted every record (hours). Now
-the key holds the fit's behaviour instead (:func:`sb3_pmc.filters.probe.behaviour_fingerprint`).
+Three key formats in turn:
 
-:func:`migrate_keys` moves the committed records to the new key: a record whose old key is
-the one the code it was fitted with gives (today's code, or a revision named with
-``code_at``, whose fit must *behave* as today's on every record's probe: checked by running
-the probe against that revision's files, read with ``git archive``) gets its new key, written
-atomically, nothing else changed. A record whose old key matches none is left alone and
-reported (``python -m sb3_pmc.filter_records --migrate``); :func:`plan_records` says which
+- before ``behaviour-1``: :func:`legacy_job_key`, the job and its data and
+  :func:`code_fingerprint`, the sha256 of the syntax trees of ``sb3_pmc/filters/*.py``. Any
+  edit of those files, even one that left every output byte-identical, changed every key
+  and so refitted every record (hours);
+- ``behaviour-1``: :func:`behaviour1_job_key`, the job and its data and the exact hash of
+  what the code does on a probe (:func:`sb3_pmc.filters.probe.behaviour_fingerprint`). A
+  machine that rounds differently in the last bits (another CPU kind) gets other keys;
+- ``behaviour-2`` (today): :func:`sb3_pmc.paper.filter_fits.job_key`, the job and its data,
+  and the record's ``behaviour`` summary, matched up to rounding.
+
+:func:`migrate_keys` moves the committed records on: a record whose ``behaviour-1`` key is
+the one today's code gives on this machine, or whose old code-text key is the one of the
+code it was fitted with (today's, or a revision named with ``code_at``, whose fit must
+*behave* as today's on every record's probe: checked by running the probe against that
+revision's files, read with ``git archive``), gets today's key and behaviour summary,
+written atomically, nothing else changed. Any other record is left alone and reported
+(``python -m sb3_pmc.filter_records --migrate``): a ``behaviour-1`` record can only be
+moved on a machine that rounds as the one that wrote it. :func:`plan_records` says which
 records the planner would reuse (``python -m sb3_pmc.filter_records``).
 """
 
@@ -32,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from sb3_pmc.common.records import payload_key, read_record, write_record
-from sb3_pmc.paper.filter_fits import FitJob, job_key, job_keys
+from sb3_pmc.paper.filter_fits import FitJob, job_behaviours, job_key, job_keys, reusable
 
 REPO = Path(__file__).resolve().parents[2]
 #: the modules whose syntax trees made the old key's code part
@@ -84,6 +92,14 @@ def legacy_job_key(job: FitJob, train_sha256: str, test_sha256: str, fingerprint
     return payload_key(payload)
 
 
+def behaviour1_job_key(job: FitJob, train_sha256: str, test_sha256: str, behaviour: str) -> str:
+    """The key a record had in the format ``behaviour-1`` (``behaviour``: its exact
+    :func:`~sb3_pmc.filters.probe.behaviour_fingerprint`)."""
+    payload = {"format": "behaviour-1", "arch": job.arch, "config": job.config, "seed": job.seed,
+               "train_sha256": train_sha256, "test_sha256": test_sha256, "behaviour": behaviour}  # fmt: skip
+    return payload_key(payload)
+
+
 def job_of(record: dict[str, Any]) -> FitJob:
     """The fit job a record was written for."""
     j = record["job"]
@@ -96,6 +112,7 @@ import json, sys
 from typing import Any
 import numpy as np
 from sb3_pmc.data.dataset import Dataset
+{outputs}
 {source}
 jobs = json.loads(sys.stdin.read())
 probes = {{}}
@@ -118,7 +135,7 @@ def behaviour_at(revision: str, jobs: dict[str, FitJob], probes: dict[str, Any])
     :param probes: dataset -> its probe (:func:`~sb3_pmc.filters.probe.probe_dataset`).
     :raises RuntimeError: the revision cannot be read or the probe fails there.
     """
-    from sb3_pmc.filters.probe import behaviour_fingerprint
+    from sb3_pmc.filters.probe import behaviour_fingerprint, probe_outputs
 
     with tempfile.TemporaryDirectory() as tmp:
         tree = Path(tmp) / "tree"
@@ -134,7 +151,9 @@ def behaviour_at(revision: str, jobs: dict[str, FitJob], probes: dict[str, Any])
             (Path(tmp) / f"{dataset}.json").write_text(json.dumps(probe.metadata))
         payload = {n: {"arch": j.arch, "config": j.config, "seed": j.seed, "probe": f"{tmp}/{j.dataset}"}
                    for n, j in jobs.items()}  # fmt: skip
-        script = _PROBE_SCRIPT.format(source=inspect.getsource(behaviour_fingerprint))
+        script = _PROBE_SCRIPT.format(
+            outputs=inspect.getsource(probe_outputs), source=inspect.getsource(behaviour_fingerprint)
+        )
         env = {**os.environ, "PYTHONPATH": f"{tree}{os.pathsep}{tree / 'envs'}"}
         done = subprocess.run([sys.executable, "-c", script], input=json.dumps(payload), capture_output=True,
                               text=True, env=env, cwd=tmp)  # fmt: skip
@@ -164,8 +183,8 @@ def _read_records(
 def plan_records(
     records_dir: str | Path, data_dirs: dict[str, tuple[str | Path, str | Path]]
 ) -> dict[str, list[str]]:
-    """Which records the planner reuses: those holding the key today's code gives the job
-    they record (it fits and writes nothing).
+    """Which records the planner reuses: those holding the key of the job they record and a
+    behaviour that matches today's code's (it fits and writes nothing).
 
     :param records_dir: ``<dataset>/<row>_s<seed>.json`` records.
     :param data_dirs: dataset -> (training folder, test folder).
@@ -173,9 +192,10 @@ def plan_records(
     """
     out: dict[str, list[str]] = {k: [] for k in ("reused", "refit", "no_data", "unreadable")}
     records = _read_records(Path(records_dir), data_dirs, out)
-    keys = job_keys([job_of(record) for _, record in records.values()], data_dirs)
-    for (name, (_, record)), key in zip(records.items(), keys, strict=True):
-        out["reused" if record["key"] == key else "refit"].append(name)
+    jobs = [job_of(record) for _, record in records.values()]
+    keys, behaviours = job_keys(jobs, data_dirs), job_behaviours(jobs, data_dirs)
+    for (name, (_, record)), key, behaviour in zip(records.items(), keys, behaviours, strict=True):
+        out["reused" if record["key"] == key and reusable(record, behaviour) else "refit"].append(name)
     return out
 
 
@@ -185,20 +205,22 @@ def migrate_keys(
     code_at: Sequence[str] = (),
     dry_run: bool = False,
 ) -> dict[str, list[str]]:
-    """Give every record whose old key matches its code the behaviour key.
+    """Give every record of an older key that today's code would reuse today's key and
+    behaviour summary (the module docstring says which).
 
     :param records_dir: ``<dataset>/<row>_s<seed>.json`` records.
     :param data_dirs: dataset -> (training folder, test folder); records of other datasets
         are left alone (``"no_data"``).
-    :param code_at: git revisions whose code may also have fitted a record: such a record is
-        migrated only if that revision's probe behaviour equals today's for it.
+    :param code_at: git revisions whose code may also have fitted a record of the code-text
+        key: such a record is migrated only if that revision's probe behaviour equals today's.
     :param dry_run: say what would change, write nothing.
     :return: record names (``dataset/row_s<seed>``) by outcome: ``"migrated"``, ``"current"``
-        (already the behaviour key), ``"stale"`` (old key of no accepted code, or fitted by a
-        revision that behaves otherwise), ``"no_data"``, ``"unreadable"``.
+        (already today's key and a matching behaviour), ``"stale"`` (an older key of no
+        accepted code, a ``behaviour-1`` key this machine's code does not give, or fitted by
+        a revision that behaves otherwise), ``"no_data"``, ``"unreadable"``.
     """
     from sb3_pmc.data.dataset import load_dataset
-    from sb3_pmc.filters.probe import behaviour_fingerprint, probe_dataset
+    from sb3_pmc.filters.probe import behaviour_fingerprint, behaviour_summary, probe_dataset, probe_outputs
 
     out: dict[str, list[str]] = {k: [] for k in ("migrated", "current", "stale", "no_data", "unreadable")}
     records = _read_records(Path(records_dir), data_dirs, out)
@@ -206,29 +228,37 @@ def migrate_keys(
     pairs = {d: [load_dataset(p) for p in data_dirs[d]] for d in {j.dataset for j in jobs.values()}}
     shas = {d: [x.metadata["data_sha256"] for x in pair] for d, pair in pairs.items()}
     probes = {d: probe_dataset(pair[0]) for d, pair in pairs.items()}
-    now = {n: behaviour_fingerprint(j.arch, j.config, j.seed, probes[j.dataset]) for n, j in jobs.items()}
-    new = {n: job_key(j, *shas[j.dataset], now[n]) for n, j in jobs.items()}
+    outputs = {n: probe_outputs(j.arch, j.config, j.seed, probes[j.dataset]) for n, j in jobs.items()}
+    summary = {n: behaviour_summary(o) for n, o in outputs.items()}
+    key = {n: job_key(j, *shas[j.dataset]) for n, j in jobs.items()}
+    exact = {n: behaviour_fingerprint(j.arch, j.config, j.seed, probes[j.dataset]) for n, j in jobs.items()}
     fingerprints = {None: code_fingerprint(), **{rev: code_fingerprint(rev) for rev in code_at}}
     by_code: dict[str | None, list[str]] = {}
+    movable: list[str] = []
     for name, (_, record) in records.items():
         job, old = jobs[name], record["key"]
-        code = next(
-            (c for c, fp in fingerprints.items() if legacy_job_key(job, *shas[job.dataset], fp) == old), ""
-        )
-        if old == new[name]:
+        if old == key[name] and reusable(record, summary[name]):
             out["current"].append(name)
-        elif code == "":
-            out["stale"].append(name)
+        elif old == behaviour1_job_key(job, *shas[job.dataset], exact[name]):
+            movable.append(name)
         else:
-            by_code.setdefault(code, []).append(name)
-    for code, names in by_code.items():
-        then = now if code is None else behaviour_at(code, {n: jobs[n] for n in names}, probes)
-        for name in names:
-            if then[name] != now[name]:  # that revision's fit does something else: a real change
+            code = next(
+                (c for c, fp in fingerprints.items() if legacy_job_key(job, *shas[job.dataset], fp) == old),
+                "",
+            )
+            if code == "":
                 out["stale"].append(name)
-                continue
-            path, record = records[name]
-            if not dry_run:
-                write_record(path, {**record, "key": new[name]})
-            out["migrated"].append(name)
+            else:
+                by_code.setdefault(code, []).append(name)
+    for code, names in by_code.items():
+        then = exact if code is None else behaviour_at(code, {n: jobs[n] for n in names}, probes)
+        for name in names:
+            # that revision's fit does something else: a real change
+            (movable if then[name] == exact[name] else out["stale"]).append(name)
+    for name in sorted(movable):
+        path, record = records[name]
+        if not dry_run:
+            write_record(path, {**record, "key": key[name], "behaviour": summary[name]})
+        out["migrated"].append(name)
+    out["stale"].sort()
     return out

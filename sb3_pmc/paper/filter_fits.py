@@ -8,19 +8,25 @@ benchmark's plan (:func:`plan_jobs`):
   clipped-linear means (the table's FC is the better of the two on validation NLL), each
   with every seed of ``seeds``; the four sequence models with the first ``seq_seeds``
   seeds;
+- every dataset: PMC's departures of :data:`PMC_DEPARTURES` (for long gaps since the last
+  detection), each its own row beside the authors', with every seed;
 - the ablation datasets: the authors' PMC with each single change back toward this
   package's first PMC (sigmoid means, one scalar gate, an MLP motion branch, no prior NLL
-  term) and that first PMC itself (``pmc_v1``), with every seed.
+  term) and that first PMC itself (``pmc_v1``), and each long-gap departure alone
+  (:data:`GAP_ABLATIONS`), with every seed; a table row among them is fitted once.
 
 A finished fit writes a JSON record (test-split metrics, metrics by time since the last
 detection, how the fit went, provenance) under ``records_dir/<dataset>/<row>_s<seed>.json``.
 Records are small and committed, so a benchmark longer than one working session goes on
 where it stopped, on any machine: a job whose :func:`job_key` (architecture, resolved fit
-config, seed, the training and test data's sha256 and what the filters' code does on a
-probe of the training data, :func:`sb3_pmc.filters.probe.behaviour_fingerprint`) matches
-its record's is not fitted again: a refactor of ``sb3_pmc/filters/`` that leaves the fits'
-outputs unchanged keeps every record. A record of another key is refitted over
-(:mod:`sb3_pmc.paper.filter_fit_keys` moved the records of the older, code-text key).
+config, seed, the training and test data's sha256) is its record's, and whose behaviour
+(what the filters' code does on a probe of the training data,
+:func:`sb3_pmc.filters.probe.behaviour_summary`) matches the record's up to rounding
+(:func:`sb3_pmc.filters.probe.behaviour_match`), is not fitted again: a refactor of
+``sb3_pmc/filters/`` that leaves the fits' outputs unchanged keeps every record, and so does
+another CPU kind that rounds them differently in the last bits. A record of another key or
+behaviour is refitted over (:mod:`sb3_pmc.paper.filter_fit_keys` moves the records of the
+older keys, the code's text and the exact hash of its behaviour, format ``behaviour-1``).
 """
 
 from __future__ import annotations
@@ -64,10 +70,32 @@ ABLATION_LABELS = {
     "pmc_no_prior_nll": "no prior NLL term",
     "pmc_v1": "all of them (our first PMC)",
 }
+#: the long-gap departures (``sb3_pmc.filters.pmc``: what the prior and the motion branch
+#: read, sigmas that grow with dt), each alone on the ablation datasets: name -> (architecture,
+#: hparams overrides)
+GAP_ABLATIONS: dict[str, tuple[str, dict[str, Any]]] = {
+    "pmc_prior_dt": ("pmc", {"prior_input": "start_dt"}),
+    "pmc_prior_last": ("pmc", {"prior_input": "start_last"}),
+    "pmc_motion_last": ("pmc", {"motion_input": "estimate_last"}),
+    "pmc_sigma_growth": ("pmc", {"sigma_growth": True}),
+}
+ABLATION_LABELS.update({
+    "pmc_prior_dt": "departure: the prior reads dt",
+    "pmc_prior_last": "departure: the prior reads the last detection and dt",
+    "pmc_motion_last": "departure: the motion branch reads the last detection",
+    "pmc_sigma_growth": "departure: sigmas grow with dt",
+})  # fmt: skip
+#: PMC's departures in Tables 1 and 2, beside the authors' layout (the paper's row), with every
+#: seed on every dataset: the ``--models`` name -> the hparams overrides of ``pmc``
+PMC_DEPARTURES: dict[str, dict[str, Any]] = {
+    "pmc_motion_last": {"motion_input": "estimate_last"},
+    "pmc_motion_prior_last": {"motion_input": "estimate_last", "prior_input": "start_last"},
+}
 #: the FC variants; the tables' FC is the one with the better mean validation NLL
 FC_ROWS: dict[str, dict[str, Any]] = {"fc_sigmoid": {"means": "sigmoid"}, "fc_clip": {"means": "clip"}}
-#: the records' key format: ``behaviour-1`` holds what the code does, not its text
-KEY_FORMAT = "behaviour-1"
+#: the records' key format: ``behaviour-2`` keys the job and its data; what the code does is
+#: the record's ``behaviour`` summary, matched up to rounding (``behaviour-1`` hashed it exactly)
+KEY_FORMAT = "behaviour-2"
 
 
 @dataclass(frozen=True)
@@ -94,14 +122,13 @@ class FitJob:
         return f"{self.row}_s{self.seed}"
 
 
-def job_key(job: FitJob, train_sha256: str, test_sha256: str, behaviour: str) -> str:
-    """What a fit's result depends on, hashed: equal keys give the same record.
+def job_key(job: FitJob, train_sha256: str, test_sha256: str) -> str:
+    """The exact part of what a fit's result depends on, hashed; the code's part is the
+    record's ``behaviour`` (:func:`job_behaviours`), matched up to rounding.
 
     :param job: the fit.
     :param train_sha256: its training data's ``data_sha256``.
     :param test_sha256: its test data's.
-    :param behaviour: :func:`sb3_pmc.filters.probe.behaviour_fingerprint` of the job (what
-        the code does, not its text).
     """
     payload = {
         "format": KEY_FORMAT,
@@ -110,33 +137,15 @@ def job_key(job: FitJob, train_sha256: str, test_sha256: str, behaviour: str) ->
         "seed": job.seed,
         "train_sha256": train_sha256,
         "test_sha256": test_sha256,
-        "behaviour": behaviour,
     }
     return payload_key(payload)
 
 
-def behaviour_keys(
-    jobs: dict[str, FitJob], train: dict[str, Any], shas: dict[str, Sequence[str]]
-) -> dict[str, str]:
-    """:func:`job_key` of each job, its behaviour probed on its training data's probe.
+def _datasets(jobs: Sequence[FitJob], data_dirs: dict[str, tuple[str | Path, str | Path]]) -> dict[str, list]:
+    """dataset -> its (training, test) datasets, loaded once, for the datasets of ``jobs``."""
+    from sb3_pmc.data.dataset import load_dataset
 
-    :param jobs: name -> job.
-    :param train: dataset -> its loaded training dataset.
-    :param shas: dataset -> (training ``data_sha256``, test ``data_sha256``).
-    """
-    from sb3_pmc.filters.probe import behaviour_fingerprint, probe_dataset
-
-    probes = {
-        d: probe_dataset(data) for d, data in train.items() if any(j.dataset == d for j in jobs.values())
-    }
-    return {
-        name: job_key(
-            job,
-            *shas[job.dataset],
-            behaviour_fingerprint(job.arch, job.config, job.seed, probes[job.dataset]),
-        )
-        for name, job in jobs.items()
-    }
+    return {d: [load_dataset(p) for p in data_dirs[d]] for d in {j.dataset for j in jobs}}
 
 
 def job_keys(jobs: Sequence[FitJob], data_dirs: dict[str, tuple[str | Path, str | Path]]) -> list[str]:
@@ -145,13 +154,36 @@ def job_keys(jobs: Sequence[FitJob], data_dirs: dict[str, tuple[str | Path, str 
     :param jobs: the plan.
     :param data_dirs: dataset -> (training folder, test folder).
     """
-    from sb3_pmc.data.dataset import load_dataset
+    pairs = _datasets(jobs, data_dirs)
+    return [job_key(j, *(x.metadata["data_sha256"] for x in pairs[j.dataset])) for j in jobs]
 
-    needed = {j.dataset for j in jobs}
-    pairs = {d: [load_dataset(p) for p in data_dirs[d]] for d in needed}
-    shas = {d: [x.metadata["data_sha256"] for x in pair] for d, pair in pairs.items()}
-    keys = behaviour_keys({str(i): j for i, j in enumerate(jobs)}, {d: p[0] for d, p in pairs.items()}, shas)
-    return [keys[str(i)] for i in range(len(jobs))]
+
+def job_behaviours(
+    jobs: Sequence[FitJob], data_dirs: dict[str, tuple[str | Path, str | Path]]
+) -> list[dict[str, Any]]:
+    """What the code does for every job, in order: its
+    :func:`~sb3_pmc.filters.probe.behaviour_summary` on its training data's probe (about
+    0.1-0.3 s a job on one thread).
+
+    :param jobs: the plan.
+    :param data_dirs: dataset -> (training folder, test folder).
+    """
+    from sb3_pmc.filters.probe import behaviour_summary, probe_dataset, probe_outputs
+
+    probes = {d: probe_dataset(pair[0]) for d, pair in _datasets(jobs, data_dirs).items()}
+    return [behaviour_summary(probe_outputs(j.arch, j.config, j.seed, probes[j.dataset])) for j in jobs]
+
+
+def reusable(record: dict[str, Any] | None, behaviour: dict[str, Any]) -> bool:
+    """Whether a record read under its job's key was fitted by code that behaves as today's
+    (:func:`~sb3_pmc.filters.probe.behaviour_match`).
+
+    :param record: the record (``None``: there is none under the key).
+    :param behaviour: today's summary for its job.
+    """
+    from sb3_pmc.filters.probe import behaviour_match
+
+    return record is not None and behaviour_match(record.get("behaviour"), behaviour)
 
 
 def plan_jobs(
@@ -161,7 +193,7 @@ def plan_jobs(
     seq_seeds: int,
     ablation_datasets: Sequence[str],
     budget: float = 1.0,
-    models: Sequence[str] = ("pmc", "fc", *SEQUENCE_MODELS),
+    models: Sequence[str] | None = None,
 ) -> list[FitJob]:
     """Every fit of the benchmark, the detection filters first (fast, and the tables'
     main question), then the ablations, then the sequence models.
@@ -172,10 +204,12 @@ def plan_jobs(
     :param seq_seeds: how many of ``seeds`` the sequence models are fitted with.
     :param ablation_datasets: datasets that get the ablation rows.
     :param budget: scales every config's epochs (at least 1).
-    :param models: architectures of the tables (``fc`` stands for both FC rows).
+    :param models: architectures of the tables (``fc`` stands for both FC rows; a name of
+        :data:`PMC_DEPARTURES` is PMC with its overrides); default all of them.
     """
     from sb3_pmc.filters.fit import load_filter_config
 
+    models = ("pmc", *PMC_DEPARTURES, "fc", *SEQUENCE_MODELS) if models is None else models
     if not seeds:
         raise ValueError("at least one fitting seed is needed")
     if not 0 <= seq_seeds <= len(seeds):
@@ -187,18 +221,22 @@ def plan_jobs(
         return FitJob(dataset, row, arch, int(seed), cfg)
 
     jobs: list[FitJob] = []
-    for dataset in datasets:
-        for seed in seeds:
+    # seeds outermost: a run stopped by its time limit has as many seeds of every dataset
+    for seed in seeds:
+        for dataset in datasets:
             if "pmc" in models:
                 jobs.append(job(dataset, "pmc", "pmc", {}, seed))
+            jobs += [job(dataset, row, "pmc", o, seed) for row, o in PMC_DEPARTURES.items() if row in models]
             if "fc" in models:
                 jobs += [job(dataset, row, "fc", o, seed) for row, o in FC_ROWS.items()]
+    # a table row that is also an ablation row is fitted once (the ablation reads its records)
+    table_rows = {r for r in ("pmc", *PMC_DEPARTURES) if r in models}
     for dataset in ablation_datasets:
         for seed in seeds:
             jobs += [
                 job(dataset, row, arch, o, seed)
-                for row, (arch, o) in ABLATIONS.items()
-                if row != "pmc" or dataset not in datasets or "pmc" not in models
+                for row, (arch, o) in {**ABLATIONS, **GAP_ABLATIONS}.items()
+                if row not in table_rows or dataset not in datasets
             ]
     for dataset in datasets:
         for seed in seeds[:seq_seeds]:
@@ -248,7 +286,9 @@ def split_by_time_since_detection(scores: dict[str, np.ndarray], dt_steps: np.nd
     return out
 
 
-def run_job(job: FitJob, train_dir: str, test_dir: str, ckpt_path: str, key: str) -> dict[str, Any]:
+def run_job(
+    job: FitJob, train_dir: str, test_dir: str, ckpt_path: str, key: str, behaviour: dict[str, Any]
+) -> dict[str, Any]:
     """Fit, score on the test split, and return the record (one torch thread).
 
     :param job: the fit.
@@ -256,6 +296,7 @@ def run_job(job: FitJob, train_dir: str, test_dir: str, ckpt_path: str, key: str
     :param test_dir: the test dataset folder.
     :param ckpt_path: where the fit keeps its best checkpoint.
     :param key: the job's :func:`job_key`, stored in the record.
+    :param behaviour: the code's behaviour for the job (:func:`job_behaviours`), stored in it.
     """
     from sb3_pmc.data.dataset import load_dataset
     from sb3_pmc.filters import load_filter
@@ -276,6 +317,7 @@ def run_job(job: FitJob, train_dir: str, test_dir: str, ckpt_path: str, key: str
     by_dt = split_by_time_since_detection(score_rows(model, test), time_since_detection_steps(test))
     return {
         "key": key,
+        "behaviour": behaviour,
         "job": asdict(job),
         "test": {k: metrics[k] for k in ("ll", "ade", "ctp", "n_rows")},
         "test_by_time_since_detection": by_dt,
@@ -320,18 +362,19 @@ def plan_fits(
     :param ckpt_dir: the checkpoints' folder.
     :param records_dir: the records' folder.
     :param keep_checkpoint: jobs whose checkpoint must be there too for their record to count.
-    :return: ``(todo, reused)``: the (job, key) pairs to fit, and the reused jobs' names
-        (``dataset/row_s<seed>``).
+    :return: ``(todo, reused)``: the (job, key, behaviour) of each job to fit, and the reused
+        jobs' names (``dataset/row_s<seed>``).
     """
     todo, reused = [], []
-    for job, key in zip(jobs, job_keys(jobs, data_dirs), strict=True):
+    keys, behaviours = job_keys(jobs, data_dirs), job_behaviours(jobs, data_dirs)
+    for job, key, behaviour in zip(jobs, keys, behaviours, strict=True):
         needs_file = keep_checkpoint is not None and keep_checkpoint(job)
-        if read_record(record_path(records_dir, job), key) is not None and (
+        if reusable(read_record(record_path(records_dir, job), key), behaviour) and (
             not needs_file or checkpoint_path(ckpt_dir, job).is_file()
         ):
             reused.append(f"{job.dataset}/{job.name}")
         else:
-            todo.append((job, key))
+            todo.append((job, key, behaviour))
     return todo, reused
 
 
@@ -376,14 +419,14 @@ def run_jobs(
             while queue and len(pending) < n_jobs:
                 started = len(todo) - len(queue)
                 if started and time_limit_s is not None and time.monotonic() - t0 > time_limit_s:
-                    left = [f"{j.dataset}/{j.name}" for j, _ in queue]
+                    left = [f"{j.dataset}/{j.name}" for j, _, _ in queue]
                     queue.clear()
                     break
-                job, key = queue.pop(0)
+                job, key, behaviour = queue.pop(0)
                 ckpt = checkpoint_path(ckpt_dir, job)
                 ckpt.parent.mkdir(parents=True, exist_ok=True)
                 train_dir, test_dir = data_dirs[job.dataset]
-                args = (job, str(train_dir), str(test_dir), str(ckpt), key)
+                args = (job, str(train_dir), str(test_dir), str(ckpt), key, behaviour)
                 pending[pool.submit(_worker, args)] = job
             if not pending:
                 break

@@ -43,13 +43,15 @@ from sb3_pmc.common.report import markdown_table, pm, provenance_lines
 from sb3_pmc.data.dataset import Dataset, DatasetError, load_dataset, save_dataset
 from sb3_pmc.paper.numbers import FILTER_LABELS, TABLE1_RANDOM, TABLE2_HEURISTIC
 
-MODELS = ("lstm", "gnn", "vrnn", "vrnn_gnn", "fc", "pmc")
+MODELS = ("lstm", "gnn", "vrnn", "vrnn_gnn", "fc", "pmc", "pmc_motion_last", "pmc_motion_prior_last")
 POLICIES = ("random", "heuristic")
 TEST_FIRST_SEED = 500
 RT_BATCH = 128
 PAPER = {"random": TABLE1_RANDOM, "heuristic": TABLE2_HEURISTIC}
 TABLE_NAMES = {"random": "table1_filters_random", "heuristic": "table2_filters_heuristic"}
 METRICS = (("ll", "LL ↑", max), ("ade", "ADE ↓", min), ("ctp", "CTP ↑", max))
+#: the bin of time since the last detection that the long-gap claim reads
+DT_BIN_LONG = "21+"
 
 
 def ensure_dataset(
@@ -301,17 +303,19 @@ def table_rows(recs: dict[str, list[dict]], models: tuple[str, ...]) -> list[dic
             row = min(variants, key=lambda r: r["val_nll"])
         else:
             row = summarise_row(recs[arch], arch)
+            row["model"] = arch  # a departure's architecture is "pmc" too: its own name
         row["label"] = FILTER_LABELS.get(arch, arch)
         rows.append(row)
     return rows
 
 
 def ablation_rows(recs: dict[str, list[dict]]) -> list[dict[str, Any]]:
-    """The ablation rows that have records, in :data:`sb3_pmc.paper.filter_fits.ABLATIONS` order."""
-    from sb3_pmc.paper.filter_fits import ABLATION_LABELS, ABLATIONS
+    """The ablation rows that have records, in :data:`sb3_pmc.paper.filter_fits.ABLATIONS`
+    order, then the long-gap departures' (:data:`~sb3_pmc.paper.filter_fits.GAP_ABLATIONS`)."""
+    from sb3_pmc.paper.filter_fits import ABLATION_LABELS, ABLATIONS, GAP_ABLATIONS
 
     rows = []
-    for name in ABLATIONS:
+    for name in (*ABLATIONS, *GAP_ABLATIONS):
         if name in recs:
             row = summarise_row(recs[name], name)
             row["label"] = ABLATION_LABELS[name]
@@ -346,38 +350,58 @@ def _fusable(row: dict[str, Any]) -> bool:
     return row["arch"] == "pmc" and row["hparams"].get("motion", "linear") == "linear"
 
 
+def _versus_fc(pmc: dict[str, Any], fc: dict[str, Any], name: str) -> list[str]:
+    """The claim's lines for one PMC row against FC: each metric, beyond the seeds' spread
+    or not (PMC's worst seed better than FC's best), and the LL after long gaps."""
+    lines = []
+    for m, metric, better in METRICS:
+        fmt = ".4f" if m == "ade" else ".3f"
+        worst_pmc = pmc[f"{m}_min"] if better is max else pmc[f"{m}_max"]
+        best_fc = fc[f"{m}_max"] if better is max else fc[f"{m}_min"]
+        ahead = better(pmc[m], fc[m]) == pmc[m] and pmc[m] != fc[m]
+        beyond = better(worst_pmc, best_fc) == worst_pmc and worst_pmc != best_fc
+        verdict = (
+            "ahead beyond the seeds' spread"
+            if beyond
+            else ("ahead, within the spread" if ahead else "behind")
+        )
+        lines.append(
+            f"- {metric.split()[0]}: {name} {pmc[m]:{fmt}} ± {pmc[f'{m}_std']:{fmt}} ({pmc['n_seeds']} seeds) vs FC "
+            f"{fc[m]:{fmt}} ± {fc[f'{m}_std']:{fmt}} ({fc['n_seeds']} seeds): {name} {verdict} "
+            f"({name}'s worst seed {worst_pmc:{fmt}}, FC's best {best_fc:{fmt}})."
+        )
+    gap = DT_BIN_LONG
+    if gap in pmc.get("by_dt", {}) and gap in fc.get("by_dt", {}):
+        p, f = pmc["by_dt"][gap]["ll"], fc["by_dt"][gap]["ll"]
+        lines.append(
+            f"- LL after long gaps (dt {gap}): {name} {p:.3f} vs FC {f:.3f} "
+            f"({'at least' if p >= f else 'below'} FC's level; means over seeds)."
+        )
+    return lines
+
+
 def claim_check(rows: list[dict[str, Any]]) -> list[str]:
     """Sentences on the paper's claim: PMC ahead of FC (beyond the seeds' spread: PMC's worst
-    seed better than FC's best), PMC best of all, FC the closest baseline, RT."""
+    seed better than FC's best; and after long gaps), PMC best of all, FC the closest
+    baseline, RT; the same against FC for each PMC departure of the table."""
     by = {r["model"]: r for r in rows}
     if "pmc" not in by or len(by) < 2:
         return []
     pmc = by["pmc"]
     lines = []
+    departures = [r for r in rows if r["arch"] == "pmc" and r["model"] != "pmc"]
     if "fc" in by:
-        fc = by["fc"]
-        for m, name, better in METRICS:
-            fmt = ".4f" if m == "ade" else ".3f"
-            worst_pmc = pmc[f"{m}_min"] if better is max else pmc[f"{m}_max"]
-            best_fc = fc[f"{m}_max"] if better is max else fc[f"{m}_min"]
-            ahead = better(pmc[m], fc[m]) == pmc[m] and pmc[m] != fc[m]
-            beyond = better(worst_pmc, best_fc) == worst_pmc and worst_pmc != best_fc
-            verdict = (
-                "ahead beyond the seeds' spread"
-                if beyond
-                else ("ahead, within the spread" if ahead else "behind")
-            )
-            lines.append(
-                f"- {name.split()[0]}: PMC {pmc[m]:{fmt}} ± {pmc[f'{m}_std']:{fmt}} ({pmc['n_seeds']} seeds) vs FC "
-                f"{fc[m]:{fmt}} ± {fc[f'{m}_std']:{fmt}} ({fc['n_seeds']} seeds): PMC {verdict} "
-                f"(PMC's worst seed {worst_pmc:{fmt}}, FC's best {best_fc:{fmt}})."
-            )
-    others = [r for r in rows if r["model"] != "pmc"]
-    best_other = max(others, key=lambda r: r["ll"])
-    lines.append(
-        f"- Best on LL: {'PMC' if pmc['ll'] > best_other['ll'] else best_other['label']}; closest "
-        f"baseline on LL: {best_other['label']} (the paper: PMC, then FC)."
-    )
+        lines += _versus_fc(pmc, by["fc"], "PMC")
+        for r in departures:
+            lines += _versus_fc(r, by["fc"], f"PMC departure `{r['model']}`")
+    others = [r for r in rows if r["arch"] != "pmc"]
+    if others:
+        best_other = max(others, key=lambda r: r["ll"])
+        best_pmc = max([pmc, *departures], key=lambda r: r["ll"])
+        lines.append(
+            f"- Best on LL: {best_pmc['label'] if best_pmc['ll'] > best_other['ll'] else best_other['label']}; "
+            f"closest baseline on LL: {best_other['label']} (the paper: PMC, then FC)."
+        )
     if "fc" in by and by["fc"]["rt_s"] > 0:
         fc_rt = by["fc"]["rt_s"]
         forms = [("module as trained", pmc["rt_s"])]
@@ -473,7 +497,8 @@ def _ablation_cells(r: dict[str, Any], base: dict[str, Any] | None) -> list[str]
 
 def _ablation_markdown(policy: str, rows: list[dict[str, Any]], results: dict, prov: dict) -> str:
     lines = [
-        f"# PMC ablation, {policy} dataset: the authors' layout and each single change back toward our first PMC",
+        f"# PMC ablation, {policy} dataset: the authors' layout, each single change back toward our first PMC, "
+        "and each long-gap departure alone",
         "",
         *_provenance_lines(prov, results),
         "",

@@ -46,4 +46,6 @@ FILTER_LABELS = {
     "vrnn_gnn": "VRNN-GNN",
     "fc": "FC",
     "pmc": "PMC",
+    "pmc_motion_last": "PMC, motion branch reads the last detection (departure)",
+    "pmc_motion_prior_last": "PMC, motion branch and prior read the last detection (departure)",
 }
