@@ -66,6 +66,10 @@ def _add_filters(sub) -> None:
     p_f.add_argument("--records", default=None, help="fit records (default OUT_DIR/filter_fits)")
     p_f.add_argument("--jobs", type=int, default=2, help="fits at a time (one torch thread each)")
     p_f.add_argument("--time-limit", type=float, default=None, help="minutes; start no fit after")
+    p_f.add_argument(
+        "--downstream-episodes", type=int, default=50,
+        help="Table 3's episodes the Highest-Prob rule plays with each PMC / FC row's filter (0: no column)",
+    )  # fmt: skip
 
 
 def _add_filters_rt(sub) -> None:
@@ -171,8 +175,12 @@ def _run_filters(parser: argparse.ArgumentParser, args: argparse.Namespace) -> N
 
     if args.budget <= 0 or args.train_episodes < 2 or args.test_episodes < 1:
         parser.error("--budget must be > 0, --train-episodes >= 2, --test-episodes >= 1")
-    if args.jobs < 1 or (args.time_limit is not None and args.time_limit <= 0):
-        parser.error("--jobs must be >= 1 and --time-limit > 0")
+    if (
+        args.jobs < 1
+        or (args.time_limit is not None and args.time_limit <= 0)
+        or args.downstream_episodes < 0
+    ):
+        parser.error("--jobs must be >= 1, --time-limit > 0 and --downstream-episodes >= 0")
     models = tuple(args.models or MODELS)
     unknown = [m for m in models if m not in MODELS]
     if unknown:
@@ -184,6 +192,7 @@ def _run_filters(parser: argparse.ArgumentParser, args: argparse.Namespace) -> N
             args.train_episodes, args.test_episodes, args.conf, args.workers, tuple(args.seeds),
             args.seq_seeds, tuple(args.ablation), args.records, args.jobs,
             None if args.time_limit is None else 60 * args.time_limit,
+            downstream_episodes=args.downstream_episodes,
         )  # fmt: skip
     except ValueError as err:
         parser.error(str(err))

@@ -13,7 +13,18 @@ from sb3_pmc.fit_filter import DEFAULT_CONF
 from sb3_pmc.paper import filter_fits
 from sb3_pmc.paper.filter_fits import DT_BINS, FitJob, job_key, plan_jobs, split_by_time_since_detection
 
-TINY = ["--train-episodes", "3", "--test-episodes", "1", "--budget", "0.01", "--jobs", "1"]
+TINY = [
+    "--train-episodes",
+    "3",
+    "--test-episodes",
+    "1",
+    "--budget",
+    "0.01",
+    "--jobs",
+    "1",
+    "--downstream-episodes",
+    "0",
+]
 
 
 def _common(tmp_path) -> list[str]:
@@ -23,7 +34,7 @@ def _common(tmp_path) -> list[str]:
 def test_filter_tables_end_to_end_with_seeds_ablation_and_dt_split(tmp_path, capsys):
     bench_command.main(
         ["filters", *_common(tmp_path), "--models", "fc", "pmc", "--policies", "heuristic",
-         "--seeds", "0", "1", *TINY]
+         "--seeds", "0", "1", *TINY, "--downstream-episodes", "2"]
     )  # fmt: skip
     out = capsys.readouterr().out
     assert "heuristic dataset (test split" in out and "PMC" in out
@@ -41,6 +52,9 @@ def test_filter_tables_end_to_end_with_seeds_ablation_and_dt_split(tmp_path, cap
     assert [r["model"] for r in rows] == ["fc", "pmc"] and data["complete"]
     assert all(r["rt_s"] > 0 and r["n_seeds"] == 2 for r in rows)
     assert rows[1]["rt_fused_s"] > 0 and "rt_fused_s" not in rows[0]  # PMC's inference form only
+    # the downstream column: the Highest-Prob rule with each row's first-seed filter, 2 episodes
+    assert all(r["downstream_episodes"] == 2 and 0.0 <= r["downstream_detection"] <= 1.0 for r in rows)
+    assert "Highest-Prob detection ↑" in md and "(2 of seeds 100000 on" in md
     assert "RT, PMC fused inference form" in md
     # the ablation: the authors' layout, each change back and each long-gap departure, 2 seeds each
     ablation = data["heuristic_ablation"]

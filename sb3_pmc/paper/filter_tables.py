@@ -98,6 +98,7 @@ def build_tables(
     time_limit_s: float | None = None,
     progress: bool = True,
     rt_repeats: int = 200,
+    downstream_episodes: int = 50,
 ) -> dict[str, Any]:
     """Collect the datasets, run the fits that have no record, and, once all have one,
     write every table; return every number (``{"complete": False, ...}`` while fits are left).
@@ -122,8 +123,10 @@ def build_tables(
     :param time_limit_s: start no new fit after this many seconds.
     :param progress: show progress bars.
     :param rt_repeats: timed forward passes per RT figure.
+    :param downstream_episodes: Table 3's first episodes that the Highest-Prob rule plays with
+        each PMC and FC row's first-seed filter (the downstream column; 0: none).
     """
-    from sb3_pmc.paper.filter_fits import plan_jobs, run_jobs
+    from sb3_pmc.paper.filter_fits import PMC_DEPARTURES, plan_jobs, run_jobs
     from sb3_pmc.zoo.config import default_config_path
 
     prov = provenance()  # the revision that runs, not the one at the end of a long run
@@ -138,8 +141,8 @@ def build_tables(
     jobs = plan_jobs(conf, policies, seeds, seq_seeds, ablations, budget, models)
     first = seeds[0]
 
-    def table_checkpoint(job) -> bool:  # reproduce and the shipped filter need these files
-        return job.seed == first and job.row in ("pmc", "fc_sigmoid", "fc_clip")
+    def table_checkpoint(job) -> bool:  # reproduce, the shipped filter and the downstream column
+        return job.seed == first and job.row in ("pmc", *PMC_DEPARTURES, "fc_sigmoid", "fc_clip")
 
     t0 = time.perf_counter()
     ran = run_jobs(jobs, dirs, ckpt_dir, records_dir, n_jobs, time_limit_s, progress, table_checkpoint)
@@ -154,6 +157,8 @@ def build_tables(
             policy_results(policy, records[policy], models, tests[policy], rt_repeats, policy in ablations)
         )
         copy_table_checkpoints(results[policy], jobs, policy, first, ckpt_dir)
+        if downstream_episodes:
+            add_downstream(results[policy], jobs, policy, first, ckpt_dir, downstream_episodes, progress)
     write_tables(results, out_dir, policies, prov)
     return results
 
@@ -249,6 +254,35 @@ def copy_table_checkpoints(
         if row is not None:
             job = next(j for j in jobs if j.dataset == policy and j.row == row["row"] and j.seed == first)
             shutil.copyfile(checkpoint_path(ckpt_dir, job), ckpt_dir / f"{arch}_{policy}.pt")
+
+
+def add_downstream(
+    rows: list[dict[str, Any]],
+    jobs: list,
+    policy: str,
+    first: int,
+    ckpt_dir: Path,
+    episodes: int,
+    progress: bool = True,
+) -> None:
+    """The downstream column: each PMC and FC row's ``downstream_detection``, the detection
+    rate of the PMC+Highest-Prob rule (every searcher to the top Gaussian) driven by that
+    row's first-seed filter on Table 3's first ``episodes`` episodes (its seeds, the paper's
+    env), and ``downstream_std`` over those episodes. What a likelihood means for tracking.
+    """
+    from sb3_pmc.evaluation.evaluation import evaluate_teams
+    from sb3_pmc.paper.filter_fits import checkpoint_path
+
+    for row in rows:
+        if row["arch"] not in ("pmc", "fc"):
+            continue  # a sequence filter reads windows, which the rule does not keep
+        job = next(j for j in jobs if j.dataset == policy and j.row == row["row"] and j.seed == first)
+        [result] = evaluate_teams(
+            [f"highest-prob:{checkpoint_path(ckpt_dir, job)}"], episodes, progress=progress
+        )
+        rates = [e["detection_rate"] for e in result["episodes"]]
+        row["downstream_detection"], row["downstream_std"] = _mean_std(rates)
+        row["downstream_episodes"] = len(rates)
 
 
 def _mean_std(values: list[float]) -> tuple[float, float]:
@@ -428,13 +462,18 @@ def _provenance_lines(prov: dict, results: dict) -> list[str]:
     ]
 
 
+def _downstream_episodes(rows: list[dict[str, Any]]) -> str:
+    counts = {r["downstream_episodes"] for r in rows if "downstream_episodes" in r}
+    return "none" if not counts else "/".join(str(c) for c in sorted(counts))
+
+
 def _pm(row: dict, m: str) -> str:
     return pm(row[m], row[f"{m}_std"], 4 if m == "ade" else 3)
 
 
 #: Tables 1 and 2's columns
-TABLE_COLUMNS = ("filter", "seeds", "RT (s)", "RT fused (s)", "LL ↑", "ADE ↓", "CTP ↑", "epochs (best), median",
-                 "paper RT", "paper LL", "paper ADE", "paper CTP")  # fmt: skip
+TABLE_COLUMNS = ("filter", "seeds", "RT (s)", "RT fused (s)", "LL ↑", "ADE ↓", "CTP ↑", "Highest-Prob detection ↑",
+                 "epochs (best), median", "paper RT", "paper LL", "paper ADE", "paper CTP")  # fmt: skip
 
 
 def _table_cells(r: dict[str, Any], p: tuple | None) -> list[str]:
@@ -442,8 +481,9 @@ def _table_cells(r: dict[str, Any], p: tuple | None) -> list[str]:
     ref = [f"{p[0]:.2e}", f"{p[1]:.2f}", f"{p[2]:.3f}", f"{p[3]:.3f}"] if p else ["–"] * 4
     label = r["label"] + (f" ({r['hparams'].get('means')} means)" if r["model"] == "fc" else "")
     fused = f"{r['rt_fused_s']:.2e}" if "rt_fused_s" in r else "–"
+    downstream = pm(r["downstream_detection"], r["downstream_std"]) if "downstream_detection" in r else "–"
     return [label, str(r["n_seeds"]), f"{r['rt_s']:.2e}", fused, _pm(r, "ll"), _pm(r, "ade"), _pm(r, "ctp"),
-            f"{r['epochs_run']:g} ({r['best_epoch']:g})", *ref]  # fmt: skip
+            downstream, f"{r['epochs_run']:g} ({r['best_epoch']:g})", *ref]  # fmt: skip
 
 
 def _table_markdown(policy: str, rows: list[dict[str, Any]], results: dict, prov: dict) -> str:
@@ -454,7 +494,11 @@ def _table_markdown(policy: str, rows: list[dict[str, Any]], results: dict, prov
         "",
         *_provenance_lines(prov, results),
         f"RT: median forward time of one batch of {RT_BATCH}, one CPU thread, timed after all fits "
-        "(RT fused: PMC's inference form as three matrix products, `sb3_pmc.filters.fused`).",
+        "(RT fused: PMC's inference form as three matrix products, `sb3_pmc.filters.fused`). "
+        "Highest-Prob detection: the detection rate of PMC+Highest-Prob (every searcher at full speed "
+        "to the top Gaussian) driven by the row's first-seed filter on Table 3's first episodes "
+        f"({_downstream_episodes(rows)} of seeds 100000 on, the paper's game), mean ± std over episodes: "
+        "what the likelihood means for tracking.",
         "",
     ]
     lines += markdown_table(TABLE_COLUMNS, (_table_cells(r, paper.get(r["model"])) for r in rows))
@@ -547,7 +591,7 @@ def _csv(rows: list[dict[str, Any]], prov: dict, fields: list[str]) -> str:
     return buf.getvalue()
 
 
-_ROW_FIELDS = ["model", "row", "n_seeds", "rt_s", "rt_fused_s", "ll", "ll_std", "ade", "ade_std", "ctp", "ctp_std",
+_ROW_FIELDS = ["model", "row", "n_seeds", "rt_s", "rt_fused_s", "ll", "ll_std", "ade", "ade_std", "ctp", "ctp_std", "downstream_detection", "downstream_std",
                "val_nll", "epochs_run", "best_epoch"]  # fmt: skip
 
 
