@@ -132,6 +132,56 @@ def test_save_and_load_bring_the_fitted_filter_back(checkpoint, tmp_path):
     assert again._filter_learner is not None and again.replay_buffer.evader_positions is not None
 
 
+@pytest.fixture(scope="module")
+def rehearsal_data(tmp_path_factory):
+    """A filter dataset of two short heuristic episodes on the tests' env, and one of another layout."""
+    from sb3_pmc.data.dataset import save_dataset
+    from sb3_pmc.data.rollout import collect_episodes
+
+    root = tmp_path_factory.mktemp("rehearsal")
+    save_dataset(
+        root / "same", collect_episodes("heuristic", [1, 2], ENV_KWARGS), ENV_KWARGS, "heuristic", [1, 2]
+    )
+    other = {"max_timesteps": 30, "n_search_parties": 4}
+    save_dataset(root / "other", collect_episodes("heuristic", [1], other), other, "heuristic", [1])
+    return root
+
+
+def test_rehearsal_mixes_its_share_of_warm_start_rows_into_every_batch(checkpoint, rehearsal_data):
+    from sb3_pmc.data.dataset import load_dataset
+
+    options = {"learning_rate": 1e-2, "batch_size": 20, "rehearsal": str(rehearsal_data / "same"),
+               "rehearsal_fraction": 0.25}  # fmt: skip
+    model = model_of(checkpoint, options)
+    model.learn(6 * 120)  # fills the buffer and fits: the filter learned from both kinds of rows
+    learner = model._filter_learner
+    data = load_dataset(rehearsal_data / "same")
+    fields = th.as_tensor(np.asarray(data["detection_fields"], dtype=np.float32))
+    np.testing.assert_array_equal(learner.rehearsal[0].numpy(), fields.numpy())
+    np.testing.assert_array_equal(
+        learner.rehearsal[1].numpy(), np.asarray(data["evader_position"], dtype=np.float32)
+    )
+    th.manual_seed(0)
+    x, y = learner.batch(model.replay_buffer)
+    assert x.shape == (20, learner.model.fields.size) and y.shape == (20, 2)
+    # the last 5 rows (a quarter) are rows of the dataset, truth and fields together
+    for xi, yi in zip(x[15:], y[15:], strict=True):
+        match = np.flatnonzero((fields.numpy() == xi.numpy()).all(axis=1))
+        assert len(match) and any(np.array_equal(data["evader_position"][m], yi.numpy()) for m in match)
+    assert float(y.max()) <= 1.0  # every truth in map units
+    plain = model_of(checkpoint, {"batch_size": 20})
+    plain.learn(6 * 60)
+    assert (
+        plain._filter_learner.rehearsal is None
+        and plain._filter_learner.batch(plain.replay_buffer)[0].shape[0] == 20
+    )
+
+
+def test_rehearsal_data_of_another_layout_is_refused(checkpoint, rehearsal_data):
+    with pytest.raises(ValueError, match=r"online_filter.rehearsal .*observation layout"):
+        model_of(checkpoint, {"rehearsal": str(rehearsal_data / "other")})
+
+
 def test_the_buffer_keeps_the_true_evader_position_of_the_next_observation():
     venv = make_parallel_vec_env(n_copies=2, env_kwargs=ENV_KWARGS, seed=3)
     buf = JointReplayBuffer(
@@ -161,6 +211,8 @@ def test_the_buffer_keeps_the_true_evader_position_of_the_next_observation():
         ({"lr": 1e-3}, r"unknown option\(s\) \['lr'\]"),
         ({"batch_size": 0}, "online_filter.batch_size must be an int >= 1"),
         ({"learning_rate": 0}, "online_filter.learning_rate must be a number > 0"),
+        ({"rehearsal": 3}, "online_filter.rehearsal must be a dataset folder"),
+        ({"rehearsal_fraction": 1.0}, r"online_filter.rehearsal_fraction must be a number in \(0, 1\)"),
         ("fast", "online_filter must be a mapping"),
     ],
 )
@@ -174,7 +226,7 @@ def test_the_yaml_key_reaches_the_model(checkpoint, tmp_path):
     block = {
         "n_timesteps": 120, "n_envs": 2, "env_kwargs": ENV_KWARGS, "buffer_size": 1000, "learning_starts": 30,
         "batch_size": 16, "train_freq": 8, "gradient_steps": 1, "noise_type": "normal", "noise_std": 0.3,
-        "online_filter": {"learning_rate": "3e-3", "batch_size": 32},
+        "online_filter": {"learning_rate": "3e-3", "batch_size": 32, "rehearsal_fraction": "0.3"},
         "policy_kwargs": {"net_arch": [8], "features_extractor": {
             "variant": "filter", "filter_checkpoint": str(checkpoint), "filter_init": "random"}},
     }  # fmt: skip
@@ -185,6 +237,7 @@ def test_the_yaml_key_reaches_the_model(checkpoint, tmp_path):
     )  # fmt: skip
     model = MADDPG.load(run / f"{name}.zip")
     assert model.online_filter["learning_rate"] == 3e-3 and model.online_filter["batch_size"] == 32
+    assert model.online_filter["rehearsal_fraction"] == 0.3 and model.online_filter["rehearsal"] is None
     assert model.policy_kwargs["features_extractor_kwargs"]["filter_init"] == "random"
     with pytest.raises(ValueError, match=r"online_filter.*unknown key.*'lr'|online_filter.*lr"):
         validate_hyperparams({**block, "online_filter": {"lr": 1}}, "c.yml")

@@ -47,6 +47,18 @@ the package's single :data:`~sb3_pmc.filters.mixture.SIGMA_MIN` (1e-3, theirs 1e
 prior's auxiliary sigmas are capped at 1 like the combined ones (theirs are not); the
 motion estimate is clipped to the map (:meth:`DetectionFields.decode`).
 
+**Long gaps since the last detection** (departures, each one switch, off by default; the
+measurement behind them is ``python -m sb3_pmc.filter_gaps``, docs/design.md): the gates of
+the authors' layout ignore the prior, which reads only ``(t, x0, y0)``, and the motion branch
+reads only ``x_hat``, which a stale velocity carries past the last detection. So:
+
+- ``motion_input="estimate_last"``: the motion branch also reads the last detection's position;
+- ``prior_input``: ``"start_dt"`` (also ``dt``), ``"start_last"`` (also the last detection's
+  position and ``dt``), ``"start_track"`` (and its velocity);
+- ``sigma_growth=True``: each Gaussian widens with ``dt`` at a learned rate.
+
+They are recorded in the checkpoint's hparams only when on.
+
 **PMC v1** (``"pmc_v1"``): this package's first PMC, kept as it was so that checkpoints and
 MADDPG zips written before the authors' layout load and act as before (checkpoint format
 ``sb3-pmc-filter-1`` maps ``"pmc"`` to it, :mod:`sb3_pmc.filters.base`); it is also the

@@ -19,7 +19,15 @@ optimiser. After its steps it copies the weights into the frozen filter of every
 
 Two starts: the pretrained checkpoint (``filter_init: checkpoint``, the extractor's default),
 or random weights of the same architecture (``filter_init: random``: no warm-start data at
-all). The learner imports no filter or env module: it works on any extractor with
+all).
+
+**Rehearsal** (``rehearsal``: a filter dataset folder, e.g. the warm-start data
+``data/heuristic_train``; a departure from the authors, who fit on the buffer alone): a share
+``rehearsal_fraction`` of every batch is drawn from that dataset's rows (their detection
+fields and true positions), the rest from the buffer, so the filter keeps what it was
+fitted on while it learns the team's own states. Refined on the buffer alone at the offline
+learning rate, it forgot faster than the buffer taught it (``results/online_filter.md``).
+The dataset must have the filter's observation layout. The learner imports no filter or env module: it works on any extractor with
 ``trainable_filter()``, ``load_filter_weights()`` and ``map_size``
 (:class:`sb3_pmc.features.extractors.FilterFeaturesExtractor`).
 """
@@ -40,6 +48,8 @@ DEFAULTS: dict[str, Any] = {
     "gradient_steps": 1,
     "weight_decay": 1e-4,
     "max_grad_norm": 1.0,
+    "rehearsal": None,
+    "rehearsal_fraction": 0.5,
 }
 
 
@@ -72,6 +82,13 @@ def check_options(options: dict[str, Any] | None) -> dict[str, Any] | None:
     v = out["max_grad_norm"]
     if v is not None and (isinstance(v, bool) or not isinstance(v, int | float) or not v > 0):
         raise ValueError(f"online_filter.max_grad_norm must be a number > 0 or None, got {v!r}")
+    if out["rehearsal"] is not None and not (isinstance(out["rehearsal"], str) and out["rehearsal"]):
+        raise ValueError(
+            f"online_filter.rehearsal must be a dataset folder or None, got {out['rehearsal']!r}"
+        )
+    v = out["rehearsal_fraction"]
+    if isinstance(v, bool) or not isinstance(v, int | float) or not 0 < v < 1:
+        raise ValueError(f"online_filter.rehearsal_fraction must be a number in (0, 1), got {v!r}")
     return out
 
 
@@ -112,6 +129,9 @@ class OnlineFilterLearner:
             lr=self.options["learning_rate"],
             weight_decay=self.options["weight_decay"],
         )
+        self.rehearsal = None
+        if self.options["rehearsal"] is not None:
+            self.rehearsal = rehearsal_rows(self.options["rehearsal"], self.model, device)
         self.sync()
 
     def sync(self) -> None:
@@ -124,8 +144,8 @@ class OnlineFilterLearner:
         nlls = []
         self.model.train()
         for _ in range(self.options["gradient_steps"]):
-            obs, evader = replay_buffer.sample_filter_batch(self.options["batch_size"])
-            loss, nll = self.model.training_loss(obs, evader / self.map_size)
+            x, y = self.batch(replay_buffer)
+            loss, nll = self.model.training_loss(x, y)
             self.optimizer.zero_grad()
             loss.backward()
             if self.options["max_grad_norm"] is not None:
@@ -134,3 +154,40 @@ class OnlineFilterLearner:
             nlls.append(float(nll.detach()))
         self.sync()
         return sum(nlls) / len(nlls)
+
+    def batch(self, replay_buffer: Any) -> tuple[th.Tensor, th.Tensor]:
+        """One batch ``(detection fields, true position in map units)``: from the buffer, or
+        with ``rehearsal`` its share from the rehearsal rows and the rest from the buffer."""
+        size = self.options["batch_size"]
+        n_old = (
+            0 if self.rehearsal is None else min(size - 1, round(self.options["rehearsal_fraction"] * size))
+        )
+        obs, evader = replay_buffer.sample_filter_batch(size - n_old)
+        x, y = self.model.fields.of(obs), evader / self.map_size
+        if n_old:
+            fields, positions = self.rehearsal
+            rows = th.randint(len(positions), (n_old,), device=positions.device)
+            x, y = th.cat([x, fields[rows]]), th.cat([y, positions[rows]])
+        return x, y
+
+
+def rehearsal_rows(folder: str, model: nn.Module, device: th.device) -> tuple[th.Tensor, th.Tensor]:
+    """The detection fields and true positions (map units) of a filter dataset's rows.
+
+    :param folder: a dataset folder (``python -m sb3_pmc.collect``).
+    :param model: the filter they train (its layout must be the dataset's).
+    :raises ValueError: another observation layout (the fields would mean something else).
+    """
+    import numpy as np
+
+    from sb3_pmc.data.dataset import load_dataset
+
+    data = load_dataset(folder)
+    if data.layout != model.layout:
+        raise ValueError(
+            f"online_filter.rehearsal {folder}: its observation layout {data.layout!r} is not the filter's "
+            f"{model.layout!r}; collect it on the env the filter reads"
+        )
+    fields = th.as_tensor(np.asarray(data["detection_fields"], dtype=np.float32), device=device)
+    positions = th.as_tensor(np.asarray(data["evader_position"], dtype=np.float32), device=device)
+    return fields, positions

@@ -70,6 +70,14 @@ BURN_IN = ("actor_learning_starts:100000",)
 ONLINE_FILTER = ("online_filter:{}",)
 #: ... from random weights: no warm-start data at all
 SCRATCH_FILTER = (f"{_FE}.filter_init:random",)
+#: ... with half of every filter batch rehearsed from the warm-start data (the heuristic
+#: team's training episodes: ``python -m sb3_pmc.bench filters`` collects them)
+ONLINE_REHEARSAL = ("online_filter:{rehearsal: data/heuristic_train, rehearsal_fraction: 0.5}",)
+#: ... at a tenth of the offline learning rate
+ONLINE_SLOW = ("online_filter:{learning_rate: 1.0e-4}",)
+ONLINE_REHEARSAL_SLOW = (
+    "online_filter:{rehearsal: data/heuristic_train, rehearsal_fraction: 0.5, learning_rate: 1.0e-4}",
+)
 #: the filter fitted one step ahead, where detection is checked (python -m sb3_pmc.filter_ahead
 #: writes it; a departure: the paper's filters estimate the current position)
 AHEAD_FILTER = (f"{_FE}.filter_checkpoint:data/filters/pmc_heuristic_ahead1.pt",)
@@ -132,6 +140,11 @@ CONFIGS: dict[str, tuple[str, ...]] = {
     # ... and no filter at all (the paper's BaseObs row), the floor both online starts rise from
     "baseobs": BASE_OBS,
     "online_scratch": ONLINE_FILTER + SCRATCH_FILTER,
+    # ... refined so that it does not forget (the filters issue, item 3): rehearsing the
+    # warm-start data, a smaller learning rate, both
+    "online_refine_rehearsal": ONLINE_REHEARSAL,
+    "online_refine_slow": ONLINE_SLOW,
+    "online_refine_rehearsal_slow": ONLINE_REHEARSAL_SLOW,
     # ... with updates from 2 000 env steps, as Table 3 at budget 0.2 scales learning_starts
     # (its runs of this block reach 0.26 on Table 3's episodes, this ablation 0.58)
     "lead_reward_norm_ls2000": LAST_DETECTION + OFFSETS_50 + REWARD_NORM + ("learning_starts:2000",),
@@ -269,6 +282,9 @@ CLONED_CONFIGS = (
 CLONED_BASELINES = ("lead_reward_norm", "lead_residual_anchor")
 BEYOND_CONFIGS = (
     "online_refine",
+    "online_refine_rehearsal",
+    "online_refine_slow",
+    "online_refine_rehearsal_slow",
     "online_scratch",
     "baseobs",
     "lead_reward_norm_map_pool",

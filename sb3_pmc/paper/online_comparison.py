@@ -46,6 +46,9 @@ from sb3_pmc.common.report import markdown_table, mean_std, produced_by
 ROWS: dict[str, str] = {
     "default": "PMC(Heu), frozen (the paper)",
     "online_refine": "PMC(Heu), refined online",
+    "online_refine_rehearsal": "PMC(Heu), refined online, half of each batch rehearsed from its warm-start data",
+    "online_refine_slow": "PMC(Heu), refined online at lr 1e-4",
+    "online_refine_rehearsal_slow": "PMC(Heu), refined online, rehearsed, at lr 1e-4",
     "online_scratch": "PMC from scratch, online",
     "baseobs": "BaseObs (no filter)",
 }

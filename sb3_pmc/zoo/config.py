@@ -341,6 +341,12 @@ def _online_filter(value: Any, key: str) -> dict[str, Any] | None:
             out[name] = integer(1)(v, f"{key}.{name}")
         elif name == "max_grad_norm":
             out[name] = optional(real(0.0, lo_open=True))(v, f"{key}.{name}")
+        elif name == "rehearsal":
+            if v is not None and not (isinstance(v, str) and v):
+                raise fail(f"{key}.{name}", f"expected a dataset folder or null, got {v!r}")
+            out[name] = v
+        elif name == "rehearsal_fraction":
+            out[name] = real(0.0, 1.0, lo_open=True, hi_open=True)(v, f"{key}.{name}")
         else:
             out[name] = real(0.0, lo_open=name == "learning_rate")(v, f"{key}.{name}")
     try:
