@@ -68,7 +68,8 @@
 #   ou-discrete), normalize_rewards (true: each agent's sampled reward z-normalised over the
 #   stored transitions; default false), online_filter (null: the filter stays frozen; a
 #   mapping: it is fitted during training on the true evader positions, options
-#   learning_rate, batch_size, gradient_steps, weight_decay, max_grad_norm; {} for their
+#   learning_rate, batch_size, gradient_steps, weight_decay, max_grad_norm, rehearsal (a
+#   dataset folder whose rows make rehearsal_fraction of every batch; null); {} for their
 #   defaults), privileged_critic (true: the critics, never the actors, also read the
 #   evader's true position and velocity from the env's infos, kept in the buffer: training
 #   only, predict and evaluation stay observation-only; default false), policy_kwargs (below).
