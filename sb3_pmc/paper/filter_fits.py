@@ -90,6 +90,13 @@ ABLATION_LABELS.update({
 PMC_DEPARTURES: dict[str, dict[str, Any]] = {
     "pmc_motion_last": {"motion_input": "estimate_last"},
     "pmc_motion_prior_last": {"motion_input": "estimate_last", "prior_input": "start_last"},
+    # the anchored branch alone is overconfident after long gaps on the random data (median
+    # sigma 0.0088 against an error of 0.13 at 21+ steps, results/filter_gaps.md)
+    "pmc_motion_prior_last_sigma": {
+        "motion_input": "estimate_last",
+        "prior_input": "start_last",
+        "sigma_growth": True,
+    },
 }
 #: the FC variants; the tables' FC is the one with the better mean validation NLL
 FC_ROWS: dict[str, dict[str, Any]] = {"fc_sigmoid": {"means": "sigmoid"}, "fc_clip": {"means": "clip"}}

@@ -43,7 +43,10 @@ from sb3_pmc.common.report import markdown_table, pm, provenance_lines
 from sb3_pmc.data.dataset import Dataset, DatasetError, load_dataset, save_dataset
 from sb3_pmc.paper.numbers import FILTER_LABELS, TABLE1_RANDOM, TABLE2_HEURISTIC
 
-MODELS = ("lstm", "gnn", "vrnn", "vrnn_gnn", "fc", "pmc", "pmc_motion_last", "pmc_motion_prior_last")
+MODELS = (
+    "lstm", "gnn", "vrnn", "vrnn_gnn", "fc", "pmc", "pmc_motion_last", "pmc_motion_prior_last",
+    "pmc_motion_prior_last_sigma",
+)  # fmt: skip
 POLICIES = ("random", "heuristic")
 TEST_FIRST_SEED = 500
 RT_BATCH = 128

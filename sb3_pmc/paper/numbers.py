@@ -48,4 +48,5 @@ FILTER_LABELS = {
     "pmc": "PMC",
     "pmc_motion_last": "PMC, motion branch reads the last detection (departure)",
     "pmc_motion_prior_last": "PMC, motion branch and prior read the last detection (departure)",
+    "pmc_motion_prior_last_sigma": "PMC, motion branch and prior read the last detection, sigmas grow with dt (departure)",
 }
