@@ -153,7 +153,7 @@ def test_rehearsal_mixes_its_share_of_warm_start_rows_into_every_batch(checkpoin
     options = {"learning_rate": 1e-2, "batch_size": 20, "rehearsal": str(rehearsal_data / "same"),
                "rehearsal_fraction": 0.25}  # fmt: skip
     model = model_of(checkpoint, options)
-    model.learn(6 * 120)  # fills the buffer and fits: the filter learned from both kinds of rows
+    model.learn(6 * 120)  # fills the buffer; the learner steps on mixed batches
     learner = model._filter_learner
     data = load_dataset(rehearsal_data / "same")
     fields = th.as_tensor(np.asarray(data["detection_fields"], dtype=np.float32))
