@@ -27,6 +27,7 @@ pass does not depend on the fitted weights: denormals are flushed).
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import shutil
 import statistics
@@ -129,7 +130,7 @@ def build_tables(
     :param downstream_episodes: Table 3's first episodes that the Highest-Prob rule plays with
         each PMC and FC row's first-seed filter (the downstream column; 0: none).
     """
-    from sb3_pmc.paper.filter_fits import PMC_DEPARTURES, plan_jobs, run_jobs
+    from sb3_pmc.paper.filter_fits import plan_jobs, run_jobs
     from sb3_pmc.zoo.config import default_config_path
 
     prov = provenance()  # the revision that runs, not the one at the end of a long run
@@ -144,11 +145,9 @@ def build_tables(
     jobs = plan_jobs(conf, policies, seeds, seq_seeds, ablations, budget, models)
     first = seeds[0]
 
-    def table_checkpoint(job) -> bool:  # reproduce, the shipped filter and the downstream column
-        return job.seed == first and job.row in ("pmc", *PMC_DEPARTURES, "fc_sigmoid", "fc_clip")
-
     t0 = time.perf_counter()
-    ran = run_jobs(jobs, dirs, ckpt_dir, records_dir, n_jobs, time_limit_s, progress, table_checkpoint)
+    keep = functools.partial(table_checkpoint, first)
+    ran = run_jobs(jobs, dirs, ckpt_dir, records_dir, n_jobs, time_limit_s, progress, keep)
     timings["fits_s"] = time.perf_counter() - t0
     results = _run_summary(ran, timings, budget=budget, train_episodes=train_episodes,
                            test_episodes=test_episodes, seeds=list(seeds), seq_seeds=seq_seeds)  # fmt: skip
@@ -160,8 +159,7 @@ def build_tables(
             policy_results(policy, records[policy], models, tests[policy], rt_repeats, policy in ablations)
         )
         copy_table_checkpoints(results[policy], jobs, policy, first, ckpt_dir)
-        if downstream_episodes:
-            add_downstream(results[policy], jobs, policy, first, ckpt_dir, downstream_episodes, progress)
+        add_downstream(results[policy], jobs, policy, first, ckpt_dir, downstream_episodes, progress)
     write_tables(results, out_dir, policies, prov)
     return results
 
@@ -259,6 +257,14 @@ def copy_table_checkpoints(
             shutil.copyfile(checkpoint_path(ckpt_dir, job), ckpt_dir / f"{arch}_{policy}.pt")
 
 
+def table_checkpoint(first: int, job) -> bool:
+    """Whether the fit of ``job`` must keep its checkpoint file: the first seed of the PMC rows
+    and both FCs (what reproduce, the shipped filter and the downstream column read)."""
+    from sb3_pmc.paper.filter_fits import PMC_DEPARTURES
+
+    return job.seed == first and job.row in ("pmc", *PMC_DEPARTURES, "fc_sigmoid", "fc_clip")
+
+
 def add_downstream(
     rows: list[dict[str, Any]],
     jobs: list,
@@ -271,12 +277,13 @@ def add_downstream(
     """The downstream column: each PMC and FC row's ``downstream_detection``, the detection
     rate of the PMC+Highest-Prob rule (every searcher to the top Gaussian) driven by that
     row's first-seed filter on Table 3's first ``episodes`` episodes (its seeds, the paper's
-    env), and ``downstream_std`` over those episodes. What a likelihood means for tracking.
+    env), and ``downstream_std`` over those episodes (none when ``episodes`` is 0). What a
+    likelihood means for tracking.
     """
     from sb3_pmc.evaluation.evaluation import evaluate_teams
     from sb3_pmc.paper.filter_fits import checkpoint_path
 
-    for row in rows:
+    for row in rows if episodes else []:
         if row["arch"] not in ("pmc", "fc"):
             continue  # a sequence filter reads windows, which the rule does not keep
         job = next(j for j in jobs if j.dataset == policy and j.row == row["row"] and j.seed == first)
