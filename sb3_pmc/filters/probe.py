@@ -127,29 +127,39 @@ def probe_outputs(arch: str, config: dict[str, Any], seed: int, probe: Dataset) 
     return out
 
 
-def behaviour_fingerprint(arch: str, config: dict[str, Any], seed: int, probe: Dataset) -> str:
-    """The hex sha256 of :func:`probe_outputs` as float32 bytes: the key format
-    ``behaviour-1``'s code part, exact, so another CPU kind that rounds differently gives
-    another one (kept to read records of that format: :mod:`sb3_pmc.paper.filter_fit_keys`).
-    Self-contained but for :func:`probe_outputs`, whose source runs with it.
+def outputs_hash(outputs: list[tuple[str, Any]]) -> str:
+    """The hex sha256 of :func:`probe_outputs`'s outputs as float32 bytes (the key format
+    ``behaviour-1``'s code part). Self-contained, so that its source runs against another
+    revision's code.
 
-    :param arch: the registered architecture.
-    :param config: the resolved fit config.
-    :param seed: the fitting seed.
-    :param probe: the probe rows (:func:`probe_dataset`).
+    :param outputs: :func:`probe_outputs`.
     """
     import hashlib
 
     import numpy as np
 
     digest = hashlib.sha256()
-    for name, values in probe_outputs(arch, config, seed, probe):
+    for name, values in outputs:
         digest.update(name.encode() + b"\0")
         if isinstance(values, str):
             digest.update(values.encode() + b"\0")
         else:
             digest.update(np.asarray(values, dtype=np.float32).tobytes() + b"\0")
     return digest.hexdigest()
+
+
+def behaviour_fingerprint(arch: str, config: dict[str, Any], seed: int, probe: Dataset) -> str:
+    """:func:`outputs_hash` of :func:`probe_outputs`: the key format ``behaviour-1``'s code
+    part, exact, so another CPU kind that rounds differently gives another one (kept to read
+    records of that format: :mod:`sb3_pmc.paper.filter_fit_keys`). Its source runs with those
+    two functions' against another revision's code.
+
+    :param arch: the registered architecture.
+    :param config: the resolved fit config.
+    :param seed: the fitting seed.
+    :param probe: the probe rows (:func:`probe_dataset`).
+    """
+    return outputs_hash(probe_outputs(arch, config, seed, probe))
 
 
 #: what a behaviour summary holds (:func:`behaviour_summary`)

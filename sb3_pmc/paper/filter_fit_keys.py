@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from sb3_pmc.common.records import payload_key, read_record, write_record
-from sb3_pmc.paper.filter_fits import FitJob, job_behaviours, job_key, job_keys, reusable
+from sb3_pmc.paper.filter_fits import FitJob, job_key, keys_and_behaviours, reusable
 
 REPO = Path(__file__).resolve().parents[2]
 #: the modules whose syntax trees made the old key's code part
@@ -113,6 +113,7 @@ from typing import Any
 import numpy as np
 from sb3_pmc.data.dataset import Dataset
 {outputs}
+{hashing}
 {source}
 jobs = json.loads(sys.stdin.read())
 probes = {{}}
@@ -135,7 +136,7 @@ def behaviour_at(revision: str, jobs: dict[str, FitJob], probes: dict[str, Any])
     :param probes: dataset -> its probe (:func:`~sb3_pmc.filters.probe.probe_dataset`).
     :raises RuntimeError: the revision cannot be read or the probe fails there.
     """
-    from sb3_pmc.filters.probe import behaviour_fingerprint, probe_outputs
+    from sb3_pmc.filters.probe import behaviour_fingerprint, outputs_hash, probe_outputs
 
     with tempfile.TemporaryDirectory() as tmp:
         tree = Path(tmp) / "tree"
@@ -152,7 +153,9 @@ def behaviour_at(revision: str, jobs: dict[str, FitJob], probes: dict[str, Any])
         payload = {n: {"arch": j.arch, "config": j.config, "seed": j.seed, "probe": f"{tmp}/{j.dataset}"}
                    for n, j in jobs.items()}  # fmt: skip
         script = _PROBE_SCRIPT.format(
-            outputs=inspect.getsource(probe_outputs), source=inspect.getsource(behaviour_fingerprint)
+            outputs=inspect.getsource(probe_outputs),
+            hashing=inspect.getsource(outputs_hash),
+            source=inspect.getsource(behaviour_fingerprint),
         )
         env = {**os.environ, "PYTHONPATH": f"{tree}{os.pathsep}{tree / 'envs'}"}
         done = subprocess.run([sys.executable, "-c", script], input=json.dumps(payload), capture_output=True,
@@ -193,7 +196,7 @@ def plan_records(
     out: dict[str, list[str]] = {k: [] for k in ("reused", "refit", "no_data", "unreadable")}
     records = _read_records(Path(records_dir), data_dirs, out)
     jobs = [job_of(record) for _, record in records.values()]
-    keys, behaviours = job_keys(jobs, data_dirs), job_behaviours(jobs, data_dirs)
+    keys, behaviours = keys_and_behaviours(jobs, data_dirs)
     for (name, (_, record)), key, behaviour in zip(records.items(), keys, behaviours, strict=True):
         out["reused" if record["key"] == key and reusable(record, behaviour) else "refit"].append(name)
     return out
@@ -220,7 +223,7 @@ def migrate_keys(
         a revision that behaves otherwise), ``"no_data"``, ``"unreadable"``.
     """
     from sb3_pmc.data.dataset import load_dataset
-    from sb3_pmc.filters.probe import behaviour_fingerprint, behaviour_summary, probe_dataset, probe_outputs
+    from sb3_pmc.filters.probe import behaviour_summary, outputs_hash, probe_dataset, probe_outputs
 
     out: dict[str, list[str]] = {k: [] for k in ("migrated", "current", "stale", "no_data", "unreadable")}
     records = _read_records(Path(records_dir), data_dirs, out)
@@ -231,7 +234,7 @@ def migrate_keys(
     outputs = {n: probe_outputs(j.arch, j.config, j.seed, probes[j.dataset]) for n, j in jobs.items()}
     summary = {n: behaviour_summary(o) for n, o in outputs.items()}
     key = {n: job_key(j, *shas[j.dataset]) for n, j in jobs.items()}
-    exact = {n: behaviour_fingerprint(j.arch, j.config, j.seed, probes[j.dataset]) for n, j in jobs.items()}
+    exact = {n: outputs_hash(o) for n, o in outputs.items()}  # behaviour_fingerprint, probed once
     fingerprints = {None: code_fingerprint(), **{rev: code_fingerprint(rev) for rev in code_at}}
     by_code: dict[str | None, list[str]] = {}
     movable: list[str] = []

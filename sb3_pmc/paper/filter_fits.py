@@ -76,7 +76,7 @@ ABLATION_LABELS = {
 GAP_ABLATIONS: dict[str, tuple[str, dict[str, Any]]] = {
     "pmc_prior_dt": ("pmc", {"prior_input": "start_dt"}),
     "pmc_prior_last": ("pmc", {"prior_input": "start_last"}),
-    "pmc_motion_last": ("pmc", {"motion_input": "estimate_last"}),
+    "pmc_motion_last": ("pmc", {"motion_input": "estimate_last"}),  # also a table row (PMC_DEPARTURES)
     "pmc_sigma_growth": ("pmc", {"sigma_growth": True}),
 }
 ABLATION_LABELS.update({
@@ -88,7 +88,7 @@ ABLATION_LABELS.update({
 #: PMC's departures in Tables 1 and 2, beside the authors' layout (the paper's row), with every
 #: seed on every dataset: the ``--models`` name -> the hparams overrides of ``pmc``
 PMC_DEPARTURES: dict[str, dict[str, Any]] = {
-    "pmc_motion_last": {"motion_input": "estimate_last"},
+    "pmc_motion_last": GAP_ABLATIONS["pmc_motion_last"][1],
     "pmc_motion_prior_last": {"motion_input": "estimate_last", "prior_input": "start_last"},
     # the anchored branch alone is overconfident after long gaps on the random data (median
     # sigma 0.0088 against an error of 0.13 at 21+ steps, results/filter_gaps.md)
@@ -155,18 +155,21 @@ def _datasets(jobs: Sequence[FitJob], data_dirs: dict[str, tuple[str | Path, str
     return {d: [load_dataset(p) for p in data_dirs[d]] for d in {j.dataset for j in jobs}}
 
 
-def job_keys(jobs: Sequence[FitJob], data_dirs: dict[str, tuple[str | Path, str | Path]]) -> list[str]:
+def job_keys(
+    jobs: Sequence[FitJob], data_dirs: dict[str, tuple[str | Path, str | Path]], pairs: dict | None = None
+) -> list[str]:
     """:func:`job_key` of every job, in order (each dataset loaded once).
 
     :param jobs: the plan.
     :param data_dirs: dataset -> (training folder, test folder).
+    :param pairs: those datasets already loaded (:func:`keys_and_behaviours`), or ``None``.
     """
-    pairs = _datasets(jobs, data_dirs)
+    pairs = _datasets(jobs, data_dirs) if pairs is None else pairs
     return [job_key(j, *(x.metadata["data_sha256"] for x in pairs[j.dataset])) for j in jobs]
 
 
 def job_behaviours(
-    jobs: Sequence[FitJob], data_dirs: dict[str, tuple[str | Path, str | Path]]
+    jobs: Sequence[FitJob], data_dirs: dict[str, tuple[str | Path, str | Path]], pairs: dict | None = None
 ) -> list[dict[str, Any]]:
     """What the code does for every job, in order: its
     :func:`~sb3_pmc.filters.probe.behaviour_summary` on its training data's probe (about
@@ -174,11 +177,21 @@ def job_behaviours(
 
     :param jobs: the plan.
     :param data_dirs: dataset -> (training folder, test folder).
+    :param pairs: those datasets already loaded, or ``None``.
     """
     from sb3_pmc.filters.probe import behaviour_summary, probe_dataset, probe_outputs
 
-    probes = {d: probe_dataset(pair[0]) for d, pair in _datasets(jobs, data_dirs).items()}
+    pairs = _datasets(jobs, data_dirs) if pairs is None else pairs
+    probes = {d: probe_dataset(pair[0]) for d, pair in pairs.items()}
     return [behaviour_summary(probe_outputs(j.arch, j.config, j.seed, probes[j.dataset])) for j in jobs]
+
+
+def keys_and_behaviours(
+    jobs: Sequence[FitJob], data_dirs: dict[str, tuple[str | Path, str | Path]]
+) -> tuple[list[str], list[dict[str, Any]]]:
+    """:func:`job_keys` and :func:`job_behaviours`, the datasets loaded once for both."""
+    pairs = _datasets(jobs, data_dirs)
+    return job_keys(jobs, data_dirs, pairs), job_behaviours(jobs, data_dirs, pairs)
 
 
 def reusable(record: dict[str, Any] | None, behaviour: dict[str, Any]) -> bool:
@@ -373,7 +386,7 @@ def plan_fits(
         jobs' names (``dataset/row_s<seed>``).
     """
     todo, reused = [], []
-    keys, behaviours = job_keys(jobs, data_dirs), job_behaviours(jobs, data_dirs)
+    keys, behaviours = keys_and_behaviours(jobs, data_dirs)
     for job, key, behaviour in zip(jobs, keys, behaviours, strict=True):
         needs_file = keep_checkpoint is not None and keep_checkpoint(job)
         if reusable(read_record(record_path(records_dir, job), key), behaviour) and (
