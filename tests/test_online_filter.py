@@ -205,6 +205,78 @@ def test_the_buffer_keeps_the_true_evader_position_of_the_next_observation():
         ).sample_filter_batch(4)
 
 
+def test_held_out_buffer_slots_are_drawn_only_as_the_validation_split():
+    venv = make_parallel_vec_env(n_copies=2, env_kwargs=ENV_KWARGS, seed=3)
+    buf = JointReplayBuffer(
+        600, venv.observation_space, venv.action_space, "cpu", n_envs=venv.num_envs, n_agents=6,
+        store_evader_position=True,
+    )  # fmt: skip
+    obs = venv.reset()
+    for _ in range(25):
+        actions = np.zeros((venv.num_envs, 2), dtype=np.float32)
+        next_obs, rewards, dones, infos = venv.step(actions)
+        buf.add(obs, next_obs, actions, rewards, dones, infos)
+        obs = next_obs
+    buf.evader_positions[:25] = np.arange(25, dtype=np.float32)[:, None, None]  # each slot its number
+    np.random.seed(0)
+    train = np.unique(buf.sample_filter_batch(4000, holdout=10)[1].numpy())
+    held = np.unique(buf.sample_filter_batch(400, holdout=10, held_out=True)[1].numpy())
+    np.testing.assert_array_equal(train, [s for s in range(25) if s % 10])
+    np.testing.assert_array_equal(held, [0, 10, 20])
+    with pytest.raises(ValueError, match="held_out needs holdout >= 2"):
+        buf.sample_filter_batch(4, held_out=True)
+
+
+def gated_model(checkpoint, rehearsal_data, **extra) -> MADDPG:
+    options = {"learning_rate": 1e-2, "batch_size": 16, "accept_every": 1, "accept_rows": 64,
+               "rehearsal": str(rehearsal_data / "same"), **extra}  # fmt: skip
+    return model_of(checkpoint, options)
+
+
+def test_acceptance_holds_out_warm_start_episodes_and_scores_the_start_on_them(checkpoint, rehearsal_data):
+    from sb3_pmc.data.dataset import load_dataset
+
+    learner = gated_model(checkpoint, rehearsal_data)._filter_learner
+    data = load_dataset(rehearsal_data / "same")
+    fields = np.asarray(data["detection_fields"], dtype=np.float32)
+    held = np.isin(data["episode"], np.random.default_rng(0).choice(data.episodes, size=1, replace=False))
+    np.testing.assert_array_equal(learner.rehearsal[0].numpy(), fields[~held])
+    np.testing.assert_array_equal(learner.warm_val[0].numpy(), fields[held])
+    assert 0 < held.sum() < len(held)
+    assert learner.start_warm_nll == pytest.approx(learner.nll(load_filter(checkpoint), *learner.warm_val))
+
+
+@pytest.mark.parametrize("candidate_wins", [True, False])
+def test_acceptance_deploys_the_candidate_only_when_it_scores_better(
+    checkpoint, rehearsal_data, monkeypatch, candidate_wins
+):
+    from sb3_pmc.maddpg.online_filter import OnlineFilterLearner
+
+    start = weights(load_filter(checkpoint))
+    model = gated_model(checkpoint, rehearsal_data)
+    learner = model._filter_learner
+    real_nll = OnlineFilterLearner.nll
+
+    def scored(model_, x, y):  # the candidate scores as the test says; the start's figure stays real
+        if model_ is learner.model:
+            return -1e9 if candidate_wins else 1e9
+        return real_nll(model_, x, y)
+
+    monkeypatch.setattr(learner, "nll", scored)
+    model.learn(6 * 200)
+    assert learner.checks > 0 and learner.accepted == (learner.checks if candidate_wins else 0)
+    read = filters_of(model)
+    for other in read[1:]:
+        assert_same(other, read[0])
+    assert_same(read[0], weights(learner.deployed))
+    fitted = weights(learner.model)
+    assert any(not np.array_equal(fitted[k], start[k]) for k in start)  # the candidate learned either way
+    if candidate_wins:  # the last step ended with a check, so what is read is the candidate
+        assert_same(read[0], fitted)
+    else:
+        assert_same(read[0], start)
+
+
 @pytest.mark.parametrize(
     ("options", "message"),
     [
@@ -213,6 +285,8 @@ def test_the_buffer_keeps_the_true_evader_position_of_the_next_observation():
         ({"learning_rate": 0}, "online_filter.learning_rate must be a number > 0"),
         ({"rehearsal": 3}, "online_filter.rehearsal must be a dataset folder"),
         ({"rehearsal_fraction": 1.0}, r"online_filter.rehearsal_fraction must be a number in \(0, 1\)"),
+        ({"accept_every": -1}, r"online_filter.accept_every must be an int >= 0 \(0: off\)"),
+        ({"accept_rows": 0}, "online_filter.accept_rows must be an int >= 1"),
         ("fast", "online_filter must be a mapping"),
     ],
 )

@@ -69,7 +69,10 @@
 #   stored transitions; default false), online_filter (null: the filter stays frozen; a
 #   mapping: it is fitted during training on the true evader positions, options
 #   learning_rate, batch_size, gradient_steps, weight_decay, max_grad_norm, rehearsal (a
-#   dataset folder whose rows make rehearsal_fraction of every batch; null); {} for their
+#   dataset folder whose rows make rehearsal_fraction of every batch; null), accept_every
+#   (0: every step's weights are read at once; N: every N steps the fitted copy replaces the
+#   read one only if it scores better on held-out own states and, with rehearsal, no worse
+#   than the start on held-out warm-start episodes) and accept_rows (4096); {} for their
 #   defaults), privileged_critic (true: the critics, never the actors, also read the
 #   evader's true position and velocity from the env's infos, kept in the buffer: training
 #   only, predict and evaluation stay observation-only; default false), policy_kwargs (below).

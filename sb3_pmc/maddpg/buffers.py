@@ -310,19 +310,38 @@ class JointReplayBuffer(ReplayBuffer):
             *tuple(map(self.to_torch, data)), privileged, next_privileged, self.to_torch(discounts)
         )
 
-    def sample_filter_batch(self, batch_size: int) -> tuple[th.Tensor, th.Tensor]:
+    def sample_filter_batch(
+        self, batch_size: int, holdout: int = 0, held_out: bool = False
+    ) -> tuple[th.Tensor, th.Tensor]:
         """``(observations (B, D), evader positions (B, 2) in cells)``: the next observation
         of one agent row of a random (step, copy), and the evader's true position then (the
         detection fields a filter reads are the same for every agent of a copy).
 
-        :raises ValueError: the buffer was built without ``store_evader_position``, or is empty.
+        :param holdout: ``k > 0`` sets every ``k``-th step slot of the buffer (``slot % k ==
+            0``) apart as a validation split: drawn only with ``held_out``, never without.
+        :param held_out: draw from that split instead of the rest.
+        :raises ValueError: the buffer was built without ``store_evader_position``, is empty,
+            or holds no slot of the split asked for.
         """
         if self.evader_positions is None:
             raise ValueError("sample_filter_batch needs a JointReplayBuffer(store_evader_position=True)")
         upper = self.buffer_size if self.full else self.pos
         if upper == 0:
             raise ValueError("sample_filter_batch: the buffer is empty")
-        steps = np.random.randint(0, upper, size=batch_size)
+        if holdout < 0:
+            raise ValueError(f"sample_filter_batch: holdout must be >= 0, got {holdout}")
+        if holdout <= 1:
+            if held_out:
+                raise ValueError("sample_filter_batch: held_out needs holdout >= 2")
+            steps = np.random.randint(0, upper, size=batch_size)
+        else:
+            n_held = -(-upper // holdout)  # slots 0, k, 2k, ... below upper
+            n = n_held if held_out else upper - n_held
+            if n == 0:
+                raise ValueError(f"sample_filter_batch: no {'held-out' if held_out else 'training'} slot yet")
+            k = np.random.randint(0, n, size=batch_size)
+            # the k-th slot of the split: k * holdout, or the k-th slot that is not a multiple
+            steps = k * holdout if held_out else (k // (holdout - 1)) * holdout + 1 + k % (holdout - 1)
         rows = np.random.randint(0, self.n_copies, size=batch_size) * self.n_agents
         obs = self._normalize_obs(self.next_observations[steps, rows], None)
         return self.to_torch(obs), self.to_torch(self.evader_positions[steps, rows])

@@ -509,6 +509,8 @@ class MADDPG(TD3):
                     filter_extractors(self.policy), self.online_filter, self.device
                 )
             self.logger.record("train/filter_nll", self._filter_learner.step(self.replay_buffer))
+            if self._filter_learner.gated:
+                self.logger.record("train/filter_accepted", self._filter_learner.accepted)
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if actor_losses:
             self.logger.record("train/actor_loss", np.mean(actor_losses))

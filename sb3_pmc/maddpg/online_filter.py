@@ -27,13 +27,28 @@ all).
 fields and true positions), the rest from the buffer, so the filter keeps what it was
 fitted on while it learns the team's own states. Refined on the buffer alone at the offline
 learning rate, it forgot faster than the buffer taught it (``results/online_filter.md``).
-The dataset must have the filter's observation layout. The learner imports no filter or env module: it works on any extractor with
+The dataset must have the filter's observation layout.
+
+**Acceptance** (``accept_every``: a number of learner steps, 0 = off; a departure, in the
+spirit of the authors' target copy of the filter): the trainable copy becomes the filter the
+extractors read only when a check says it is better. Every ``accept_every`` steps the
+candidate and the deployed filter are scored (mixture NLL) on ``accept_rows`` held-out own
+states, every :data:`HOLDOUT`-th step slot of the replay buffer, which the learner never
+trains on; with ``rehearsal``, also on the warm-start data's held-out episodes (a tenth,
+:data:`WARM_VAL_FRACTION`, never rehearsed). The candidate is deployed if it beats the
+deployed filter on the own states and is no worse than the starting filter on the
+warm-start episodes; otherwise the extractors keep what they have while the candidate
+trains on. So the filter the team reads only changes for one that is better on held-out own
+states and not worse than its start on held-out episodes of the data it came from.
+
+The learner imports no filter or env module: it works on any extractor with
 ``trainable_filter()``, ``load_filter_weights()`` and ``map_size``
 (:class:`sb3_pmc.features.extractors.FilterFeaturesExtractor`).
 """
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -50,7 +65,13 @@ DEFAULTS: dict[str, Any] = {
     "max_grad_norm": 1.0,
     "rehearsal": None,
     "rehearsal_fraction": 0.5,
+    "accept_every": 0,
+    "accept_rows": 4096,
 }
+#: with acceptance, every HOLDOUT-th step slot of the buffer is the own states' validation split
+HOLDOUT = 10
+#: ... and this share of the rehearsal dataset's episodes its warm-start validation split
+WARM_VAL_FRACTION = 0.1
 
 
 def check_options(options: dict[str, Any] | None) -> dict[str, Any] | None:
@@ -66,9 +87,12 @@ def check_options(options: dict[str, Any] | None) -> dict[str, Any] | None:
     if unknown:
         raise ValueError(f"online_filter: unknown option(s) {unknown}; known: {sorted(DEFAULTS)}")
     out = {**DEFAULTS, **options}
-    for key in ("batch_size", "gradient_steps"):
+    for key in ("batch_size", "gradient_steps", "accept_rows"):
         if isinstance(out[key], bool) or not isinstance(out[key], int) or out[key] < 1:
             raise ValueError(f"online_filter.{key} must be an int >= 1, got {out[key]!r}")
+    v = out["accept_every"]
+    if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+        raise ValueError(f"online_filter.accept_every must be an int >= 0 (0: off), got {v!r}")
     for key, low_open in (("learning_rate", True), ("weight_decay", False)):
         v = out[key]
         if (
@@ -129,18 +153,30 @@ class OnlineFilterLearner:
             lr=self.options["learning_rate"],
             weight_decay=self.options["weight_decay"],
         )
-        self.rehearsal = None
+        self.rehearsal = self.warm_val = None
+        self.gated = self.options["accept_every"] > 0
         if self.options["rehearsal"] is not None:
-            self.rehearsal = rehearsal_rows(self.options["rehearsal"], self.model, device)
+            rows = rehearsal_rows(self.options["rehearsal"], self.model, device, self.gated)
+            self.rehearsal, self.warm_val = rows[:2], rows[2:] or None
+        self.steps = self.checks = self.accepted = 0
+        self.deployed = self.start_warm_nll = None
+        if self.gated:
+            # what the extractors read; the candidate (self.model) replaces it on acceptance
+            self.deployed = copy.deepcopy(self.model).eval()
+            if self.warm_val is not None:
+                self.start_warm_nll = self.nll(self.deployed, *self.warm_val)
         self.sync()
 
     def sync(self) -> None:
-        """Copy the fitted weights into every extractor's frozen filter."""
+        """Copy the deployed weights (the fitted ones, without acceptance) into every
+        extractor's frozen filter."""
+        source = self.model if self.deployed is None else self.deployed
         for extractor in self.extractors:
-            extractor.load_filter_weights(self.model)
+            extractor.load_filter_weights(source)
 
     def step(self, replay_buffer: Any) -> float:
-        """``gradient_steps`` steps on batches of ``replay_buffer``; return the mean NLL."""
+        """``gradient_steps`` steps on batches of ``replay_buffer``; return the mean NLL.
+        With acceptance, every ``accept_every``-th call ends with :meth:`check`."""
         nlls = []
         self.model.train()
         for _ in range(self.options["gradient_steps"]):
@@ -152,8 +188,44 @@ class OnlineFilterLearner:
                 th.nn.utils.clip_grad_norm_(self.model.parameters(), self.options["max_grad_norm"])
             self.optimizer.step()
             nlls.append(float(nll.detach()))
-        self.sync()
+        self.steps += 1
+        if not self.gated:
+            self.sync()
+        elif self.steps % self.options["accept_every"] == 0:
+            self.check(replay_buffer)
         return sum(nlls) / len(nlls)
+
+    @staticmethod
+    @th.no_grad()
+    def nll(model: nn.Module, x: th.Tensor, y: th.Tensor) -> float:
+        """The mean mixture NLL of ``model`` (in eval mode) on rows ``x`` with truths ``y``."""
+        was_training = model.training
+        model.eval()
+        try:
+            return float(model.training_loss(x, y)[1])
+        finally:
+            model.train(was_training)
+
+    def check(self, replay_buffer: Any) -> bool:
+        """Deploy the candidate if it beats the deployed filter on held-out own states and is
+        no worse than the start on the warm-start validation episodes; return whether it was.
+        Before the buffer holds a held-out slot nothing is checked."""
+        try:
+            obs, evader = replay_buffer.sample_filter_batch(
+                self.options["accept_rows"], holdout=HOLDOUT, held_out=True
+            )
+        except ValueError:
+            return False
+        x, y = self.model.fields.of(obs), evader / self.map_size
+        self.checks += 1
+        better = self.nll(self.model, x, y) < self.nll(self.deployed, x, y)
+        if better and self.warm_val is not None:
+            better = self.nll(self.model, *self.warm_val) <= self.start_warm_nll
+        if better:
+            self.deployed.load_state_dict(self.model.state_dict())
+            self.accepted += 1
+            self.sync()
+        return better
 
     def batch(self, replay_buffer: Any) -> tuple[th.Tensor, th.Tensor]:
         """One batch ``(detection fields, true position in map units)``: from the buffer, or
@@ -162,7 +234,7 @@ class OnlineFilterLearner:
         n_old = (
             0 if self.rehearsal is None else min(size - 1, round(self.options["rehearsal_fraction"] * size))
         )
-        obs, evader = replay_buffer.sample_filter_batch(size - n_old)
+        obs, evader = replay_buffer.sample_filter_batch(size - n_old, holdout=HOLDOUT if self.gated else 0)
         x, y = self.model.fields.of(obs), evader / self.map_size
         if n_old:
             fields, positions = self.rehearsal
@@ -171,11 +243,16 @@ class OnlineFilterLearner:
         return x, y
 
 
-def rehearsal_rows(folder: str, model: nn.Module, device: th.device) -> tuple[th.Tensor, th.Tensor]:
-    """The detection fields and true positions (map units) of a filter dataset's rows.
+def rehearsal_rows(
+    folder: str, model: nn.Module, device: th.device, hold_out: bool = False
+) -> tuple[th.Tensor, ...]:
+    """The detection fields and true positions (map units) of a filter dataset's rows;
+    with ``hold_out``, those of its training episodes and then those of its validation
+    episodes (:data:`WARM_VAL_FRACTION` of them, drawn with seed 0, whole episodes).
 
     :param folder: a dataset folder (``python -m sb3_pmc.collect``).
     :param model: the filter they train (its layout must be the dataset's).
+    :param hold_out: split off the validation episodes.
     :raises ValueError: another observation layout (the fields would mean something else).
     """
     import numpy as np
@@ -190,4 +267,14 @@ def rehearsal_rows(folder: str, model: nn.Module, device: th.device) -> tuple[th
         )
     fields = th.as_tensor(np.asarray(data["detection_fields"], dtype=np.float32), device=device)
     positions = th.as_tensor(np.asarray(data["evader_position"], dtype=np.float32), device=device)
-    return fields, positions
+    if not hold_out:
+        return fields, positions
+    episodes = data.episodes
+    if len(episodes) < 2:
+        raise ValueError(
+            f"online_filter.rehearsal {folder}: acceptance holds out whole episodes and it has {len(episodes)}"
+        )
+    n_val = max(1, round(WARM_VAL_FRACTION * len(episodes)))
+    val = np.isin(data["episode"], np.random.default_rng(0).choice(episodes, size=n_val, replace=False))
+    train, held = th.as_tensor(np.flatnonzero(~val)), th.as_tensor(np.flatnonzero(val))
+    return fields[train], positions[train], fields[held], positions[held]

@@ -337,8 +337,10 @@ def _online_filter(value: Any, key: str) -> dict[str, Any] | None:
     check_keys(value, set(DEFAULTS), key)
     out = {}
     for name, v in value.items():
-        if name in ("batch_size", "gradient_steps"):
+        if name in ("batch_size", "gradient_steps", "accept_rows"):
             out[name] = integer(1)(v, f"{key}.{name}")
+        elif name == "accept_every":
+            out[name] = integer(0)(v, f"{key}.{name}")
         elif name == "max_grad_norm":
             out[name] = optional(real(0.0, lo_open=True))(v, f"{key}.{name}")
         elif name == "rehearsal":
