@@ -117,6 +117,22 @@ def test_measures_are_recorded_reused_by_key_and_tabled(tmp_path, monkeypatch):
     assert "not measured: no --heuristic-test" in md and "unfinished runs" in md
 
 
+def test_a_committed_measurement_stands_in_for_an_absent_run_folder_only_if_it_matches(tmp_path, monkeypatch):
+    work, records = tmp_path / "work", tmp_path / "records"
+    _fake_run(work, "default", 1)
+    first = oc.measure_all(work, records, tmp_path, [1], REFERENCE, 1, 100_000, None, progress=False)
+    shutil.rmtree(work)  # another machine: the records came with the checkout, the runs did not
+    monkeypatch.setattr(oc, "measure_run", lambda *a, **k: pytest.fail("measured again"))
+    again = oc.measure_all(work, records, tmp_path, [1], REFERENCE, 1, 100_000, None, progress=False)
+    assert again == first
+    # measured on other episodes: no stand-in, and with no row left no heuristic row either
+    assert oc.measure_all(work, records, tmp_path, [1], REFERENCE, 2, 100_000, None, progress=False) == {}
+    record = json.loads((records / "default_s1.json").read_text())
+    record["model_sha256"] = "0" * 64  # a record that does not name the model its key was made of
+    (records / "default_s1.json").write_text(json.dumps(record))
+    assert oc.measure_all(work, records, tmp_path, [1], REFERENCE, 1, 100_000, None, progress=False) == {}
+
+
 def test_the_default_out_is_not_the_committed_results(tmp_path, monkeypatch):
     monkeypatch.chdir(Path(__file__).resolve().parents[1])
     written = []

@@ -76,12 +76,13 @@ def run_model(work: Path, config: str, seed: int) -> Path | None:
 
 
 def record_key(
-    model: Path | None, n_episodes: int, seed: int, reference: Path, heuristic_test: Path | None
+    model_sha256: str | None, n_episodes: int, seed: int, reference: Path, heuristic_test: Path | None
 ) -> str:
-    """sha256 over what defines a run's measurements."""
+    """sha256 over what defines a run's measurements (``model_sha256``: the model file's,
+    ``None`` for the scripted heuristic)."""
     blob = {
         "format": RECORD_FORMAT,
-        "model": None if model is None else file_sha256(model),  # None: the scripted heuristic
+        "model": model_sha256,
         "episodes": n_episodes,
         "seed": seed,
         "reference": file_sha256(reference),
@@ -188,10 +189,13 @@ def measure_all(
     bar = tqdm(jobs, desc="online-filter comparison", unit="run", disable=not progress)
     for config, s in bar:
         model = run_model(work, config, s)
-        if model is None:
-            continue
-        key = record_key(model, n_episodes, seed, reference, heuristic_test)
         path = records / f"{config}_s{s}.json"
+        if model is None:  # no run folder here: a committed measurement of it, if it matches
+            record = committed_record(path, n_episodes, seed, reference, heuristic_test)
+            if record is not None:
+                out[config].append(record)
+            continue
+        key = record_key(file_sha256(model), n_episodes, seed, reference, heuristic_test)
         record = read_record(path, key)
         if record is None:
             bar.set_postfix_str(f"{config} seed {s}")
@@ -233,6 +237,18 @@ def measure_all(
             write_record(path, record)
         out[HEURISTIC] = [record]
     return out
+
+
+def committed_record(
+    path: Path, n_episodes: int, seed: int, reference: Path, heuristic_test: Path | None
+) -> dict[str, Any] | None:
+    """The record at ``path`` if it measured its model on these episodes, with this reference
+    filter and heuristic test data (its key, recomputed from the model hash it names, must
+    match), so a comparison on another machine keeps the rows whose run folders it lacks."""
+    record = read_record(path)
+    if record is None or not isinstance(record.get("model_sha256"), str):
+        return None
+    return read_record(path, record_key(record["model_sha256"], n_episodes, seed, reference, heuristic_test))
 
 
 def _ablation_record(folder: Path, config: str, seed: int) -> dict[str, Any] | None:
