@@ -44,6 +44,8 @@ TEAM_SPECS = f"""team specs (--teams), one table row each:
                            the evader's true position and drives there at full speed
   MODEL.zip                a trained MADDPG / MATD3 model
                            (e.g. pretrained/FugitiveEscape-v0.zip)
+  MODEL.zip@CKPT           that model with the filter checkpoint CKPT read in place
+                           of its own (same layout and mixture size)
   LABEL=SPEC               any of these, its row named LABEL (labels must differ)
 """
 

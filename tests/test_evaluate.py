@@ -331,6 +331,49 @@ def test_a_model_for_another_env_layout_or_a_missing_file_is_refused(tmp_path):
         evaluate.resolve_team(str(tmp_path / "absent.zip"), FugitiveConfig.from_kwargs(**SMALL), 0)
 
 
+def test_a_model_at_another_filter_reads_that_filter_and_keeps_its_networks(tmp_path):
+    import torch as th
+
+    from fugitive_escape.config import FugitiveConfig
+    from fugitive_escape.observation import ObservationLayout
+    from sb3_pmc.filters import FilterCheckpointError, PMCFilter, load_filter
+
+    config = FugitiveConfig.from_kwargs(**SMALL)
+    path = _saved_model(tmp_path, "filter", "pmc_heuristic.pt")
+    th.manual_seed(1)
+    PMCFilter(ObservationLayout.for_config(config), hidden=6, motion_input="estimate_last").save(
+        tmp_path / "other.pt"
+    )
+    _, plain = evaluate.resolve_team(str(path), config, 0)
+    label, swapped = evaluate.resolve_team(f"{path}@{tmp_path / 'other.pt'}", config, 0)
+    assert label == "PMC(Heu)+MADDPG [filter other.pt]"
+    other = load_filter(tmp_path / "other.pt")
+    for e in (m for m in swapped.policy.modules() if hasattr(m, "replace_filter")):
+        assert e.filter.hparams == other.hparams and not list(e.filter.parameters())
+        for k, v in other.state_dict().items():
+            np.testing.assert_array_equal(e.filter.state_dict()[k].numpy(), v.numpy())
+    for a, b in zip(plain.policy.actor.parameters(), swapped.policy.actor.parameters(), strict=True):
+        np.testing.assert_array_equal(a.detach().numpy(), b.detach().numpy())  # the networks stay
+    obs = np.random.default_rng(0).random((6, plain.observation_space.shape[0]), dtype=np.float32)
+    assert not np.array_equal(
+        plain.predict(obs, deterministic=True)[0], swapped.predict(obs, deterministic=True)[0]
+    )
+    # its own filter again: the same actions
+    _, same = evaluate.resolve_team(f"{path}@{tmp_path / 'pmc_heuristic.pt'}", config, 0)
+    np.testing.assert_array_equal(
+        plain.predict(obs, deterministic=True)[0], same.predict(obs, deterministic=True)[0]
+    )
+    PMCFilter(ObservationLayout.for_config(config), n_gaussians=4).save(tmp_path / "four.pt")
+    with pytest.raises(
+        FilterCheckpointError, match="has 4 Gaussians, the extractor's features are built for 8"
+    ):
+        evaluate.resolve_team(f"{path}@{tmp_path / 'four.pt'}", config, 0)
+    with pytest.raises(ValueError, match="the model reads no filter"):
+        evaluate.resolve_team(f"{_saved_model(tmp_path, 'base')}@{tmp_path / 'other.pt'}", config, 0)
+    with pytest.raises(FileNotFoundError, match="no filter checkpoint at"):
+        evaluate.resolve_team(f"{path}@{tmp_path / 'absent.pt'}", config, 0)
+
+
 def test_a_filter_team_given_a_model_zip_says_the_zip_is_a_team_spec_of_its_own(tmp_path, capsys):
     from fugitive_escape.config import FugitiveConfig
 

@@ -250,7 +250,8 @@ def resolve_team(spec: str, config: FugitiveConfig, seed: int, *, allow_env_mism
     (labelled like the paper, e.g. ``PMC(Heu)+Highest-Prob``), or one of its scripted
     variants :data:`FILTER_VARIANTS` (``highest-prob-spread:CKPT``, ``highest-prob-spread2:CKPT``,
     ``highest-prob-slow:CKPT``);
-    ``oracle`` for the reference team told the evader's true position (:class:`sb3_pmc.teams.OracleTeam`, labelled
+    ``MODEL.zip@CKPT`` for that model with the filter checkpoint CKPT in place of its own
+    (:func:`with_filter`); ``oracle`` for the reference team told the evader's true position (:class:`sb3_pmc.teams.OracleTeam`, labelled
     :data:`sb3_pmc.teams.ORACLE_LABEL`: not observation-only); or the path of a trained
     MADDPG / MATD3 model (``.zip``, loaded with ``MADDPG.load``, labelled by
     :func:`model_label`). ``LABEL=SPEC`` sets the row's label.
@@ -282,6 +283,10 @@ def resolve_team(spec: str, config: FugitiveConfig, seed: int, *, allow_env_mism
         )
     if spec.endswith(".zip"):
         return _load_model_team(spec, config, allow_env_mismatch)
+    model_path, at, checkpoint = spec.rpartition("@")
+    if at and model_path.endswith(".zip") and not Path(spec).exists():
+        label, model = _load_model_team(model_path, config, allow_env_mismatch)
+        return f"{label} [filter {Path(checkpoint).name}]", with_filter(model, checkpoint, config)
     if sep and mode in FILTER_MODES:
         team = filter_guided_team(config, seed, filter_checkpoint=path, mode=FILTER_MODES[mode][0])
         policy = team.filter.dataset_metadata.get("policy", "")
@@ -297,6 +302,31 @@ def resolve_team(spec: str, config: FugitiveConfig, seed: int, *, allow_env_mism
         f"{' / '.join(m + ':CHECKPOINT' for m in (*FILTER_MODES, *FILTER_VARIANTS))}, {ORACLE_SPEC} "
         "(told the evader's true position), or a model PATH.zip"
     )
+
+
+def with_filter(model, checkpoint: str, config: FugitiveConfig):
+    """``model`` with the filter checkpoint ``checkpoint`` read by every features extractor
+    of its policy in place of its own (the networks stay; the features keep their meaning).
+
+    :raises ValueError: a model without a filter, or a checkpoint of another layout or
+        mixture size (named).
+    :raises FileNotFoundError: no checkpoint there.
+    """
+    from fugitive_escape.observation import ObservationLayout
+    from sb3_pmc.filters import load_filter
+
+    if not Path(checkpoint).is_file():
+        raise FileNotFoundError(f"no filter checkpoint at {checkpoint}")
+    extractors = [m for m in model.policy.modules() if hasattr(m, "replace_filter")]
+    if not extractors:
+        raise ValueError(f"{checkpoint}: the model reads no filter (its observation variant has none)")
+    layout = ObservationLayout.for_config(config)
+    new = load_filter(
+        checkpoint, expected_layout=layout.single_evader_layout() if layout.n_evaders > 1 else layout
+    )
+    for extractor in extractors:
+        extractor.replace_filter(new)
+    return model
 
 
 def _load_model_team(path: str, config: FugitiveConfig, allow_env_mismatch: bool = False):

@@ -735,6 +735,32 @@ class FilterFeaturesExtractor(ObservationFeaturesExtractor):
                 mine[name].copy_(value)
         self._filter_weights_loaded = True
 
+    def replace_filter(self, new: BaseFilter) -> None:
+        """Read ``new`` instead of this extractor's filter (frozen, in eval mode): another
+        fitted filter of the same observation layout and mixture size, so the features keep
+        their meaning and width (evaluation with another filter; the policy's nets stay).
+
+        :raises FilterCheckpointError: another layout, mixture size or input kind.
+        """
+        want = self.layout.single_evader_layout() if self.n_evaders > 1 else self.layout
+        if new.input_kind != "detections":
+            raise FilterCheckpointError(
+                f"a {new.arch!r} filter reads windows of observations; the extractor needs a 'detections' filter"
+            )
+        if new.layout != want:
+            raise FilterCheckpointError(
+                f"the new filter's observation layout {new.layout!r} is not the extractor's {want!r}"
+            )
+        if new.n_gaussians != self.filter.n_gaussians:
+            raise FilterCheckpointError(
+                f"the new filter has {new.n_gaussians} Gaussians, the extractor's features are built "
+                f"for {self.filter.n_gaussians}"
+            )
+        model = deepcopy(new)
+        self._filter_param_names = _freeze_as_buffers(model)
+        self.filter = model.eval()
+        self._filter_weights_loaded = True
+
     @property
     def map_size(self) -> float:
         """Cells per map side (the filter's targets are positions / map size)."""
