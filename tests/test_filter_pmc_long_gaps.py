@@ -44,7 +44,7 @@ def test_the_authors_layout_reads_what_it_read_and_records_no_new_hparams():
     ("prior_input", "motion_input", "widths"),
     [("start", "estimate", (3, 3, 6)), ("start_dt", "estimate", (4, 3, 6)), ("start_last", "estimate", (6, 3, 8)),
      ("start", "estimate_last", (3, 5, 8)), ("start_last", "estimate_last", (6, 5, 8)),
-     ("start_track", "estimate", (8, 3, 10))],
+     ("start_track", "estimate", (8, 3, 10)), ("start_history", "estimate_last", (14, 5, 18))],
 )  # fmt: skip
 def test_each_input_switch_sets_what_its_branch_and_the_gates_read(prior_input, motion_input, widths):
     model = PMCFilter(LAYOUT, prior_input=prior_input, motion_input=motion_input)

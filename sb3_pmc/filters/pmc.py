@@ -54,7 +54,8 @@ reads only ``x_hat``, which a stale velocity carries past the last detection. So
 
 - ``motion_input="estimate_last"``: the motion branch also reads the last detection's position;
 - ``prior_input``: ``"start_dt"`` (also ``dt``), ``"start_last"`` (also the last detection's
-  position and ``dt``), ``"start_track"`` (and its velocity);
+  position and ``dt``), ``"start_track"`` (and its velocity), ``"start_history"`` (FC's
+  inputs: the last two detection records and ``dt``);
 - ``sigma_growth=True``: each Gaussian widens with ``dt`` at a learned rate.
 
 They are recorded in the checkpoint's hparams only when on.
@@ -101,6 +102,9 @@ PRIOR_INPUTS: dict[str, tuple[str, ...]] = {
     "start_dt": (*PRIOR_INPUT, "dt"),
     "start_last": (*PRIOR_INPUT, "origin", "dt"),
     "start_track": (*PRIOR_INPUT, "origin", "velocity", "dt"),
+    # FC's inputs: the last two records as the observation holds them (time, position,
+    # velocity of each), so the prior reads what FC reads
+    "start_history": (*PRIOR_INPUT, "last", "previous", "dt"),
 }
 #: what the motion branch reads, by ``motion_input``: the authors' ``(x_hat, y_hat, dt)``; or
 #: the last detection's position too, so that a mean can stay near it when the velocity is stale
@@ -189,7 +193,8 @@ class PMCFilter(BaseFilter):
     :param prior_input: what the prior reads (:data:`PRIOR_INPUTS`): ``"start"`` (authors:
         ``t, x0, y0``), ``"start_dt"`` (and the time since the last detection) or
         ``"start_last"`` (and the last detection's position and the time since it) or
-        ``"start_track"`` (and that detection's velocity too).
+        ``"start_track"`` (and that detection's velocity too) or ``"start_history"``
+        (FC's inputs: the last two detection records and the time since the last).
     :param motion_input: what the motion branch reads (:data:`MOTION_INPUTS`):
         ``"estimate"`` (authors: ``x_hat, y_hat, dt``) or ``"estimate_last"`` (and the last
         detection's position).
