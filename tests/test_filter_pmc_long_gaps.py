@@ -111,6 +111,20 @@ def test_the_sigma_rate_learns_from_the_nll():
     assert model.sigma_rho.grad is not None and bool(model.sigma_rho.grad.abs().sum() > 0)
 
 
+@pytest.mark.parametrize(
+    ("prior_nll", "prior_detach", "reaches"), [(True, True, False), (True, False, True), (False, True, True)]
+)
+def test_the_combined_nll_reaches_the_prior_unless_the_authors_detach_it(prior_nll, prior_detach, reaches):
+    torch.manual_seed(0)
+    model = PMCFilter(LAYOUT, prior_nll=prior_nll, prior_detach=prior_detach, prior_input="start_last")
+    x, y = observations(32), torch.rand(32, 2)
+    _, nll = model.training_loss(x, y)  # the combined NLL alone, not the prior's own term
+    nll.backward()
+    grads = [p.grad for p in model.prior.embed.parameters()]
+    assert reaches == any(g is not None and bool(g.abs().sum() > 0) for g in grads)
+    assert ("prior_detach" in model.hparams) == (not prior_detach)  # recorded only when on
+
+
 def test_a_departure_round_trips_through_its_checkpoint_with_its_hparams(tmp_path):
     torch.manual_seed(2)
     model = make_filter(
@@ -127,7 +141,8 @@ def test_a_departure_round_trips_through_its_checkpoint_with_its_hparams(tmp_pat
 @pytest.mark.parametrize(
     ("switch", "value", "message"),
     [("prior_input", "last", "prior_input must be one of"), ("motion_input", "x", "motion_input must be one of"),
-     ("sigma_growth", "yes", "sigma_growth must be True or False")],
+     ("sigma_growth", "yes", "sigma_growth must be True or False"),
+     ("prior_detach", 0, "prior_detach must be True or False")],
 )  # fmt: skip
 def test_a_bad_switch_value_is_refused_by_name(switch, value, message):
     with pytest.raises(ValueError, match=message):

@@ -56,7 +56,11 @@ reads only ``x_hat``, which a stale velocity carries past the last detection. So
 - ``prior_input``: ``"start_dt"`` (also ``dt``), ``"start_last"`` (also the last detection's
   position and ``dt``), ``"start_track"`` (and its velocity), ``"start_history"`` (FC's
   inputs: the last two detection records and ``dt``);
-- ``sigma_growth=True``: each Gaussian widens with ``dt`` at a learned rate.
+- ``sigma_growth=True``: each Gaussian widens with ``dt`` at a learned rate;
+- ``prior_detach=False``: with the auxiliary NLL, the combined NLL also trains the prior
+  (the authors detach it): on some seeds the prior's own mixture collapses to one Gaussian
+  at the sigma cap, whose clamp passes no gradient, and a detached embedding then stops
+  learning.
 
 They are recorded in the checkpoint's hparams only when on.
 
@@ -125,6 +129,7 @@ PMC_CHOICES: dict[str, tuple] = {
     "prior_input": tuple(PRIOR_INPUTS),
     "motion_input": tuple(MOTION_INPUTS),
     "sigma_growth": (False, True),
+    "prior_detach": (True, False),
 }
 #: ``sigma_growth``'s rate at initialisation, as a share of the layout's top speed
 SIGMA_RATE_INIT = 0.1
@@ -190,6 +195,10 @@ class PMCFilter(BaseFilter):
         ``(x_hat, y_hat, dt)``) or ``"mlp"`` (two hidden ReLU layers per head).
     :param prior_nll: add the prior network's own NLL to the loss and detach the prior
         embedding in the combination (authors), or train everything by the combined NLL.
+    :param prior_detach: with ``prior_nll``, detach the prior embedding in the combination
+        (authors); ``False`` trains the prior by both its own NLL and the combined one (a
+        departure: its embedding keeps serving the combined mixture when its own heads
+        collapse).
     :param prior_input: what the prior reads (:data:`PRIOR_INPUTS`): ``"start"`` (authors:
         ``t, x0, y0``), ``"start_dt"`` (and the time since the last detection) or
         ``"start_last"`` (and the last detection's position and the time since it) or
@@ -210,6 +219,7 @@ class PMCFilter(BaseFilter):
         "prior_input": "start",
         "motion_input": "estimate",
         "sigma_growth": False,
+        "prior_detach": True,
     }
 
     def __init__(
@@ -225,13 +235,18 @@ class PMCFilter(BaseFilter):
         prior_input: str = "start",
         motion_input: str = "estimate",
         sigma_growth: bool = False,
+        prior_detach: bool = True,
     ) -> None:
         super().__init__(layout, n_gaussians)
         modes = (("means", means), ("sigma", sigma), ("gate", gate), ("motion", motion),
                  ("prior_input", prior_input), ("motion_input", motion_input))  # fmt: skip
         for name, value in modes:
             check_mode(name, value, PMC_CHOICES[name])
-        for name, flag in (("prior_nll", prior_nll), ("sigma_growth", sigma_growth)):
+        for name, flag in (
+            ("prior_nll", prior_nll),
+            ("sigma_growth", sigma_growth),
+            ("prior_detach", prior_detach),
+        ):
             if not isinstance(flag, bool):
                 raise ValueError(f"{name} must be True or False; got {flag!r}")
         self.hparams.update(
@@ -241,9 +256,12 @@ class PMCFilter(BaseFilter):
         # the hparams it always had
         self.hparams.update(
             {k: v for k, v in (("prior_input", prior_input), ("motion_input", motion_input),
-                               ("sigma_growth", sigma_growth)) if v != self.DEFAULTS[k]}
+                               ("sigma_growth", sigma_growth), ("prior_detach", prior_detach))
+             if v != self.DEFAULTS[k]}
         )  # fmt: skip
         self.prior_nll = prior_nll
+        # with the auxiliary NLL, the authors' combination sees the prior detached
+        self.prior_detach = prior_nll and prior_detach
         self.prior_input = PRIOR_INPUTS[prior_input]
         self.motion_input = MOTION_INPUTS[motion_input]
         self.select_input = select_input(self.prior_input, self.motion_input)
@@ -313,7 +331,7 @@ class PMCFilter(BaseFilter):
         hidden = []
         for h in HEADS:
             # the authors detach the prior here: it learns from its own NLL only
-            p = prior[h].detach() if self.prior_nll else prior[h]
+            p = prior[h].detach() if self.prior_detach else prior[h]
             w = weights[h]
             combined = w[:, 0:1] * p + w[:, 1:2] * self.motion[h](inputs["motion"])
             hidden.append(torch.relu(combined))  # the heads are ReLU -> Linear
