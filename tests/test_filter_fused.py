@@ -21,7 +21,8 @@ def layout():
      {"prior_input": "start_dt"}, {"prior_input": "start_last", "gate": "scalar"}, {"motion_input": "estimate_last"},
      {"sigma_growth": True}, {"prior_input": "start_last", "motion_input": "estimate_last", "sigma_growth": True},
      {"prior_input": "start_track"}, {"prior_input": "start_history", "prior_nll": False, "sigma_growth": True},
-     {"prior_detach": False, "prior_input": "start_last", "motion_input": "estimate_last"}],
+     {"prior_detach": False, "prior_input": "start_last", "motion_input": "estimate_last"},
+     {"dt_input": "log", "prior_input": "start_last", "motion_input": "estimate_last", "sigma_growth": True}],
 )  # fmt: skip
 def test_fused_pmc_gives_the_modules_mixture(layout, hparams):
     torch.manual_seed(3)

@@ -125,6 +125,26 @@ def test_the_combined_nll_reaches_the_prior_unless_the_authors_detach_it(prior_n
     assert ("prior_detach" in model.hparams) == (not prior_detach)  # recorded only when on
 
 
+def test_dt_input_log_feeds_every_branch_log_dt_and_widens_with_dt_itself():
+    from sb3_pmc.filters.base import DetectionFields
+
+    x = observations(16)
+    f = DetectionFields(LAYOUT).decode(DetectionFields(LAYOUT).of(x))
+    steps = LAYOUT.max_timesteps
+    want = np.log1p(f["dt"].numpy() * steps) / np.log1p(steps)
+    np.testing.assert_allclose(f["dt_log"].numpy(), want, rtol=1e-6)
+    assert (
+        float(DetectionFields(LAYOUT).decode(torch.zeros(1, DetectionFields(LAYOUT).size))["dt_log"]) == 0.0
+    )
+    model = PMCFilter(LAYOUT, dt_input="log", prior_input="start_last", sigma_growth=True)
+    assert "dt" not in model.prior_input + model.motion_input and "dt_log" in model.prior_input
+    inputs = model.inputs(x)
+    torch.testing.assert_close(inputs["prior"][:, -1:], f["dt_log"], rtol=0, atol=0)
+    torch.testing.assert_close(inputs["motion"][:, -1:], f["dt_log"], rtol=0, atol=0)
+    torch.testing.assert_close(inputs["dt"], f["dt"], rtol=0, atol=0)  # what sigma_growth reads
+    assert model.hparams["dt_input"] == "log" and "dt_input" not in PMCFilter(LAYOUT).hparams
+
+
 def test_a_departure_round_trips_through_its_checkpoint_with_its_hparams(tmp_path):
     torch.manual_seed(2)
     model = make_filter(
@@ -142,7 +162,7 @@ def test_a_departure_round_trips_through_its_checkpoint_with_its_hparams(tmp_pat
     ("switch", "value", "message"),
     [("prior_input", "last", "prior_input must be one of"), ("motion_input", "x", "motion_input must be one of"),
      ("sigma_growth", "yes", "sigma_growth must be True or False"),
-     ("prior_detach", 0, "prior_detach must be True or False")],
+     ("prior_detach", 0, "prior_detach must be True or False"), ("dt_input", "sqrt", "dt_input must be one of")],
 )  # fmt: skip
 def test_a_bad_switch_value_is_refused_by_name(switch, value, message):
     with pytest.raises(ValueError, match=message):

@@ -33,6 +33,7 @@ was killed leaves a file :func:`load_filter` refuses (:class:`UnfinishedFitError
 from __future__ import annotations
 
 import io
+import math
 import os
 import warnings
 import zipfile
@@ -136,6 +137,7 @@ class DetectionFields:
             "last": width(self._last),
             "previous": width(self._prev),
             "dt": width(self._dt),
+            "dt_log": width(self._dt),
             "motion": width(RECORD_POSITION),
             "origin": width(RECORD_POSITION),
             "velocity": width(RECORD_POSITION),
@@ -159,7 +161,8 @@ class DetectionFields:
     def decode(self, fields: torch.Tensor) -> dict[str, torch.Tensor]:
         """``t, start (.., 2), last (.., 5), previous (.., 5), dt``, the motion estimate, its
         ``origin`` (the last detection's position, or the start before any) and ``velocity``
-        (the last detection's, or 0 before any)."""
+        (the last detection's, or 0 before any), and ``dt_log`` (``log(1 + dt T) / log(1 + T)``,
+        ``T`` the episode's steps)."""
         start = fields[..., self._start]
         last = fields[..., self._last]
         prev = fields[..., self._prev]
@@ -169,9 +172,13 @@ class DetectionFields:
         origin = torch.where(has_last, record_position(last), start)
         velocity = torch.where(has_last, record_velocity(last), torch.zeros_like(start))
         motion = (origin + dt * self.motion_scale * velocity).clamp(0.0, 1.0)
+        # dt on a log scale, 0 at a detection and 1 at a whole episode: 21 steps is 0.37 of
+        # it where dt itself is 0.005, so a small net can tell short gaps from long ones
+        steps = self.layout.max_timesteps
+        dt_log = torch.log1p(dt.clamp(min=0.0) * steps) / math.log1p(steps)
         return {
             "t": t, "start": start, "last": last, "previous": prev, "dt": dt, "motion": motion,
-            "origin": origin, "velocity": velocity,
+            "origin": origin, "velocity": velocity, "dt_log": dt_log,
         }  # fmt: skip
 
 

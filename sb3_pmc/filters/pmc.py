@@ -60,7 +60,10 @@ reads only ``x_hat``, which a stale velocity carries past the last detection. So
 - ``prior_detach=False``: with the auxiliary NLL, the combined NLL also trains the prior
   (the authors detach it): on some seeds the prior's own mixture collapses to one Gaussian
   at the sigma cap, whose clamp passes no gradient, and a detached embedding then stops
-  learning.
+  learning;
+- ``dt_input="log"``: the branches and the gates read the time since the last detection on a
+  log scale: in episode units 21 steps is 0.005, too small a change for a 16-unit gate to
+  switch on.
 
 They are recorded in the checkpoint's hparams only when on.
 
@@ -130,6 +133,7 @@ PMC_CHOICES: dict[str, tuple] = {
     "motion_input": tuple(MOTION_INPUTS),
     "sigma_growth": (False, True),
     "prior_detach": (True, False),
+    "dt_input": ("linear", "log"),
 }
 #: ``sigma_growth``'s rate at initialisation, as a share of the layout's top speed
 SIGMA_RATE_INIT = 0.1
@@ -199,6 +203,9 @@ class PMCFilter(BaseFilter):
         (authors); ``False`` trains the prior by both its own NLL and the combined one (a
         departure: its embedding keeps serving the combined mixture when its own heads
         collapse).
+    :param dt_input: ``"linear"`` (authors: ``dt`` in episode units, 0.005 at 21 steps) or
+        ``"log"``: the prior, the motion branch and the gates read ``log(1 + dt T) / log(1 + T)``
+        instead (a departure; ``sigma_growth`` still widens with ``dt`` itself).
     :param prior_input: what the prior reads (:data:`PRIOR_INPUTS`): ``"start"`` (authors:
         ``t, x0, y0``), ``"start_dt"`` (and the time since the last detection) or
         ``"start_last"`` (and the last detection's position and the time since it) or
@@ -220,6 +227,7 @@ class PMCFilter(BaseFilter):
         "motion_input": "estimate",
         "sigma_growth": False,
         "prior_detach": True,
+        "dt_input": "linear",
     }
 
     def __init__(
@@ -236,10 +244,11 @@ class PMCFilter(BaseFilter):
         motion_input: str = "estimate",
         sigma_growth: bool = False,
         prior_detach: bool = True,
+        dt_input: str = "linear",
     ) -> None:
         super().__init__(layout, n_gaussians)
         modes = (("means", means), ("sigma", sigma), ("gate", gate), ("motion", motion),
-                 ("prior_input", prior_input), ("motion_input", motion_input))  # fmt: skip
+                 ("prior_input", prior_input), ("motion_input", motion_input), ("dt_input", dt_input))  # fmt: skip
         for name, value in modes:
             check_mode(name, value, PMC_CHOICES[name])
         for name, flag in (
@@ -256,14 +265,17 @@ class PMCFilter(BaseFilter):
         # the hparams it always had
         self.hparams.update(
             {k: v for k, v in (("prior_input", prior_input), ("motion_input", motion_input),
-                               ("sigma_growth", sigma_growth), ("prior_detach", prior_detach))
+                               ("sigma_growth", sigma_growth), ("prior_detach", prior_detach),
+                               ("dt_input", dt_input))
              if v != self.DEFAULTS[k]}
         )  # fmt: skip
         self.prior_nll = prior_nll
         # with the auxiliary NLL, the authors' combination sees the prior detached
         self.prior_detach = prior_nll and prior_detach
-        self.prior_input = PRIOR_INPUTS[prior_input]
-        self.motion_input = MOTION_INPUTS[motion_input]
+        # dt_input="log": every branch reads dt on a log scale (the widening keeps dt itself)
+        as_read = {"dt": "dt_log"} if dt_input == "log" else {}
+        self.prior_input = tuple(as_read.get(n, n) for n in PRIOR_INPUTS[prior_input])
+        self.motion_input = tuple(as_read.get(n, n) for n in MOTION_INPUTS[motion_input])
         self.select_input = select_input(self.prior_input, self.motion_input)
         width = self.fields.width
         self.prior = PriorNetwork(width(*self.prior_input), hidden, n_gaussians)
