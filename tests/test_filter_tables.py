@@ -139,7 +139,7 @@ def test_the_plan_fits_detection_filters_first_and_each_fit_once():
     jobs = plan_jobs(DEFAULT_CONF, ["random", "heuristic"], [0, 1, 2], 1, ["heuristic"])
     names = [f"{j.dataset}/{j.name}" for j in jobs]
     assert len(names) == len(set(names))
-    per_dataset = 3 * 6 + 4  # pmc, its 3 departures + two FCs x 3 seeds, 4 sequence models x 1 seed
+    per_dataset = 3 * 7 + 4  # pmc, its 4 departures + two FCs x 3 seeds, 4 sequence models x 1 seed
     # + 5 ablation rows (the authors' is pmc) and 3 long-gap rows (the fourth is the departure) x 3 seeds
     assert len(jobs) == 2 * per_dataset + 8 * 3
     assert (
@@ -147,12 +147,13 @@ def test_the_plan_fits_detection_filters_first_and_each_fit_once():
         == "estimate_last"
     )
     # seeds outermost: a run stopped early has the same seeds of both datasets
-    assert [(j.dataset, j.seed) for j in jobs[:12:6]] == [("random", 0), ("heuristic", 0)]
-    assert [j.row for j in jobs[:6]] == [
+    assert [(j.dataset, j.seed) for j in jobs[:14:7]] == [("random", 0), ("heuristic", 0)]
+    assert [j.row for j in jobs[:7]] == [
         "pmc",
         "pmc_motion_last",
         "pmc_motion_prior_last",
         "pmc_motion_prior_last_sigma",
+        "pmc_motion_prior_track_sigma_joint",
         "fc_sigmoid",
         "fc_clip",
     ]

@@ -97,6 +97,15 @@ PMC_DEPARTURES: dict[str, dict[str, Any]] = {
         "prior_input": "start_last",
         "sigma_growth": True,
     },
+    # on some seeds of the heuristic data the row above's prior collapses to one Gaussian at
+    # the sigma cap and its detached embedding stops learning (21+ steps: 1.30 and 0.89 of
+    # 3.08): here the combined NLL trains the prior, which also reads the last velocity
+    "pmc_motion_prior_track_sigma_joint": {
+        "motion_input": "estimate_last",
+        "prior_input": "start_track",
+        "sigma_growth": True,
+        "prior_nll": False,
+    },
 }
 #: the FC variants; the tables' FC is the one with the better mean validation NLL
 FC_ROWS: dict[str, dict[str, Any]] = {"fc_sigmoid": {"means": "sigmoid"}, "fc_clip": {"means": "clip"}}

@@ -46,7 +46,7 @@ from sb3_pmc.paper.numbers import FILTER_LABELS, TABLE1_RANDOM, TABLE2_HEURISTIC
 
 MODELS = (
     "lstm", "gnn", "vrnn", "vrnn_gnn", "fc", "pmc", "pmc_motion_last", "pmc_motion_prior_last",
-    "pmc_motion_prior_last_sigma",
+    "pmc_motion_prior_last_sigma", "pmc_motion_prior_track_sigma_joint",
 )  # fmt: skip
 POLICIES = ("random", "heuristic")
 TEST_FIRST_SEED = 500

@@ -49,4 +49,8 @@ FILTER_LABELS = {
     "pmc_motion_last": "PMC, motion branch reads the last detection (departure)",
     "pmc_motion_prior_last": "PMC, motion branch and prior read the last detection (departure)",
     "pmc_motion_prior_last_sigma": "PMC, motion branch and prior read the last detection, sigmas grow with dt (departure)",
+    "pmc_motion_prior_track_sigma_joint": (
+        "PMC, motion branch reads the last detection, prior its track, trained through the combined NLL, "
+        "sigmas grow with dt (departure)"
+    ),
 }
