@@ -83,6 +83,12 @@ ONLINE_REHEARSAL_SLOW = (
 ONLINE_REHEARSAL_GATED = (
     "online_filter:{rehearsal: data/heuristic_train, rehearsal_fraction: 0.5, accept_every: 25}",
 )
+#: ... at lr 1e-4 (at the offline rate no check in a 300 k run accepted: every candidate fell
+#: below the start on the held-out warm-start episodes)
+ONLINE_REHEARSAL_SLOW_GATED = (
+    "online_filter:{rehearsal: data/heuristic_train, rehearsal_fraction: 0.5, learning_rate: 1.0e-4, "
+    "accept_every: 25}",
+)
 #: the filter fitted one step ahead, where detection is checked (python -m sb3_pmc.filter_ahead
 #: writes it; a departure: the paper's filters estimate the current position)
 AHEAD_FILTER = (f"{_FE}.filter_checkpoint:data/filters/pmc_heuristic_ahead1.pt",)
@@ -151,6 +157,7 @@ CONFIGS: dict[str, tuple[str, ...]] = {
     "online_refine_slow": ONLINE_SLOW,
     "online_refine_rehearsal_slow": ONLINE_REHEARSAL_SLOW,
     "online_refine_rehearsal_gated": ONLINE_REHEARSAL_GATED,
+    "online_refine_rehearsal_slow_gated": ONLINE_REHEARSAL_SLOW_GATED,
     # ... with updates from 2 000 env steps, as Table 3 at budget 0.2 scales learning_starts
     # (its runs of this block reach 0.26 on Table 3's episodes, this ablation 0.58)
     "lead_reward_norm_ls2000": LAST_DETECTION + OFFSETS_50 + REWARD_NORM + ("learning_starts:2000",),
@@ -292,6 +299,7 @@ BEYOND_CONFIGS = (
     "online_refine_slow",
     "online_refine_rehearsal_slow",
     "online_refine_rehearsal_gated",
+    "online_refine_rehearsal_slow_gated",
     "online_scratch",
     "baseobs",
     "lead_reward_norm_map_pool",

@@ -50,6 +50,7 @@ ROWS: dict[str, str] = {
     "online_refine_slow": "PMC(Heu), refined online at lr 1e-4",
     "online_refine_rehearsal_slow": "PMC(Heu), refined online, rehearsed, at lr 1e-4",
     "online_refine_rehearsal_gated": "PMC(Heu), refined online, rehearsed, read once a held-out check accepts it",
+    "online_refine_rehearsal_slow_gated": "PMC(Heu), refined online, rehearsed, at lr 1e-4, read once a check accepts it",
     "online_scratch": "PMC from scratch, online",
     "baseobs": "BaseObs (no filter)",
 }
