@@ -265,6 +265,8 @@ def test_acceptance_deploys_the_candidate_only_when_it_scores_better(
     monkeypatch.setattr(learner, "nll", scored)
     model.learn(6 * 200)
     assert learner.checks > 0 and learner.accepted == (learner.checks if candidate_wins else 0)
+    assert set(learner.last_check) == {"own_gain", "warm_gain"}  # the margins MADDPG logs
+    assert (learner.last_check["own_gain"] > 0) == candidate_wins
     read = filters_of(model)
     for other in read[1:]:
         assert_same(other, read[0])

@@ -511,6 +511,8 @@ class MADDPG(TD3):
             self.logger.record("train/filter_nll", self._filter_learner.step(self.replay_buffer))
             if self._filter_learner.gated:
                 self.logger.record("train/filter_accepted", self._filter_learner.accepted)
+                for name, value in self._filter_learner.last_check.items():
+                    self.logger.record(f"train/filter_check_{name}", value)
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if actor_losses:
             self.logger.record("train/actor_loss", np.mean(actor_losses))

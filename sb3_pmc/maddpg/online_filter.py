@@ -159,6 +159,7 @@ class OnlineFilterLearner:
             rows = rehearsal_rows(self.options["rehearsal"], self.model, device, self.gated)
             self.rehearsal, self.warm_val = rows[:2], rows[2:] or None
         self.steps = self.checks = self.accepted = 0
+        self.last_check: dict[str, float] = {}
         self.deployed = self.start_warm_nll = None
         if self.gated:
             # what the extractors read; the candidate (self.model) replaces it on acceptance
@@ -218,9 +219,15 @@ class OnlineFilterLearner:
             return False
         x, y = self.model.fields.of(obs), evader / self.map_size
         self.checks += 1
-        better = self.nll(self.model, x, y) < self.nll(self.deployed, x, y)
-        if better and self.warm_val is not None:
-            better = self.nll(self.model, *self.warm_val) <= self.start_warm_nll
+        # the check's margins, logged by MADDPG: LL gained on the own states over the deployed
+        # filter, and on the warm-start episodes over the start (both must be > 0 / >= 0)
+        own_gain = self.nll(self.deployed, x, y) - self.nll(self.model, x, y)
+        self.last_check = {"own_gain": own_gain}
+        better = own_gain > 0
+        if self.warm_val is not None:
+            warm_gain = self.start_warm_nll - self.nll(self.model, *self.warm_val)
+            self.last_check["warm_gain"] = warm_gain
+            better = better and warm_gain >= 0
         if better:
             self.deployed.load_state_dict(self.model.state_dict())
             self.accepted += 1
