@@ -15,7 +15,8 @@ pmc:
   # switch, e.g. --params hparams.means:sigmoid (sigma:softplus, gate:scalar, motion:mlp,
   # prior_nll:false); the checkpoint records them. Departures for long gaps since the last
   # detection (docs/design.md): hparams.motion_input:estimate_last (the tables' departure row),
-  # prior_input:start_dt|start_last|start_track, sigma_growth:true.
+  # prior_input:start_dt|start_last|start_track|start_history, sigma_growth:true,
+  # prior_detach:false, dt_input:log.
   hparams: {hidden: 16, means: clip, sigma: exp, gate: per_head, motion: linear, prior_nll: true}
   epochs: 200
   batch_size: 128
