@@ -182,7 +182,8 @@ def test_rehearsal_data_of_another_layout_is_refused(checkpoint, rehearsal_data)
         model_of(checkpoint, {"rehearsal": str(rehearsal_data / "other")})
 
 
-def test_the_buffer_keeps_the_true_evader_position_of_the_next_observation():
+def filled_buffer(steps: int):
+    """``(venv, buffer, true evader positions per step)`` after ``steps`` still steps of 2 copies."""
     venv = make_parallel_vec_env(n_copies=2, env_kwargs=ENV_KWARGS, seed=3)
     buf = JointReplayBuffer(
         600, venv.observation_space, venv.action_space, "cpu", n_envs=venv.num_envs, n_agents=6,
@@ -190,12 +191,17 @@ def test_the_buffer_keeps_the_true_evader_position_of_the_next_observation():
     )  # fmt: skip
     obs = venv.reset()
     seen = []
-    for _ in range(10):
+    for _ in range(steps):
         actions = np.zeros((venv.num_envs, 2), dtype=np.float32)
         next_obs, rewards, dones, infos = venv.step(actions)
         buf.add(obs, next_obs, actions, rewards, dones, infos)
         seen.append(np.stack([i["evader_position"] for i in infos]))
         obs = next_obs
+    return venv, buf, seen
+
+
+def test_the_buffer_keeps_the_true_evader_position_of_the_next_observation():
+    venv, buf, seen = filled_buffer(10)
     np.testing.assert_array_equal(buf.evader_positions[:10], np.stack(seen).astype(np.float32))
     o, y = buf.sample_filter_batch(32)
     assert o.shape == (32, venv.observation_space.shape[0]) and y.shape == (32, 2)
@@ -206,17 +212,7 @@ def test_the_buffer_keeps_the_true_evader_position_of_the_next_observation():
 
 
 def test_held_out_buffer_slots_are_drawn_only_as_the_validation_split():
-    venv = make_parallel_vec_env(n_copies=2, env_kwargs=ENV_KWARGS, seed=3)
-    buf = JointReplayBuffer(
-        600, venv.observation_space, venv.action_space, "cpu", n_envs=venv.num_envs, n_agents=6,
-        store_evader_position=True,
-    )  # fmt: skip
-    obs = venv.reset()
-    for _ in range(25):
-        actions = np.zeros((venv.num_envs, 2), dtype=np.float32)
-        next_obs, rewards, dones, infos = venv.step(actions)
-        buf.add(obs, next_obs, actions, rewards, dones, infos)
-        obs = next_obs
+    _, buf, _ = filled_buffer(25)
     buf.evader_positions[:25] = np.arange(25, dtype=np.float32)[:, None, None]  # each slot its number
     np.random.seed(0)
     train = np.unique(buf.sample_filter_batch(4000, holdout=10)[1].numpy())
