@@ -89,6 +89,12 @@ ONLINE_REHEARSAL_SLOW_GATED = (
     "online_filter:{rehearsal: data/heuristic_train, rehearsal_fraction: 0.5, learning_rate: 1.0e-4, "
     "accept_every: 25}",
 )
+#: ... with batches of 1024 at lr 3e-5: a smaller random walk away from the start, which at
+#: lr 1e-4 and batches of 128 cost 0.13-0.22 LL on the warm-start data and so every check
+ONLINE_REHEARSAL_GATED_LARGE_BATCH = (
+    "online_filter:{rehearsal: data/heuristic_train, rehearsal_fraction: 0.5, learning_rate: 3.0e-5, "
+    "batch_size: 1024, accept_every: 25}",
+)
 #: the filter fitted one step ahead, where detection is checked (python -m sb3_pmc.filter_ahead
 #: writes it; a departure: the paper's filters estimate the current position)
 AHEAD_FILTER = (f"{_FE}.filter_checkpoint:data/filters/pmc_heuristic_ahead1.pt",)
@@ -158,6 +164,7 @@ CONFIGS: dict[str, tuple[str, ...]] = {
     "online_refine_rehearsal_slow": ONLINE_REHEARSAL_SLOW,
     "online_refine_rehearsal_gated": ONLINE_REHEARSAL_GATED,
     "online_refine_rehearsal_slow_gated": ONLINE_REHEARSAL_SLOW_GATED,
+    "online_refine_rehearsal_gated_large_batch": ONLINE_REHEARSAL_GATED_LARGE_BATCH,
     # ... with updates from 2 000 env steps, as Table 3 at budget 0.2 scales learning_starts
     # (its runs of this block reach 0.26 on Table 3's episodes, this ablation 0.58)
     "lead_reward_norm_ls2000": LAST_DETECTION + OFFSETS_50 + REWARD_NORM + ("learning_starts:2000",),
@@ -300,6 +307,7 @@ BEYOND_CONFIGS = (
     "online_refine_rehearsal_slow",
     "online_refine_rehearsal_gated",
     "online_refine_rehearsal_slow_gated",
+    "online_refine_rehearsal_gated_large_batch",
     "online_scratch",
     "baseobs",
     "lead_reward_norm_map_pool",

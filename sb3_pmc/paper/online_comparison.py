@@ -51,6 +51,9 @@ ROWS: dict[str, str] = {
     "online_refine_rehearsal_slow": "PMC(Heu), refined online, rehearsed, at lr 1e-4",
     "online_refine_rehearsal_gated": "PMC(Heu), refined online, rehearsed, read once a held-out check accepts it",
     "online_refine_rehearsal_slow_gated": "PMC(Heu), refined online, rehearsed, at lr 1e-4, read once a check accepts it",
+    "online_refine_rehearsal_gated_large_batch": (
+        "PMC(Heu), refined online, rehearsed, lr 3e-5, batches of 1024, read once a check accepts it"
+    ),
     "online_scratch": "PMC from scratch, online",
     "baseobs": "BaseObs (no filter)",
 }
