@@ -1,8 +1,9 @@
 """A filter that learns during MARL, against the frozen one and none:
 ``python -m sb3_pmc.online_comparison``.
 
-Reads the learning ablation's runs of four configs (:data:`ROWS`: PMC(Heu) frozen, the
-paper's setting; PMC(Heu) refined online; a PMC learned online from random weights, with no
+Reads the learning ablation's runs of the configs in :data:`ROWS` (PMC(Heu) frozen, the
+paper's setting; PMC(Heu) refined online, as the authors do and with rehearsal, smaller
+learning rates and acceptance; a PMC learned online from random weights, with no
 warm-start data; BaseObs, no filter), ``--seeds`` training seeds each, all at the
 ablation's budget (train them with ``python -m sb3_pmc.learning_ablation --configs
 default online_refine online_scratch baseobs``). For every run's model (``best_model.zip``,
@@ -23,7 +24,8 @@ the same episodes as a reference row (``<records>/heuristic.json``).
 
 Each run's measurements are kept in ``<records>/<config>_s<seed>.json`` under a key over the
 model file's sha256, the episodes and the reference filter, so a rerun measures only what
-changed. Written: ``<out>/online_filter.{md,csv,json}`` (per row, mean +- std over seeds)
+changed; a run whose folder this machine lacks keeps its committed record where that key,
+recomputed from the model hash the record names, matches. Written: ``<out>/online_filter.{md,csv,json}`` (per row, mean +- std over seeds)
 and ``<out>/figures/online_filter.png`` (validation detection rate and the filter's LL on
 the team's own validation episodes against env steps, from the ablation's records), each
 saying which command, git revision and machine produced it.
