@@ -89,23 +89,21 @@ ABLATION_LABELS.update({
 #: seed on every dataset: the ``--models`` name -> the hparams overrides of ``pmc``
 PMC_DEPARTURES: dict[str, dict[str, Any]] = {
     "pmc_motion_last": GAP_ABLATIONS["pmc_motion_last"][1],
-    "pmc_motion_prior_last": {"motion_input": "estimate_last", "prior_input": "start_last"},
-    # the anchored branch alone is overconfident after long gaps on the random data (median
-    # sigma 0.0088 against an error of 0.13 at 21+ steps, results/filter_gaps.md)
-    "pmc_motion_prior_last_sigma": {
-        "motion_input": "estimate_last",
-        "prior_input": "start_last",
-        "sigma_growth": True,
-    },
-    # on some seeds of the heuristic data the row above's prior collapses to one Gaussian at
-    # the sigma cap and its detached embedding stops learning (21+ steps: 1.30 and 0.89 of
-    # 3.08): here the combined NLL trains the prior, which also reads the last velocity
-    "pmc_motion_prior_track_sigma_joint": {
-        "motion_input": "estimate_last",
-        "prior_input": "start_track",
-        "sigma_growth": True,
-        "prior_nll": False,
-    },
+}
+PMC_DEPARTURES["pmc_motion_prior_last"] = {**PMC_DEPARTURES["pmc_motion_last"], "prior_input": "start_last"}
+# the anchored branch alone is overconfident after long gaps on the random data (median
+# sigma 0.0088 against an error of 0.13 at 21+ steps, results/filter_gaps.md)
+PMC_DEPARTURES["pmc_motion_prior_last_sigma"] = {
+    **PMC_DEPARTURES["pmc_motion_prior_last"],
+    "sigma_growth": True,
+}
+# on some seeds of the heuristic data the row above's prior collapses to one Gaussian at the
+# sigma cap and its detached embedding stops learning (21+ steps: 1.30 and 0.89 of 3.08):
+# here the combined NLL trains the prior, which also reads the last velocity
+PMC_DEPARTURES["pmc_motion_prior_track_sigma_joint"] = {
+    **PMC_DEPARTURES["pmc_motion_prior_last_sigma"],
+    "prior_input": "start_track",
+    "prior_nll": False,
 }
 #: the FC variants; the tables' FC is the one with the better mean validation NLL
 FC_ROWS: dict[str, dict[str, Any]] = {"fc_sigmoid": {"means": "sigmoid"}, "fc_clip": {"means": "clip"}}
